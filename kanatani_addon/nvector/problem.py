@@ -67,6 +67,7 @@ import math
 import numpy as np
 
 from . import fast3
+from .distortion import parse_lens_distortion, solve_with_lens_distortion
 from .errors import CalibrationError
 from .focal import (
     focal_gradient_py,
@@ -1964,6 +1965,14 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
+    coefficients = parse_lens_distortion(problem.get("lens_distortion"))
+    if coefficients is not None:
+        return solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
+    return _solve_pinhole(problem)
+
+
+def _solve_pinhole(problem):
+    """solve_problem for marks on a pinhole image (problem already converted by _lists_from_arrays)."""
     with np.errstate(all="ignore"):
         try:
             s = _parse_settings(problem)
