@@ -16,6 +16,10 @@ discs and labels with positions in image pixels (top-left origin, y down) and si
   residual (its distance from the snapped line) as a tick along the line's normal, magnified (20 x by
   default, a preference), so that a bent edge (lens distortion) or a stray point shows at a glance.
 
+With known lens distortion (the result's "lens_distortion"), everything taken from the result is in the
+undistorted (pinhole) image; :class:`LensMap` maps it into the photo, where the marks are: straight result
+lines become curves, drawn as short segments. The marks are drawn where they are.
+
 No bpy or gpu here: the same geometry is drawn on screen by :func:`draw_callback` (gpu + blf, registered with
 ``SpaceImageEditor.draw_handler_add``) and rasterised into a PNG by :mod:`.raster`.
 """
@@ -26,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..nvector.distortion import distort_pixels, undistort_pixels
+from ..nvector.errors import CalibrationError
 from .tool import GRID_POINT_COUNT, Marks, Preview
 
 # Blender's default theme axis colours (Preferences > Themes > User Interface > Axis X/Y/Z).
@@ -343,10 +349,6 @@ def project_segment(a, b, rotation, position, f, principal_point, near):
     return tuple(c + f * ca[:2] / ca[2]), tuple(c + f * cb[:2] / cb[2])
 
 
-def _clipped(segment, rect):
-    return None if segment is None else clip_segment(segment[0], segment[1], rect)
-
-
 def nice_length(value):
     """The largest of 1, 2, 5 x 10^k not above ``value`` (> 0): a round scene length for axes and grids."""
     if not value > 0 or not math.isfinite(value):
@@ -357,6 +359,156 @@ def nice_length(value):
         if step * base <= value * (1 + 1e-12):
             return step * base
     return base
+
+
+# --- lens distortion --------------------------------------------------------------------------------------
+
+# Straight result lines are curves in a distorted photo; each visible piece is drawn as this many segments.
+LENS_SEGMENTS = 64
+
+
+def radial_profile(r, coefficients):
+    """Distorted radius r (1 + k1 r^2 + k2 r^4 + k3 r^6) of undistorted normalised radii ``r`` (array)."""
+    k1, k2, k3 = coefficients
+    r2 = np.asarray(r, dtype=float) ** 2
+    return np.asarray(r, dtype=float) * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+
+
+def fold_radius(coefficients):
+    """The smallest undistorted normalised radius where the radial polynomial stops increasing
+    (d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6 = 0), or inf when it never
+    does. Beyond it the photo folds over: the model describes no pixel there."""
+    k1, k2, k3 = coefficients
+    roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]) if any((k1, k2, k3)) else []
+    squares = [z.real for z in roots if abs(z.imag) <= 1e-12 * max(1.0, abs(z)) and z.real > 0.0]
+    return math.sqrt(min(squares)) if squares else math.inf
+
+
+@dataclass(frozen=True)
+class LensMap:
+    """The radial lens distortion of a result, from the undistorted (pinhole) image into the photo.
+
+    focal_px: f in pixels; principal_point (cx, cy): the centre of distortion; coefficients (k1, k2, k3) of
+    the polynomial x_d = x_u (1 + k1 r^2 + k2 r^4 + k3 r^6) in coordinates normalised by f
+    (nvector/distortion.py); radius: the largest distance from the principal point, in undistorted pixels,
+    that is drawn: where the photo reaches the clip rectangle, or the fold radius when that comes first.
+    """
+
+    focal_px: float
+    principal_point: tuple
+    coefficients: tuple
+    radius: float
+
+    def distort(self, points):
+        """(N, 2) undistorted pixels -> (N, 2) pixels of the photo."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        return distort_pixels(pts, self.principal_point, self.focal_px, self.coefficients)
+
+    def undistort(self, points):
+        """(N, 2) pixels of the photo (marks) -> (N, 2) undistorted pixels, or None where the polynomial
+        folds over (the marks cannot be undistorted; the solve refuses them too)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        try:
+            return undistort_pixels(pts, self.principal_point, self.focal_px, self.coefficients)
+        except CalibrationError:
+            return None
+
+    def covers(self, point):
+        """True when the undistorted point lies within :attr:`radius` of the principal point."""
+        cx, cy = self.principal_point
+        return math.hypot(point[0] - cx, point[1] - cy) <= self.radius
+
+    def bounds(self):
+        """The square (xmin, ymin, xmax, ymax) around the drawn disc, in undistorted pixels: the clip
+        rectangle for straight lines before they are curved."""
+        cx, cy = self.principal_point
+        return (cx - self.radius, cy - self.radius, cx + self.radius, cy + self.radius)
+
+
+def result_lens(result, image_size, rect):
+    """The :class:`LensMap` of a result with non-zero "lens_distortion", else None (a pinhole result).
+
+    rect: the clip rectangle in photo pixels; the map's radius is the undistorted radius whose photo reaches
+    the farthest corner of rect, or the fold radius (:func:`fold_radius`) when that is smaller.
+    """
+    if not isinstance(result, dict) or not isinstance(result.get("lens_distortion"), dict):
+        return None
+    entry = result["lens_distortion"]
+    k = _finite([entry.get(name, 0.0) for name in ("k1", "k2", "k3")])
+    intr = result_intrinsics(result, image_size)
+    if k is None or k.shape != (3,) or not np.any(k) or intr is None:
+        return None
+    f, (cx, cy) = intr
+    coefficients = (float(k[0]), float(k[1]), float(k[2]))
+    reach = max(math.hypot(x - cx, y - cy) for x in (rect[0], rect[2]) for y in (rect[1], rect[3])) / f
+    fold = fold_radius(coefficients)
+    # the undistorted radius whose photo is at `reach`: r_d increases on [0, fold), so bisect there
+    hi = fold if math.isfinite(fold) else max(reach, 1.0)
+    while not math.isfinite(fold) and radial_profile(hi, coefficients) < reach:
+        hi *= 2.0
+    if radial_profile(hi, coefficients) <= reach:
+        radius = fold * (1.0 - 1e-9)
+    else:
+        lo = 0.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if radial_profile(mid, coefficients) < reach:
+                lo = mid
+            else:
+                hi = mid
+        radius = hi
+    return LensMap(f, (cx, cy), coefficients, radius * f)
+
+
+def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
+    """The photo of the straight undistorted segment p -> q as short segments [(a, b), ...] in photo pixels.
+
+    The segment is first cut to the disc the lens map draws (:attr:`LensMap.radius`); that part is sampled at
+    ``segments`` + 1 evenly spaced points, each mapped by the distortion, so every returned endpoint is
+    exactly the photo of a point of p -> q. Pieces with both ends outside ``rect`` are left out.
+    """
+    p = np.asarray(p, dtype=float)
+    d = np.asarray(q, dtype=float) - p
+    c = np.asarray(lens.principal_point, dtype=float)
+    # |p + t d - c|^2 = radius^2
+    a = float(d @ d)
+    if a < 1e-24:
+        return []
+    w = p - c
+    b = float(w @ d)
+    disc = b * b - a * (float(w @ w) - lens.radius ** 2)
+    if disc <= 0.0:
+        return []
+    root = math.sqrt(disc)
+    t0, t1 = max(0.0, (-b - root) / a), min(1.0, (-b + root) / a)
+    if not t1 > t0:
+        return []
+    t = np.linspace(t0, t1, segments + 1)
+    photo = lens.distort(p + t[:, None] * d)
+    pieces = []
+    for k in range(segments):
+        start = (float(photo[k, 0]), float(photo[k, 1]))
+        end = (float(photo[k + 1, 0]), float(photo[k + 1, 1]))
+        if inside(start, rect) or inside(end, rect):
+            pieces.append((start, end))
+    return pieces
+
+
+def _pieces(part, lens, rect):
+    """What to draw of a straight result segment ``part`` ((x, y), (x, y)) or None: the segment clipped to
+    rect without a lens map (exactly as a pinhole result), else its curve in the photo."""
+    if part is None:
+        return []
+    if lens is None:
+        clipped = clip_segment(part[0], part[1], rect)
+        return [] if clipped is None else [clipped]
+    return lens_curve(part[0], part[1], lens, rect)
+
+
+def _curve_end(pieces):
+    """(tip, direction) of a curve drawn as pieces: the last point and the chord from the first point."""
+    first, tip = pieces[0][0], pieces[-1][1]
+    return tip, (tip[0] - first[0], tip[1] - first[1])
 
 
 # --- the overlay ------------------------------------------------------------------------------------------
@@ -381,15 +533,17 @@ def build_overlay(marks: Marks, result=None, preview: Preview | None = None, ext
     res_alpha = 0.4 if result_stale else 1.0
     if not isinstance(result, dict):
         result = None
+    # a result solved with lens distortion lives in the undistorted image: map it into the photo
+    lens = result_lens(result, size, rect) if result is not None else None
 
     if result is not None and marks.mode == "GRID":
-        _add_grid_extensions(out, marks, result, rect, style, res_alpha)
+        _add_grid_extensions(out, marks, result, rect, style, res_alpha, lens)
     if result is not None:
-        _add_solution(out, marks, result, rect, style, res_alpha)
+        _add_solution(out, marks, result, rect, style, res_alpha, lens)
     if marks.mode == "GRID":
         _add_grid(out, marks, preview, style)
     else:
-        _add_lines(out, marks, result, preview, rect, style, res_alpha)
+        _add_lines(out, marks, result, preview, rect, style, res_alpha, lens)
         if edge_points:
             _add_edge_points(out, marks, edge_points, preview, residual_magnification, edge_point_spacing,
                              style)
@@ -468,7 +622,7 @@ def _dragged(preview):
     return preview.set_index, preview.line_index
 
 
-def _add_lines(out, marks, result, preview, rect, style, res_alpha):
+def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
     hidden = _dragged(preview)
     hover = preview.hover if preview is not None else None
     selected = preview.selected if preview is not None else None
@@ -493,7 +647,10 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha):
             vp_cache[key] = vanishing_point(result, key, marks.image_size) if result is not None else None
         vp = vp_cache[key]
         color = axis_color(axis, style.extension_alpha * (res_alpha if vp is not None else 1.0))
-        seg = _extension(((x1, y1), (x2, y2)), vp, rect)
+        if lens is None:
+            seg = _extension(((x1, y1), (x2, y2)), vp, rect)
+        else:
+            seg = _lens_extension(((x1, y1), (x2, y2)), vp, lens, rect)
         for part in seg:
             out.segments.append(Segment(part[0], part[1], color, style.extension_width, "extension"))
 
@@ -545,6 +702,21 @@ def _extension(segment, vp, rect):
     return parts
 
 
+def _lens_extension(segment, vp, lens, rect):
+    """:func:`_extension` of a marked segment of a distorted photo: the mark undistorted, extended toward
+    the (undistorted) vanishing point as a straight line, and that line's curve in the photo (pieces)."""
+    ends = lens.undistort(segment)
+    if ends is None:
+        return []
+    p, q = (float(ends[0, 0]), float(ends[0, 1])), (float(ends[1, 0]), float(ends[1, 1]))
+    if math.hypot(q[0] - p[0], q[1] - p[1]) < 1e-9:
+        return []
+    pieces = []
+    for part in _extension((p, q), vp, lens.bounds()):
+        pieces += lens_curve(part[0], part[1], lens, rect)
+    return pieces
+
+
 def _first_free_axis(marks):
     used = {s.axis for s in marks.line_sets}
     return next((a for a in ("X", "Y", "Z") if a not in used), "X")
@@ -562,7 +734,7 @@ def _add_reference(out, marks, style):
                                     style.label_size))
 
 
-def _add_grid_extensions(out, marks, result, rect, style, alpha):
+def _add_grid_extensions(out, marks, result, rect, style, alpha, lens=None):
     """The board's rows extended toward the X vanishing point and its columns toward the Y one."""
     points = list(marks.grid_points[:GRID_POINT_COUNT]) + [None] * (GRID_POINT_COUNT - len(marks.grid_points))
     for triples, key in ((GRID_ROWS, "x"), (GRID_COLUMNS, "y")):
@@ -573,7 +745,12 @@ def _add_grid_extensions(out, marks, result, rect, style, alpha):
         for a, _, b in triples:
             if points[a] is None or points[b] is None:
                 continue
-            for part in _extension((tuple(points[a]), tuple(points[b])), vp, rect):
+            segment = (tuple(points[a]), tuple(points[b]))
+            if lens is None:
+                parts = _extension(segment, vp, rect)
+            else:
+                parts = _lens_extension(segment, vp, lens, rect)
+            for part in parts:
                 out.segments.append(Segment(part[0], part[1], color, style.extension_width, "extension"))
 
 
@@ -611,20 +788,28 @@ def _add_grid(out, marks, preview, style):
         out.grid_diagram.append((f"P{index + 1}", col, row, state))
 
 
-def _add_solution(out, marks, result, rect, style, alpha):
+def _add_solution(out, marks, result, rect, style, alpha, lens=None):
     size = marks.image_size
     keys = ("x", "y", "z")
     # vanishing points within the extent
     for key in keys:
         vp = vanishing_point(result, key, size)
-        if vp is None or vp[0] != "point" or not inside(vp[1], rect):
+        if vp is None or vp[0] != "point":
+            continue
+        at = vp[1]
+        if lens is not None:
+            if not lens.covers(at):
+                continue  # beyond the part of the photo the lens model describes
+            mapped = lens.distort([at])[0]
+            at = (float(mapped[0]), float(mapped[1]))
+        if not inside(at, rect):
             continue
         color = axis_color(key.upper(), alpha)
-        out.discs.append(Disc(vp[1], style.vanishing_radius + 1.5, _fade(SHADOW, alpha),
+        out.discs.append(Disc(at, style.vanishing_radius + 1.5, _fade(SHADOW, alpha),
                               "vanishing_point_shadow", filled=False, ring_width=3.5))
-        out.discs.append(Disc(vp[1], style.vanishing_radius, color, "vanishing_point", filled=False,
+        out.discs.append(Disc(at, style.vanishing_radius, color, "vanishing_point", filled=False,
                               ring_width=2.0))
-        out.labels.append(Label(vp[1], f"VP {key.upper()}", color, "vanishing_label", (10.0, 8.0),
+        out.labels.append(Label(at, f"VP {key.upper()}", color, "vanishing_label", (10.0, 8.0),
                                 style.label_size))
     intr = result_intrinsics(result, size)
     if intr is not None and result.get("principal_point_source") == "estimated":
@@ -634,7 +819,9 @@ def _add_solution(out, marks, result, rect, style, alpha):
         out.labels.append(Label(pp, "principal point", _fade(WHITE, alpha), "principal_point_label",
                                 (7.0, -14.0), style.label_size))
     horizon = horizon_line(result, size)
-    if horizon is not None:
+    if horizon is not None and lens is not None:
+        _add_lens_horizon(out, horizon, lens, rect, size, style, alpha)
+    elif horizon is not None:
         part = clip_line(horizon[0], horizon[1], rect)
         if part is not None:
             out.segments.append(Segment(part[0], part[1], _fade(HORIZON_COLOR, 0.8 * alpha),
@@ -647,10 +834,25 @@ def _add_solution(out, marks, result, rect, style, alpha):
                 anchor = on_image[1]
             out.labels.append(Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label",
                                     (6.0, 6.0), style.label_size))
-    _add_reprojection(out, marks, result, rect, style, alpha)
+    _add_reprojection(out, marks, result, rect, style, alpha, lens)
 
 
-def _add_reprojection(out, marks, result, rect, style, alpha):
+def _add_lens_horizon(out, horizon, lens, rect, size, style, alpha):
+    """The horizon's curve in a distorted photo, labelled at its leftmost point on the image."""
+    part = clip_line(horizon[0], horizon[1], lens.bounds())
+    pieces = [] if part is None else lens_curve(part[0], part[1], lens, rect)
+    if not pieces:
+        return
+    for a, b in pieces:
+        out.segments.append(Segment(a, b, _fade(HORIZON_COLOR, 0.8 * alpha), style.board_width, "horizon"))
+    img = (0.0, 0.0, float(size[0]), float(size[1]))
+    on_image = [p for piece in pieces for p in piece if inside(p, img)]
+    anchor = min(on_image, key=lambda p: p[0]) if on_image else pieces[0][0]
+    out.labels.append(Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label", (6.0, 6.0),
+                            style.label_size))
+
+
+def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
     cam = solved_camera(result)
     intr = result_intrinsics(result, marks.image_size)
     if cam is None or intr is None:
@@ -667,8 +869,7 @@ def _add_reprojection(out, marks, result, rect, style, alpha):
         pts = np.array([[gx * s, gy * s, 0.0] for gx, gy in GRID_SCENE])
         for triples in (GRID_ROWS, GRID_COLUMNS):
             for a, _, b in triples:
-                seg = _clipped(project_segment(pts[a], pts[b], rot, h, f, pp, near), rect)
-                if seg is not None:
+                for seg in _pieces(project_segment(pts[a], pts[b], rot, h, f, pp, near), lens, rect):
                     out.segments.append(Segment(seg[0], seg[1], board, style.board_width, "board"))
         length = s
     else:
@@ -682,27 +883,31 @@ def _add_reprojection(out, marks, result, rect, style, alpha):
         for k in range(3):
             t = k * length / 2.0
             for a, b in (((t, 0.0, 0.0), (t, length, 0.0)), ((0.0, t, 0.0), (length, t, 0.0))):
-                seg = _clipped(project_segment(np.array(a), np.array(b), rot, h, f, pp, near), rect)
-                if seg is not None:
+                square = project_segment(np.array(a), np.array(b), rot, h, f, pp, near)
+                for seg in _pieces(square, lens, rect):
                     out.segments.append(Segment(seg[0], seg[1], _fade(board, 0.7), 1.0, "board"))
     origin = np.zeros(3)
     for axis, tip in (("X", (length, 0, 0)), ("Y", (0, length, 0)), ("Z", (0, 0, length))):
-        seg = _clipped(project_segment(origin, np.array(tip, float), rot, h, f, pp, near), rect)
-        if seg is None:
+        pieces = _pieces(project_segment(origin, np.array(tip, float), rot, h, f, pp, near), lens, rect)
+        if not pieces:
             continue
-        out.segments.append(Segment(seg[0], seg[1], _fade(SHADOW, alpha), style.axis_width + 2.0,
-                                    "axis_shadow"))
-        out.segments.append(Segment(seg[0], seg[1], axis_color(axis, alpha), style.axis_width, "axis"))
+        for seg in pieces:
+            out.segments.append(Segment(seg[0], seg[1], _fade(SHADOW, alpha), style.axis_width + 2.0,
+                                        "axis_shadow"))
+        for seg in pieces:
+            out.segments.append(Segment(seg[0], seg[1], axis_color(axis, alpha), style.axis_width, "axis"))
         if marks.mode == "GRID" and axis != "Z":
             continue  # X and Y end on P4 and P2, which are labelled already
         # the label continues the axis beyond its tip (screen offset: +y is up, image y runs down)
-        dx, dy = seg[1][0] - seg[0][0], seg[1][1] - seg[0][1]
+        end, (dx, dy) = _curve_end(pieces)
         norm = math.hypot(dx, dy) or 1.0
         offset = (12.0 * dx / norm - 4.0, -12.0 * dy / norm - 5.0)
-        out.labels.append(Label(seg[1], axis, axis_color(axis, alpha), "axis_label", offset,
+        out.labels.append(Label(end, axis, axis_color(axis, alpha), "axis_label", offset,
                                 style.label_size))
     for co in result.get("board_points_px") or []:
         arr = _finite(co)
+        if arr is not None and arr.shape == (2,) and lens is not None:
+            arr = lens.distort([arr])[0] if lens.covers(arr) else None
         if arr is not None and arr.shape == (2,):
             out.discs.append(Disc((float(arr[0]), float(arr[1])), 3.5, board, "board_point", filled=False,
                                   ring_width=1.5))

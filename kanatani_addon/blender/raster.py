@@ -21,6 +21,10 @@ import numpy as np
 
 from .overlay import RESIDUAL_MAGNIFICATION, Style, build_overlay, clip_segment, default_extent
 
+# What the overlay draws from a result: with lens distortion these are curves, runs of short connected
+# segments, which are drawn as one stroke (no double blending where two pieces meet).
+CURVE_KINDS = frozenset({"extension", "horizon", "board", "axis", "axis_shadow"})
+
 # 5 x 7 glyphs, one string of 7 rows per character ('#' = ink). Lower-case text is drawn in capitals.
 _GLYPH_ROWS = {
     "A": (".###.", "#...#", "#...#", "#####", "#...#", "#...#", "#...#"),
@@ -138,6 +142,66 @@ def draw_segment(canvas, p, q, width, color):
         _blend(canvas, i0, j0, coverage, color)
 
 
+def _point_segment_distance(px, py, a, b):
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    l2 = dx * dx + dy * dy
+    if l2 > 0:
+        t = np.clip(((px - a[0]) * dx + (py - a[1]) * dy) / l2, 0.0, 1.0)
+    else:
+        t = np.zeros_like(px)
+    return np.hypot(px - (a[0] + t * dx), py - (a[1] + t * dy))
+
+
+def draw_polyline(canvas, points, width, color):
+    """Anti-aliased polyline through ``points`` (K, 2) pixels of ``width`` pixels (round joins) into canvas.
+
+    Each pixel is blended once, by the piece nearest to it among that piece and its two neighbours, so a
+    translucent curve made of short segments has no darker beads where the pieces meet.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) < 2:
+        return
+    if len(pts) == 2:
+        draw_segment(canvas, tuple(pts[0]), tuple(pts[1]), width, color)
+        return
+    height, wide = canvas.shape[:2]
+    half = 0.5 * float(width)
+    pad = half + 1.0
+    last = len(pts) - 2
+    for k in range(last + 1):
+        a, b = pts[k], pts[k + 1]
+        j0 = max(int(math.floor(min(a[0], b[0]) - pad)), 0)
+        j1 = min(int(math.ceil(max(a[0], b[0]) + pad)), wide)
+        i0 = max(int(math.floor(min(a[1], b[1]) - pad)), 0)
+        i1 = min(int(math.ceil(max(a[1], b[1]) + pad)), height)
+        if j0 >= j1 or i0 >= i1:
+            continue
+        px, py = np.meshgrid(np.arange(j0, j1) + 0.5, np.arange(i0, i1) + 0.5)
+        d = _point_segment_distance(px, py, a, b)
+        own = np.ones(d.shape, dtype=bool)
+        if k > 0:
+            own &= d < _point_segment_distance(px, py, pts[k - 1], a)
+        if k < last:
+            own &= d <= _point_segment_distance(px, py, b, pts[k + 2])
+        coverage = np.clip(half + 0.5 - d, 0.0, 1.0) * own
+        _blend(canvas, i0, j0, coverage, color)
+
+
+def _runs(segments):
+    """The overlay's segments grouped into strokes: lists of connected segments of one curve kind, colour
+    and width (each piece starts where the previous one ends); every other segment alone."""
+    runs = []
+    for seg in segments:
+        if runs:
+            prev = runs[-1][-1]
+            if (seg.kind in CURVE_KINDS and seg.kind == prev.kind and seg.color == prev.color
+                    and seg.width == prev.width and seg.p1 == prev.p2):
+                runs[-1].append(seg)
+                continue
+        runs.append([seg])
+    return runs
+
+
 def draw_disc(canvas, center, radius, color, filled=True, ring_width=1.5):
     """Anti-aliased filled disc, or ring of ``ring_width`` pixels, of ``radius`` pixels at ``center``."""
     height, wide = canvas.shape[:2]
@@ -192,8 +256,12 @@ def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
     def at(p):
         return (p[0] + ox, p[1] + oy)
 
-    for seg in overlay.segments:
-        draw_segment(canvas, at(seg.p1), at(seg.p2), max(seg.width * scale, 0.75), seg.color)
+    for run in _runs(overlay.segments):
+        width, color = max(run[0].width * scale, 0.75), run[0].color
+        if len(run) == 1:
+            draw_segment(canvas, at(run[0].p1), at(run[0].p2), width, color)
+        else:
+            draw_polyline(canvas, [at(run[0].p1)] + [at(seg.p2) for seg in run], width, color)
     for disc in overlay.discs:
         draw_disc(canvas, at(disc.center), disc.radius * scale, disc.color, disc.filled,
                   disc.ring_width * scale)
