@@ -580,9 +580,99 @@ class KANATANI_OT_apply_camera(_KanataniOperator, bpy.types.Operator):
         keep_image(image)
         self.report({"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm "
                               f"sensor")
+        if isinstance(result.get("lens_distortion"), dict):
+            self.report({"INFO"}, LENS_APPLY_NOTE)
         if len(obj.constraints):
             self.report({"WARNING"}, f"'{obj.name}' has constraints that may override the solved pose; "
                                      "disable them to see the calibrated view.")
+        return {"FINISHED"}
+
+
+LENS_APPLY_NOTE = (
+    "The camera matches the undistorted photo (Blender cameras have no lens distortion): for a pixel-exact "
+    "background, undistort the photo, for example with the compositor's Movie Distortion node.")
+
+
+def movie_clip(clip_name):
+    """The Movie Clip named ``clip_name``, or the file's only clip when the name is empty; raises
+    CalibrationError with what to do when there is none (or several to choose from)."""
+    if clip_name:
+        clip = bpy.data.movieclips.get(clip_name)
+        if clip is None:
+            raise CalibrationError(f"There is no Movie Clip named '{clip_name}' in this file; choose one of "
+                                   "its clips, or type the coefficients k1, k2, k3.")
+        return clip
+    clips = list(bpy.data.movieclips)
+    if not clips:
+        raise CalibrationError(
+            "There is no Movie Clip in this file; open the clip whose lens distortion was solved in the "
+            "Movie Clip Editor first, or type the coefficients k1, k2, k3.")
+    if len(clips) > 1:
+        raise CalibrationError(f"This file has {len(clips)} Movie Clips; choose the one to copy the lens "
+                               "distortion from.")
+    return clips[0]
+
+
+def clip_lens_coefficients(clip):
+    """(k1, k2, k3) of a Movie Clip's tracking camera with the Polynomial model; raises CalibrationError for
+    any other distortion model (their coefficients mean something else)."""
+    camera = clip.tracking.camera
+    model = camera.distortion_model
+    if model != "POLYNOMIAL":
+        item = camera.bl_rna.properties["distortion_model"].enum_items.get(model)
+        label = item.name if item is not None else model
+        raise CalibrationError(
+            f"The Movie Clip '{clip.name}' uses the {label} lens distortion model; only the Polynomial model "
+            "(k1, k2, k3) is supported. Switch its camera's Lens > Distortion Model to Polynomial and solve "
+            "the distortion again, or type the coefficients.")
+    return float(camera.k1), float(camera.k2), float(camera.k3)
+
+
+def clip_principal_point_px(clip, image_size):
+    """The principal point of a clip's tracking camera in pixels of an image of ``image_size`` (top-left
+    origin, y down), or None when Blender does not give it (normalised, -1..1 from the frame centre, y up)."""
+    normalised = getattr(clip.tracking.camera, "principal_point", None)
+    if normalised is None or len(normalised) != 2:
+        return None
+    width, height = image_size
+    return ((float(normalised[0]) + 1.0) * width / 2.0, (1.0 - float(normalised[1])) * height / 2.0)
+
+
+class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
+    """Copy the radial lens distortion k1, k2, k3 of a Movie Clip's tracking camera (Polynomial model)"""
+
+    bl_idname = "kanatani.lens_from_movie_clip"
+    bl_label = "Lens from Movie Clip"
+    bl_options = {"REGISTER", "UNDO"}
+    need_pixels = False
+    doing = "copying the lens distortion"
+
+    image_name: _IMAGE_NAME
+    clip_name: StringProperty(name="Movie Clip", default="",
+                              description="The Movie Clip whose tracking camera holds the lens distortion "
+                                          "(empty: the only clip of the file)")
+
+    def run(self, context, image):
+        clip = movie_clip(self.clip_name)
+        k1, k2, k3 = clip_lens_coefficients(clip)
+        settings = image.kanatani
+        settings.lens_k1, settings.lens_k2, settings.lens_k3 = k1, k2, k3
+        keep_image(image)
+        _live(image)
+        if any((k1, k2, k3)):
+            self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
+        else:
+            self.report({"INFO"}, f"The camera of '{clip.name}' has no lens distortion (k1 = k2 = k3 = 0); "
+                                  "the photo is treated as a pinhole image.")
+        width, height = (int(v) for v in image.size)
+        pp = clip_principal_point_px(clip, (width, height)) if width > 0 and height > 0 else None
+        used = (width / 2.0, height / 2.0)
+        if settings.use_principal_point:
+            used = tuple(settings.principal_point)
+        if pp is not None and math.hypot(pp[0] - used[0], pp[1] - used[1]) > 1e-3 * max(width, height):
+            self.report({"WARNING"}, f"The principal point of '{clip.name}' is at ({pp[0]:.1f}, "
+                                     f"{pp[1]:.1f}) px on this image, and its distortion is centred there; "
+                                     "set this image's Principal Point to it (Settings).")
         return {"FINISHED"}
 
 
@@ -991,6 +1081,7 @@ classes = (
     KANATANI_OT_clear_marks,
     KANATANI_OT_solve,
     KANATANI_OT_apply_camera,
+    KANATANI_OT_lens_from_movie_clip,
     KANATANI_OT_import_marks,
     KANATANI_OT_export_marks,
     KANATANI_OT_load_sample,

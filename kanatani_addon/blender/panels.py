@@ -487,6 +487,51 @@ class KANATANI_PT_settings(_ImagePanel, Panel):
             layout.prop(settings, "estimate_principal_point")
 
 
+LENS_NOTE = ("The camera matches the undistorted photo. Blender's camera has no lens distortion: for a "
+             "pixel-exact background, undistort the photo (e.g. the compositor's Movie Distortion node).")
+
+
+def lens_summary(result):
+    """One line about the lens distortion a result was solved with, or "" for a pinhole result."""
+    lens = result.get("lens_distortion")
+    if not isinstance(lens, dict):
+        return ""
+    try:
+        k = [float(lens.get(name, 0.0)) for name in ("k1", "k2", "k3")]
+    except (TypeError, ValueError):
+        return ""
+    terms = [f"k1 {k[0]:.4f}"] + [f"{name} {v:.4f}" for name, v in (("k2", k[1]), ("k3", k[2])) if v != 0.0]
+    return f"Lens  {', '.join(terms)} (marks undistorted)"
+
+
+class KANATANI_PT_lens(_ImagePanel, Panel):
+    bl_idname = "KANATANI_PT_lens"
+    bl_label = "Lens Distortion"
+    bl_parent_id = "KANATANI_PT_image"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        image = _image(context)
+        settings = image.kanatani
+        col = layout.column(align=True)
+        col.prop(settings, "lens_k1")
+        col.prop(settings, "lens_k2")
+        col.prop(settings, "lens_k3")
+        wm = context.window_manager
+        clips = bpy.data.movieclips
+        row = layout.row(align=True)
+        if len(clips):
+            row.prop_search(wm, "kanatani_lens_clip", bpy.data, "movieclips", text="")
+        op = row.operator("kanatani.lens_from_movie_clip", text="From Movie Clip", icon="TRACKER")
+        op.image_name = image.name
+        chosen = wm.kanatani_lens_clip
+        op.clip_name = chosen if chosen in clips else (clips[0].name if len(clips) == 1 else chosen)
+        col = layout.column(align=True)
+        for i, line in enumerate(_wrap(LENS_NOTE, 40)):
+            col.label(text=line, icon="INFO" if i == 0 else "BLANK1")
+
+
 class KANATANI_PT_result(_ImagePanel, Panel):
     bl_idname = "KANATANI_PT_result"
     bl_label = "Result"
@@ -548,6 +593,9 @@ def draw_result(layout, scene, image, result):
     pp = result.get("principal_point")
     if pp is not None:
         col.label(text=f"Principal point  ({pp[0]:.1f}, {pp[1]:.1f}) px")
+    lens = lens_summary(result)
+    if lens:
+        col.label(text=lens)
     messages = list(result.get("warnings") or [])
     for sentence in result_advice(result):
         if sentence not in messages:
@@ -770,6 +818,7 @@ classes = (
     KANATANI_PT_snap,
     KANATANI_PT_reference,
     KANATANI_PT_settings,
+    KANATANI_PT_lens,
     KANATANI_PT_result,
     KANATANI_PT_camera,
     KANATANI_PT_io,

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
 from .properties import MIN_EDGE_POINTS, line_edge_points, set_edge_points
 
@@ -173,7 +174,17 @@ def problem_from_settings(settings, size, strict=True, digest=False):
         problem["line_noise_px"] = stored_float(settings.line_noise_px)
     if settings.use_known_focal:
         problem["focal_px"] = stored_float(settings.focal_px)
+    lens = lens_coefficients(settings)
+    if lens is not None:
+        problem["lens_distortion"] = dict(zip(("k1", "k2", "k3"), lens, strict=True))
     return problem
+
+
+def lens_coefficients(settings):
+    """(k1, k2, k3) of the image's known radial lens distortion as stored (:func:`stored_floats`), or None
+    when all three are 0 (a pinhole photo)."""
+    coefficients = stored_floats([settings.lens_k1, settings.lens_k2, settings.lens_k3])
+    return tuple(coefficients) if any(coefficients) else None
 
 
 def problem_from_image(image):
@@ -274,9 +285,9 @@ def _parse_problem_marks(problem, size):
     """Validate a problem dict as marks for an image of ``size`` (W, H); returns a plain dict of marks.
 
     The returned dict has "mode", "sets" (list of (axis, negate, [line, ...]) with each line a tuple from
-    :func:`_parse_line`), "grid_points" (9 pairs or None), "square_size", "principal_point", "reference" ...
-    ready for :func:`write_marks`. "two_point_edge_lines" counts edge-point lines of only two points, which
-    become two-point lines.
+    :func:`_parse_line`), "grid_points" (9 pairs or None), "square_size", "principal_point", "reference",
+    "lens_distortion" ((k1, k2, k3) or None) ... ready for :func:`write_marks`. "two_point_edge_lines"
+    counts edge-point lines of only two points, which become two-point lines.
     Raises CalibrationError for anything it cannot use.
     """
     if not isinstance(problem, dict):
@@ -294,13 +305,20 @@ def _parse_problem_marks(problem, size):
     marks = {"mode": None, "sets": [], "grid_points": None, "square_size": None, "principal_point": None,
              "reference": "NONE", "origin": None, "point": None, "distance": None,
              "line_noise_px": 0.0, "focal_px": None, "estimate_principal_point": False,
-             "two_point_edge_lines": 0}
+             "lens_distortion": None, "two_point_edge_lines": 0}
     if "principal_point" in problem and problem["principal_point"] is not None:
         marks["principal_point"] = _finite_pair(problem["principal_point"], "\"principal_point\"")
     if problem.get("line_noise_px") is not None:
         marks["line_noise_px"] = _positive(problem["line_noise_px"], "\"line_noise_px\"")
     if problem.get("focal_px") is not None:
         marks["focal_px"] = _positive(problem["focal_px"], "\"focal_px\"")
+    try:
+        marks["lens_distortion"] = parse_lens_distortion(problem.get("lens_distortion"))
+    except CalibrationError as err:
+        message = str(err)  # the core's own sentence; some start with the field's name
+        if message[:1].islower():
+            message = f"In the marks file, {message}"
+        raise CalibrationError(message) from None
     marks["estimate_principal_point"] = bool(problem.get("estimate_principal_point", False))
 
     has_grid = problem.get("grid") is not None
@@ -377,7 +395,8 @@ def write_marks(settings, marks):
     """Replace the marks and settings in ``settings`` by a dict from :func:`parse_problem_marks`.
 
     Settings the file does not mention keep their defaults (noise 0 = estimate, no known focal length,
-    image centre as principal point). The caller suspends live solving and solves once afterwards.
+    image centre as principal point, no lens distortion). The caller suspends live solving and solves once
+    afterwards.
     """
     settings.line_sets.clear()
     settings.grid_points.clear()
@@ -421,3 +440,5 @@ def write_marks(settings, marks):
     if marks["focal_px"] is not None:
         settings.focal_px = marks["focal_px"]
     settings.estimate_principal_point = marks["estimate_principal_point"]
+    lens = marks.get("lens_distortion") or (0.0, 0.0, 0.0)
+    settings.lens_k1, settings.lens_k2, settings.lens_k3 = lens

@@ -66,6 +66,13 @@ TARGET_ITEMS = (
     ("NEW", "New Camera", "Add a new camera for this image and make it the scene camera"),
 )
 
+_LENS_DESCRIPTION = (
+    "Radial lens distortion coefficient of the {term} term: the polynomial model of OpenCV and of "
+    "Blender's tracking camera (Polynomial), x_d = x (1 + k1 r\u00b2 + k2 r\u2074 + k3 r\u2076) in "
+    "coordinates normalised by the focal length and centred on the principal point. 0 for all three: a "
+    "pinhole photo (no distortion)"
+)
+
 _suspend_depth = 0
 
 
@@ -213,6 +220,18 @@ class KANATANI_PG_image(PropertyGroup):
                                                 "Point", default=False, update=_live_update,
                                            description="With three line sets: estimate the principal point "
                                                        "from the three vanishing points")
+
+    # Known radial lens distortion: the polynomial of OpenCV and of Blender's tracking camera
+    # (nvector/distortion.py). No hard limits, so that an imported value is never clamped silently.
+    lens_k1: FloatProperty(name="K1", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
+                           update=_live_update,
+                           description=_LENS_DESCRIPTION.format(term="r\u00b2"))
+    lens_k2: FloatProperty(name="K2", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
+                           update=_live_update,
+                           description=_LENS_DESCRIPTION.format(term="r\u2074"))
+    lens_k3: FloatProperty(name="K3", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
+                           update=_live_update,
+                           description=_LENS_DESCRIPTION.format(term="r\u2076"))
 
     reference: EnumProperty(name="Reference", items=REFERENCE_ITEMS, default="NONE", update=_live_update,
                             description="How the scene origin and scale are fixed in line-set mode")
@@ -395,6 +414,7 @@ _WM_PROPERTIES = {
     "kanatani_motion_json": "The last relative motion as JSON",
     "kanatani_motion_a": "First image of the relative motion",
     "kanatani_motion_b": "Second image of the relative motion",
+    "kanatani_lens_clip": "Movie Clip whose tracking camera gives the lens distortion k1, k2, k3",
 }
 
 
