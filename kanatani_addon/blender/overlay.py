@@ -364,6 +364,8 @@ def nice_length(value):
 # --- lens distortion --------------------------------------------------------------------------------------
 
 # Straight result lines are curves in a distorted photo; each visible piece is drawn as this many segments.
+# Each piece is a chord of the true curve: within 0.15 px of it on the photo, 0.5 px out in the margin, for
+# the strong lenses of test_lens_overlay.py.
 LENS_SEGMENTS = 64
 
 
@@ -450,7 +452,7 @@ def result_lens(result, image_size, rect):
         radius = fold * (1.0 - 1e-9)
     else:
         lo = 0.0
-        for _ in range(200):
+        while hi - lo > 1e-15 * hi:
             mid = 0.5 * (lo + hi)
             if radial_profile(mid, coefficients) < reach:
                 lo = mid
@@ -485,13 +487,10 @@ def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
         return []
     t = np.linspace(t0, t1, segments + 1)
     photo = lens.distort(p + t[:, None] * d)
-    pieces = []
-    for k in range(segments):
-        start = (float(photo[k, 0]), float(photo[k, 1]))
-        end = (float(photo[k + 1, 0]), float(photo[k + 1, 1]))
-        if inside(start, rect) or inside(end, rect):
-            pieces.append((start, end))
-    return pieces
+    shown = ((photo[:, 0] >= rect[0]) & (photo[:, 0] <= rect[2])
+             & (photo[:, 1] >= rect[1]) & (photo[:, 1] <= rect[3]))
+    points = [tuple(v) for v in photo.tolist()]
+    return [(points[k], points[k + 1]) for k in np.flatnonzero(shown[:-1] | shown[1:]).tolist()]
 
 
 def _pieces(part, lens, rect):
@@ -639,7 +638,11 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
 
     # extension lines first, so that they run under the marks
     vp_cache = {}
-    for _, _, (x1, y1, x2, y2), axis in entries:
+    undistorted = None
+    if lens is not None and entries:
+        # all endpoints at once (None when one of them cannot be undistorted: then line by line)
+        undistorted = lens.undistort([p for _, _, line, _ in entries for p in (line[:2], line[2:])])
+    for index, (_, _, (x1, y1, x2, y2), axis) in enumerate(entries):
         if math.hypot(x2 - x1, y2 - y1) < 1e-9:
             continue
         key = axis.lower()
@@ -650,7 +653,8 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
         if lens is None:
             seg = _extension(((x1, y1), (x2, y2)), vp, rect)
         else:
-            seg = _lens_extension(((x1, y1), (x2, y2)), vp, lens, rect)
+            ends = undistorted[2 * index:2 * index + 2] if undistorted is not None else None
+            seg = _lens_extension(((x1, y1), (x2, y2)), vp, lens, rect, ends)
         for part in seg:
             out.segments.append(Segment(part[0], part[1], color, style.extension_width, "extension"))
 
@@ -702,10 +706,12 @@ def _extension(segment, vp, rect):
     return parts
 
 
-def _lens_extension(segment, vp, lens, rect):
-    """:func:`_extension` of a marked segment of a distorted photo: the mark undistorted, extended toward
-    the (undistorted) vanishing point as a straight line, and that line's curve in the photo (pieces)."""
-    ends = lens.undistort(segment)
+def _lens_extension(segment, vp, lens, rect, ends=None):
+    """:func:`_extension` of a marked segment of a distorted photo: the mark undistorted (``ends`` (2, 2)
+    when known already), extended toward the (undistorted) vanishing point as a straight line, and that
+    line's curve in the photo (pieces)."""
+    if ends is None:
+        ends = lens.undistort(segment)
     if ends is None:
         return []
     p, q = (float(ends[0, 0]), float(ends[0, 1])), (float(ends[1, 0]), float(ends[1, 1]))

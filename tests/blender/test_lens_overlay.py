@@ -359,3 +359,23 @@ def test_a_translucent_curve_is_blended_once_where_its_pieces_meet():
     raster.draw_polyline(bent, [(5.0, 30.0), (30.0, 30.0), (30.0, 5.0)], 4.0, (1.0, 1.0, 1.0, 0.5))
     assert bent.max() == pytest.approx(0.5, abs=1e-6)
     assert bent[29, 29, 0] == pytest.approx(0.5, abs=1e-6)
+
+
+@pytest.mark.parametrize("k", [BARREL, (-0.25, 0.06, -0.004), (0.05, 0.01, 0.0)])
+def test_the_pieces_stay_close_to_the_true_curve(k):
+    """On the photo within 0.15 pixel; out in the margin (vanishing points), within half a pixel."""
+    rect = ov.default_extent(SIZE)
+    lens = ov.result_lens({"focal_px": F, "principal_point": PP.tolist(),
+                           "lens_distortion": dict(zip(("k1", "k2", "k3"), k, strict=True))}, SIZE, rect)
+    image = (0.0, 0.0, float(SIZE[0]), float(SIZE[1]))
+    worst = {True: 0.0, False: 0.0}
+    for p, q in (((-2000.0, 150.0), (3500.0, 90.0)), ((100.0, -1500.0), (300.0, 2500.0))):
+        pieces = ov.lens_curve(p, q, lens, rect)
+        assert pieces
+        for a, b in pieces:
+            # the true curve between the piece's ends: the photo of the undistorted points between them
+            ua, ub = undistort_pixels(np.array([a, b]), PP, F, k)
+            true = distort_pixels(ua + np.linspace(0, 1, 9)[:, None] * (ub - ua), PP, F, k)
+            on_photo = ov.inside(a, image) and ov.inside(b, image)
+            worst[on_photo] = max(worst[on_photo], distance_from_line(true, a, b).max())
+    assert worst[True] < 0.15 and worst[False] < 0.5, worst
