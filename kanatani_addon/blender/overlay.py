@@ -363,9 +363,9 @@ def nice_length(value):
 
 # --- lens distortion --------------------------------------------------------------------------------------
 
-# Straight result lines are curves in a distorted photo; each visible piece is drawn as this many segments.
-# Each piece is a chord of the true curve: within 0.15 px of it on the photo, 0.5 px out in the margin, for
-# the strong lenses of test_lens_overlay.py.
+# Straight result lines are curves in a distorted photo; each visible stretch is drawn as this many short
+# segments, chords of the true curve: within 0.15 px of it on the photo and 0.5 px out in the margin for the
+# strong lenses of test_lens_overlay.py.
 LENS_SEGMENTS = 64
 
 
