@@ -123,7 +123,8 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
         G[group, np.arange(N)] = 1.0
     else:
         G = onehot
-    nn = (n[:, :, None] * n[:, None, :]).reshape(N, 9)
+    # The products n_i n_j of each line (einsum forms them about twice as fast as broadcasting).
+    nn = np.einsum("ai,aj->aij", n, n).reshape(N, 9)
     if factors is not None:
         fa, fb = factors
 
@@ -144,7 +145,7 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
     q = None
     if optimal:
         for _ in range(iterations):
-            mg = m[group]
+            mg = m.take(group, axis=0)
             q = quad(mg)
             W = 1.0 / np.maximum(q, 1e-300)
             lam, vec = np.linalg.eigh(((G * W) @ nn).reshape(count, 3, 3))
@@ -160,7 +161,7 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
     m = _sign_up(m.copy())
     uv = vec[:, :, 1:]
     pinv = (uv / lam[:, None, 1:]) @ uv.transpose(0, 2, 1)
-    mg = m[group]
+    mg = m.take(group, axis=0)
     r2 = np.einsum("ai,ai->a", n, mg) ** 2
     residual = G @ (W * r2)
     chi2 = None

@@ -520,13 +520,29 @@ def _check_duplicates(sets):
         return
     E = np.vstack([ls.ends for ls in sets])
     swap = (E[:, 0] > E[:, 2]) | ((E[:, 0] == E[:, 2]) & (E[:, 1] > E[:, 3]))
-    canon = np.where(swap[:, None], np.hstack([E[:, 2:], E[:, :2]]), E)
-    order = np.lexsort(canon.T[::-1])
-    srt = canon[order]
+    # The canonical rows (the endpoint with the smaller x first) in lexicographic order. That order is the
+    # order of their first column alone when no two first coordinates tie (the usual case for marked
+    # pixels): one argsort instead of lexsort's four (any sort gives that order, so the fastest), and the
+    # full rows only for close neighbours.
+    first = np.where(swap, E[:, 2], E[:, 0])
+    order = np.argsort(first)
+    lead = first[order]
+    canon = None
+    if np.any(lead[1:] == lead[:-1]):
+        canon = np.where(swap[:, None], np.hstack([E[:, 2:], E[:, :2]]), E)
+        order = np.lexsort(canon.T[::-1])
+        lead = first[order]
     tol = 1e-9 * max(1.0, float(np.abs(E).max()))
-    same = np.abs(srt[1:] - srt[:-1]).max(axis=1) <= tol
-    if same.any():
-        k = int(np.argmax(same))
+    # Only neighbours whose first coordinates agree within tol can be the same line.
+    near = np.nonzero(np.abs(lead[1:] - lead[:-1]) <= tol)[0]
+    if near.size:
+        if canon is None:
+            canon = np.where(swap[:, None], np.hstack([E[:, 2:], E[:, :2]]), E)
+        srt = canon[order]
+        same = np.abs(srt[near + 1] - srt[near]).max(axis=1) <= tol
+        if not same.any():
+            return
+        k = int(near[np.argmax(same)])
         names = [(ls.name, i) for ls in sets for i in range(len(ls))]
         _duplicate_error(names, *sorted((int(order[k]), int(order[k + 1]))))
 
