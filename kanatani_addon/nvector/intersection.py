@@ -178,7 +178,7 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
     return m, cov, np.maximum(residual, 0.0), W, lam, chi2
 
 
-def intersection_small(lines, initial=None, iterations=3):
+def intersection_small(lines, initial=None, iterations=3, want_chi2=True):
     """``batched_intersections`` for one set of a few lines in plain Python floats (optimal weights).
 
     lines: list of 9-tuples (n1, n2, n3, a1, a2, a3, b1, b2, b3), each line's N-vector n and the two
@@ -186,8 +186,9 @@ def intersection_small(lines, initial=None, iterations=3):
     for the Prop. 1 weights, or None (uniform start). The same algebra and the same number of weight
     refreshes as the vectorised version (results agree to rounding), for the sidebar's problems of a few
     lines, where numpy's call overhead is most of the time. Returns (m (3-tuple, m3 >= 0), covariance
-    (six entries of V[m], Prop. 2), chi2 = sum (m, n)^2 / (m, V[n] m)). Raises CalibrationError when the
-    lines all lie on one line.
+    (six entries of V[m], Prop. 2), chi2 = sum (m, n)^2 / (m, V[n] m), or None with ``want_chi2`` false:
+    the f-loop needs chi2 only at its last pass when the noise is known, see ``intersection_chi2``).
+    Raises CalibrationError when the lines all lie on one line.
     """
     if initial is None:
         s11 = s12 = s13 = s22 = s23 = s33 = 0.0
@@ -230,7 +231,14 @@ def intersection_small(lines, initial=None, iterations=3):
         )
     m1, m2, m3 = m
     if m3 < 0 or (m3 == 0 and (m2 < 0 or (m2 == 0 and m1 < 0))):
-        m1, m2, m3 = -m1, -m2, -m3
+        m = (-m1, -m2, -m3)
+    return m, cov, (intersection_chi2(lines, m) if want_chi2 else None)
+
+
+def intersection_chi2(lines, m):
+    """chi2 = sum (m, n)^2 / (m, V[n] m) of the lines (9-tuples as for ``intersection_small``) about the
+    point m (3-tuple): the residual at unit noise, ~ eps^2 chi2(N - 2) at the optimal intersection."""
+    m1, m2, m3 = m
     chi2 = 0.0
     for n1, n2, n3, a1, a2, a3, b1, b2, b3 in lines:
         r = n1 * m1 + n2 * m2 + n3 * m3
@@ -238,4 +246,4 @@ def intersection_small(lines, initial=None, iterations=3):
         mb = m1 * b1 + m2 * b2 + m3 * b3
         q = ma * ma + mb * mb
         chi2 += r * r / (q if q > 1e-300 else 1e-300)
-    return (m1, m2, m3), cov, chi2
+    return chi2

@@ -77,7 +77,7 @@ from .focal import (
     fuse_focal_lengths,
 )
 from .frame import axis_angle_std_deg_py, frame_rotation_jacobian_py, orthonormal_frame_py, weights_py
-from .intersection import batched_intersections, intersection_small
+from .intersection import batched_intersections, intersection_chi2, intersection_small
 from .joint import solve_orthogonal_sets
 from .linalg3 import cross, inv3
 from .lines import LineBundle, fit_line, segment_geometry
@@ -603,18 +603,27 @@ def _parse_axes(problem, set_names):
 class _VP:
     """A set's vanishing point at one focal length (unit-noise scale): the set, the intersection mt (3-tuple)
     with covariance ct (its six symmetric entries) and chi2 = sum (m, n)^2 / (m, V m). ``m`` (3,) and
-    ``cov`` (3, 3) are the same as numpy arrays, made when first asked for."""
+    ``cov`` (3, 3) are the same as numpy arrays, made when first asked for. A vanishing point computed in
+    plain floats may leave chi2 to be summed when first asked for, from its ``lines`` (the f-loop needs it
+    at every pass only when the noise is estimated)."""
 
-    __slots__ = ("set", "f", "mt", "ct", "chi2", "_m", "_cov")
+    __slots__ = ("set", "f", "mt", "ct", "_chi2", "_lines", "_m", "_cov")
 
-    def __init__(self, ls, f, mt, ct, chi2):
+    def __init__(self, ls, f, mt, ct, chi2, lines=None):
         self.set = ls
         self.f = f
         self.mt = mt
         self.ct = ct
-        self.chi2 = chi2
+        self._chi2 = chi2
+        self._lines = lines
         self._m = None
         self._cov = None
+
+    @property
+    def chi2(self):
+        if self._chi2 is None:
+            self._chi2 = intersection_chi2(self._lines, self.mt)
+        return self._chi2
 
     @property
     def m(self):
@@ -705,18 +714,21 @@ class _Batch:
         out = []
         sqrt = math.sqrt
         ff = f * f
+        nf = -f
         for consts in self._line_constants(pp):
             rows = []
+            append = rows.append
             for tx, ty, kap, k2, ct, wa, wb in consts:
                 norm2 = ff + k2
                 inv = 1.0 / sqrt(norm2)
-                n1, n2, n3 = -f * ty * inv, f * tx * inv, kap * inv
+                # b_raw = (-f t_x, -f t_y, c . t), and n = (-f t_y, f t_x, kappa) / |.| shares its products.
+                bx, by = nf * tx, nf * ty
+                n1, n2, n3 = by * inv, -bx * inv, kap * inv
                 sa = sqrt(wa / norm2)
                 sb = sqrt(wb / norm2)
-                bx, by = -f * tx, -f * ty
                 bn = bx * n1 + by * n2 + ct * n3
-                rows.append((n1, n2, n3, n3 * n1 * sa, n3 * n2 * sa, (n3 * n3 - 1.0) * sa,
-                             (bx - bn * n1) * sb, (by - bn * n2) * sb, (ct - bn * n3) * sb))
+                append((n1, n2, n3, n3 * n1 * sa, n3 * n2 * sa, (n3 * n3 - 1.0) * sa,
+                        (bx - bn * n1) * sb, (by - bn * n2) * sb, (ct - bn * n3) * sb))
             out.append(rows)
         return out
 
@@ -745,10 +757,11 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3):
         out = []
         for i, rows in enumerate(bt.lines_at(pp, f)):
             try:
-                mt, ct, chi2 = intersection_small(rows, None if initial is None else initial[i], iterations)
+                mt, ct, _ = intersection_small(rows, None if initial is None else initial[i], iterations,
+                                               want_chi2=False)
             except CalibrationError as err:
                 raise _collinear_error(sets[i].name) from err
-            out.append(_VP(sets[i], f, mt, ct, chi2))
+            out.append(_VP(sets[i], f, mt, ct, None, rows))
         return out
     bundle = bt.bundle(pp)
     n, a, b = bundle.parts(f)
@@ -1033,9 +1046,12 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
     dof = len(sa) + len(sb) - 4
     for _ in range(60):
         a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=FIRST if init is None else WARM)
-        # _scale_hint for the pair, inline.
-        chi2 = a.chi2 + b.chi2
-        hint = chi2 / dof if (not noise_known and dof > 0 and chi2 > 0) else 1.0
+        # _scale_hint for the pair, inline (chi2 is summed only when it is needed).
+        hint = 1.0
+        if not noise_known and dof > 0:
+            chi2 = a.chi2 + b.chi2
+            if chi2 > 0:
+                hint = chi2 / dof
         g = _focal_pair(a, b, f, hint)
         if not (0 < g < 1e7 * s.size):
             weak = sa.name if abs(a.mt[2]) <= abs(b.mt[2]) else sb.name
@@ -1877,6 +1893,40 @@ def _plain_floats(x):
     return False
 
 
+def _plain_finite(x):
+    """True when x holds plain Python values only (dicts, lists, str, int, bool, None, float), raising
+    _NonFinite for a NaN or infinity among them; False at the first value that needs converting (numpy,
+    tuples), which _finalize then handles. The same checks as _finalize (lists of plain floats through their
+    sums), walked with a stack instead of a call per container: the result of a live solve is all plain."""
+    stack = [x]
+    pop = stack.pop
+    extend = stack.extend
+    while stack:
+        v = pop()
+        t = type(v)
+        if t is float:
+            if v - v != 0.0:
+                raise _NonFinite
+        elif t is dict:
+            extend(v.values())
+        elif t is list:
+            if v and type(v[0]) is float:
+                try:
+                    total = sum(v)
+                except TypeError:
+                    extend(v)
+                    continue
+                if type(total) is not float:
+                    return False
+                if total - total != 0.0:
+                    raise _NonFinite
+            else:
+                extend(v)
+        elif not (v is None or t is str or t is int or t is bool):
+            return False
+    return True
+
+
 def _finalize(x):
     """The result as plain Python values (numpy arrays and scalars converted), raising _NonFinite for any
     NaN or infinity (a float v is finite exactly when v - v == 0). Containers that need no conversion are
@@ -2007,7 +2057,7 @@ def _solve_pinhole(problem):
         except (np.linalg.LinAlgError, ZeroDivisionError, OverflowError, FloatingPointError) as err:
             raise CalibrationError(_DEGENERATE) from err
     try:
-        return _finalize(result)
+        return result if _plain_finite(result) else _finalize(result)
     except _NonFinite:
         raise CalibrationError(_DEGENERATE) from None
 
