@@ -10,6 +10,10 @@ its six entries (a11, a12, a13, a22, a23, a33). Frames as elsewhere: camera x ri
 import math
 
 _TWO_THIRDS_PI = 2.0943951023931957
+# Module-level names for the functions of the hot eigen-solve (one lookup each instead of two).
+_sqrt = math.sqrt
+_acos = math.acos
+_cos = math.cos
 
 
 def dot(a, b):
@@ -122,15 +126,20 @@ def smallest_eigen_pinv(s, want_pinv=True):
     p2 = d1 * d1 + d2 * d2 + d3 * d3 + 2.0 * p1
     if p2 == 0.0:
         return q, q, q, (1.0, 0.0, 0.0), None
-    p = math.sqrt(p2 / 6.0)
+    p = _sqrt(p2 / 6.0)
     k = 1.0 / p
-    b11, b22, b33, b12, b13, b23 = d1 * k, d2 * k, d3 * k, a12 * k, a13 * k, a23 * k
+    b11 = d1 * k
+    b22 = d2 * k
+    b33 = d3 * k
+    b12 = a12 * k
+    b13 = a13 * k
+    b23 = a23 * k
     r = 0.5 * (b11 * (b22 * b33 - b23 * b23) - b12 * (b12 * b33 - b23 * b13) + b13 * (b12 * b23 - b22 * b13))
     r = -1.0 if r < -1.0 else (1.0 if r > 1.0 else r)
-    phi = math.acos(r) / 3.0
-    l3 = q + 2.0 * p * math.cos(phi)
+    phi = _acos(r) / 3.0
+    l3 = q + 2.0 * p * _cos(phi)
     if r < 0.99:
-        l1 = q + 2.0 * p * math.cos(phi + _TWO_THIRDS_PI)
+        l1 = q + 2.0 * p * _cos(phi + _TWO_THIRDS_PI)
         m = _null_direction(s, l1)
         if not want_pinv:
             return l1, 3.0 * q - l1 - l3, l3, m, None
@@ -155,15 +164,15 @@ def smallest_eigen_pinv(s, want_pinv=True):
         # l3 is a double eigenvalue as well (s is a multiple of I): the general routine copes.
         e1, e2, e3 = _null_direction(s, l3)
     else:
-        k = 1.0 / math.sqrt(n2)
+        k = 1.0 / _sqrt(n2)
         e1, e2, e3 = e1 * k, e2 * k, e3 * k
     if abs(e1) < 0.9:
         # u = N[e x (1, 0, 0)] = N[(0, e3, -e2)]
-        k = 1.0 / math.sqrt(e3 * e3 + e2 * e2)
+        k = 1.0 / _sqrt(e3 * e3 + e2 * e2)
         u1, u2, u3 = 0.0, e3 * k, -e2 * k
     else:
         # u = N[e x (0, 1, 0)] = N[(-e3, 0, e1)]
-        k = 1.0 / math.sqrt(e3 * e3 + e1 * e1)
+        k = 1.0 / _sqrt(e3 * e3 + e1 * e1)
         u1, u2, u3 = -e3 * k, 0.0, e1 * k
     v1, v2, v3 = e2 * u3 - e3 * u2, e3 * u1 - e1 * u3, e1 * u2 - e2 * u1
     su1 = a11 * u1 + a12 * u2 + a13 * u3
@@ -174,7 +183,7 @@ def smallest_eigen_pinv(s, want_pinv=True):
     c22 = ((a11 * v1 + a12 * v2 + a13 * v3) * v1 + (a12 * v1 + a22 * v2 + a23 * v3) * v2
            + (a13 * v1 + a23 * v2 + a33 * v3) * v3)
     mean = 0.5 * (c11 + c22)
-    rad = math.sqrt(0.25 * (c11 - c22) ** 2 + c12 * c12)
+    rad = _sqrt(0.25 * (c11 - c22) ** 2 + c12 * c12)
     big = mean + rad
     small = (c11 * c22 - c12 * c12) / big if big > 0 else mean - rad
     # The 2x2 eigenvector (x, y) of the smaller eigenvalue mean - rad: the longer of (c12, -(c11 - lo))
@@ -185,7 +194,7 @@ def smallest_eigen_pinv(s, want_pinv=True):
         x, y = c12, -(half + rad)
     else:
         x, y = -(rad - half), c12
-    k = 1.0 / math.sqrt(x * x + y * y) if (x != 0.0 or y != 0.0) else 1.0
+    k = 1.0 / _sqrt(x * x + y * y) if (x != 0.0 or y != 0.0) else 1.0
     if x == 0.0 and y == 0.0:
         x = 1.0
     x, y = x * k, y * k
