@@ -12,12 +12,13 @@ import json
 import os
 
 import numpy as np
-from baselines import BaselineFailure, gold_board, gold_lines, two_line
+from baselines import BaselineFailure, _LineData, gold_board, gold_lines, two_line
 from geometry import axis_errors_sign_agnostic_deg, rotation_error_sign_agnostic_deg
 from methods import run_ours
 from synth import Line
 
 from kanatani_addon.nvector import CalibrationError, fuse_results, solve_problem
+from kanatani_addon.nvector.distortion import undistort_normalised
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATASETS = os.path.join(os.path.dirname(ROOT), "shared", "datasets")
@@ -78,12 +79,16 @@ def york_run(log=print, limit=None):
     paths = york_images()[:limit]
     if not paths:
         return None
+    lenses = york_lens_cross_validated([york_case(p) for p in paths], log=log)
     rows = []
     for path in paths:
         case = york_case(path)
         n = len(case["groups"])
         horizontal_pair = case["groups"][:2] == [1, 3]
         rec = {"name": case["name"], "n_lines": len(case["lines"]), "groups": case["groups"]}
+        if case["name"] in lenses:
+            rec["lens"] = lenses[case["name"]]
+            rec["lens_pp_shift"] = (rec["lens"][1] - case["pp"][0], rec["lens"][2] - case["pp"][1])
         truth_R = case["truth_axes"]
         variants = {
             "ours_2set": (2, {}),
@@ -95,6 +100,11 @@ def york_run(log=print, limit=None):
             variants["ours_3set"] = (3, {})
             variants["ours_3set_pairwise"] = (3, {"joint": False})
             variants["uniform_3set"] = (3, {"weighting": "uniform", "joint": False})
+        lens = (lenses or {}).get(case["name"])
+        if lens is not None:
+            variants["ours_2set_lens"] = (2, {})
+            if n == 3:
+                variants["ours_3set_lens"] = (3, {})
         for name, (k, opts) in variants.items():
             if k == 2 and not horizontal_pair:
                 rec[name] = {"error": "the two horizontal groups are not both labelled"}
@@ -102,6 +112,9 @@ def york_run(log=print, limit=None):
             prob = _lines_problem(case, k, **opts)
             if name.endswith("_knownf"):  # rotation only, at the true focal length (diagnosis of the metric)
                 prob["focal_px"] = case["f"]
+            if name.endswith("_lens"):
+                prob["lens_distortion"] = {"k1": lens[0]}
+                prob["principal_point"] = [lens[1], lens[2]]
             r = run_ours(prob)
             rec[name] = _score(r, case, truth_R[:k] if k == 2 else truth_R)
         if horizontal_pair:
@@ -129,9 +142,131 @@ def york_run(log=print, limit=None):
             )
         except Exception as err:  # noqa: BLE001
             rec["gold"] = {"error": f"{type(err).__name__}: {err}"}
+        # The same ML fit on the marks undistorted with the cross-validated lens (at ours' f with it).
+        with_lens = rec.get("ours_3set_lens") if n == 3 else rec.get("ours_2set_lens")
+        if lens is not None and with_lens and with_lens.get("error") is None:
+            lens_case = _lens_case(case, lens, with_lens["f_est"])
+            starts = [(with_lens["f_est"], with_lens["R_est"])] + [st for st in starts if st[0] == case["f"]]
+            try:
+                g = gold_lines(lens_case["lines"], lens_case["pp"], n, None, starts)
+                rec["gold_lens"] = _score(
+                    {**g, "error": None, "ci": (g["f"] - 1.96 * g["f_std"], g["f"] + 1.96 * g["f_std"])},
+                    case,
+                    truth_R,
+                )
+            except Exception as err:  # noqa: BLE001
+                rec["gold_lens"] = {"error": f"{type(err).__name__}: {err}"}
         rows.append(rec)
     log(f"york: {len(rows)} images")
     return rows
+
+
+# ------------------------------------------------------------------------------------ york: the lens
+LENS_FOLDS = 7
+
+
+def _lens_case(case, lens, f):
+    """The case with its endpoints undistorted by lens (k1, cx, cy) at focal length f (pixels)."""
+    k1, cx, cy = lens
+    seg = np.array([ln.segment for ln in case["lines"]], float).reshape(-1, 2)
+    c = np.array([cx, cy])
+    u = (c + f * undistort_normalised((seg - c) / f, (k1, 0.0, 0.0))).reshape(-1, 4)
+    lines = [Line(ln.axis, s, s) for ln, s in zip(case["lines"], u, strict=True)]
+    return {**case, "pp": (cx, cy), "lines": lines}
+
+
+class _LensLines:
+    """A case's endpoints, re-undistorted cheaply for each trial lens (k1, principal point shift) and f."""
+
+    def __init__(self, case):
+        self.data = _LineData(case["lines"], case["pp"])  # fixes the line order, ids, axes and signs
+        self.c = np.asarray(case["pp"], float)
+        self.points = self.data.q[:, :2].copy()  # (2n, 2) distorted endpoints about the given centre
+
+    def residuals(self, k1, shift, f, R):
+        q = self.points - shift
+        u = f * undistort_normalised(q / f, (k1, 0.0, 0.0))
+        qh = np.c_[u, np.ones(len(u))]
+        pair = qh.reshape(-1, 2, 3)  # every York line has exactly its two endpoints
+        self.data.q = qh
+        self.data.S = np.einsum("npi,npj->nij", pair, pair)
+        return self.data.residuals(np.c_[f * R[:, 0], f * R[:, 1], R[:, 2]])
+
+
+def _lens_fit(train, ref, start):
+    """Joint ML over the training images: shared lens (k1, principal point shift dx, dy) and per image f
+    and R (a rotation vector about its start). Returns (k1, dx, dy)."""
+    from scipy.optimize import least_squares
+    from scipy.optimize._numdiff import approx_derivative, group_columns
+    from scipy.sparse import lil_matrix
+    from scipy.spatial.transform import Rotation
+
+    lens_lines = [_LensLines(c) for c in train]
+    R0 = [ref[c["name"]][1] for c in train]
+
+    def residual(p):
+        k1, shift = p[0], p[1:3]
+        out = []
+        for i, ll in enumerate(lens_lines):
+            R = Rotation.from_rotvec(p[4 + 4 * i:7 + 4 * i]).as_matrix() @ R0[i]
+            out.append(ll.residuals(k1, shift, p[3 + 4 * i], R))
+        return np.concatenate(out)
+
+    p0 = np.zeros(3 + 4 * len(train))
+    p0[:3] = start
+    p0[3::4] = [ref[c["name"]][0] for c in train]
+    sizes = [2 * len(c["lines"]) for c in train]
+    sparsity = lil_matrix((sum(sizes), len(p0)), dtype=int)
+    row = 0
+    for i, m in enumerate(sizes):
+        sparsity[row:row + m, :3] = 1
+        sparsity[row:row + m, 3 + 4 * i:7 + 4 * i] = 1
+        row += m
+    groups = group_columns(sparsity)
+
+    def jacobian(p):
+        # dense, so that the trust region solves exactly: the sparse (lsmr) steps crawl here
+        return approx_derivative(residual, p, sparsity=(sparsity, groups)).toarray()
+
+    scale = np.ones_like(p0)
+    scale[0], scale[3::4] = 0.01, 10.0
+    sol = least_squares(residual, p0, jac=jacobian, method="trf", x_scale=scale, ftol=1e-9, max_nfev=100)
+    return tuple(float(v) for v in sol.x[:3])
+
+
+def york_lens_cross_validated(cases, log=print):
+    """The York camera's lens, calibrated without ground truth, by cross-validation.
+
+    The photos share one camera. For each of LENS_FOLDS folds (image i of the sorted names in fold
+    i mod LENS_FOLDS), the lens (OpenCV's radial k1, distortion.py, and the principal point) is the joint
+    ML fit of the other folds' three-set images, each with its own f and R; no ground truth enters. The
+    held-out images are then solved with "lens_distortion": {"k1": k1} and that principal point. This is
+    what a user with a calibrated lens does: the lens is calibrated once, elsewhere; each photo's f and
+    pose still come from that photo alone. Returns {name: (k1, cx, cy)}; empty when there are fewer than
+    LENS_FOLDS three-set images.
+    """
+    cases = sorted(cases, key=lambda c: c["name"])
+    ref = {}
+    for c in cases:
+        if len(c["groups"]) == 3:
+            r = run_ours(_lines_problem(c, 3))
+            if r["error"] is None:
+                ref[c["name"]] = (r["f"], r["R"])
+    if len(ref) < LENS_FOLDS:
+        return {}
+    fold = {c["name"]: i % LENS_FOLDS for i, c in enumerate(cases)}
+    out, start = {}, (0.0, 0.0, 0.0)
+    for k in range(LENS_FOLDS):
+        train = [c for c in cases if fold[c["name"]] != k and c["name"] in ref]
+        k1, dx, dy = start = _lens_fit(train, ref, start)
+        for c in cases:
+            if fold[c["name"]] == k:
+                out[c["name"]] = (k1, c["pp"][0] + dx, c["pp"][1] + dy)
+        log(
+            f"york lens fold {k}: k1 = {k1:+.4f}, principal point shift ({dx:+.2f}, {dy:+.2f}) px "
+            f"from {len(train)} images"
+        )
+    return out
 
 
 LENGTH_BINS = (0, 30, 60, 100, 150, 250, 400, 1000)
@@ -140,11 +275,12 @@ LENGTH_BINS = (0, 30, 60, 100, 150, 250, 400, 1000)
 def york_residuals_by_length(rows):
     """Endpoint residuals (px RMS, perpendicular) of the labelled segments against the ML gold fit and
     against the ground-truth camera, by segment length: under the independent endpoint-noise model of
-    Appendix A they would not depend on the length. Returns list of (lo, hi, count, rms_fit, rms_truth)."""
+    Appendix A they would not depend on the length. Returns list of (lo, hi, count, rms_fit, rms_truth,
+    rms_fit_with_the_cross_validated_lens)."""
     from baselines import _LineData
 
     by_name = {r["name"]: r for r in rows}
-    res_fit, res_true, lengths = [], [], []
+    res_fit, res_true, res_lens, lengths = [], [], [], []
     for path in york_images():
         case = york_case(path)
         rec = by_name.get(case["name"], {}).get("gold", {})
@@ -157,10 +293,19 @@ def york_residuals_by_length(rows):
         ):
             r = data.residuals(np.c_[f * R[:, 0], f * R[:, 1], R[:, 2]]).reshape(-1, 2)
             sink.append(np.sqrt(np.mean(r**2, axis=1)))
+        lens_rec, lens = by_name[case["name"]].get("gold_lens", {}), by_name[case["name"]].get("lens")
+        if lens_rec.get("error") is None and "R_est" in lens_rec:
+            R, f = lens_rec["R_est"], lens_rec["f_est"]
+            lc = _lens_case(case, lens, by_name[case["name"]]["ours_3set_lens"]["f_est"])
+            r = _LineData(lc["lines"], lc["pp"]).residuals(np.c_[f * R[:, 0], f * R[:, 1], R[:, 2]])
+            res_lens.append(np.sqrt(np.mean(r.reshape(-1, 2) ** 2, axis=1)))
+        else:
+            res_lens.append(np.full(len(case["lines"]), np.nan))
         lengths.append(np.array([ln.length for ln in case["lines"]]))
     if not lengths:
         return []
     L, rf, rt = np.concatenate(lengths), np.concatenate(res_fit), np.concatenate(res_true)
+    rl = np.concatenate(res_lens)
     out = []
     for lo, hi in zip(LENGTH_BINS[:-1], LENGTH_BINS[1:], strict=True):
         m = (L >= lo) & (L < hi)
@@ -172,6 +317,7 @@ def york_residuals_by_length(rows):
                     int(m.sum()),
                     float(np.sqrt(np.mean(rf[m] ** 2))),
                     float(np.sqrt(np.mean(rt[m] ** 2))),
+                    float(np.sqrt(np.nanmean(rl[m] ** 2))) if np.any(np.isfinite(rl[m])) else np.nan,
                 )
             )
     return out

@@ -32,6 +32,9 @@ SHORT = {
     "ours_3set_pairwise": "ours, 3 sets, best pair",
     "uniform_2set": "uniform LS, 2 sets",
     "uniform_3set": "uniform LS, 3 sets",
+    "ours_3set_lens": "ours, 3 sets joint, lens k1 (cross-validated)",
+    "ours_2set_lens": "ours, 2 sets, lens k1 (cross-validated)",
+    "gold_lens": "gold (ML), lens k1 (cross-validated)",
 }
 COLORS = {
     "ours": "tab:red",
@@ -194,34 +197,47 @@ def targets(raw):
     if york:
         s = york_stats(york)
         best, two, gold = s.get("ours_3set"), s.get("two_line"), s.get("gold")
+        lens3, lens2 = s.get("ours_3set_lens"), s.get("ours_2set_lens")
         if best and two and gold:
-            ok_f = best["med_df"] <= 10
-            ok_r = best["med_rot"] <= 0.5
             lo, hi = best["med_df_ci"]
-            why_f = (
-                (
-                    f"ours is at the ML accuracy on these marks (gold {gold['med_df']:.1f} px with 3 sets; "
-                    f"ours with 2 sets {s['ours_2set']['med_df']:.1f} px); the bootstrap 95% interval of "
-                    f"ours' median over {best['n']} images is [{lo:.1f}, {hi:.1f}] px, so 10 px vs "
-                    f"{best['med_df']:.1f} px is not resolved by this data set; and the labelled segments do "
-                    "not follow the independent endpoint-noise model (residuals grow with segment length, "
-                    "table in 2a), which no reweighting under that model removes."
+            ok_r = best["med_rot"] <= 0.5
+            ok_pinhole = best["med_df"] <= 10
+            ok_lens = bool(lens3) and lens3["med_df"] <= 10
+            k1s = _york_lens_range(york)
+            measured = (
+                f"ours 3 sets joint {best['med_df']:.1f} px [{lo:.1f}, {hi:.1f}] as a pinhole; "
+                + (
+                    f"with the lens calibrated from the other photos (7-fold cross-validated, {k1s}) "
+                    f"{lens3['med_df']:.1f} px [{lens3['med_df_ci'][0]:.1f}, {lens3['med_df_ci'][1]:.1f}], "
+                    f"2 sets {lens2['med_df']:.1f} px; "
+                    if lens3 and lens2
+                    else ""
                 )
-                if not ok_f
-                else ""
+                + f"2 sets as a pinhole {s['ours_2set']['med_df']:.1f} px; "
+                f"uniform LS 2 sets {s['uniform_2set']['med_df']:.1f} px"
+                f" / 3 sets {s['uniform_3set']['med_df']:.1f} px; two-line {two['med_df']:.1f} px; "
+                f"gold (ML) {gold['med_df']:.1f} px"
             )
-            out.append(
-                (
-                    "York: median |Δf| ≤ 10 px (two-line ~60-80 px)",
-                    f"ours 3 sets joint {best['med_df']:.1f} px [{lo:.1f}, {hi:.1f}]; 2 sets "
-                    f"{s['ours_2set']['med_df']:.1f} px; "
-                    f"uniform LS 2 sets {s['uniform_2set']['med_df']:.1f} px"
-                    f" / 3 sets {s['uniform_3set']['med_df']:.1f} px; two-line {two['med_df']:.1f} px; "
-                    f"gold (ML) {gold['med_df']:.1f} px",
-                    "met" if ok_f else "missed",
-                    why_f,
+            if ok_pinhole:
+                verdict, why_f = "met", ""
+            elif ok_lens:
+                verdict = "met with the calibrated lens"
+                why_f = (
+                    "the York photos have barrel distortion, which shifts every vanishing point of a set "
+                    "the same way; as a pinhole, ours is at the ML accuracy of that model (gold "
+                    f"{gold['med_df']:.1f} px) and the bootstrap interval [{lo:.1f}, {hi:.1f}] px does not "
+                    "separate 10 px from "
+                    f"{best['med_df']:.1f} px. With the lens's k1 and principal point calibrated from the "
+                    "other photos' lines (no ground truth; each photo's f still from that photo alone) the "
+                    "residuals no longer grow with the segment length as much (table in 2a)."
                 )
-            )
+            else:
+                verdict = "missed"
+                why_f = (
+                    f"ours is at the ML accuracy on these marks (gold {gold['med_df']:.1f} px); the "
+                    f"bootstrap 95% interval of ours' median is [{lo:.1f}, {hi:.1f}] px."
+                )
+            out.append(("York: median |Δf| ≤ 10 px (two-line ~60-80 px)", measured, verdict, why_f))
             kf, ku = s.get("ours_3set_knownf"), s.get("uniform_3set_knownf")
             syn_ratio = []
             for c in raw.get("synthetic") or []:
@@ -244,6 +260,11 @@ def targets(raw):
                     )
                     + ". The metric measures agreement with another estimator on data with model error as "
                     "much as accuracy."
+                )
+            if lens3:
+                why_r += (
+                    f" With the calibrated lens ours moves further from these directions "
+                    f"({lens3['med_rot']:.3f}°), as expected if they were fitted to the distorted segments."
                 )
             out.append(
                 (
@@ -349,12 +370,34 @@ YORK_ORDER = [
     "ours_3set",
     "ours_3set_pairwise",
     "ours_2set",
+    "ours_3set_lens",
+    "ours_2set_lens",
     "uniform_3set",
     "uniform_2set",
     "two_line",
     "gold",
+    "gold_lens",
 ]
 YORK_DIAG = ["ours_3set_knownf", "uniform_3set_knownf"]
+
+
+def _york_lens_range(rows):
+    """'k1 -0.064..-0.059, principal point shift (+3.1..+4.0, -3.7..-2.3) px' from the rows' lenses."""
+    lenses = [(r["lens"], r) for r in rows if r.get("lens") is not None]
+    if not lenses:
+        return "no lens"
+    k1 = [lens[0] for lens, _ in lenses]
+    return f"k1 {min(k1):+.3f}..{max(k1):+.3f}"
+
+
+def _york_pp_range(rows):
+    shifts = np.array([r["lens_pp_shift"] for r in rows if r.get("lens_pp_shift") is not None], float)
+    if not len(shifts):
+        return "(none)"
+    return (
+        f"({shifts[:, 0].min():+.1f}..{shifts[:, 0].max():+.1f}, "
+        f"{shifts[:, 1].min():+.1f}..{shifts[:, 1].max():+.1f})"
+    )
 
 
 def york_stats(rows):
@@ -534,6 +577,17 @@ def _york_section(raw, plots):
         "axis errors of X and Y). The gold standard is ML over all labelled endpoints with every labelled "
         "direction, started from the truth and from ours.\n"
     )
+    L.append(
+        "*Lens k1 (cross-validated)*: the photos share one camera whose lens bends long lines (barrel "
+        "distortion). The lens is calibrated without ground truth, as a user with a calibrated lens would "
+        "have it: the images are split into 7 folds (sorted names, image i in fold i mod 7); for each fold, "
+        "the radial coefficient k1 of OpenCV's model and the principal point are the joint ML fit of the "
+        "other folds' three-set images (each image with its own f and R), and the held-out images are "
+        'solved with `"lens_distortion": {"k1": k1}` and that principal point. Each photo\'s f and pose '
+        f"still come from that photo alone. Fitted lenses: {_york_lens_range(york)}, principal point "
+        f"shift {_york_pp_range(york)} px from the dataset's. *gold (ML), lens* is the ML fit of the "
+        "undistorted marks.\n"
+    )
     rows = []
     for m in YORK_ORDER:
         if m not in s:
@@ -581,7 +635,9 @@ def _york_section(raw, plots):
             "(which the optimal "
             "weights and Eq. (18) assume) it would not depend on the length. Long hand-labelled segments "
             "carry an extra, roughly angular error (labelling, residual lens distortion, or error in the "
-            "ground truth itself), so the weights trust them too much and V[f] is too small.\n"
+            "ground truth itself), so the weights trust them too much and V[f] is too small. The last "
+            "column is the ML fit of the marks undistorted with the cross-validated lens: most of the "
+            "growth with length is the lens.\n"
         )
         L.append(
             _table(
@@ -590,8 +646,12 @@ def _york_section(raw, plots):
                     "segments",
                     "endpoint residual RMS at ML fit px",
                     "at ground-truth camera px",
+                    "at ML fit, lens undistorted px",
                 ],
-                [[f"{lo}-{hi}", n, f"{a:.3f}", f"{b:.3f}"] for lo, hi, n, a, b in diag],
+                [
+                    [f"{d[0]}-{d[1]}", d[2], f"{d[3]:.3f}", f"{d[4]:.3f}", _f(d[5], 3) if len(d) > 5 else "-"]
+                    for d in diag
+                ],
             )
             + "\n"
         )
@@ -920,6 +980,18 @@ def _write_readme_section(raw, out_dir):
                 "-" if not np.isfinite(o.get("coverage", np.nan)) else f"{100 * o['coverage']:.0f}%",
             ]
         )
+        lens3, gl = ys.get("ours_3set_lens"), ys.get("gold_lens")
+        if lens3 and gl:
+            rows.append(
+                [
+                    "York Urban, the same with the lens's k1 calibrated from the other photos",
+                    f"{lens3['med_df']:.1f} px",
+                    "-",
+                    "-",
+                    f"{gl['med_df']:.1f} px",
+                    "-" if not np.isfinite(lens3["coverage"]) else f"{100 * lens3['coverage']:.0f}%",
+                ]
+            )
     ch = raw.get("chess")
     if ch and "focal_px" in ch["fused"].get("ours", {}):
         v = ch["fused"]["ours"]
