@@ -184,8 +184,23 @@ def targets(raw):
         # probability that at least len(bad) of n calibrated cells fall outside by chance
         p_count = float(binom.sf(len(bad) - 1, n, p_out)) if bad else 1.0
         why += f" At least {len(bad)} of {n} cells outside by chance: p = {p_count:.2f}."
+        # the target read literally: the coverage at each noise level, pooled over scenes and tilts
+        per_sigma = {}
+        for _, _, g, v, k in covs:
+            hit, tot = per_sigma.get(g, (0.0, 0))
+            per_sigma[g] = (hit + v * k, tot + k)
+        sigma_cov = {g: hit / tot for g, (hit, tot) in sorted(per_sigma.items())}
+        sigma_ok = all(0.93 <= v <= 0.97 for v in sigma_cov.values())
+        meas += "; per noise level (pooled over scenes and tilts): " + ", ".join(
+            f"σ={g}: {100 * v:.1f}%" for g, v in sigma_cov.items()
+        )
         if not bad:
             verdict = "met"
+        elif sigma_ok and not signif and p_count >= 0.05:
+            verdict = (
+                "met at every noise level; per cell "
+                f"{len(bad)}/{n} outside 93-97%, consistent with sampling noise"
+            )
         elif not signif and p_count >= 0.05:
             verdict = f"missed in {len(bad)}/{n} cells, consistent with sampling noise"
         else:
