@@ -1048,7 +1048,12 @@ def _write_readme_section(raw, out_dir):
             f"A solve with covariances takes {sp[6]['median_ms']:.2f} ms for 6 lines and "
             f"{sp[6000]['median_ms']:.1f} ms for 6000 (median, Python {raw['environment']['python']}).\n"
         )
-    short = [t for t in targets(raw) if t[2] != "met"]
+    qualified = [t for t in targets(raw) if t[2].startswith("met ")]
+    if qualified:
+        L.append(
+            "Met with a qualification: " + "; ".join(f"{t[0]}: {t[2]}" for t in qualified) + ".\n"
+        )
+    short = [t for t in targets(raw) if not t[2].startswith("met")]
     if short:
         L.append(
             "Where it falls short of the project's targets (reasons in RESULTS.md): "
