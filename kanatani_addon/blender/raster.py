@@ -119,15 +119,10 @@ def draw_segment(canvas, p, q, width, color):
         t0, t1 = k / pieces, (k + 1) / pieces
         a = (x1 + t0 * (x2 - x1), y1 + t0 * (y2 - y1))
         b = (x1 + t1 * (x2 - x1), y1 + t1 * (y2 - y1))
-        j0 = max(int(math.floor(min(a[0], b[0]) - pad)), 0)
-        j1 = min(int(math.ceil(max(a[0], b[0]) + pad)), wide)
-        i0 = max(int(math.floor(min(a[1], b[1]) - pad)), 0)
-        i1 = min(int(math.ceil(max(a[1], b[1]) + pad)), height)
-        if j0 >= j1 or i0 >= i1:
+        box = _pixel_box(a, b, pad, wide, height)
+        if box is None:
             continue
-        xs = np.arange(j0, j1) + 0.5
-        ys = np.arange(i0, i1) + 0.5
-        px, py = np.meshgrid(xs, ys)
+        i0, j0, px, py = box
         # distance to the whole clipped segment (not the piece), so neighbouring pieces do not double-blend
         dx, dy = x2 - x1, y2 - y1
         l2 = dx * dx + dy * dy
@@ -140,6 +135,19 @@ def draw_segment(canvas, p, q, width, color):
         d = np.hypot(px - (x1 + t * dx), py - (y1 + t * dy))
         coverage = np.clip(half + 0.5 - d, 0.0, 1.0) * own
         _blend(canvas, i0, j0, coverage, color)
+
+
+def _pixel_box(a, b, pad, wide, height):
+    """The pixels within ``pad`` of the box of segment a -> b, clipped to a canvas ``wide`` x ``height``:
+    (row0, col0, px, py) with px, py the pixel-centre coordinates (rows, cols), or None when empty."""
+    j0 = max(int(math.floor(min(a[0], b[0]) - pad)), 0)
+    j1 = min(int(math.ceil(max(a[0], b[0]) + pad)), wide)
+    i0 = max(int(math.floor(min(a[1], b[1]) - pad)), 0)
+    i1 = min(int(math.ceil(max(a[1], b[1]) + pad)), height)
+    if j0 >= j1 or i0 >= i1:
+        return None
+    px, py = np.meshgrid(np.arange(j0, j1) + 0.5, np.arange(i0, i1) + 0.5)
+    return i0, j0, px, py
 
 
 def _point_segment_distance(px, py, a, b):
@@ -170,13 +178,10 @@ def draw_polyline(canvas, points, width, color):
     last = len(pts) - 2
     for k in range(last + 1):
         a, b = pts[k], pts[k + 1]
-        j0 = max(int(math.floor(min(a[0], b[0]) - pad)), 0)
-        j1 = min(int(math.ceil(max(a[0], b[0]) + pad)), wide)
-        i0 = max(int(math.floor(min(a[1], b[1]) - pad)), 0)
-        i1 = min(int(math.ceil(max(a[1], b[1]) + pad)), height)
-        if j0 >= j1 or i0 >= i1:
+        box = _pixel_box(a, b, pad, wide, height)
+        if box is None:
             continue
-        px, py = np.meshgrid(np.arange(j0, j1) + 0.5, np.arange(i0, i1) + 0.5)
+        i0, j0, px, py = box
         d = _point_segment_distance(px, py, a, b)
         own = np.ones(d.shape, dtype=bool)
         if k > 0:
