@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import CalibrationError
-from .fast3 import smallest_eigen_pinv
+from .fast3 import dot as dot3
+from .fast3 import smallest_eigen_pinv, sym_quad
 
 
 @dataclass
@@ -104,7 +105,7 @@ def _sign_up(m):
 
 
 def batched_intersections(n, V, group, count, weighting="optimal", iterations=3, initial=None, onehot=None,
-                          factors=None):
+                          factors=None, want_move=False):
     """``common_intersection`` for several line sets at once (one vanishing point per set).
 
     n: (N, 3) N-vectors; V: (N, 3, 3) their covariances; group: (N,) set index 0..count-1 of each line;
@@ -115,6 +116,8 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
     The same algebra as common_intersection, vectorised over the sets (the sidebar re-solves on every
     mouse move). Returns (m (count, 3), covariance (count, 3, 3), residual (count,), weights (N,),
     eigenvalues (count, 3), chi2 (count,)) with chi2 = sum (m, n)^2 / (m, V[n] m) per set (None without V).
+    With ``want_move`` a seventh value, move (count,): the squared Mahalanobis length of each set's last
+    refresh step as in ``intersection_small`` (zeros without a refresh).
     Raises CalibrationError (with attribute ``set_index``) when the lines of a set all lie on one line.
     """
     N = n.shape[0]
@@ -143,8 +146,10 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
         m = vec[:, :, 0]
     W = np.ones(N)
     q = None
+    m_before = None
     if optimal:
         for _ in range(iterations):
+            m_before = m
             mg = m.take(group, axis=0)
             q = quad(mg)
             W = 1.0 / np.maximum(q, 1e-300)
@@ -175,10 +180,18 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
             q = 1.0 - r2
         B = ((G * (W**2 * q)) @ nn).reshape(count, 3, 3)
         cov = pinv @ B @ pinv
-    return m, cov, np.maximum(residual, 0.0), W, lam, chi2
+    if not want_move:
+        return m, cov, np.maximum(residual, 0.0), W, lam, chi2
+    move = np.zeros(count)
+    if m_before is not None:
+        # The step to the nearer of m and -m, measured in the last moment matrix, sum_k lam_k (v_k, d)^2.
+        k = np.where(np.einsum("ai,ai->a", m, m_before) < 0, -1.0, 1.0)
+        d = m - k[:, None] * m_before
+        move = np.einsum("ak,ak->a", lam, np.einsum("aik,ai->ak", vec, d) ** 2)
+    return m, cov, np.maximum(residual, 0.0), W, lam, chi2, move
 
 
-def intersection_small(lines, initial=None, iterations=3, want_chi2=True):
+def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_move=False):
     """``batched_intersections`` for one set of a few lines in plain Python floats (optimal weights).
 
     lines: list of 9-tuples (n1, n2, n3, a1, a2, a3, b1, b2, b3), each line's N-vector n and the two
@@ -188,6 +201,10 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True):
     lines, where numpy's call overhead is most of the time. Returns (m (3-tuple, m3 >= 0), covariance
     (six entries of V[m], Prop. 2), chi2 = sum (m, n)^2 / (m, V[n] m), or None with ``want_chi2`` false:
     the f-loop needs chi2 only at its last pass when the noise is known, see ``intersection_chi2``).
+    With ``want_move`` a fourth value: the squared Mahalanobis length (at unit noise) of the last refresh's
+    step, d^T M d with d the change of m in it and M its moment matrix (the inverse of Prop. 2's covariance
+    on the plane orthogonal to m); 0.0 without a refresh. It tells the f-loop whether another refresh
+    would still matter.
     Raises CalibrationError when the lines all lie on one line.
     """
     if initial is None:
@@ -205,7 +222,9 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True):
     else:
         m = (float(initial[0]), float(initial[1]), float(initial[2]))
         iterations = max(iterations, 1)
+    m_before = m
     for it in range(iterations):
+        m_before = m
         m1, m2, m3 = m
         s11 = s12 = s13 = s22 = s23 = s33 = 0.0
         for n1, n2, n3, a1, a2, a3, b1, b2, b3 in lines:
@@ -232,7 +251,16 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True):
     m1, m2, m3 = m
     if m3 < 0 or (m3 == 0 and (m2 < 0 or (m2 == 0 and m1 < 0))):
         m = (-m1, -m2, -m3)
-    return m, cov, (intersection_chi2(lines, m) if want_chi2 else None)
+    chi2 = intersection_chi2(lines, m) if want_chi2 else None
+    if not want_move:
+        return m, cov, chi2
+    move = 0.0
+    if iterations > 0:
+        # m and -m are the same point: the step is to the nearer of the two.
+        k = -1.0 if dot3(m, m_before) < 0 else 1.0
+        d = (m[0] - k * m_before[0], m[1] - k * m_before[1], m[2] - k * m_before[2])
+        move = sym_quad(M, d)
+    return m, cov, chi2, move
 
 
 def intersection_chi2(lines, m):

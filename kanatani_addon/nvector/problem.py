@@ -105,10 +105,9 @@ from .principal_point import principal_point_from_vanishing_points, vanishing_po
 SET_NAMES = ("x", "y", "z")
 AXIS_NAMES = ("X", "Y", "Z")
 PLACEHOLDER_DISTANCE = 10.0
-# Prop. 1 weight refreshes in the first pass of the f-loop (from uniform weights) and in each later pass
-# (warm-started); the weights converge together with f across the passes.
-FIRST = 2
-WARM = 2
+# The f-loop stops when a pass changes f, and its weight refresh moves the vanishing points, by less than
+# this fraction of their standard deviations (Eq. 18, Prop. 2).
+FOCAL_TOL = 1e-4
 Z95 = 1.959963984540054
 # Marks farther than this many image sizes from the image are rejected as implausible.
 _FAR = 1000.0
@@ -605,15 +604,17 @@ class _VP:
     with covariance ct (its six symmetric entries) and chi2 = sum (m, n)^2 / (m, V m). ``m`` (3,) and
     ``cov`` (3, 3) are the same as numpy arrays, made when first asked for. A vanishing point computed in
     plain floats may leave chi2 to be summed when first asked for, from its ``lines`` (the f-loop needs it
-    at every pass only when the noise is estimated)."""
+    at every pass only when the noise is estimated). ``move``: see intersection_small."""
 
-    __slots__ = ("set", "f", "mt", "ct", "_chi2", "_lines", "_m", "_cov")
+    __slots__ = ("set", "f", "mt", "ct", "move", "_chi2", "_lines", "_m", "_cov")
 
-    def __init__(self, ls, f, mt, ct, chi2, lines=None):
+    def __init__(self, ls, f, mt, ct, chi2, lines=None, move=0.0):
         self.set = ls
         self.f = f
         self.mt = mt
         self.ct = ct
+        # The squared Mahalanobis length (unit noise) of the last weight refresh's step (intersection.py).
+        self.move = move
         self._chi2 = chi2
         self._lines = lines
         self._m = None
@@ -757,11 +758,11 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3):
         out = []
         for i, rows in enumerate(bt.lines_at(pp, f)):
             try:
-                mt, ct, _ = intersection_small(rows, None if initial is None else initial[i], iterations,
-                                               want_chi2=False)
+                start = None if initial is None else initial[i]
+                mt, ct, _, move = intersection_small(rows, start, iterations, want_chi2=False, want_move=True)
             except CalibrationError as err:
                 raise _collinear_error(sets[i].name) from err
-            out.append(_VP(sets[i], f, mt, ct, None, rows))
+            out.append(_VP(sets[i], f, mt, ct, None, rows, move))
         return out
     bundle = bt.bundle(pp)
     n, a, b = bundle.parts(f)
@@ -769,17 +770,18 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3):
     a *= np.sqrt(bundle.wa0)[:, None]
     b *= np.sqrt(bundle.wb0)[:, None]
     try:
-        m, cov, _, _, _, chi2 = batched_intersections(
+        m, cov, _, _, _, chi2, move = batched_intersections(
             n, None, bt.group, len(sets), weighting=weighting, iterations=iterations,
             initial=None if (initial is None or not optimal) else np.asarray(initial),
-            onehot=None if bt.small else bt.onehot, factors=(a, b))
+            onehot=None if bt.small else bt.onehot, factors=(a, b), want_move=True)
     except CalibrationError as err:
         raise _collinear_error(sets[getattr(err, "set_index", 0)].name) from err
     out = []
     for i, ls in enumerate(sets):
         c = cov[i]
         (c11, c12, c13), (_, c22, c23), (_, _, c33) = c.tolist()
-        vp = _VP(ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]))
+        vp = _VP(ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]),
+                 move=float(move[i]))
         vp._m = m[i]
         vp._cov = c
         out.append(vp)
@@ -1034,18 +1036,23 @@ def _scale_hint(vps, s, noise_known):
 def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
     """The f-loop of the design notes for two sets: returns (f, vp_a, vp_b) with f converged.
 
-    f is the fixed point of f -> Eq. (17) applied to the vanishing points computed at f. Each pass refreshes
-    the Prop. 1 weights (warm-started from the previous pass), and the secant method on r(f) = Eq17(f) - f
-    converges in a few passes where plain substitution needs about eight. The loop stops when f changes by
-    less than 1e-12 relative, or (from the third pass) by less than 1e-6 of its standard deviation.
+    f is the fixed point of f -> Eq. (17) applied to the vanishing points computed at f, with the Prop. 1
+    weights at their own fixed point too. Each pass makes one weight refresh (the first from the uniform
+    start, later ones warm-started from the previous pass's vanishing points), so weights and f converge
+    together, and the secant method on r(f) = Eq17(f) - f converges in a few passes where plain
+    substitution needs about eight. The loop stops when f changes by less than 1e-12 relative, or when the
+    last pass changed f by less than FOCAL_TOL of its standard deviation (Eq. 18) and its refresh moved each
+    vanishing point by less than FOCAL_TOL of its own (Prop. 2): the result is then the fixed point to
+    about that accuracy, far below the statistical uncertainty.
     """
     f = f_start
     init = initial
     prev = None
     pair = [sa, sb]
     dof = len(sa) + len(sb) - 4
+    tol2 = FOCAL_TOL * FOCAL_TOL
     for _ in range(60):
-        a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=FIRST if init is None else WARM)
+        a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=1)
         # _scale_hint for the pair, inline (chi2 is summed only when it is needed).
         hint = 1.0
         if not noise_known and dof > 0:
@@ -1059,11 +1066,12 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
         r = g - f
         if abs(r) <= 1e-12 * f:
             return g, a, b
-        if prev is not None:
+        if prev is not None and a.move <= tol2 * hint and b.move <= tol2 * hint:
             # A change far below the statistical uncertainty of f (Eq. 18) is no change: stop there rather
-            # than chase the last digits (noise-free data still converge to 1e-12).
+            # than chase the last digits (noise-free data still converge to 1e-12). The moves are at unit
+            # noise, like the covariances: hint scales both to the noise level.
             var = focal_variance_py(a.mt, a.ct, b.mt, b.ct, f) * hint
-            if r * r <= 1e-12 * var:
+            if r * r <= tol2 * var:
                 return g, a, b
         f_next = g
         if prev is not None and r != prev[1]:
@@ -1073,7 +1081,7 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
         prev = (f, r)
         init = [rescale_point_py(a.mt, f, f_next), rescale_point_py(b.mt, f, f_next)]
         f = f_next
-    # Not converged to 1e-12 in 60 passes (never seen): evaluate once more at the last f.
+    # Not converged in 60 passes (never seen): evaluate once more at the last f.
     a, b = _vanishing_points([sa, sb], s.pp, f, s.weighting, init)
     return f, a, b
 
