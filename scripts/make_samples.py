@@ -3,6 +3,7 @@
 
     .venv/bin/python scripts/make_samples.py                 # all samples
     .venv/bin/python scripts/make_samples.py --only board    # the rendered boards (needs bpy)
+    .venv/bin/python scripts/make_samples.py --only board_lens  # samples/board/ through a barrel lens
     .venv/bin/python scripts/make_samples.py --only opencv   # the OpenCV photos (needs ../shared/datasets)
 
 samples/board/ and samples/board_portrait/ are rendered by scripts/render_board.py in headless Blender (the
@@ -163,6 +164,73 @@ def make_opencv() -> None:
         shutil.copyfile(licence, os.path.join(out, "LICENSE-Apache-2.0"))
 
 
+# ----------------------------------------------------------------------------------------------------------
+# The board through a lens
+# ----------------------------------------------------------------------------------------------------------
+# samples/board_lens/ is samples/board/ as a barrel lens would show it (OpenCV's radial model, distortion.py):
+# the picture is resampled through the lens and the exact marks are distorted with it, so solving with the
+# lens gives the board's true camera, and solving without it does not.
+LENS_SAMPLE = "board_lens"
+LENS_SOURCE = "board"
+LENS_K = (-0.12, 0.0, 0.0)
+
+
+def _bilinear(img, x, y):
+    """img (H, W, C) sampled at pixel coordinates x, y (pixel centres at +0.5), edge pixels repeated."""
+    h, w = img.shape[:2]
+    fx, fy = np.clip(x - 0.5, 0, w - 1), np.clip(y - 0.5, 0, h - 1)
+    x0, y0 = np.minimum(fx.astype(int), w - 2), np.minimum(fy.astype(int), h - 2)
+    ax, ay = (fx - x0)[..., None], (fy - y0)[..., None]
+    top = img[y0, x0] * (1 - ax) + img[y0, x0 + 1] * ax
+    bottom = img[y0 + 1, x0] * (1 - ax) + img[y0 + 1, x0 + 1] * ax
+    return top * (1 - ay) + bottom * ay
+
+
+def make_board_lens() -> dict:
+    from PIL import Image
+
+    sys.path.insert(0, REPO)
+    from kanatani_addon.nvector.distortion import distort_pixels, undistort_pixels
+
+    src = os.path.join(SAMPLES, LENS_SOURCE)
+    out = os.path.join(SAMPLES, LENS_SAMPLE)
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(src, "truth.json")) as fh:
+        truth = json.load(fh)
+    f, c = truth["focal_px"], truth["principal_point"]
+    w, h = truth["image_size"]
+    pinhole = np.asarray(Image.open(os.path.join(src, "board.png")).convert("RGB"), dtype=np.float64)
+    # each photo pixel shows the pinhole picture at its undistorted position
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    u = undistort_pixels(np.c_[xs.ravel(), ys.ravel()], c, f, LENS_K)
+    photo = _bilinear(pinhole, u[:, 0].reshape(h, w), u[:, 1].reshape(h, w))
+    Image.fromarray(np.clip(np.rint(photo), 0, 255).astype(np.uint8)).save(
+        os.path.join(out, "board.png"), optimize=True
+    )
+
+    def distort(points):
+        return distort_pixels(np.asarray(points, float).reshape(-1, 2), c, f, LENS_K)
+
+    lens = {"k1": LENS_K[0], "k2": LENS_K[1], "k3": LENS_K[2]}
+    for name in ("board.problem.json", "board_lines.problem.json"):
+        with open(os.path.join(src, name)) as fh:
+            prob = json.load(fh)
+        if "grid" in prob:
+            prob["grid"]["points"] = distort(prob["grid"]["points"]).tolist()
+        for key, lines in (prob.get("lines") or {}).items():
+            prob["lines"][key] = distort(lines).reshape(-1, 4).tolist()
+        for key in ("origin", "point"):
+            if key in (prob.get("scale") or {}):
+                prob["scale"][key] = distort(prob["scale"][key])[0].tolist()
+        prob["lens_distortion"] = lens
+        write_json(os.path.join(out, name), prob)
+    truth = {**truth, "lens_distortion": lens, "image": "board.png",
+             "command": "python scripts/make_samples.py --only board_lens (from samples/board/)"}
+    truth.pop("verification", None)
+    write_json(os.path.join(out, "truth.json"), truth)
+    return truth
+
+
 def write_index() -> None:
     """samples/index.json: every sample's image, problem(s) and truth, relative to samples/."""
     samples = {}
@@ -170,6 +238,10 @@ def write_index() -> None:
         samples[name] = {"kind": "rendered board", "image": f"{name}/board.png",
                          "problem": f"{name}/board.problem.json",
                          "problem_lines": f"{name}/board_lines.problem.json", "truth": f"{name}/truth.json"}
+    samples[LENS_SAMPLE] = {"kind": "rendered board, lens distortion", "image": f"{LENS_SAMPLE}/board.png",
+                            "problem": f"{LENS_SAMPLE}/board.problem.json",
+                            "problem_lines": f"{LENS_SAMPLE}/board_lines.problem.json",
+                            "truth": f"{LENS_SAMPLE}/truth.json"}
     for name in OPENCV_IMAGES:
         samples["opencv_" + name] = {"kind": "photo (OpenCV, Apache-2.0)",
                                      "image": f"opencv_chessboard/{name}.png",
@@ -181,7 +253,7 @@ def write_index() -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description="Recreate samples/ deterministically.")
-    p.add_argument("--only", choices=["board", "opencv"], help="make only these samples")
+    p.add_argument("--only", choices=["board", "board_lens", "opencv"], help="make only these samples")
     args = p.parse_args(argv)
     if args.only in (None, "board"):
         for name, preset in BOARD_SAMPLES.items():
@@ -189,6 +261,9 @@ def main(argv=None) -> int:
             v = truth["verification"]["ridge_minus_centre_line_px"]
             print(f"{name}: f = {truth['focal_px']:.4f} px, tilt {truth['tilt_deg']:.1f} deg, "
                   f"ridge vs projected line max {v['max_abs']:.3f} px, rms {v['rms']:.3f} px")
+    if args.only in (None, "board", "board_lens"):
+        make_board_lens()
+        print(f"{LENS_SAMPLE}: {LENS_SOURCE} through a lens with k1 = {LENS_K[0]}")
     if args.only in (None, "opencv"):
         make_opencv()
         print(f"opencv_chessboard: {len(OPENCV_IMAGES)} images, main sample {MAIN_OPENCV_IMAGE}")

@@ -321,7 +321,7 @@ def test_index_lists_every_sample():
             assert os.path.isfile(os.path.join(SAMPLES, entry[key])), entry[key]
     assert index["main"]["synthetic"] == "board"
     assert index["main"]["real"] == "opencv_" + MAIN_OPENCV
-    assert set(index["samples"]) == set(BOARDS) | {"opencv_" + n for n in OPENCV_NAMES}
+    assert set(index["samples"]) == set(BOARDS) | {"board_lens"} | {"opencv_" + n for n in OPENCV_NAMES}
 
 
 def test_render_board_small_image_is_exact_and_leaves_no_data(tmp_path):
@@ -367,6 +367,55 @@ def test_solving_the_board_gives_the_true_camera(name, problem_file):
     np.testing.assert_allclose(result["rotation"], truth["rotation"], atol=1e-9)
     np.testing.assert_allclose(result["camera_position"], truth["camera_position"], atol=1e-9)
     np.testing.assert_allclose(result["camera_matrix_world"], truth["camera_matrix_world"], atol=1e-9)
+
+
+@pytest.mark.parametrize("problem_file", ["board.problem.json", "board_lines.problem.json"])
+def test_the_board_through_a_lens_gives_the_true_camera_only_with_the_lens(problem_file):
+    from kanatani_addon.nvector import solve_problem
+    from kanatani_addon.nvector.distortion import distort_pixels
+
+    truth = load("board_lens", "truth.json")
+    board = load("board", "truth.json")
+    for key in ("focal_px", "rotation", "camera_position", "image_size", "principal_point"):
+        assert truth[key] == board[key]
+    prob = load("board_lens", problem_file)
+    k = tuple(prob["lens_distortion"][n] for n in ("k1", "k2", "k3"))
+    assert k == tuple(truth["lens_distortion"][n] for n in ("k1", "k2", "k3"))
+    # the marks are the board's exact marks, distorted by the lens
+    pinhole = load("board", problem_file)
+    c, f = board["principal_point"], board["focal_px"]
+    if "grid" in prob:
+        np.testing.assert_allclose(prob["grid"]["points"], distort_pixels(pinhole["grid"]["points"], c, f, k),
+                                   atol=1e-9)
+    result = solve_problem(prob)
+    assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=1e-9)
+    np.testing.assert_allclose(result["rotation"], truth["rotation"], atol=1e-9)
+    np.testing.assert_allclose(result["camera_position"], truth["camera_position"], atol=1e-9)
+    without = solve_problem({key: v for key, v in prob.items() if key != "lens_distortion"})
+    assert abs(without["focal_px"] - truth["focal_px"]) > 0.005 * truth["focal_px"]
+
+
+def test_the_lens_picture_is_the_board_resampled_through_the_lens():
+    """The dark board lines of the lens picture sit where the lens puts the board's lines."""
+    from PIL import Image
+
+    from kanatani_addon.nvector.distortion import distort_pixels
+
+    board = load("board", "truth.json")
+    k = tuple(load("board_lens", "truth.json")["lens_distortion"][n] for n in ("k1", "k2", "k3"))
+    photo = np.asarray(Image.open(os.path.join(SAMPLES, "board_lens", "board.png")).convert("L"), float)
+    pinhole = np.asarray(Image.open(os.path.join(SAMPLES, "board", "board.png")).convert("L"), float)
+    lines = load("board", "board_lines.problem.json")["lines"]
+    t = np.linspace(0.15, 0.85, 15)[:, None]
+    for seg in [s for set_lines in lines.values() for s in set_lines]:
+        a, b = np.asarray(seg[:2]), np.asarray(seg[2:])
+        on_line = a + t * (b - a)
+        seen = distort_pixels(on_line, board["principal_point"], board["focal_px"], k)
+        ij = np.floor(seen).astype(int)
+        ij0 = np.floor(on_line).astype(int)
+        # as dark in the lens picture at the distorted position as in the pinhole picture on the line
+        np.testing.assert_allclose(photo[ij[:, 1], ij[:, 0]], pinhole[ij0[:, 1], ij0[:, 0]], atol=40)
+        assert np.mean(photo[ij[:, 1], ij[:, 0]]) < 0.6 * np.mean(photo)
 
 
 def test_solving_the_main_photo_lands_near_opencv():

@@ -283,3 +283,24 @@ def test_a_pinhole_result_shows_no_lens_line_and_apply_no_note(scene, tmp_path, 
     printed = "".join(capfd.readouterr())
     assert "mm lens" in printed and "undistorted photo" not in printed
 
+
+
+# --- the bundled lens sample ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sample", ["board_lens", "board_lens_lines"])
+def test_the_lens_sample_loads_with_its_lens_and_solves_to_the_true_camera(scene, sample):
+    from blender_test_support import load_sample, load_truth
+
+    image = load_sample(sample)
+    truth = load_truth("board_lens")
+    settings = image.kanatani
+    assert (settings.lens_k1, settings.lens_k2, settings.lens_k3) == tuple(
+        f32([truth["lens_distortion"][k] for k in ("k1", "k2", "k3")])
+    )
+    assert OPS.solve(image_name=image.name) == {"FINISHED"}
+    result = json.loads(settings.result_json)
+    assert result["lens_distortion"]["k1"] == pytest.approx(truth["lens_distortion"]["k1"], rel=1e-6)
+    # marks are stored as 32-bit floats: the camera comes back to float32 precision
+    assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=1e-5)
+    np.testing.assert_allclose(result["rotation"], truth["rotation"], atol=1e-5)
