@@ -78,7 +78,7 @@ def main() -> int:
     ap.add_argument("--zip", default=os.path.join(ROOT, "dist", f"{EXT_ID}-0.1.0.zip"))
     ap.add_argument("--out", default=os.path.join(ROOT, "out"))
     ap.add_argument("--sample", action="append",
-                    help="a sample id of samples/index.json (repeatable); default: both main samples")
+                    help="a sample id of samples/index.json (repeatable); default: the main samples")
     args = ap.parse_args()
     if not os.path.isfile(args.zip):
         _fail(f"the extension zip {args.zip} does not exist; build it with `make build`.")
@@ -101,7 +101,8 @@ def main() -> int:
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(ROOT, "samples", "index.json")) as fh:
         index = json.load(fh)
-    samples = args.sample or [index["main"]["real"], index["main"]["synthetic"]]
+    main = index["main"]
+    samples = args.sample or [main[k] for k in ("real", "lens", "synthetic") if k in main]
     written = []
     for name in samples:  # the last one becomes the scene camera
         written.append(calibrate(bpy, name, index["samples"].get(name, {}), args.out))
@@ -145,6 +146,10 @@ def calibrate(bpy, sample: str, entry: dict, out_dir: str) -> str:
           f"  rotation XYZ ({rot[0]:.2f}, {rot[1]:.2f}, {rot[2]:.2f}) deg")
     print(f"  marks          noise {result['noise_px']:.3f} px ({result['noise_source']}),"
           f" X-Y angle {result['orthogonality_deg']:.3f} deg")
+    lens = result.get("lens_distortion")
+    if lens:
+        print(f"  lens           k1 {lens['k1']:+.4f}, k2 {lens['k2']:+.4f}, k3 {lens['k3']:+.4f}"
+              f" (marks undistorted; f settled in {lens['focal_iterations']} solves)")
     for warning in result.get("warnings", []):
         print(f"  warning        {warning}")
     truth_path = os.path.join(ROOT, "samples", entry.get("truth", "-"))

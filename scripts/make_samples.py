@@ -248,7 +248,8 @@ def write_index() -> None:
                                      "problem": f"opencv_chessboard/{name}.problem.json",
                                      "truth": f"opencv_chessboard/{name}.truth.json"}
     write_json(os.path.join(SAMPLES, "index.json"),
-               {"main": {"synthetic": "board", "real": "opencv_" + MAIN_OPENCV_IMAGE}, "samples": samples})
+               {"main": {"synthetic": "board", "real": "opencv_" + MAIN_OPENCV_IMAGE, "lens": LENS_SAMPLE},
+                "samples": samples})
 
 
 def main(argv=None) -> int:

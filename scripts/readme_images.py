@@ -11,7 +11,11 @@ import sys
 from PIL import Image
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PICTURES = {"board_overlay.png": "demo_overlay.png", "opencv_left11_overlay.png": "demo_overlay_photo.png"}
+PICTURES = {
+    "board_overlay.png": "demo_overlay.png",
+    "opencv_left11_overlay.png": "demo_overlay_photo.png",
+    "board_lens_overlay.png": "demo_overlay_lens.png",
+}
 
 
 def main() -> int:
