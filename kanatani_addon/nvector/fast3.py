@@ -282,3 +282,73 @@ def plane_restriction(s, m):
                     p[0] * u[1] * u[1] + 2 * p[1] * u[1] * v[1] + p[2] * v[1] * v[1],
                     p[0] * u[1] * u[2] + p[1] * (u[1] * v[2] + v[1] * u[2]) + p[2] * v[1] * v[2],
                     p[0] * u[2] * u[2] + 2 * p[1] * u[2] * v[2] + p[2] * v[2] * v[2])
+
+
+def smallest_eigen_near(s, m0):
+    """``smallest_eigen_pinv`` from a unit vector m0 near the eigenvector, by inverse iteration.
+
+    A step m = N[adj(s) m0], with adj(s) = det(s) s^-1 (defined for singular s too, where it projects on
+    the null direction), cuts the angle between m0 and the l1 eigenvector by the factor l1 / l2 or better.
+    The f-loop starts it from the previous pass's vanishing point, whose error is already a fraction of
+    its standard deviation, and a vanishing point has l1 / l2 ~ its variance times the residual chi2, so
+    one step is the eigenvector to far below its uncertainty (exactly, for exact lines: l1 = 0); two are
+    made, which costs one more 3x3 product, so that the result agrees with the trigonometric solution to
+    about rounding. The pseudo-inverse on the plane orthogonal to m comes from the inverse of
+    A = s + c m m^T (c = trace s keeps A well conditioned): A^-1 - A^-1 m m^T A^-1 / (m, A^-1 m) is exactly
+    the pseudo-inverse of s compressed to that plane, the matrix ``plane_restriction`` inverts, and
+    (m, adj(A) m) is the product l2 l3 of its eigenvalues. About two thirds of the arithmetic of the
+    trigonometric solution. Returns (l1, l2, l3, m, pinv) as ``smallest_eigen_pinv``, or None where the
+    steps may not suffice (l1 > 1e-2 l2, or A not positive definite): then call ``smallest_eigen_pinv``.
+    """
+    a11, a12, a13, a22, a23, a33 = s
+    x1, x2, x3 = m0
+    # adj(s) m0
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    c22 = a11 * a33 - a13 * a13
+    c23 = a12 * a13 - a11 * a23
+    c33 = a11 * a22 - a12 * a12
+    # Two steps (the second reuses the adjugate): the error falls by (l1 / l2)^2, so that the result is the
+    # eigenvector of s to about rounding, like the trigonometric solution's.
+    for _ in range(2):
+        y1 = c11 * x1 + c12 * x2 + c13 * x3
+        y2 = c12 * x1 + c22 * x2 + c23 * x3
+        y3 = c13 * x1 + c23 * x2 + c33 * x3
+        n2 = y1 * y1 + y2 * y2 + y3 * y3
+        if not n2 > 0.0:
+            return None
+        k = 1.0 / _sqrt(n2)
+        x1, x2, x3 = y1 * k, y2 * k, y3 * k
+    m1, m2, m3 = x1, x2, x3
+    l1 = (a11 * m1 * m1 + a22 * m2 * m2 + a33 * m3 * m3
+          + 2.0 * (a12 * m1 * m2 + a13 * m1 * m3 + a23 * m2 * m3))
+    trace = a11 + a22 + a33
+    # A = s + c m m^T and its adjugate.
+    b11, b12, b13 = a11 + trace * m1 * m1, a12 + trace * m1 * m2, a13 + trace * m1 * m3
+    b22, b23, b33 = a22 + trace * m2 * m2, a23 + trace * m2 * m3, a33 + trace * m3 * m3
+    d11 = b22 * b33 - b23 * b23
+    d12 = b13 * b23 - b12 * b33
+    d13 = b12 * b23 - b13 * b22
+    d22 = b11 * b33 - b13 * b13
+    d23 = b12 * b13 - b11 * b23
+    d33 = b11 * b22 - b12 * b12
+    det = b11 * d11 + b12 * d12 + b13 * d13
+    u1 = d11 * m1 + d12 * m2 + d13 * m3
+    u2 = d12 * m1 + d22 * m2 + d23 * m3
+    u3 = d13 * m1 + d23 * m2 + d33 * m3
+    t = m1 * u1 + m2 * u2 + m3 * u3
+    if not (det > 0.0 and t > 0.0):
+        return None
+    # l2 + l3 = trace of the compression = trace - l1; l2 l3 = t. l2 = t / l3 keeps its relative accuracy.
+    half = 0.5 * (trace - l1)
+    disc = half * half - t
+    l3 = half + _sqrt(disc if disc > 0.0 else 0.0)
+    l2 = t / l3 if l3 > 0.0 else 0.0
+    if not l1 <= 1e-2 * l2:
+        return None
+    kt = 1.0 / t
+    kd = 1.0 / det
+    pinv = ((d11 - u1 * u1 * kt) * kd, (d12 - u1 * u2 * kt) * kd, (d13 - u1 * u3 * kt) * kd,
+            (d22 - u2 * u2 * kt) * kd, (d23 - u2 * u3 * kt) * kd, (d33 - u3 * u3 * kt) * kd)
+    return l1, l2, l3, (m1, m2, m3), pinv

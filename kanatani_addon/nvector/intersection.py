@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .fast3 import dot as dot3
-from .fast3 import smallest_eigen_pinv, sym_quad
+from .fast3 import smallest_eigen_near, smallest_eigen_pinv, sym_quad
 
 
 @dataclass
@@ -191,7 +191,7 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
     return m, cov, np.maximum(residual, 0.0), W, lam, chi2, move
 
 
-def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_move=False):
+def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_move=False, near=False):
     """``batched_intersections`` for one set of a few lines in plain Python floats (optimal weights).
 
     lines: list of 9-tuples (n1, n2, n3, a1, a2, a3, b1, b2, b3), each line's N-vector n and the two
@@ -204,7 +204,10 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_m
     With ``want_move`` a fourth value: the squared Mahalanobis length (at unit noise) of the last refresh's
     step, d^T M d with d the change of m in it and M its moment matrix (the inverse of Prop. 2's covariance
     on the plane orthogonal to m); 0.0 without a refresh. It tells the f-loop whether another refresh
-    would still matter.
+    would still matter. With ``near`` each refresh solves the eigenproblem by one inverse-iteration step
+    from the current m (fast3.smallest_eigen_near) where that is safe: the same fixed point of weights and
+    m, reached in about half the arithmetic, though a refresh then no longer agrees with the exact
+    eigenvector to rounding (the f-loop, which iterates to its own criterion, uses it).
     Raises CalibrationError when the lines all lie on one line.
     """
     if initial is None:
@@ -240,7 +243,8 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_m
             s23 += wn2 * n3
             s33 += wn3 * n3
         M = (s11, s12, s13, s22, s23, s33)
-        lam1, lam2, lam3, m, cov = smallest_eigen_pinv(M, it == iterations - 1)
+        out = smallest_eigen_near(M, m) if near else None
+        lam1, lam2, lam3, m, cov = out or smallest_eigen_pinv(M, it == iterations - 1)
     # Prop. 2's covariance, the pseudo-inverse of the last moment matrix on the plane orthogonal to m, from
     # the last eigen-decomposition (at full accuracy, as are lam2 and lam3).
     if not lam2 > 1e-13 * lam3 or cov is None:

@@ -692,7 +692,7 @@ class _Batch:
 
     def _line_constants(self, pp):
         """Per set, the f-independent constants of LineBundle for each line, in plain floats: (t_x, t_y,
-        kappa, kappa^2, c . t, wa0, wb0) with c the centroid from the principal point."""
+        kappa, kappa^2, c . t, sqrt(wa0), sqrt(wb0)) with c the centroid from the principal point."""
         if self._constants is None or self._constants_pp is not pp:
             cx0, cy0 = float(pp[0]), float(pp[1])
             out = []
@@ -704,7 +704,8 @@ class _Batch:
                     cx, cy = gx - cx0, gy - cy0
                     kap = cx * ty - cy * tx
                     half_eps2 = 0.5 * e**2
-                    rows.append((tx, ty, kap, kap**2, cx * tx + cy * ty, half_eps2 / k, half_eps2 / s2 + ang))
+                    rows.append((tx, ty, kap, kap**2, cx * tx + cy * ty, math.sqrt(half_eps2 / k),
+                                 math.sqrt(half_eps2 / s2 + ang)))
                 out.append(rows)
             self._constants, self._constants_pp = out, pp
         return self._constants
@@ -719,14 +720,13 @@ class _Batch:
         for consts in self._line_constants(pp):
             rows = []
             append = rows.append
-            for tx, ty, kap, k2, ct, wa, wb in consts:
-                norm2 = ff + k2
-                inv = 1.0 / sqrt(norm2)
+            for tx, ty, kap, k2, ct, ra, rb in consts:
+                inv = 1.0 / sqrt(ff + k2)
                 # b_raw = (-f t_x, -f t_y, c . t), and n = (-f t_y, f t_x, kappa) / |.| shares its products.
                 bx, by = nf * tx, nf * ty
                 n1, n2, n3 = by * inv, -bx * inv, kap * inv
-                sa = sqrt(wa / norm2)
-                sb = sqrt(wb / norm2)
+                sa = ra * inv
+                sb = rb * inv
                 bn = bx * n1 + by * n2 + ct * n3
                 append((n1, n2, n3, n3 * n1 * sa, n3 * n2 * sa, (n3 * n3 - 1.0) * sa,
                         (bx - bn * n1) * sb, (by - bn * n2) * sb, (ct - bn * n3) * sb))
@@ -749,9 +749,9 @@ def _collinear_error(name):
     )
 
 
-def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3):
+def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=False):
     """Vanishing points of several sets at focal length f: in plain floats for a few lines with optimal
-    weights, else vectorised over all their lines."""
+    weights, else vectorised over all their lines. ``near``: see intersection_small (plain floats only)."""
     bt = _batch(sets)
     optimal = weighting == "optimal"
     if bt.small and optimal:
@@ -759,7 +759,8 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3):
         for i, rows in enumerate(bt.lines_at(pp, f)):
             try:
                 start = None if initial is None else initial[i]
-                mt, ct, _, move = intersection_small(rows, start, iterations, want_chi2=False, want_move=True)
+                mt, ct, _, move = intersection_small(rows, start, iterations, want_chi2=False, want_move=True,
+                                                     near=near)
             except CalibrationError as err:
                 raise _collinear_error(sets[i].name) from err
             out.append(_VP(sets[i], f, mt, ct, None, rows, move))
@@ -1033,6 +1034,32 @@ def _scale_hint(vps, s, noise_known):
     return chi2 / dof if dof > 0 and chi2 > 0 else 1.0
 
 
+def _rescaled_vp(vp, f_new):
+    """The vanishing point vp (computed at vp.f) as seen at the nearby focal length f_new: m rescaled by
+    Eq. (16) and its covariance by the Jacobian of that map, J = (I - m' m'^T) diag(1, 1, k) / |q| with
+    q = diag(1, 1, k) m, k = f_new / f, m' = q / |q| (as _rescaled_cov, in plain floats). chi2 is the one
+    at vp.f (it changes only to second order)."""
+    k = f_new / vp.f
+    m1, m2, m3 = vp.mt
+    m3 = k * m3
+    inv = 1.0 / math.sqrt(m1 * m1 + m2 * m2 + m3 * m3)
+    u1, u2, u3 = m1 * inv, m2 * inv, m3 * inv
+    c11, c12, c13, c22, c23, c33 = vp.ct
+    # D C D / |q|^2 with D = diag(1, 1, k), then the projection P X P = X - u w^T - w u^T + (u, w) u u^T
+    # with w = X u.
+    i2 = inv * inv
+    c11, c12, c13, c22, c23, c33 = (c11 * i2, c12 * i2, c13 * k * i2, c22 * i2, c23 * k * i2,
+                                    c33 * k * k * i2)
+    w1 = c11 * u1 + c12 * u2 + c13 * u3
+    w2 = c12 * u1 + c22 * u2 + c23 * u3
+    w3 = c13 * u1 + c23 * u2 + c33 * u3
+    uw = u1 * w1 + u2 * w2 + u3 * w3
+    ct = (c11 - 2.0 * u1 * w1 + uw * u1 * u1, c12 - u1 * w2 - w1 * u2 + uw * u1 * u2,
+          c13 - u1 * w3 - w1 * u3 + uw * u1 * u3, c22 - 2.0 * u2 * w2 + uw * u2 * u2,
+          c23 - u2 * w3 - w2 * u3 + uw * u2 * u3, c33 - 2.0 * u3 * w3 + uw * u3 * u3)
+    return _VP(vp.set, f_new, (u1, u2, u3), ct, vp.chi2, move=vp.move)
+
+
 def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
     """The f-loop of the design notes for two sets: returns (f, vp_a, vp_b) with f converged.
 
@@ -1052,7 +1079,7 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
     dof = len(sa) + len(sb) - 4
     tol2 = FOCAL_TOL * FOCAL_TOL
     for _ in range(60):
-        a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=1)
+        a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=1, near=True)
         # _scale_hint for the pair, inline (chi2 is summed only when it is needed).
         hint = 1.0
         if not noise_known and dof > 0:
@@ -1069,10 +1096,12 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
         if prev is not None and a.move <= tol2 * hint and b.move <= tol2 * hint:
             # A change far below the statistical uncertainty of f (Eq. 18) is no change: stop there rather
             # than chase the last digits (noise-free data still converge to 1e-12). The moves are at unit
-            # noise, like the covariances: hint scales both to the noise level.
+            # noise, like the covariances: hint scales both to the noise level. The vanishing points go
+            # with f = g, rescaled (Eq. 16): f moves them by more than their own deviation allows where f is
+            # far less certain than they are.
             var = focal_variance_py(a.mt, a.ct, b.mt, b.ct, f) * hint
             if r * r <= tol2 * var:
-                return g, a, b
+                return g, _rescaled_vp(a, g), _rescaled_vp(b, g)
         f_next = g
         if prev is not None and r != prev[1]:
             cand = f - r * (f - prev[0]) / (r - prev[1])
