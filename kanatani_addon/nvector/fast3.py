@@ -291,14 +291,14 @@ def smallest_eigen_near(s, m0):
     the null direction), cuts the angle between m0 and the l1 eigenvector by the factor l1 / l2 or better.
     The f-loop starts it from the previous pass's vanishing point, whose error is already a fraction of
     its standard deviation, and a vanishing point has l1 / l2 ~ its variance times the residual chi2, so
-    one step is the eigenvector to far below its uncertainty (exactly, for exact lines: l1 = 0); two are
-    made, which costs one more 3x3 product, so that the result agrees with the trigonometric solution to
-    about rounding. The pseudo-inverse on the plane orthogonal to m comes from the inverse of
-    A = s + c m m^T (c = trace s keeps A well conditioned): A^-1 - A^-1 m m^T A^-1 / (m, A^-1 m) is exactly
-    the pseudo-inverse of s compressed to that plane, the matrix ``plane_restriction`` inverts, and
-    (m, adj(A) m) is the product l2 l3 of its eigenvalues. About two thirds of the arithmetic of the
-    trigonometric solution. Returns (l1, l2, l3, m, pinv) as ``smallest_eigen_pinv``, or None where the
-    steps may not suffice (l1 > 1e-2 l2, or A not positive definite): then call ``smallest_eigen_pinv``.
+    one step is the eigenvector to far below its uncertainty (exactly, for exact lines: l1 = 0); steps are
+    repeated (one 3x3 product each) until m agrees with the trigonometric solution to about rounding.
+    The pseudo-inverse on the plane orthogonal to m comes from the inverse of A = s + c m m^T (c = trace s
+    keeps A well conditioned): A^-1 - A^-1 m m^T A^-1 / (m, A^-1 m) is exactly the pseudo-inverse of s
+    compressed to that plane, the matrix ``plane_restriction`` inverts, and (m, adj(A) m) is the product
+    l2 l3 of its eigenvalues. About two thirds of the arithmetic of the trigonometric solution.
+    Returns (l1, l2, l3, m, pinv) as ``smallest_eigen_pinv``, or None where the steps converge slowly
+    (l1 > 1e-2 l2, more than 12 steps, or A not positive definite): then call ``smallest_eigen_pinv``.
     """
     a11, a12, a13, a22, a23, a33 = s
     x1, x2, x3 = m0
@@ -309,9 +309,9 @@ def smallest_eigen_near(s, m0):
     c22 = a11 * a33 - a13 * a13
     c23 = a12 * a13 - a11 * a23
     c33 = a11 * a22 - a12 * a12
-    # Two steps (the second reuses the adjugate): the error falls by (l1 / l2)^2, so that the result is the
-    # eigenvector of s to about rounding, like the trigonometric solution's.
-    for _ in range(2):
+    # Steps (each a product with the same adjugate) until m changes by less than 1e-13, so that the result
+    # is the eigenvector of s to about rounding, like the trigonometric solution's: usually two.
+    for _ in range(12):
         y1 = c11 * x1 + c12 * x2 + c13 * x3
         y2 = c12 * x1 + c22 * x2 + c23 * x3
         y3 = c13 * x1 + c23 * x2 + c33 * x3
@@ -319,7 +319,13 @@ def smallest_eigen_near(s, m0):
         if not n2 > 0.0:
             return None
         k = 1.0 / _sqrt(n2)
-        x1, x2, x3 = y1 * k, y2 * k, y3 * k
+        y1, y2, y3 = y1 * k, y2 * k, y3 * k
+        d1, d2, d3 = y1 - x1, y2 - x2, y3 - x3
+        x1, x2, x3 = y1, y2, y3
+        if d1 * d1 + d2 * d2 + d3 * d3 <= 1e-20:
+            break
+    else:
+        return None
     m1, m2, m3 = x1, x2, x3
     l1 = (a11 * m1 * m1 + a22 * m2 * m2 + a33 * m3 * m3
           + 2.0 * (a12 * m1 * m2 + a13 * m1 * m3 + a23 * m2 * m3))

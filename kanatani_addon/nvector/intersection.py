@@ -204,10 +204,9 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_m
     With ``want_move`` a fourth value: the squared Mahalanobis length (at unit noise) of the last refresh's
     step, d^T M d with d the change of m in it and M its moment matrix (the inverse of Prop. 2's covariance
     on the plane orthogonal to m); 0.0 without a refresh. It tells the f-loop whether another refresh
-    would still matter. With ``near`` each refresh solves the eigenproblem by one inverse-iteration step
-    from the current m (fast3.smallest_eigen_near) where that is safe: the same fixed point of weights and
-    m, reached in about half the arithmetic, though a refresh then no longer agrees with the exact
-    eigenvector to rounding (the f-loop, which iterates to its own criterion, uses it).
+    would still matter. With ``near`` and an ``initial`` point, each refresh solves its eigenproblem by
+    inverse iteration from the current m (fast3.smallest_eigen_near, to about rounding) instead of the
+    trigonometric solution: the f-loop's warm-started passes, where m is already close.
     Raises CalibrationError when the lines all lie on one line.
     """
     if initial is None:
@@ -243,7 +242,7 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_m
             s23 += wn2 * n3
             s33 += wn3 * n3
         M = (s11, s12, s13, s22, s23, s33)
-        out = smallest_eigen_near(M, m) if near else None
+        out = smallest_eigen_near(M, m) if near and initial is not None else None
         lam1, lam2, lam3, m, cov = out or smallest_eigen_pinv(M, it == iterations - 1)
     # Prop. 2's covariance, the pseudo-inverse of the last moment matrix on the plane orthogonal to m, from
     # the last eigen-decomposition (at full accuracy, as are lam2 and lam3).

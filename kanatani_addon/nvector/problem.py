@@ -663,6 +663,8 @@ class _Batch:
         self._bundle = None
         self._constants_pp = None
         self._constants = None
+        self._lines_key = None
+        self._lines = None
 
     @property
     def geometry(self):
@@ -712,7 +714,10 @@ class _Batch:
 
     def lines_at(self, pp, f):
         """Per set, the lines at focal length f as 9-tuples (n, a, b) with V[n] = a a^T + b b^T (the algebra
-        of LineBundle.at in plain floats)."""
+        of LineBundle.at in plain floats). The last f's lines are kept: the f-loop may refresh the weights
+        twice at one f."""
+        if self._lines_key is not None and self._lines_key[0] is pp and self._lines_key[1] == f:
+            return self._lines
         out = []
         sqrt = math.sqrt
         ff = f * f
@@ -731,6 +736,7 @@ class _Batch:
                 append((n1, n2, n3, n3 * n1 * sa, n3 * n2 * sa, (n3 * n3 - 1.0) * sa,
                         (bx - bn * n1) * sb, (by - bn * n2) * sb, (ct - bn * n3) * sb))
             out.append(rows)
+        self._lines_key, self._lines = (pp, f), out
         return out
 
 
@@ -1093,15 +1099,21 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
         r = g - f
         if abs(r) <= 1e-12 * f:
             return g, a, b
-        if prev is not None and a.move <= tol2 * hint and b.move <= tol2 * hint:
-            # A change far below the statistical uncertainty of f (Eq. 18) is no change: stop there rather
-            # than chase the last digits (noise-free data still converge to 1e-12). The moves are at unit
-            # noise, like the covariances: hint scales both to the noise level. The vanishing points go
-            # with f = g, rescaled (Eq. 16): f moves them by more than their own deviation allows where f is
-            # far less certain than they are.
+        if prev is not None:
             var = focal_variance_py(a.mt, a.ct, b.mt, b.ct, f) * hint
             if r * r <= tol2 * var:
-                return g, _rescaled_vp(a, g), _rescaled_vp(b, g)
+                # A change far below the statistical uncertainty of f (Eq. 18) is no change: stop there
+                # rather than chase the last digits (noise-free data still converge to 1e-12), once the
+                # weights have settled too. The moves are at unit noise, like the covariances: hint
+                # scales both to the noise level. The vanishing points go with f = g, rescaled (Eq. 16):
+                # f moves them by more than their own deviation allows where f is far less certain than
+                # they are.
+                if a.move <= tol2 * hint and b.move <= tol2 * hint:
+                    return g, _rescaled_vp(a, g), _rescaled_vp(b, g)
+                # f has settled but the weights have not: refresh them again at the same f (the lines
+                # there are at hand) rather than start a pass at a new f.
+                init = [a.mt, b.mt]
+                continue
         f_next = g
         if prev is not None and r != prev[1]:
             cand = f - r * (f - prev[0]) / (r - prev[1])
