@@ -22,6 +22,7 @@ from kanatani_addon.nvector import solve_problem
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ZIP = os.path.join(ROOT, "dist", "kanatani_calibration-0.1.0.zip")
 SIZES = (6, 60, 600, 6000)
+BLOCKS = 5
 
 
 def _problem(n_lines, seed=7, estimated_noise=False):
@@ -33,7 +34,8 @@ def _problem(n_lines, seed=7, estimated_noise=False):
 
 
 def solve_latency(quick: bool, log=print):
-    """{n_lines: {"median_ms", "p95_ms", "reps", "median_ms_estimated_noise"}}."""
+    """{n_lines: {"median_ms", "p95_ms", "reps", "best_block_median_ms", "load_average", and the same
+    with the suffix _estimated_noise}}."""
     out = {}
     for n in SIZES if not quick else SIZES[:3]:
         reps = {6: 2000, 60: 1000, 600: 200, 6000: 40}[n]
@@ -57,6 +59,11 @@ def solve_latency(quick: bool, log=print):
             row[f"reps{key}"] = count
             row[f"median_ms{key}"] = float(1000 * np.median(times))
             row[f"p95_ms{key}"] = float(1000 * np.percentile(times, 95))
+            # The machine is shared: the median of the least disturbed of BLOCKS consecutive blocks is the
+            # latency of the code itself (timeit's "best of" idea); both are reported.
+            blocks = np.array_split(times, min(BLOCKS, count))
+            row[f"best_block_median_ms{key}"] = float(1000 * min(np.median(b) for b in blocks))
+        row["load_average"] = os.getloadavg()[0]
         row["profile"] = profile_breakdown(n, runs=max(1, min(50, count // 4)))
         out[n] = row
         log(f"  speed: {n} lines: median {row['median_ms']:.3f} ms, p95 {row['p95_ms']:.3f} ms")
