@@ -3,7 +3,8 @@
 
 fast3 (3x3 algebra on tuples), intersection_small (Props. 1-2 for a few lines) and the small-problem
 branches of solve_problem (parsing, duplicates, vanishing points, signs, residuals) give the same numbers
-as numpy/LAPACK to rounding, and the same errors.
+as numpy/LAPACK to rounding, and the same errors. The f-loop's stopping rule leaves f at its fixed point to
+far below its standard deviation.
 """
 
 import numpy as np
@@ -16,6 +17,7 @@ from kanatani_addon.nvector.fast3 import (
     inverse,
     plane_restriction,
     smallest_eigen,
+    smallest_eigen_near,
     smallest_eigen_pinv,
     sym,
     sym_inverse,
@@ -185,3 +187,85 @@ def test_small_and_vectorised_paths_give_the_same_errors(monkeypatch, mutate, me
     monkeypatch.setattr(problem_module, "_SMALL", 0)
     with pytest.raises(CalibrationError, match=message):
         solve_problem(prob)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_smallest_eigen_near_is_the_eigen_solution(seed):
+    """Inverse iteration from a nearby start gives the trigonometric solution's eigenvector, eigenvalues
+    and pseudo-inverse (its error is LAPACK's, ~1e-16 l3 / l2); it declines (None) where l1 is not small
+    against l2, and is exact for a singular matrix (exact lines)."""
+    rng = np.random.default_rng(40 + seed)
+    for k in range(200):
+        Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        lam = np.sort(np.exp(rng.uniform(-2, 10, size=3)))
+        lam[0] = lam[1] * (0.0 if k % 4 == 0 else 10.0 ** rng.uniform(-8, -3))
+        M = Q @ np.diag(lam) @ Q.T
+        s = (M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2])
+        start = Q[:, 0] + 1e-2 * rng.normal(size=3)
+        out = smallest_eigen_near(s, tuple(start / np.linalg.norm(start)))
+        l1, l2, l3, m, pinv = out
+        ref = smallest_eigen_pinv(s, True)
+        cond = lam[2] / lam[1]
+        assert np.linalg.norm(np.cross(m, ref[3])) <= 1e-13 * cond
+        assert np.linalg.norm(np.cross(m, Q[:, 0])) <= 1e-13 * cond
+        assert l1 == pytest.approx(lam[0], abs=1e-13 * lam[2])
+        assert (l2, l3) == pytest.approx((lam[1], lam[2]), rel=1e-12 * cond)
+        np.testing.assert_allclose(sym(pinv), sym(ref[4]), rtol=0, atol=1e-12 * cond / lam[1])
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    M = Q @ np.diag([0.5, 1.0, 30.0]) @ Q.T
+    s = (M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2])
+    assert smallest_eigen_near(s, tuple(Q[:, 0])) is None
+
+
+def test_focal_loop_stops_at_its_fixed_point(monkeypatch):
+    """The f-loop stops when a pass changes f, and its refresh moves the vanishing points, by less than
+    FOCAL_TOL of their standard deviations: f, the rotation and the stds then agree with the fixed point
+    (iterated to round-off) to well within 1e-3 of a standard deviation."""
+    rng = np.random.default_rng(123)
+    probs = []
+    for i in range(12):
+        R, h, f, pp, size = manhattan_camera(rng)
+        count = 4 + 3 * (i % 4)
+        lines = {k: (scene_segments(R, h, f, pp, "xyz".index(k), count, rng)
+                     + rng.normal(scale=1.0, size=(count, 4))).tolist() for k in ("xy", "xz", "yz")[i % 3]}
+        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": lines}
+        if i % 2:
+            prob["line_noise_px"] = 1.0
+        probs.append(prob)
+    loose = [_solve(p) for p in probs]
+    monkeypatch.setattr(problem_module, "FOCAL_TOL", 1e-9)
+    tight = [_solve(p) for p in probs]
+    checked = 0
+    for a, b in zip(loose, tight, strict=True):
+        if isinstance(a, str) or isinstance(b, str):
+            assert a == b
+            continue
+        sd = max(b["focal_std_px"], 1e-6 * b["focal_px"])
+        assert abs(a["focal_px"] - b["focal_px"]) <= 1e-3 * sd
+        assert a["focal_std_px"] == pytest.approx(b["focal_std_px"], rel=1e-3)
+        for i in range(3):
+            u, v = np.array(a["rotation"][i]), np.array(b["rotation"][i])
+            angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v)), np.dot(u, v)))
+            assert angle <= 1e-3 * max(b["rotation_std_deg"][i], np.degrees(1e-6))
+        checked += 1
+    assert checked >= 6
+
+
+def test_rescaled_vanishing_point_is_eq16():
+    """_rescaled_vp (plain floats) moves m by Eq. (16) and its covariance by that map's Jacobian, as the
+    numpy _rescaled_cov does."""
+    rng = np.random.default_rng(77)
+    for _ in range(20):
+        m = rng.normal(size=3)
+        m /= np.linalg.norm(m)
+        P = np.eye(3) - np.outer(m, m)
+        A = rng.normal(size=(3, 3))
+        C = P @ A @ A.T @ P
+        vp = problem_module._VP(None, 900.0, tuple(m), (C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]),
+                                3.5, move=0.25)
+        out = problem_module._rescaled_vp(vp, 1010.0)
+        q = m * [1.0, 1.0, 1010.0 / 900.0]
+        np.testing.assert_allclose(out.mt, q / np.linalg.norm(q), rtol=0, atol=1e-15)
+        ref = problem_module._rescaled_cov(m, C, 900.0, 1010.0)
+        np.testing.assert_allclose(sym(out.ct), ref, rtol=0, atol=1e-14 * np.abs(ref).max())
+        assert (out.f, out.chi2, out.move) == (1010.0, 3.5, 0.25)
