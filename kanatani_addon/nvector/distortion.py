@@ -132,10 +132,11 @@ def undistort_problem(problem, focal_px, coefficients):
     Covers line endpoints, edge points, display endpoints, grid points and the pose marks (scale.origin,
     scale.point, origin). The principal point is the centre of distortion.
     """
-    c = problem.get("principal_point")
+    out = dict(problem)
+    out.pop("lens_distortion", None)
+    c = _distortion_centre(problem)
     if c is None:
-        w, h = problem["image_size"]
-        c = (w / 2.0, h / 2.0)
+        return out  # no usable image size or principal point: the solver's own message says which
 
     def points(pts):
         try:
@@ -156,7 +157,6 @@ def undistort_problem(problem, focal_px, coefficients):
             return seg
         return [v for p in converted for v in p]
 
-    out = dict(problem)
     lines = problem.get("lines")
     if isinstance(lines, dict):
         new_lines = {}
@@ -189,8 +189,20 @@ def undistort_problem(problem, focal_px, coefficients):
         out["scale"] = scale
     if problem.get("origin") is not None:
         out["origin"] = point(problem["origin"])
-    out.pop("lens_distortion", None)
     return out
+
+
+def _distortion_centre(problem):
+    """The principal point (2,) of the problem, given or the image centre; None when it is malformed."""
+    try:
+        c = problem.get("principal_point")
+        if c is None:
+            w, h = problem["image_size"]
+            c = (w / 2.0, h / 2.0)
+        c = np.asarray(c, float).reshape(2)
+    except (KeyError, TypeError, ValueError):
+        return None
+    return c if np.all(np.isfinite(c)) else None
 
 
 def solve_with_lens_distortion(problem, coefficients, solve):

@@ -162,3 +162,26 @@ def test_malformed_marks_still_get_the_solvers_message():
     with pytest.raises(CalibrationError) as err:
         solve_problem(prob)
     assert str(err.value) == str(err_raw.value)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"image_size": None},
+        {"image_size": "ab"},
+        {"principal_point": "x"},
+        {"principal_point": [float("nan"), 3.0]},
+    ],
+)
+@pytest.mark.parametrize("known_focal", [False, True])
+def test_a_bad_image_size_or_principal_point_gets_the_solvers_message(change, known_focal):
+    prob, *_ = _distorted_problem(6, LENSES[0], "xy", known_focal=known_focal)
+    prob.update(change)
+    if change.get("image_size", 0) is None:
+        del prob["image_size"]
+    raw = {key: v for key, v in prob.items() if key != "lens_distortion"}
+    with pytest.raises(CalibrationError) as err_raw:
+        solve_problem(raw)
+    with pytest.raises(CalibrationError) as err:
+        solve_problem(prob)
+    assert str(err.value) == str(err_raw.value)
