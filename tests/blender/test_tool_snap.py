@@ -3,11 +3,12 @@
 happens on a refusal (carry_out with a fake apply and a fake snap; runs without bpy)."""
 
 
+from test_tool_state import two_sets  # the same two line sets as the tool's state tests
+
 from kanatani_addon.blender.tool import (
     AddLine,
     Event,
     GestureOutcome,
-    LineSetMarks,
     MarkingTool,
     Marks,
     MoveEndpoint,
@@ -18,12 +19,6 @@ from kanatani_addon.blender.tool import (
     carry_out,
     snap_targets,
 )
-
-
-def two_sets(active=0):
-    return Marks(line_sets=(LineSetMarks("X", ((100.0, 100.0, 300.0, 120.0), (100.0, 200.0, 300.0, 230.0))),
-                            LineSetMarks("Y", ((400.0, 100.0, 420.0, 300.0),))),
-                 active_set=active, image_size=(640, 480))
 
 
 def drag(tool, marks, path, **mods):
