@@ -208,7 +208,7 @@ def _lens_fit(train, ref, start):
         k1, shift = p[0], p[1:3]
         out = []
         for i, ll in enumerate(lens_lines):
-            R = Rotation.from_rotvec(p[4 + 4 * i:7 + 4 * i]).as_matrix() @ R0[i]
+            R = Rotation.from_rotvec(p[4 + 4 * i : 7 + 4 * i]).as_matrix() @ R0[i]
             out.append(ll.residuals(k1, shift, p[3 + 4 * i], R))
         return np.concatenate(out)
 
@@ -219,8 +219,8 @@ def _lens_fit(train, ref, start):
     sparsity = lil_matrix((sum(sizes), len(p0)), dtype=int)
     row = 0
     for i, m in enumerate(sizes):
-        sparsity[row:row + m, :3] = 1
-        sparsity[row:row + m, 3 + 4 * i:7 + 4 * i] = 1
+        sparsity[row : row + m, :3] = 1
+        sparsity[row : row + m, 3 + 4 * i : 7 + 4 * i] = 1
         row += m
     groups = group_columns(sparsity)
 

@@ -1061,9 +1061,7 @@ def _write_readme_section(raw, out_dir):
         )
     qualified = [t for t in targets(raw) if t[2].startswith("met ")]
     if qualified:
-        L.append(
-            "Met with a qualification: " + "; ".join(f"{t[0]}: {t[2]}" for t in qualified) + ".\n"
-        )
+        L.append("Met with a qualification: " + "; ".join(f"{t[0]}: {t[2]}" for t in qualified) + ".\n")
     short = [t for t in targets(raw) if not t[2].startswith("met")]
     if short:
         L.append(

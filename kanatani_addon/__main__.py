@@ -132,8 +132,10 @@ def main(argv=None):
         sys.stderr.write("error: interrupted.\n")
         return 2
     except Exception as err:  # noqa: BLE001 - the contract is one line on stderr, never a traceback
-        sys.stderr.write(f"error: unexpected internal error ({type(err).__name__}: {_one_line(err)}); "
-                         "please report it with the input file.\n")
+        sys.stderr.write(
+            f"error: unexpected internal error ({type(err).__name__}: {_one_line(err)}); "
+            "please report it with the input file.\n"
+        )
         return 1
 
 

@@ -32,10 +32,16 @@ def _site_packages() -> list[str]:
 def find_blender_tools() -> tuple[str, str]:
     """Return (blender_ext.py, tags.py) from the installed bpy wheel."""
     for sp in _site_packages():
-        ext = sorted(glob.glob(os.path.join(sp, "bpy", "*", "scripts", "addons_core", "bl_pkg", "cli",
-                                            "blender_ext.py")))
-        tags = sorted(glob.glob(os.path.join(sp, "bpy", "*", "scripts", "modules", "_bpy_internal",
-                                             "extensions", "tags.py")))
+        ext = sorted(
+            glob.glob(
+                os.path.join(sp, "bpy", "*", "scripts", "addons_core", "bl_pkg", "cli", "blender_ext.py")
+            )
+        )
+        tags = sorted(
+            glob.glob(
+                os.path.join(sp, "bpy", "*", "scripts", "modules", "_bpy_internal", "extensions", "tags.py")
+            )
+        )
         if ext and tags:
             return ext[-1], tags[-1]
     sys.exit("error: Blender's extension builder was not found; run `make setup` to install bpy into .venv.")
@@ -83,9 +89,21 @@ def main() -> int:
                 print(f"extension zip up to date: {os.path.relpath(zip_path, ROOT)}")
             else:
                 tmp_zip = zip_path + f".{os.getpid()}.tmp.zip"
-                res = subprocess.run([sys.executable, blender_ext, "build", "--source-dir", ROOT,
-                                      "--output-filepath", tmp_zip, "--valid-tags", tags],
-                                     capture_output=True, text=True)
+                res = subprocess.run(
+                    [
+                        sys.executable,
+                        blender_ext,
+                        "build",
+                        "--source-dir",
+                        ROOT,
+                        "--output-filepath",
+                        tmp_zip,
+                        "--valid-tags",
+                        tags,
+                    ],
+                    capture_output=True,
+                    text=True,
+                )
                 if res.returncode != 0:
                     sys.stderr.write(res.stdout + res.stderr)
                     print("error: Blender's builder refused the extension (see above).", file=sys.stderr)
@@ -94,8 +112,11 @@ def main() -> int:
                 with open(stamp, "w") as fh:
                     fh.write(digest + "\n")
                 print(f"built {os.path.relpath(zip_path, ROOT)}")
-        res = subprocess.run([sys.executable, blender_ext, "validate", zip_path, "--valid-tags", tags],
-                             capture_output=True, text=True)
+        res = subprocess.run(
+            [sys.executable, blender_ext, "validate", zip_path, "--valid-tags", tags],
+            capture_output=True,
+            text=True,
+        )
         if res.returncode != 0:
             sys.stderr.write(res.stdout + res.stderr)
             print("error: the extension zip did not pass Blender's validator (see above).", file=sys.stderr)

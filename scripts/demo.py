@@ -47,8 +47,9 @@ def install_extension(bpy, zip_path: str, user_dir: str) -> str:
             bpy.ops.preferences.addon_enable(module=MODULE)
         action = "already installed (zip unchanged)"
     else:
-        res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                                       enable_on_install=True, overwrite=True)
+        res = bpy.ops.extensions.package_install_files(
+            filepath=zip_path, repo="user_default", enable_on_install=True, overwrite=True
+        )
         if "FINISHED" not in res:
             _fail(f"installing {zip_path} failed; rebuild it with `make build`.")
         with open(stamp, "w") as fh:
@@ -77,8 +78,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--zip", default=os.path.join(ROOT, "dist", f"{EXT_ID}-0.1.0.zip"))
     ap.add_argument("--out", default=os.path.join(ROOT, "out"))
-    ap.add_argument("--sample", action="append",
-                    help="a sample id of samples/index.json (repeatable); default: the main samples")
+    ap.add_argument(
+        "--sample",
+        action="append",
+        help="a sample id of samples/index.json (repeatable); default: the main samples",
+    )
     args = ap.parse_args()
     if not os.path.isfile(args.zip):
         _fail(f"the extension zip {args.zip} does not exist; build it with `make build`.")
@@ -96,8 +100,10 @@ def main() -> int:
     if MODULE not in bpy.context.preferences.addons:  # factory settings reset the add-on list
         bpy.ops.preferences.addon_enable(module=MODULE)
     bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups in out/
-    print(f"Kanatani Camera Calibration demo: extension {action} in {os.path.relpath(user_dir, ROOT)}"
-          f" ({t_install:.1f} s incl. Blender start)")
+    print(
+        f"Kanatani Camera Calibration demo: extension {action} in {os.path.relpath(user_dir, ROOT)}"
+        f" ({t_install:.1f} s incl. Blender start)"
+    )
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(ROOT, "samples", "index.json")) as fh:
         index = json.load(fh)
@@ -134,22 +140,32 @@ def calibrate(bpy, sample: str, entry: dict, out_dir: str) -> str:
     cam = cam_obj.data
     f, (lo, hi) = result["focal_px"], result["focal_ci95_px"]
     mm = cam.lens / f
-    print(f"\nsample '{sample}': {entry.get('kind', 'image')}, {image.size[0]}x{image.size[1]} px,"
-          f" {result['mode']} mode")
+    print(
+        f"\nsample '{sample}': {entry.get('kind', 'image')}, {image.size[0]}x{image.size[1]} px,"
+        f" {result['mode']} mode"
+    )
     print(f"  focal length   {f:.2f} px  95% [{lo:.2f}, {hi:.2f}] px")
-    print(f"                 {cam.lens:.3f} mm  95% [{lo * mm:.3f}, {hi * mm:.3f}] mm"
-          f"  (sensor {cam.sensor_width:.1f} mm, fit {cam.sensor_fit})")
+    print(
+        f"                 {cam.lens:.3f} mm  95% [{lo * mm:.3f}, {hi * mm:.3f}] mm"
+        f"  (sensor {cam.sensor_width:.1f} mm, fit {cam.sensor_fit})"
+    )
     print(f"  field of view  {math.degrees(cam.angle_x):.2f} x {math.degrees(cam.angle_y):.2f} deg")
     loc = cam_obj.matrix_world.translation
     rot = euler_xyz_deg(cam_obj.matrix_world)
-    print(f"  camera         position ({loc.x:.4f}, {loc.y:.4f}, {loc.z:.4f})"
-          f"  rotation XYZ ({rot[0]:.2f}, {rot[1]:.2f}, {rot[2]:.2f}) deg")
-    print(f"  marks          noise {result['noise_px']:.3f} px ({result['noise_source']}),"
-          f" X-Y angle {result['orthogonality_deg']:.3f} deg")
+    print(
+        f"  camera         position ({loc.x:.4f}, {loc.y:.4f}, {loc.z:.4f})"
+        f"  rotation XYZ ({rot[0]:.2f}, {rot[1]:.2f}, {rot[2]:.2f}) deg"
+    )
+    print(
+        f"  marks          noise {result['noise_px']:.3f} px ({result['noise_source']}),"
+        f" X-Y angle {result['orthogonality_deg']:.3f} deg"
+    )
     lens = result.get("lens_distortion")
     if lens:
-        print(f"  lens           k1 {lens['k1']:+.4f}, k2 {lens['k2']:+.4f}, k3 {lens['k3']:+.4f}"
-              f" (marks undistorted; f settled in {lens['focal_iterations']} solves)")
+        print(
+            f"  lens           k1 {lens['k1']:+.4f}, k2 {lens['k2']:+.4f}, k3 {lens['k3']:+.4f}"
+            f" (marks undistorted; f settled in {lens['focal_iterations']} solves)"
+        )
     for warning in result.get("warnings", []):
         print(f"  warning        {warning}")
     truth_path = os.path.join(ROOT, "samples", entry.get("truth", "-"))
@@ -159,8 +175,10 @@ def calibrate(bpy, sample: str, entry: dict, out_dir: str) -> str:
         df = 100.0 * (f - truth["focal_px"]) / truth["focal_px"]
         inside = "inside" if lo <= truth["focal_px"] <= hi else "OUTSIDE"
         dpos = math.dist(tuple(loc), truth["camera_position"])
-        print(f"  ground truth   f {truth['focal_px']:.2f} px ({df:+.3f}%, {inside} the 95% interval),"
-              f" camera {dpos:.2e} from the true position")
+        print(
+            f"  ground truth   f {truth['focal_px']:.2f} px ({df:+.3f}%, {inside} the 95% interval),"
+            f" camera {dpos:.2e} from the true position"
+        )
     return picture
 
 

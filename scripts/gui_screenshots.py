@@ -25,8 +25,15 @@ MAX_BYTES = 300_000
 
 
 def run(args, env, timeout):
-    proc = subprocess.run([REAL_BLENDER, *args], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=timeout, start_new_session=True)
+    proc = subprocess.run(
+        [REAL_BLENDER, *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        start_new_session=True,
+    )
     return proc.returncode, proc.stdout + proc.stderr
 
 
@@ -38,8 +45,12 @@ def main():
     args = ap.parse_args()
     if not os.access(REAL_BLENDER, os.X_OK):
         sys.exit(f"error: {REAL_BLENDER} is missing; the screenshots need the real Blender.")
-    build = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "build_extension.py"),
-                            "--output-dir", "dist"], cwd=ROOT, capture_output=True, text=True)
+    build = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "scripts", "build_extension.py"), "--output-dir", "dist"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     if build.returncode != 0:
         sys.exit(f"error: building the extension failed:\n{build.stdout}{build.stderr}")
     images = os.path.abspath(args.images)
@@ -47,13 +58,47 @@ def main():
         sys.exit("error: --images must be inside the repository (the chroot sees only it and /tmp).")
     with tempfile.TemporaryDirectory(prefix="kanatani_shots_", dir="/tmp") as out:
         env = dict(os.environ, BLENDER_USER_RESOURCES=os.path.join(out, "user"))
-        code, log = run(["run", "-b", "--factory-startup", "--python", SESSION, "--", "--mode", "prepare",
-                         "--zip", ZIP, "--out", out], env, 120)
+        code, log = run(
+            [
+                "run",
+                "-b",
+                "--factory-startup",
+                "--python",
+                SESSION,
+                "--",
+                "--mode",
+                "prepare",
+                "--zip",
+                ZIP,
+                "--out",
+                out,
+            ],
+            env,
+            120,
+        )
         if code != 0:
             sys.exit(f"error: preparing the Blender user directory failed:\n{log[-2000:]}")
-        code, log = run(["gui", os.path.join(out, "start.blend"), "--python", SESSION, "--", "--mode",
-                         "screenshots", "--out", out, "--sample", args.sample, "--images", images,
-                         "--panel-scroll", str(args.panel_scroll)], env, 240)
+        code, log = run(
+            [
+                "gui",
+                os.path.join(out, "start.blend"),
+                "--python",
+                SESSION,
+                "--",
+                "--mode",
+                "screenshots",
+                "--out",
+                out,
+                "--sample",
+                args.sample,
+                "--images",
+                images,
+                "--panel-scroll",
+                str(args.panel_scroll),
+            ],
+            env,
+            240,
+        )
         report_path = os.path.join(out, "report.json")
         if not os.path.isfile(report_path):
             sys.exit(f"error: the GUI session wrote no report:\n{log[-3000:]}")

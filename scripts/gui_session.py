@@ -39,15 +39,19 @@ WATCHDOG_S = 200.0
 
 
 def parse_args():
-    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
     ap = argparse.ArgumentParser(prog="gui_session.py")
     ap.add_argument("--mode", choices=("prepare", "test", "screenshots"), required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--zip", default="")
     ap.add_argument("--sample", default="opencv_chessboard/left11")
     ap.add_argument("--images", default="", help="screenshots mode: write overlay.png and panel.png here")
-    ap.add_argument("--panel-scroll", type=int, default=6,
-                    help="screenshots mode: mouse-wheel steps that scroll the sidebar down to the result")
+    ap.add_argument(
+        "--panel-scroll",
+        type=int,
+        default=6,
+        help="screenshots mode: mouse-wheel steps that scroll the sidebar down to the result",
+    )
     return ap.parse_args(argv)
 
 
@@ -79,13 +83,15 @@ def quit_blender():
 
 # --- prepare (background) ---------------------------------------------------------------------------------
 
+
 def prepare():
     if not ARGS.zip or not os.path.isfile(ARGS.zip):
         REPORT["errors"].append(f"no extension zip at {ARGS.zip!r}")
         write_report()
         return
-    res = bpy.ops.extensions.package_install_files(filepath=ARGS.zip, repo="user_default",
-                                                   enable_on_install=True, overwrite=True)
+    res = bpy.ops.extensions.package_install_files(
+        filepath=ARGS.zip, repo="user_default", enable_on_install=True, overwrite=True
+    )
     check("extension installed", res == {"FINISHED"} and MODULE in bpy.context.preferences.addons)
     prefs = bpy.context.preferences
     prefs.view.show_splash = False
@@ -98,6 +104,7 @@ def prepare():
 
 
 # --- GUI helpers ------------------------------------------------------------------------------------------
+
 
 class Editor:
     """The Image Editor the test works in: the largest area of the first window, turned into one."""
@@ -123,8 +130,9 @@ class Editor:
         return next(r for r in self.area.regions if r.type == "UI")
 
     def override(self, region=None):
-        return bpy.context.temp_override(window=self.window, screen=self.window.screen, area=self.area,
-                                         region=region or self.region)
+        return bpy.context.temp_override(
+            window=self.window, screen=self.window.screen, area=self.area, region=region or self.region
+        )
 
     def transform(self):
         overlay = installed("kanatani_addon.blender.overlay")
@@ -193,14 +201,18 @@ class Pointer:
     def move(self, screen, via=None):
         """Move to ``screen`` (through ``via`` first, so that Blender gets a motion event even in place)."""
         via = via or (screen[0] + 3, screen[1] + 2)
-        yield from xdotool(f"xdotool mousemove {via[0]} {via[1]} sleep 0.05 "
-                           f"mousemove {screen[0]} {screen[1]}")
+        yield from xdotool(
+            f"xdotool mousemove {via[0]} {via[1]} sleep 0.05 mousemove {screen[0]} {screen[1]}"
+        )
         yield from self._confirm(f"pointer at {screen}", self._seen(screen))
 
     def glide(self, a, b, steps=8):
         """Move from a to b in steps, with the button state unchanged; wait until Blender saw b."""
-        hops = " ".join(f"mousemove {round(a[0] + k * (b[0] - a[0]) / steps)} "
-                        f"{round(a[1] + k * (b[1] - a[1]) / steps)} sleep 0.03" for k in range(1, steps + 1))
+        hops = " ".join(
+            f"mousemove {round(a[0] + k * (b[0] - a[0]) / steps)} "
+            f"{round(a[1] + k * (b[1] - a[1]) / steps)} sleep 0.03"
+            for k in range(1, steps + 1)
+        )
         yield from xdotool(f"xdotool {hops}")
         yield from self._confirm(f"pointer at {b}", self._seen(b))
 
@@ -262,8 +274,9 @@ def read_png(path):
 
 
 def lines_of(image):
-    return [[tuple(round(v, 4) for v in (*ln.p1, *ln.p2)) for ln in s.lines]
-            for s in image.kanatani.line_sets]
+    return [
+        [tuple(round(v, 4) for v in (*ln.p1, *ln.p2)) for ln in s.lines] for s in image.kanatani.line_sets
+    ]
 
 
 def near(a, b, tol):
@@ -271,6 +284,7 @@ def near(a, b, tol):
 
 
 # --- the GUI test -----------------------------------------------------------------------------------------
+
 
 def gui_test():
     tool = installed("kanatani_addon.blender.tool")
@@ -294,16 +308,24 @@ def gui_test():
     # the screen mapping: Blender sees the pointer on the region pixel it was sent to
     (sx, sy), (rx, ry) = editor.screen_of(640.0, 480.0)
     yield from xdotool(f"xdotool mousemove {sx - 20} {sy - 20} sleep 0.1 mousemove {sx} {sy}")
-    yield from until(lambda: tool.session.mouse_region is not None
-                     and tuple(tool.session.mouse_region) == (rx, ry))
+    yield from until(
+        lambda: tool.session.mouse_region is not None and tuple(tool.session.mouse_region) == (rx, ry)
+    )
     seen = tool.session.mouse_region
-    check("the pointer lands on the region pixel it was sent to",
-          seen is not None and tuple(seen) == (rx, ry), sent=[rx, ry], seen=list(seen) if seen else None)
+    check(
+        "the pointer lands on the region pixel it was sent to",
+        seen is not None and tuple(seen) == (rx, ry),
+        sent=[rx, ry],
+        seen=list(seen) if seen else None,
+    )
     away = (sx + 200, sy + 300)  # a place on the image with no mark near it
 
     # three lines: two in the X set, then a Y set and one line in it
-    plan = [((300.0, 300.0), (900.0, 250.0)), ((300.0, 600.0), (900.0, 660.0)),
-            ((1000.0, 200.0), (1080.0, 820.0))]
+    plan = [
+        ((300.0, 300.0), (900.0, 250.0)),
+        ((300.0, 600.0), (900.0, 660.0)),
+        ((1000.0, 200.0), (1080.0, 820.0)),
+    ]
     expected = []
     for k, (a, b) in enumerate(plan):
         if k == 2:
@@ -314,15 +336,26 @@ def gui_test():
         expected.append((editor.image_of_region(*ra) + editor.image_of_region(*rb), a + b))
     stored = lines_of(image)
     REPORT["lines_after_drawing"] = stored
-    check("three drags stored three lines in the right sets", [len(s) for s in stored] == [2, 1],
-          counts=[len(s) for s in stored])
+    check(
+        "three drags stored three lines in the right sets",
+        [len(s) for s in stored] == [2, 1],
+        counts=[len(s) for s in stored],
+    )
     flat = [ln for s in stored for ln in s]
     if len(flat) == 3:
         for k, ((exact, intended), got) in enumerate(zip(expected, flat, strict=True)):
-            check(f"line {k + 1} is stored where the pointer was (1e-3 px)", near(got, exact, 1e-3),
-                  stored=list(got), expected=list(exact))
-            check(f"line {k + 1} is within 1 px of the intended image points", near(got, intended, 1.0),
-                  stored=list(got), intended=list(intended))
+            check(
+                f"line {k + 1} is stored where the pointer was (1e-3 px)",
+                near(got, exact, 1e-3),
+                stored=list(got),
+                expected=list(exact),
+            )
+            check(
+                f"line {k + 1} is within 1 px of the intended image points",
+                near(got, intended, 1.0),
+                stored=list(got),
+                intended=list(intended),
+            )
     check("the axes of the sets", [s.axis for s in image.kanatani.line_sets] == ["X", "Y"])
     if len(flat) != 3:
         return
@@ -339,11 +372,15 @@ def gui_test():
         (px, py), _ = editor.screen_of(0.5 * (x1 + x2), 0.5 * (y1 + y2))
         want = overlay.AXIS_COLORS[axis][:3]
         # the line is 2.5 px wide and anti-aliased: its core is one of the 3 x 3 pixels around the point
-        patch = pixels[py - 1:py + 2, px - 1:px + 2].reshape(-1, 3)
+        patch = pixels[py - 1 : py + 2, px - 1 : px + 2].reshape(-1, 3)
         best = min(patch, key=lambda c: max(abs(u - v) for u, v in zip(c, want, strict=True)))
         rgb = [float(v) for v in best]
-        check(f"the {axis} line is drawn in the {axis} axis colour on screen",
-              max(abs(u - v) for u, v in zip(rgb, want, strict=True)) < 0.08, rgb=rgb, want=list(want))
+        check(
+            f"the {axis} line is drawn in the {axis} axis colour on screen",
+            max(abs(u - v) for u, v in zip(rgb, want, strict=True)) < 0.08,
+            rgb=rgb,
+            want=list(want),
+        )
     check("the overlay drew without errors", overlay.draw_errors == [], errors=list(overlay.draw_errors))
 
     # drag the end of line 1 by (+40, +30) screen px, grabbing it 2 px off the handle
@@ -354,8 +391,12 @@ def gui_test():
     i0, i1 = editor.image_of_region(*pointer.region(start)), editor.image_of_region(*pointer.region(stop))
     want = (x1, y1, x2 + i1[0] - i0[0], y2 + i1[1] - i0[1])
     got = lines_of(image)[0][0]
-    check("dragging a handle moves that endpoint by the mouse motion",
-          near(got, want, 2e-3) and len(lines_of(image)[0]) == 2, stored=list(got), expected=list(want))
+    check(
+        "dragging a handle moves that endpoint by the mouse motion",
+        near(got, want, 2e-3) and len(lines_of(image)[0]) == 2,
+        stored=list(got),
+        expected=list(want),
+    )
 
     # Shift: precise mode; with the tool's Precision set to 0.25 in its settings, 100 screen px of mouse
     # motion with Shift held move the end by 25
@@ -368,14 +409,18 @@ def gui_test():
     yield from pointer.press()
     yield from pointer.hold("shift", True, lambda: tool.session.tool.preview(tool.image_marks(image)).precise)
     yield from pointer.glide(sa, sb, steps=10)
-    yield from pointer.hold("shift", False,
-                            lambda: not tool.session.tool.preview(tool.image_marks(image)).precise)
+    yield from pointer.hold(
+        "shift", False, lambda: not tool.session.tool.preview(tool.image_marks(image)).precise
+    )
     yield from pointer.release()
     got = lines_of(image)[1][-1] if len(lines_of(image)[1]) == 2 else None
     p1, p2 = editor.image_of_region(*ra), editor.image_of_region(ra[0] + 100 * 0.25, ra[1])
-    check("Shift scales the motion by the tool's Precision, 0.25 (sub-pixel placement)",
-          got is not None and near(got, p1 + p2, 2e-3), stored=list(got) if got else None,
-          expected=list(p1 + p2))
+    check(
+        "Shift scales the motion by the tool's Precision, 0.25 (sub-pixel placement)",
+        got is not None and near(got, p1 + p2, 2e-3),
+        stored=list(got) if got else None,
+        expected=list(p1 + p2),
+    )
 
     # Esc cancels a drag in progress
     before = lines_of(image)
@@ -404,6 +449,7 @@ def gui_test():
 
     # Ctrl+Z undoes exactly one edit: the deleted line comes back
     yield from pointer.move(away)
+
     def undone():
         return [len(s.lines) for s in bpy.data.images["gui_board"].kanatani.line_sets] == [1, 2]
 
@@ -429,12 +475,17 @@ def gui_test():
     region = editor.region
     loupe_px = read_png(shot)[editor.window.height - 1 - (region.y + probe[1]), region.x + probe[0]]
     cursor = tool.session.tool.preview(tool.image_marks(image)).cursor
-    (vx, vy), _ = editor.screen_of(cursor[0] + (probe[0] - centre[0]) / zoom,
-                                   cursor[1] - (probe[1] - centre[1]) / zoom)
+    (vx, vy), _ = editor.screen_of(
+        cursor[0] + (probe[0] - centre[0]) / zoom, cursor[1] - (probe[1] - centre[1]) / zoom
+    )
     view_px = read_png(shot)[vy, vx]
     difference = max(abs(float(a) - float(b)) for a, b in zip(loupe_px, view_px, strict=True))
-    check("the loupe shows the image's own colours", difference < 0.06,
-          loupe=[float(v) for v in loupe_px], view=[float(v) for v in view_px])
+    check(
+        "the loupe shows the image's own colours",
+        difference < 0.06,
+        loupe=[float(v) for v in loupe_px],
+        view=[float(v) for v in view_px],
+    )
 
     # grid mode: click the nine board points of the sample in order
     with open(os.path.join(ROOT, "samples", "board", "board.problem.json"), encoding="utf-8") as fh:
@@ -452,15 +503,24 @@ def gui_test():
         yield from pointer.release()
         yield from until(lambda k=k: image.kanatani.grid_points[k].is_set)
     got = [tuple(p.co) if p.is_set else None for p in image.kanatani.grid_points]
-    check("nine clicks placed P1..P9 in order, where the pointer was",
-          all(g is not None and near(g, e, 2e-3) for g, e in zip(got, exact, strict=True)),
-          stored=[list(g) if g else None for g in got])
-    check("the grid points are within 1 px of the board's corners",
-          all(g is not None and near(g, t, 1.0) for g, t in zip(got, truth_points, strict=True)))
+    check(
+        "nine clicks placed P1..P9 in order, where the pointer was",
+        all(g is not None and near(g, e, 2e-3) for g, e in zip(got, exact, strict=True)),
+        stored=[list(g) if g else None for g in got],
+    )
+    check(
+        "the grid points are within 1 px of the board's corners",
+        all(g is not None and near(g, t, 1.0) for g, t in zip(got, truth_points, strict=True)),
+    )
     result = json.loads(image.kanatani.result_json) if image.kanatani.result_json else {}
     f = result.get("focal_px")
-    check("the live solve finds the focal length (within 3 %)", f is not None and abs(f / truth_f - 1) < 0.03,
-          focal_px=f, truth=truth_f, error=image.kanatani.error)
+    check(
+        "the live solve finds the focal length (within 3 %)",
+        f is not None and abs(f / truth_f - 1) < 0.03,
+        focal_px=f,
+        truth=truth_f,
+        error=image.kanatani.error,
+    )
     yield from pointer.move((sx + 300, sy + 250))
     editor.redraw()
     yield 0.5
@@ -471,6 +531,7 @@ def gui_test():
 
 
 # --- README screenshots -----------------------------------------------------------------------------------
+
 
 def gui_screenshots():
     tool = installed("kanatani_addon.blender.tool")
@@ -533,13 +594,30 @@ def gui_screenshots():
         jobs = [(screen, view, "overlay.png", "900x>"), (scrolled, side, "panel.png", "100%")]
         for source, (w, h, x, y), name, size in jobs:
             target = os.path.join(ARGS.images, name)
-            proc = subprocess.Popen(["convert", source, "-crop", f"{w}x{h}+{x}+{y}", "+repage",
-                                     "-resize", size, "-strip", "-dither", "None", "-colors", "256",
-                                     f"PNG8:{target}"])
+            proc = subprocess.Popen(
+                [
+                    "convert",
+                    source,
+                    "-crop",
+                    f"{w}x{h}+{x}+{y}",
+                    "+repage",
+                    "-resize",
+                    size,
+                    "-strip",
+                    "-dither",
+                    "None",
+                    "-colors",
+                    "256",
+                    f"PNG8:{target}",
+                ]
+            )
             while proc.poll() is None:
                 yield 0.1
-            check(f"wrote {name}", proc.returncode == 0 and os.path.isfile(target),
-                  bytes=os.path.getsize(target) if os.path.isfile(target) else None)
+            check(
+                f"wrote {name}",
+                proc.returncode == 0 and os.path.isfile(target),
+                bytes=os.path.getsize(target) if os.path.isfile(target) else None,
+            )
     REPORT["image"] = image.name
     REPORT["result"] = json.loads(image.kanatani.result_json) if image.kanatani.result_json else None
     check("the overlay drew without errors", overlay.draw_errors == [], errors=list(overlay.draw_errors))
@@ -547,6 +625,7 @@ def gui_screenshots():
 
 
 # --- driver -----------------------------------------------------------------------------------------------
+
 
 def run_steps(steps):
     started = time.monotonic()

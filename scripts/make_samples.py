@@ -56,12 +56,23 @@ def make_board(name: str, preset: str) -> dict:
     cfg = rb.PRESETS[preset]
     out = os.path.join(SAMPLES, name)
     os.makedirs(out, exist_ok=True)
-    camera = rb.camera_matrix_from_view(cfg["tilt_deg"], cfg["azimuth_deg"], cfg["roll_deg"], cfg["distance"],
-                                        cfg["target"])
-    truth = rb.render_board(os.path.join(out, "board.png"), cfg["width"], cfg["height"], None, camera, 1.0,
-                            lens_mm=cfg["lens_mm"], sensor_width_mm=cfg["sensor_width_mm"],
-                            sensor_fit=cfg["sensor_fit"], samples=BOARD_SAMPLES_PER_PIXEL, seed=0,
-                            verify=True)
+    camera = rb.camera_matrix_from_view(
+        cfg["tilt_deg"], cfg["azimuth_deg"], cfg["roll_deg"], cfg["distance"], cfg["target"]
+    )
+    truth = rb.render_board(
+        os.path.join(out, "board.png"),
+        cfg["width"],
+        cfg["height"],
+        None,
+        camera,
+        1.0,
+        lens_mm=cfg["lens_mm"],
+        sensor_width_mm=cfg["sensor_width_mm"],
+        sensor_fit=cfg["sensor_fit"],
+        samples=BOARD_SAMPLES_PER_PIXEL,
+        seed=0,
+        verify=True,
+    )
     truth["image"] = "board.png"
     truth["preset"] = preset
     truth["command"] = f"python scripts/render_board.py --preset {preset} --samples {BOARD_SAMPLES_PER_PIXEL}"
@@ -74,6 +85,7 @@ def make_board(name: str, preset: str) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 # OpenCV photos
 # ----------------------------------------------------------------------------------------------------------
+
 
 def opencv_truth(data: dict) -> dict:
     """OpenCV's calibration of one photo in the project's conventions (pixels +0.5, scene frame F X_board)."""
@@ -105,7 +117,9 @@ def opencv_truth(data: dict) -> dict:
         "corners_px": (np.array(data["corners_px"], dtype=float) + 0.5).tolist(),
         "tilt_deg": float(np.degrees(np.arccos(abs(r[2, 2])))),
         "opencv": {
-            "rvec": data["rvec"], "tvec": data["tvec"], "R_world_to_camera": data["R_world_to_camera"],
+            "rvec": data["rvec"],
+            "tvec": data["tvec"],
+            "R_world_to_camera": data["R_world_to_camera"],
             "principal_point_opencv_px": data["principal_point"],
             "f_from_vanishing_points_px": data["checks"]["f_from_vps_px"],
             "reprojection_rms_px": data["checks"]["reproj_rms_yml_pose_px"],
@@ -142,8 +156,11 @@ def opencv_problem(data: dict, truth: dict) -> dict:
         "image_size": truth["image_size"],
         "principal_point": truth["principal_point"],
         "lines": {"x": rows, "y": cols},
-        "scale": {"origin": corners[0, 0].tolist(), "point": corners[0, OPENCV_COLS - 1].tolist(),
-                  "distance": (OPENCV_COLS - 1) * OPENCV_SQUARE_M},
+        "scale": {
+            "origin": corners[0, 0].tolist(),
+            "point": corners[0, OPENCV_COLS - 1].tolist(),
+            "distance": (OPENCV_COLS - 1) * OPENCV_SQUARE_M,
+        },
     }
 
 
@@ -224,8 +241,12 @@ def make_board_lens() -> dict:
                 prob["scale"][key] = distort(prob["scale"][key])[0].tolist()
         prob["lens_distortion"] = lens
         write_json(os.path.join(out, name), prob)
-    truth = {**truth, "lens_distortion": lens, "image": "board.png",
-             "command": "python scripts/make_samples.py --only board_lens (from samples/board/)"}
+    truth = {
+        **truth,
+        "lens_distortion": lens,
+        "image": "board.png",
+        "command": "python scripts/make_samples.py --only board_lens (from samples/board/)",
+    }
     truth.pop("verification", None)
     write_json(os.path.join(out, "truth.json"), truth)
     return truth
@@ -235,21 +256,34 @@ def write_index() -> None:
     """samples/index.json: every sample's image, problem(s) and truth, relative to samples/."""
     samples = {}
     for name in BOARD_SAMPLES:
-        samples[name] = {"kind": "rendered board", "image": f"{name}/board.png",
-                         "problem": f"{name}/board.problem.json",
-                         "problem_lines": f"{name}/board_lines.problem.json", "truth": f"{name}/truth.json"}
-    samples[LENS_SAMPLE] = {"kind": "rendered board, lens distortion", "image": f"{LENS_SAMPLE}/board.png",
-                            "problem": f"{LENS_SAMPLE}/board.problem.json",
-                            "problem_lines": f"{LENS_SAMPLE}/board_lines.problem.json",
-                            "truth": f"{LENS_SAMPLE}/truth.json"}
+        samples[name] = {
+            "kind": "rendered board",
+            "image": f"{name}/board.png",
+            "problem": f"{name}/board.problem.json",
+            "problem_lines": f"{name}/board_lines.problem.json",
+            "truth": f"{name}/truth.json",
+        }
+    samples[LENS_SAMPLE] = {
+        "kind": "rendered board, lens distortion",
+        "image": f"{LENS_SAMPLE}/board.png",
+        "problem": f"{LENS_SAMPLE}/board.problem.json",
+        "problem_lines": f"{LENS_SAMPLE}/board_lines.problem.json",
+        "truth": f"{LENS_SAMPLE}/truth.json",
+    }
     for name in OPENCV_IMAGES:
-        samples["opencv_" + name] = {"kind": "photo (OpenCV, Apache-2.0)",
-                                     "image": f"opencv_chessboard/{name}.png",
-                                     "problem": f"opencv_chessboard/{name}.problem.json",
-                                     "truth": f"opencv_chessboard/{name}.truth.json"}
-    write_json(os.path.join(SAMPLES, "index.json"),
-               {"main": {"synthetic": "board", "real": "opencv_" + MAIN_OPENCV_IMAGE, "lens": LENS_SAMPLE},
-                "samples": samples})
+        samples["opencv_" + name] = {
+            "kind": "photo (OpenCV, Apache-2.0)",
+            "image": f"opencv_chessboard/{name}.png",
+            "problem": f"opencv_chessboard/{name}.problem.json",
+            "truth": f"opencv_chessboard/{name}.truth.json",
+        }
+    write_json(
+        os.path.join(SAMPLES, "index.json"),
+        {
+            "main": {"synthetic": "board", "real": "opencv_" + MAIN_OPENCV_IMAGE, "lens": LENS_SAMPLE},
+            "samples": samples,
+        },
+    )
 
 
 def main(argv=None) -> int:
@@ -260,8 +294,10 @@ def main(argv=None) -> int:
         for name, preset in BOARD_SAMPLES.items():
             truth = make_board(name, preset)
             v = truth["verification"]["ridge_minus_centre_line_px"]
-            print(f"{name}: f = {truth['focal_px']:.4f} px, tilt {truth['tilt_deg']:.1f} deg, "
-                  f"ridge vs projected line max {v['max_abs']:.3f} px, rms {v['rms']:.3f} px")
+            print(
+                f"{name}: f = {truth['focal_px']:.4f} px, tilt {truth['tilt_deg']:.1f} deg, "
+                f"ridge vs projected line max {v['max_abs']:.3f} px, rms {v['rms']:.3f} px"
+            )
     if args.only in (None, "board", "board_lens"):
         make_board_lens()
         print(f"{LENS_SAMPLE}: {LENS_SOURCE} through a lens with k1 = {LENS_K[0]}")

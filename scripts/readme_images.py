@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Copy the demo's annotated pictures into docs/images/ for the README, scaled down to stay small.
 
-    python scripts/readme_images.py [--out out]      (run `make demo` first)
+python scripts/readme_images.py [--out out]      (run `make demo` first)
 """
 
 import argparse

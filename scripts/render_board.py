@@ -54,12 +54,28 @@ BLENDER_FROM_CAMERA = np.diag([1.0, -1.0, -1.0])
 # reasonably close to the image, so the focal length is well determined.
 PRESETS = {
     "landscape": dict(
-        width=1280, height=960, lens_mm=35.0, sensor_width_mm=36.0, sensor_fit="AUTO",
-        tilt_deg=50.0, azimuth_deg=-125.0, roll_deg=6.0, distance=5.0, target=(-0.12, -0.2, 0.0),
+        width=1280,
+        height=960,
+        lens_mm=35.0,
+        sensor_width_mm=36.0,
+        sensor_fit="AUTO",
+        tilt_deg=50.0,
+        azimuth_deg=-125.0,
+        roll_deg=6.0,
+        distance=5.0,
+        target=(-0.12, -0.2, 0.0),
     ),
     "portrait": dict(
-        width=768, height=1024, lens_mm=30.0, sensor_width_mm=36.0, sensor_fit="AUTO",
-        tilt_deg=45.0, azimuth_deg=-60.0, roll_deg=-8.0, distance=4.6, target=(-0.1, 0.1, 0.0),
+        width=768,
+        height=1024,
+        lens_mm=30.0,
+        sensor_width_mm=36.0,
+        sensor_fit="AUTO",
+        tilt_deg=45.0,
+        azimuth_deg=-60.0,
+        roll_deg=-8.0,
+        distance=4.6,
+        target=(-0.1, 0.1, 0.0),
     ),
 }
 
@@ -68,8 +84,10 @@ PRESETS = {
 # Camera geometry (pure numpy)
 # ----------------------------------------------------------------------------------------------------------
 
-def focal_px_from_lens(lens_mm: float, sensor_width_mm: float, sensor_fit: str, width: int,
-                       height: int) -> float:
+
+def focal_px_from_lens(
+    lens_mm: float, sensor_width_mm: float, sensor_fit: str, width: int, height: int
+) -> float:
     """Focal length in pixels of a Blender camera (square pixels, sensor_height unused unless VERTICAL).
 
     AUTO fits the sensor width to the larger image dimension, HORIZONTAL to the width; for VERTICAL pass the
@@ -86,8 +104,9 @@ def focal_px_from_lens(lens_mm: float, sensor_width_mm: float, sensor_fit: str, 
     return lens_mm / sensor_width_mm * size
 
 
-def camera_matrix_from_view(tilt_deg: float, azimuth_deg: float, roll_deg: float, distance: float,
-                            target=(0.0, 0.0, 0.0)) -> np.ndarray:
+def camera_matrix_from_view(
+    tilt_deg: float, azimuth_deg: float, roll_deg: float, distance: float, target=(0.0, 0.0, 0.0)
+) -> np.ndarray:
     """Blender camera world matrix (4, 4) looking at ``target`` on the board plane Z = 0.
 
     The camera sits at ``distance`` from the target, ``tilt_deg`` away from the board normal +Z, at the
@@ -134,8 +153,18 @@ def vanishing_point(direction_scene, camera_matrix_world, focal_px, principal_po
     return np.asarray(principal_point, dtype=float) + focal_px * d[:2] / d[2]
 
 
-def board_truth(width, height, camera_matrix_world, square_size, *, lens_mm, sensor_width_mm,
-                sensor_fit="AUTO", line_width=0.04, margin=0.45) -> dict:
+def board_truth(
+    width,
+    height,
+    camera_matrix_world,
+    square_size,
+    *,
+    lens_mm,
+    sensor_width_mm,
+    sensor_fit="AUTO",
+    line_width=0.04,
+    margin=0.45,
+) -> dict:
     """The exact ground truth of a board picture (everything from the camera, nothing from pixels)."""
     m = np.asarray(camera_matrix_world, dtype=float)
     f = focal_px_from_lens(lens_mm, sensor_width_mm, sensor_fit, width, height)
@@ -205,6 +234,7 @@ def lines_problem(truth: dict) -> dict:
 # Image helpers (numpy + zlib only)
 # ----------------------------------------------------------------------------------------------------------
 
+
 def write_png_gray(path: str, image: np.ndarray) -> None:
     """Write an 8-bit greyscale PNG from a (H, W) uint8 array, top row first (deterministic bytes)."""
     image = np.ascontiguousarray(image, dtype=np.uint8)
@@ -243,13 +273,18 @@ def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     x0 = np.clip(np.floor(x).astype(int), 0, image.shape[1] - 2)
     y0 = np.clip(np.floor(y).astype(int), 0, image.shape[0] - 2)
     fx, fy = x - x0, y - y0
-    return ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x0 + 1]
-            + (1 - fx) * fy * image[y0 + 1, x0] + fx * fy * image[y0 + 1, x0 + 1])
+    return (
+        (1 - fx) * (1 - fy) * image[y0, x0]
+        + fx * (1 - fy) * image[y0, x0 + 1]
+        + (1 - fx) * fy * image[y0 + 1, x0]
+        + fx * fy * image[y0 + 1, x0 + 1]
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------
 # Blender scene
 # ----------------------------------------------------------------------------------------------------------
+
 
 def _use_nodes(block):
     """Turn on the node tree (Blender 4.2-5.x need it; 5.0 warns that the switch will go away in 6.0)."""
@@ -304,12 +339,31 @@ def _board_mesh(bpy, name, square_size, line_width, margin):
     return mesh
 
 
-def render_board(path: str, width: int, height: int, focal_px: float | None = None,
-                 camera_matrix_world=None, square_size: float = 1.0, *, lens_mm: float | None = None,
-                 sensor_width_mm: float = 36.0, sensor_fit: str = "AUTO", samples: int = 32, seed: int = 0,
-                 noise_sigma: float = 0.0, blur_sigma: float = 0.0, line_width: float = 0.04,
-                 margin: float = 0.45, ground: bool = True, white: float = 0.85, black: float = 0.05,
-                 grey: float = 0.4, background: float = 0.25, threads: int = 2, verify: bool = False) -> dict:
+def render_board(
+    path: str,
+    width: int,
+    height: int,
+    focal_px: float | None = None,
+    camera_matrix_world=None,
+    square_size: float = 1.0,
+    *,
+    lens_mm: float | None = None,
+    sensor_width_mm: float = 36.0,
+    sensor_fit: str = "AUTO",
+    samples: int = 32,
+    seed: int = 0,
+    noise_sigma: float = 0.0,
+    blur_sigma: float = 0.0,
+    line_width: float = 0.04,
+    margin: float = 0.45,
+    ground: bool = True,
+    white: float = 0.85,
+    black: float = 0.05,
+    grey: float = 0.4,
+    background: float = 0.25,
+    threads: int = 2,
+    verify: bool = False,
+) -> dict:
     """Render the board to ``path`` (8-bit greyscale PNG) and return the exact ground-truth dict.
 
     Args:
@@ -342,9 +396,17 @@ def render_board(path: str, width: int, height: int, focal_px: float | None = No
     if lens_mm is None:
         size = {"AUTO": max(width, height), "HORIZONTAL": width, "VERTICAL": height}[sensor_fit]
         lens_mm = focal_px * sensor_width_mm / size
-    truth = board_truth(width, height, camera_matrix_world, square_size, lens_mm=lens_mm,
-                        sensor_width_mm=sensor_width_mm, sensor_fit=sensor_fit, line_width=line_width,
-                        margin=margin)
+    truth = board_truth(
+        width,
+        height,
+        camera_matrix_world,
+        square_size,
+        lens_mm=lens_mm,
+        sensor_width_mm=sensor_width_mm,
+        sensor_fit=sensor_fit,
+        line_width=line_width,
+        margin=margin,
+    )
 
     scene = bpy.data.scenes.new("kanatani_board_render")
     created = {"objects": [], "meshes": [], "materials": [], "cameras": [], "worlds": []}
@@ -467,10 +529,18 @@ def render_board(path: str, width: int, height: int, focal_px: float | None = No
     write_png_gray(path, out8)
 
     truth["render"] = {
-        "engine": "CYCLES", "samples": int(samples), "seed": int(seed),
+        "engine": "CYCLES",
+        "samples": int(samples),
+        "seed": int(seed),
         "pixel_filter": "Blackman-Harris 1.5 px",
-        "noise_sigma_gray": float(noise_sigma), "blur_sigma_px": float(blur_sigma), "intensities": {
-            "white": white, "black": black, "ground": grey if ground else None, "background": background},
+        "noise_sigma_gray": float(noise_sigma),
+        "blur_sigma_px": float(blur_sigma),
+        "intensities": {
+            "white": white,
+            "black": black,
+            "ground": grey if ground else None,
+            "background": background,
+        },
         "value_encoding": "linear coverage (Raw view transform), 8-bit grey",
         "blender_projection_max_error_px": bl_err,
     }
@@ -482,6 +552,7 @@ def render_board(path: str, width: int, height: int, focal_px: float | None = No
 # ----------------------------------------------------------------------------------------------------------
 # Verification: the rendered lines against the projected lines
 # ----------------------------------------------------------------------------------------------------------
+
 
 def measure_line_ridges(image: np.ndarray, truth: dict, stations: int = 5) -> dict:
     """Measure the dark stripes across the six grid lines and compare with the exact projection.
@@ -506,8 +577,9 @@ def measure_line_ridges(image: np.ndarray, truth: dict, stations: int = 5) -> di
             across = np.array([-along[1], along[0], 0.0])
             for t in np.concatenate([np.linspace(0.2, 0.8, stations), np.linspace(1.2, 1.8, stations)]):
                 c3 = a3 + along * t * s
-                pts = project_points(np.array([c3, c3 + along * 1e-3 * s, c3 + across * w / 2,
-                                               c3 - across * w / 2]), m, f, pp)
+                pts = project_points(
+                    np.array([c3, c3 + along * 1e-3 * s, c3 + across * w / 2, c3 - across * w / 2]), m, f, pp
+                )
                 c2 = pts[0]
                 tangent = (pts[1] - pts[0]) / np.linalg.norm(pts[1] - pts[0])
                 normal = np.array([-tangent[1], tangent[0]])
@@ -517,7 +589,7 @@ def measure_line_ridges(image: np.ndarray, truth: dict, stations: int = 5) -> di
                 u = np.linspace(-span, span, int(span * 40) + 1)
                 prof = sample_bilinear(image, c2 + u[:, None] * normal)
                 lo = prof.min()
-                hi = np.median(np.concatenate([prof[: len(u) // 8], prof[-len(u) // 8:]]))
+                hi = np.median(np.concatenate([prof[: len(u) // 8], prof[-len(u) // 8 :]]))
                 level = 0.5 * (lo + hi)
                 k_min = int(np.argmin(prof))
                 left = np.nonzero(prof[:k_min] > level)[0]
@@ -535,10 +607,16 @@ def measure_line_ridges(image: np.ndarray, truth: dict, stations: int = 5) -> di
     oc, oe, we = (np.array(v) for v in (offsets_centre, offsets_edges, width_err))
     return {
         "stations": int(len(oc)),
-        "ridge_minus_centre_line_px": {"max_abs": float(np.max(np.abs(oc))),
-                                       "rms": float(np.sqrt(np.mean(oc**2))), "mean": float(np.mean(oc))},
-        "ridge_minus_edge_midpoint_px": {"max_abs": float(np.max(np.abs(oe))),
-                                         "rms": float(np.sqrt(np.mean(oe**2))), "mean": float(np.mean(oe))},
+        "ridge_minus_centre_line_px": {
+            "max_abs": float(np.max(np.abs(oc))),
+            "rms": float(np.sqrt(np.mean(oc**2))),
+            "mean": float(np.mean(oc)),
+        },
+        "ridge_minus_edge_midpoint_px": {
+            "max_abs": float(np.max(np.abs(oe))),
+            "rms": float(np.sqrt(np.mean(oe**2))),
+            "mean": float(np.mean(oe)),
+        },
         "stripe_width_error_px": {"max_abs": float(np.max(np.abs(we))), "mean": float(np.mean(we))},
     }
 
@@ -547,11 +625,17 @@ def measure_line_ridges(image: np.ndarray, truth: dict, stations: int = 5) -> di
 # Command line
 # ----------------------------------------------------------------------------------------------------------
 
+
 def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=sorted(PRESETS), default="landscape",
-                   help="named camera; the options below override its values")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="landscape",
+        help="named camera; the options below override its values",
+    )
     p.add_argument("--width", type=int)
     p.add_argument("--height", type=int)
     p.add_argument("--focal-px", type=float, help="focal length in pixels (instead of --lens-mm)")
@@ -562,8 +646,9 @@ def parse_args(argv):
     p.add_argument("--azimuth-deg", type=float, help="direction of the camera around the board normal")
     p.add_argument("--roll-deg", type=float, help="image rotation, counter-clockwise")
     p.add_argument("--distance", type=float, help="camera distance from the target, in squares")
-    p.add_argument("--target", type=float, nargs=2, metavar=("X", "Y"),
-                   help="aim point on the board, in squares")
+    p.add_argument(
+        "--target", type=float, nargs=2, metavar=("X", "Y"), help="aim point on the board, in squares"
+    )
     p.add_argument("--camera-matrix-world", help="JSON 4x4 Blender camera world matrix (overrides the view)")
     p.add_argument("--square-size", type=float, default=1.0)
     p.add_argument("--samples", type=int, default=32)
@@ -581,8 +666,17 @@ def parse_args(argv):
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     cfg = dict(PRESETS[args.preset])
-    for key in ("width", "height", "lens_mm", "sensor_width_mm", "sensor_fit", "tilt_deg", "azimuth_deg",
-                "roll_deg", "distance"):
+    for key in (
+        "width",
+        "height",
+        "lens_mm",
+        "sensor_width_mm",
+        "sensor_fit",
+        "tilt_deg",
+        "azimuth_deg",
+        "roll_deg",
+        "distance",
+    ):
         if getattr(args, key) is not None:
             cfg[key] = getattr(args, key)
     if args.target is not None:
@@ -591,16 +685,34 @@ def main(argv=None) -> int:
     if args.camera_matrix_world:
         cmw = np.array(json.loads(args.camera_matrix_world), dtype=float)
     else:
-        cmw = camera_matrix_from_view(cfg["tilt_deg"], cfg["azimuth_deg"], cfg["roll_deg"],
-                                      cfg["distance"] * s, np.asarray(cfg["target"]) * s)
+        cmw = camera_matrix_from_view(
+            cfg["tilt_deg"],
+            cfg["azimuth_deg"],
+            cfg["roll_deg"],
+            cfg["distance"] * s,
+            np.asarray(cfg["target"]) * s,
+        )
     lens = None if args.focal_px is not None else cfg["lens_mm"]
     os.makedirs(args.out, exist_ok=True)
     png = os.path.join(args.out, args.name + ".png")
-    truth = render_board(png, cfg["width"], cfg["height"], args.focal_px, cmw, s, lens_mm=lens,
-                         sensor_width_mm=cfg["sensor_width_mm"], sensor_fit=cfg["sensor_fit"],
-                         samples=args.samples, seed=args.seed, noise_sigma=args.noise_sigma,
-                         blur_sigma=args.blur, line_width=args.line_width, ground=not args.no_ground,
-                         verify=args.verify)
+    truth = render_board(
+        png,
+        cfg["width"],
+        cfg["height"],
+        args.focal_px,
+        cmw,
+        s,
+        lens_mm=lens,
+        sensor_width_mm=cfg["sensor_width_mm"],
+        sensor_fit=cfg["sensor_fit"],
+        samples=args.samples,
+        seed=args.seed,
+        noise_sigma=args.noise_sigma,
+        blur_sigma=args.blur,
+        line_width=args.line_width,
+        ground=not args.no_ground,
+        verify=args.verify,
+    )
     with open(os.path.join(args.out, args.name + ".truth.json"), "w") as fh:
         json.dump(truth, fh, indent=1)
         fh.write("\n")

@@ -52,6 +52,7 @@ def project(points3, truth):
 # Structural validation per docs/problem-schema.md
 # ----------------------------------------------------------------------------------------------------------
 
+
 def _finite_xy(p):
     assert isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) for v in p), p
     assert all(math.isfinite(v) for v in p)
@@ -70,8 +71,19 @@ def _check_line(line):
 
 
 def validate_problem(problem):
-    allowed = {"image_size", "principal_point", "lines", "axes", "grid", "scale", "origin", "line_noise_px",
-               "focal_px", "estimate_principal_point", "options"}
+    allowed = {
+        "image_size",
+        "principal_point",
+        "lines",
+        "axes",
+        "grid",
+        "scale",
+        "origin",
+        "line_noise_px",
+        "focal_px",
+        "estimate_principal_point",
+        "options",
+    }
     assert set(problem) <= allowed, set(problem) - allowed
     w, h = problem["image_size"]
     assert isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0
@@ -130,6 +142,7 @@ def focal_from_segments(xs, ys, pp):
 # Rendered boards
 # ----------------------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("name", BOARDS)
 def test_board_files_and_schema(name):
     truth = load(name, "truth.json")
@@ -158,8 +171,17 @@ def test_board_truth_camera(name):
     size = {"AUTO": max(w, h), "HORIZONTAL": w, "VERTICAL": h}[truth["sensor_fit"]]
     assert truth["focal_px"] == pytest.approx(truth["lens_mm"] / truth["sensor_width_mm"] * size, rel=1e-12)
     s = truth["square_size"]
-    expected = [[-s, s, 0], [0, s, 0], [s, s, 0], [s, 0, 0], [s, -s, 0], [0, -s, 0], [-s, -s, 0], [-s, 0, 0],
-                [0, 0, 0]]
+    expected = [
+        [-s, s, 0],
+        [0, s, 0],
+        [s, s, 0],
+        [s, 0, 0],
+        [s, -s, 0],
+        [0, -s, 0],
+        [-s, -s, 0],
+        [-s, 0, 0],
+        [0, 0, 0],
+    ]
     np.testing.assert_allclose(truth["board_points_3d"], expected, atol=0)
     np.testing.assert_allclose(project(truth["board_points_3d"], truth), truth["board_points_px"], atol=1e-6)
     # Every board point is inside the picture, and the sample has the promised tilt.
@@ -243,6 +265,7 @@ def test_render_helpers_are_consistent():
 # OpenCV photos
 # ----------------------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("name", OPENCV_NAMES)
 def test_opencv_files_and_schema(name):
     truth = load("opencv_chessboard", name + ".truth.json")
@@ -269,8 +292,9 @@ def test_opencv_truth_reprojects_onto_the_marks(name):
     problem = load("opencv_chessboard", name + ".problem.json")
     check_camera(truth)
     assert truth["focal_px"] == OPENCV_FOCAL
-    np.testing.assert_allclose(truth["principal_point"],
-                               np.array(truth["opencv"]["principal_point_opencv_px"]) + 0.5, atol=1e-12)
+    np.testing.assert_allclose(
+        truth["principal_point"], np.array(truth["opencv"]["principal_point_opencv_px"]) + 0.5, atol=1e-12
+    )
     np.testing.assert_allclose(problem["principal_point"], truth["principal_point"], atol=0)
     corners = np.array(truth["corners_px"]).reshape(6, 9, 2)
     scene = np.array(truth["corners_scene"]).reshape(6, 9, 3)
@@ -305,12 +329,19 @@ def test_opencv_conversion_matches_opencv_projection(name):
     with open(os.path.join(SHARED_OPENCV, name + ".json")) as fh:
         data = json.load(fh)
     truth = load("opencv_chessboard", name + ".truth.json")
-    proj, _ = cv2.projectPoints(np.array(data["corners_board_m"]), np.array(data["rvec"]),
-                                np.array(data["tvec"]), np.array(data["K"]), None)
+    proj, _ = cv2.projectPoints(
+        np.array(data["corners_board_m"]),
+        np.array(data["rvec"]),
+        np.array(data["tvec"]),
+        np.array(data["K"]),
+        None,
+    )
     np.testing.assert_allclose(project(truth["corners_scene"], truth), proj[:, 0] + 0.5, atol=1e-6)
     np.testing.assert_allclose(truth["corners_px"], np.array(data["corners_px"]) + 0.5, atol=1e-12)
-    with open(os.path.join(SHARED_OPENCV, name + ".png"), "rb") as a, \
-            open(os.path.join(SAMPLES, "opencv_chessboard", name + ".png"), "rb") as b:
+    with (
+        open(os.path.join(SHARED_OPENCV, name + ".png"), "rb") as a,
+        open(os.path.join(SAMPLES, "opencv_chessboard", name + ".png"), "rb") as b,
+    ):
         assert a.read() == b.read()
 
 
@@ -329,8 +360,10 @@ def test_render_board_small_image_is_exact_and_leaves_no_data(tmp_path):
     Blender's camera model, noise and blur keep the size, and no datablock is left behind."""
     bpy = pytest.importorskip("bpy")
     cv2 = pytest.importorskip("cv2")
-    before = {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "materials", "cameras", "worlds",
-                                                     "scenes", "images")}
+    before = {
+        k: len(getattr(bpy.data, k))
+        for k in ("objects", "meshes", "materials", "cameras", "worlds", "scenes", "images")
+    }
     m = rb.camera_matrix_from_view(48.0, -130.0, 10.0, 4.2, (0.0, 0.0, 0.0))
     path = str(tmp_path / "small.png")
     truth = rb.render_board(path, 400, 300, 380.0, m, 0.5, samples=16, seed=1, line_width=0.06, verify=True)
@@ -354,6 +387,7 @@ def test_render_board_small_image_is_exact_and_leaves_no_data(tmp_path):
 # ----------------------------------------------------------------------------------------------------------
 # Solving the samples (kanatani_addon.nvector.solve_problem)
 # ----------------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", BOARDS)
 @pytest.mark.parametrize("problem_file", ["board.problem.json", "board_lines.problem.json"])
@@ -385,8 +419,9 @@ def test_the_board_through_a_lens_gives_the_true_camera_only_with_the_lens(probl
     pinhole = load("board", problem_file)
     c, f = board["principal_point"], board["focal_px"]
     if "grid" in prob:
-        np.testing.assert_allclose(prob["grid"]["points"], distort_pixels(pinhole["grid"]["points"], c, f, k),
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            prob["grid"]["points"], distort_pixels(pinhole["grid"]["points"], c, f, k), atol=1e-9
+        )
     result = solve_problem(prob)
     assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=1e-9)
     np.testing.assert_allclose(result["rotation"], truth["rotation"], atol=1e-9)

@@ -24,6 +24,7 @@ SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
 
 # --- pure conversions (pixels <-> millimetres) --------------------------------------------------------------
 
+
 def resolved_sensor_fit(sensor_fit, width, height):
     """'HORIZONTAL' or 'VERTICAL': the image dimension the sensor spans (AUTO: the larger, ties: width)."""
     if sensor_fit == "AUTO":
@@ -45,14 +46,20 @@ def fitted_dimension_px(sensor_fit, width, height):
 
 def lens_mm_from_focal_px(focal_px, width, height, sensor_width, sensor_height, sensor_fit):
     """Lens (mm) of a camera whose focal length is ``focal_px`` pixels on a ``width`` x ``height`` image."""
-    return focal_px * sensor_size_mm(sensor_fit, sensor_width, sensor_height) / fitted_dimension_px(
-        sensor_fit, width, height)
+    return (
+        focal_px
+        * sensor_size_mm(sensor_fit, sensor_width, sensor_height)
+        / fitted_dimension_px(sensor_fit, width, height)
+    )
 
 
 def focal_px_from_lens_mm(lens_mm, width, height, sensor_width, sensor_height, sensor_fit):
     """Focal length in pixels of a camera with ``lens_mm``; the inverse of :func:`lens_mm_from_focal_px`."""
-    return lens_mm * fitted_dimension_px(sensor_fit, width, height) / sensor_size_mm(
-        sensor_fit, sensor_width, sensor_height)
+    return (
+        lens_mm
+        * fitted_dimension_px(sensor_fit, width, height)
+        / sensor_size_mm(sensor_fit, sensor_width, sensor_height)
+    )
 
 
 def shift_from_principal_point(principal_point, width, height, sensor_fit):
@@ -74,8 +81,10 @@ def principal_point_from_shift(shift, width, height, sensor_fit):
 
 def field_of_view_deg(focal_px, width, height):
     """(horizontal, vertical, diagonal) full angles of view in degrees for a centred principal point."""
+
     def angle(size):
         return math.degrees(2.0 * math.atan(size / (2.0 * focal_px)))
+
     return angle(width), angle(height), angle(math.hypot(width, height))
 
 
@@ -87,6 +96,7 @@ def board_points_scene(square_size):
 
 
 # --- writing into Blender -----------------------------------------------------------------------------------
+
 
 def _matrix_from_result(result):
     try:
@@ -107,8 +117,14 @@ def _result_numbers(result):
         cx, cy = (float(v) for v in result.get("principal_point") or (width / 2.0, height / 2.0))
     except (KeyError, TypeError, ValueError):
         raise CalibrationError("The result is incomplete; solve the image again.") from None
-    if not (math.isfinite(focal) and focal > 0.0 and width > 0 and height > 0
-            and math.isfinite(cx) and math.isfinite(cy)):
+    if not (
+        math.isfinite(focal)
+        and focal > 0.0
+        and width > 0
+        and height > 0
+        and math.isfinite(cx)
+        and math.isfinite(cy)
+    ):
         raise CalibrationError("The result has no usable focal length; solve the image again.")
     return focal, width, height, (cx, cy)
 
@@ -134,22 +150,26 @@ def _check_target(scene, image, target):
         obj = scene.camera
         if obj is None:
             raise CalibrationError(
-                "The scene has no camera; add a camera (Add > Camera) or apply to a new camera.")
+                "The scene has no camera; add a camera (Add > Camera) or apply to a new camera."
+            )
         if obj.type != "CAMERA":
             raise CalibrationError(
                 f"The scene camera '{obj.name}' is not a camera object; set a camera as the scene camera "
-                "or apply to a new camera.")
+                "or apply to a new camera."
+            )
         if obj.library is not None or obj.data.library is not None:
             raise CalibrationError(
                 f"The scene camera '{obj.name}' is linked from another file and cannot be changed; make it "
-                "local first or apply to a new camera.")
+                "local first or apply to a new camera."
+            )
     else:
         name = image_camera_name(image)
         obj = bpy.data.objects.get(name)
         if obj is not None and obj.type != "CAMERA":
             raise CalibrationError(
                 f"An object named '{name}' exists and is not a camera; rename it or apply to the scene "
-                "camera.")
+                "camera."
+            )
 
 
 def _new_camera(scene, name):
@@ -248,7 +268,8 @@ def apply_result(scene, image, result, target="SCENE", add_board=False, sensor_w
     if image is not None and tuple(int(v) for v in image.size) != (width, height):
         raise CalibrationError(
             f"The result is for a {width}x{height} image but '{image.name}' is "
-            f"{image.size[0]}x{image.size[1]}; solve the image again.")
+            f"{image.size[0]}x{image.size[1]}; solve the image again."
+        )
     if sensor_width is not None and not (math.isfinite(sensor_width) and sensor_width > 0.0):
         raise CalibrationError("The sensor width must be a positive number of millimetres.")
     _check_target(scene, image, target)
@@ -262,8 +283,9 @@ def apply_result(scene, image, result, target="SCENE", add_board=False, sensor_w
     if sensor_width is not None:
         cam.sensor_width = sensor_width
     cam.lens_unit = "MILLIMETERS"
-    cam.lens = lens_mm_from_focal_px(focal, width, height, cam.sensor_width, cam.sensor_height,
-                                     cam.sensor_fit)
+    cam.lens = lens_mm_from_focal_px(
+        focal, width, height, cam.sensor_width, cam.sensor_height, cam.sensor_fit
+    )
     cam.shift_x, cam.shift_y = shift_from_principal_point(principal_point, width, height, cam.sensor_fit)
 
     render = scene.render

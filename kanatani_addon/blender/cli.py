@@ -57,8 +57,9 @@ def run(argv):
     try:
         from ..__main__ import main
     except ImportError:
-        sys.stderr.write("error: The calibration core is missing from this installation; reinstall the "
-                         "extension.\n")
+        sys.stderr.write(
+            "error: The calibration core is missing from this installation; reinstall the extension.\n"
+        )
         return 2
     if any(a in ("-h", "--help") for a in rest) or not rest:
         sys.stdout.write(OUTPUT_HELP)

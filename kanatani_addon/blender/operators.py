@@ -43,21 +43,26 @@ USABLE_IMAGE_TYPES = {"IMAGE", "UV_TEST"}
 
 # --- solving ------------------------------------------------------------------------------------------------
 
+
 def _core():
     try:
         from .. import nvector
+
         nvector.solve_problem  # noqa: B018 - fail here, with a message, when the core is incomplete
     except (ImportError, AttributeError):
         raise CalibrationError(
-            "The calibration core is missing from this installation; reinstall the extension.") from None
+            "The calibration core is missing from this installation; reinstall the extension."
+        ) from None
     return nvector
 
 
 def _unexpected(err, doing):
     """A readable message for an exception that should not happen; the traceback goes to the console."""
     traceback.print_exc()
-    return (f"Unexpected problem while {doing} ({type(err).__name__}: {err}). Your marks are unchanged; "
-            "please report this with the exported marks (Export Marks).")
+    return (
+        f"Unexpected problem while {doing} ({type(err).__name__}: {err}). Your marks are unchanged; "
+        "please report this with the exported marks (Export Marks)."
+    )
 
 
 def solve_problem_dict(problem):
@@ -71,7 +76,8 @@ def solve_problem_dict(problem):
         if "JSON compliant" in str(err) or "Out of range float" in str(err):
             raise CalibrationError(
                 "The solver produced a non-finite number; the marks are probably degenerate (lines of a set "
-                "that are nearly the same line, or sets that are nearly parallel). Check them.") from None
+                "that are nearly the same line, or sets that are nearly parallel). Check them."
+            ) from None
         raise CalibrationError(_unexpected(err, "solving")) from None
     except Exception as err:  # never a traceback in the UI
         raise CalibrationError(_unexpected(err, "solving")) from None
@@ -118,6 +124,7 @@ def _live(image):
 
 # --- finding the image --------------------------------------------------------------------------------------
 
+
 def _editor_image(context):
     space = getattr(context, "space_data", None)
     if space is not None and space.type == "IMAGE_EDITOR" and space.image is not None:
@@ -142,15 +149,18 @@ def resolve_image(context, image_name, need_pixels=True):
         image = _editor_image(context)
         if image is None:
             raise CalibrationError(
-                "No image: open the photo in the Image Editor first (Image > Open), or give image_name.")
+                "No image: open the photo in the Image Editor first (Image > Open), or give image_name."
+            )
     if image.type not in USABLE_IMAGE_TYPES:
         raise CalibrationError(
             f"'{image.name}' is a {image.type.replace('_', ' ').lower()}, not a photo; open the reference "
-            "image in the Image Editor.")
+            "image in the Image Editor."
+        )
     if image.library is not None:
         raise CalibrationError(
             f"The image '{image.name}' is linked from another file and cannot be changed; make it local "
-            "first.")
+            "first."
+        )
     if need_pixels:
         image_size(image)
     return image
@@ -180,8 +190,9 @@ def _check_segment(p1, p2):
     a = _check_point(p1, "The start of the line")
     b = _check_point(p2, "The end of the line")
     if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
-        raise CalibrationError("A line needs two different endpoints; drag from one end of the edge to the "
-                               "other.")
+        raise CalibrationError(
+            "A line needs two different endpoints; drag from one end of the edge to the other."
+        )
     return a, b
 
 
@@ -201,17 +212,20 @@ def _line_index(line_set, line_index):
         if len(line_set.lines) == 0:
             raise CalibrationError(f"The set '{line_set.name}' has no lines.")
         raise CalibrationError(
-            f"There is no line {index + 1} in the set '{line_set.name}'; it has {len(line_set.lines)}.")
+            f"There is no line {index + 1} in the set '{line_set.name}'; it has {len(line_set.lines)}."
+        )
     return index
 
 
 def _require_mode(settings, mode):
     if settings.mode != mode:
         if mode == "LINES":
-            raise CalibrationError("This image is in Grid Board mode; switch the mode to Line Sets to mark "
-                                   "lines.")
-        raise CalibrationError("This image is in Line Sets mode; switch the mode to Grid Board to mark grid "
-                               "points.")
+            raise CalibrationError(
+                "This image is in Grid Board mode; switch the mode to Line Sets to mark lines."
+            )
+        raise CalibrationError(
+            "This image is in Line Sets mode; switch the mode to Grid Board to mark grid points."
+        )
 
 
 def _free_axis(settings):
@@ -226,6 +240,7 @@ AXIS_SET_NAMES = {"X": "X lines", "Y": "Y lines", "Z": "Z lines"}
 
 
 # --- operator base ------------------------------------------------------------------------------------------
+
 
 class _KanataniOperator:
     """Shared execute(): resolve the image, run, turn every failure into one readable sentence."""
@@ -248,8 +263,11 @@ class _KanataniOperator:
 
 
 _IMAGE_NAME = StringProperty(
-    name="Image", default="", options={"SKIP_SAVE"},
-    description="Name of the image to work on (empty: the image of the active Image Editor)")
+    name="Image",
+    default="",
+    options={"SKIP_SAVE"},
+    description="Name of the image to work on (empty: the image of the active Image Editor)",
+)
 
 
 class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
@@ -262,8 +280,9 @@ class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
-    p1: FloatVectorProperty(name="Start", size=2, description="Start point in pixels (top-left origin, y "
-                                                              "down)")
+    p1: FloatVectorProperty(
+        name="Start", size=2, description="Start point in pixels (top-left origin, y down)"
+    )
     p2: FloatVectorProperty(name="End", size=2, description="End point in pixels (top-left origin, y down)")
 
     def run(self, context, image):
@@ -297,11 +316,13 @@ class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
-    line_index: IntProperty(name="Line", default=-1, min=-1, description="Line in the set (-1: the active "
-                                                                         "line)")
+    line_index: IntProperty(
+        name="Line", default=-1, min=-1, description="Line in the set (-1: the active line)"
+    )
     endpoint: IntProperty(name="Endpoint", default=0, min=0, max=1, description="0: start, 1: end")
-    co: FloatVectorProperty(name="Position", size=2, description="New position in pixels (top-left origin, y "
-                                                                 "down)")
+    co: FloatVectorProperty(
+        name="Position", size=2, description="New position in pixels (top-left origin, y down)"
+    )
 
     def run(self, context, image):
         settings = image.kanatani
@@ -333,8 +354,9 @@ class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
-    line_index: IntProperty(name="Line", default=-1, min=-1, description="Line in the set (-1: the active "
-                                                                         "line)")
+    line_index: IntProperty(
+        name="Line", default=-1, min=-1, description="Line in the set (-1: the active line)"
+    )
 
     def run(self, context, image):
         settings = image.kanatani
@@ -357,22 +379,28 @@ class KANATANI_OT_add_line_set(_KanataniOperator, bpy.types.Operator):
     doing = "adding a line set"
 
     image_name: _IMAGE_NAME
-    axis: EnumProperty(name="Axis", default="NEXT", items=(
-        ("NEXT", "Next Free", "The first of X, Y, Z that has no set yet"),
-        ("X", "X", "Lines parallel to the scene X axis"),
-        ("Y", "Y", "Lines parallel to the scene Y axis"),
-        ("Z", "Z", "Lines parallel to the scene Z axis"),
-    ))
+    axis: EnumProperty(
+        name="Axis",
+        default="NEXT",
+        items=(
+            ("NEXT", "Next Free", "The first of X, Y, Z that has no set yet"),
+            ("X", "X", "Lines parallel to the scene X axis"),
+            ("Y", "Y", "Lines parallel to the scene Y axis"),
+            ("Z", "Z", "Lines parallel to the scene Z axis"),
+        ),
+    )
 
     def run(self, context, image):
         settings = image.kanatani
         axis = _free_axis(settings) if self.axis == "NEXT" else self.axis
         if axis is None:
-            raise CalibrationError("All three axes X, Y and Z have a line set already; add lines to them "
-                                   "instead.")
+            raise CalibrationError(
+                "All three axes X, Y and Z have a line set already; add lines to them instead."
+            )
         if any(s.axis == axis for s in settings.line_sets):
-            raise CalibrationError(f"There is a line set for the {axis} axis already; add lines to it "
-                                   f"instead.")
+            raise CalibrationError(
+                f"There is a line set for the {axis} axis already; add lines to it instead."
+            )
         line_set = settings.line_sets.add()
         line_set.axis = axis
         line_set.name = AXIS_SET_NAMES[axis]
@@ -413,10 +441,16 @@ class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
     doing = "setting a grid point"
 
     image_name: _IMAGE_NAME
-    index: IntProperty(name="Point", default=-1, min=-1, max=GRID_POINT_COUNT - 1,
-                       description="0..8 for P1..P9 (-1: the next point not marked yet)")
-    co: FloatVectorProperty(name="Position", size=2, description="Position in pixels (top-left origin, y "
-                                                                 "down)")
+    index: IntProperty(
+        name="Point",
+        default=-1,
+        min=-1,
+        max=GRID_POINT_COUNT - 1,
+        description="0..8 for P1..P9 (-1: the next point not marked yet)",
+    )
+    co: FloatVectorProperty(
+        name="Position", size=2, description="Position in pixels (top-left origin, y down)"
+    )
     clear: BoolProperty(name="Clear", default=False, description="Unmark the point instead")
 
     def run(self, context, image):
@@ -431,7 +465,8 @@ class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
             index = next_grid_point(settings) if self.index < 0 else self.index
             if index is None:
                 raise CalibrationError(
-                    "All nine grid points are marked; drag a point to move it, or clear one first.")
+                    "All nine grid points are marked; drag a point to move it, or clear one first."
+                )
         points = ensure_grid_points(settings)
         if self.clear:
             points[index].is_set = False
@@ -452,12 +487,17 @@ class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
     doing = "setting a reference point"
 
     image_name: _IMAGE_NAME
-    which: EnumProperty(name="Which", default="ORIGIN", items=(
-        ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
-        ("POINT", "Point", "A second point on the X-Y plane at the reference distance from the origin"),
-    ))
-    co: FloatVectorProperty(name="Position", size=2, description="Position in pixels (top-left origin, y "
-                                                                 "down)")
+    which: EnumProperty(
+        name="Which",
+        default="ORIGIN",
+        items=(
+            ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
+            ("POINT", "Point", "A second point on the X-Y plane at the reference distance from the origin"),
+        ),
+    )
+    co: FloatVectorProperty(
+        name="Position", size=2, description="Position in pixels (top-left origin, y down)"
+    )
     clear: BoolProperty(name="Clear", default=False, description="Unmark the point instead")
 
     def run(self, context, image):
@@ -491,13 +531,17 @@ class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
     doing = "clearing marks"
 
     image_name: _IMAGE_NAME
-    what: EnumProperty(name="What", default="ALL", items=(
-        ("ALL", "All", "Lines, grid points, reference points and the result"),
-        ("LINES", "Lines", "The lines of every set (the sets stay)"),
-        ("SET", "Active Set", "The lines of the active set"),
-        ("GRID", "Grid Points", "The nine grid points"),
-        ("REFERENCE", "Reference Points", "The origin and scale points"),
-    ))
+    what: EnumProperty(
+        name="What",
+        default="ALL",
+        items=(
+            ("ALL", "All", "Lines, grid points, reference points and the result"),
+            ("LINES", "Lines", "The lines of every set (the sets stay)"),
+            ("SET", "Active Set", "The lines of the active set"),
+            ("GRID", "Grid Points", "The nine grid points"),
+            ("REFERENCE", "Reference Points", "The origin and scale points"),
+        ),
+    )
 
     def run(self, context, image):
         settings = image.kanatani
@@ -556,14 +600,24 @@ class KANATANI_OT_apply_camera(_KanataniOperator, bpy.types.Operator):
     doing = "applying the result to the camera"
 
     image_name: _IMAGE_NAME
-    target: EnumProperty(name="Camera", default="SCENE", items=(
-        ("SCENE", "Scene Camera", "Set the scene's active camera"),
-        ("NEW", "Image Camera", "This image's own camera: added the first time, updated afterwards"),
-    ))
-    add_board: BoolProperty(name="Add Board", default=False,
-                            description="Also add the board (grid mode) or the scene axes as an object")
-    use_fused: BoolProperty(name="Use Fused Pose", default=False,
-                            description="Apply the pose re-solved with the fused focal length")
+    target: EnumProperty(
+        name="Camera",
+        default="SCENE",
+        items=(
+            ("SCENE", "Scene Camera", "Set the scene's active camera"),
+            ("NEW", "Image Camera", "This image's own camera: added the first time, updated afterwards"),
+        ),
+    )
+    add_board: BoolProperty(
+        name="Add Board",
+        default=False,
+        description="Also add the board (grid mode) or the scene axes as an object",
+    )
+    use_fused: BoolProperty(
+        name="Use Fused Pose",
+        default=False,
+        description="Apply the pose re-solved with the fused focal length",
+    )
 
     def run(self, context, image):
         settings = image.kanatani
@@ -574,23 +628,34 @@ class KANATANI_OT_apply_camera(_KanataniOperator, bpy.types.Operator):
         else:
             result = current_result(image)
         sensor = settings.sensor_width if settings.use_sensor_width else None
-        obj = camera_apply.apply_result(context.scene, image, result, target=self.target,
-                                        add_board=self.add_board, sensor_width=sensor,
-                                        square_size=settings.square_size)
+        obj = camera_apply.apply_result(
+            context.scene,
+            image,
+            result,
+            target=self.target,
+            add_board=self.add_board,
+            sensor_width=sensor,
+            square_size=settings.square_size,
+        )
         keep_image(image)
-        self.report({"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm "
-                              f"sensor")
+        self.report(
+            {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
+        )
         if isinstance(result.get("lens_distortion"), dict):
             self.report({"INFO"}, LENS_APPLY_NOTE)
         if len(obj.constraints):
-            self.report({"WARNING"}, f"'{obj.name}' has constraints that may override the solved pose; "
-                                     "disable them to see the calibrated view.")
+            self.report(
+                {"WARNING"},
+                f"'{obj.name}' has constraints that may override the solved pose; "
+                "disable them to see the calibrated view.",
+            )
         return {"FINISHED"}
 
 
 LENS_APPLY_NOTE = (
     "The camera matches the undistorted photo (Blender cameras have no lens distortion): for a pixel-exact "
-    "background, undistort the photo, for example with the compositor's Movie Distortion node.")
+    "background, undistort the photo, for example with the compositor's Movie Distortion node."
+)
 
 
 def movie_clip(clip_name):
@@ -599,17 +664,21 @@ def movie_clip(clip_name):
     if clip_name:
         clip = bpy.data.movieclips.get(clip_name)
         if clip is None:
-            raise CalibrationError(f"There is no Movie Clip named '{clip_name}' in this file; choose one of "
-                                   "its clips, or type the coefficients k1, k2, k3.")
+            raise CalibrationError(
+                f"There is no Movie Clip named '{clip_name}' in this file; choose one of "
+                "its clips, or type the coefficients k1, k2, k3."
+            )
         return clip
     clips = list(bpy.data.movieclips)
     if not clips:
         raise CalibrationError(
             "There is no Movie Clip in this file; open the clip whose lens distortion was solved in the "
-            "Movie Clip Editor first, or type the coefficients k1, k2, k3.")
+            "Movie Clip Editor first, or type the coefficients k1, k2, k3."
+        )
     if len(clips) > 1:
-        raise CalibrationError(f"This file has {len(clips)} Movie Clips; choose the one to copy the lens "
-                               "distortion from.")
+        raise CalibrationError(
+            f"This file has {len(clips)} Movie Clips; choose the one to copy the lens distortion from."
+        )
     return clips[0]
 
 
@@ -624,7 +693,8 @@ def clip_lens_coefficients(clip):
         raise CalibrationError(
             f"The Movie Clip '{clip.name}' uses the {label} lens distortion model; only the Polynomial model "
             "(k1, k2, k3) is supported. Switch its camera's Lens > Distortion Model to Polynomial and solve "
-            "the distortion again, or type the coefficients.")
+            "the distortion again, or type the coefficients."
+        )
     return float(camera.k1), float(camera.k2), float(camera.k3)
 
 
@@ -648,9 +718,12 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
     doing = "copying the lens distortion"
 
     image_name: _IMAGE_NAME
-    clip_name: StringProperty(name="Movie Clip", default="",
-                              description="The Movie Clip whose tracking camera holds the lens distortion "
-                                          "(empty: the only clip of the file)")
+    clip_name: StringProperty(
+        name="Movie Clip",
+        default="",
+        description="The Movie Clip whose tracking camera holds the lens distortion "
+        "(empty: the only clip of the file)",
+    )
 
     def run(self, context, image):
         clip = movie_clip(self.clip_name)
@@ -662,17 +735,23 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
         if any((k1, k2, k3)):
             self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
         else:
-            self.report({"INFO"}, f"The camera of '{clip.name}' has no lens distortion (k1 = k2 = k3 = 0); "
-                                  "the photo is treated as a pinhole image.")
+            self.report(
+                {"INFO"},
+                f"The camera of '{clip.name}' has no lens distortion (k1 = k2 = k3 = 0); "
+                "the photo is treated as a pinhole image.",
+            )
         width, height = (int(v) for v in image.size)
         pp = clip_principal_point_px(clip, (width, height)) if width > 0 and height > 0 else None
         used = (width / 2.0, height / 2.0)
         if settings.use_principal_point:
             used = tuple(settings.principal_point)
         if pp is not None and math.hypot(pp[0] - used[0], pp[1] - used[1]) > 1e-3 * max(width, height):
-            self.report({"WARNING"}, f"The principal point of '{clip.name}' is at ({pp[0]:.1f}, "
-                                     f"{pp[1]:.1f}) px on this image, and its distortion is centred there; "
-                                     "set this image's Principal Point to it (Settings).")
+            self.report(
+                {"WARNING"},
+                f"The principal point of '{clip.name}' is at ({pp[0]:.1f}, "
+                f"{pp[1]:.1f}) px on this image, and its distortion is centred there; "
+                "set this image's Principal Point to it (Settings).",
+            )
         return {"FINISHED"}
 
 
@@ -695,8 +774,11 @@ class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelp
         keep_image(image)
         _live(image)
         if marks["two_point_edge_lines"]:
-            self.report({"INFO"}, f"{marks['two_point_edge_lines']} edge-point line(s) with only two points "
-                                  "became ordinary two-point lines through them.")
+            self.report(
+                {"INFO"},
+                f"{marks['two_point_edge_lines']} edge-point line(s) with only two points "
+                "became ordinary two-point lines through them.",
+            )
         return {"FINISHED"}
 
 
@@ -743,6 +825,7 @@ def _read_json(filepath):
 
 
 # --- samples ------------------------------------------------------------------------------------------------
+
 
 def list_samples(samples_dir=None):
     """Bundled samples: a list of (id, problem path, image path), in the order of the index.
@@ -858,14 +941,16 @@ def _load_image_readonly(path):
     try:
         image = bpy.data.images.load(path, check_existing=True)
     except RuntimeError:
-        raise CalibrationError(f"The sample image '{path}' could not be read; reinstall the "
-                               f"extension.") from None
+        raise CalibrationError(
+            f"The sample image '{path}' could not be read; reinstall the extension."
+        ) from None
     if image.packed_file is None:
         image.pack()
     return image
 
 
 # --- several images -----------------------------------------------------------------------------------------
+
 
 def calibrated_images():
     """Images of the .blend that have a stored result, sorted by name: list of (image, result)."""
@@ -889,10 +974,14 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
     doing = "fusing the focal length"
 
     image_name: _IMAGE_NAME
-    resolve_poses: BoolProperty(name="Re-solve Poses", default=True,
-                                description="Solve each image's pose again with the fused focal length")
-    place_cameras: BoolProperty(name="Place Cameras", default=False,
-                                description="Set a camera for each image with its fused pose")
+    resolve_poses: BoolProperty(
+        name="Re-solve Poses",
+        default=True,
+        description="Solve each image's pose again with the fused focal length",
+    )
+    place_cameras: BoolProperty(
+        name="Place Cameras", default=False, description="Set a camera for each image with its fused pose"
+    )
 
     def run(self, context, image):
         nvector = _core()
@@ -908,18 +997,21 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
             try:
                 chosen.append((img, problem_from_image(img)))
             except CalibrationError as err:
-                raise CalibrationError(f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for "
-                                       f"it)") from None
+                raise CalibrationError(
+                    f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for it)"
+                ) from None
         chosen.sort(key=lambda pair: pair[0].name)
         if len(chosen) < 2:
             raise CalibrationError(
                 f"Fusing needs at least two images with solved focal lengths; {len(chosen)} found. Mark and "
-                "solve more images of the same camera (the ones with 'Use in Fusion' on).")
+                "solve more images of the same camera (the ones with 'Use in Fusion' on)."
+            )
         sizes = {tuple(p["image_size"]) for _, p in chosen}
         if len(sizes) > 1:
             raise CalibrationError(
                 "The images have different sizes, so their focal lengths in pixels cannot be fused; use "
-                "images of one camera at one resolution.")
+                "images of one camera at one resolution."
+            )
         results = []
         for img, problem in chosen:
             try:
@@ -953,17 +1045,27 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
             img.kanatani.fused_result_json = json.dumps(pose)
         if self.place_cameras:
             for img, pose in posed:
-                camera_apply.apply_result(context.scene, img, pose, target="NEW",
-                                          sensor_width=img.kanatani.sensor_width
-                                          if img.kanatani.use_sensor_width else None,
-                                          square_size=img.kanatani.square_size)
-        record = dict(fused, images=[img.name for img, _ in chosen],
-                      noise_known=all(p.get("line_noise_px") for _, p in chosen))
+                camera_apply.apply_result(
+                    context.scene,
+                    img,
+                    pose,
+                    target="NEW",
+                    sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
+                    square_size=img.kanatani.square_size,
+                )
+        record = dict(
+            fused,
+            images=[img.name for img, _ in chosen],
+            noise_known=all(p.get("line_noise_px") for _, p in chosen),
+        )
         context.window_manager.kanatani_fused_json = json.dumps(record)
         lo, hi = fused_interval(record)
         equation = fused_uncertainty(record)["equation"]
-        self.report({"INFO"}, f"Fused focal length {fused['focal_px']:.1f} px (95%: {lo:.1f} to {hi:.1f} px, "
-                              f"{equation}) from {len(chosen)} images")
+        self.report(
+            {"INFO"},
+            f"Fused focal length {fused['focal_px']:.1f} px (95%: {lo:.1f} to {hi:.1f} px, "
+            f"{equation}) from {len(chosen)} images",
+        )
         for warning in fused.get("warnings", []):
             self.report({"WARNING"}, warning)
         return {"FINISHED"}
@@ -1026,10 +1128,14 @@ class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
     image_name: _IMAGE_NAME
     image_a: StringProperty(name="First Image", default="", description="The first calibrated image")
     image_b: StringProperty(name="Second Image", default="", description="The second calibrated image")
-    place_cameras: BoolProperty(name="Place Cameras", default=True,
-                                description="Set a camera for each of the two images")
-    use_fused: BoolProperty(name="Use Fused Poses", default=False,
-                            description="Use the poses re-solved with the fused focal length when available")
+    place_cameras: BoolProperty(
+        name="Place Cameras", default=True, description="Set a camera for each of the two images"
+    )
+    use_fused: BoolProperty(
+        name="Use Fused Poses",
+        default=False,
+        description="Use the poses re-solved with the fused focal length when available",
+    )
 
     def run(self, context, image):
         if not self.image_a or not self.image_b:
@@ -1056,10 +1162,14 @@ class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
             for img in images:
                 camera_apply._check_target(context.scene, img, "NEW")
             for img, result in zip(images, results, strict=True):
-                camera_apply.apply_result(context.scene, img, result, target="NEW",
-                                          sensor_width=img.kanatani.sensor_width
-                                          if img.kanatani.use_sensor_width else None,
-                                          square_size=img.kanatani.square_size)
+                camera_apply.apply_result(
+                    context.scene,
+                    img,
+                    result,
+                    target="NEW",
+                    sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
+                    square_size=img.kanatani.square_size,
+                )
         wm = context.window_manager
         wm.kanatani_motion_json = json.dumps(dict(motion, image_a=images[0].name, image_b=images[1].name))
         wm.kanatani_motion_a, wm.kanatani_motion_b = images[0].name, images[1].name

@@ -24,7 +24,6 @@ No bpy or gpu here: the same geometry is drawn on screen by :func:`draw_callback
 ``SpaceImageEditor.draw_handler_add``) and rasterised into a PNG by :mod:`.raster`.
 """
 
-
 import math
 from dataclasses import dataclass, field
 
@@ -71,6 +70,7 @@ def _fade(color, factor):
 
 
 # --- drawable primitives ----------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Segment:
@@ -147,6 +147,7 @@ class Style:
 
 # --- clipping ---------------------------------------------------------------------------------------------
 
+
 def default_extent(image_size, margin=1.0):
     """The clip rectangle (xmin, ymin, xmax, ymax) in pixels: the image grown by ``margin`` x its size."""
     width, height = float(image_size[0]), float(image_size[1])
@@ -217,6 +218,7 @@ def clip_ray(point, direction, rect):
 
 
 # --- reading a result -------------------------------------------------------------------------------------
+
 
 def _finite(values):
     try:
@@ -354,7 +356,7 @@ def nice_length(value):
     if not value > 0 or not math.isfinite(value):
         return 1.0
     exponent = math.floor(math.log10(value))
-    base = 10.0 ** exponent
+    base = 10.0**exponent
     for step in (5.0, 2.0, 1.0):
         if step * base <= value * (1 + 1e-12):
             return step * base
@@ -478,7 +480,7 @@ def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
         return []
     w = p - c
     b = float(w @ d)
-    disc = b * b - a * (float(w @ w) - lens.radius ** 2)
+    disc = b * b - a * (float(w @ w) - lens.radius**2)
     if disc <= 0.0:
         return []
     root = math.sqrt(disc)
@@ -487,8 +489,12 @@ def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
         return []
     t = np.linspace(t0, t1, segments + 1)
     photo = lens.distort(p + t[:, None] * d)
-    shown = ((photo[:, 0] >= rect[0]) & (photo[:, 0] <= rect[2])
-             & (photo[:, 1] >= rect[1]) & (photo[:, 1] <= rect[3]))
+    shown = (
+        (photo[:, 0] >= rect[0])
+        & (photo[:, 0] <= rect[2])
+        & (photo[:, 1] >= rect[1])
+        & (photo[:, 1] <= rect[3])
+    )
     points = [tuple(v) for v in photo.tolist()]
     return [(points[k], points[k + 1]) for k in np.flatnonzero(shown[:-1] | shown[1:]).tolist()]
 
@@ -512,9 +518,18 @@ def _curve_end(pieces):
 
 # --- the overlay ------------------------------------------------------------------------------------------
 
-def build_overlay(marks: Marks, result=None, preview: Preview | None = None, extent=None, style=Style(),
-                  result_stale=False, edge_points=None, residual_magnification=RESIDUAL_MAGNIFICATION,
-                  edge_point_spacing=0.0):
+
+def build_overlay(
+    marks: Marks,
+    result=None,
+    preview: Preview | None = None,
+    extent=None,
+    style=Style(),
+    result_stale=False,
+    edge_points=None,
+    residual_magnification=RESIDUAL_MAGNIFICATION,
+    edge_point_spacing=0.0,
+):
     """Everything to draw for ``marks`` with the last ``result`` (dict or None) and the tool ``preview``.
 
     extent: the clip rectangle (xmin, ymin, xmax, ymax) in pixels for extension lines, vanishing points and
@@ -544,8 +559,9 @@ def build_overlay(marks: Marks, result=None, preview: Preview | None = None, ext
     else:
         _add_lines(out, marks, result, preview, rect, style, res_alpha, lens)
         if edge_points:
-            _add_edge_points(out, marks, edge_points, preview, residual_magnification, edge_point_spacing,
-                             style)
+            _add_edge_points(
+                out, marks, edge_points, preview, residual_magnification, edge_point_spacing, style
+            )
         _add_reference(out, marks, style)
     return out
 
@@ -608,11 +624,24 @@ def _add_edge_points(out, marks, edge_points, preview, magnification, spacing, s
         feet, tips = residual_ticks(pts, res, marks.line(s, j), magnification)
         for foot, tip in zip(feet, tips, strict=True):
             if abs(tip[0] - foot[0]) + abs(tip[1] - foot[1]) > 1e-9:
-                out.segments.append(Segment((float(foot[0]), float(foot[1])), (float(tip[0]), float(tip[1])),
-                                            RESIDUAL_COLOR, style.residual_width, "edge_residual"))
+                out.segments.append(
+                    Segment(
+                        (float(foot[0]), float(foot[1])),
+                        (float(tip[0]), float(tip[1])),
+                        RESIDUAL_COLOR,
+                        style.residual_width,
+                        "edge_residual",
+                    )
+                )
         for point in pts[spaced_along(pts, marks.line(s, j), spacing)]:
-            out.discs.append(Disc((float(point[0]), float(point[1])), style.edge_point_radius,
-                                  EDGE_POINT_COLOR, "edge_point"))
+            out.discs.append(
+                Disc(
+                    (float(point[0]), float(point[1])),
+                    style.edge_point_radius,
+                    EDGE_POINT_COLOR,
+                    "edge_point",
+                )
+            )
 
 
 def _dragged(preview):
@@ -653,7 +682,7 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
         if lens is None:
             seg = _extension(((x1, y1), (x2, y2)), vp, rect)
         else:
-            ends = undistorted[2 * index:2 * index + 2] if undistorted is not None else None
+            ends = undistorted[2 * index : 2 * index + 2] if undistorted is not None else None
             seg = _lens_extension(((x1, y1), (x2, y2)), vp, lens, rect, ends)
         for part in seg:
             out.segments.append(Segment(part[0], part[1], color, style.extension_width, "extension"))
@@ -666,14 +695,26 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
             out.segments.append(Segment((x1, y1), (x2, y2), (1.0, 1.0, 1.0, 0.8), width + 3.0, "selection"))
         if hover is not None and hover.kind == "LINE" and (hover.set_index, hover.line_index) == (s, j):
             width = style.hover_line_width
-        out.segments.append(Segment((x1, y1), (x2, y2), axis_color(axis),
-                                    width, "preview" if editing else "line"))
+        out.segments.append(
+            Segment((x1, y1), (x2, y2), axis_color(axis), width, "preview" if editing else "line")
+        )
     for s, j, (x1, y1, x2, y2), axis in entries:
         for e, co in enumerate(((x1, y1), (x2, y2))):
-            hot = (hover is not None and hover.kind == "ENDPOINT"
-                   and (hover.set_index, hover.line_index, hover.endpoint) == (s, j, e))
-            out.discs.append(Disc(co, style.handle_radius + (1.5 if hot else 0.0),
-                                  WHITE if hot else axis_color(axis), "handle", filled=hot, ring_width=1.5))
+            hot = (
+                hover is not None
+                and hover.kind == "ENDPOINT"
+                and (hover.set_index, hover.line_index, hover.endpoint) == (s, j, e)
+            )
+            out.discs.append(
+                Disc(
+                    co,
+                    style.handle_radius + (1.5 if hot else 0.0),
+                    WHITE if hot else axis_color(axis),
+                    "handle",
+                    filled=hot,
+                    ring_width=1.5,
+                )
+            )
 
 
 def _extension(segment, vp, rect):
@@ -688,8 +729,11 @@ def _extension(segment, vp, rect):
         v = vp[1]
         near = p if math.hypot(v[0] - p[0], v[1] - p[1]) <= math.hypot(v[0] - q[0], v[1] - q[1]) else q
         part = clip_segment(near, v, rect)
-        return [part] if part is not None and math.hypot(part[1][0] - part[0][0],
-                                                         part[1][1] - part[0][1]) > 1e-9 else []
+        return (
+            [part]
+            if part is not None and math.hypot(part[1][0] - part[0][0], part[1][1] - part[0][1]) > 1e-9
+            else []
+        )
     if vp is not None and vp[0] == "direction":
         d = vp[1]
     else:
@@ -731,13 +775,15 @@ def _first_free_axis(marks):
 def _add_reference(out, marks, style):
     o, p = marks.reference_origin, marks.reference_point
     if o is not None and p is not None:
-        out.segments.append(Segment(tuple(o), tuple(p), _fade(REFERENCE_COLOR, 0.8), style.line_width,
-                                    "reference_line"))
+        out.segments.append(
+            Segment(tuple(o), tuple(p), _fade(REFERENCE_COLOR, 0.8), style.line_width, "reference_line")
+        )
     for co, text in ((o, "origin"), (p, "point")):
         if co is not None:
             out.discs.append(Disc(tuple(co), style.grid_radius, REFERENCE_COLOR, "reference"))
-            out.labels.append(Label(tuple(co), text, REFERENCE_COLOR, "reference_label", (8.0, 6.0),
-                                    style.label_size))
+            out.labels.append(
+                Label(tuple(co), text, REFERENCE_COLOR, "reference_label", (8.0, 6.0), style.label_size)
+            )
 
 
 def _add_grid_extensions(out, marks, result, rect, style, alpha, lens=None):
@@ -771,23 +817,33 @@ def _add_grid(out, marks, preview, style):
         for triple in triples:
             for a, b in zip(triple[:-1], triple[1:], strict=True):
                 if points[a] is not None and points[b] is not None:
-                    out.segments.append(Segment(points[a], points[b], axis_color(axis, 0.8),
-                                                style.line_width, "grid_line"))
+                    out.segments.append(
+                        Segment(points[a], points[b], axis_color(axis, 0.8), style.line_width, "grid_line")
+                    )
     hover = preview.hover if preview is not None else None
     for index, co in enumerate(points):
         if co is None:
             continue
         hot = (hover is not None and hover.kind == "GRID" and hover.grid_index == index) or index == moving
         out.discs.append(Disc(co, style.grid_radius + (2.0 if hot else 0.0), SHADOW, "grid_point_shadow"))
-        out.discs.append(Disc(co, style.grid_radius + (1.0 if hot else 0.0), WHITE if hot else GRID_COLOR,
-                              "grid_point"))
+        out.discs.append(
+            Disc(co, style.grid_radius + (1.0 if hot else 0.0), WHITE if hot else GRID_COLOR, "grid_point")
+        )
         out.labels.append(Label(co, f"P{index + 1}", GRID_COLOR, "grid_label", (8.0, 6.0), style.label_size))
     next_index = next((i for i in range(GRID_POINT_COUNT) if points[i] is None), None)
     if preview is not None and preview.next_grid_index is not None:
         next_index = preview.next_grid_index
     if next_index is not None and moving is None and preview is not None and preview.cursor is not None:
-        out.labels.append(Label(tuple(preview.cursor), f"P{next_index + 1}", WHITE, "next_hint",
-                                (14.0, -22.0), style.label_size + 2))
+        out.labels.append(
+            Label(
+                tuple(preview.cursor),
+                f"P{next_index + 1}",
+                WHITE,
+                "next_hint",
+                (14.0, -22.0),
+                style.label_size + 2,
+            )
+        )
     for index in range(GRID_POINT_COUNT):
         state = "set" if points[index] is not None else ("next" if index == next_index else "unset")
         col, row = GRID_CELL[index]
@@ -811,35 +867,62 @@ def _add_solution(out, marks, result, rect, style, alpha, lens=None):
         if not inside(at, rect):
             continue
         color = axis_color(key.upper(), alpha)
-        out.discs.append(Disc(at, style.vanishing_radius + 1.5, _fade(SHADOW, alpha),
-                              "vanishing_point_shadow", filled=False, ring_width=3.5))
-        out.discs.append(Disc(at, style.vanishing_radius, color, "vanishing_point", filled=False,
-                              ring_width=2.0))
-        out.labels.append(Label(at, f"VP {key.upper()}", color, "vanishing_label", (10.0, 8.0),
-                                style.label_size))
+        out.discs.append(
+            Disc(
+                at,
+                style.vanishing_radius + 1.5,
+                _fade(SHADOW, alpha),
+                "vanishing_point_shadow",
+                filled=False,
+                ring_width=3.5,
+            )
+        )
+        out.discs.append(
+            Disc(at, style.vanishing_radius, color, "vanishing_point", filled=False, ring_width=2.0)
+        )
+        out.labels.append(
+            Label(at, f"VP {key.upper()}", color, "vanishing_label", (10.0, 8.0), style.label_size)
+        )
     intr = result_intrinsics(result, size)
     if intr is not None and result.get("principal_point_source") == "estimated":
         # an estimated principal point (three sets, the orthocentre refined): show where it landed
         pp = intr[1]
         out.discs.append(Disc(pp, 4.0, _fade(WHITE, alpha), "principal_point", filled=False, ring_width=1.5))
-        out.labels.append(Label(pp, "principal point", _fade(WHITE, alpha), "principal_point_label",
-                                (7.0, -14.0), style.label_size))
+        out.labels.append(
+            Label(
+                pp,
+                "principal point",
+                _fade(WHITE, alpha),
+                "principal_point_label",
+                (7.0, -14.0),
+                style.label_size,
+            )
+        )
     horizon = horizon_line(result, size)
     if horizon is not None and lens is not None:
         _add_lens_horizon(out, horizon, lens, rect, size, style, alpha)
     elif horizon is not None:
         part = clip_line(horizon[0], horizon[1], rect)
         if part is not None:
-            out.segments.append(Segment(part[0], part[1], _fade(HORIZON_COLOR, 0.8 * alpha),
-                                        style.board_width, "horizon"))
+            out.segments.append(
+                Segment(part[0], part[1], _fade(HORIZON_COLOR, 0.8 * alpha), style.board_width, "horizon")
+            )
             # label it where it crosses the image, or at the start of the clipped part
             img = (0.0, 0.0, float(size[0]), float(size[1]))
             on_image = clip_line(horizon[0], horizon[1], img)
             anchor = on_image[0] if on_image is not None else part[0]
             if on_image is not None and on_image[0][0] > on_image[1][0]:
                 anchor = on_image[1]
-            out.labels.append(Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label",
-                                    (6.0, 6.0), style.label_size))
+            out.labels.append(
+                Label(
+                    anchor,
+                    "horizon",
+                    _fade(HORIZON_COLOR, alpha),
+                    "horizon_label",
+                    (6.0, 6.0),
+                    style.label_size,
+                )
+            )
     _add_reprojection(out, marks, result, rect, style, alpha, lens)
 
 
@@ -854,8 +937,9 @@ def _add_lens_horizon(out, horizon, lens, rect, size, style, alpha):
     img = (0.0, 0.0, float(size[0]), float(size[1]))
     on_image = [p for piece in pieces for p in piece if inside(p, img)]
     anchor = min(on_image, key=lambda p: p[0]) if on_image else pieces[0][0]
-    out.labels.append(Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label", (6.0, 6.0),
-                            style.label_size))
+    out.labels.append(
+        Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label", (6.0, 6.0), style.label_size)
+    )
 
 
 def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
@@ -898,8 +982,9 @@ def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
         if not pieces:
             continue
         for seg in pieces:
-            out.segments.append(Segment(seg[0], seg[1], _fade(SHADOW, alpha), style.axis_width + 2.0,
-                                        "axis_shadow"))
+            out.segments.append(
+                Segment(seg[0], seg[1], _fade(SHADOW, alpha), style.axis_width + 2.0, "axis_shadow")
+            )
         for seg in pieces:
             out.segments.append(Segment(seg[0], seg[1], axis_color(axis, alpha), style.axis_width, "axis"))
         if marks.mode == "GRID" and axis != "Z":
@@ -908,15 +993,15 @@ def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
         end, (dx, dy) = _curve_end(pieces)
         norm = math.hypot(dx, dy) or 1.0
         offset = (12.0 * dx / norm - 4.0, -12.0 * dy / norm - 5.0)
-        out.labels.append(Label(end, axis, axis_color(axis, alpha), "axis_label", offset,
-                                style.label_size))
+        out.labels.append(Label(end, axis, axis_color(axis, alpha), "axis_label", offset, style.label_size))
     for co in result.get("board_points_px") or []:
         arr = _finite(co)
         if arr is not None and arr.shape == (2,) and lens is not None:
             arr = lens.distort([arr])[0] if lens.covers(arr) else None
         if arr is not None and arr.shape == (2,):
-            out.discs.append(Disc((float(arr[0]), float(arr[1])), 3.5, board, "board_point", filled=False,
-                                  ring_width=1.5))
+            out.discs.append(
+                Disc((float(arr[0]), float(arr[1])), 3.5, board, "board_point", filled=False, ring_width=1.5)
+            )
 
 
 # --- drawing in the Image Editor --------------------------------------------------------------------------
@@ -949,12 +1034,16 @@ class ViewTransform:
         self.width, self.height = width, height
 
     def to_region(self, x, y):
-        return ((x / self.width - self.u0) * self.width * self.sx,
-                ((1.0 - y / self.height) - self.v0) * self.height * self.sy)
+        return (
+            (x / self.width - self.u0) * self.width * self.sx,
+            ((1.0 - y / self.height) - self.v0) * self.height * self.sy,
+        )
 
     def to_image(self, rx, ry):
-        return ((rx / (self.width * self.sx) + self.u0) * self.width,
-                (1.0 - (ry / (self.height * self.sy) + self.v0)) * self.height)
+        return (
+            (rx / (self.width * self.sx) + self.u0) * self.width,
+            (1.0 - (ry / (self.height * self.sy) + self.v0)) * self.height,
+        )
 
     @property
     def pixel_size(self):
@@ -1005,8 +1094,10 @@ def _draw_tris(coords, color):
 
 def _circle(center, radius, count=24):
     cx, cy = center
-    return [(cx + radius * math.cos(2 * math.pi * k / count), cy + radius * math.sin(2 * math.pi * k / count))
-            for k in range(count)]
+    return [
+        (cx + radius * math.cos(2 * math.pi * k / count), cy + radius * math.sin(2 * math.pi * k / count))
+        for k in range(count)
+    ]
 
 
 def _disc_tris(center, radius):
@@ -1073,8 +1164,13 @@ def draw_overlay(overlay, transform, viewport, ui_scale=1.0):
         _draw_tris(tris, key)
     for label in overlay.labels:
         x, y = transform.to_region(*label.position)
-        _draw_text(label.text, x + label.offset[0] * ui_scale, y + label.offset[1] * ui_scale,
-                   label.size * ui_scale, label.color)
+        _draw_text(
+            label.text,
+            x + label.offset[0] * ui_scale,
+            y + label.offset[1] * ui_scale,
+            label.size * ui_scale,
+            label.color,
+        )
 
 
 def _side_regions(area, region):
@@ -1099,8 +1195,10 @@ def _draw_text_box(text, x, y, ui_scale, color=(1.0, 1.0, 1.0, 0.95)):
     width, height = blf.dimensions(0, text)
     pad = 5 * ui_scale
     lo_x, lo_y, hi_x, hi_y = x - pad, y - pad, x + width + pad, y + height + pad
-    _draw_tris([(lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, lo_y), (hi_x, hi_y), (lo_x, hi_y)],
-               (0.0, 0.0, 0.0, 0.6))
+    _draw_tris(
+        [(lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, lo_y), (hi_x, hi_y), (lo_x, hi_y)],
+        (0.0, 0.0, 0.0, 0.6),
+    )
     _draw_text(text, x, y, size, color)
     return hi_y
 
@@ -1122,15 +1220,19 @@ def _draw_hud(context, overlay, hint, ui_scale, message=""):
     cell = 26 * ui_scale
     base_y = top + 10 * ui_scale if message else y0 + 26 * ui_scale
     viewport = (region.width, region.height)
+
     # the board outline: three rows and three columns through the cell centres
     def centre(col, row):
         return (x0 + cell * (col + 0.5), base_y + cell * (2 - row + 0.5))
+
     lines = []
     for i in range(3):
         lines += [centre(0, i), centre(2, i), centre(i, 0), centre(i, 2)]
     lo_x, lo_y, hi_x, hi_y = x0 - 4, base_y - 4, x0 + 3 * cell + 4, base_y + 3 * cell + 4
-    _draw_tris([(lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, lo_y), (hi_x, hi_y), (lo_x, hi_y)],
-               (0.0, 0.0, 0.0, 0.55))
+    _draw_tris(
+        [(lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, lo_y), (hi_x, hi_y), (lo_x, hi_y)],
+        (0.0, 0.0, 0.0, 0.55),
+    )
     _draw_lines(lines, (0.7, 0.7, 0.7, 0.7), 1.0 * ui_scale, viewport)
     for text, col, row, state in overlay.grid_diagram:
         cx, cy = centre(col, row)
@@ -1194,9 +1296,14 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
             (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
             u0, u1 = ix0 / width, ix1 / width
             v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
-            batch = batch_for_shader(shader, "TRIS", {
-                "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
-                "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)]})
+            batch = batch_for_shader(
+                shader,
+                "TRIS",
+                {
+                    "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
+                    "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)],
+                },
+            )
             shader.bind()
             shader.uniform_sampler("image", texture)
             batch.draw(shader)
@@ -1205,24 +1312,53 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     try:
         for seg in overlay.segments:
             if seg.kind in ("line", "preview", "grid_line", "reference_line", "selection"):
-                _draw_lines([to_loupe(*seg.p1), to_loupe(*seg.p2)], seg.color,
-                            max(1.0, seg.width * 0.75) * ui_scale, viewport)
+                _draw_lines(
+                    [to_loupe(*seg.p1), to_loupe(*seg.p2)],
+                    seg.color,
+                    max(1.0, seg.width * 0.75) * ui_scale,
+                    viewport,
+                )
         for disc in overlay.discs:
             if disc.kind in ("handle", "grid_point", "reference"):
-                _draw_lines(_ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
-                            disc.color, 1.0 * ui_scale, viewport)
+                _draw_lines(
+                    _ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
+                    disc.color,
+                    1.0 * ui_scale,
+                    viewport,
+                )
     finally:
         gpu.state.scissor_test_set(False)
     arm, hole = 14.0 * ui_scale, 3.0 * ui_scale
-    cross = [(cx - arm, cy), (cx - hole, cy), (cx + hole, cy), (cx + arm, cy),
-             (cx, cy - arm), (cx, cy - hole), (cx, cy + hole), (cx, cy + arm)]
+    cross = [
+        (cx - arm, cy),
+        (cx - hole, cy),
+        (cx + hole, cy),
+        (cx + arm, cy),
+        (cx, cy - arm),
+        (cx, cy - hole),
+        (cx, cy + hole),
+        (cx, cy + arm),
+    ]
     _draw_lines(cross, (0.0, 0.0, 0.0, 0.9), 3.0 * ui_scale, viewport)
     _draw_lines(cross, (1.0, 1.0, 1.0, 1.0), 1.2 * ui_scale, viewport)
-    frame = [(x, y), (x + size, y), (x + size, y), (x + size, y + size), (x + size, y + size), (x, y + size),
-             (x, y + size), (x, y)]
+    frame = [
+        (x, y),
+        (x + size, y),
+        (x + size, y),
+        (x + size, y + size),
+        (x + size, y + size),
+        (x, y + size),
+        (x, y + size),
+        (x, y),
+    ]
     _draw_lines(frame, (1.0, 1.0, 1.0, 0.9), 1.5 * ui_scale, viewport)
-    _draw_text(f"x {cursor[0]:.2f}  y {cursor[1]:.2f}", x + 4 * ui_scale, y + 4 * ui_scale, 10 * ui_scale,
-               (1.0, 1.0, 1.0, 0.95))
+    _draw_text(
+        f"x {cursor[0]:.2f}  y {cursor[1]:.2f}",
+        x + 4 * ui_scale,
+        y + 4 * ui_scale,
+        10 * ui_scale,
+        (1.0, 1.0, 1.0, 0.95),
+    )
 
 
 _EDGE = 6
@@ -1285,9 +1421,16 @@ def _draw(context):
     edge_points, magnification = shown_edge_points(image, context)
     ui_scale = context.preferences.system.ui_scale
     # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
-    overlay = build_overlay(marks, result, preview, extent=extent, result_stale=stale,
-                            edge_points=edge_points, residual_magnification=magnification,
-                            edge_point_spacing=3.0 * ui_scale * transform.pixel_size)
+    overlay = build_overlay(
+        marks,
+        result,
+        preview,
+        extent=extent,
+        result_stale=stale,
+        edge_points=edge_points,
+        residual_magnification=magnification,
+        edge_point_spacing=3.0 * ui_scale * transform.pixel_size,
+    )
     viewport = (region.width, region.height)
     gpu.state.blend_set("ALPHA")
     try:
@@ -1296,8 +1439,12 @@ def _draw(context):
             if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
                 cx, cy = transform.to_region(*preview.cursor)
                 arm = 6 * ui_scale
-                _draw_lines([(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
-                            (1.0, 1.0, 1.0, 1.0), 1.0 * ui_scale, viewport)
+                _draw_lines(
+                    [(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
+                    (1.0, 1.0, 1.0, 1.0),
+                    1.0 * ui_scale,
+                    viewport,
+                )
             from .tool import MarkingTool
 
             tool = session.tool if session.image_name == image.name else MarkingTool()
@@ -1323,8 +1470,11 @@ def shown_edge_points(image, context=None):
 
 
 def _has_marks(marks):
-    return (any(s.lines for s in marks.line_sets) or any(p is not None for p in marks.grid_points)
-            or marks.reference_origin is not None)
+    return (
+        any(s.lines for s in marks.line_sets)
+        or any(p is not None for p in marks.grid_points)
+        or marks.reference_origin is not None
+    )
 
 
 def register():

@@ -31,6 +31,7 @@ AXIS_ICONS = {"X": "EVENT_X", "Y": "EVENT_Y", "Z": "EVENT_Z"}
 
 # --- pure helpers (tested without a UI) ---------------------------------------------------------------------
 
+
 def result_advice(result):
     """Plain-language advice from a result dict: a list of sentences (may be empty).
 
@@ -50,26 +51,33 @@ def result_advice(result):
                 px = vp.get("image_px") if isinstance(vp, dict) else None
                 if px is None or math.hypot(px[0] - cx, px[1] - cy) > 3.0 * max(width, height, 1):
                     far = True
-            reason = ("the vanishing points are far outside the image; tilt the board more or mark longer "
-                      "lines"
-                      if far else "mark more lines, as long as possible and spread over the whole image")
-            advice.append(f"The focal length is poorly determined (\u00b1{100.0 * 1.96 * rel:.0f}%): "
-                          f"{reason}.")
+            reason = (
+                "the vanishing points are far outside the image; tilt the board more or mark longer lines"
+                if far
+                else "mark more lines, as long as possible and spread over the whole image"
+            )
+            advice.append(
+                f"The focal length is poorly determined (\u00b1{100.0 * 1.96 * rel:.0f}%): {reason}."
+            )
     z = result.get("orthogonality_z")
     if z is not None and float(z) > 3.0:
         advice.append(
             f"The line sets are not perpendicular in the scene within the marking accuracy "
             f"({float(result.get('orthogonality_deg', 90.0)):.1f}\u00b0, {float(z):.1f} standard deviations "
-            "from 90\u00b0): check that each line is in the right set and that the sets are perpendicular.")
+            "from 90\u00b0): check that each line is in the right set and that the sets are perpendicular."
+        )
     noise = result.get("noise_px")
     if noise is not None and float(noise) > 2.0:
         advice.append(
             f"The lines of a set do not meet well (noise {float(noise):.1f} px): zoom in to mark the edges "
-            "precisely, and check the photo for lens distortion (straight lines that look bent).")
+            "precisely, and check the photo for lens distortion (straight lines that look bent)."
+        )
     if result.get("camera_position") is None:
-        advice.append("The distance to the scene is unknown, so the camera is placed 10 units from the "
-                      "origin; "
-                      "set a reference distance to place it to scale.")
+        advice.append(
+            "The distance to the scene is unknown, so the camera is placed 10 units from the "
+            "origin; "
+            "set a reference distance to place it to scale."
+        )
     return advice
 
 
@@ -110,6 +118,7 @@ def _fmt(v, digits=3):
 
 # --- lists and menus ----------------------------------------------------------------------------------------
 
+
 class KANATANI_UL_line_sets(UIList):
     bl_idname = "KANATANI_UL_line_sets"
 
@@ -141,8 +150,10 @@ def edge_line_summary(line):
     rms = math.sqrt(float((edge_point_residuals(points) ** 2).mean()))
     kind = {"step": "a step edge", "valley": "a dark line", "ridge": "a bright line"}.get(line.edge_kind)
     where = f" on {kind}" if kind else ""
-    return (f"Fitted to {len(points)} edge points{where} ({rms:.2f} px RMS); moving an endpoint makes it a "
-            "two-point line.")
+    return (
+        f"Fitted to {len(points)} edge points{where} ({rms:.2f} px RMS); moving an endpoint makes it a "
+        "two-point line."
+    )
 
 
 def snap_lines(line, line_index, set_name):
@@ -155,19 +166,25 @@ def snap_lines(line, line_index, set_name):
     head = f"Line {line_index + 1} of '{set_name}'"
     snap = getattr(line, "edge_snap", None)
     if snap_ops.line_snap(line) is not None:
-        kind = {"step": "a step edge", "valley": "a dark line", "ridge": "a bright line"}.get(snap.kind,
-                                                                                               "an edge")
-        return [(head, "SNAP_ON"),
-                (f"   Snapped to {kind}", "NONE"),
-                (f"   Residual RMS  {snap.rms_px:.3f} px", "NONE"),
-                (f"   Edge noise \u03b5  {snap.eps_px:.3f} px", "NONE"),
-                (f"   Edge points  {snap.point_count}", "NONE")]
+        kind = {"step": "a step edge", "valley": "a dark line", "ridge": "a bright line"}.get(
+            snap.kind, "an edge"
+        )
+        return [
+            (head, "SNAP_ON"),
+            (f"   Snapped to {kind}", "NONE"),
+            (f"   Residual RMS  {snap.rms_px:.3f} px", "NONE"),
+            (f"   Edge noise \u03b5  {snap.eps_px:.3f} px", "NONE"),
+            (f"   Edge points  {snap.point_count}", "NONE"),
+        ]
     if snap is not None and snap.is_snapped:
         return [(head, "INFO"), ("   Moved since it was snapped:", "NONE"), ("   snap it again", "NONE")]
     points = line_edge_points(line)
     if points is not None:  # imported with its edge points (a marks file), not measured here
-        return [(head, "PARTICLE_POINT"), (f"   {len(points)} edge points from its marks,", "NONE"),
-                ("   not snapped here", "NONE")]
+        return [
+            (head, "PARTICLE_POINT"),
+            (f"   {len(points)} edge points from its marks,", "NONE"),
+            ("   not snapped here", "NONE"),
+        ]
     return [(head, "SNAP_OFF"), ("   Not snapped", "NONE")]
 
 
@@ -176,8 +193,13 @@ class KANATANI_PG_detect_settings(PropertyGroup):
 
     pattern: EnumProperty(name="Pattern", items=snap_ops.PATTERN_ITEMS, default="AUTO")
     pattern_size: IntVectorProperty(
-        name="Inner Corners", size=2, default=(0, 0), min=0, max=100,
-        description="Chessboard inner corners per row and number of rows, e.g. 9 x 6 (0 x 0: any size)")
+        name="Inner Corners",
+        size=2,
+        default=(0, 0),
+        min=0,
+        max=100,
+        description="Chessboard inner corners per row and number of rows, e.g. 9 x 6 (0 x 0: any size)",
+    )
     target: EnumProperty(name="Fill", items=snap_ops.TARGET_ITEMS, default="AUTO")
 
 
@@ -197,6 +219,7 @@ class KANATANI_MT_samples(Menu):
 
 
 # --- Image Editor panels ------------------------------------------------------------------------------------
+
 
 class _ImagePanel:
     bl_space_type = "IMAGE_EDITOR"
@@ -281,8 +304,9 @@ class KANATANI_PT_line_sets(_ImagePanel, Panel):
         image = _image(context)
         settings = image.kanatani
         row = layout.row()
-        row.template_list("KANATANI_UL_line_sets", "", settings, "line_sets", settings, "active_set_index",
-                          rows=3)
+        row.template_list(
+            "KANATANI_UL_line_sets", "", settings, "line_sets", settings, "active_set_index", rows=3
+        )
         col = row.column(align=True)
         col.operator("kanatani.add_line_set", text="", icon="ADD").image_name = image.name
         col.operator("kanatani.remove_line_set", text="", icon="REMOVE").image_name = image.name
@@ -362,8 +386,12 @@ class KANATANI_PT_snap(_ImagePanel, Panel):
     @classmethod
     def poll(cls, context):
         image = _image(context)
-        return (image is not None and image.size[0] > 0 and image.size[1] > 0
-                and getattr(image, "kanatani_snap", None) is not None)
+        return (
+            image is not None
+            and image.size[0] > 0
+            and image.size[1] > 0
+            and getattr(image, "kanatani_snap", None) is not None
+        )
 
     def draw(self, context):
         layout = self.layout
@@ -386,8 +414,9 @@ class KANATANI_PT_snap(_ImagePanel, Panel):
         else:
             sub = col.row(align=True)
             sub.enabled = next_grid_point(settings) is None
-            sub.operator("kanatani.snap_all", text="Refine the Nine Points", icon="SNAP_ON").image_name = (
-                image.name)
+            sub.operator(
+                "kanatani.snap_all", text="Refine the Nine Points", icon="SNAP_ON"
+            ).image_name = image.name
         prefs = preferences.addon_preferences(context)
         if prefs is not None:
             col.prop(prefs, "snap_on_release")
@@ -487,8 +516,10 @@ class KANATANI_PT_settings(_ImagePanel, Panel):
             layout.prop(settings, "estimate_principal_point")
 
 
-LENS_NOTE = ("The camera matches the undistorted photo. Blender's camera has no lens distortion: for a "
-             "pixel-exact background, undistort the photo (e.g. the compositor's Movie Distortion node).")
+LENS_NOTE = (
+    "The camera matches the undistorted photo. Blender's camera has no lens distortion: for a "
+    "pixel-exact background, undistort the photo (e.g. the compositor's Movie Distortion node)."
+)
 
 
 def lens_summary(result):
@@ -584,9 +615,11 @@ def draw_result(layout, scene, image, result):
     z = result.get("orthogonality_z")
     if angle is not None:
         ok = z is None or float(z) <= 3.0
-        col.label(text=f"X\u2013Y angle  "
-                       f"{float(angle):.2f}\u00b0" + (f"  ({float(z):.1f} \u03c3)" if z is not None else ""),
-                  icon="CHECKMARK" if ok else "ERROR")
+        col.label(
+            text=f"X\u2013Y angle  "
+            f"{float(angle):.2f}\u00b0" + (f"  ({float(z):.1f} \u03c3)" if z is not None else ""),
+            icon="CHECKMARK" if ok else "ERROR",
+        )
     noise = result.get("noise_px")
     if noise is not None:
         col.label(text=f"Noise  {float(noise):.2f} px ({result.get('noise_source', 'estimated')})")
@@ -651,8 +684,9 @@ class KANATANI_PT_io(_ImagePanel, Panel):
         op.image_name = image.name
         op.what = "ALL"
         if hasattr(bpy.types, "KANATANI_OT_export_overlay_image"):
-            layout.operator("kanatani.export_overlay_image", text="Export Overlay Picture",
-                            icon="RENDER_STILL").image_name = image.name
+            layout.operator(
+                "kanatani.export_overlay_image", text="Export Overlay Picture", icon="RENDER_STILL"
+            ).image_name = image.name
 
 
 def draw_several_images(layout, context):
@@ -670,8 +704,9 @@ def draw_several_images(layout, context):
         f = float(result["focal_px"])
         std = result.get("focal_std_px")
         given = result.get("focal_source") == "given"
-        text = f"{image.name}: {f:.1f} px" + (" (given)" if given else
-                                                (f" \u00b1 {1.96 * float(std):.1f}" if std else ""))
+        text = f"{image.name}: {f:.1f} px" + (
+            " (given)" if given else (f" \u00b1 {1.96 * float(std):.1f}" if std else "")
+        )
         row.label(text=text)
         op = row.operator("kanatani.apply_camera", text="", icon="CAMERA_DATA")
         op.image_name = image.name
@@ -729,8 +764,10 @@ def fusion_lines(fused, lo, hi):
     f_bar = float(fused["focal_px"])
     # 1.96 for a normal f-bar; the core widens it to Student's t when Eq. 21 rests on few images
     factor = (hi - lo) / (2.0 * u["std"]) if u["std"] > 0.0 else 1.96
-    lines = [(f"Fused f  {f_bar:.1f} px  ({len(fused.get('images', []))} images)", "NONE"),
-             (f"   95%  {lo:.1f} \u2013 {hi:.1f} px  (\u00b1{factor:.2f}\u221aV, {u['equation']})", "NONE")]
+    lines = [
+        (f"Fused f  {f_bar:.1f} px  ({len(fused.get('images', []))} images)", "NONE"),
+        (f"   95%  {lo:.1f} \u2013 {hi:.1f} px  (\u00b1{factor:.2f}\u221aV, {u['equation']})", "NONE"),
+    ]
     eq20, eq21 = u["eq20"], u["eq21"]
     if u["equation"] == "Eq. 21":
         why = "the spread of the focal lengths"
@@ -768,6 +805,7 @@ class KANATANI_PT_images(Panel):
 
 
 # --- 3D View panels -----------------------------------------------------------------------------------------
+
 
 class KANATANI_PT_view3d(Panel):
     bl_idname = "KANATANI_PT_view3d"

@@ -34,7 +34,8 @@ def image_size(image):
     if width <= 0 or height <= 0:
         raise CalibrationError(
             f"The image '{image.name}' has no pixels (its file could not be loaded); "
-            "check its file path in the Image Editor, or reload it.")
+            "check its file path in the Image Editor, or reload it."
+        )
     return width, height
 
 
@@ -102,13 +103,13 @@ def problem_from_settings(settings, size, strict=True, digest=False):
 
     if settings.mode == "GRID":
         points = list(settings.grid_points)
-        missing = [f"P{i + 1}" for i in range(GRID_POINT_COUNT)
-                   if i >= len(points) or not points[i].is_set]
+        missing = [f"P{i + 1}" for i in range(GRID_POINT_COUNT) if i >= len(points) or not points[i].is_set]
         if missing and strict:
             raise CalibrationError(
                 f"Grid point{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
                 f"{'are' if len(missing) > 1 else 'is'} not marked yet; click all nine board points "
-                "P1..P9 in order (P9 is the centre).")
+                "P1..P9 in order (P9 is the centre)."
+            )
         problem["grid"] = {
             "points": [stored_floats(p.co) if p.is_set else None for p in points[:GRID_POINT_COUNT]],
             "square_size": stored_float(settings.square_size),
@@ -123,23 +124,29 @@ def problem_from_settings(settings, size, strict=True, digest=False):
             if strict and len(line_set.lines) < 2:
                 raise CalibrationError(
                     f"The line set {_set_label(line_set)} has only one line; mark at least two lines per set "
-                    "(or remove the set).")
+                    "(or remove the set)."
+                )
             if line_set.axis in used:
                 if strict:
                     raise CalibrationError(
                         f"The line sets {_set_label(used[line_set.axis])} and {_set_label(line_set)} are "
-                        f"both along the {line_set.axis} axis; give each set its own axis (X, Y or Z).")
+                        f"both along the {line_set.axis} axis; give each set its own axis (X, Y or Z)."
+                    )
                 continue
             used[line_set.axis] = line_set
             entries = []
             for index, line in enumerate(line_set.lines):
                 entry = problem_line(line, digest)
                 # an edge-point line is checked by the core: its endpoints are only for display
-                if strict and isinstance(entry, list) and math.hypot(entry[2] - entry[0],
-                                                                     entry[3] - entry[1]) < 1e-6:
+                if (
+                    strict
+                    and isinstance(entry, list)
+                    and math.hypot(entry[2] - entry[0], entry[3] - entry[1]) < 1e-6
+                ):
                     raise CalibrationError(
                         f"Line {index + 1} of the set {_set_label(line_set)} has both endpoints at the same "
-                        "place; drag one endpoint away or delete the line.")
+                        "place; drag one endpoint away or delete the line."
+                    )
                 entries.append(entry)
             key = line_set.axis.lower()
             lines[key] = entries
@@ -148,7 +155,8 @@ def problem_from_settings(settings, size, strict=True, digest=False):
             have = len(lines)
             raise CalibrationError(
                 f"{'No line set has' if have == 0 else 'Only one line set has'} enough lines; mark at least "
-                "two lines in each of two sets along perpendicular scene directions (for example X and Y).")
+                "two lines in each of two sets along perpendicular scene directions (for example X and Y)."
+            )
         problem["lines"] = lines
         problem["axes"] = axes
 
@@ -156,7 +164,8 @@ def problem_from_settings(settings, size, strict=True, digest=False):
             if strict and not (settings.reference_origin_is_set and settings.reference_point_is_set):
                 raise CalibrationError(
                     "The scale reference needs both the origin and the second point marked; mark them, or "
-                    "set Reference to None.")
+                    "set Reference to None."
+                )
             problem["scale"] = {
                 "origin": stored_floats(settings.reference_origin),
                 "point": stored_floats(settings.reference_point),
@@ -165,7 +174,8 @@ def problem_from_settings(settings, size, strict=True, digest=False):
         elif settings.reference == "ORIGIN":
             if strict and not settings.reference_origin_is_set:
                 raise CalibrationError(
-                    "The reference origin is not marked; mark it, or set Reference to None.")
+                    "The reference origin is not marked; mark it, or set Reference to None."
+                )
             problem["origin"] = stored_floats(settings.reference_origin)
         if settings.estimate_principal_point:
             problem["estimate_principal_point"] = True
@@ -228,6 +238,7 @@ def result_is_current(image):
 
 # --- import -----------------------------------------------------------------------------------------------
 
+
 def _parse_line(item, where):
     """A LINE of the schema as ("segment", [x1, y1, x2, y2]) or ("edges", points (K, 2), endpoints or None).
 
@@ -240,27 +251,42 @@ def _parse_line(item, where):
         endpoints = item.get("endpoints")
         if endpoints is not None:
             if not isinstance(endpoints, (list, tuple)) or len(endpoints) != 4:
-                raise CalibrationError(f"{where}: \"endpoints\" must be [x1, y1, x2, y2].")
-            endpoints = (_finite_pair(endpoints[:2], f"{where}: \"endpoints\"")
-                         + _finite_pair(endpoints[2:], f"{where}: \"endpoints\""))
+                raise CalibrationError(f'{where}: "endpoints" must be [x1, y1, x2, y2].')
+            endpoints = _finite_pair(endpoints[:2], f'{where}: "endpoints"') + _finite_pair(
+                endpoints[2:], f'{where}: "endpoints"'
+            )
         if points is None and endpoints is not None:
             return ("segment", endpoints)
         if not isinstance(points, (list, tuple)):
-            raise CalibrationError(f"{where} must be [x1, y1, x2, y2] or an object with \"edge_points\".")
+            raise CalibrationError(f'{where} must be [x1, y1, x2, y2] or an object with "edge_points".')
         pairs = [_finite_pair(p, f"{where}: an edge point") for p in points]
         if len(pairs) < 2:
-            raise CalibrationError(f"{where} has {len(pairs)} edge point(s); an edge-point line needs at "
-                                   f"least {MIN_EDGE_POINTS}.")
+            raise CalibrationError(
+                f"{where} has {len(pairs)} edge point(s); an edge-point line needs at "
+                f"least {MIN_EDGE_POINTS}."
+            )
         if len(pairs) == 2:
             first, last = pairs
-            if endpoints is not None and ((last[0] - first[0]) * (endpoints[2] - endpoints[0])
-                                          + (last[1] - first[1]) * (endpoints[3] - endpoints[1])) < 0:
+            if (
+                endpoints is not None
+                and (
+                    (last[0] - first[0]) * (endpoints[2] - endpoints[0])
+                    + (last[1] - first[1]) * (endpoints[3] - endpoints[1])
+                )
+                < 0
+            ):
                 first, last = last, first
             return ("two_points", first + last)
-        if max(max(p[0] for p in pairs) - min(p[0] for p in pairs),
-               max(p[1] for p in pairs) - min(p[1] for p in pairs)) < 1e-6:
-            raise CalibrationError(f"{where}: the edge points all coincide; they must be spread along the "
-                                   "edge.")
+        if (
+            max(
+                max(p[0] for p in pairs) - min(p[0] for p in pairs),
+                max(p[1] for p in pairs) - min(p[1] for p in pairs),
+            )
+            < 1e-6
+        ):
+            raise CalibrationError(
+                f"{where}: the edge points all coincide; they must be spread along the edge."
+            )
         return ("edges", pairs, endpoints)
     if not isinstance(item, (list, tuple)) or len(item) != 4:
         raise CalibrationError(f"{where} must be a list of four numbers [x1, y1, x2, y2].")
@@ -297,21 +323,34 @@ def _parse_problem_marks(problem, size):
         try:
             w, h = (int(v) for v in problem["image_size"])
         except (TypeError, ValueError):
-            raise CalibrationError("\"image_size\" must be [width, height] in pixels.") from None
+            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
         if (w, h) != (int(width), int(height)):
             raise CalibrationError(
                 f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
-                "open the image the marks belong to.")
-    marks = {"mode": None, "sets": [], "grid_points": None, "square_size": None, "principal_point": None,
-             "reference": "NONE", "origin": None, "point": None, "distance": None,
-             "line_noise_px": 0.0, "focal_px": None, "estimate_principal_point": False,
-             "lens_distortion": None, "two_point_edge_lines": 0}
+                "open the image the marks belong to."
+            )
+    marks = {
+        "mode": None,
+        "sets": [],
+        "grid_points": None,
+        "square_size": None,
+        "principal_point": None,
+        "reference": "NONE",
+        "origin": None,
+        "point": None,
+        "distance": None,
+        "line_noise_px": 0.0,
+        "focal_px": None,
+        "estimate_principal_point": False,
+        "lens_distortion": None,
+        "two_point_edge_lines": 0,
+    }
     if "principal_point" in problem and problem["principal_point"] is not None:
-        marks["principal_point"] = _finite_pair(problem["principal_point"], "\"principal_point\"")
+        marks["principal_point"] = _finite_pair(problem["principal_point"], '"principal_point"')
     if problem.get("line_noise_px") is not None:
-        marks["line_noise_px"] = _positive(problem["line_noise_px"], "\"line_noise_px\"")
+        marks["line_noise_px"] = _positive(problem["line_noise_px"], '"line_noise_px"')
     if problem.get("focal_px") is not None:
-        marks["focal_px"] = _positive(problem["focal_px"], "\"focal_px\"")
+        marks["focal_px"] = _positive(problem["focal_px"], '"focal_px"')
     try:
         marks["lens_distortion"] = parse_lens_distortion(problem.get("lens_distortion"))
     except CalibrationError as err:
@@ -324,29 +363,33 @@ def _parse_problem_marks(problem, size):
     has_grid = problem.get("grid") is not None
     has_lines = problem.get("lines") is not None
     if has_grid and has_lines:
-        raise CalibrationError("The marks file has both \"lines\" and \"grid\"; keep one of them.")
+        raise CalibrationError('The marks file has both "lines" and "grid"; keep one of them.')
     if not has_grid and not has_lines:
-        raise CalibrationError("The marks file has neither \"lines\" nor \"grid\"; there is nothing to "
-                               "import.")
+        raise CalibrationError('The marks file has neither "lines" nor "grid"; there is nothing to import.')
 
     if has_grid:
         grid = problem["grid"]
-        if not isinstance(grid, dict) or not isinstance(grid.get("points"), list) \
-                or len(grid["points"]) != GRID_POINT_COUNT:
-            raise CalibrationError("\"grid\" must hold \"points\": a list of nine [x, y] pairs, P1..P9.")
+        if (
+            not isinstance(grid, dict)
+            or not isinstance(grid.get("points"), list)
+            or len(grid["points"]) != GRID_POINT_COUNT
+        ):
+            raise CalibrationError('"grid" must hold "points": a list of nine [x, y] pairs, P1..P9.')
         marks["mode"] = "GRID"
-        marks["grid_points"] = [None if p is None else _finite_pair(p, f"Grid point P{i + 1}")
-                                for i, p in enumerate(grid["points"])]
+        marks["grid_points"] = [
+            None if p is None else _finite_pair(p, f"Grid point P{i + 1}")
+            for i, p in enumerate(grid["points"])
+        ]
         if grid.get("square_size") is not None:
-            marks["square_size"] = _positive(grid["square_size"], "\"square_size\"")
+            marks["square_size"] = _positive(grid["square_size"], '"square_size"')
         return marks
 
     lines = problem["lines"]
     if not isinstance(lines, dict) or not lines:
-        raise CalibrationError("\"lines\" must be an object with line lists under \"x\", \"y\" and \"z\".")
+        raise CalibrationError('"lines" must be an object with line lists under "x", "y" and "z".')
     axes = problem.get("axes") or {}
     if not isinstance(axes, dict):
-        raise CalibrationError("\"axes\" must be an object such as {\"x\": \"+X\", \"y\": \"+Y\"}.")
+        raise CalibrationError('"axes" must be an object such as {"x": "+X", "y": "+Y"}.')
     marks["mode"] = "LINES"
     used = set()
     for key in ("x", "y", "z"):
@@ -354,40 +397,41 @@ def _parse_problem_marks(problem, size):
             continue
         items = lines[key]
         if not isinstance(items, list):
-            raise CalibrationError(f"\"lines\".\"{key}\" must be a list of lines.")
+            raise CalibrationError(f'"lines"."{key}" must be a list of lines.')
         spec = str(axes.get(key, "+" + key.upper())).strip().upper()
         if spec in AXES:
             spec = "+" + spec
         if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
             raise CalibrationError(
-                f"\"axes\".\"{key}\" is {axes.get(key)!r}; use one of \"+X\", \"-X\", \"+Y\", \"-Y\", "
-                "\"+Z\", \"-Z\".")
+                f'"axes"."{key}" is {axes.get(key)!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".'
+            )
         axis, negate = spec[1], spec[0] == "-"
         if axis in used:
-            raise CalibrationError(f"Two line sets are mapped to the {axis} axis in \"axes\"; give each its "
-                                   f"own.")
+            raise CalibrationError(
+                f'Two line sets are mapped to the {axis} axis in "axes"; give each its own.'
+            )
         used.add(axis)
         parsed = []
         for index, item in enumerate(items):
-            line = _parse_line(item, f"Line {index + 1} of set \"{key}\"")
+            line = _parse_line(item, f'Line {index + 1} of set "{key}"')
             marks["two_point_edge_lines"] += int(line[0] == "two_points")
             parsed.append(line)
         marks["sets"].append((axis, negate, parsed))
     unknown = sorted(set(lines) - {"x", "y", "z"})
     if unknown:
-        raise CalibrationError(f"Unknown line set {unknown[0]!r} in \"lines\"; use \"x\", \"y\" and \"z\".")
+        raise CalibrationError(f'Unknown line set {unknown[0]!r} in "lines"; use "x", "y" and "z".')
 
     if problem.get("scale") is not None:
         scale = problem["scale"]
         if not isinstance(scale, dict):
-            raise CalibrationError("\"scale\" must be an object with \"origin\", \"point\" and \"distance\".")
+            raise CalibrationError('"scale" must be an object with "origin", "point" and "distance".')
         marks["reference"] = "SCALE"
-        marks["origin"] = _finite_pair(scale.get("origin"), "\"scale\".\"origin\"")
-        marks["point"] = _finite_pair(scale.get("point"), "\"scale\".\"point\"")
-        marks["distance"] = _positive(scale.get("distance"), "\"scale\".\"distance\"")
+        marks["origin"] = _finite_pair(scale.get("origin"), '"scale"."origin"')
+        marks["point"] = _finite_pair(scale.get("point"), '"scale"."point"')
+        marks["distance"] = _positive(scale.get("distance"), '"scale"."distance"')
     elif problem.get("origin") is not None:
         marks["reference"] = "ORIGIN"
-        marks["origin"] = _finite_pair(problem["origin"], "\"origin\"")
+        marks["origin"] = _finite_pair(problem["origin"], '"origin"')
     return marks
 
 

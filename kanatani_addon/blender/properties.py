@@ -57,8 +57,11 @@ MODE_ITEMS = (
 REFERENCE_ITEMS = (
     ("NONE", "None", "No reference: the camera is placed at distance 10 from the scene origin"),
     ("ORIGIN", "Origin", "Mark the image of the scene origin on the X-Y plane; the distance stays unknown"),
-    ("SCALE", "Origin and Distance",
-     "Mark the scene origin and a second point on the X-Y plane at a known distance from it"),
+    (
+        "SCALE",
+        "Origin and Distance",
+        "Mark the scene origin and a second point on the X-Y plane at a known distance from it",
+    ),
 )
 
 TARGET_ITEMS = (
@@ -145,36 +148,71 @@ def _endpoint_update(self, context):
 class KANATANI_PG_edge_point(PropertyGroup):
     """One point measured on the image edge a line follows, in pixels (top-left origin, y down)."""
 
-    co: FloatVectorProperty(name="Position", size=2, subtype="XYZ", precision=3,
-                            description="Edge point in image pixels (x right, y down from the top-left)")
+    co: FloatVectorProperty(
+        name="Position",
+        size=2,
+        subtype="XYZ",
+        precision=3,
+        description="Edge point in image pixels (x right, y down from the top-left)",
+    )
 
 
 class KANATANI_PG_line(PropertyGroup):
     """One marked line: two endpoints in image pixels (top-left origin, y down), and optionally the edge
     points it was fitted to (then the endpoints are for display and give the line's direction)."""
 
-    p1: FloatVectorProperty(name="Start", size=2, subtype="XYZ", precision=2, update=_endpoint_update,
-                            description="First endpoint in image pixels (x right, y down from the top-left)")
-    p2: FloatVectorProperty(name="End", size=2, subtype="XYZ", precision=2, update=_endpoint_update,
-                            description="Second endpoint in image pixels (x right, y down from the top-left)")
-    edge_points: CollectionProperty(type=KANATANI_PG_edge_point, name="Edge Points",
-                                    description="Points measured along the image edge; the line is their "
-                                                "least-squares fit (Appendix A)")
-    edge_segment: FloatVectorProperty(name="Edge Endpoints", size=4, options={"HIDDEN"},
-                                      description="The endpoints (x1, y1, x2, y2) the edge points belong to")
-    edge_kind: StringProperty(name="Edge Kind", default="",
-                              description="What the edge points were measured on ('step', 'valley', "
-                                          "'ridge' when snapped; empty when imported)")
+    p1: FloatVectorProperty(
+        name="Start",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_endpoint_update,
+        description="First endpoint in image pixels (x right, y down from the top-left)",
+    )
+    p2: FloatVectorProperty(
+        name="End",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_endpoint_update,
+        description="Second endpoint in image pixels (x right, y down from the top-left)",
+    )
+    edge_points: CollectionProperty(
+        type=KANATANI_PG_edge_point,
+        name="Edge Points",
+        description="Points measured along the image edge; the line is their least-squares fit (Appendix A)",
+    )
+    edge_segment: FloatVectorProperty(
+        name="Edge Endpoints",
+        size=4,
+        options={"HIDDEN"},
+        description="The endpoints (x1, y1, x2, y2) the edge points belong to",
+    )
+    edge_kind: StringProperty(
+        name="Edge Kind",
+        default="",
+        description="What the edge points were measured on ('step', 'valley', "
+        "'ridge' when snapped; empty when imported)",
+    )
 
 
 class KANATANI_PG_line_set(PropertyGroup):
     """Lines that are parallel in the scene, along one scene axis."""
 
     name: StringProperty(name="Name", default="Lines")
-    axis: EnumProperty(name="Axis", items=AXIS_ITEMS, default="X", update=_live_update,
-                       description="The scene axis these lines are parallel to")
-    negate: BoolProperty(name="Flip", default=False, update=_live_update,
-                         description="Point the scene axis the other way along these lines")
+    axis: EnumProperty(
+        name="Axis",
+        items=AXIS_ITEMS,
+        default="X",
+        update=_live_update,
+        description="The scene axis these lines are parallel to",
+    )
+    negate: BoolProperty(
+        name="Flip",
+        default=False,
+        update=_live_update,
+        description="Point the scene axis the other way along these lines",
+    )
     lines: CollectionProperty(type=KANATANI_PG_line)
     active_line_index: IntProperty(name="Active Line", default=0, min=0)
 
@@ -182,98 +220,207 @@ class KANATANI_PG_line_set(PropertyGroup):
 class KANATANI_PG_grid_point(PropertyGroup):
     """One of the nine board points P1..P9 in image pixels."""
 
-    co: FloatVectorProperty(name="Position", size=2, subtype="XYZ", precision=2, update=_live_update,
-                            description="Image position in pixels (x right, y down from the top-left)")
-    is_set: BoolProperty(name="Set", default=False, update=_live_update,
-                         description="The point has been marked")
+    co: FloatVectorProperty(
+        name="Position",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_live_update,
+        description="Image position in pixels (x right, y down from the top-left)",
+    )
+    is_set: BoolProperty(
+        name="Set", default=False, update=_live_update, description="The point has been marked"
+    )
 
 
 class KANATANI_PG_image(PropertyGroup):
     """Calibration marks, settings and the last result of one reference image."""
 
-    mode: EnumProperty(name="Mode", items=MODE_ITEMS, default="LINES", update=_mode_update,
-                       description="What is marked on this image")
+    mode: EnumProperty(
+        name="Mode",
+        items=MODE_ITEMS,
+        default="LINES",
+        update=_mode_update,
+        description="What is marked on this image",
+    )
     line_sets: CollectionProperty(type=KANATANI_PG_line_set)
-    active_set_index: IntProperty(name="Active Set", default=0, min=0,
-                                  description="New lines are added to this set")
+    active_set_index: IntProperty(
+        name="Active Set", default=0, min=0, description="New lines are added to this set"
+    )
     grid_points: CollectionProperty(type=KANATANI_PG_grid_point)
-    square_size: FloatProperty(name="Square Size", default=1.0, min=1e-6, soft_max=100.0, precision=4,
-                               update=_live_update,
-                               description="Side of one board square in scene units; sets the camera "
-                                           "distance")
+    square_size: FloatProperty(
+        name="Square Size",
+        default=1.0,
+        min=1e-6,
+        soft_max=100.0,
+        precision=4,
+        update=_live_update,
+        description="Side of one board square in scene units; sets the camera distance",
+    )
 
-    line_noise_px: FloatProperty(name="Line Noise", default=0.0, min=0.0, soft_max=10.0, precision=2,
-                                 update=_live_update, unit="NONE",
-                                 description="RMS displacement of a marked endpoint in pixels "
-                                             "(0: estimate it from how well the lines meet)")
-    use_known_focal: BoolProperty(name="Known Focal Length", default=False, update=_known_focal_update,
-                                  description="The focal length is known: solve only the camera pose")
-    focal_px: FloatProperty(name="Focal Length (px)", default=1000.0, min=1e-3, soft_max=1e5, precision=2,
-                            update=_live_update, description="The known focal length in pixels")
+    line_noise_px: FloatProperty(
+        name="Line Noise",
+        default=0.0,
+        min=0.0,
+        soft_max=10.0,
+        precision=2,
+        update=_live_update,
+        unit="NONE",
+        description="RMS displacement of a marked endpoint in pixels "
+        "(0: estimate it from how well the lines meet)",
+    )
+    use_known_focal: BoolProperty(
+        name="Known Focal Length",
+        default=False,
+        update=_known_focal_update,
+        description="The focal length is known: solve only the camera pose",
+    )
+    focal_px: FloatProperty(
+        name="Focal Length (px)",
+        default=1000.0,
+        min=1e-3,
+        soft_max=1e5,
+        precision=2,
+        update=_live_update,
+        description="The known focal length in pixels",
+    )
 
-    use_principal_point: BoolProperty(name="Principal Point", default=False, update=_principal_point_update,
-                                      description="Use a principal point other than the image centre")
-    principal_point: FloatVectorProperty(name="Principal Point", size=2, subtype="XYZ", precision=2,
-                                         update=_live_update,
-                                         description="Principal point in image pixels (x right, y down)")
-    estimate_principal_point: BoolProperty(name="Estimate Principal "
-                                                "Point", default=False, update=_live_update,
-                                           description="With three line sets: estimate the principal point "
-                                                       "from the three vanishing points")
+    use_principal_point: BoolProperty(
+        name="Principal Point",
+        default=False,
+        update=_principal_point_update,
+        description="Use a principal point other than the image centre",
+    )
+    principal_point: FloatVectorProperty(
+        name="Principal Point",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_live_update,
+        description="Principal point in image pixels (x right, y down)",
+    )
+    estimate_principal_point: BoolProperty(
+        name="Estimate Principal Point",
+        default=False,
+        update=_live_update,
+        description="With three line sets: estimate the principal point from the three vanishing points",
+    )
 
     # Known radial lens distortion: the polynomial of OpenCV and of Blender's tracking camera
     # (nvector/distortion.py). No hard limits, so that an imported value is never clamped silently.
-    lens_k1: FloatProperty(name="K1", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
-                           update=_live_update,
-                           description=_LENS_DESCRIPTION.format(term="r\u00b2"))
-    lens_k2: FloatProperty(name="K2", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
-                           update=_live_update,
-                           description=_LENS_DESCRIPTION.format(term="r\u2074"))
-    lens_k3: FloatProperty(name="K3", default=0.0, soft_min=-1.0, soft_max=1.0, precision=5, step=0.1,
-                           update=_live_update,
-                           description=_LENS_DESCRIPTION.format(term="r\u2076"))
+    lens_k1: FloatProperty(
+        name="K1",
+        default=0.0,
+        soft_min=-1.0,
+        soft_max=1.0,
+        precision=5,
+        step=0.1,
+        update=_live_update,
+        description=_LENS_DESCRIPTION.format(term="r\u00b2"),
+    )
+    lens_k2: FloatProperty(
+        name="K2",
+        default=0.0,
+        soft_min=-1.0,
+        soft_max=1.0,
+        precision=5,
+        step=0.1,
+        update=_live_update,
+        description=_LENS_DESCRIPTION.format(term="r\u2074"),
+    )
+    lens_k3: FloatProperty(
+        name="K3",
+        default=0.0,
+        soft_min=-1.0,
+        soft_max=1.0,
+        precision=5,
+        step=0.1,
+        update=_live_update,
+        description=_LENS_DESCRIPTION.format(term="r\u2076"),
+    )
 
-    reference: EnumProperty(name="Reference", items=REFERENCE_ITEMS, default="NONE", update=_live_update,
-                            description="How the scene origin and scale are fixed in line-set mode")
-    reference_origin: FloatVectorProperty(name="Origin", size=2, subtype="XYZ", precision=2,
-                                          update=_live_update,
-                                          description="Image of the scene origin in pixels")
+    reference: EnumProperty(
+        name="Reference",
+        items=REFERENCE_ITEMS,
+        default="NONE",
+        update=_live_update,
+        description="How the scene origin and scale are fixed in line-set mode",
+    )
+    reference_origin: FloatVectorProperty(
+        name="Origin",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_live_update,
+        description="Image of the scene origin in pixels",
+    )
     reference_origin_is_set: BoolProperty(name="Origin Set", default=False, update=_live_update)
-    reference_point: FloatVectorProperty(name="Point", size=2, subtype="XYZ", precision=2,
-                                         update=_live_update,
-                                         description="Image of a second point on the X-Y plane in pixels")
+    reference_point: FloatVectorProperty(
+        name="Point",
+        size=2,
+        subtype="XYZ",
+        precision=2,
+        update=_live_update,
+        description="Image of a second point on the X-Y plane in pixels",
+    )
     reference_point_is_set: BoolProperty(name="Point Set", default=False, update=_live_update)
-    reference_distance: FloatProperty(name="Distance", default=1.0, min=1e-6, soft_max=1000.0, precision=4,
-                                      update=_live_update,
-                                      description="Scene distance between the origin and the point")
+    reference_distance: FloatProperty(
+        name="Distance",
+        default=1.0,
+        min=1e-6,
+        soft_max=1000.0,
+        precision=4,
+        update=_live_update,
+        description="Scene distance between the origin and the point",
+    )
 
-    camera_target: EnumProperty(name="Camera", items=TARGET_ITEMS, default="SCENE",
-                                description="Which camera Apply sets")
-    add_board: BoolProperty(name="Add Board", default=False,
-                            description="Also add the board (grid mode) or the scene axes (line sets) as an "
-                                        "object, to check the alignment through the camera")
-    use_sensor_width: BoolProperty(name="Set Sensor Width", default=False,
-                                   description="Set the camera's sensor width (otherwise the camera keeps "
-                                               "its own)")
-    sensor_width: FloatProperty(name="Sensor Width", default=36.0, min=0.1, soft_max=100.0, precision=2,
-                                unit="CAMERA", description="Sensor width in millimetres")
+    camera_target: EnumProperty(
+        name="Camera", items=TARGET_ITEMS, default="SCENE", description="Which camera Apply sets"
+    )
+    add_board: BoolProperty(
+        name="Add Board",
+        default=False,
+        description="Also add the board (grid mode) or the scene axes (line sets) as an "
+        "object, to check the alignment through the camera",
+    )
+    use_sensor_width: BoolProperty(
+        name="Set Sensor Width",
+        default=False,
+        description="Set the camera's sensor width (otherwise the camera keeps its own)",
+    )
+    sensor_width: FloatProperty(
+        name="Sensor Width",
+        default=36.0,
+        min=0.1,
+        soft_max=100.0,
+        precision=2,
+        unit="CAMERA",
+        description="Sensor width in millimetres",
+    )
 
-    include_in_fusion: BoolProperty(name="Use in Fusion", default=True,
-                                    description="Include this image when fusing the focal length "
-                                                "over several images")
+    include_in_fusion: BoolProperty(
+        name="Use in Fusion",
+        default=True,
+        description="Include this image when fusing the focal length over several images",
+    )
 
-    live_solve: BoolProperty(name="Live Solve", default=True, update=_live_update,
-                             description="Solve again after every edit")
-    result_json: StringProperty(name="Result", default="",
-                                description="The last result as JSON (docs/problem-schema.md)")
-    result_digest: StringProperty(name="Result Digest", default="",
-                                  description="Digest of the problem the result was solved from")
-    fused_result_json: StringProperty(name="Fused Result", default="",
-                                      description="The pose re-solved with the fused focal length, as JSON")
+    live_solve: BoolProperty(
+        name="Live Solve", default=True, update=_live_update, description="Solve again after every edit"
+    )
+    result_json: StringProperty(
+        name="Result", default="", description="The last result as JSON (docs/problem-schema.md)"
+    )
+    result_digest: StringProperty(
+        name="Result Digest", default="", description="Digest of the problem the result was solved from"
+    )
+    fused_result_json: StringProperty(
+        name="Fused Result", default="", description="The pose re-solved with the fused focal length, as JSON"
+    )
     error: StringProperty(name="Error", default="", description="Why the last solve failed")
 
 
 # --- edge points -------------------------------------------------------------------------------------------
+
 
 def _segment(line):
     return (float(line.p1[0]), float(line.p1[1]), float(line.p2[0]), float(line.p2[1]))
@@ -311,8 +458,9 @@ def set_edge_points(line, points, endpoints=None, kind=""):
     except (TypeError, ValueError):
         raise CalibrationError("Edge points must be a list of [x, y] pixel positions.") from None
     if len(pts) < MIN_EDGE_POINTS:
-        raise CalibrationError(f"An edge-point line needs at least {MIN_EDGE_POINTS} edge points, not "
-                               f"{len(pts)}.")
+        raise CalibrationError(
+            f"An edge-point line needs at least {MIN_EDGE_POINTS} edge points, not {len(pts)}."
+        )
     if not np.all(np.isfinite(pts)):
         raise CalibrationError("An edge point has a non-finite coordinate.")
     if float(np.ptp(pts, axis=0).max()) < 1e-6:
@@ -321,8 +469,9 @@ def set_edge_points(line, points, endpoints=None, kind=""):
     if endpoints is not None:
         ends = np.asarray(endpoints, dtype=float).reshape(-1)
         if ends.shape != (4,) or not np.all(np.isfinite(ends)):
-            raise CalibrationError("The endpoints of an edge-point line must be four finite numbers "
-                                   "[x1, y1, x2, y2].")
+            raise CalibrationError(
+                "The endpoints of an edge-point line must be four finite numbers [x1, y1, x2, y2]."
+            )
         if math.hypot(ends[2] - ends[0], ends[3] - ends[1]) < 1e-6:
             ends = None
     if ends is None:

@@ -14,7 +14,6 @@ canvas (a fraction of the image size on each side) to show vanishing points just
 The pure part imports without Blender.
 """
 
-
 import math
 
 import numpy as np
@@ -74,8 +73,9 @@ _GLYPH_ROWS = {
     "?": (".###.", "#...#", "....#", "...#.", "..#..", ".....", "..#.."),
 }
 GLYPH_WIDTH, GLYPH_HEIGHT = 5, 7
-_GLYPHS = {ch: np.array([[c == "#" for c in row] for row in rows], dtype=bool)
-           for ch, rows in _GLYPH_ROWS.items()}
+_GLYPHS = {
+    ch: np.array([[c == "#" for c in row] for row in rows], dtype=bool) for ch, rows in _GLYPH_ROWS.items()
+}
 
 
 def text_mask(text, pixel=1):
@@ -98,7 +98,7 @@ def _blend(canvas, i0, j0, coverage, color):
     """Alpha-blend ``color`` (RGBA) over canvas[i0:, j0:] with per-pixel ``coverage`` in [0, 1]."""
     a = coverage[..., None] * float(color[3])
     h, w = coverage.shape
-    region = canvas[i0:i0 + h, j0:j0 + w, :3]
+    region = canvas[i0 : i0 + h, j0 : j0 + w, :3]
     region *= 1.0 - a
     region += a * np.asarray(color[:3], dtype=canvas.dtype)
 
@@ -199,8 +199,13 @@ def _runs(segments):
     for seg in segments:
         if runs:
             prev = runs[-1][-1]
-            if (seg.kind in CURVE_KINDS and seg.kind == prev.kind and seg.color == prev.color
-                    and seg.width == prev.width and seg.p1 == prev.p2):
+            if (
+                seg.kind in CURVE_KINDS
+                and seg.kind == prev.kind
+                and seg.color == prev.color
+                and seg.width == prev.width
+                and seg.p1 == prev.p2
+            ):
                 runs[-1].append(seg)
                 continue
         runs.append([seg])
@@ -237,7 +242,7 @@ def draw_text(canvas, corner, text, color, pixel=2, outline=(0.0, 0.0, 0.0, 0.8)
     big = np.zeros((mask.shape[0] + 2 * pad, mask.shape[1] + 2 * pad), dtype=bool)
     for di in range(-pad, pad + 1):
         for dj in range(-pad, pad + 1):
-            big[pad + di:pad + di + mask.shape[0], pad + dj:pad + dj + mask.shape[1]] |= mask
+            big[pad + di : pad + di + mask.shape[0], pad + dj : pad + dj + mask.shape[1]] |= mask
     for layer, col, off in ((big, outline, -pad), (mask, color, 0)):
         i0 = int(round(corner[1])) + off
         j0 = int(round(corner[0])) + off
@@ -246,7 +251,7 @@ def draw_text(canvas, corner, text, color, pixel=2, outline=(0.0, 0.0, 0.0, 0.8)
         ci1, cj1 = min(i0 + h, canvas.shape[0]), min(j0 + w, canvas.shape[1])
         if ci0 >= ci1 or cj0 >= cj1:
             continue
-        cov = layer[ci0 - i0:ci1 - i0, cj0 - j0:cj1 - j0].astype(canvas.dtype)
+        cov = layer[ci0 - i0 : ci1 - i0, cj0 - j0 : cj1 - j0].astype(canvas.dtype)
         _blend(canvas, ci0, cj0, cov, col)
 
 
@@ -268,8 +273,9 @@ def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
         else:
             draw_polyline(canvas, [at(run[0].p1)] + [at(seg.p2) for seg in run], width, color)
     for disc in overlay.discs:
-        draw_disc(canvas, at(disc.center), disc.radius * scale, disc.color, disc.filled,
-                  disc.ring_width * scale)
+        draw_disc(
+            canvas, at(disc.center), disc.radius * scale, disc.color, disc.filled, disc.ring_width * scale
+        )
     for label in overlay.labels:
         pixel = max(1, int(round(label.size * scale / 7.0)))
         x, y = at(label.position)
@@ -284,8 +290,16 @@ def export_scale(image_size):
     return max(1.0, min(float(image_size[0]), float(image_size[1])) / 720.0)
 
 
-def compose(photo, marks, result, margin=0.0, result_stale=False, background=(0.12, 0.12, 0.12),
-            edge_points=None, residual_magnification=RESIDUAL_MAGNIFICATION):
+def compose(
+    photo,
+    marks,
+    result,
+    margin=0.0,
+    result_stale=False,
+    background=(0.12, 0.12, 0.12),
+    edge_points=None,
+    residual_magnification=RESIDUAL_MAGNIFICATION,
+):
     """The export picture: ``photo`` (H, W, 3) float 0..1, top row first, with the overlay of ``marks`` and
     ``result`` drawn over it on a canvas padded by ``margin`` x the image size on each side; edge_points and
     residual_magnification as for :func:`~.overlay.build_overlay` (the snapped lines' points and ticks).
@@ -295,12 +309,20 @@ def compose(photo, marks, result, margin=0.0, result_stale=False, background=(0.
     pad_x, pad_y = int(round(margin * width)), int(round(margin * height))
     canvas = np.empty((height + 2 * pad_y, width + 2 * pad_x, 3), dtype=np.float32)
     canvas[...] = np.asarray(background, dtype=np.float32)
-    canvas[pad_y:pad_y + height, pad_x:pad_x + width] = photo[..., :3]
+    canvas[pad_y : pad_y + height, pad_x : pad_x + width] = photo[..., :3]
     extent = default_extent((width, height), max(margin, 0.0) + 0.02)
     scale = export_scale((width, height))
-    overlay = build_overlay(marks, result, None, extent=extent, style=Style(), result_stale=result_stale,
-                            edge_points=edge_points, residual_magnification=residual_magnification,
-                            edge_point_spacing=3.0 * scale)
+    overlay = build_overlay(
+        marks,
+        result,
+        None,
+        extent=extent,
+        style=Style(),
+        result_stale=result_stale,
+        edge_points=edge_points,
+        residual_magnification=residual_magnification,
+        edge_point_spacing=3.0 * scale,
+    )
     return rasterize(overlay, canvas, scale, (pad_x, pad_y))
 
 
@@ -359,13 +381,22 @@ if bpy is not None:
         bl_label = "Export Overlay Image"
         bl_options = {"REGISTER"}
 
-        filepath: StringProperty(name="File Path", subtype="FILE_PATH", default="",
-                                 description="Where to write the PNG")
-        image_name: StringProperty(name="Image", default="",
-                                   description="The image to export (default: the image in the Image Editor)")
-        margin: FloatProperty(name="Margin", default=0.0, min=0.0, max=2.0,
-                              description="Pad the picture by this fraction of the image size on each side, "
-                                          "to show vanishing points just outside the photo")
+        filepath: StringProperty(
+            name="File Path", subtype="FILE_PATH", default="", description="Where to write the PNG"
+        )
+        image_name: StringProperty(
+            name="Image",
+            default="",
+            description="The image to export (default: the image in the Image Editor)",
+        )
+        margin: FloatProperty(
+            name="Margin",
+            default=0.0,
+            min=0.0,
+            max=2.0,
+            description="Pad the picture by this fraction of the image size on each side, "
+            "to show vanishing points just outside the photo",
+        )
         filter_glob: StringProperty(default="*.png", options={"HIDDEN"})
 
         def _image(self, context):
@@ -388,28 +419,43 @@ if bpy is not None:
 
             image = self._image(context)
             if image is None:
-                self.report({"ERROR"}, f"There is no image named '{self.image_name}' in this file."
-                            if self.image_name else
-                            "No image to export; open the reference image in the Image Editor first.")
+                self.report(
+                    {"ERROR"},
+                    f"There is no image named '{self.image_name}' in this file."
+                    if self.image_name
+                    else "No image to export; open the reference image in the Image Editor first.",
+                )
                 return {"CANCELLED"}
             if not self.filepath:
                 self.report({"ERROR"}, "No file path given; choose where to save the PNG.")
                 return {"CANCELLED"}
             width, height = (int(v) for v in image.size)
             if width <= 0 or height <= 0 or (not image.has_data and not _load(image)):
-                self.report({"ERROR"}, f"The image '{image.name}' has no pixels (its file could not be "
-                            "loaded); check its file path, or reload it.")
+                self.report(
+                    {"ERROR"},
+                    f"The image '{image.name}' has no pixels (its file could not be "
+                    "loaded); check its file path, or reload it.",
+                )
                 return {"CANCELLED"}
             settings = getattr(image, "kanatani", None)
             if settings is None:
-                self.report({"ERROR"}, "The Kanatani Calibration properties are not registered; enable the "
-                            "extension again.")
+                self.report(
+                    {"ERROR"},
+                    "The Kanatani Calibration properties are not registered; enable the extension again.",
+                )
                 return {"CANCELLED"}
             result, stale = _stored_result(image)
             marks = marks_from_settings(settings, (width, height))
             edge_points, magnification = shown_edge_points(image, context)
-            picture = compose(image_pixels(image), marks, result, self.margin, result_stale=stale,
-                              edge_points=edge_points, residual_magnification=magnification)
+            picture = compose(
+                image_pixels(image),
+                marks,
+                result,
+                self.margin,
+                result_stale=stale,
+                edge_points=edge_points,
+                residual_magnification=magnification,
+            )
             path = bpy.path.abspath(self.filepath)
             if not path.lower().endswith(".png"):
                 path += ".png"
@@ -417,8 +463,9 @@ if bpy is not None:
                 save_png(picture, path)
             except (RuntimeError, OSError) as err:
                 reason = str(err).strip().splitlines()[0].removeprefix("Error: ").rstrip(".")
-                self.report({"ERROR"},
-                            f"Could not write {path} ({reason}); choose a folder you can write to.")
+                self.report(
+                    {"ERROR"}, f"Could not write {path} ({reason}); choose a folder you can write to."
+                )
                 return {"CANCELLED"}
             self.report({"INFO"}, f"Saved the overlay picture to {path}")
             return {"FINISHED"}

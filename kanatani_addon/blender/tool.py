@@ -36,7 +36,6 @@ Grid mode: click (or drag, to aim) P1..P9 in order; drag an existing point to mo
 X / Delete over a point to unset it, so it becomes the next one to place.
 """
 
-
 import math
 from dataclasses import dataclass, field, replace
 
@@ -53,6 +52,7 @@ PRECISE_FACTOR = 0.2
 
 
 # --- plain data -------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class LineSetMarks:
@@ -116,6 +116,7 @@ class Event:
 
 
 # --- actions ----------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class AddLine:
@@ -193,12 +194,21 @@ class Cancel:
     """The drag in progress was cancelled; nothing changed."""
 
 
-EDIT_ACTIONS = (AddLine, MoveEndpoint, MoveLine, RemoveLine, SetGridPoint, ClearGridPoint, SetReferencePoint,
-                ClearReferencePoint)
+EDIT_ACTIONS = (
+    AddLine,
+    MoveEndpoint,
+    MoveLine,
+    RemoveLine,
+    SetGridPoint,
+    ClearGridPoint,
+    SetReferencePoint,
+    ClearReferencePoint,
+)
 REFERENCE_KINDS = ("ORIGIN", "POINT")
 
 
 # --- hit testing ------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Hit:
@@ -273,6 +283,7 @@ def hit_test(marks, x, y, pixel_size):
 
 
 # --- the state machine ------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Preview:
@@ -386,19 +397,33 @@ class MarkingTool:
         """The :class:`Preview` to draw for the current state over ``marks``."""
         next_grid = marks.next_grid_index() if marks.mode == "GRID" else None
         place = self.place if marks.mode == "LINES" else None
-        base = Preview(cursor=self._cursor, precise=self._precise, hover=self._hover,
-                       selected=self._selected, next_grid_index=next_grid, place=place)
+        base = Preview(
+            cursor=self._cursor,
+            precise=self._precise,
+            hover=self._hover,
+            selected=self._selected,
+            next_grid_index=next_grid,
+            place=place,
+        )
         drag = self._drag
         if drag is None:
             return base
         if drag.kind in ("NEW_LINE", "ENDPOINT", "LINE"):
-            return replace(base, hover=None, drag=drag.kind, line=self._dragged_line(),
-                           set_index=drag.set_index, line_index=drag.line_index)
+            return replace(
+                base,
+                hover=None,
+                drag=drag.kind,
+                line=self._dragged_line(),
+                set_index=drag.set_index,
+                line_index=drag.line_index,
+            )
         if drag.kind == "REFERENCE":
-            return replace(base, hover=None, drag="REFERENCE", reference=drag.which,
-                           reference_co=self._dragged_grid())
-        return replace(base, hover=None, drag="GRID", grid_index=drag.grid_index,
-                       grid_co=self._dragged_grid())
+            return replace(
+                base, hover=None, drag="REFERENCE", reference=drag.which, reference_co=self._dragged_grid()
+            )
+        return replace(
+            base, hover=None, drag="GRID", grid_index=drag.grid_index, grid_co=self._dragged_grid()
+        )
 
     def hint(self, marks):
         """One line of help for the header / status bar, naming the next grid point in grid mode."""
@@ -415,22 +440,32 @@ class MarkingTool:
             return f"{what}; Shift: precise; Esc or right-click: cancel"
         if marks.mode == "GRID":
             index = marks.next_grid_index()
-            head = (f"Click P{index + 1} ({_GRID_PLACE[index]})" if index is not None
-                    else "All nine points placed")
+            head = (
+                f"Click P{index + 1} ({_GRID_PLACE[index]})"
+                if index is not None
+                else "All nine points placed"
+            )
             return f"{head}; drag a point to move it; Ctrl-click or X: unset it; Shift: precise"
         if self.place is not None:
-            what = ("the scene origin (a point on the X-Y plane)" if self.place == "ORIGIN"
-                    else "the second point, at the reference distance from the origin")
+            what = (
+                "the scene origin (a point on the X-Y plane)"
+                if self.place == "ORIGIN"
+                else "the second point, at the reference distance from the origin"
+            )
             return f"Click {what}; Shift: precise; Esc: cancel"
         if marks.line_sets:
             active = marks.line_sets[min(max(marks.active_set, 0), len(marks.line_sets) - 1)]
             count = len(active.lines)
-            target = (f"'{active.name or active.axis + ' lines'}' ({active.axis}, "
-                      f"{count} line{'' if count == 1 else 's'})")
+            target = (
+                f"'{active.name or active.axis + ' lines'}' ({active.axis}, "
+                f"{count} line{'' if count == 1 else 's'})"
+            )
         else:
             target = "a new X set"
-        return (f"Drag: add a line to {target}; drag a handle: move it; Alt-drag: move a line; "
-                "Ctrl-click or X: delete; Shift: precise")
+        return (
+            f"Drag: add a line to {target}; drag a handle: move it; Alt-drag: move a line; "
+            "Ctrl-click or X: delete; Shift: precise"
+        )
 
     # -- internals ------------------------------------------------------------------------------------------
 
@@ -441,14 +476,18 @@ class MarkingTool:
             self._cursor = mouse
         elif event.shift:
             factor = self.precise_factor
-            self._cursor = (self._cursor[0] + factor * (mouse[0] - self._mouse[0]),
-                            self._cursor[1] + factor * (mouse[1] - self._mouse[1]))
+            self._cursor = (
+                self._cursor[0] + factor * (mouse[0] - self._mouse[0]),
+                self._cursor[1] + factor * (mouse[1] - self._mouse[1]),
+            )
         elif self._drag is None:
             self._cursor = mouse  # outside a drag, leaving precise mode snaps back to the mouse
         else:
             # during a drag the offset built up in precise mode is kept, so the cursor does not jump
-            self._cursor = (self._cursor[0] + mouse[0] - self._mouse[0],
-                            self._cursor[1] + mouse[1] - self._mouse[1])
+            self._cursor = (
+                self._cursor[0] + mouse[0] - self._mouse[0],
+                self._cursor[1] + mouse[1] - self._mouse[1],
+            )
         self._mouse = mouse
         self._precise = bool(event.shift)
 
@@ -467,8 +506,11 @@ class MarkingTool:
                 co = marks.reference_origin if hover.which == "ORIGIN" else marks.reference_point
                 if marks.mode != "LINES" or co is None:
                     self._hover = None
-            elif (marks.mode != "LINES" or hover.set_index >= len(marks.line_sets)
-                  or hover.line_index >= len(marks.line_sets[hover.set_index].lines)):
+            elif (
+                marks.mode != "LINES"
+                or hover.set_index >= len(marks.line_sets)
+                or hover.line_index >= len(marks.line_sets[hover.set_index].lines)
+            ):
                 self._hover = None
 
     def _press(self, event, marks, pixel_size):
@@ -482,8 +524,12 @@ class MarkingTool:
             if hit is not None and event.ctrl:
                 return [ClearGridPoint(hit.grid_index)]
             if hit is not None:
-                self._drag = _Drag("GRID", (x, y), grid_index=hit.grid_index,
-                                   original=tuple(marks.grid_points[hit.grid_index]))
+                self._drag = _Drag(
+                    "GRID",
+                    (x, y),
+                    grid_index=hit.grid_index,
+                    original=tuple(marks.grid_points[hit.grid_index]),
+                )
                 return []
             index = marks.next_grid_index()
             if index is None or event.ctrl:
@@ -510,11 +556,22 @@ class MarkingTool:
             self._selected = (hit.set_index, hit.line_index)
             actions.append(Select(hit.set_index, hit.line_index))
         if hit is not None and hit.kind == "ENDPOINT":
-            self._drag = _Drag("ENDPOINT", (x, y), hit.set_index, hit.line_index, hit.endpoint,
-                               original=tuple(marks.line(hit.set_index, hit.line_index)))
+            self._drag = _Drag(
+                "ENDPOINT",
+                (x, y),
+                hit.set_index,
+                hit.line_index,
+                hit.endpoint,
+                original=tuple(marks.line(hit.set_index, hit.line_index)),
+            )
         elif hit is not None and event.alt:
-            self._drag = _Drag("LINE", (x, y), hit.set_index, hit.line_index,
-                               original=tuple(marks.line(hit.set_index, hit.line_index)))
+            self._drag = _Drag(
+                "LINE",
+                (x, y),
+                hit.set_index,
+                hit.line_index,
+                original=tuple(marks.line(hit.set_index, hit.line_index)),
+            )
         elif hit is not None:
             # a press on a line body may be a click (select) or the start of a new line that crosses it;
             # it becomes a new line once dragged far enough, so lines can still be drawn across others
@@ -538,14 +595,13 @@ class MarkingTool:
             if math.hypot(x - drag.start[0], y - drag.start[1]) < MIN_LINE_PX * pixel_size:
                 return []  # a click, not a line
             actions.append(AddLine(drag.set_index, line[:2], line[2:]))
-            count = (len(marks.line_sets[drag.set_index].lines)
-                     if drag.set_index < len(marks.line_sets) else 0)
+            count = len(marks.line_sets[drag.set_index].lines) if drag.set_index < len(marks.line_sets) else 0
             self._selected = (drag.set_index, count)
             actions.append(Select(drag.set_index, count))
         elif drag.kind == "ENDPOINT":
             line = self._dragged_line(drag)
             co = line[2:] if drag.endpoint else line[:2]
-            if drag.moved and tuple(co) != tuple(drag.original[2 * drag.endpoint:2 * drag.endpoint + 2]):
+            if drag.moved and tuple(co) != tuple(drag.original[2 * drag.endpoint : 2 * drag.endpoint + 2]):
                 actions.append(MoveEndpoint(drag.set_index, drag.line_index, drag.endpoint, tuple(co)))
         elif drag.kind == "LINE":
             line = self._dragged_line(drag)
@@ -638,8 +694,17 @@ class MarkingTool:
         return (drag.original[0] + x - drag.start[0], drag.original[1] + y - drag.start[1])
 
 
-_GRID_PLACE = ("top-left", "top-middle", "top-right", "middle-right", "bottom-right", "bottom-middle",
-               "bottom-left", "middle-left", "centre")
+_GRID_PLACE = (
+    "top-left",
+    "top-middle",
+    "top-right",
+    "middle-right",
+    "bottom-right",
+    "bottom-middle",
+    "bottom-left",
+    "middle-left",
+    "centre",
+)
 
 
 def apply_actions(marks, actions):
@@ -676,10 +741,17 @@ def apply_actions(marks, actions):
             reference[action.which] = tuple(action.co)
         elif isinstance(action, ClearReferencePoint):
             reference[action.which] = None
-    line_sets = tuple(LineSetMarks(axis=a, lines=tuple(tuple(v) for v in lines), negate=n, name=nm)
-                      for lines, (a, n, nm) in zip(sets, meta, strict=True))
-    return replace(marks, line_sets=line_sets, grid_points=tuple(grid), reference_origin=reference["ORIGIN"],
-                   reference_point=reference["POINT"])
+    line_sets = tuple(
+        LineSetMarks(axis=a, lines=tuple(tuple(v) for v in lines), negate=n, name=nm)
+        for lines, (a, n, nm) in zip(sets, meta, strict=True)
+    )
+    return replace(
+        marks,
+        line_sets=line_sets,
+        grid_points=tuple(grid),
+        reference_origin=reference["ORIGIN"],
+        reference_point=reference["POINT"],
+    )
 
 
 def _apply_for_hover(marks, actions):
@@ -726,7 +798,7 @@ def _op_error(err):
     text = str(err).strip()
     for prefix in ("Error:", "error:"):
         if text.startswith(prefix):
-            text = text[len(prefix):].strip()
+            text = text[len(prefix) :].strip()
     return text.splitlines()[0] if text else "The edit failed."
 
 
@@ -772,10 +844,16 @@ def marks_from_settings(settings, image_size):
     image_size: (W, H) pixels.
     """
     line_sets = tuple(
-        LineSetMarks(axis=str(s.axis), negate=bool(s.negate), name=str(s.name),
-                     lines=tuple((float(ln.p1[0]), float(ln.p1[1]), float(ln.p2[0]), float(ln.p2[1]))
-                                 for ln in s.lines))
-        for s in settings.line_sets)
+        LineSetMarks(
+            axis=str(s.axis),
+            negate=bool(s.negate),
+            name=str(s.name),
+            lines=tuple(
+                (float(ln.p1[0]), float(ln.p1[1]), float(ln.p2[0]), float(ln.p2[1])) for ln in s.lines
+            ),
+        )
+        for s in settings.line_sets
+    )
     points = list(settings.grid_points)[:GRID_POINT_COUNT]
     grid = tuple((float(p.co[0]), float(p.co[1])) if p.is_set else None for p in points)
     grid = grid + (None,) * (GRID_POINT_COUNT - len(grid))
@@ -785,10 +863,16 @@ def marks_from_settings(settings, image_size):
         origin = (float(settings.reference_origin[0]), float(settings.reference_origin[1]))
     if reference == "SCALE" and getattr(settings, "reference_point_is_set", False):
         point = (float(settings.reference_point[0]), float(settings.reference_point[1]))
-    return Marks(mode=str(settings.mode), line_sets=line_sets, active_set=int(settings.active_set_index),
-                 grid_points=grid, image_size=(int(image_size[0]), int(image_size[1])),
-                 square_size=float(getattr(settings, "square_size", 1.0)),
-                 reference_origin=origin, reference_point=point)
+    return Marks(
+        mode=str(settings.mode),
+        line_sets=line_sets,
+        active_set=int(settings.active_set_index),
+        grid_points=grid,
+        image_size=(int(image_size[0]), int(image_size[1])),
+        square_size=float(getattr(settings, "square_size", 1.0)),
+        reference_origin=origin,
+        reference_point=point,
+    )
 
 
 def region_to_image(view2d, region_x, region_y, image_size):
@@ -818,8 +902,17 @@ except ModuleNotFoundError:  # the state machine is used and tested without Blen
 TOOL_ID = "kanatani.marking"
 MARK_OPERATOR = "kanatani.mark_tool"
 # Events that must reach the Image Editor while a drag runs, so the view can be panned and zoomed.
-_VIEW_EVENTS = {"MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE", "WHEELINMOUSE", "WHEELOUTMOUSE",
-                "TRACKPADPAN", "TRACKPADZOOM", "MOUSEROTATE", "NDOF_MOTION"}
+_VIEW_EVENTS = {
+    "MIDDLEMOUSE",
+    "WHEELUPMOUSE",
+    "WHEELDOWNMOUSE",
+    "WHEELINMOUSE",
+    "WHEELOUTMOUSE",
+    "TRACKPADPAN",
+    "TRACKPADZOOM",
+    "MOUSEROTATE",
+    "NDOF_MOTION",
+}
 # The loupe hides when the last mouse position is this close to the region border (the cursor is leaving).
 _EDGE_PX = 6
 
@@ -830,7 +923,7 @@ class _Session:
     def __init__(self):
         self.tool = MarkingTool()
         self.image_name = None
-        self.area = 0            # as_pointer() of the Image Editor area of the last event
+        self.area = 0  # as_pointer() of the Image Editor area of the last event
         self.mouse_region = None  # last mouse position in that area's window region (region pixels)
         self.pixel_size = 1.0
 
@@ -912,8 +1005,13 @@ def apply_action(image, action):
         index = action.set_index if action.set_index < len(settings.line_sets) else -1
         ops.add_line(image_name=name, set_index=index, p1=action.p1, p2=action.p2)
     elif isinstance(action, MoveEndpoint):
-        ops.move_endpoint(image_name=name, set_index=action.set_index, line_index=action.line_index,
-                          endpoint=action.endpoint, co=action.co)
+        ops.move_endpoint(
+            image_name=name,
+            set_index=action.set_index,
+            line_index=action.line_index,
+            endpoint=action.endpoint,
+            co=action.co,
+        )
     elif isinstance(action, MoveLine):
         old = settings.line_sets[action.set_index].lines[action.line_index]
         order = (0, 1)
@@ -921,8 +1019,13 @@ def apply_action(image, action):
         if math.hypot(action.p1[0] - old.p2[0], action.p1[1] - old.p2[1]) < 1e-2:
             order = (1, 0)
         for endpoint in order:
-            ops.move_endpoint(image_name=name, set_index=action.set_index, line_index=action.line_index,
-                              endpoint=endpoint, co=action.p1 if endpoint == 0 else action.p2)
+            ops.move_endpoint(
+                image_name=name,
+                set_index=action.set_index,
+                line_index=action.line_index,
+                endpoint=endpoint,
+                co=action.p1 if endpoint == 0 else action.p2,
+            )
     elif isinstance(action, RemoveLine):
         ops.remove_line(image_name=name, set_index=action.set_index, line_index=action.line_index)
     elif isinstance(action, SetGridPoint):
@@ -1028,12 +1131,22 @@ if bpy is not None:
         bl_options = {"UNDO"}
 
         precise_factor: FloatProperty(
-            name="Precision", default=PRECISE_FACTOR, min=0.01, max=1.0,
-            description="Cursor speed while Shift is held, as a fraction of the mouse speed")
-        show_loupe: BoolProperty(name="Loupe", default=True,
-                                 description="Show a magnified view of the image around the cursor")
-        loupe_zoom: FloatProperty(name="Loupe Zoom", default=4.0, min=1.5, max=16.0,
-                                  description="Magnification of the loupe relative to the view")
+            name="Precision",
+            default=PRECISE_FACTOR,
+            min=0.01,
+            max=1.0,
+            description="Cursor speed while Shift is held, as a fraction of the mouse speed",
+        )
+        show_loupe: BoolProperty(
+            name="Loupe", default=True, description="Show a magnified view of the image around the cursor"
+        )
+        loupe_zoom: FloatProperty(
+            name="Loupe Zoom",
+            default=4.0,
+            min=1.5,
+            max=16.0,
+            description="Magnification of the loupe relative to the view",
+        )
 
         @classmethod
         def poll(cls, context):
@@ -1143,10 +1256,18 @@ if bpy is not None:
         bl_label = "Place Reference Point"
         bl_options = {"INTERNAL"}
 
-        which: EnumProperty(name="Which", default="ORIGIN", items=(
-            ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
-            ("POINT", "Point", "A second point on the X-Y plane at the reference distance from the origin"),
-        ))
+        which: EnumProperty(
+            name="Which",
+            default="ORIGIN",
+            items=(
+                ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
+                (
+                    "POINT",
+                    "Point",
+                    "A second point on the X-Y plane at the reference distance from the origin",
+                ),
+            ),
+        )
 
         def execute(self, context):
             image = editor_image(context)
@@ -1169,9 +1290,11 @@ if bpy is not None:
         bl_context_mode = "VIEW"
         bl_idname = TOOL_ID
         bl_label = "Calibration Marks"
-        bl_description = ("Mark lines along parallel scene edges, or the nine board points, for camera "
-                          "calibration.\nDrag: add a line. Drag a handle: move it. Alt-drag: move a line. "
-                          "Ctrl-click or X: delete. Shift: precise")
+        bl_description = (
+            "Mark lines along parallel scene edges, or the nine board points, for camera "
+            "calibration.\nDrag: add a line. Drag a handle: move it. Alt-drag: move a line. "
+            "Ctrl-click or X: delete. Shift: precise"
+        )
         bl_icon = "ops.gpencil.draw.line"
         bl_cursor = "CROSSHAIR"
         bl_widget = None
@@ -1193,8 +1316,12 @@ if bpy is not None:
             if props.show_loupe:
                 layout.prop(props, "loupe_zoom", text="Zoom")
 
-    classes = (KANATANI_OT_mark_tool, KANATANI_OT_mark_hover, KANATANI_OT_mark_delete,
-               KANATANI_OT_mark_place_reference)
+    classes = (
+        KANATANI_OT_mark_tool,
+        KANATANI_OT_mark_hover,
+        KANATANI_OT_mark_delete,
+        KANATANI_OT_mark_place_reference,
+    )
 else:
     classes = ()
 

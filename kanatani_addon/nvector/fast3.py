@@ -44,9 +44,11 @@ def matvec(M, v):
 
 def quad(v, M, w):
     """v^T M w."""
-    return (v[0] * (M[0][0] * w[0] + M[0][1] * w[1] + M[0][2] * w[2])
-            + v[1] * (M[1][0] * w[0] + M[1][1] * w[1] + M[1][2] * w[2])
-            + v[2] * (M[2][0] * w[0] + M[2][1] * w[1] + M[2][2] * w[2]))
+    return (
+        v[0] * (M[0][0] * w[0] + M[0][1] * w[1] + M[0][2] * w[2])
+        + v[1] * (M[1][0] * w[0] + M[1][1] * w[1] + M[1][2] * w[2])
+        + v[2] * (M[2][0] * w[0] + M[2][1] * w[1] + M[2][2] * w[2])
+    )
 
 
 def transpose(M):
@@ -61,8 +63,7 @@ def matmul(A, B):
 def sym_quad(s, v):
     """v^T S v for the symmetric S given by its six entries."""
     x, y, z = v
-    return (s[0] * x * x + s[3] * y * y + s[5] * z * z
-            + 2.0 * (s[1] * x * y + s[2] * x * z + s[4] * y * z))
+    return s[0] * x * x + s[3] * y * y + s[5] * z * z + 2.0 * (s[1] * x * y + s[2] * x * z + s[4] * y * z)
 
 
 def sym(s):
@@ -82,8 +83,14 @@ def sym_inverse(s):
     if det == 0.0:
         raise ZeroDivisionError("singular 3x3 matrix")
     k = 1.0 / det
-    return (c11 * k, c12 * k, c13 * k, (a11 * a33 - a13 * a13) * k, (a12 * a13 - a11 * a23) * k,
-            (a11 * a22 - a12 * a12) * k)
+    return (
+        c11 * k,
+        c12 * k,
+        c13 * k,
+        (a11 * a33 - a13 * a13) * k,
+        (a12 * a13 - a11 * a23) * k,
+        (a11 * a22 - a12 * a12) * k,
+    )
 
 
 def inverse(M):
@@ -96,8 +103,11 @@ def inverse(M):
     if det == 0.0 or not math.isfinite(det):
         raise ZeroDivisionError("singular 3x3 matrix")
     k = 1.0 / det
-    return ((c0[0] * k, c1[0] * k, c2[0] * k), (c0[1] * k, c1[1] * k, c2[1] * k),
-            (c0[2] * k, c1[2] * k, c2[2] * k))
+    return (
+        (c0[0] * k, c1[0] * k, c2[0] * k),
+        (c0[1] * k, c1[1] * k, c2[1] * k),
+        (c0[2] * k, c1[2] * k, c2[2] * k),
+    )
 
 
 def smallest_eigen(s):
@@ -180,8 +190,11 @@ def smallest_eigen_pinv(s, want_pinv=True):
     su3 = a13 * u1 + a23 * u2 + a33 * u3
     c11 = su1 * u1 + su2 * u2 + su3 * u3
     c12 = su1 * v1 + su2 * v2 + su3 * v3
-    c22 = ((a11 * v1 + a12 * v2 + a13 * v3) * v1 + (a12 * v1 + a22 * v2 + a23 * v3) * v2
-           + (a13 * v1 + a23 * v2 + a33 * v3) * v3)
+    c22 = (
+        (a11 * v1 + a12 * v2 + a13 * v3) * v1
+        + (a12 * v1 + a22 * v2 + a23 * v3) * v2
+        + (a13 * v1 + a23 * v2 + a33 * v3) * v3
+    )
     mean = 0.5 * (c11 + c22)
     rad = _sqrt(0.25 * (c11 - c22) ** 2 + c12 * c12)
     big = mean + rad
@@ -206,20 +219,40 @@ def smallest_eigen_pinv(s, want_pinv=True):
     # The l2 eigenvector w = (-y, x) in the plane, and e3: pinv = w w^T / l2 + e3 e3^T / l3.
     w1, w2, w3 = x * v1 - y * u1, x * v2 - y * u2, x * v3 - y * u3
     i2, i3 = 1.0 / big, 1.0 / l3
-    return small, big, l3, m, (w1 * w1 * i2 + e1 * e1 * i3, w1 * w2 * i2 + e1 * e2 * i3,
-                               w1 * w3 * i2 + e1 * e3 * i3, w2 * w2 * i2 + e2 * e2 * i3,
-                               w2 * w3 * i2 + e2 * e3 * i3, w3 * w3 * i2 + e3 * e3 * i3)
+    return (
+        small,
+        big,
+        l3,
+        m,
+        (
+            w1 * w1 * i2 + e1 * e1 * i3,
+            w1 * w2 * i2 + e1 * e2 * i3,
+            w1 * w3 * i2 + e1 * e3 * i3,
+            w2 * w2 * i2 + e2 * e2 * i3,
+            w2 * w3 * i2 + e2 * e3 * i3,
+            w3 * w3 * i2 + e3 * e3 * i3,
+        ),
+    )
 
 
 def _restrict(s, u, v):
     """The 2x2 matrix (c11, c12, c22) of the symmetric s (six entries) in the orthonormal pair u, v."""
     a11, a12, a13, a22, a23, a33 = s
-    su = (a11 * u[0] + a12 * u[1] + a13 * u[2], a12 * u[0] + a22 * u[1] + a23 * u[2],
-          a13 * u[0] + a23 * u[1] + a33 * u[2])
-    sv = (a11 * v[0] + a12 * v[1] + a13 * v[2], a12 * v[0] + a22 * v[1] + a23 * v[2],
-          a13 * v[0] + a23 * v[1] + a33 * v[2])
-    return (su[0] * u[0] + su[1] * u[1] + su[2] * u[2], su[0] * v[0] + su[1] * v[1] + su[2] * v[2],
-            sv[0] * v[0] + sv[1] * v[1] + sv[2] * v[2])
+    su = (
+        a11 * u[0] + a12 * u[1] + a13 * u[2],
+        a12 * u[0] + a22 * u[1] + a23 * u[2],
+        a13 * u[0] + a23 * u[1] + a33 * u[2],
+    )
+    sv = (
+        a11 * v[0] + a12 * v[1] + a13 * v[2],
+        a12 * v[0] + a22 * v[1] + a23 * v[2],
+        a13 * v[0] + a23 * v[1] + a33 * v[2],
+    )
+    return (
+        su[0] * u[0] + su[1] * u[1] + su[2] * u[2],
+        su[0] * v[0] + su[1] * v[1] + su[2] * v[2],
+        sv[0] * v[0] + sv[1] * v[1] + sv[2] * v[2],
+    )
 
 
 def _null_direction(s, sigma):
@@ -238,8 +271,11 @@ def _null_direction(s, sigma):
     if m2 > n2:
         c1, c2, c3, n2 = d1, d2, d3, m2
     if not n2 > 1e-28 * (x11 * x11 + x22 * x22 + x33 * x33 + 2.0 * (a12 * a12 + a13 * a13 + a23 * a23)) ** 2:
-        big = max(x11 * x11 + a12 * a12 + a13 * a13, a12 * a12 + x22 * x22 + a23 * a23,
-                  a13 * a13 + a23 * a23 + x33 * x33)
+        big = max(
+            x11 * x11 + a12 * a12 + a13 * a13,
+            a12 * a12 + x22 * x22 + a23 * a23,
+            a13 * a13 + a23 * a23 + x33 * x33,
+        )
         # s - sigma I has rank one (sigma is a double eigenvalue) or zero: every direction orthogonal to its
         # largest row is an eigenvector. (The test above compares with the squared Frobenius norm, which
         # bounds the largest squared row norm.)
@@ -276,12 +312,18 @@ def plane_restriction(s, m):
     k = 1.0 / det
     # (b22 u u^T - b12 (u v^T + v u^T) + b11 v v^T) / det.
     p = (b22 * k, -b12 * k, b11 * k)
-    return l2, l3, (p[0] * u[0] * u[0] + 2 * p[1] * u[0] * v[0] + p[2] * v[0] * v[0],
-                    p[0] * u[0] * u[1] + p[1] * (u[0] * v[1] + v[0] * u[1]) + p[2] * v[0] * v[1],
-                    p[0] * u[0] * u[2] + p[1] * (u[0] * v[2] + v[0] * u[2]) + p[2] * v[0] * v[2],
-                    p[0] * u[1] * u[1] + 2 * p[1] * u[1] * v[1] + p[2] * v[1] * v[1],
-                    p[0] * u[1] * u[2] + p[1] * (u[1] * v[2] + v[1] * u[2]) + p[2] * v[1] * v[2],
-                    p[0] * u[2] * u[2] + 2 * p[1] * u[2] * v[2] + p[2] * v[2] * v[2])
+    return (
+        l2,
+        l3,
+        (
+            p[0] * u[0] * u[0] + 2 * p[1] * u[0] * v[0] + p[2] * v[0] * v[0],
+            p[0] * u[0] * u[1] + p[1] * (u[0] * v[1] + v[0] * u[1]) + p[2] * v[0] * v[1],
+            p[0] * u[0] * u[2] + p[1] * (u[0] * v[2] + v[0] * u[2]) + p[2] * v[0] * v[2],
+            p[0] * u[1] * u[1] + 2 * p[1] * u[1] * v[1] + p[2] * v[1] * v[1],
+            p[0] * u[1] * u[2] + p[1] * (u[1] * v[2] + v[1] * u[2]) + p[2] * v[1] * v[2],
+            p[0] * u[2] * u[2] + 2 * p[1] * u[2] * v[2] + p[2] * v[2] * v[2],
+        ),
+    )
 
 
 def smallest_eigen_near(s, m0):
@@ -327,8 +369,7 @@ def smallest_eigen_near(s, m0):
     else:
         return None
     m1, m2, m3 = x1, x2, x3
-    l1 = (a11 * m1 * m1 + a22 * m2 * m2 + a33 * m3 * m3
-          + 2.0 * (a12 * m1 * m2 + a13 * m1 * m3 + a23 * m2 * m3))
+    l1 = a11 * m1 * m1 + a22 * m2 * m2 + a33 * m3 * m3 + 2.0 * (a12 * m1 * m2 + a13 * m1 * m3 + a23 * m2 * m3)
     trace = a11 + a22 + a33
     # A = s + c m m^T and its adjugate.
     b11, b12, b13 = a11 + trace * m1 * m1, a12 + trace * m1 * m2, a13 + trace * m1 * m3
@@ -355,6 +396,12 @@ def smallest_eigen_near(s, m0):
         return None
     kt = 1.0 / t
     kd = 1.0 / det
-    pinv = ((d11 - u1 * u1 * kt) * kd, (d12 - u1 * u2 * kt) * kd, (d13 - u1 * u3 * kt) * kd,
-            (d22 - u2 * u2 * kt) * kd, (d23 - u2 * u3 * kt) * kd, (d33 - u3 * u3 * kt) * kd)
+    pinv = (
+        (d11 - u1 * u1 * kt) * kd,
+        (d12 - u1 * u2 * kt) * kd,
+        (d13 - u1 * u3 * kt) * kd,
+        (d22 - u2 * u2 * kt) * kd,
+        (d23 - u2 * u3 * kt) * kd,
+        (d33 - u3 * u3 * kt) * kd,
+    )
     return l1, l2, l3, (m1, m2, m3), pinv

@@ -28,8 +28,11 @@ def orthonormal_frame(m1, V1, m2, V2):
     w1, w2 = _weights(V1, V2)
     m1 = np.asarray(m1, dtype=float)
     m2 = np.asarray(m2, dtype=float)
-    return np.array(orthonormal_frame_py((float(m1[0]), float(m1[1]), float(m1[2])),
-                                         (float(m2[0]), float(m2[1]), float(m2[2])), w1, w2))
+    return np.array(
+        orthonormal_frame_py(
+            (float(m1[0]), float(m1[1]), float(m1[2])), (float(m2[0]), float(m2[1]), float(m2[2])), w1, w2
+        )
+    )
 
 
 def orthonormal_frame_py(m1, m2, w1, w2):
@@ -106,8 +109,16 @@ def frame_rotation_jacobian_py(e1, e2, w1, w2):
     rows = []
     for ai, bi, ci in ((a1, b1, c1), (a2, b2, c2), (a3, b3, c3)):
         ka, kb = wa * ci, wb * ci
-        rows.append((ka * b1 - bi * c1, ka * b2 - bi * c2, ka * b3 - bi * c3,
-                     ai * c1 - kb * a1, ai * c2 - kb * a2, ai * c3 - kb * a3))
+        rows.append(
+            (
+                ka * b1 - bi * c1,
+                ka * b2 - bi * c2,
+                ka * b3 - bi * c3,
+                ai * c1 - kb * a1,
+                ai * c2 - kb * a2,
+                ai * c3 - kb * a3,
+            )
+        )
     return tuple(rows)
 
 
@@ -138,7 +149,10 @@ def axis_angle_std_deg_py(frame, C):
     tr = c11 + c22 + c33
     out = []
     for x, y, z in frame:
-        q = (x * (c11 * x + c12 * y + c13 * z) + y * (c21 * x + c22 * y + c23 * z)
-             + z * (c31 * x + c32 * y + c33 * z))
+        q = (
+            x * (c11 * x + c12 * y + c13 * z)
+            + y * (c21 * x + c22 * y + c23 * z)
+            + z * (c31 * x + c32 * y + c33 * z)
+        )
         out.append(math.degrees(math.sqrt(tr - q)) if tr > q else 0.0)
     return out

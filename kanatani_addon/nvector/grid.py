@@ -383,8 +383,9 @@ def grid_line_fits(points_px, principal_point, focal_px):
     return [fit_line(p[list(t)], principal_point, focal_px, noise_px=1.0) for t in GRID_LINES[:6]]
 
 
-def vanishing_point_solution(points_px, principal_point, focal_px, focal_known=False, weighting="optimal",
-                             iterations=10, fits=None):
+def vanishing_point_solution(
+    points_px, principal_point, focal_px, focal_known=False, weighting="optimal", iterations=10, fits=None
+):
     """Sects. 7-8, Steps 1-6 and 8-9, on validated points (9, 2) pixels.
 
     focal_px: the tentative f-hat (pixels) when ``focal_known`` is False, else the known f. The N-vectors are
@@ -403,8 +404,10 @@ def vanishing_point_solution(points_px, principal_point, focal_px, focal_known=F
 
     def intersections(f):
         n, V = line_nvectors_with_covariance(centroid, direction, count, second, 1.0, principal_point, f)
-        return (common_intersection(n[:3], V[:3], weighting=weighting),
-                common_intersection(n[3:], V[3:], weighting=weighting))
+        return (
+            common_intersection(n[:3], V[:3], weighting=weighting),
+            common_intersection(n[3:], V[3:], weighting=weighting),
+        )
 
     f = float(focal_px)
     X, Y = intersections(f)
@@ -435,9 +438,19 @@ def vanishing_point_solution(points_px, principal_point, focal_px, focal_known=F
     residuals = np.array([L.residuals for L in fits])
     eps = float(np.sqrt(2.0 * np.sum(residuals**2) / 6.0))
     return VanishingPointSolution(
-        focal_px=f, focal_variance_unit=float(var_f), m=m, V_m=V_m, m_prime=mp, V_m_prime=V_mp, rotation=R,
-        rotation_covariance_unit=rot_cov, origin_nvector=m_pts[8], origin_distances=r0,
-        line_residuals=residuals, noise_px=eps, fits=fits,
+        focal_px=f,
+        focal_variance_unit=float(var_f),
+        m=m,
+        V_m=V_m,
+        m_prime=mp,
+        V_m_prime=V_mp,
+        rotation=R,
+        rotation_covariance_unit=rot_cov,
+        origin_nvector=m_pts[8],
+        origin_distances=r0,
+        line_residuals=residuals,
+        noise_px=eps,
+        fits=fits,
     )
 
 
@@ -535,8 +548,9 @@ def _residual_jacobian(observed_c, f, R, t, fix_focal):
     return r.ravel(), J, Z
 
 
-def correct_grid(points_px, principal_point, focal_px, rotation, origin_camera, fix_focal=False,
-                 max_iterations=100):
+def correct_grid(
+    points_px, principal_point, focal_px, rotation, origin_camera, fix_focal=False, max_iterations=100
+):
     """Appendix D: move the nine points to the nearest exact perspective image of a square grid.
 
     Minimises sum_k |p_k - pi(f, R, t; P_k)|^2 (Euclidean = Mahalanobis for isotropic point noise) over
@@ -601,8 +615,14 @@ def correct_grid(points_px, principal_point, focal_px, rotation, origin_camera, 
     R = U @ Vt
     r, J, _ = _residual_jacobian(obs, f, R, t, fix_focal)
     return GridCorrection(
-        points=project_grid(f, R, t, c), focal_px=f, rotation=R, origin_camera=t, cost=float(r @ r),
-        normal=J.T @ J, iterations=iterations, converged=converged,
+        points=project_grid(f, R, t, c),
+        focal_px=f,
+        rotation=R,
+        origin_camera=t,
+        cost=float(r @ r),
+        normal=J.T @ J,
+        iterations=iterations,
+        converged=converged,
     )
 
 
@@ -652,8 +672,16 @@ def _orthogonality(plain, eps):
     return float(np.degrees(np.arccos(cos))), float(min(z, 1e12))
 
 
-def solve_grid(points_px, principal_point, image_size, square_size=1.0, noise_px=None, focal_px=None,
-               correction=True, weighting="optimal"):
+def solve_grid(
+    points_px,
+    principal_point,
+    image_size,
+    square_size=1.0,
+    noise_px=None,
+    focal_px=None,
+    correction=True,
+    weighting="optimal",
+):
     """Calibrate from the nine marked corners of a 2 x 2 square-grid board, Sects. 7-8 and Appendix D.
 
     points_px: (9, 2) pixels P1..P9 (module docstring); principal_point: (2,) pixels; image_size: (W, H)
@@ -692,8 +720,9 @@ def solve_grid(points_px, principal_point, image_size, square_size=1.0, noise_px
         )
     square = _positive(square_size, "square size", "give the side of one board square in scene units.")
     if noise_px is not None:
-        noise_px = _positive(noise_px, "point noise (line_noise_px)",
-                             "omit it to estimate it from the points.")
+        noise_px = _positive(
+            noise_px, "point noise (line_noise_px)", "omit it to estimate it from the points."
+        )
     known = focal_px is not None
     if known:
         focal_px = _positive(focal_px, "focal length", "omit it to estimate the focal length.")
@@ -701,8 +730,7 @@ def solve_grid(points_px, principal_point, image_size, square_size=1.0, noise_px
         raise CalibrationError('The weighting option must be "optimal" or "uniform".')
 
     warnings = []
-    outside = [k + 1 for k in range(9)
-               if not (0 <= p[k, 0] <= size[0] and 0 <= p[k, 1] <= size[1])]
+    outside = [k + 1 for k in range(9) if not (0 <= p[k, 0] <= size[0] and 0 <= p[k, 1] <= size[1])]
     if outside:
         names = ", ".join(f"P{k}" for k in outside)
         warnings.append(f"Grid point(s) {names} lie outside the image; check that they are marked correctly.")
@@ -730,8 +758,19 @@ def solve_grid(points_px, principal_point, image_size, square_size=1.0, noise_px
         if plain is None:
             raise plain_error
         return _plain_result(p, c, size, square, noise_px, known, plain, warnings)
-    return _corrected_result(p, c, size, square, noise_px, known, plain, plain_error or homography_error,
-                             homography, weighting, warnings)
+    return _corrected_result(
+        p,
+        c,
+        size,
+        square,
+        noise_px,
+        known,
+        plain,
+        plain_error or homography_error,
+        homography,
+        weighting,
+        warnings,
+    )
 
 
 def _check_fit(points, model, side, noise_px, chi2, dof, warnings):
@@ -794,15 +833,29 @@ def _plain_result(p, c, size, square, noise_px, known, plain, warnings):
     half = _t_quantile_975(dof) * std_f
     orth_deg, orth_z = _orthogonality(plain, eps)
     vps = {
-        "x": _vanishing_entry(plain.m, eps**2 * plain.V_m, c, f,
-                              np.sqrt(np.mean(plain.line_residuals[:3] ** 2))),
-        "y": _vanishing_entry(plain.m_prime, eps**2 * plain.V_m_prime, c, f,
-                              np.sqrt(np.mean(plain.line_residuals[3:] ** 2))),
+        "x": _vanishing_entry(
+            plain.m, eps**2 * plain.V_m, c, f, np.sqrt(np.mean(plain.line_residuals[:3] ** 2))
+        ),
+        "y": _vanishing_entry(
+            plain.m_prime, eps**2 * plain.V_m_prime, c, f, np.sqrt(np.mean(plain.line_residuals[3:] ** 2))
+        ),
     }
     return _result(
-        f=f, std_f=std_f, half=half, known=known, method="eq17", R=R, t=t, square=square,
-        rotation_std=axis_angle_std_deg(R, eps**2 * plain.rotation_covariance_unit), position_std=None,
-        distance_std=None, vps=vps, orth=(orth_deg, orth_z), eps=eps, source=source,
+        f=f,
+        std_f=std_f,
+        half=half,
+        known=known,
+        method="eq17",
+        R=R,
+        t=t,
+        square=square,
+        rotation_std=axis_angle_std_deg(R, eps**2 * plain.rotation_covariance_unit),
+        position_std=None,
+        distance_std=None,
+        vps=vps,
+        orth=(orth_deg, orth_z),
+        eps=eps,
+        source=source,
         grid={
             "correction": False,
             "points_corrected": None,
@@ -820,8 +873,9 @@ def _plain_result(p, c, size, square, noise_px, known, plain, warnings):
     )
 
 
-def _corrected_result(p, c, size, square, noise_px, known, plain, plain_error, homography, weighting,
-                      warnings):
+def _corrected_result(
+    p, c, size, square, noise_px, known, plain, plain_error, homography, weighting, warnings
+):
     best, error = None, plain_error
     if plain is not None:
         t0 = float(np.mean(plain.origin_distances)) * plain.origin_nvector
@@ -832,7 +886,8 @@ def _corrected_result(p, c, size, square, noise_px, known, plain, plain_error, h
     # The homography start is a safeguard: when the vanishing points give no f (one of them at infinity) or
     # the correction from them ends far from a grid, start again from the plane homography.
     if homography is not None and (
-            best is None or np.sqrt(best.cost / 9.0) > _ROUGH_GRID * np.mean(_side_lengths(p))):
+        best is None or np.sqrt(best.cost / 9.0) > _ROUGH_GRID * np.mean(_side_lengths(p))
+    ):
         try:
             other = correct_grid(p, c, *homography, fix_focal=known)
             if best is None or other.cost < best.cost:
@@ -893,17 +948,29 @@ def _corrected_result(p, c, size, square, noise_px, known, plain, plain_error, h
         E = _cross_matrix(e)
         vps[key] = _vanishing_entry(e, E @ cov_w @ E.T, c, f, _perpendicular_rms(p, best.points, lines))
     return _result(
-        f=f, std_f=std_f, half=_t_quantile_975(noise_dof) * std_f, known=known, method="grid_corrected",
-        R=R, t=t, square=square, rotation_std=axis_angle_std_deg(R, cov_w),
-        position_std=np.sqrt(np.maximum(np.diag(cov_h), 0.0)), distance_std=np.sqrt(max(var_r0, 0.0)),
-        vps=vps, orth=_orthogonality(diag, eps), eps=eps, source=source,
+        f=f,
+        std_f=std_f,
+        half=_t_quantile_975(noise_dof) * std_f,
+        known=known,
+        method="grid_corrected",
+        R=R,
+        t=t,
+        square=square,
+        rotation_std=axis_angle_std_deg(R, cov_w),
+        position_std=np.sqrt(np.maximum(np.diag(cov_h), 0.0)),
+        distance_std=np.sqrt(max(var_r0, 0.0)),
+        vps=vps,
+        orth=_orthogonality(diag, eps),
+        eps=eps,
+        source=source,
         grid={
             "correction": True,
             "points_corrected": best.points.tolist(),
             "points_model": best.points.tolist(),
             "residual_rms_px": rms,
-            "reference_camera_distances":
-                (reference_origin_distances(best.points, c, f, R) * square).tolist(),
+            "reference_camera_distances": (
+                reference_origin_distances(best.points, c, f, R) * square
+            ).tolist(),
             "iterations": best.iterations,
             "converged": bool(best.converged),
             "chi2": float(chi2),
@@ -915,8 +982,25 @@ def _corrected_result(p, c, size, square, noise_px, known, plain, plain_error, h
     )
 
 
-def _result(f, std_f, half, known, method, R, t, square, rotation_std, position_std, distance_std, vps, orth,
-            eps, source, grid, warnings):
+def _result(
+    f,
+    std_f,
+    half,
+    known,
+    method,
+    R,
+    t,
+    square,
+    rotation_std,
+    position_std,
+    distance_std,
+    vps,
+    orth,
+    eps,
+    source,
+    grid,
+    warnings,
+):
     h = -(R @ t) * square
     return {
         "mode": "grid",

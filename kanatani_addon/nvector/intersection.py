@@ -104,8 +104,18 @@ def _sign_up(m):
     return m
 
 
-def batched_intersections(n, V, group, count, weighting="optimal", iterations=3, initial=None, onehot=None,
-                          factors=None, want_move=False):
+def batched_intersections(
+    n,
+    V,
+    group,
+    count,
+    weighting="optimal",
+    iterations=3,
+    initial=None,
+    onehot=None,
+    factors=None,
+    want_move=False,
+):
     """``common_intersection`` for several line sets at once (one vanishing point per set).
 
     n: (N, 3) N-vectors; V: (N, 3, 3) their covariances; group: (N,) set index 0..count-1 of each line;
@@ -134,8 +144,10 @@ def batched_intersections(n, V, group, count, weighting="optimal", iterations=3,
         def quad(mg):
             return np.einsum("ai,ai->a", fa, mg) ** 2 + np.einsum("ai,ai->a", fb, mg) ** 2
     else:
+
         def quad(mg):
             return np.einsum("ai,aij,aj->a", mg, V, mg)
+
     has_v = V is not None or factors is not None
     optimal = weighting == "optimal" and has_v
     if initial is not None and optimal:

@@ -104,8 +104,16 @@ def _model(geometry, k, R, f, pp, free_f, free_pp=False):
     return e, np.column_stack(cols)
 
 
-def solve_orthogonal_sets(geometry, set_index, R0, f0, principal_point, focal_known=False, max_iter=60,
-                          estimate_principal_point=False):
+def solve_orthogonal_sets(
+    geometry,
+    set_index,
+    R0,
+    f0,
+    principal_point,
+    focal_known=False,
+    max_iter=60,
+    estimate_principal_point=False,
+):
     """Joint estimate of f and R (and optionally the principal point) from three orthogonal sets of lines.
 
     geometry: tuple (centroid (N, 2), direction (N, 2), count (N,), second_moment (N,), eps (N,)) of all
@@ -151,8 +159,11 @@ def solve_orthogonal_sets(geometry, set_index, R0, f0, principal_point, focal_kn
         # the noise scale cost / dof), so 1e-15 cost is a step of ~3e-8 sigma, and smaller decreases are
         # below the round-off of the cost itself.
         pred = -float(g @ step)
-        small = (float(np.abs(w).max()) < 1e-14 and (not free_f or abs(step[0]) < 1e-14 * f)
-                 and (not free_pp or float(np.abs(step[-2:]).max()) < 1e-14 * f))
+        small = (
+            float(np.abs(w).max()) < 1e-14
+            and (not free_f or abs(step[0]) < 1e-14 * f)
+            and (not free_pp or float(np.abs(step[-2:]).max()) < 1e-14 * f)
+        )
         if small or pred <= 1e-15 * cost:
             converged = True
             break

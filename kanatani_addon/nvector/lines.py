@@ -200,8 +200,20 @@ def fit_line(points_px, principal_point, f, noise_px=None):
         eps = max(eps, 1e-9)
     else:
         eps = float(noise_px)
-    n, V = line_nvectors_with_covariance(c[None], t[None], np.array([K]), np.array([s2]), eps,
-                                         principal_point, f)
+    n, V = line_nvectors_with_covariance(
+        c[None], t[None], np.array([K]), np.array([s2]), eps, principal_point, f
+    )
     ends = np.concatenate([c + s.min() * t, c + s.max() * t])
-    return LineFit(n=n[0], V=V[0], eps=eps, gamma=K / length, length=length, endpoints=ends, residuals=r,
-                   centroid=c, direction=t, second_moment=s2, count=K)
+    return LineFit(
+        n=n[0],
+        V=V[0],
+        eps=eps,
+        gamma=K / length,
+        length=length,
+        endpoints=ends,
+        residuals=r,
+        centroid=c,
+        direction=t,
+        second_moment=s2,
+        count=K,
+    )

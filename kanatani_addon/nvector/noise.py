@@ -201,7 +201,8 @@ def moderated_variances(s2, dof):
     if N < 3:
         return s2.copy(), 0.0, pooled
     bartlett = (total * math.log(pooled) - float(np.sum(d * np.log(s2)))) / (
-        1.0 + (float(np.sum(1.0 / d)) - 1.0 / total) / (3.0 * (N - 1)))
+        1.0 + (float(np.sum(1.0 / d)) - 1.0 / total) / (3.0 * (N - 1))
+    )
     if bartlett <= chi2_quantile(0.95, N - 1):
         return np.full(N, pooled), math.inf, pooled
     e = np.log(s2) - _digamma(d / 2) + np.log(d / 2)

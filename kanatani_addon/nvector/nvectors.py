@@ -83,8 +83,12 @@ def image_point(m, principal_point, f):
     Returns an array (2,) in pixels, or None when the point is at infinity (|m3| below INFINITY_M3, i.e.
     lines parallel in the image). Either sign of ``m`` gives the same point.
     """
-    px = image_point_py((float(m[0]), float(m[1]), float(m[2])), float(principal_point[0]),
-                        float(principal_point[1]), float(f))
+    px = image_point_py(
+        (float(m[0]), float(m[1]), float(m[2])),
+        float(principal_point[0]),
+        float(principal_point[1]),
+        float(f),
+    )
     return None if px is None else np.array(px)
 
 

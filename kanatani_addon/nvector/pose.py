@@ -19,6 +19,7 @@ def origin_distance(m_origin, m_q, e3, distance):
     normal in the camera frame; distance: |O-bar Q| in scene units.
     r0 = |(m_Q, e3)| |O-bar Q| / || (m_O, e3) m_Q - (m_Q, e3) m_O ||.
     """
+
     def t(v):
         return (float(v[0]), float(v[1]), float(v[2]))
 

@@ -63,5 +63,5 @@ def principal_point_from_vanishing_points(v, cov):
         Jac[2, i] = (np.sqrt(max(f2p, 0.0)) - np.sqrt(max(f2m, 0.0))) / (2 * h)
     C = np.zeros((6, 6))
     for k in range(3):
-        C[2 * k:2 * k + 2, 2 * k:2 * k + 2] = cov[k]
+        C[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = cov[k]
     return p, f, Jac @ C @ Jac.T

@@ -130,9 +130,13 @@ def t_quantile_975(dof):
         return 0.95 * math.sqrt(2.0 / (4.0 * 0.975 * 0.025))
     z = Z95
     z3, z5, z7, z9 = z**3, z**5, z**7, z**9
-    return (z + (z3 + z) / (4 * v) + (5 * z5 + 16 * z3 + 3 * z) / (96 * v**2)
-            + (3 * z7 + 19 * z5 + 17 * z3 - 15 * z) / (384 * v**3)
-            + (79 * z9 + 776 * z7 + 1482 * z5 - 1920 * z3 - 945 * z) / (92160 * v**4))
+    return (
+        z
+        + (z3 + z) / (4 * v)
+        + (5 * z5 + 16 * z3 + 3 * z) / (96 * v**2)
+        + (3 * z7 + 19 * z5 + 17 * z3 - 15 * z) / (384 * v**3)
+        + (79 * z9 + 776 * z7 + 1482 * z5 - 1920 * z3 - 945 * z) / (92160 * v**4)
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -199,8 +203,9 @@ def _parse_settings(problem):
     for v in size:
         x = _number(v, "image_size", positive=True)
         if x != round(x) or x > 1e6:
-            raise CalibrationError("The image_size must be two positive whole numbers of pixels (at most "
-                                   "1e6).")
+            raise CalibrationError(
+                "The image_size must be two positive whole numbers of pixels (at most 1e6)."
+            )
         wh.append(int(round(x)))
     s.W, s.H = wh
     s.size = float(max(wh))
@@ -219,8 +224,9 @@ def _parse_settings(problem):
         # 0 means "estimate" (the Blender sidebar's convention).
         s.noise = x if x > 0 else None
         if s.noise is not None and s.noise > s.size:
-            raise CalibrationError("The line_noise_px is larger than the image; give the marking noise in "
-                                   "pixels.")
+            raise CalibrationError(
+                "The line_noise_px is larger than the image; give the marking noise in pixels."
+            )
     focal = problem.get("focal_px")
     s.focal = None
     if focal is not None:
@@ -234,7 +240,7 @@ def _parse_settings(problem):
     s.estimate_pp = False if epp is None else _bool(epp, "estimate_principal_point")
     options = problem.get("options") or {}
     if not isinstance(options, dict):
-        raise CalibrationError("The options must be an object such as {\"weighting\": \"optimal\"}.")
+        raise CalibrationError('The options must be an object such as {"weighting": "optimal"}.')
     s.weighting = options.get("weighting", "optimal")
     if s.weighting not in ("optimal", "uniform"):
         raise CalibrationError('The options.weighting must be "optimal" or "uniform".')
@@ -311,10 +317,18 @@ class _LineSet:
     is_edge = _LazyArray()
     angular = _LazyArray()
 
-    def __init__(self, name, centroid, direction, count, second_moment, eps, ends, is_edge, n=None,
-                 has_edge=None):
-        values = {"centroid": centroid, "direction": direction, "count": count,
-                  "second_moment": second_moment, "eps": eps, "ends": ends, "is_edge": is_edge}
+    def __init__(
+        self, name, centroid, direction, count, second_moment, eps, ends, is_edge, n=None, has_edge=None
+    ):
+        values = {
+            "centroid": centroid,
+            "direction": direction,
+            "count": count,
+            "second_moment": second_moment,
+            "eps": eps,
+            "ends": ends,
+            "is_edge": is_edge,
+        }
         self._arrays = {k: v for k, v in values.items() if not isinstance(v, list)}
         self._lists = {k: v for k, v in values.items() if isinstance(v, list)}
         self.name = name
@@ -402,8 +416,9 @@ def _parse_set(name, lines, s):
                 "apart or remove it."
             )
         eps = np.full(N, np.nan if s.noise is None else s.noise)
-        return _LineSet(name, centroid, direction, np.full(N, 2.0), 0.5 * length**2, eps, arr,
-                        np.zeros(N, dtype=bool))
+        return _LineSet(
+            name, centroid, direction, np.full(N, 2.0), 0.5 * length**2, eps, arr, np.zeros(N, dtype=bool)
+        )
     cen = np.empty((N, 2))
     dirs = np.empty((N, 2))
     cnt = np.empty(N)
@@ -454,9 +469,7 @@ def _parse_set(name, lines, s):
             eps[i] = np.nan if s.noise is None else s.noise
             ends[i] = seg
         else:
-            raise CalibrationError(
-                f"{where} must be [x1, y1, x2, y2] or an object with edge_points."
-            )
+            raise CalibrationError(f"{where} must be [x1, y1, x2, y2] or an object with edge_points.")
     return _LineSet(name, cen, dirs, cnt, s2, eps, ends, is_edge)
 
 
@@ -494,8 +507,9 @@ def _parse_endpoint_lines_small(name, lines, s, label):
     if nonfinite is not None:
         raise CalibrationError(f"{_ordinal(nonfinite).capitalize()} of {label} has a non-finite coordinate.")
     if far is not None:
-        raise CalibrationError(f"A line of {label} lies implausibly far outside the image; check the "
-                               "coordinates.")
+        raise CalibrationError(
+            f"A line of {label} lies implausibly far outside the image; check the coordinates."
+        )
     if short is not None:
         raise CalibrationError(
             f"{_ordinal(short).capitalize()} of {label} has zero length; drag its endpoints apart or remove "
@@ -503,9 +517,20 @@ def _parse_endpoint_lines_small(name, lines, s, label):
         )
     N = len(rows)
     eps = math.nan if s.noise is None else s.noise
-    return _LineSet.from_lists(name, {"centroid": centroid, "direction": direction, "count": [2.0] * N,
-                                      "second_moment": second, "eps": [eps] * N, "ends": rows,
-                                      "is_edge": [False] * N, "angular": [0.0] * N}, N)
+    return _LineSet.from_lists(
+        name,
+        {
+            "centroid": centroid,
+            "direction": direction,
+            "count": [2.0] * N,
+            "second_moment": second,
+            "eps": [eps] * N,
+            "ends": rows,
+            "is_edge": [False] * N,
+            "angular": [0.0] * N,
+        },
+        N,
+    )
 
 
 _PLAIN = (int, float)
@@ -550,14 +575,19 @@ def _check_duplicates_small(sets):
     """_check_duplicates in plain Python: the same canonical rows, the same lexicographic order (Python's
     stable tuple sort is numpy's lexsort on the columns), the same first adjacent pair."""
     E = [r for ls in sets for r in ls.rows("ends")]
-    canon = [(x2, y2, x1, y1) if (x1 > x2 or (x1 == x2 and y1 > y2)) else (x1, y1, x2, y2)
-             for x1, y1, x2, y2 in E]
+    canon = [
+        (x2, y2, x1, y1) if (x1 > x2 or (x1 == x2 and y1 > y2)) else (x1, y1, x2, y2) for x1, y1, x2, y2 in E
+    ]
     order = sorted(range(len(canon)), key=canon.__getitem__)
     tol = 1e-9 * max(1.0, max(map(abs, itertools.chain.from_iterable(E))))
     for k in range(len(order) - 1):
         p, q = canon[order[k]], canon[order[k + 1]]
-        if (abs(p[0] - q[0]) <= tol and abs(p[1] - q[1]) <= tol and abs(p[2] - q[2]) <= tol
-                and abs(p[3] - q[3]) <= tol):
+        if (
+            abs(p[0] - q[0]) <= tol
+            and abs(p[1] - q[1]) <= tol
+            and abs(p[2] - q[2]) <= tol
+            and abs(p[3] - q[3]) <= tol
+        ):
             names = [(ls.name, i) for ls in sets for i in range(len(ls))]
             _duplicate_error(names, *sorted((order[k], order[k + 1])))
 
@@ -567,8 +597,10 @@ def _duplicate_error(names, a, b):
     if na == nb:
         msg = f"Line {ib + 1} of the {nb} set duplicates line {ia + 1}; remove one of them."
     else:
-        msg = (f"Line {ia + 1} of the {na} set and line {ib + 1} of the {nb} set are the same line; a "
-               "line belongs to one set only, so remove one of them.")
+        msg = (
+            f"Line {ia + 1} of the {na} set and line {ib + 1} of the {nb} set are the same line; a "
+            "line belongs to one set only, so remove one of them."
+        )
     raise CalibrationError(msg)
 
 
@@ -701,13 +733,28 @@ class _Batch:
             for ls in self.sets:
                 rows = []
                 for (gx, gy), (tx, ty), k, s2, e, ang in zip(
-                        ls.rows("centroid"), ls.rows("direction"), ls.rows("count"),
-                        ls.rows("second_moment"), ls.rows("eps"), ls.rows("angular"), strict=True):
+                    ls.rows("centroid"),
+                    ls.rows("direction"),
+                    ls.rows("count"),
+                    ls.rows("second_moment"),
+                    ls.rows("eps"),
+                    ls.rows("angular"),
+                    strict=True,
+                ):
                     cx, cy = gx - cx0, gy - cy0
                     kap = cx * ty - cy * tx
                     half_eps2 = 0.5 * e**2
-                    rows.append((tx, ty, kap, kap**2, cx * tx + cy * ty, math.sqrt(half_eps2 / k),
-                                 math.sqrt(half_eps2 / s2 + ang)))
+                    rows.append(
+                        (
+                            tx,
+                            ty,
+                            kap,
+                            kap**2,
+                            cx * tx + cy * ty,
+                            math.sqrt(half_eps2 / k),
+                            math.sqrt(half_eps2 / s2 + ang),
+                        )
+                    )
                 out.append(rows)
             self._constants, self._constants_pp = out, pp
         return self._constants
@@ -733,8 +780,19 @@ class _Batch:
                 sa = ra * inv
                 sb = rb * inv
                 bn = bx * n1 + by * n2 + ct * n3
-                append((n1, n2, n3, n3 * n1 * sa, n3 * n2 * sa, (n3 * n3 - 1.0) * sa,
-                        (bx - bn * n1) * sb, (by - bn * n2) * sb, (ct - bn * n3) * sb))
+                append(
+                    (
+                        n1,
+                        n2,
+                        n3,
+                        n3 * n1 * sa,
+                        n3 * n2 * sa,
+                        (n3 * n3 - 1.0) * sa,
+                        (bx - bn * n1) * sb,
+                        (by - bn * n2) * sb,
+                        (ct - bn * n3) * sb,
+                    )
+                )
             out.append(rows)
         self._lines_key, self._lines = (pp, f), out
         return out
@@ -765,8 +823,9 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
         for i, rows in enumerate(bt.lines_at(pp, f)):
             try:
                 start = None if initial is None else initial[i]
-                mt, ct, _, move = intersection_small(rows, start, iterations, want_chi2=False, want_move=True,
-                                                     near=near)
+                mt, ct, _, move = intersection_small(
+                    rows, start, iterations, want_chi2=False, want_move=True, near=near
+                )
             except CalibrationError as err:
                 raise _collinear_error(sets[i].name) from err
             out.append(_VP(sets[i], f, mt, ct, None, rows, move))
@@ -778,17 +837,26 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
     b *= np.sqrt(bundle.wb0)[:, None]
     try:
         m, cov, _, _, _, chi2, move = batched_intersections(
-            n, None, bt.group, len(sets), weighting=weighting, iterations=iterations,
+            n,
+            None,
+            bt.group,
+            len(sets),
+            weighting=weighting,
+            iterations=iterations,
             initial=None if (initial is None or not optimal) else np.asarray(initial),
-            onehot=None if bt.small else bt.onehot, factors=(a, b), want_move=True)
+            onehot=None if bt.small else bt.onehot,
+            factors=(a, b),
+            want_move=True,
+        )
     except CalibrationError as err:
         raise _collinear_error(sets[getattr(err, "set_index", 0)].name) from err
     out = []
     for i, ls in enumerate(sets):
         c = cov[i]
         (c11, c12, c13), (_, c22, c23), (_, _, c33) = c.tolist()
-        vp = _VP(ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]),
-                 move=float(move[i]))
+        vp = _VP(
+            ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]), move=float(move[i])
+        )
         vp._m = m[i]
         vp._cov = c
         out.append(vp)
@@ -998,15 +1066,19 @@ def _at_infinity_z(vp, scale2):
 
 
 def _undetermined_message(name):
-    return (f"The focal length is undetermined because the {name} lines are (nearly) parallel in the image, "
-            "so their vanishing point is at infinity; give the focal length (focal_px), or take the photo "
-            f"with the camera turned so that the {name} lines converge.")
+    return (
+        f"The focal length is undetermined because the {name} lines are (nearly) parallel in the image, "
+        "so their vanishing point is at infinity; give the focal length (focal_px), or take the photo "
+        f"with the camera turned so that the {name} lines converge."
+    )
 
 
 def _not_orthogonal_message(a, b):
-    return (f"The {a} and {b} lines meet at vanishing points that are not orthogonal for any focal length; "
-            f"check that the {a} lines and the {b} lines are perpendicular in the scene and that the lines "
-            "of each set are parallel in the scene.")
+    return (
+        f"The {a} and {b} lines meet at vanishing points that are not orthogonal for any focal length; "
+        f"check that the {a} lines and the {b} lines are perpendicular in the scene and that the lines "
+        "of each set are parallel in the scene."
+    )
 
 
 def _check_distinct_vps(a, b):
@@ -1054,15 +1126,26 @@ def _rescaled_vp(vp, f_new):
     # D C D / |q|^2 with D = diag(1, 1, k), then the projection P X P = X - u w^T - w u^T + (u, w) u u^T
     # with w = X u.
     i2 = inv * inv
-    c11, c12, c13, c22, c23, c33 = (c11 * i2, c12 * i2, c13 * k * i2, c22 * i2, c23 * k * i2,
-                                    c33 * k * k * i2)
+    c11, c12, c13, c22, c23, c33 = (
+        c11 * i2,
+        c12 * i2,
+        c13 * k * i2,
+        c22 * i2,
+        c23 * k * i2,
+        c33 * k * k * i2,
+    )
     w1 = c11 * u1 + c12 * u2 + c13 * u3
     w2 = c12 * u1 + c22 * u2 + c23 * u3
     w3 = c13 * u1 + c23 * u2 + c33 * u3
     uw = u1 * w1 + u2 * w2 + u3 * w3
-    ct = (c11 - 2.0 * u1 * w1 + uw * u1 * u1, c12 - u1 * w2 - w1 * u2 + uw * u1 * u2,
-          c13 - u1 * w3 - w1 * u3 + uw * u1 * u3, c22 - 2.0 * u2 * w2 + uw * u2 * u2,
-          c23 - u2 * w3 - w2 * u3 + uw * u2 * u3, c33 - 2.0 * u3 * w3 + uw * u3 * u3)
+    ct = (
+        c11 - 2.0 * u1 * w1 + uw * u1 * u1,
+        c12 - u1 * w2 - w1 * u2 + uw * u1 * u2,
+        c13 - u1 * w3 - w1 * u3 + uw * u1 * u3,
+        c22 - 2.0 * u2 * w2 + uw * u2 * u2,
+        c23 - u2 * w3 - w2 * u3 + uw * u2 * u3,
+        c33 - 2.0 * u3 * w3 + uw * u3 * u3,
+    )
     return _VP(vp.set, f_new, (u1, u2, u3), ct, vp.chi2, move=vp.move)
 
 
@@ -1232,7 +1315,7 @@ def _solve_lines(problem, s):
             for ls in sets:
                 k = int(ls.is_edge.sum())
                 eps_l = np.full(len(ls), pooled)
-                eps_l[ls.is_edge] = moderated[start:start + k]
+                eps_l[ls.is_edge] = moderated[start : start + k]
                 start += k
                 ls.eps = eps_l
             noise_known = True
@@ -1381,8 +1464,14 @@ def _solve_lines(problem, s):
     for vp in core["vps"]:
         A, sign = mapping[vp.set.name]
         c11, c12, c13, c22, c23, c33 = vp.ct
-        c11, c12, c13, c22, c23, c33 = (scale2 * c11, scale2 * c12, scale2 * c13, scale2 * c22, scale2 * c23,
-                                        scale2 * c33)
+        c11, c12, c13, c22, c23, c33 = (
+            scale2 * c11,
+            scale2 * c12,
+            scale2 * c13,
+            scale2 * c22,
+            scale2 * c23,
+            scale2 * c33,
+        )
         vp_out[vp.set.name] = {
             "nvector": list(fast3.scale(core["signs"][vp.set.name] * sign, vp.mt)),
             "covariance": [[c11, c12, c13], [c12, c22, c23], [c13, c23, c33]],
@@ -1511,8 +1600,15 @@ def _solve_two(sets, mapping, s, noise_known, origin_px, reference=None):
     cov_fw = _sandwich_blocks(rows, a.ct, b.ct)
     cov_w = tuple(r[1:] for r in cov_fw[1:])
     return {
-        "f": f, "R": R, "var_f": var_f, "cov_w": cov_w, "cov_fw": cov_fw, "vps": [a, b], "method": method,
-        "chi2": a.chi2 + b.chi2, "dof": len(sa) + len(sb) - 4,
+        "f": f,
+        "R": R,
+        "var_f": var_f,
+        "cov_w": cov_w,
+        "cov_fw": cov_fw,
+        "vps": [a, b],
+        "method": method,
+        "chi2": a.chi2 + b.chi2,
+        "dof": len(sa) + len(sb) - 4,
         "signs": {sa.name: sign_a, sb.name: sign_b},
         "against": against,
         "warnings": [],
@@ -1526,9 +1622,16 @@ def _sandwich_blocks(M, ca, cb):
     b11, b12, b13, b22, b23, b33 = cb
     P = []
     for r0, r1, r2, r3, r4, r5 in M:
-        P.append((a11 * r0 + a12 * r1 + a13 * r2, a12 * r0 + a22 * r1 + a23 * r2,
-                  a13 * r0 + a23 * r1 + a33 * r2, b11 * r3 + b12 * r4 + b13 * r5,
-                  b12 * r3 + b22 * r4 + b23 * r5, b13 * r3 + b23 * r4 + b33 * r5))
+        P.append(
+            (
+                a11 * r0 + a12 * r1 + a13 * r2,
+                a12 * r0 + a22 * r1 + a23 * r2,
+                a13 * r0 + a23 * r1 + a33 * r2,
+                b11 * r3 + b12 * r4 + b13 * r5,
+                b12 * r3 + b22 * r4 + b23 * r5,
+                b13 * r3 + b23 * r4 + b33 * r5,
+            )
+        )
     k = len(M)
     out = [[0.0] * k for _ in range(k)]
     for i in range(k):
@@ -1584,8 +1687,9 @@ def _solve_three(sets, mapping, s, noise_known):
                 continue
             ma = rescale_point_nvectors(a.m, f_hat, fp)
             mb = rescale_point_nvectors(b.m, f_hat, fp)
-            var = focal_variance(ma, _rescaled_cov(a.m, a.cov, f_hat, fp), mb,
-                                 _rescaled_cov(b.m, b.cov, f_hat, fp), fp)
+            var = focal_variance(
+                ma, _rescaled_cov(a.m, a.cov, f_hat, fp), mb, _rescaled_cov(b.m, b.cov, f_hat, fp), fp
+            )
             if best is None or var < best[0]:
                 best = (var, fp, i, j)
         if best is None:
@@ -1598,13 +1702,21 @@ def _solve_three(sets, mapping, s, noise_known):
         if s.focal is None:
             # The paper's way: f and R from the pair with the smallest V[f]; the third set is checked only.
             i, j = best[2], best[3]
-            core = _solve_two([sets[i], sets[j]], mapping, s, noise_known, None,
-                              reference=(signs, vps, f_hat))
+            core = _solve_two(
+                [sets[i], sets[j]], mapping, s, noise_known, None, reference=(signs, vps, f_hat)
+            )
             f = core["f"]
             vps_f = _vanishing_points(sets, s.pp, f, s.weighting)
             _align_signs(vps, vps_f, f_hat, f, signs, against)
-            core.update(vps=vps_f, method="eq17_best_pair", chi2=sum(v.chi2 for v in vps_f), dof=total - 6,
-                        signs=signs, against=against, warnings=local_warnings)
+            core.update(
+                vps=vps_f,
+                method="eq17_best_pair",
+                chi2=sum(v.chi2 for v in vps_f),
+                dof=total - 6,
+                signs=signs,
+                against=against,
+                warnings=local_warnings,
+            )
             return core
         f = s.focal
         vps_f = _vanishing_points(sets, s.pp, f, s.weighting)
@@ -1614,18 +1726,33 @@ def _solve_three(sets, mapping, s, noise_known):
         cov_fw = np.zeros((4, 4))
         cov_fw[1:, 1:] = cov_w
         return {
-            "f": f, "R": R, "var_f": 0.0, "cov_w": cov_w, "cov_fw": cov_fw, "vps": vps_f, "method": "given",
-            "chi2": sum(v.chi2 for v in vps_f), "dof": total - 6,
-            "signs": signs, "against": against, "warnings": local_warnings,
+            "f": f,
+            "R": R,
+            "var_f": 0.0,
+            "cov_w": cov_w,
+            "cov_fw": cov_fw,
+            "vps": vps_f,
+            "method": "given",
+            "chi2": sum(v.chi2 for v in vps_f),
+            "dof": total - 6,
+            "signs": signs,
+            "against": against,
+            "warnings": local_warnings,
         }
     d0 = [rescale_point_nvectors(dk, f_hat, f0) for dk in d]
     V0 = [_rescaled_cov(vp.m, vp.cov, f_hat, f0) for vp in vps]
     R0, _ = _frame_from_three(d0, V0, axes)
     geometry = tuple(np.concatenate([getattr(ls, k) for ls in sets]) for k in _GEOMETRY)
     set_index = np.concatenate([np.full(len(ls), axes[i]) for i, ls in enumerate(sets)])
-    f, R, cov, cost, dof, pp = solve_orthogonal_sets(geometry, set_index, R0, f0, s.pp,
-                                                     focal_known=s.focal is not None,
-                                                     estimate_principal_point=s.estimate_pp)
+    f, R, cov, cost, dof, pp = solve_orthogonal_sets(
+        geometry,
+        set_index,
+        R0,
+        f0,
+        s.pp,
+        focal_known=s.focal is not None,
+        estimate_principal_point=s.estimate_pp,
+    )
     if not (0 < f < 1e7 * s.size):
         raise CalibrationError(_undetermined_message(min(vps, key=lambda v: abs(v.m[2])).set.name))
     pp_cov = None
@@ -1633,23 +1760,36 @@ def _solve_three(sets, mapping, s, noise_known):
         _check_estimated_principal_point(pp, s)
         s.pp = pp
         pp_cov = cov[-2:, -2:]
-    vps_f = _vanishing_points(sets, s.pp, f, s.weighting,
-                              [rescale_point_nvectors(vp.m, f_hat, f) for vp in vps])
+    vps_f = _vanishing_points(
+        sets, s.pp, f, s.weighting, [rescale_point_nvectors(vp.m, f_hat, f) for vp in vps]
+    )
     _align_signs(vps, vps_f, f_hat, f, signs, against)
     i0 = 1 if s.focal is None else 0
     var_f = cov[0, 0] if s.focal is None else 0.0
-    cov_w = cov[i0:i0 + 3, i0:i0 + 3]
+    cov_w = cov[i0 : i0 + 3, i0 : i0 + 3]
     cov_fw = np.zeros((4, 4))
-    cov_fw[4 - (3 + i0):, 4 - (3 + i0):] = cov[:3 + i0, :3 + i0]
+    cov_fw[4 - (3 + i0) :, 4 - (3 + i0) :] = cov[: 3 + i0, : 3 + i0]
     cov_fwp = None
     if s.estimate_pp:
         cov_fwp = np.zeros((6, 6))
-        cov_fwp[1 - i0:, 1 - i0:] = cov
+        cov_fwp[1 - i0 :, 1 - i0 :] = cov
     return {
-        "f": f, "R": R, "var_f": var_f, "cov_w": cov_w, "vps": vps_f, "method": "joint3",
-        "chi2": cost, "dof": dof, "signs": signs, "against": against, "warnings": local_warnings,
-        "sep_chi2": sum(v.chi2 for v in vps_f), "sep_dof": sum(len(ls) for ls in sets) - 6,
-        "pp_cov": pp_cov, "cov_fw": cov_fw, "cov_fwp": cov_fwp,
+        "f": f,
+        "R": R,
+        "var_f": var_f,
+        "cov_w": cov_w,
+        "vps": vps_f,
+        "method": "joint3",
+        "chi2": cost,
+        "dof": dof,
+        "signs": signs,
+        "against": against,
+        "warnings": local_warnings,
+        "sep_chi2": sum(v.chi2 for v in vps_f),
+        "sep_dof": sum(len(ls) for ls in sets) - 6,
+        "pp_cov": pp_cov,
+        "cov_fw": cov_fw,
+        "cov_fwp": cov_fwp,
     }
 
 
@@ -1781,8 +1921,9 @@ def _pose_marks(problem, s):
     q_px = None
     if scale is not None:
         if not isinstance(scale, dict):
-            raise CalibrationError('The scale must be an object '
-                                   '{"origin": [x, y], "point": [x, y], "distance": d}.')
+            raise CalibrationError(
+                'The scale must be an object {"origin": [x, y], "point": [x, y], "distance": d}.'
+            )
         if scale.get("origin") is not None:
             origin_px = _point(scale["origin"], "scale.origin")
         if scale.get("point") is None or scale.get("distance") is None:
@@ -1819,8 +1960,17 @@ def _pose_lines(marks, s, sets, mapping, f, R, cov_w, result, warnings, cov_para
     C = 3 - A - B
     if q_px is not None:
         h, r0 = _position(R, f, s.pp, origin_px, q_px, C, distance)
-        ch = _position_covariance(np.array(R), f, s.pp, np.asarray(origin_px, dtype=float), q_px, C, distance,
-                                  cov_params(), point_var)
+        ch = _position_covariance(
+            np.array(R),
+            f,
+            s.pp,
+            np.asarray(origin_px, dtype=float),
+            q_px,
+            C,
+            distance,
+            cov_params(),
+            point_var,
+        )
         result["camera_position"] = list(h)
         result["camera_distance"] = r0
         result["camera_position_std"] = np.sqrt(np.maximum(np.diag(ch)[:3], 0.0)).tolist()
@@ -1861,29 +2011,35 @@ def _solve_grid(problem, s):
         raise CalibrationError('The grid must be an object {"points": [[x, y] x 9], "square_size": size}.')
     pts = grid.get("points")
     if not isinstance(pts, (list, tuple)) or len(pts) != 9:
-        raise CalibrationError("A grid needs exactly nine points P1..P9 (clockwise from the top-left, P9 in "
-                               "the middle).")
+        raise CalibrationError(
+            "A grid needs exactly nine points P1..P9 (clockwise from the top-left, P9 in the middle)."
+        )
     P = np.array([_point(p, f"Grid point P{i + 1}") for i, p in enumerate(pts)])
     _check_extent(P, s, "A grid point")
     d = np.hypot(P[:, None, 0] - P[None, :, 0], P[:, None, 1] - P[None, :, 1])
     np.fill_diagonal(d, np.inf)
     if d.min() < 1e-6:
         i, j = np.unravel_index(np.argmin(d), d.shape)
-        raise CalibrationError(f"Grid points P{min(i, j) + 1} and P{max(i, j) + 1} coincide; place each of "
-                               "the nine points on its own board corner.")
+        raise CalibrationError(
+            f"Grid points P{min(i, j) + 1} and P{max(i, j) + 1} coincide; place each of "
+            "the nine points on its own board corner."
+        )
     sq = grid.get("square_size", 1.0)
     sq = 1.0 if sq is None else _number(sq, "grid.square_size", positive=True)
     try:
         from . import grid as grid_module
     except ImportError as err:
-        raise CalibrationError("Grid mode is not available in this version; mark the board as line sets "
-                               "instead.") from err
+        raise CalibrationError(
+            "Grid mode is not available in this version; mark the board as line sets instead."
+        ) from err
     solve_grid = getattr(grid_module, "solve_grid", None)
     if solve_grid is None:
-        raise CalibrationError("Grid mode is not available in this version; mark the board as line sets "
-                               "instead.")
-    out = solve_grid(P, s.pp.copy(), (s.W, s.H), sq, s.noise, s.focal, correction=s.grid_correction,
-                     weighting=s.weighting)
+        raise CalibrationError(
+            "Grid mode is not available in this version; mark the board as line sets instead."
+        )
+    out = solve_grid(
+        P, s.pp.copy(), (s.W, s.H), sq, s.noise, s.focal, correction=s.grid_correction, weighting=s.weighting
+    )
     return _complete_grid_result(out, s, sq)
 
 
@@ -1905,8 +2061,11 @@ def _complete_grid_result(out, s, square_size):
     warnings = list(res.get("warnings") or [])
     h = res.get("camera_position")
     if h is None:
-        h = camera_position(R, point_nvectors(np.asarray(res.get("origin_px", s.pp), float).reshape(1, 2),
-                                              s.pp, f)[0], PLACEHOLDER_DISTANCE)
+        h = camera_position(
+            R,
+            point_nvectors(np.asarray(res.get("origin_px", s.pp), float).reshape(1, 2), s.pp, f)[0],
+            PLACEHOLDER_DISTANCE,
+        )
     h = np.asarray(h, dtype=float)
     res.setdefault("camera_matrix_world", blender_matrix_world(R, h).tolist())
     if "board_points_px" not in res:
@@ -2066,8 +2225,10 @@ def _lists_from_arrays(problem):
     return out
 
 
-_DEGENERATE = ("The marks give a degenerate geometry that cannot be solved; move the lines so that each set "
-               "spreads across the image and the sets run in clearly different directions.")
+_DEGENERATE = (
+    "The marks give a degenerate geometry that cannot be solved; move the lines so that each set "
+    "spreads across the image and the sets run in clearly different directions."
+)
 
 
 def solve_problem(problem):
@@ -2201,8 +2362,12 @@ def _rotation_of(r, which):
         R = np.array(r["rotation"], dtype=float)
     except (TypeError, ValueError) as err:
         raise CalibrationError(f"The rotation of result {which} must be a 3x3 matrix of numbers.") from err
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R @ R.T - np.eye(3)).max() > 1e-6 \
-            or np.linalg.det(R) < 0:
+    if (
+        R.shape != (3, 3)
+        or not np.all(np.isfinite(R))
+        or np.abs(R @ R.T - np.eye(3)).max() > 1e-6
+        or np.linalg.det(R) < 0
+    ):
         raise CalibrationError(f"The rotation of result {which} is not a 3x3 rotation matrix.")
     return R
 
@@ -2235,5 +2400,10 @@ def relative_motion_results(a, b):
         distance = None
         warnings.append("Without a scale in both results only the rotation between the cameras is known.")
     angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(Rt)) - 1.0) / 2.0))))
-    return {"rotation": Rt.tolist(), "translation": translation, "angle_deg": angle, "distance": distance,
-            "warnings": warnings}
+    return {
+        "rotation": Rt.tolist(),
+        "translation": translation,
+        "angle_deg": angle,
+        "distance": distance,
+        "warnings": warnings,
+    }

@@ -44,8 +44,10 @@ if bpy is None:
     collect_ignore = modules_needing_bpy(os.path.dirname(os.path.abspath(__file__)))
 
     def pytest_report_header(config):
-        return (f"tests/blender: bpy is not importable; {len(collect_ignore)} modules that need it are not "
-                "collected, the pure ones run")
+        return (
+            f"tests/blender: bpy is not importable; {len(collect_ignore)} modules that need it are not "
+            "collected, the pure ones run"
+        )
 else:
     from blender_test_support import EXT_ID, MODULE, ROOT, ensure_enabled  # noqa: E402
 

@@ -32,5 +32,8 @@ def module_level_imports(source):
 
 def modules_needing_bpy(folder):
     """File names (sorted) of the test_*.py modules in ``folder`` that import a Blender-only module."""
-    return [path.name for path in sorted(Path(folder).glob("test_*.py"))
-            if module_level_imports(path.read_text(encoding="utf-8")) & BLENDER_MODULES]
+    return [
+        path.name
+        for path in sorted(Path(folder).glob("test_*.py"))
+        if module_level_imports(path.read_text(encoding="utf-8")) & BLENDER_MODULES
+    ]

@@ -54,8 +54,9 @@ def test_moving_an_endpoint_by_hand_makes_a_two_point_line(scene, problem):
     # writing the value it has is no edit
     line.p2 = p2
     assert len(line.edge_points) == 9
-    assert OPS.move_endpoint(image_name=image.name, set_index=0, line_index=0, endpoint=1,
-                             co=(p2[0] + 0.5, p2[1] - 0.25)) == {"FINISHED"}
+    assert OPS.move_endpoint(
+        image_name=image.name, set_index=0, line_index=0, endpoint=1, co=(p2[0] + 0.5, p2[1] - 0.25)
+    ) == {"FINISHED"}
     line = settings.line_sets[0].lines[0]
     assert len(line.edge_points) == 0 and line.edge_kind == ""
     entry = problem.problem_from_image(image)["lines"]["x"][0]
@@ -109,8 +110,9 @@ def test_edge_points_are_saved_and_follow_undo(scene, tmp_path, problem):
     image_name = image.name
     before = problem.problem_from_image(image)
     undo_step("loaded")
-    assert OPS.move_endpoint(image_name=image_name, set_index=0, line_index=3, endpoint=0,
-                             co=(300.0, 70.0)) == {"FINISHED"}
+    assert OPS.move_endpoint(
+        image_name=image_name, set_index=0, line_index=3, endpoint=0, co=(300.0, 70.0)
+    ) == {"FINISHED"}
     undo_step("moved")
     assert len(bpy.data.images[image_name].kanatani.line_sets[0].lines[3].edge_points) == 0
     bpy.ops.ed.undo()
@@ -128,6 +130,7 @@ def test_edge_points_are_saved_and_follow_undo(scene, tmp_path, problem):
     assert marks_snapshot(image) == snapshot
     assert problem.problem_from_image(image) == before
     # after reload the edge points still give way to a hand edit
-    assert OPS.move_endpoint(image_name=image_name, set_index=1, line_index=0, endpoint=1,
-                             co=(400.0, 300.0)) == {"FINISHED"}
+    assert OPS.move_endpoint(
+        image_name=image_name, set_index=1, line_index=0, endpoint=1, co=(400.0, 300.0)
+    ) == {"FINISHED"}
     assert len(bpy.data.images[image_name].kanatani.line_sets[1].lines[0].edge_points) == 0

@@ -99,9 +99,17 @@ def test_fusion_of_real_photos_is_a_weighted_mean(scene):
 
 
 def _record(**kw):
-    record = {"focal_px": 1000.0, "focal_std_px": 4.0, "focal_ci95_px": [992.16, 1007.84],
-              "focal_std_aposteriori_px": 10.0, "count": 3, "chi2": 12.5, "warnings": [],
-              "images": ["a", "b", "c"], "noise_known": False}
+    record = {
+        "focal_px": 1000.0,
+        "focal_std_px": 4.0,
+        "focal_ci95_px": [992.16, 1007.84],
+        "focal_std_aposteriori_px": 10.0,
+        "count": 3,
+        "chi2": 12.5,
+        "warnings": [],
+        "images": ["a", "b", "c"],
+        "noise_known": False,
+    }
     record.update(kw)
     return record
 
@@ -125,14 +133,21 @@ def test_which_fused_uncertainty_is_shown(extension):
         "   Eq. 21: from the spread of the focal lengths, Eq. 20 gives \u00b17.8 px",
     ]
     # The core's choice wins, with its own interval (here Student's t for 2 degrees of freedom).
-    for source, equation in (("eq21", "Eq. 21"), ("a_posteriori", "Eq. 21"), ("eq20", "Eq. 20"),
-                             ("Eq. 20", "Eq. 20"), ("a priori", "Eq. 20")):
-        chosen = _record(std_source=source, focal_std_px=10.0, focal_std_apriori_px=4.0,
-                         focal_ci95_px=[956.973, 1043.027])
+    for source, equation in (
+        ("eq21", "Eq. 21"),
+        ("a_posteriori", "Eq. 21"),
+        ("eq20", "Eq. 20"),
+        ("Eq. 20", "Eq. 20"),
+        ("a priori", "Eq. 20"),
+    ):
+        chosen = _record(
+            std_source=source, focal_std_px=10.0, focal_std_apriori_px=4.0, focal_ci95_px=[956.973, 1043.027]
+        )
         assert operators.fused_uncertainty(chosen)["equation"] == equation, source
         assert operators.fused_interval(chosen) == (956.973, 1043.027)
-    chosen = _record(std_source="eq21", focal_std_px=10.0, focal_std_apriori_px=4.0,
-                     focal_ci95_px=[956.973, 1043.027])
+    chosen = _record(
+        std_source="eq21", focal_std_px=10.0, focal_std_apriori_px=4.0, focal_ci95_px=[956.973, 1043.027]
+    )
     expected = {"std": 10.0, "equation": "Eq. 21", "eq20": 4.0, "eq21": 10.0}
     assert operators.fused_uncertainty(chosen) == expected
     assert [text for text, _icon in panels.fusion_lines(chosen, *operators.fused_interval(chosen))][1:] == [
@@ -140,8 +155,12 @@ def test_which_fused_uncertainty_is_shown(extension):
         "   Eq. 21: from the spread of the focal lengths, Eq. 20 gives \u00b17.8 px",
     ]
     # A disagreement warning is shown as one, below the numbers.
-    warned = _record(warnings=["The focal lengths disagree more than their uncertainties allow (chi2 = 12.5 "
-                               "for 2 degrees of freedom); check the lenses."])
+    warned = _record(
+        warnings=[
+            "The focal lengths disagree more than their uncertainties allow (chi2 = 12.5 "
+            "for 2 degrees of freedom); check the lenses."
+        ]
+    )
     shown = panels.fusion_lines(warned, *operators.fused_interval(warned))
     assert shown[3] == ("The focal lengths disagree more than their", "ERROR")
     assert all(icon == "BLANK1" for _text, icon in shown[4:]) and len(shown) > 4

@@ -51,8 +51,14 @@ pytestmark = pytest.mark.skipif(_unavailable() is not None, reason=_unavailable(
 def _run(args, timeout, env, log):
     """Run real-blender in its own process group; on timeout the whole group (Xvfb, Blender) is ended."""
     with open(log, "w", encoding="utf-8") as fh:
-        proc = subprocess.Popen([str(REAL_BLENDER), *args], cwd=ROOT, env=env, stdout=fh,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [str(REAL_BLENDER), *args],
+            cwd=ROOT,
+            env=env,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         try:
             return proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -89,31 +95,57 @@ def gui_lock(timeout=600.0):
 def _report(out, log):
     path = out / "report.json"
     if not path.is_file():
-        pytest.fail(f"the GUI session wrote no report; its log ({log}) ends with:\n"
-                    + log.read_text()[-3000:])
+        pytest.fail(
+            f"the GUI session wrote no report; its log ({log}) ends with:\n" + log.read_text()[-3000:]
+        )
     return json.loads(path.read_text())
 
 
 def test_marking_with_real_mouse_events(tmp_path_factory):
     # under /tmp, which the chroot shares at the same path
     out = tmp_path_factory.mktemp("gui_marking", numbered=True)
-    build = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"),
-                            "--output-dir", "dist"], cwd=ROOT, capture_output=True, text=True)
+    build = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", "dist"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert build.returncode == 0, build.stdout + build.stderr
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(out / "user"))
     script = str(ROOT / "scripts" / "gui_session.py")
 
     with gui_lock():
         log = out / "prepare.log"
-        _run(["run", "-b", "--factory-startup", "--python", script, "--", "--mode", "prepare",
-              "--zip", str(ZIP), "--out", str(out)], 90, env, log)
+        _run(
+            [
+                "run",
+                "-b",
+                "--factory-startup",
+                "--python",
+                script,
+                "--",
+                "--mode",
+                "prepare",
+                "--zip",
+                str(ZIP),
+                "--out",
+                str(out),
+            ],
+            90,
+            env,
+            log,
+        )
         report = _report(out, log)
         assert report["done"] and not report["errors"], report
 
         (out / "report.json").unlink()
         log = out / "gui.log"
-        code = _run(["gui", str(out / "start.blend"), "--python", script, "--", "--mode", "test",
-                     "--out", str(out)], 240, env, log)
+        code = _run(
+            ["gui", str(out / "start.blend"), "--python", script, "--", "--mode", "test", "--out", str(out)],
+            240,
+            env,
+            log,
+        )
     report = _report(out, log)
     failed = [c for c in report["checks"] if not c["ok"]]
     assert not report["errors"], "\n".join(report["errors"])

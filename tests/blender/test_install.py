@@ -104,8 +104,13 @@ def test_disable_and_enable_leave_no_classes_and_no_errors(scene, capfd):
     image = load_sample("board")
     name = image.name
     before = _our_registered_classes()
-    assert {"KANATANI_PT_image", "KANATANI_OT_solve", "KANATANI_PG_image", "KANATANI_PT_snap",
-            "KANATANI_AP_preferences"} <= before
+    assert {
+        "KANATANI_PT_image",
+        "KANATANI_OT_solve",
+        "KANATANI_PG_image",
+        "KANATANI_PT_snap",
+        "KANATANI_AP_preferences",
+    } <= before
 
     capfd.readouterr()
     bpy.ops.preferences.addon_disable(module=MODULE)

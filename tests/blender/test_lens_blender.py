@@ -48,6 +48,7 @@ def clip(scene):
 
 # --- the data model ------------------------------------------------------------------------------------
 
+
 def test_the_coefficients_are_image_settings_that_default_to_a_pinhole(scene):
     image = photo_image()
     props = image.kanatani.bl_rna.properties
@@ -73,7 +74,7 @@ def test_changing_a_coefficient_solves_again_when_live_solve_is_on(scene, tmp_pa
     assert result["lens_distortion"]["k1"] == pytest.approx(-0.05, rel=1e-7)
     assert installed("kanatani_addon.blender.problem").result_is_current(image)
     settings.live_solve = False
-    settings.lens_k1 = -0.06   # no solve: the stored result is now stale
+    settings.lens_k1 = -0.06  # no solve: the stored result is now stale
     assert not installed("kanatani_addon.blender.problem").result_is_current(image)
 
 
@@ -86,9 +87,9 @@ def test_a_distorted_photo_solves_through_the_operators_as_in_the_core(scene, tm
     assert OPS.solve(image_name=image.name) == {"FINISHED"}
     stored = json.loads(settings.result_json)
     exported = installed("kanatani_addon.blender.problem").problem_from_image(image)
-    assert exported["lens_distortion"] == {"k1": -0.12, "k2": 0.02, "k3": 0.0}   # shortest decimals
+    assert exported["lens_distortion"] == {"k1": -0.12, "k2": 0.02, "k3": 0.0}  # shortest decimals
     direct = installed("kanatani_addon.nvector").solve_problem(exported)
-    assert stored == json.loads(json.dumps(direct))   # the operators add nothing and lose nothing
+    assert stored == json.loads(json.dumps(direct))  # the operators add nothing and lose nothing
     assert stored["lens_distortion"]["focal_iterations"] >= 2
     # the marks are 32-bit floats in Blender: the truth up to that rounding
     assert stored["focal_px"] == pytest.approx(F, rel=1e-5)
@@ -97,6 +98,7 @@ def test_a_distorted_photo_solves_through_the_operators_as_in_the_core(scene, tm
 
 
 # --- import and export ---------------------------------------------------------------------------------
+
 
 def test_export_and_import_round_trip_the_coefficients(scene, tmp_path):
     image = photo_image()
@@ -109,7 +111,8 @@ def test_export_and_import_round_trip_the_coefficients(scene, tmp_path):
     assert OPS.import_marks(image_name=other.name, filepath=str(out)) == {"FINISHED"}
     assert marks_snapshot(other) == marks_snapshot(image)
     assert (other.kanatani.lens_k1, other.kanatani.lens_k2, other.kanatani.lens_k3) == tuple(
-        f32((-0.2, 0.05, -0.003)))
+        f32((-0.2, 0.05, -0.003))
+    )
     # a file without lens distortion is a pinhole photo: the coefficients go back to 0
     import_problem(other, distorted_problem(k=(0.0, 0.0, 0.0)), tmp_path, "pinhole.json")
     assert (other.kanatani.lens_k1, other.kanatani.lens_k2, other.kanatani.lens_k3) == (0.0, 0.0, 0.0)
@@ -117,16 +120,27 @@ def test_export_and_import_round_trip_the_coefficients(scene, tmp_path):
     assert "lens_distortion" not in json.loads(out.read_text())
 
 
-@pytest.mark.parametrize("value, message", [
-    ([0.1], 'In the marks file, lens_distortion must be an object such as {"k1": -0.05, "k2": 0.0, '
-            '"k3": 0.0}.'),
-    ({"k1": -0.1, "p1": 0.01}, 'Unknown lens_distortion entry "p1"; the coefficients are called k1, k2 and '
-                               'k3.'),
-    ({"k1": "-0.1"}, "The lens distortion coefficient k1 must be a finite number."),
-    ({"k2": None}, "The lens distortion coefficient k2 must be a finite number."),
-    ({"k1": 0.1, "model": "brown"}, 'The lens distortion model "brown" is not supported; use "polynomial" '
-                                    "(k1, k2, k3), the model of OpenCV and of Blender's tracking camera."),
-])
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (
+            [0.1],
+            'In the marks file, lens_distortion must be an object such as {"k1": -0.05, "k2": 0.0, '
+            '"k3": 0.0}.',
+        ),
+        (
+            {"k1": -0.1, "p1": 0.01},
+            'Unknown lens_distortion entry "p1"; the coefficients are called k1, k2 and k3.',
+        ),
+        ({"k1": "-0.1"}, "The lens distortion coefficient k1 must be a finite number."),
+        ({"k2": None}, "The lens distortion coefficient k2 must be a finite number."),
+        (
+            {"k1": 0.1, "model": "brown"},
+            'The lens distortion model "brown" is not supported; use "polynomial" '
+            "(k1, k2, k3), the model of OpenCV and of Blender's tracking camera.",
+        ),
+    ],
+)
 def test_a_bad_lens_in_a_marks_file_is_refused_and_changes_nothing(scene, tmp_path, value, message):
     image = photo_image()
     import_problem(image, distorted_problem(k=(-0.05, 0.0, 0.0)), tmp_path)
@@ -150,6 +164,7 @@ def test_coefficients_that_fold_the_marks_over_are_a_solve_error(scene, tmp_path
 
 # --- the Movie Clip ------------------------------------------------------------------------------------
 
+
 def test_the_coefficients_come_from_a_movie_clip(clip, tmp_path):
     image = photo_image()
     name, clip_name = image.name, clip.name
@@ -161,7 +176,7 @@ def test_the_coefficients_come_from_a_movie_clip(clip, tmp_path):
     settings = bpy.data.images[name].kanatani
     camera = clip.tracking.camera
     assert (settings.lens_k1, settings.lens_k2, settings.lens_k3) == (camera.k1, camera.k2, camera.k3)
-    result = json.loads(settings.result_json)   # live solve: solved with the clip's lens
+    result = json.loads(settings.result_json)  # live solve: solved with the clip's lens
     assert result["lens_distortion"]["k2"] == pytest.approx(0.0123, rel=1e-6)
     # one undo step takes it all back
     bpy.ops.ed.undo()
@@ -179,7 +194,8 @@ def test_the_only_clip_of_the_file_is_used_when_none_is_named(clip):
     assert image.kanatani.lens_k1 == clip.tracking.camera.k1
     bpy.data.movieclips.load(CLIP_FILE, check_existing=False)
     assert call_error(OPS.lens_from_movie_clip, image_name=image.name) == (
-        "This file has 2 Movie Clips; choose the one to copy the lens distortion from.")
+        "This file has 2 Movie Clips; choose the one to copy the lens distortion from."
+    )
 
 
 @pytest.mark.parametrize("model, label", [("DIVISION", "Divisions"), ("NUKE", "Nuke"), ("BROWN", "Brown")])
@@ -190,7 +206,8 @@ def test_other_distortion_models_are_refused(clip, model, label):
     assert message == (
         f"The Movie Clip '{clip.name}' uses the {label} lens distortion model; only the Polynomial model "
         "(k1, k2, k3) is supported. Switch its camera's Lens > Distortion Model to Polynomial and solve the "
-        "distortion again, or type the coefficients.")
+        "distortion again, or type the coefficients."
+    )
     assert (image.kanatani.lens_k1, image.kanatani.lens_k2, image.kanatani.lens_k3) == (0.0, 0.0, 0.0)
 
 
@@ -198,10 +215,12 @@ def test_a_missing_clip_is_refused(scene):
     image = photo_image()
     assert call_error(OPS.lens_from_movie_clip, image_name=image.name) == (
         "There is no Movie Clip in this file; open the clip whose lens distortion was solved in the Movie "
-        "Clip Editor first, or type the coefficients k1, k2, k3.")
+        "Clip Editor first, or type the coefficients k1, k2, k3."
+    )
     assert call_error(OPS.lens_from_movie_clip, image_name=image.name, clip_name="shot 12") == (
         "There is no Movie Clip named 'shot 12' in this file; choose one of its clips, or type the "
-        "coefficients k1, k2, k3.")
+        "coefficients k1, k2, k3."
+    )
     assert image.kanatani.lens_k1 == 0.0
 
 
@@ -218,6 +237,7 @@ def test_the_clips_principal_point_in_image_pixels(clip):
 
 # --- panel and camera ----------------------------------------------------------------------------------
 
+
 def test_the_lens_panel_draws(scene, tmp_path):
     panels = installed("kanatani_addon.blender.panels")
     cls = panels.KANATANI_PT_lens
@@ -229,7 +249,7 @@ def test_the_lens_panel_draws(scene, tmp_path):
     for name in ("lens_k1", "lens_k2", "lens_k3"):
         assert ("prop", "KANATANI_PG_image", name) in layout.log
     assert "kanatani.lens_from_movie_clip" in layout.operators()
-    assert not any(entry[0] == "prop_search" for entry in layout.log)   # no clips: nothing to choose
+    assert not any(entry[0] == "prop_search" for entry in layout.log)  # no clips: nothing to choose
     text = " ".join(layout.labels())
     assert "matches the undistorted photo" in text and "Movie Distortion node" in text
     assert ("opprop", "kanatani.lens_from_movie_clip", "image_name", image.name) in layout.log
@@ -253,7 +273,8 @@ def test_the_result_says_the_marks_were_undistorted_and_apply_says_what_to_do(sc
     text = _draw(panels.KANATANI_PT_result, _context(image)).text()
     assert "Lens  k1 -0.1200, k2 0.0200 (marks undistorted)" in text
     assert panels.lens_summary({"lens_distortion": {"k1": 0.05, "k2": 0.0, "k3": 0.0}}) == (
-        "Lens  k1 0.0500 (marks undistorted)")
+        "Lens  k1 0.0500 (marks undistorted)"
+    )
     assert panels.lens_summary({"focal_px": F}) == ""
     # Apply: the camera maths of the undistorted photo, and a note about the background
     camera = installed("kanatani_addon.blender.camera")
@@ -261,13 +282,14 @@ def test_the_result_says_the_marks_were_undistorted_and_apply_says_what_to_do(sc
     assert OPS.apply_camera(image_name=image.name) == {"FINISHED"}
     cam = bpy.context.scene.camera.data
     result = json.loads(image.kanatani.result_json)
-    expected = camera.lens_mm_from_focal_px(result["focal_px"], *SIZE, cam.sensor_width, cam.sensor_height,
-                                            cam.sensor_fit)
+    expected = camera.lens_mm_from_focal_px(
+        result["focal_px"], *SIZE, cam.sensor_width, cam.sensor_height, cam.sensor_fit
+    )
     assert cam.lens == pytest.approx(expected, rel=1e-6)
     note = installed("kanatani_addon.blender.operators").LENS_APPLY_NOTE
-    assert note.count(". ") == 0 and note.endswith(".")   # one sentence
+    assert note.count(". ") == 0 and note.endswith(".")  # one sentence
     assert "Movie Distortion node" in note
-    printed = "".join(capfd.readouterr())   # background Blender prints the operator's reports
+    printed = "".join(capfd.readouterr())  # background Blender prints the operator's reports
     assert "mm lens" in printed and note in printed
 
 
@@ -282,7 +304,6 @@ def test_a_pinhole_result_shows_no_lens_line_and_apply_no_note(scene, tmp_path, 
     assert OPS.apply_camera(image_name=image.name) == {"FINISHED"}
     printed = "".join(capfd.readouterr())
     assert "mm lens" in printed and "undistorted photo" not in printed
-
 
 
 # --- the bundled lens sample ----------------------------------------------------------------------------

@@ -40,7 +40,7 @@ def look_at(position, target=(0.0, 0.0, 0.0)):
 
 
 H = np.array([7.0, -9.0, 5.5])
-R = look_at(H, (0.8, 1.6, 1.0))   # the origin off the image centre: the axes are not radial, so they bend
+R = look_at(H, (0.8, 1.6, 1.0))  # the origin off the image centre: the axes are not radial, so they bend
 
 
 def project(points):
@@ -70,28 +70,35 @@ def distorted_problem(k=BARREL, sets="xyz"):
             ends = photo([p for seg in segments for p in seg], k)
             lines[key] = ends.reshape(-1, 4).tolist()
     origin, point = photo([(0.0, 0.0, 0.0), (1.0, 0.5, 0.0)], k)
-    problem = {"image_size": list(SIZE), "lines": lines,
-               "scale": {"origin": origin.tolist(), "point": point.tolist(),
-                         "distance": math.hypot(1.0, 0.5)}}
+    problem = {
+        "image_size": list(SIZE),
+        "lines": lines,
+        "scale": {"origin": origin.tolist(), "point": point.tolist(), "distance": math.hypot(1.0, 0.5)},
+    }
     if any(k):
         problem["lens_distortion"] = {"k1": k[0], "k2": k[1], "k3": k[2]}
     return problem
 
 
 def marks_of(problem):
-    sets = tuple(LineSetMarks(key.upper(), tuple(tuple(line) for line in lines))
-                 for key, lines in problem["lines"].items())
+    sets = tuple(
+        LineSetMarks(key.upper(), tuple(tuple(line) for line in lines))
+        for key, lines in problem["lines"].items()
+    )
     scale = problem.get("scale") or {}
-    return Marks(line_sets=sets, image_size=tuple(problem["image_size"]),
-                 reference_origin=tuple(scale["origin"]) if scale else None,
-                 reference_point=tuple(scale["point"]) if scale else None)
+    return Marks(
+        line_sets=sets,
+        image_size=tuple(problem["image_size"]),
+        reference_origin=tuple(scale["origin"]) if scale else None,
+        reference_point=tuple(scale["point"]) if scale else None,
+    )
 
 
 @pytest.fixture(scope="module")
 def solved():
     problem = distorted_problem()
     result = solve_problem(problem)
-    assert result["focal_px"] == pytest.approx(F, rel=1e-9)   # the core undid the lens exactly
+    assert result["focal_px"] == pytest.approx(F, rel=1e-9)  # the core undid the lens exactly
     return problem, result
 
 
@@ -100,8 +107,12 @@ def vertices(segments):
 
 
 def undistorted(points, result):
-    return undistort_pixels(np.asarray(points, float), result["principal_point"], result["focal_px"],
-                            tuple(result["lens_distortion"][k] for k in ("k1", "k2", "k3")))
+    return undistort_pixels(
+        np.asarray(points, float),
+        result["principal_point"],
+        result["focal_px"],
+        tuple(result["lens_distortion"][k] for k in ("k1", "k2", "k3")),
+    )
 
 
 def distance_from_line(points, a, b):
@@ -126,6 +137,7 @@ def chord_sag(segments):
 
 # --- the lens map ----------------------------------------------------------------------------------------
 
+
 def test_fold_radius_is_where_the_radial_polynomial_stops_increasing():
     assert ov.fold_radius((-0.5, 0.0, 0.0)) == pytest.approx(math.sqrt(1.0 / 1.5), rel=1e-12)
     assert ov.fold_radius((0.05, 0.01, 0.0)) == math.inf
@@ -148,8 +160,11 @@ def test_a_pinhole_result_has_no_lens_map():
 @pytest.mark.parametrize("k", [(0.05, 0.01, 0.0), (-0.02, 0.0, 0.0)])
 def test_the_drawn_disc_reaches_the_farthest_corner_of_the_extent(k):
     rect = ov.default_extent(SIZE)
-    result = {"focal_px": F, "principal_point": PP.tolist(),
-              "lens_distortion": dict(zip(("k1", "k2", "k3"), k, strict=True))}
+    result = {
+        "focal_px": F,
+        "principal_point": PP.tolist(),
+        "lens_distortion": dict(zip(("k1", "k2", "k3"), k, strict=True)),
+    }
     lens = ov.result_lens(result, SIZE, rect)
     corner = math.hypot(rect[2] - PP[0], rect[3] - PP[1])
     edge = lens.distort([PP + (lens.radius, 0.0)])[0]
@@ -157,10 +172,11 @@ def test_the_drawn_disc_reaches_the_farthest_corner_of_the_extent(k):
 
 
 def test_beyond_the_fold_nothing_is_drawn():
-    k = (-0.5, 0.0, 0.0)   # folds at r = 0.816 f, well inside the default extent
+    k = (-0.5, 0.0, 0.0)  # folds at r = 0.816 f, well inside the default extent
     rect = ov.default_extent(SIZE)
-    lens = ov.result_lens({"focal_px": F, "principal_point": PP.tolist(),
-                           "lens_distortion": {"k1": k[0]}}, SIZE, rect)
+    lens = ov.result_lens(
+        {"focal_px": F, "principal_point": PP.tolist(), "lens_distortion": {"k1": k[0]}}, SIZE, rect
+    )
     assert lens.radius == pytest.approx(ov.fold_radius(k) * F, rel=1e-8)
     pieces = ov.lens_curve((-5000.0, 650.0), (6000.0, 650.0), lens, rect)
     assert len(pieces) == ov.LENS_SEGMENTS
@@ -170,23 +186,37 @@ def test_beyond_the_fold_nothing_is_drawn():
     assert radii.max() <= edge * (1 + 1e-12)
     assert radii[0] == pytest.approx(edge, rel=1e-9) and radii[-1] == pytest.approx(edge, rel=1e-9)
     # no vanishing point marker beyond the fold
-    vps = {"x": {"image_px": [PP[0] + 1.2 * lens.radius, PP[1]]},
-           "y": {"image_px": [PP[0], PP[1] + 0.5 * lens.radius]}}
-    far = {"focal_px": F, "principal_point": PP.tolist(), "image_size": list(SIZE),
-           "lens_distortion": {"k1": k[0]}, "vanishing_points": vps}
+    vps = {
+        "x": {"image_px": [PP[0] + 1.2 * lens.radius, PP[1]]},
+        "y": {"image_px": [PP[0], PP[1] + 0.5 * lens.radius]},
+    }
+    far = {
+        "focal_px": F,
+        "principal_point": PP.tolist(),
+        "image_size": list(SIZE),
+        "lens_distortion": {"k1": k[0]},
+        "vanishing_points": vps,
+    }
     (disc,) = ov.build_overlay(Marks(image_size=SIZE), far).of_kind("vanishing_point")
     np.testing.assert_allclose(disc.center, distort_pixels([vps["y"]["image_px"]], PP, F, k)[0], atol=1e-9)
 
 
 def test_a_curve_is_the_photo_of_its_straight_line():
     rect = ov.default_extent(SIZE)
-    lens = ov.result_lens({"focal_px": F, "principal_point": PP.tolist(),
-                           "lens_distortion": dict(zip(("k1", "k2", "k3"), BARREL, strict=True))}, SIZE, rect)
+    lens = ov.result_lens(
+        {
+            "focal_px": F,
+            "principal_point": PP.tolist(),
+            "lens_distortion": dict(zip(("k1", "k2", "k3"), BARREL, strict=True)),
+        },
+        SIZE,
+        rect,
+    )
     p, q = np.array([-300.0, 100.0]), np.array([1900.0, 250.0])
     pieces = ov.lens_curve(p, q, lens, rect)
     assert 0 < len(pieces) <= ov.LENS_SEGMENTS
     for (_, a1), (b0, _) in zip(pieces[:-1], pieces[1:], strict=True):
-        assert a1 == b0   # one connected curve
+        assert a1 == b0  # one connected curve
     pts = np.array([v for piece in pieces for v in piece])
     back = undistort_pixels(pts, PP, F, BARREL)
     assert distance_from_line(back, p, q).max() < 1e-9
@@ -196,10 +226,11 @@ def test_a_curve_is_the_photo_of_its_straight_line():
     # the whole segment is inside the disc: the curve runs from the photo of p to the photo of q
     np.testing.assert_allclose(pieces[0][0], distort_pixels([p], PP, F, BARREL)[0], atol=1e-9)
     np.testing.assert_allclose(pieces[-1][1], distort_pixels([q], PP, F, BARREL)[0], atol=1e-9)
-    assert chord_sag([ov.Segment(a, b, ov.WHITE, 1.0, "x") for a, b in pieces]) > 5.0   # it does bend
+    assert chord_sag([ov.Segment(a, b, ov.WHITE, 1.0, "x") for a, b in pieces]) > 5.0  # it does bend
 
 
 # --- the overlay of a distorted result ------------------------------------------------------------------
+
 
 def test_extension_curves_start_at_the_marks_and_run_straight_to_the_vanishing_point_when_undistorted(solved):
     problem, result = solved
@@ -278,8 +309,12 @@ def test_the_reprojected_axes_start_at_the_marked_origin_in_the_photo(solved):
     x_curve = [seg for seg in out.of_kind("axis") if seg.color == ov.axis_color("X")]
     np.testing.assert_allclose(x_curve[-1].p2, photo([(length, 0.0, 0.0)])[0], atol=1e-6)
     for disc in out.of_kind("board_point"):
-        assert np.hypot(*(photo([(0, 0, 0), (length, 0, 0), (0, length, 0), (0, 0, length)]) - disc.center).T
-                        ).min() < 1e-6
+        assert (
+            np.hypot(
+                *(photo([(0, 0, 0), (length, 0, 0), (0, length, 0), (0, 0, length)]) - disc.center).T
+            ).min()
+            < 1e-6
+        )
 
 
 @pytest.mark.skipif(not (BOARD / "board.problem.json").is_file(), reason="no board sample")
@@ -290,22 +325,29 @@ def test_in_grid_mode_the_board_curves_pass_through_the_distorted_marks():
     c = np.array(problem.get("principal_point") or (size[0] / 2.0, size[1] / 2.0))
     k = (-0.1, 0.01, 0.0)
     points = distort_pixels(np.array(problem["grid"]["points"]), c, truth["focal_px"], k)
-    problem = dict(problem, grid=dict(problem["grid"], points=points.tolist()),
-                   lens_distortion={"k1": k[0], "k2": k[1], "k3": k[2]})
+    problem = dict(
+        problem,
+        grid=dict(problem["grid"], points=points.tolist()),
+        lens_distortion={"k1": k[0], "k2": k[1], "k3": k[2]},
+    )
     result = solve_problem(problem)
     assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=1e-6)
-    marks = Marks(mode="GRID", grid_points=tuple(map(tuple, points)), image_size=size,
-                  square_size=problem["grid"].get("square_size", 1.0))
+    marks = Marks(
+        mode="GRID",
+        grid_points=tuple(map(tuple, points)),
+        image_size=size,
+        square_size=problem["grid"].get("square_size", 1.0),
+    )
     out = ov.build_overlay(marks, result)
     board = out.of_kind("board")
-    assert len(board) == 6 * ov.LENS_SEGMENTS   # six board lines, each a curve
-    starts = np.array([seg.p1 for seg in board[::ov.LENS_SEGMENTS]])
-    ends = np.array([seg.p2 for seg in board[ov.LENS_SEGMENTS - 1::ov.LENS_SEGMENTS]])
+    assert len(board) == 6 * ov.LENS_SEGMENTS  # six board lines, each a curve
+    starts = np.array([seg.p1 for seg in board[:: ov.LENS_SEGMENTS]])
+    ends = np.array([seg.p2 for seg in board[ov.LENS_SEGMENTS - 1 :: ov.LENS_SEGMENTS]])
     corners = points[[0, 7, 6, 0, 1, 2]], points[[2, 3, 4, 6, 5, 4]]
     np.testing.assert_allclose(starts, corners[0], atol=1e-6)
     np.testing.assert_allclose(ends, corners[1], atol=1e-6)
     # the middle points P8 P9 P4 lie on the drawn curve of their row (within the chords' sag)
-    row = board[ov.LENS_SEGMENTS:2 * ov.LENS_SEGMENTS]
+    row = board[ov.LENS_SEGMENTS : 2 * ov.LENS_SEGMENTS]
     assert min(segment_distance(points[8], seg.p1, seg.p2) for seg in row) < 0.05
     centres = np.array([d.center for d in out.of_kind("board_point")])
     np.testing.assert_allclose(centres, points, atol=1e-6)
@@ -315,14 +357,20 @@ def test_in_grid_mode_the_board_curves_pass_through_the_distorted_marks():
 
 # --- a pinhole result is drawn as before -----------------------------------------------------------------
 
+
 def test_zero_coefficients_draw_exactly_the_pinhole_overlay():
     problem = distorted_problem(k=(0.0, 0.0, 0.0))
     result = solve_problem(problem)
     assert "lens_distortion" not in result
     marks = marks_of(problem)
     plain = ov.build_overlay(marks, result)
-    zero = ov.build_overlay(marks, dict(result, lens_distortion={"model": "polynomial", "k1": 0.0, "k2": 0.0,
-                                                                 "k3": 0.0, "focal_iterations": 1}))
+    zero = ov.build_overlay(
+        marks,
+        dict(
+            result,
+            lens_distortion={"model": "polynomial", "k1": 0.0, "k2": 0.0, "k3": 0.0, "focal_iterations": 1},
+        ),
+    )
     assert repr(plain) == repr(zero)
     # one straight segment per axis and per extension: nothing was sampled
     assert len(plain.of_kind("axis")) == 3
@@ -330,6 +378,7 @@ def test_zero_coefficients_draw_exactly_the_pinhole_overlay():
 
 
 # --- the exported picture --------------------------------------------------------------------------------
+
 
 def test_the_exported_picture_draws_the_curve_not_its_chord(solved):
     problem, result = solved
@@ -339,7 +388,7 @@ def test_the_exported_picture_draws_the_curve_not_its_chord(solved):
     out = ov.build_overlay(marks, result, extent=ov.default_extent(SIZE, 0.02))
     horizon = out.of_kind("horizon")
     sag = chord_sag(horizon)
-    assert sag > 15.0, sag   # far enough from the chord to tell them apart in pixels
+    assert sag > 15.0, sag  # far enough from the chord to tell them apart in pixels
     mid = horizon[len(horizon) // 2].p1
     chord_mid = 0.5 * (np.array(horizon[0].p1) + np.array(horizon[-1].p2))
     alpha = ov.HORIZON_COLOR[3] * 0.8
@@ -352,7 +401,7 @@ def test_a_translucent_curve_is_blended_once_where_its_pieces_meet():
     canvas = np.zeros((40, 200, 3), dtype=np.float32)
     x = np.linspace(10.0, 190.0, 31)
     raster.draw_polyline(canvas, np.column_stack([x, np.full_like(x, 20.0)]), 3.0, (1.0, 1.0, 1.0, 0.5))
-    np.testing.assert_allclose(canvas[19, 12:188], 0.5, atol=1e-6)   # no beads at the 29 joins
+    np.testing.assert_allclose(canvas[19, 12:188], 0.5, atol=1e-6)  # no beads at the 29 joins
     assert canvas[10, 100].max() == 0.0
     # a bent curve: the pixels around a join are covered once too
     bent = np.zeros((60, 60, 3), dtype=np.float32)
@@ -365,8 +414,15 @@ def test_a_translucent_curve_is_blended_once_where_its_pieces_meet():
 def test_the_pieces_stay_close_to_the_true_curve(k):
     """On the photo within 0.15 pixel; out in the margin (vanishing points), within half a pixel."""
     rect = ov.default_extent(SIZE)
-    lens = ov.result_lens({"focal_px": F, "principal_point": PP.tolist(),
-                           "lens_distortion": dict(zip(("k1", "k2", "k3"), k, strict=True))}, SIZE, rect)
+    lens = ov.result_lens(
+        {
+            "focal_px": F,
+            "principal_point": PP.tolist(),
+            "lens_distortion": dict(zip(("k1", "k2", "k3"), k, strict=True)),
+        },
+        SIZE,
+        rect,
+    )
     image = (0.0, 0.0, float(SIZE[0]), float(SIZE[1]))
     worst = {True: 0.0, False: 0.0}
     for p, q in (((-2000.0, 150.0), (3500.0, 90.0)), ((100.0, -1500.0), (300.0, 2500.0))):

@@ -34,6 +34,10 @@ def test_the_folder_is_split_into_blender_and_pure_modules(tmp_path):
     (tmp_path / "helper.py").write_text("import bpy\n")  # not a test module
     assert modules_needing_bpy(tmp_path) == ["test_guarded.py", "test_support.py"]
     needing = set(modules_needing_bpy(HERE))
-    assert {"test_tool_state.py", "test_overlay_geometry.py", "test_overlay_raster.py",
-            "test_module_imports.py"}.isdisjoint(needing)
+    assert {
+        "test_tool_state.py",
+        "test_overlay_geometry.py",
+        "test_overlay_raster.py",
+        "test_module_imports.py",
+    }.isdisjoint(needing)
     assert {"test_io.py", "test_panels.py", "test_workflow.py", "test_edge_points.py"} <= needing

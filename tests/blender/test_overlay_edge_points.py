@@ -56,9 +56,13 @@ def test_the_magnification_scales_the_ticks_and_a_degenerate_line_has_none():
 
 
 def _marks_with(segment):
-    return Marks(line_sets=(LineSetMarks("X", ((20.0, 400.0, 380.0, 420.0),)),
-                            LineSetMarks("Y", ((500.0, 30.0, 520.0, 400.0), tuple(segment)))),
-                 image_size=(800, 600))
+    return Marks(
+        line_sets=(
+            LineSetMarks("X", ((20.0, 400.0, 380.0, 420.0),)),
+            LineSetMarks("Y", ((500.0, 30.0, 520.0, 400.0), tuple(segment))),
+        ),
+        image_size=(800, 600),
+    )
 
 
 def test_build_overlay_draws_a_dot_per_edge_point_and_a_tick_per_nonzero_residual():
@@ -140,10 +144,12 @@ def test_the_export_draws_the_dots_and_the_ticks_where_they_are():
     # over its own tick
     alpha = ov.EDGE_POINT_COLOR[3]
     assert plain[60, 140] == pytest.approx(ov.AXIS_COLORS["X"][:3], abs=1e-6)
-    assert picture[60, 140] == pytest.approx(alpha + (1 - alpha) * np.array(ov.AXIS_COLORS["X"][:3]),
-                                             abs=1e-6)
-    undotted = ov.build_overlay(marks, edge_points=[(0, 0, points, residuals)],
-                                extent=ov.default_extent((200, 120), 0.02))
+    assert picture[60, 140] == pytest.approx(
+        alpha + (1 - alpha) * np.array(ov.AXIS_COLORS["X"][:3]), abs=1e-6
+    )
+    undotted = ov.build_overlay(
+        marks, edge_points=[(0, 0, points, residuals)], extent=ov.default_extent((200, 120), 0.02)
+    )
     undotted.discs = [disc for disc in undotted.discs if disc.kind != "edge_point"]
     under = raster.rasterize(undotted, photo.copy(), raster.export_scale((200, 120)))
     assert not np.allclose(under[60, 60], plain[60, 60])  # the tick starts there

@@ -77,7 +77,7 @@ def test_lines_are_drawn_in_their_axis_colours_at_their_pixels(empty_scene, tmp_
     assert picture[30, 100] == pytest.approx(overlay.AXIS_COLORS["X"][:3], abs=1.0 / 255)
     assert picture[120, 280] == pytest.approx(overlay.AXIS_COLORS["Z"][:3], abs=1.0 / 255)
     assert picture[200, 100] == pytest.approx([0.25, 0.25, 0.25], abs=1.0 / 255)
-    assert picture[33, 100] == pytest.approx([0.25, 0.25, 0.25], abs=1.0 / 255)   # 2.5 px off a 2 px line
+    assert picture[33, 100] == pytest.approx([0.25, 0.25, 0.25], abs=1.0 / 255)  # 2.5 px off a 2 px line
 
     padded = tmp_path / "padded.png"
     assert ops.export_overlay_image(image_name=image.name, filepath=str(padded), margin=0.25) == {"FINISHED"}
@@ -97,7 +97,8 @@ def test_a_float_image_is_written_in_display_values(empty_scene, tmp_path):
 def test_the_png_suffix_is_added_when_missing(empty_scene, tmp_path):
     image = plain_image("suffix", 32, 32, (0.5, 0.5, 0.5))
     assert bpy.ops.kanatani.export_overlay_image(image_name=image.name, filepath=str(tmp_path / "pic")) == {
-        "FINISHED"}
+        "FINISHED"
+    }
     assert (tmp_path / "pic.png").is_file()
 
 
@@ -142,7 +143,8 @@ def test_snapped_lines_export_their_edge_points_when_the_image_shows_them(empty_
         prefs.residual_magnification = 20.0
     with_points, without = tmp_path / "with.png", tmp_path / "without.png"
     assert bpy.ops.kanatani.export_overlay_image(image_name=image.name, filepath=str(with_points)) == {
-        "FINISHED"}
+        "FINISHED"
+    }
     image.kanatani_snap.show_edge_points = False
     assert overlay.shown_edge_points(image) == (None, 20.0)
     assert bpy.ops.kanatani.export_overlay_image(image_name=image.name, filepath=str(without)) == {"FINISHED"}

@@ -36,8 +36,8 @@ def segment_towards(vp, start, t):
     return (start[0], start[1], start[0] + t * (vp[0] - start[0]), start[1] + t * (vp[1] - start[1]))
 
 
-VP_X = (1500.0, 250.0)   # to the right, outside the image but inside the default extent
-VP_Y = (-300.0, 200.0)   # to the left
+VP_X = (1500.0, 250.0)  # to the right, outside the image but inside the default extent
+VP_Y = (-300.0, 200.0)  # to the left
 
 
 def result_with(vps, horizon=None):
@@ -50,10 +50,14 @@ def result_with(vps, horizon=None):
 
 
 def marks_toward(vp_x=VP_X, vp_y=VP_Y, order=("X", "Y")):
-    sets = {"X": LineSetMarks("X", (segment_towards(vp_x, (100.0, 100.0), 0.2),
-                                    segment_towards(vp_x, (100.0, 500.0), 0.25))),
-            "Y": LineSetMarks("Y", (segment_towards(vp_y, (700.0, 80.0), 0.3),
-                                    segment_towards(vp_y, (650.0, 520.0), 0.2)))}
+    sets = {
+        "X": LineSetMarks(
+            "X", (segment_towards(vp_x, (100.0, 100.0), 0.2), segment_towards(vp_x, (100.0, 500.0), 0.25))
+        ),
+        "Y": LineSetMarks(
+            "Y", (segment_towards(vp_y, (700.0, 80.0), 0.3), segment_towards(vp_y, (650.0, 520.0), 0.2))
+        ),
+    }
     return Marks(line_sets=tuple(sets[a] for a in order), image_size=SIZE)
 
 
@@ -66,14 +70,18 @@ def collinear(p, q, r, tol=1e-6):
 
 # --- colours ---------------------------------------------------------------------------------------------
 
+
 def test_lines_take_their_sets_axis_colour_whatever_the_set_order():
     marks = marks_toward(order=("Y", "X"))
     lines = [s for s in ov.build_overlay(marks).segments if s.kind == "line"]
     assert [s.color for s in lines] == [ov.AXIS_COLORS["Y"]] * 2 + [ov.AXIS_COLORS["X"]] * 2
     z = Marks(line_sets=(LineSetMarks("Z", ((10.0, 10.0, 20.0, 300.0),)),), image_size=SIZE)
     assert [s.color for s in ov.build_overlay(z).segments if s.kind == "line"] == [ov.AXIS_COLORS["Z"]]
-    assert ov.AXIS_COLORS == {"X": (1.0, 0.2, 0.322, 1.0), "Y": (0.545, 0.863, 0.0, 1.0),
-                              "Z": (0.157, 0.565, 1.0, 1.0)}
+    assert ov.AXIS_COLORS == {
+        "X": (1.0, 0.2, 0.322, 1.0),
+        "Y": (0.545, 0.863, 0.0, 1.0),
+        "Z": (0.157, 0.565, 1.0, 1.0),
+    }
 
 
 def test_every_endpoint_gets_a_handle_in_its_set_colour():
@@ -92,6 +100,7 @@ def test_the_active_set_is_drawn_wider():
 
 # --- extensions and vanishing points ---------------------------------------------------------------------
 
+
 def test_extension_lines_run_from_each_segment_to_its_vanishing_point():
     marks = marks_toward()
     out = ov.build_overlay(marks, result_with({"x": VP_X, "y": VP_Y}))
@@ -99,9 +108,9 @@ def test_extension_lines_run_from_each_segment_to_its_vanishing_point():
     assert len(ext) == 4
     for seg, (axis, line) in zip(ext, [(s.axis, ln) for s in marks.line_sets for ln in s.lines], strict=True):
         vp = VP_X if axis == "X" else VP_Y
-        assert seg.p2 == pytest.approx(vp, abs=1e-9)                # ends exactly at the VP
-        assert seg.p1 == pytest.approx(line[2:], abs=1e-9)          # from the endpoint nearer the VP
-        assert collinear(line[:2], line[2:], seg.p2)                 # along the marked line
+        assert seg.p2 == pytest.approx(vp, abs=1e-9)  # ends exactly at the VP
+        assert seg.p1 == pytest.approx(line[2:], abs=1e-9)  # from the endpoint nearer the VP
+        assert collinear(line[:2], line[2:], seg.p2)  # along the marked line
         assert seg.color[:3] == ov.AXIS_COLORS[axis][:3] and seg.color[3] < 1.0
     vps = out.of_kind("vanishing_point")
     assert sorted(d.center for d in vps) == sorted([VP_X, VP_Y])
@@ -111,16 +120,21 @@ def test_extension_lines_run_from_each_segment_to_its_vanishing_point():
 
 def test_a_vanishing_point_outside_the_extent_is_not_drawn_and_its_lines_stop_at_the_extent():
     far = (20000.0, 400.0)
-    marks = replace(marks_toward(), line_sets=(
-        LineSetMarks("X", (segment_towards(far, (100.0, 100.0), 0.02),
-                           segment_towards(far, (100.0, 500.0), 0.03))),
-        marks_toward().line_sets[1]))
+    marks = replace(
+        marks_toward(),
+        line_sets=(
+            LineSetMarks(
+                "X", (segment_towards(far, (100.0, 100.0), 0.02), segment_towards(far, (100.0, 500.0), 0.03))
+            ),
+            marks_toward().line_sets[1],
+        ),
+    )
     out = ov.build_overlay(marks, result_with({"x": far, "y": VP_Y}))
     assert [d.center for d in out.of_kind("vanishing_point")] == [VP_Y]
     rect = ov.default_extent(SIZE)
     for seg, line in zip(out.of_kind("extension")[:2], marks.line_sets[0].lines, strict=True):
-        assert seg.p2[0] == pytest.approx(rect[2], abs=1e-9)        # clipped at the right edge
-        assert collinear(line[:2], line[2:], seg.p2)                 # still pointing at the VP
+        assert seg.p2[0] == pytest.approx(rect[2], abs=1e-9)  # clipped at the right edge
+        assert collinear(line[:2], line[2:], seg.p2)  # still pointing at the VP
         assert collinear(seg.p1, seg.p2, far, tol=1e-4)
 
 
@@ -132,15 +146,18 @@ def test_the_vanishing_point_comes_from_the_nvector_when_image_px_is_missing():
 
 
 def test_a_vanishing_point_at_infinity_gives_parallel_extension_lines():
-    res = {"focal_px": F, "principal_point": list(PP),
-           "vanishing_points": {"x": {"nvector": [1.0, 0.0, 0.0], "image_px": None}}}
+    res = {
+        "focal_px": F,
+        "principal_point": list(PP),
+        "vanishing_points": {"x": {"nvector": [1.0, 0.0, 0.0], "image_px": None}},
+    }
     assert ov.vanishing_point(res, "x", SIZE) == ("direction", (1.0, 0.0))
     marks = Marks(line_sets=(LineSetMarks("X", ((100.0, 200.0, 300.0, 201.0),)),), image_size=SIZE)
     ext = ov.build_overlay(marks, res).of_kind("extension")
     rect = ov.default_extent(SIZE)
     assert len(ext) == 2
     for seg in ext:
-        assert seg.p1[1] == pytest.approx(seg.p2[1], abs=1e-9)      # horizontal, like the VP direction
+        assert seg.p1[1] == pytest.approx(seg.p2[1], abs=1e-9)  # horizontal, like the VP direction
     assert {round(seg.p2[0], 6) for seg in ext} == {rect[0], rect[2]}
     assert ov.build_overlay(marks, res).of_kind("vanishing_point") == []
 
@@ -167,6 +184,7 @@ def test_a_stale_result_is_faded():
 
 # --- horizon ---------------------------------------------------------------------------------------------
 
+
 def test_the_horizon_passes_through_both_vanishing_points_and_is_clipped():
     res = result_with({"x": VP_X, "y": VP_Y})  # no horizon entry: from m_x x m_y
     out = ov.build_overlay(marks_toward(), res)
@@ -175,21 +193,22 @@ def test_the_horizon_passes_through_both_vanishing_points_and_is_clipped():
     rect = ov.default_extent(SIZE)
     assert seg.p1[0] == pytest.approx(rect[0]) and seg.p2[0] == pytest.approx(rect[2])
     n = np.cross(nvector_of(VP_X), nvector_of(VP_Y))
-    for p in (seg.p1, seg.p2):   # Eq. 11: n . (x - cx, y - cy, f) = 0 on the line
+    for p in (seg.p1, seg.p2):  # Eq. 11: n . (x - cx, y - cy, f) = 0 on the line
         assert abs(np.dot(n, [p[0] - PP[0], p[1] - PP[1], F])) < 1e-9 * F
     assert len(out.of_kind("horizon_label")) == 1
 
 
 def test_the_horizon_entry_of_the_result_is_used_and_a_horizon_at_infinity_is_skipped():
-    res = result_with({}, horizon=[0.0, 1.0, 0.0])          # the line y = cy
+    res = result_with({}, horizon=[0.0, 1.0, 0.0])  # the line y = cy
     (seg,) = ov.build_overlay(marks_toward(), res).of_kind("horizon")
     assert seg.p1[1] == pytest.approx(PP[1]) and seg.p2[1] == pytest.approx(PP[1])
-    res = result_with({}, horizon=[0.0, 0.0, 1.0])          # fronto-parallel plane: no horizon
+    res = result_with({}, horizon=[0.0, 0.0, 1.0])  # fronto-parallel plane: no horizon
     assert ov.horizon_line(res, SIZE) is None
     assert ov.build_overlay(marks_toward(), res).of_kind("horizon") == []
 
 
 # --- grid ------------------------------------------------------------------------------------------------
+
 
 def grid_marks(count):
     pts = [(100.0 + 50 * (k % 3), 100.0 + 50 * (k // 3)) for k in range(count)] + [None] * (9 - count)
@@ -202,12 +221,24 @@ def test_grid_points_are_labelled_and_the_next_point_is_hinted_at_the_cursor():
     tool.handle(Event("MOVE", 420.0, 330.0), marks)
     out = ov.build_overlay(marks, None, tool.preview(marks))
     assert [(lab.text, lab.position) for lab in out.of_kind("grid_label")] == [
-        ("P1", (100.0, 100.0)), ("P2", (150.0, 100.0)), ("P3", (200.0, 100.0))]
+        ("P1", (100.0, 100.0)),
+        ("P2", (150.0, 100.0)),
+        ("P3", (200.0, 100.0)),
+    ]
     (hint,) = out.of_kind("next_hint")
     assert hint.text == "P4" and hint.position == (420.0, 330.0)
     states = {text: state for text, _, _, state in out.grid_diagram}
-    assert states == {"P1": "set", "P2": "set", "P3": "set", "P4": "next", "P5": "unset", "P6": "unset",
-                      "P7": "unset", "P8": "unset", "P9": "unset"}
+    assert states == {
+        "P1": "set",
+        "P2": "set",
+        "P3": "set",
+        "P4": "next",
+        "P5": "unset",
+        "P6": "unset",
+        "P7": "unset",
+        "P8": "unset",
+        "P9": "unset",
+    }
     cells = {text: (c, r) for text, c, r, _ in out.grid_diagram}
     assert cells["P1"] == (0, 0) and cells["P4"] == (2, 1) and cells["P9"] == (1, 1) and cells["P7"] == (0, 2)
 
@@ -217,8 +248,8 @@ def test_no_next_hint_when_all_nine_are_placed_and_board_lines_are_coloured_by_a
     out = ov.build_overlay(marks, None, MarkingTool().preview(marks))
     assert out.of_kind("next_hint") == []
     lines = out.of_kind("grid_line")
-    assert len(lines) == 12                            # six board lines of two segments
-    assert sum(s.color[:3] == ov.AXIS_COLORS["X"][:3] for s in lines) == 6   # rows along X (P9 -> P4)
+    assert len(lines) == 12  # six board lines of two segments
+    assert sum(s.color[:3] == ov.AXIS_COLORS["X"][:3] for s in lines) == 6  # rows along X (P9 -> P4)
     assert sum(s.color[:3] == ov.AXIS_COLORS["Y"][:3] for s in lines) == 6
 
 
@@ -232,6 +263,7 @@ def test_a_dragged_grid_point_is_drawn_where_it_is_going():
 
 
 # --- the tool's preview ----------------------------------------------------------------------------------
+
 
 def test_an_endpoint_drag_replaces_the_stored_line_by_the_preview():
     marks = marks_toward()
@@ -265,6 +297,7 @@ def test_reference_points_are_drawn_and_joined():
 
 # --- clipping and projection -----------------------------------------------------------------------------
 
+
 def test_clip_segment():
     rect = (0.0, 0.0, 10.0, 10.0)
     assert ov.clip_segment((-5.0, 5.0), (15.0, 5.0), rect) == ((0.0, 5.0), (10.0, 5.0))
@@ -279,14 +312,18 @@ def test_clip_segment():
 
 
 def test_project_segment_clips_at_the_near_plane():
-    rot = np.eye(3)             # scene axes = camera axes
-    h = np.array([0.0, 0.0, -10.0])   # camera 10 units behind the origin, looking along +z
+    rot = np.eye(3)  # scene axes = camera axes
+    h = np.array([0.0, 0.0, -10.0])  # camera 10 units behind the origin, looking along +z
     a, b = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, -20.0])
     seg = ov.project_segment(a, b, rot, h, 100.0, (0.0, 0.0), 1.0)
     # the far end is behind the camera: cut at depth 1, where x = 1 projects to 100 px
     assert seg[0] == pytest.approx((10.0, 0.0)) and seg[1] == pytest.approx((100.0, 0.0))
-    assert ov.project_segment(np.array([0.0, 0.0, -11.0]), np.array([1.0, 0.0, -12.0]), rot, h, 100.0,
-                              (0.0, 0.0), 1.0) is None
+    assert (
+        ov.project_segment(
+            np.array([0.0, 0.0, -11.0]), np.array([1.0, 0.0, -12.0]), rot, h, 100.0, (0.0, 0.0), 1.0
+        )
+        is None
+    )
 
 
 def test_nice_length():
@@ -294,6 +331,7 @@ def test_nice_length():
 
 
 # --- the board reprojected through a solved camera (the core's own results) ------------------------------
+
 
 def solve(name):
     from kanatani_addon.nvector import solve_problem
@@ -303,19 +341,24 @@ def solve(name):
     return problem, solve_problem(problem)
 
 
-@pytest.mark.skipif(not (ROOT / "samples" / "board" / "board.problem.json").is_file(),
-                    reason="no board sample")
+@pytest.mark.skipif(
+    not (ROOT / "samples" / "board" / "board.problem.json").is_file(), reason="no board sample"
+)
 def test_the_solved_board_reprojects_onto_the_marked_grid_points():
     problem, result = solve("board.problem.json")
     points = [tuple(p) for p in problem["grid"]["points"]]
-    marks = Marks(mode="GRID", grid_points=tuple(points), image_size=tuple(problem["image_size"]),
-                  square_size=problem["grid"].get("square_size", 1.0))
+    marks = Marks(
+        mode="GRID",
+        grid_points=tuple(points),
+        image_size=tuple(problem["image_size"]),
+        square_size=problem["grid"].get("square_size", 1.0),
+    )
     out = ov.build_overlay(marks, result)
     board = out.of_kind("board")
-    assert len(board) == 6   # three rows and three columns of the 2 x 2 board
+    assert len(board) == 6  # three rows and three columns of the 2 x 2 board
     ends = np.array([p for s in board for p in (s.p1, s.p2)])
     corners = np.array([points[i] for i in (0, 2, 7, 3, 6, 4, 0, 6, 1, 5, 2, 4)])
-    assert np.abs(ends - corners).max() < 1e-6   # noise-free sample: exactly on the marks
+    assert np.abs(ends - corners).max() < 1e-6  # noise-free sample: exactly on the marks
     # the axes start at P9 and X, Y end at P4, P2 (one square along each axis)
     axes = {s.color[:3]: s for s in out.of_kind("axis")}
     x_axis, y_axis = axes[ov.AXIS_COLORS["X"][:3]], axes[ov.AXIS_COLORS["Y"][:3]]
@@ -330,18 +373,20 @@ def test_the_solved_board_reprojects_onto_the_marked_grid_points():
         key = "x" if seg.color[:3] == ov.AXIS_COLORS["X"][:3] else "y"
         assert collinear(seg.p1, seg.p2, vp[key], tol=1e-6)
         assert any(np.allclose(seg.p1, p, atol=1e-9) for p in points)
-    assert sum(np.allclose(seg.p2, vp["y"], atol=1e-6) for seg in ext) == 3   # inside the extent
+    assert sum(np.allclose(seg.p2, vp["y"], atol=1e-6) for seg in ext) == 3  # inside the extent
     # VP Y (-600, -440) is within one image size of the image; VP X (2838, -801) is not
     assert [d.color for d in out.of_kind("vanishing_point")] == [ov.AXIS_COLORS["Y"]]
     assert len(out.of_kind("horizon")) == 1
 
 
-@pytest.mark.skipif(not (ROOT / "samples" / "board" / "board_lines.problem.json").is_file(),
-                    reason="no board sample")
+@pytest.mark.skipif(
+    not (ROOT / "samples" / "board" / "board_lines.problem.json").is_file(), reason="no board sample"
+)
 def test_in_line_mode_the_axes_reproject_where_the_core_says():
     problem, result = solve("board_lines.problem.json")
-    sets = tuple(LineSetMarks(key.upper(), tuple(tuple(ln) for ln in lines))
-                 for key, lines in problem["lines"].items())
+    sets = tuple(
+        LineSetMarks(key.upper(), tuple(tuple(ln) for ln in lines)) for key, lines in problem["lines"].items()
+    )
     marks = Marks(line_sets=sets, image_size=tuple(problem["image_size"]))
     out = ov.build_overlay(marks, result)
     tips = {s.color[:3]: s.p2 for s in out.of_kind("axis")}
@@ -369,8 +414,9 @@ def test_results_without_a_pose_or_focal_length_draw_no_reprojection():
     assert ov.build_overlay(marks, {"focal_px": None}).of_kind("axis") == []
     assert ov.build_overlay(marks, {"focal_px": F, "rotation": np.eye(3).tolist()}).of_kind("axis") == []
     assert ov.build_overlay(marks, "not a dict").of_kind("axis") == []
-    assert ov.solved_camera({"rotation": np.eye(3).tolist(), "camera_position": None,
-                             "camera_matrix_world": np.eye(4).tolist()})[1].tolist() == [0.0, 0.0, 0.0]
+    assert ov.solved_camera(
+        {"rotation": np.eye(3).tolist(), "camera_position": None, "camera_matrix_world": np.eye(4).tolist()}
+    )[1].tolist() == [0.0, 0.0, 0.0]
 
 
 def test_an_estimated_principal_point_is_marked_and_a_given_one_is_not():

@@ -36,8 +36,8 @@ def test_a_diagonal_line_is_anti_aliased_and_has_the_right_area():
     red = canvas[..., 0]
     length = math.hypot(q[0] - p[0], q[1] - p[1])
     area = red.sum()
-    assert area == pytest.approx(length * 2.0 + math.pi, rel=0.03)   # a capsule of width 2
-    assert np.any((red > 0.05) & (red < 0.95))                          # soft edges
+    assert area == pytest.approx(length * 2.0 + math.pi, rel=0.03)  # a capsule of width 2
+    assert np.any((red > 0.05) & (red < 0.95))  # soft edges
     # every pixel centre on the segment is fully covered
     for t in np.linspace(0.05, 0.95, 20):
         x, y = p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])
@@ -47,8 +47,8 @@ def test_a_diagonal_line_is_anti_aliased_and_has_the_right_area():
 def test_a_long_segment_is_drawn_in_pieces_without_seams_or_double_blending():
     canvas = black(20, 400)
     raster.draw_segment(canvas, (-1000.0, 10.0), (1000.0, 10.0), 2.0, (1.0, 0.0, 0.0, 0.5))
-    row = canvas[9, :, 0]   # the row whose centres are 0.5 px from the line
-    assert np.allclose(row, 0.5)   # half-transparent, blended once everywhere
+    row = canvas[9, :, 0]  # the row whose centres are 0.5 px from the line
+    assert np.allclose(row, 0.5)  # half-transparent, blended once everywhere
 
 
 def test_alpha_blends_over_the_photo():
@@ -90,13 +90,18 @@ def test_a_label_is_drawn_above_right_of_its_anchor_with_a_dark_outline():
 
 
 def test_rasterize_draws_the_overlay_of_marks_at_their_pixels():
-    marks = Marks(line_sets=(LineSetMarks("X", ((10.0, 20.5, 90.0, 20.5),)),
-                             LineSetMarks("Z", ((50.5, 40.0, 50.5, 90.0),))), image_size=(100, 100))
+    marks = Marks(
+        line_sets=(
+            LineSetMarks("X", ((10.0, 20.5, 90.0, 20.5),)),
+            LineSetMarks("Z", ((50.5, 40.0, 50.5, 90.0),)),
+        ),
+        image_size=(100, 100),
+    )
     canvas = np.full((100, 100, 3), 0.2)
     raster.rasterize(ov.build_overlay(marks), canvas)
     assert canvas[20, 30] == pytest.approx(ov.AXIS_COLORS["X"][:3])
     assert canvas[70, 50] == pytest.approx(ov.AXIS_COLORS["Z"][:3])
-    assert canvas[5, 5] == pytest.approx([0.2, 0.2, 0.2])     # untouched
+    assert canvas[5, 5] == pytest.approx([0.2, 0.2, 0.2])  # untouched
     # before a solve the lines are extended across the image, faintly
     ext = canvas[20, 97]
     assert 0.2 < ext[0] < ov.AXIS_COLORS["X"][0]
@@ -107,7 +112,7 @@ def test_compose_pads_the_canvas_and_shifts_the_overlay():
     marks = Marks(line_sets=(LineSetMarks("Y", ((10.0, 10.5, 50.0, 10.5),)),), image_size=(60, 40))
     picture = raster.compose(photo, marks, None, margin=0.5)
     assert picture.shape == (80, 120, 3)
-    assert picture[0, 0] == pytest.approx([0.12, 0.12, 0.12])           # the margin's background
+    assert picture[0, 0] == pytest.approx([0.12, 0.12, 0.12])  # the margin's background
     assert picture[20 + 20, 30 + 30] == pytest.approx([0.5, 0.5, 0.5])  # the photo, offset by the margin
     assert picture[20 + 10, 30 + 30] == pytest.approx(ov.AXIS_COLORS["Y"][:3], abs=1e-6)
 

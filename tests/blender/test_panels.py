@@ -250,8 +250,9 @@ def test_edge_point_lines_say_so(scene, panels):
     assert "9 pts" in layout.text()
     text = _shown(panels, _context(image))["KANATANI_PT_line_sets"].text()
     assert "Fitted to 9 edge points (0.14 px RMS);\nmoving an endpoint makes it a two-point\nline." in text
-    bpy.ops.kanatani.move_endpoint(image_name=image.name, set_index=0, line_index=0, endpoint=0,
-                                   co=(417.0, 61.0))
+    bpy.ops.kanatani.move_endpoint(
+        image_name=image.name, set_index=0, line_index=0, endpoint=0, co=(417.0, 61.0)
+    )
     text = _shown(panels, _context(image))["KANATANI_PT_line_sets"].text()
     assert "edge points" not in text
 
@@ -360,6 +361,7 @@ def test_view3d_panels(scene, panels):
 
 # --- snapping -----------------------------------------------------------------------------------------------
 
+
 def _props(layout, owner):
     return [entry[2] for entry in layout.log if entry[0] == "prop" and entry[1] == owner]
 
@@ -378,12 +380,19 @@ def test_the_snap_panel_snaps_the_active_line_or_all_with_the_images_settings(sc
     assert marks_snapshot(image) == before  # draw() never writes
     assert layout.operators() == ["kanatani.snap_line", "kanatani.snap_all", "kanatani.detect_board"]
     assert ("operator", "kanatani.snap_line", "Snap Line") in layout.log
-    assert _opprops(layout, "kanatani.snap_line") == {"image_name": image.name, "set_index": -1,
-                                                      "line_index": -1}
+    assert _opprops(layout, "kanatani.snap_line") == {
+        "image_name": image.name,
+        "set_index": -1,
+        "line_index": -1,
+    }
     assert _opprops(layout, "kanatani.snap_all") == {"image_name": image.name}
     assert ("set", "enabled", False) not in layout.log
-    assert _props(layout, "KANATANI_PG_snap_settings") == ["band_px", "angle_tol_deg", "kind",
-                                                           "show_edge_points"]
+    assert _props(layout, "KANATANI_PG_snap_settings") == [
+        "band_px",
+        "angle_tol_deg",
+        "kind",
+        "show_edge_points",
+    ]
     assert _props(layout, "KANATANI_AP_preferences") == ["snap_on_release"]  # a preference, not per image
     set_name = settings.line_sets[1].name
     assert f"Line 3 of '{set_name}'\n   Not snapped" in layout.text()
@@ -400,12 +409,15 @@ def test_the_snap_panel_shows_what_the_snap_measured_until_the_line_moves(scene,
     assert snap.is_snapped and snap.point_count > 100 and snap.kind == "valley"
     text = _draw(panels.KANATANI_PT_snap, _context(image)).text()
     name = settings.line_sets[0].name
-    assert (f"Line 2 of '{name}'\n   Snapped to a dark line\n"
-            f"   Residual RMS  {snap.rms_px:.3f} px\n"
-            f"   Edge noise \u03b5  {snap.eps_px:.3f} px\n"
-            f"   Edge points  {snap.point_count}") in text
-    bpy.ops.kanatani.move_endpoint(image_name=image.name, set_index=0, line_index=1, endpoint=0,
-                                   co=(line.p1[0] + 2.0, line.p1[1]))
+    assert (
+        f"Line 2 of '{name}'\n   Snapped to a dark line\n"
+        f"   Residual RMS  {snap.rms_px:.3f} px\n"
+        f"   Edge noise \u03b5  {snap.eps_px:.3f} px\n"
+        f"   Edge points  {snap.point_count}"
+    ) in text
+    bpy.ops.kanatani.move_endpoint(
+        image_name=image.name, set_index=0, line_index=1, endpoint=0, co=(line.p1[0] + 2.0, line.p1[1])
+    )
     text = _draw(panels.KANATANI_PT_snap, _context(image)).text()
     assert f"Line 2 of '{name}'\n   Moved since it was snapped:\n   snap it again" in text
     assert "Residual RMS" not in text
@@ -448,14 +460,22 @@ def test_detect_board_gets_the_pattern_and_the_inner_corners(scene, panels):
     detect = bpy.context.window_manager.kanatani_detect
     layout = _draw(panels.KANATANI_PT_snap, _context(image))
     assert _props(layout, "KANATANI_PG_detect_settings") == ["pattern", "pattern_size", "target"]
-    assert _opprops(layout, "kanatani.detect_board") == {"image_name": image.name, "pattern": "AUTO",
-                                                         "pattern_size": (0, 0), "target": "AUTO"}
+    assert _opprops(layout, "kanatani.detect_board") == {
+        "image_name": image.name,
+        "pattern": "AUTO",
+        "pattern_size": (0, 0),
+        "target": "AUTO",
+    }
     detect.pattern = "CHESSBOARD"
     detect.pattern_size = (9, 6)
     layout = _draw(panels.KANATANI_PT_snap, _context(image))
     assert _props(layout, "KANATANI_PG_detect_settings") == ["pattern", "pattern_size"]  # always lines
-    assert _opprops(layout, "kanatani.detect_board") == {"image_name": image.name, "pattern": "CHESSBOARD",
-                                                         "pattern_size": (9, 6), "target": "AUTO"}
+    assert _opprops(layout, "kanatani.detect_board") == {
+        "image_name": image.name,
+        "pattern": "CHESSBOARD",
+        "pattern_size": (9, 6),
+        "target": "AUTO",
+    }
     detect.pattern = "GRID"
     detect.target = "LINES"
     layout = _draw(panels.KANATANI_PT_snap, _context(image))

@@ -17,20 +17,31 @@ def preferences(extension):
 
 
 def _our_preferences_classes():
-    return [cls for cls in bpy.types.AddonPreferences.__subclasses__()
-            if cls.__module__.startswith(MODULE) and cls.is_registered]
+    return [
+        cls
+        for cls in bpy.types.AddonPreferences.__subclasses__()
+        if cls.__module__.startswith(MODULE) and cls.is_registered
+    ]
 
 
 def test_the_root_package_is_the_package_without_the_blender_layer(preferences):
     root = preferences.root_package
     assert root("bl_ext.user_default.kanatani_calibration.kanatani_addon.blender") == (
-        "bl_ext.user_default.kanatani_calibration")
+        "bl_ext.user_default.kanatani_calibration"
+    )
     assert root("bl_ext.my_repo.kanatani_calibration.kanatani_addon.blender") == (
-        "bl_ext.my_repo.kanatani_calibration")
+        "bl_ext.my_repo.kanatani_calibration"
+    )
     assert root("kanatani_calibration.kanatani_addon.blender") == "kanatani_calibration"
     # the layer on its own, or anything else, has no add-on root
-    for package in ("kanatani_addon.blender", ".kanatani_addon.blender", "bl_ext.x.kanatani_addon.blender2",
-                    "bl_ext.x.kanatani_addon", "", None):
+    for package in (
+        "kanatani_addon.blender",
+        ".kanatani_addon.blender",
+        "bl_ext.x.kanatani_addon.blender2",
+        "bl_ext.x.kanatani_addon",
+        "",
+        None,
+    ):
         assert root(package) == "", package
 
 

@@ -65,11 +65,11 @@ def test_actions_through_the_operators_match_the_pure_model(empty_scene, tool):
     image = flat_image()
     marks = tool.image_marks(image)
     steps = [
-        [tool.AddLine(0, (10.0, 20.0), (200.0, 40.0))],          # no set yet: add_line creates the X set
+        [tool.AddLine(0, (10.0, 20.0), (200.0, 40.0))],  # no set yet: add_line creates the X set
         [tool.AddLine(0, (15.0, 120.0), (210.0, 130.0))],
         [tool.MoveEndpoint(0, 1, 1, (220.5, 131.25))],
         [tool.MoveLine(0, 0, (12.0, 22.0), (202.0, 42.0))],
-        [tool.MoveLine(0, 0, (202.0, 42.0), (392.0, 62.0))],     # new p1 = old p2: moved in the safe order
+        [tool.MoveLine(0, 0, (202.0, 42.0), (392.0, 62.0))],  # new p1 = old p2: moved in the safe order
         [tool.RemoveLine(0, 0)],
     ]
     for actions in steps:
@@ -133,6 +133,7 @@ def test_the_session_starts_afresh_for_another_image(empty_scene, tool):
 
 # --- snap on release ---------------------------------------------------------------------------------------
 
+
 class Reports:
     """Stands in for the modal operator: collects its reports."""
 
@@ -156,8 +157,9 @@ def _mark_again_off_by(tool, image, set_index, line_index, offset_px, turn_deg):
     marks before the gesture)."""
     line = image.kanatani.line_sets[set_index].lines[line_index]
     true = (*line.p1, *line.p2)
-    assert bpy.ops.kanatani.remove_line(image_name=image.name, set_index=set_index,
-                                        line_index=line_index) == {"FINISHED"}
+    assert bpy.ops.kanatani.remove_line(
+        image_name=image.name, set_index=set_index, line_index=line_index
+    ) == {"FINISHED"}
     p, q = np.array(true[:2]), np.array(true[2:])
     mid, half = (p + q) / 2, 0.35 * (q - p)
     a = np.radians(turn_deg)
@@ -187,8 +189,10 @@ def test_a_line_drawn_with_snap_on_release_lands_on_the_edge_and_is_solved_again
     line = line_set.lines[len(line_set.lines) - 1]
     snap = snap_ops.line_snap(line)
     assert snap is not None and snap["kind"] == "valley"
-    assert message == (f"Snapped to a dark line: {line.edge_snap.rms_px:.2f} px RMS over "
-                       f"{line.edge_snap.point_count} edge points.")
+    assert message == (
+        f"Snapped to a dark line: {line.edge_snap.rms_px:.2f} px RMS over "
+        f"{line.edge_snap.point_count} edge points."
+    )
     assert reports.reports == [({"INFO"}, message)]
     # both endpoints moved onto the board's line, and the edge points lie along it
     assert np.max(_distance_to_line([line.p1, line.p2], true)) < 0.05

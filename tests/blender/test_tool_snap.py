@@ -2,7 +2,6 @@
 """Snap on release in the marking tool's pure half: which lines a gesture snaps, in which order, and what
 happens on a refusal (carry_out with a fake apply and a fake snap; runs without bpy)."""
 
-
 from test_tool_state import two_sets  # the same two line sets as the tool's state tests
 
 from kanatani_addon.blender.tool import (
@@ -38,8 +37,9 @@ class Recorder:
 
     def apply(self, action):
         if self.refuse is not None and isinstance(action, self.refuse):
-            raise RuntimeError("Error: This image is in Grid Board mode; switch to Line Sets to mark "
-                               "lines.\n")
+            raise RuntimeError(
+                "Error: This image is in Grid Board mode; switch to Line Sets to mark lines.\n"
+            )
         self.calls.append(("apply", action))
         return not isinstance(action, Select) or action.set_index is not None
 
@@ -53,8 +53,11 @@ def test_a_drawn_line_is_snapped_after_it_is_added_at_its_new_index():
     actions = drag(MarkingTool(), marks, [(50.0, 400.0), (120.0, 380.0), (150.0, 370.0)])
     fake = Recorder()
     outcome = carry_out(actions, marks, fake.apply, fake.snap)
-    assert fake.calls == [("apply", AddLine(1, (50.0, 400.0), (150.0, 370.0))), ("apply", Select(1, 1)),
-                          ("snap", 1, 1)]
+    assert fake.calls == [
+        ("apply", AddLine(1, (50.0, 400.0), (150.0, 370.0))),
+        ("apply", Select(1, 1)),
+        ("snap", 1, 1),
+    ]
     assert outcome == GestureOutcome(True, "", ((1, 1, fake.answer),))
 
 
@@ -82,9 +85,9 @@ def test_a_released_endpoint_and_a_moved_line_snap_that_line():
 def test_clicks_deletions_and_grid_points_snap_nothing():
     marks = two_sets()
     gestures = [
-        [(410.0, 200.0), (410.0, 200.0)],               # a click selects line 0 of set Y
-        [(50.0, 400.0), (51.0, 401.0)],                 # too short for a line
-        [(303.0, 120.0), (303.0, 120.0)],               # a handle pressed and released in place
+        [(410.0, 200.0), (410.0, 200.0)],  # a click selects line 0 of set Y
+        [(50.0, 400.0), (51.0, 401.0)],  # too short for a line
+        [(303.0, 120.0), (303.0, 120.0)],  # a handle pressed and released in place
     ]
     for path in gestures:
         fake = Recorder()
@@ -113,16 +116,18 @@ def test_a_refusal_stops_the_gesture_before_the_snap():
     fake = Recorder(refuse=AddLine)
     actions = drag(MarkingTool(), marks, [(50.0, 400.0), (150.0, 370.0)])
     outcome = carry_out(actions, marks, fake.apply, fake.snap)
-    assert outcome == GestureOutcome(False, "This image is in Grid Board mode; switch to Line Sets to mark "
-                                            "lines.", ())
+    assert outcome == GestureOutcome(
+        False, "This image is in Grid Board mode; switch to Line Sets to mark lines.", ()
+    )
     assert fake.calls == []  # neither the Select after the refused line nor a snap
 
 
 def test_a_snap_that_did_nothing_says_nothing():
     marks = two_sets()
     fake = Recorder(answer=None)
-    outcome = carry_out(drag(MarkingTool(), marks, [(50.0, 400.0), (150.0, 370.0)]), marks, fake.apply,
-                        fake.snap)
+    outcome = carry_out(
+        drag(MarkingTool(), marks, [(50.0, 400.0), (150.0, 370.0)]), marks, fake.apply, fake.snap
+    )
     assert outcome.snapped == ((0, 2, ""),)
 
 
@@ -132,9 +137,12 @@ def test_snap_targets_follow_removals_in_the_same_gesture():
     assert snap_targets([MoveEndpoint(0, 1, 0, (5.0, 5.0)), RemoveLine(0, 1)], marks) == []
     assert snap_targets([MoveEndpoint(0, 1, 0, (5.0, 5.0)), RemoveLine(1, 0)], marks) == [(0, 1)]
     assert snap_targets([MoveEndpoint(0, 1, 0, (5.0, 5.0)), MoveEndpoint(0, 1, 1, (9.0, 5.0))], marks) == [
-        (0, 1)]
+        (0, 1)
+    ]
     assert snap_targets([AddLine(1, (1.0, 1.0), (9.0, 9.0)), AddLine(1, (2.0, 1.0), (9.0, 19.0))], marks) == [
-        (1, 1), (1, 2)]
+        (1, 1),
+        (1, 2),
+    ]
 
 
 def test_the_message_shows_until_the_next_press():

@@ -32,9 +32,14 @@ from kanatani_addon.blender.tool import (
 
 
 def two_sets(active=0):
-    return Marks(line_sets=(LineSetMarks("X", ((100.0, 100.0, 300.0, 120.0), (100.0, 200.0, 300.0, 230.0))),
-                            LineSetMarks("Y", ((400.0, 100.0, 420.0, 300.0),))),
-                 active_set=active, image_size=(640, 480))
+    return Marks(
+        line_sets=(
+            LineSetMarks("X", ((100.0, 100.0, 300.0, 120.0), (100.0, 200.0, 300.0, 230.0))),
+            LineSetMarks("Y", ((400.0, 100.0, 420.0, 300.0),)),
+        ),
+        active_set=active,
+        image_size=(640, 480),
+    )
 
 
 def drag(tool, marks, path, pixel_size=1.0, **mods):
@@ -51,6 +56,7 @@ def edits(actions):
 
 
 # --- lines ----------------------------------------------------------------------------------------------
+
 
 def test_drag_on_empty_image_adds_a_line_to_the_active_set():
     marks = two_sets(active=1)
@@ -105,9 +111,14 @@ def test_hit_radius_scales_with_the_screen_pixel_size():
 
 
 def test_endpoint_handles_win_over_lines_and_the_active_set_wins_ties():
-    marks = Marks(line_sets=(LineSetMarks("X", ((0.0, 0.0, 100.0, 0.0),)),
-                             LineSetMarks("Y", ((100.0, 0.0, 100.0, 100.0),))),
-                  active_set=1, image_size=(200, 200))
+    marks = Marks(
+        line_sets=(
+            LineSetMarks("X", ((0.0, 0.0, 100.0, 0.0),)),
+            LineSetMarks("Y", ((100.0, 0.0, 100.0, 100.0),)),
+        ),
+        active_set=1,
+        image_size=(200, 200),
+    )
     hit = hit_test(marks, 100.0, 0.0, 1.0)  # the shared corner: both sets have an endpoint here
     assert (hit.kind, hit.set_index, hit.endpoint) == ("ENDPOINT", 1, 0)
     hit = hit_test(marks, 50.0, 2.0, 1.0)
@@ -224,6 +235,7 @@ def test_hint_names_the_active_set():
 
 # --- grid ------------------------------------------------------------------------------------------------
 
+
 def grid_marks(points=()):
     pts = list(points) + [None] * (GRID_POINT_COUNT - len(points))
     return Marks(mode="GRID", grid_points=tuple(pts), image_size=(640, 480))
@@ -276,6 +288,7 @@ def test_ctrl_click_or_x_unsets_a_grid_point_which_becomes_the_next():
 
 # --- reference points -----------------------------------------------------------------------------------
 
+
 def test_place_mode_puts_the_reference_origin_under_the_next_click_once():
     marks = two_sets()
     tool = MarkingTool()
@@ -293,7 +306,8 @@ def test_reference_points_are_dragged_and_ctrl_click_clears_them():
 
     marks = replace(two_sets(), reference_origin=(500.0, 400.0), reference_point=(600.0, 420.0))
     assert drag(MarkingTool(), marks, [(601.0, 421.0), (611.0, 401.0)]) == [
-        SetReferencePoint("POINT", (610.0, 400.0))]
+        SetReferencePoint("POINT", (610.0, 400.0))
+    ]
     actions = MarkingTool().handle(Event("PRESS", 500.0, 401.0, ctrl=True), marks)
     assert actions == [ClearReferencePoint("ORIGIN")]
 
@@ -307,6 +321,7 @@ def test_escape_leaves_place_mode():
 
 # --- helpers ---------------------------------------------------------------------------------------------
 
+
 def test_point_segment_distance():
     assert point_segment_distance(5.0, 3.0, 0.0, 0.0, 10.0, 0.0) == 3.0
     assert point_segment_distance(13.0, 4.0, 0.0, 0.0, 10.0, 0.0) == 5.0
@@ -315,8 +330,10 @@ def test_point_segment_distance():
 
 def test_apply_actions_matches_the_operators_semantics():
     marks = two_sets()
-    after = apply_actions(marks, [MoveEndpoint(0, 1, 0, (90.0, 190.0)), RemoveLine(0, 0),
-                                  MoveLine(1, 0, (1.0, 2.0), (3.0, 4.0))])
+    after = apply_actions(
+        marks,
+        [MoveEndpoint(0, 1, 0, (90.0, 190.0)), RemoveLine(0, 0), MoveLine(1, 0, (1.0, 2.0), (3.0, 4.0))],
+    )
     assert after.line_sets[0].lines == ((90.0, 190.0, 300.0, 230.0),)
     assert after.line_sets[1].lines == ((1.0, 2.0, 3.0, 4.0),)
     assert marks.line_sets[0].lines[0] == (100.0, 100.0, 300.0, 120.0)  # the input is not changed
@@ -346,12 +363,21 @@ def test_marks_from_settings_reads_the_property_group_shape():
         return (x, y)
 
     settings = SimpleNamespace(
-        mode="LINES", active_set_index=1, square_size=0.5, reference="SCALE",
-        reference_origin=vec(1.0, 2.0), reference_origin_is_set=True,
-        reference_point=vec(3.0, 4.0), reference_point_is_set=False,
-        line_sets=[SimpleNamespace(axis="Z", negate=True, name="up",
-                                   lines=[SimpleNamespace(p1=vec(1.5, 2.5), p2=vec(3.5, 4.5))])],
-        grid_points=[SimpleNamespace(co=vec(9.0, 8.0), is_set=(k == 2)) for k in range(9)])
+        mode="LINES",
+        active_set_index=1,
+        square_size=0.5,
+        reference="SCALE",
+        reference_origin=vec(1.0, 2.0),
+        reference_origin_is_set=True,
+        reference_point=vec(3.0, 4.0),
+        reference_point_is_set=False,
+        line_sets=[
+            SimpleNamespace(
+                axis="Z", negate=True, name="up", lines=[SimpleNamespace(p1=vec(1.5, 2.5), p2=vec(3.5, 4.5))]
+            )
+        ],
+        grid_points=[SimpleNamespace(co=vec(9.0, 8.0), is_set=(k == 2)) for k in range(9)],
+    )
     marks = marks_from_settings(settings, (64, 48))
     assert marks.line_sets == (LineSetMarks("Z", ((1.5, 2.5, 3.5, 4.5),), True, "up"),)
     assert marks.active_set == 1 and marks.image_size == (64, 48) and marks.square_size == 0.5

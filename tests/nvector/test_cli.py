@@ -16,8 +16,15 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _run(*args, stdin=None):
     env = dict(os.environ, PYTHONPATH=str(REPO), OPENBLAS_NUM_THREADS="1")
-    return subprocess.run([sys.executable, "-m", "kanatani_addon", *args], input=stdin, capture_output=True,
-                          text=True, cwd=REPO, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "kanatani_addon", *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=120,
+    )
 
 
 def _assert_error(proc, fragment):
@@ -37,12 +44,20 @@ def problem_files(tmp_path_factory):
     files = []
     for i in range(2):
         R, h, f, pp, size = manhattan_camera(rng, f=1200.0)
-        lines = {k: (scene_segments(R, h, f, pp, "xy".index(k), 4, rng) + rng.normal(scale=0.5, size=(4, 4)))
-                 .tolist() for k in "xy"}
+        lines = {
+            k: (
+                scene_segments(R, h, f, pp, "xy".index(k), 4, rng) + rng.normal(scale=0.5, size=(4, 4))
+            ).tolist()
+            for k in "xy"
+        }
         o = project(R, h, f, pp, np.zeros((1, 3)))[0]
         q = project(R, h, f, pp, np.array([[1.0, 0.0, 0.0]]))[0]
-        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": lines,
-                "scale": {"origin": o.tolist(), "point": q.tolist(), "distance": 1.0}}
+        prob = {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": lines,
+            "scale": {"origin": o.tolist(), "point": q.tolist(), "distance": 1.0},
+        }
         p = d / f"p{i}.json"
         p.write_text(json.dumps(prob))
         files.append(p)
@@ -85,24 +100,33 @@ def test_fuse_and_motion(problem_files):
     assert np.asarray(mot["rotation"]).shape == (3, 3) and mot["distance"] > 0
 
 
-@pytest.mark.parametrize("args, stdin, fragment", [
-    (["solve"], None, "exactly one problem file"),
-    (["solve", "a.json", "b.json"], None, "exactly one problem file"),
-    (["solve", "/nonexistent/problem.json"], None, "no such file"),
-    (["solve", "-"], "{not json", "not valid JSON"),
-    (["solve", "-"], '{"image_size": [640, 480], "focal_px": NaN, "lines": {}}', "not valid JSON"),
-    (["solve", "-"], "[1, 2, 3]", "JSON object"),
-    (["solve", "-"], '{"image_size": [640, 480], "lines": {"x": [[0, 0, 1, 1]], "y": []}}', "only one line"),
-    (["solve", "-"],
-     '{"image_size": [640, 480], "lines": {"x": [[0,0,1,1],[0,0,1,1]], "y": [[0,5,9,5],[0,9,9,20]]}}',
-     "duplicates"),
-    (["fuse"], None, "one or more result files"),
-    (["fuse", "-"], '{"focal_px": 1000}', "focal_std_px"),
-    (["motion", "-"], None, "exactly two result files"),
-    (["motion", "-", "-"], '{"rotation": [[1, 0], [0, 1]]}', "not valid JSON"),
-    (["frobnicate"], None, "unknown command"),
-    (["--indent"], None, "--indent"),
-])
+@pytest.mark.parametrize(
+    "args, stdin, fragment",
+    [
+        (["solve"], None, "exactly one problem file"),
+        (["solve", "a.json", "b.json"], None, "exactly one problem file"),
+        (["solve", "/nonexistent/problem.json"], None, "no such file"),
+        (["solve", "-"], "{not json", "not valid JSON"),
+        (["solve", "-"], '{"image_size": [640, 480], "focal_px": NaN, "lines": {}}', "not valid JSON"),
+        (["solve", "-"], "[1, 2, 3]", "JSON object"),
+        (
+            ["solve", "-"],
+            '{"image_size": [640, 480], "lines": {"x": [[0, 0, 1, 1]], "y": []}}',
+            "only one line",
+        ),
+        (
+            ["solve", "-"],
+            '{"image_size": [640, 480], "lines": {"x": [[0,0,1,1],[0,0,1,1]], "y": [[0,5,9,5],[0,9,9,20]]}}',
+            "duplicates",
+        ),
+        (["fuse"], None, "one or more result files"),
+        (["fuse", "-"], '{"focal_px": 1000}', "focal_std_px"),
+        (["motion", "-"], None, "exactly two result files"),
+        (["motion", "-", "-"], '{"rotation": [[1, 0], [0, 1]]}', "not valid JSON"),
+        (["frobnicate"], None, "unknown command"),
+        (["--indent"], None, "--indent"),
+    ],
+)
 def test_errors_are_one_line(args, stdin, fragment):
     _assert_error(_run(*args, stdin=stdin), fragment)
 

@@ -49,8 +49,13 @@ def test_smallest_eigen_matches_lapack():
         l1, l2, l3, m, pinv = smallest_eigen_pinv(s)
         assert smallest_eigen(s)[3] == m
         cond = w[2] / max(w[1] - w[0], 1e-300)
-        errs = [abs(l1 - w[0]) / w[2], abs(l3 - w[2]) / w[2] * 1e-7,
-                np.linalg.norm(np.cross(m, v[:, 0])) / cond, 0.0, 0.0]
+        errs = [
+            abs(l1 - w[0]) / w[2],
+            abs(l3 - w[2]) / w[2] * 1e-7,
+            np.linalg.norm(np.cross(m, v[:, 0])) / cond,
+            0.0,
+            0.0,
+        ]
         if w[1] > 1e-8 * w[2] and t % 4 != 2:
             # l2 and l3 individually only when they do not nearly coincide.
             errs[3] = abs(l2 - w[1]) / w[2]
@@ -94,8 +99,9 @@ def test_intersection_small_matches_batched(seed):
         init = None
         if initial == "warm":
             init = batched_intersections(n, V, np.zeros(count, dtype=int), 1, iterations=1)[0]
-        m, cov, _, _, _, chi2 = batched_intersections(n, V, np.zeros(count, dtype=int), 1,
-                                                      iterations=iterations, initial=init)
+        m, cov, _, _, _, chi2 = batched_intersections(
+            n, V, np.zeros(count, dtype=int), 1, iterations=iterations, initial=init
+        )
         mt, ct, chi2t = intersection_small(rows, None if init is None else init[0], iterations)
         np.testing.assert_allclose(mt, m[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(sym(ct), cov[0], rtol=1e-9, atol=1e-12 * np.abs(cov[0]).max())
@@ -112,8 +118,13 @@ def _problems():
         R, h, f, pp, size = manhattan_camera(rng)
         sets = ["xy", "xz", "yz", "xyz"][i % 4]
         count = 2 + i % 5
-        lines = {k: (scene_segments(R, h, f, pp, "xyz".index(k), count, rng)
-                     + rng.normal(scale=0.5 * (i % 3), size=(count, 4))).tolist() for k in sets}
+        lines = {
+            k: (
+                scene_segments(R, h, f, pp, "xyz".index(k), count, rng)
+                + rng.normal(scale=0.5 * (i % 3), size=(count, 4))
+            ).tolist()
+            for k in sets
+        }
         prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": lines}
         if i % 5 == 1:
             prob["line_noise_px"] = 0.8
@@ -166,21 +177,35 @@ def test_small_and_vectorised_paths_give_the_same_results(monkeypatch):
         _compare(a, b)
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda p: p["lines"]["x"].__setitem__(2, list(p["lines"]["x"][0])),
-     "Line 3 of the x set duplicates line 1"),
-    (lambda p: p["lines"]["y"].__setitem__(1, p["lines"]["x"][1][2:] + p["lines"]["x"][1][:2]),
-     "Line 2 of the x set and line 2 of the y set are the same line"),
-    (lambda p: p["lines"]["x"].__setitem__(1, [0, float("nan"), 1, 2]),
-     "Line 2 of the x set has a non-finite"),
-    (lambda p: p["lines"]["y"].__setitem__(0, [3, 4, 3, 4]), "Line 1 of the y set has zero length"),
-    (lambda p: p["lines"]["y"].__setitem__(1, [3e9, 4, 3, 4]), "A line of the y set lies implausibly far"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (
+            lambda p: p["lines"]["x"].__setitem__(2, list(p["lines"]["x"][0])),
+            "Line 3 of the x set duplicates line 1",
+        ),
+        (
+            lambda p: p["lines"]["y"].__setitem__(1, p["lines"]["x"][1][2:] + p["lines"]["x"][1][:2]),
+            "Line 2 of the x set and line 2 of the y set are the same line",
+        ),
+        (
+            lambda p: p["lines"]["x"].__setitem__(1, [0, float("nan"), 1, 2]),
+            "Line 2 of the x set has a non-finite",
+        ),
+        (lambda p: p["lines"]["y"].__setitem__(0, [3, 4, 3, 4]), "Line 1 of the y set has zero length"),
+        (
+            lambda p: p["lines"]["y"].__setitem__(1, [3e9, 4, 3, 4]),
+            "A line of the y set lies implausibly far",
+        ),
+    ],
+)
 def test_small_and_vectorised_paths_give_the_same_errors(monkeypatch, mutate, message):
     rng = np.random.default_rng(5)
     R, h, f, pp, size = manhattan_camera(rng)
-    prob = {"image_size": list(size),
-            "lines": {k: scene_segments(R, h, f, pp, "xy".index(k), 3, rng).tolist() for k in "xy"}}
+    prob = {
+        "image_size": list(size),
+        "lines": {k: scene_segments(R, h, f, pp, "xy".index(k), 3, rng).tolist() for k in "xy"},
+    }
     mutate(prob)
     with pytest.raises(CalibrationError, match=message):
         solve_problem(prob)
@@ -226,8 +251,13 @@ def test_focal_loop_stops_at_its_fixed_point(monkeypatch):
     for i in range(12):
         R, h, f, pp, size = manhattan_camera(rng)
         count = 4 + 3 * (i % 4)
-        lines = {k: (scene_segments(R, h, f, pp, "xyz".index(k), count, rng)
-                     + rng.normal(scale=1.0, size=(count, 4))).tolist() for k in ("xy", "xz", "yz")[i % 3]}
+        lines = {
+            k: (
+                scene_segments(R, h, f, pp, "xyz".index(k), count, rng)
+                + rng.normal(scale=1.0, size=(count, 4))
+            ).tolist()
+            for k in ("xy", "xz", "yz")[i % 3]
+        }
         prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": lines}
         if i % 2:
             prob["line_noise_px"] = 1.0
@@ -261,8 +291,9 @@ def test_rescaled_vanishing_point_is_eq16():
         P = np.eye(3) - np.outer(m, m)
         A = rng.normal(size=(3, 3))
         C = P @ A @ A.T @ P
-        vp = problem_module._VP(None, 900.0, tuple(m), (C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]),
-                                3.5, move=0.25)
+        vp = problem_module._VP(
+            None, 900.0, tuple(m), (C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]), 3.5, move=0.25
+        )
         out = problem_module._rescaled_vp(vp, 1010.0)
         q = m * [1.0, 1.0, 1010.0 / 900.0]
         np.testing.assert_allclose(out.mt, q / np.linalg.norm(q), rtol=0, atol=1e-15)

@@ -87,8 +87,14 @@ def _solve(rng, R, h, f, pp, size):
     lines = {k: scene_segments(R, h, f, pp, "xy".index(k), 3, rng).tolist() for k in "xy"}
     o = project(R, h, f, pp, np.zeros((1, 3)))[0]
     q = project(R, h, f, pp, np.array([[0.0, 2.0, 0.0]]))[0]
-    return solve_problem({"image_size": list(size), "principal_point": pp.tolist(), "lines": lines,
-                          "scale": {"origin": o.tolist(), "point": q.tolist(), "distance": 2.0}})
+    return solve_problem(
+        {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": lines,
+            "scale": {"origin": o.tolist(), "point": q.tolist(), "distance": 2.0},
+        }
+    )
 
 
 def test_relative_motion_eq8_exact():
@@ -117,8 +123,13 @@ def test_grid_problem_dispatches_to_grid_module():
     gx = np.array([-1, 0, 1, 1, 1, 0, -1, -1, 0.0]) * sq
     gy = np.array([1, 1, 1, 0, -1, -1, -1, 0, 0.0]) * sq
     P = project(R, h, f, pp, np.column_stack([gx, gy, np.zeros(9)]))
-    res = solve_problem({"image_size": list(size), "principal_point": pp.tolist(),
-                         "grid": {"points": P.tolist(), "square_size": sq}})
+    res = solve_problem(
+        {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "grid": {"points": P.tolist(), "square_size": sq},
+        }
+    )
     assert res["mode"] == "grid"
     assert res["focal_px"] == pytest.approx(f, rel=1e-9)
     np.testing.assert_allclose(res["rotation"], R, atol=1e-9)

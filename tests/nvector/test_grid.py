@@ -231,11 +231,35 @@ def test_slight_tilt_warns_that_f_is_poorly_determined():
 def test_result_has_the_schema_keys_and_only_finite_numbers(correction, noise):
     rng = np.random.default_rng(71)
     f, R, t, pp, size = _cameras(72, 1)[0]
-    res = solve_grid(noisy(board_points(f, R, t, pp), rng, 1.0), pp, size, square_size=0.03, noise_px=noise,
-                     correction=correction)
-    keys = ("mode", "focal_px", "focal_std_px", "focal_ci95_px", "focal_source", "focal_method", "rotation",
-            "axes_camera", "rotation_std_deg", "camera_position", "camera_distance", "vanishing_points",
-            "horizon", "orthogonality_deg", "orthogonality_z", "noise_px", "noise_source", "grid", "warnings")
+    res = solve_grid(
+        noisy(board_points(f, R, t, pp), rng, 1.0),
+        pp,
+        size,
+        square_size=0.03,
+        noise_px=noise,
+        correction=correction,
+    )
+    keys = (
+        "mode",
+        "focal_px",
+        "focal_std_px",
+        "focal_ci95_px",
+        "focal_source",
+        "focal_method",
+        "rotation",
+        "axes_camera",
+        "rotation_std_deg",
+        "camera_position",
+        "camera_distance",
+        "vanishing_points",
+        "horizon",
+        "orthogonality_deg",
+        "orthogonality_z",
+        "noise_px",
+        "noise_source",
+        "grid",
+        "warnings",
+    )
     for key in keys:
         assert key in res, key
     assert res["mode"] == "grid"
@@ -388,8 +412,10 @@ def test_line_covariance_reflects_the_actual_three_points():
         for k in range(6):
             d = np.zeros(6)
             d[k] = step
-            J[:, k] = (fit_line((p.ravel() + d).reshape(3, 2), pp, 900.0, noise_px=2.0).n
-                       - fit_line((p.ravel() - d).reshape(3, 2), pp, 900.0, noise_px=2.0).n) / (2 * step)
+            J[:, k] = (
+                fit_line((p.ravel() + d).reshape(3, 2), pp, 900.0, noise_px=2.0).n
+                - fit_line((p.ravel() - d).reshape(3, 2), pp, 900.0, noise_px=2.0).n
+            ) / (2 * step)
         np.testing.assert_allclose(fit.V, 2.0**2 / 2 * J @ J.T, atol=1e-6 * np.abs(fit.V).max())
 
 

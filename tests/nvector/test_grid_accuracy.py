@@ -90,18 +90,32 @@ def measure(tilts=(20.0, 40.0, 60.0), sigma=1.0, trials=60, seed=5):
             lo, hi = plain["focal_ci95_px"]
             cover["plain"] += lo <= F <= hi
         rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
-        rows.append((tilt, trials, failed, rms["plain"], rms["corrected"], rms["gold"],
-                     cover["plain"] / max(trials - failed, 1), cover["corrected"] / trials))
+        rows.append(
+            (
+                tilt,
+                trials,
+                failed,
+                rms["plain"],
+                rms["corrected"],
+                rms["gold"],
+                cover["plain"] / max(trials - failed, 1),
+                cover["corrected"] / trials,
+            )
+        )
     return rows
 
 
 def format_rows(rows, sigma=1.0):
-    lines = [f"board, sigma = {sigma} px, f = {F} px: RMS focal error (px) and 95% interval coverage",
-             " tilt  trials  plain  corrected   gold  plain/gold  corr/gold  cover plain  cover corr"]
+    lines = [
+        f"board, sigma = {sigma} px, f = {F} px: RMS focal error (px) and 95% interval coverage",
+        " tilt  trials  plain  corrected   gold  plain/gold  corr/gold  cover plain  cover corr",
+    ]
     for tilt, n, failed, rp, rc, rg, cp, cc in rows:
         note = f"  ({failed} plain failures)" if failed else ""
-        lines.append(f"{tilt:5.0f} {n:7d} {rp:6.2f} {rc:10.3f} {rg:6.3f} {rp / rg:11.3f} {rc / rg:10.4f}"
-                     f" {cp:12.3f} {cc:11.3f}{note}")
+        lines.append(
+            f"{tilt:5.0f} {n:7d} {rp:6.2f} {rc:10.3f} {rg:6.3f} {rp / rg:11.3f} {rc / rg:10.4f}"
+            f" {cp:12.3f} {cc:11.3f}{note}"
+        )
     return "\n".join(lines)
 
 

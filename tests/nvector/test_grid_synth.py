@@ -34,9 +34,11 @@ def board_camera(rng, tilt_deg=None, f=None, size=(1920, 1080), coverage=0.35, r
         pp = np.array([W / 2 + rng.uniform(-25, 25), H / 2 + rng.uniform(-25, 25)])
         tilt = np.radians(rng.uniform(20.0, 60.0) if tilt_deg is None else tilt_deg)
         phi = rng.uniform(0.0, 2.0 * np.pi)
-        Rc = rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt) @ rotation_about(
-            [0, 0, 1], rng.uniform(-roll, roll)
-        ) @ FACING
+        Rc = (
+            rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt)
+            @ rotation_about([0, 0, 1], rng.uniform(-roll, roll))
+            @ FACING
+        )
         R = Rc.T
         d = 2.0 * fi / (coverage * W)
         t = np.array([rng.uniform(-0.15, 0.15) * d * W / fi, rng.uniform(-0.15, 0.15) * d * H / fi, d])

@@ -44,6 +44,7 @@ def test_edge_point_line_covariance_matches_monte_carlo():
         ns.append(fit_line(noisy, pp, f, noise_px=eps).n)
     _compare(fit.n, fit.V, np.array(ns), rng)
     # Estimated noise from the residuals is unbiased in eps^2.
-    e2 = [fit_line(pts + rng.normal(scale=eps / np.sqrt(2), size=pts.shape), pp, f).eps ** 2
-          for _ in range(500)]
+    e2 = [
+        fit_line(pts + rng.normal(scale=eps / np.sqrt(2), size=pts.shape), pp, f).eps ** 2 for _ in range(500)
+    ]
     assert np.mean(e2) == pytest.approx(eps**2, rel=0.05)

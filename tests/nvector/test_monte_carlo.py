@@ -65,8 +65,13 @@ def test_vanishing_point_covariance_matches_empirical():
     ms = []
     covs = []
     for _ in range(1000):
-        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": _noisy(rng, segs, eps),
-                "line_noise_px": eps, "focal_px": f}
+        prob = {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": _noisy(rng, segs, eps),
+            "line_noise_px": eps,
+            "focal_px": f,
+        }
         res = solve_problem(prob)
         ms.append(res["vanishing_points"]["x"]["nvector"])
         covs.append(res["vanishing_points"]["x"]["covariance"])
@@ -83,20 +88,28 @@ def test_vanishing_point_covariance_matches_empirical():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sets, extra", [
-    ("xy", {}),
-    ("xy", {"focal_px": 1100.0}),
-    ("xy", {"options": {"weighting": "uniform"}}),
-    ("xyz", {}),
-    ("xyz", {"options": {"joint": False}}),
-    ("xyz", {"estimate_principal_point": True}),
-])
+@pytest.mark.parametrize(
+    "sets, extra",
+    [
+        ("xy", {}),
+        ("xy", {"focal_px": 1100.0}),
+        ("xy", {"options": {"weighting": "uniform"}}),
+        ("xyz", {}),
+        ("xyz", {"options": {"joint": False}}),
+        ("xyz", {"estimate_principal_point": True}),
+    ],
+)
 def test_rotation_and_principal_point_std_match_empirical(sets, extra):
     rng, R, h, f, pp, size, segs = _scene(35, sets, 5)
     rots, pred, pps, pp_pred, fs, f_pred = [], [], [], [], [], []
     for _ in range(400):
-        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": _noisy(rng, segs, 1.0),
-                "line_noise_px": 1.0, **extra}
+        prob = {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": _noisy(rng, segs, 1.0),
+            "line_noise_px": 1.0,
+            **extra,
+        }
         res = solve_problem(prob)
         rots.append(res["rotation"])
         pred.append(res["rotation_std_deg"])
@@ -121,8 +134,14 @@ def test_uniform_weighting_covariance_is_the_sandwich():
     rng, R, h, f, pp, size, segs = _scene(36, "xy", 6)
     ms, covs = [], []
     for _ in range(800):
-        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": _noisy(rng, segs, 1.0),
-                "line_noise_px": 1.0, "focal_px": f, "options": {"weighting": "uniform"}}
+        prob = {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": _noisy(rng, segs, 1.0),
+            "line_noise_px": 1.0,
+            "focal_px": f,
+            "options": {"weighting": "uniform"},
+        }
         res = solve_problem(prob)
         ms.append(res["vanishing_points"]["y"]["nvector"])
         covs.append(res["vanishing_points"]["y"]["covariance"])
@@ -136,8 +155,12 @@ def test_uniform_weighting_covariance_is_the_sandwich():
 
 def test_orthogonality_warning_when_sets_are_not_perpendicular():
     rng, R, h, f, pp, size, segs = _scene(37, "xy", 6)
-    prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": _noisy(rng, segs, 0.3),
-            "line_noise_px": 0.3}
+    prob = {
+        "image_size": list(size),
+        "principal_point": pp.tolist(),
+        "lines": _noisy(rng, segs, 0.3),
+        "line_noise_px": 0.3,
+    }
     ok = solve_problem(dict(prob, focal_px=f))
     assert ok["orthogonality_z"] < 3.5
     assert not any("not consistent with perpendicular" in w for w in ok["warnings"])
@@ -152,17 +175,25 @@ def test_orthogonality_warning_when_sets_are_not_perpendicular():
 def test_camera_position_std_matches_empirical(sets, extra):
     rng, R, h, f, pp, size, segs = _scene(38, sets, 5)
     q3 = np.array([[1.5, 0.5, 0.0]])
-    o = (R.T @ (np.zeros(3) - h))
+    o = R.T @ (np.zeros(3) - h)
     o = pp + f * o[:2] / o[2]
     qc = R.T @ (q3[0] - h)
     q = pp + f * qc[:2] / qc[2]
     hs, pred, rs, rpred = [], [], [], []
     for _ in range(400):
         jitter = rng.normal(scale=1 / np.sqrt(2), size=4)
-        prob = {"image_size": list(size), "principal_point": pp.tolist(), "lines": _noisy(rng, segs, 1.0),
-                "line_noise_px": 1.0, **extra,
-                "scale": {"origin": (o + jitter[:2]).tolist(), "point": (q + jitter[2:]).tolist(),
-                          "distance": float(np.linalg.norm(q3))}}
+        prob = {
+            "image_size": list(size),
+            "principal_point": pp.tolist(),
+            "lines": _noisy(rng, segs, 1.0),
+            "line_noise_px": 1.0,
+            **extra,
+            "scale": {
+                "origin": (o + jitter[:2]).tolist(),
+                "point": (q + jitter[2:]).tolist(),
+                "distance": float(np.linalg.norm(q3)),
+            },
+        }
         res = solve_problem(prob)
         hs.append(res["camera_position"])
         pred.append(res["camera_position_std"])

@@ -140,8 +140,14 @@ def _coverage(seed, trials, kappa_deg, model, count=15):
         for k, s in segs.items():
             s = _rotate_about_midpoints(s, rng.normal(scale=math.radians(kappa_deg), size=len(s)))
             lines[k] = (s + rng.normal(scale=0.5 / math.sqrt(2), size=s.shape)).tolist()
-        res = solve_problem({"image_size": list(size), "principal_point": pp.tolist(), "lines": lines,
-                             "options": {"noise_model": model}})
+        res = solve_problem(
+            {
+                "image_size": list(size),
+                "principal_point": pp.tolist(),
+                "lines": lines,
+                "options": {"noise_model": model},
+            }
+        )
         lo, hi = res["focal_ci95_px"]
         hits += lo <= f <= hi
         adopted += res["noise_model"]["model"] == "endpoint+angular"
@@ -207,8 +213,15 @@ def _three_set_coverage(seed, trials, tau_deg, model):
             ends = [project(R, h, f, pp, base[k] + sign * half[k] * d) for sign in (-1.0, 1.0)]
             s = np.hstack(ends)
             lines[name] = (s + rng.normal(scale=0.5 / math.sqrt(2), size=s.shape)).tolist()
-        res = solve_problem({"image_size": list(size), "principal_point": pp.tolist(), "lines": lines,
-                             "line_noise_px": 0.5, "options": {"noise_model": model}})
+        res = solve_problem(
+            {
+                "image_size": list(size),
+                "principal_point": pp.tolist(),
+                "lines": lines,
+                "line_noise_px": 0.5,
+                "options": {"noise_model": model},
+            }
+        )
         lo, hi = res["focal_ci95_px"]
         hits += lo <= f <= hi
         widened += res["noise_model"].get("set_overdispersion", 1.0) > 1.0

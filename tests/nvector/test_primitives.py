@@ -51,10 +51,14 @@ def test_rescaling_matches_recomputation_eq16():
     for f_old, f_new in [(1000.0, 1700.0), (2500.0, 800.0)]:
         np.testing.assert_allclose(
             rescale_point_nvectors(point_nvectors(pts, pp, f_old), f_old, f_new),
-            point_nvectors(pts, pp, f_new), atol=1e-14)
+            point_nvectors(pts, pp, f_new),
+            atol=1e-14,
+        )
         np.testing.assert_allclose(
             rescale_line_nvectors(line_nvector_from_endpoints(seg, pp, f_old), f_old, f_new),
-            line_nvector_from_endpoints(seg, pp, f_new), atol=1e-14)
+            line_nvector_from_endpoints(seg, pp, f_new),
+            atol=1e-14,
+        )
 
 
 def test_line_nvector_is_orthogonal_to_its_points_and_signed_by_drawing_order():
@@ -66,8 +70,9 @@ def test_line_nvector_is_orthogonal_to_its_points_and_signed_by_drawing_order():
     m2 = point_nvectors(seg[:, 2:], pp, 900.0)
     np.testing.assert_allclose(np.einsum("ni,ni->n", n, m1), 0, atol=1e-14)
     np.testing.assert_allclose(np.einsum("ni,ni->n", n, m2), 0, atol=1e-14)
-    np.testing.assert_allclose(n, np.cross(m1, m2) / np.linalg.norm(np.cross(m1, m2), axis=1)[:, None],
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        n, np.cross(m1, m2) / np.linalg.norm(np.cross(m1, m2), axis=1)[:, None], atol=1e-14
+    )
     n_cov, V = endpoint_line_covariance(seg, pp, 900.0, 1.0)
     np.testing.assert_allclose(n_cov, n, atol=1e-14)
     # V[n] is tangent to the sphere at n (NOTES.md, Appendix A) and symmetric PSD of rank 2.

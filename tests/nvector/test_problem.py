@@ -190,8 +190,11 @@ def test_three_sets_x_drawn_z_up_y_completes():
     prob = _problem(R, h, f, pp, size, "xyz", rng, count=3)
     lines = prob["lines"]
     # Reversing the y or z lines changes nothing, and there is no warning.
-    for changed in ({"y": _reversed(lines["y"])}, {"z": _reversed(lines["z"])},
-                    {"y": _reversed(lines["y"]), "z": _reversed(lines["z"])}):
+    for changed in (
+        {"y": _reversed(lines["y"])},
+        {"z": _reversed(lines["z"])},
+        {"y": _reversed(lines["y"]), "z": _reversed(lines["z"])},
+    ):
         res = solve_problem(dict(prob, lines=dict(lines, **changed)))
         _assert_pose(res, R, h, f, with_position=False)
         assert not any("left-handed" in w or "opposite way" in w for w in res["warnings"]), res["warnings"]
@@ -203,12 +206,15 @@ def test_three_sets_x_drawn_z_up_y_completes():
     np.testing.assert_allclose(res["rotation"], np.diag([-1.0, -1.0, 1.0]) @ R, atol=REL)
 
 
-@pytest.mark.parametrize("axes, rows", [
-    ({"x": "-X"}, [-1, -1, 1]),       # X flipped: Y, the remaining axis, follows
-    ({"z": "-Z"}, [1, -1, -1]),       # Z flipped: Y follows
-    ({"y": "-Y"}, [-1, -1, 1]),       # Y flipped by the user: X follows, Z stays up
-    ({"x": "-X", "y": "-Y"}, [-1, -1, 1]),   # right-handed as asked: no warning
-])
+@pytest.mark.parametrize(
+    "axes, rows",
+    [
+        ({"x": "-X"}, [-1, -1, 1]),  # X flipped: Y, the remaining axis, follows
+        ({"z": "-Z"}, [1, -1, -1]),  # Z flipped: Y follows
+        ({"y": "-Y"}, [-1, -1, 1]),  # Y flipped by the user: X follows, Z stays up
+        ({"x": "-X", "y": "-Y"}, [-1, -1, 1]),  # right-handed as asked: no warning
+    ],
+)
 def test_three_sets_left_handed_axes_signs_reverse_another_set(axes, rows):
     rng = np.random.default_rng(13)
     R, h, f, pp, size = manhattan_camera(rng)
@@ -307,39 +313,42 @@ def test_edge_point_lines():
     np.testing.assert_allclose(res["rotation"], R, atol=1e-6)
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda p: p.pop("image_size"), "no image_size"),
-    (lambda p: p.update(image_size=[640]), "image_size"),
-    (lambda p: p.update(image_size=[640, -1]), "image_size"),
-    (lambda p: p.update(image_size=[640.5, 480]), "whole numbers"),
-    (lambda p: p.update(image_size=["a", 480]), "number"),
-    (lambda p: p.update(principal_point=[1e5, 0]), "principal point"),
-    (lambda p: p.update(principal_point=[float("nan"), 0]), "finite"),
-    (lambda p: p["lines"].update(x=p["lines"]["x"][:1]), "only one line"),
-    (lambda p: p["lines"].pop("y"), "at least two line sets"),
-    (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, 5, 5]), "zero length"),
-    (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, float("inf"), 5]), "non-finite"),
-    (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, "a", 5]), "number"),
-    (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, 7]), r"\[x1, y1, x2, y2\]"),
-    (lambda p: p["lines"]["x"].__setitem__(1, list(p["lines"]["x"][0])), "duplicates line 1"),
-    (lambda p: p["lines"]["y"].__setitem__(1, list(p["lines"]["x"][0])), "same line"),
-    (lambda p: p["lines"].update(w=[]), "Unknown line set"),
-    (lambda p: p.update(lines=[1, 2]), "lines must be an object"),
-    (lambda p: p.update(line_noise_px=-1), "negative"),
-    (lambda p: p.update(line_noise_px="1"), "number"),
-    (lambda p: p.update(focal_px=0), "positive"),
-    (lambda p: p.update(focal_px=True), "number"),
-    (lambda p: p.update(axes={"x": "+Q"}), "axes.x"),
-    (lambda p: p.update(axes={"x": "+Y"}), "same scene axis"),
-    (lambda p: p.update(options={"weighting": "best"}), "weighting"),
-    (lambda p: p.update(options={"joint": "yes"}), "true or false"),
-    (lambda p: p.update(estimate_principal_point=True), "three line sets"),
-    (lambda p: p.update(grid={"points": []}), "both lines and grid"),
-    (lambda p: p.update(scale={"point": [1, 2]}), "distance"),
-    (lambda p: p.update(scale={"point": [1, 2], "distance": 0}), "positive"),
-    (lambda p: p.update(origin=[1, 2, 3]), "pair of pixel"),
-    (lambda p: p["lines"]["x"].__setitem__(0, [1e12, 0, 0, 0]), "implausibly far"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda p: p.pop("image_size"), "no image_size"),
+        (lambda p: p.update(image_size=[640]), "image_size"),
+        (lambda p: p.update(image_size=[640, -1]), "image_size"),
+        (lambda p: p.update(image_size=[640.5, 480]), "whole numbers"),
+        (lambda p: p.update(image_size=["a", 480]), "number"),
+        (lambda p: p.update(principal_point=[1e5, 0]), "principal point"),
+        (lambda p: p.update(principal_point=[float("nan"), 0]), "finite"),
+        (lambda p: p["lines"].update(x=p["lines"]["x"][:1]), "only one line"),
+        (lambda p: p["lines"].pop("y"), "at least two line sets"),
+        (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, 5, 5]), "zero length"),
+        (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, float("inf"), 5]), "non-finite"),
+        (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, "a", 5]), "number"),
+        (lambda p: p["lines"]["x"].__setitem__(0, [5, 5, 7]), r"\[x1, y1, x2, y2\]"),
+        (lambda p: p["lines"]["x"].__setitem__(1, list(p["lines"]["x"][0])), "duplicates line 1"),
+        (lambda p: p["lines"]["y"].__setitem__(1, list(p["lines"]["x"][0])), "same line"),
+        (lambda p: p["lines"].update(w=[]), "Unknown line set"),
+        (lambda p: p.update(lines=[1, 2]), "lines must be an object"),
+        (lambda p: p.update(line_noise_px=-1), "negative"),
+        (lambda p: p.update(line_noise_px="1"), "number"),
+        (lambda p: p.update(focal_px=0), "positive"),
+        (lambda p: p.update(focal_px=True), "number"),
+        (lambda p: p.update(axes={"x": "+Q"}), "axes.x"),
+        (lambda p: p.update(axes={"x": "+Y"}), "same scene axis"),
+        (lambda p: p.update(options={"weighting": "best"}), "weighting"),
+        (lambda p: p.update(options={"joint": "yes"}), "true or false"),
+        (lambda p: p.update(estimate_principal_point=True), "three line sets"),
+        (lambda p: p.update(grid={"points": []}), "both lines and grid"),
+        (lambda p: p.update(scale={"point": [1, 2]}), "distance"),
+        (lambda p: p.update(scale={"point": [1, 2], "distance": 0}), "positive"),
+        (lambda p: p.update(origin=[1, 2, 3]), "pair of pixel"),
+        (lambda p: p["lines"]["x"].__setitem__(0, [1e12, 0, 0, 0]), "implausibly far"),
+    ],
+)
 def test_bad_inputs_raise_calibration_error(mutate, message):
     rng = np.random.default_rng(19)
     R, h, f, pp, size = manhattan_camera(rng)
@@ -351,25 +360,37 @@ def test_bad_inputs_raise_calibration_error(mutate, message):
 
 def test_not_orthogonal_for_any_focal_length():
     # Two sets converging to vanishing points on the same side of the principal point.
-    prob = {"image_size": [1000, 800], "lines": {
-        "x": [[100, 100, 900, 150], [100, 300, 900, 250]],
-        "y": [[100, 500, 900, 450], [100, 700, 900, 640]]}}
+    prob = {
+        "image_size": [1000, 800],
+        "lines": {
+            "x": [[100, 100, 900, 150], [100, 300, 900, 250]],
+            "y": [[100, 500, 900, 450], [100, 700, 900, 640]],
+        },
+    }
     with pytest.raises(CalibrationError, match="x and y lines meet at vanishing points that are not orth"):
         solve_problem(prob)
 
 
 def test_all_lines_through_one_point():
-    prob = {"image_size": [1000, 800], "lines": {
-        "x": [[100, 100, 500, 400], [900, 100, 500, 400]],
-        "y": [[100, 700, 500, 400], [900, 700, 500, 400]]}}
+    prob = {
+        "image_size": [1000, 800],
+        "lines": {
+            "x": [[100, 100, 500, 400], [900, 100, 500, 400]],
+            "y": [[100, 700, 500, 400], [900, 700, 500, 400]],
+        },
+    }
     with pytest.raises(CalibrationError, match="pass through one point"):
         solve_problem(prob)
 
 
 def test_collinear_set_is_an_error():
-    prob = {"image_size": [1000, 800], "lines": {
-        "x": [[100, 100, 300, 200], [500, 300, 700, 400]],
-        "y": [[100, 700, 500, 400], [900, 700, 500, 400]]}}
+    prob = {
+        "image_size": [1000, 800],
+        "lines": {
+            "x": [[100, 100, 300, 200], [500, 300, 700, 400]],
+            "y": [[100, 700, 500, 400], [900, 700, 500, 400]],
+        },
+    }
     with pytest.raises(CalibrationError, match="x set all lie on one line"):
         solve_problem(prob)
 
@@ -394,8 +415,11 @@ def test_numpy_arrays_are_accepted_like_lists():
     rng = np.random.default_rng(21)
     R, h, f, pp, size = manhattan_camera(rng)
     prob = _problem(R, h, f, pp, size, "xy", rng)
-    arr = {"image_size": np.array(size), "principal_point": pp,
-           "lines": {k: np.array(v) for k, v in prob["lines"].items()}}
+    arr = {
+        "image_size": np.array(size),
+        "principal_point": pp,
+        "lines": {k: np.array(v) for k, v in prob["lines"].items()},
+    }
     assert solve_problem(arr)["focal_px"] == pytest.approx(solve_problem(prob)["focal_px"], rel=1e-15)
 
 

@@ -112,8 +112,16 @@ def _plain(x):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_plain_result_check_agrees_with_the_converting_walk(bad):
     base = {
-        "a": 1.5, "b": [1.0, 2.0, 3], "c": [[1.0, 0.0], [0.5, 2.0]], "d": {"e": [0.1, 0.2], "f": None},
-        "g": "text", "h": True, "i": 3, "j": [None, [1.0, 2.0]], "k": [], "l": ["w1", "w2"],
+        "a": 1.5,
+        "b": [1.0, 2.0, 3],
+        "c": [[1.0, 0.0], [0.5, 2.0]],
+        "d": {"e": [0.1, 0.2], "f": None},
+        "g": "text",
+        "h": True,
+        "i": 3,
+        "j": [None, [1.0, 2.0]],
+        "k": [],
+        "l": ["w1", "w2"],
     }
     assert _plain(base) is True
     assert _finalized(base) == ("ok", base)

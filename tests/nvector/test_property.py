@@ -9,8 +9,26 @@ from hypothesis import strategies as st
 
 from kanatani_addon.nvector import CalibrationError, solve_problem
 
-CORRUPTIONS = ["none", "none", "none", "none", "parallel", "duplicate", "zero", "collinear", "nan", "huge",
-               "same_vp", "one_line", "noise", "tiny", "wrong_set", "edge_points", "far_vp", "string"]
+CORRUPTIONS = [
+    "none",
+    "none",
+    "none",
+    "none",
+    "parallel",
+    "duplicate",
+    "zero",
+    "collinear",
+    "nan",
+    "huge",
+    "same_vp",
+    "one_line",
+    "noise",
+    "tiny",
+    "wrong_set",
+    "edge_points",
+    "far_vp",
+    "string",
+]
 
 coord = st.one_of(
     st.floats(min_value=-200, max_value=1200, allow_nan=False),
@@ -19,12 +37,20 @@ coord = st.one_of(
     st.integers(min_value=-10, max_value=1000),
 )
 segment = st.lists(coord, min_size=4, max_size=4)
-weird = st.one_of(st.none(), st.booleans(), st.text(max_size=3), st.lists(st.integers(), max_size=5),
-                  st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
+weird = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.text(max_size=3),
+    st.lists(st.integers(), max_size=5),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
 line = st.one_of(
-    segment, segment, segment,
-    st.builds(lambda pts: {"edge_points": pts},
-              st.lists(st.lists(coord, min_size=2, max_size=2), max_size=6)),
+    segment,
+    segment,
+    segment,
+    st.builds(
+        lambda pts: {"edge_points": pts}, st.lists(st.lists(coord, min_size=2, max_size=2), max_size=6)
+    ),
     weird,
 )
 line_set = st.one_of(st.lists(line, min_size=0, max_size=6), weird)
@@ -83,8 +109,9 @@ def problems(draw):
     if kind < 5:
         p["lines"] = draw(perspective_sets())
     elif kind < 7:
-        sets = draw(st.lists(st.sampled_from(["x", "y", "z", "x", "y", "w"]), min_size=0, max_size=3,
-                             unique=True))
+        sets = draw(
+            st.lists(st.sampled_from(["x", "y", "z", "x", "y", "w"]), min_size=0, max_size=3, unique=True)
+        )
         p["lines"] = {k: draw(line_set) for k in sets}
     elif kind < 9:
         points = st.lists(st.lists(coord, min_size=2, max_size=2), min_size=0, max_size=10)
@@ -99,18 +126,37 @@ def problems(draw):
         ("principal_point", pix, st.one_of(st.lists(coord, min_size=2, max_size=2), weird)),
         ("focal_px", st.floats(100, 5000), st.one_of(st.floats(allow_nan=True, allow_infinity=True), weird)),
         ("line_noise_px", st.floats(0.0, 5), st.one_of(st.floats(allow_nan=True), weird)),
-        ("axes", st.fixed_dictionaries({"x": st.sampled_from(["+X", "-X", "+Y"]),
-                                        "y": st.sampled_from(["+Y", "-Y", "+X"])}),
-         st.one_of(st.dictionaries(st.sampled_from("xyz"), st.sampled_from(["+Q", 3, "Z"]), max_size=3),
-                   weird)),
-        ("scale", st.fixed_dictionaries({"origin": pix, "point": pix, "distance": st.floats(0.01, 100)}),
-         st.one_of(st.fixed_dictionaries({"point": st.lists(coord, min_size=2, max_size=2),
-                                          "distance": st.one_of(st.floats(allow_nan=True), weird)}), weird)),
+        (
+            "axes",
+            st.fixed_dictionaries(
+                {"x": st.sampled_from(["+X", "-X", "+Y"]), "y": st.sampled_from(["+Y", "-Y", "+X"])}
+            ),
+            st.one_of(
+                st.dictionaries(st.sampled_from("xyz"), st.sampled_from(["+Q", 3, "Z"]), max_size=3), weird
+            ),
+        ),
+        (
+            "scale",
+            st.fixed_dictionaries({"origin": pix, "point": pix, "distance": st.floats(0.01, 100)}),
+            st.one_of(
+                st.fixed_dictionaries(
+                    {
+                        "point": st.lists(coord, min_size=2, max_size=2),
+                        "distance": st.one_of(st.floats(allow_nan=True), weird),
+                    }
+                ),
+                weird,
+            ),
+        ),
         ("origin", pix, st.one_of(st.lists(coord, min_size=2, max_size=2), weird)),
         ("estimate_principal_point", st.booleans(), weird),
-        ("options", st.fixed_dictionaries({"weighting": st.sampled_from(["optimal", "uniform"]),
-                                           "joint": st.booleans()}),
-         st.one_of(st.fixed_dictionaries({"weighting": st.sampled_from(["best", 1])}), weird)),
+        (
+            "options",
+            st.fixed_dictionaries(
+                {"weighting": st.sampled_from(["optimal", "uniform"]), "joint": st.booleans()}
+            ),
+            st.one_of(st.fixed_dictionaries({"weighting": st.sampled_from(["best", 1])}), weird),
+        ),
     ]:
         value, present = _maybe(draw, valid, invalid)
         if present:
@@ -169,8 +215,9 @@ def _random_problem(seed):
         L[0, 0] = 10.0 ** rng.integers(5, 300)
     elif kind == "same_vp":
         other = "xyz"[(("xyz".index(name)) + 1) % nsets]
-        lines[other][:, 2:] = lines[other][:, :2] + 0.5 * (L[0, 2:] + (L[0, 2:] - L[0, :2]) * 50
-                                                         - lines[other][:, :2])
+        lines[other][:, 2:] = lines[other][:, :2] + 0.5 * (
+            L[0, 2:] + (L[0, 2:] - L[0, :2]) * 50 - lines[other][:, :2]
+        )
     elif kind == "one_line":
         lines[name] = L[:1]
     elif kind == "noise":
@@ -196,17 +243,23 @@ def _random_problem(seed):
     if rng.random() < 0.3:
         prob["line_noise_px"] = float(rng.choice([0.0, 0.3, 2.0]))
     if rng.random() < 0.3:
-        prob["scale"] = {"origin": (rng.uniform(0, 1, 2) * [W, H]).tolist(),
-                         "point": (rng.uniform(0, 1, 2) * [W, H]).tolist(),
-                         "distance": float(rng.uniform(0.1, 9))}
+        prob["scale"] = {
+            "origin": (rng.uniform(0, 1, 2) * [W, H]).tolist(),
+            "point": (rng.uniform(0, 1, 2) * [W, H]).tolist(),
+            "distance": float(rng.uniform(0.1, 9)),
+        }
     if rng.random() < 0.2:
         prob["origin"] = (rng.uniform(-1, 2, 2) * [W, H]).tolist()
     if rng.random() < 0.2:
-        prob["axes"] = {"x": str(rng.choice(["+X", "-X", "+Y", "-Z"])),
-                        "y": str(rng.choice(["+Y", "-Y", "+X"]))}
+        prob["axes"] = {
+            "x": str(rng.choice(["+X", "-X", "+Y", "-Z"])),
+            "y": str(rng.choice(["+Y", "-Y", "+X"])),
+        }
     if rng.random() < 0.2:
-        prob["options"] = {"weighting": str(rng.choice(["optimal", "uniform"])),
-                           "joint": bool(rng.random() < 0.5)}
+        prob["options"] = {
+            "weighting": str(rng.choice(["optimal", "uniform"])),
+            "joint": bool(rng.random() < 0.5),
+        }
     if nsets == 3 and rng.random() < 0.3:
         prob["estimate_principal_point"] = True
     return prob

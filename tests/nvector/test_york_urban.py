@@ -65,9 +65,11 @@ def test_york_urban_median_focal_error():
         joint.append(abs(res["focal_px"] - d["focal_px"]))
         joint_covered.append(res["focal_ci95_px"][0] <= d["focal_px"] <= res["focal_ci95_px"][1])
     assert len(best) == 51
-    print(f"\nYork Urban: best pair median |f error| {np.median(best):.2f} px, "
-          f"joint three groups {np.median(joint):.2f} px (51 images); 95% intervals cover the truth in "
-          f"{100 * np.mean(covered):.0f}% (best pair) and {100 * np.mean(joint_covered):.0f}% (joint)")
+    print(
+        f"\nYork Urban: best pair median |f error| {np.median(best):.2f} px, "
+        f"joint three groups {np.median(joint):.2f} px (51 images); 95% intervals cover the truth in "
+        f"{100 * np.mean(covered):.0f}% (best pair) and {100 * np.mean(joint_covered):.0f}% (joint)"
+    )
     assert np.median(best) <= 14.0
     assert np.median(joint) <= 14.0
     assert np.mean(joint_covered) >= 0.65
