@@ -18,7 +18,7 @@ if "bpy" not in sys.modules and not os.environ.get("KANATANI_TEST_USER_DIR"):
 # import mode (which lets tests/nvector and tests/blender both have a test_cli.py) nothing else puts their
 # folders on sys.path.
 _TESTS = os.path.dirname(os.path.abspath(__file__))
-for _sub in ("nvector", "blender"):
+for _sub in ("nvector", "blender", "ui"):
     _path = os.path.join(_TESTS, _sub)
     if _path not in sys.path:
         sys.path.insert(0, _path)

@@ -7,9 +7,9 @@ before it are unregistered again, so a failed enable leaves no classes behind.
 
 import importlib
 
-# Imported when Blender calls register(), not at package import: the pure halves of tool.py, overlay.py and
-# raster.py then import without bpy (their tests run in plain Python).
-MODULES = ("preferences", "properties", "operators", "snap_ops", "tool", "overlay", "panels", "cli")
+# Imported when Blender calls register(), not at package import, so that ``import kanatani_addon`` works
+# without bpy (the CLI, and the pure ui/ and nvector/ packages).
+MODULES = ("preferences", "properties", "operators", "snap_ops", "tool", "overlay", "raster", "panels", "cli")
 
 _registered = []
 

@@ -12,10 +12,9 @@ user profile would be a defect of the test suite. Operator tests drive the INSTA
 ``bpy.ops.kanatani.*``; pure helpers are taken from the installed package too (``installed(...)``), never
 from the source tree.
 
-Without bpy (a Python that has no Blender module) the modules that need it are not collected
-(``collect_ignore``), and the pure ones (the tool's state machine, the overlay geometry and raster) still
-run: a module needs bpy when it imports bpy, mathutils, bpy_extras, gpu, blf or bmesh, or the shared test
-support (which imports bpy), at module level.
+Every test here but the real-GUI one (test_gui_marking.py, which starts its own Blender) needs bpy; without
+it they are not collected. The pure interaction logic (the tool's state
+machine, the overlay geometry and raster) is tested in tests/ui/, which needs no Blender.
 """
 
 import importlib
@@ -25,7 +24,6 @@ import sys
 import tempfile
 
 import pytest
-from module_imports import modules_needing_bpy
 
 _IN_BLENDER = sys.modules.get("bpy") is not None  # a real Blender imports bpy before any script runs
 if not _IN_BLENDER:
@@ -41,13 +39,13 @@ except ImportError:
     bpy = None
 
 if bpy is None:
-    collect_ignore = modules_needing_bpy(os.path.dirname(os.path.abspath(__file__)))
+    _HERE = os.path.dirname(os.path.abspath(__file__))
+    collect_ignore = sorted(
+        name for name in os.listdir(_HERE) if name.startswith("test_") and name != "test_gui_marking.py"
+    )
 
     def pytest_report_header(config):
-        return (
-            f"tests/blender: bpy is not importable; {len(collect_ignore)} modules that need it are not "
-            "collected, the pure ones run"
-        )
+        return "tests/blender: bpy is not importable; the tests that need it are not collected"
 else:
     from blender_test_support import EXT_ID, MODULE, ROOT, ensure_enabled  # noqa: E402
 

@@ -38,7 +38,7 @@ def plain_image(name, width, height, color, float_buffer=False):
 
 
 def test_the_board_sample_exports_its_pixels_with_the_overlay(empty_scene, tmp_path):
-    overlay = installed("kanatani_addon.blender.overlay")
+    geometry = installed("kanatani_addon.ui.overlay")
     image = load_sample("board")
     before = len(bpy.data.images)
     path = tmp_path / "board_overlay.png"
@@ -52,19 +52,19 @@ def test_the_board_sample_exports_its_pixels_with_the_overlay(empty_scene, tmp_p
     # each grid point is a filled disc in the grid colour, centred on the marked pixel
     result = json.loads(image.kanatani.result_json)
     for x, y in [tuple(p.co) for p in image.kanatani.grid_points]:
-        assert picture[int(y), int(x)] == pytest.approx(overlay.GRID_COLOR[:3], abs=1.0 / 255)
+        assert picture[int(y), int(x)] == pytest.approx(geometry.GRID_COLOR[:3], abs=1.0 / 255)
     # the reprojected Z axis leaves P9 upwards in blue
     origin, z_tip = np.array(result["board_points_px"][8]), None
     assert origin == pytest.approx([tuple(p.co) for p in image.kanatani.grid_points][8], abs=1e-3)
-    axis = overlay.build_overlay(installed("kanatani_addon.blender.tool").image_marks(image), result)
-    (z_axis,) = [s for s in axis.of_kind("axis") if s.color[:3] == overlay.AXIS_COLORS["Z"][:3]]
+    axis = geometry.build_overlay(installed("kanatani_addon.blender.tool").image_marks(image), result)
+    (z_axis,) = [s for s in axis.of_kind("axis") if s.color[:3] == geometry.AXIS_COLORS["Z"][:3]]
     z_tip = np.array(z_axis.p2)
     mid = (origin + 0.6 * (z_tip - origin)).astype(int)
-    assert picture[mid[1], mid[0]] == pytest.approx(overlay.AXIS_COLORS["Z"][:3], abs=1.0 / 255)
+    assert picture[mid[1], mid[0]] == pytest.approx(geometry.AXIS_COLORS["Z"][:3], abs=1.0 / 255)
 
 
 def test_lines_are_drawn_in_their_axis_colours_at_their_pixels(empty_scene, tmp_path):
-    overlay = installed("kanatani_addon.blender.overlay")
+    geometry = installed("kanatani_addon.ui.overlay")
     image = plain_image("flat", 320, 240, (0.25, 0.25, 0.25))
     ops = bpy.ops.kanatani
     assert ops.add_line(image_name=image.name, p1=(20.0, 30.5), p2=(200.0, 30.5)) == {"FINISHED"}
@@ -74,8 +74,8 @@ def test_lines_are_drawn_in_their_axis_colours_at_their_pixels(empty_scene, tmp_
     path = tmp_path / "flat.png"
     assert ops.export_overlay_image(image_name=image.name, filepath=str(path)) == {"FINISHED"}
     picture = read_png(path)
-    assert picture[30, 100] == pytest.approx(overlay.AXIS_COLORS["X"][:3], abs=1.0 / 255)
-    assert picture[120, 280] == pytest.approx(overlay.AXIS_COLORS["Z"][:3], abs=1.0 / 255)
+    assert picture[30, 100] == pytest.approx(geometry.AXIS_COLORS["X"][:3], abs=1.0 / 255)
+    assert picture[120, 280] == pytest.approx(geometry.AXIS_COLORS["Z"][:3], abs=1.0 / 255)
     assert picture[200, 100] == pytest.approx([0.25, 0.25, 0.25], abs=1.0 / 255)
     assert picture[33, 100] == pytest.approx([0.25, 0.25, 0.25], abs=1.0 / 255)  # 2.5 px off a 2 px line
 
@@ -83,7 +83,7 @@ def test_lines_are_drawn_in_their_axis_colours_at_their_pixels(empty_scene, tmp_
     assert ops.export_overlay_image(image_name=image.name, filepath=str(padded), margin=0.25) == {"FINISHED"}
     picture = read_png(padded)
     assert picture.shape == (240 + 2 * 60, 320 + 2 * 80, 3)
-    assert picture[60 + 30, 80 + 100] == pytest.approx(overlay.AXIS_COLORS["X"][:3], abs=1.0 / 255)
+    assert picture[60 + 30, 80 + 100] == pytest.approx(geometry.AXIS_COLORS["X"][:3], abs=1.0 / 255)
 
 
 def test_a_float_image_is_written_in_display_values(empty_scene, tmp_path):
@@ -127,6 +127,7 @@ def test_missing_folders_are_created(empty_scene, tmp_path):
 
 def test_snapped_lines_export_their_edge_points_when_the_image_shows_them(empty_scene, tmp_path):
     overlay = installed("kanatani_addon.blender.overlay")
+    geometry = installed("kanatani_addon.ui.overlay")
     snap_ops = installed("kanatani_addon.blender.snap_ops")
     prefs = installed("kanatani_addon.blender.preferences").addon_preferences()
     image = load_sample("board_lines")
@@ -149,13 +150,15 @@ def test_snapped_lines_export_their_edge_points_when_the_image_shows_them(empty_
     assert overlay.shown_edge_points(image) == (None, 20.0)
     assert bpy.ops.kanatani.export_overlay_image(image_name=image.name, filepath=str(without)) == {"FINISHED"}
     a, b = read_png(with_points), read_png(without)
-    alpha = overlay.EDGE_POINT_COLOR[3]
+    alpha = geometry.EDGE_POINT_COLOR[3]
     settings = image.kanatani
     references = np.array([tuple(settings.reference_origin), tuple(settings.reference_point)])
     # the export draws a dot every 3 x export_scale pixels along each line (the points are a pixel apart)
     marks = installed("kanatani_addon.blender.tool").image_marks(image)
-    spacing = 3.0 * installed("kanatani_addon.blender.raster").export_scale(image.size)
-    dots = overlay.build_overlay(marks, edge_points=entries, edge_point_spacing=spacing).of_kind("edge_point")
+    spacing = 3.0 * installed("kanatani_addon.ui.raster").export_scale(image.size)
+    dots = geometry.build_overlay(marks, edge_points=entries, edge_point_spacing=spacing).of_kind(
+        "edge_point"
+    )
     assert 3.0 < sum(len(p) for _s, _i, p, _r in entries) / len(dots) <= spacing
     checked = 0
     for dot in dots[::7]:

@@ -19,6 +19,12 @@ def tool(extension):
     return installed("kanatani_addon.blender.tool")
 
 
+@pytest.fixture
+def ui_tool(extension):
+    """The tool's state machine (pure) as installed with the extension."""
+    return installed("kanatani_addon.ui.tool")
+
+
 def flat_image(name="marks", width=400, height=300):
     image = bpy.data.images.new(name, width, height)
     image.pixels.foreach_set(np.full(width * height * 4, 0.5, dtype=np.float32))
@@ -61,21 +67,21 @@ def test_disable_removes_the_tool_and_the_overlay_and_enable_restores_them(tool)
     assert overlay._handle is not None and hasattr(bpy.types, "KANATANI_OT_mark_tool")
 
 
-def test_actions_through_the_operators_match_the_pure_model(empty_scene, tool):
+def test_actions_through_the_operators_match_the_pure_model(empty_scene, tool, ui_tool):
     image = flat_image()
     marks = tool.image_marks(image)
     steps = [
-        [tool.AddLine(0, (10.0, 20.0), (200.0, 40.0))],  # no set yet: add_line creates the X set
-        [tool.AddLine(0, (15.0, 120.0), (210.0, 130.0))],
-        [tool.MoveEndpoint(0, 1, 1, (220.5, 131.25))],
-        [tool.MoveLine(0, 0, (12.0, 22.0), (202.0, 42.0))],
-        [tool.MoveLine(0, 0, (202.0, 42.0), (392.0, 62.0))],  # new p1 = old p2: moved in the safe order
-        [tool.RemoveLine(0, 0)],
+        [ui_tool.AddLine(0, (10.0, 20.0), (200.0, 40.0))],  # no set yet: add_line creates the X set
+        [ui_tool.AddLine(0, (15.0, 120.0), (210.0, 130.0))],
+        [ui_tool.MoveEndpoint(0, 1, 1, (220.5, 131.25))],
+        [ui_tool.MoveLine(0, 0, (12.0, 22.0), (202.0, 42.0))],
+        [ui_tool.MoveLine(0, 0, (202.0, 42.0), (392.0, 62.0))],  # new p1 = old p2: moved in the safe order
+        [ui_tool.RemoveLine(0, 0)],
     ]
     for actions in steps:
         for action in actions:
             assert tool.apply_action(image, action)
-        marks = tool.apply_actions(marks, actions)
+        marks = ui_tool.apply_actions(marks, actions)
         got = tool.image_marks(image)
         assert [s.axis for s in got.line_sets] == [s.axis for s in marks.line_sets]
         for have, want in zip(got.line_sets, marks.line_sets, strict=True):
@@ -83,49 +89,49 @@ def test_actions_through_the_operators_match_the_pure_model(empty_scene, tool):
     assert image.kanatani.line_sets[0].lines[0].p2[:] == pytest.approx((220.5, 131.25))
 
 
-def test_select_makes_the_line_and_its_set_active(empty_scene, tool):
+def test_select_makes_the_line_and_its_set_active(empty_scene, tool, ui_tool):
     image = flat_image()
     ops = bpy.ops.kanatani
     ops.add_line(image_name=image.name, p1=(10.0, 10.0), p2=(100.0, 12.0))
     ops.add_line(image_name=image.name, p1=(10.0, 50.0), p2=(100.0, 55.0))
     ops.add_line_set(image_name=image.name, axis="Y")
     assert image.kanatani.active_set_index == 1
-    assert tool.apply_action(image, tool.Select(0, 0))
+    assert tool.apply_action(image, ui_tool.Select(0, 0))
     assert image.kanatani.active_set_index == 0 and image.kanatani.line_sets[0].active_line_index == 0
-    assert not tool.apply_action(image, tool.Select(None, None))
+    assert not tool.apply_action(image, ui_tool.Select(None, None))
 
 
-def test_grid_and_reference_actions(empty_scene, tool):
+def test_grid_and_reference_actions(empty_scene, tool, ui_tool):
     image = flat_image()
     image.kanatani.mode = "GRID"
-    assert tool.apply_action(image, tool.SetGridPoint(0, (30.5, 40.25)))
-    assert tool.apply_action(image, tool.SetGridPoint(1, (60.0, 40.0)))
+    assert tool.apply_action(image, ui_tool.SetGridPoint(0, (30.5, 40.25)))
+    assert tool.apply_action(image, ui_tool.SetGridPoint(1, (60.0, 40.0)))
     assert tool.image_marks(image).grid_points[:3] == ((30.5, 40.25), (60.0, 40.0), None)
-    assert tool.apply_action(image, tool.ClearGridPoint(0))
+    assert tool.apply_action(image, ui_tool.ClearGridPoint(0))
     assert tool.image_marks(image).next_grid_index() == 0
 
     image.kanatani.mode = "LINES"
-    assert tool.apply_action(image, tool.SetReferencePoint("ORIGIN", (200.0, 250.0)))
-    assert tool.apply_action(image, tool.SetReferencePoint("POINT", (260.0, 250.0)))
+    assert tool.apply_action(image, ui_tool.SetReferencePoint("ORIGIN", (200.0, 250.0)))
+    assert tool.apply_action(image, ui_tool.SetReferencePoint("POINT", (260.0, 250.0)))
     marks = tool.image_marks(image)
     assert marks.reference_origin == (200.0, 250.0) and marks.reference_point == (260.0, 250.0)
-    assert tool.apply_action(image, tool.ClearReferencePoint("POINT"))
+    assert tool.apply_action(image, ui_tool.ClearReferencePoint("POINT"))
     assert tool.image_marks(image).reference_point is None
 
 
-def test_a_refused_action_raises_the_operators_sentence(empty_scene, tool):
+def test_a_refused_action_raises_the_operators_sentence(empty_scene, tool, ui_tool):
     image = flat_image()
     image.kanatani.mode = "GRID"
     with pytest.raises(RuntimeError) as info:
-        tool.apply_action(image, tool.AddLine(0, (1.0, 1.0), (50.0, 50.0)))
-    assert "Grid Board mode" in tool._op_error(info.value)
-    assert not tool._op_error(info.value).startswith("Error")
+        tool.apply_action(image, ui_tool.AddLine(0, (1.0, 1.0), (50.0, 50.0)))
+    assert "Grid Board mode" in ui_tool._op_error(info.value)
+    assert not ui_tool._op_error(info.value).startswith("Error")
 
 
-def test_the_session_starts_afresh_for_another_image(empty_scene, tool):
+def test_the_session_starts_afresh_for_another_image(empty_scene, tool, ui_tool):
     a, b = flat_image("a"), flat_image("b")
     session = tool._Session()
-    session.bind(a, None).handle(tool.Event("MOVE", 5.0, 5.0), tool.image_marks(a))
+    session.bind(a, None).handle(ui_tool.Event("MOVE", 5.0, 5.0), tool.image_marks(a))
     assert session.tool.preview(tool.image_marks(a)).cursor == (5.0, 5.0)
     session.bind(b, None)
     assert session.tool.preview(tool.image_marks(b)).cursor is None and session.image_name == "b"
@@ -168,11 +174,12 @@ def _mark_again_off_by(tool, image, set_index, line_index, offset_px, turn_deg):
     start, end = mid - half + offset_px * normal, mid + half + offset_px * normal
     image.kanatani.active_set_index = set_index
     marks = tool.image_marks(image)
-    machine = tool.MarkingTool()
-    actions = machine.handle(tool.Event("PRESS", *start), marks)
-    actions += machine.handle(tool.Event("MOVE", *((start + end) / 2)), marks)
-    actions += machine.handle(tool.Event("RELEASE", *end), marks)
-    assert any(isinstance(a, tool.AddLine) for a in actions)
+    ui_tool = installed("kanatani_addon.ui.tool")
+    machine = ui_tool.MarkingTool()
+    actions = machine.handle(ui_tool.Event("PRESS", *start), marks)
+    actions += machine.handle(ui_tool.Event("MOVE", *((start + end) / 2)), marks)
+    actions += machine.handle(ui_tool.Event("RELEASE", *end), marks)
+    assert any(isinstance(a, ui_tool.AddLine) for a in actions)
     return true, actions, marks
 
 
@@ -201,14 +208,14 @@ def test_a_line_drawn_with_snap_on_release_lands_on_the_edge_and_is_solved_again
     assert problem.result_is_current(image) and image.kanatani.error == ""
 
 
-def test_a_released_endpoint_snaps_the_line_again(scene, tool):
+def test_a_released_endpoint_snaps_the_line_again(scene, tool, ui_tool):
     snap_ops = installed("kanatani_addon.blender.snap_ops")
     assert bpy.ops.kanatani.load_sample(sample="board_lines") == {"FINISHED"}
     image = bpy.data.images["board.png"]
     true = tuple(image.kanatani.line_sets[1].lines[0].p1) + tuple(image.kanatani.line_sets[1].lines[0].p2)
     marks = tool.image_marks(image)
     moved = (true[0] + 1.5, true[1] - 1.0)
-    actions = [tool.MoveEndpoint(1, 0, 0, moved)]
+    actions = [ui_tool.MoveEndpoint(1, 0, 0, moved)]
     reports = Reports()
     changed, message = tool.finish_gesture(reports, image, actions, marks, tool.snap_on_release(image))
     line = image.kanatani.line_sets[1].lines[0]
@@ -218,11 +225,11 @@ def test_a_released_endpoint_snaps_the_line_again(scene, tool):
     assert math.hypot(line.p2[0] - true[2], line.p2[1] - true[3]) < 0.05
 
 
-def test_a_failed_snap_is_a_warning_and_leaves_the_drawn_line(scene, tool):
+def test_a_failed_snap_is_a_warning_and_leaves_the_drawn_line(scene, tool, ui_tool):
     snap_ops = installed("kanatani_addon.blender.snap_ops")
     image = flat_image("flat", 400, 300)
     marks = tool.image_marks(image)
-    actions = [tool.AddLine(0, (20.0, 30.0), (300.0, 60.0)), tool.Select(0, 0)]
+    actions = [ui_tool.AddLine(0, (20.0, 30.0), (300.0, 60.0)), ui_tool.Select(0, 0)]
     reports = Reports()
     changed, message = tool.finish_gesture(reports, image, actions, marks, tool.snap_on_release(image))
     line = image.kanatani.line_sets[0].lines[0]

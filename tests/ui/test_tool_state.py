@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from kanatani_addon.blender.tool import (
+from kanatani_addon.ui.tool import (
     GRID_POINT_COUNT,
     HANDLE_RADIUS_PX,
     AddLine,

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from kanatani_addon.blender import overlay as ov
-from kanatani_addon.blender import raster
-from kanatani_addon.blender.tool import Event, LineSetMarks, MarkingTool, Marks
+from kanatani_addon.ui import overlay as ov
+from kanatani_addon.ui import raster
+from kanatani_addon.ui.tool import Event, LineSetMarks, MarkingTool, Marks
 
 
 def slanted(angle_deg=23.0, origin=(120.0, 80.0), length=300.0):

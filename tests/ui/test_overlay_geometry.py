@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kanatani_addon.blender import overlay as ov
-from kanatani_addon.blender.tool import (
+from kanatani_addon.ui import overlay as ov
+from kanatani_addon.ui.tool import (
     Event,
     LineSetMarks,
     MarkingTool,

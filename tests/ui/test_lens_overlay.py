@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kanatani_addon.blender import overlay as ov
-from kanatani_addon.blender import raster
-from kanatani_addon.blender.tool import LineSetMarks, Marks
 from kanatani_addon.nvector import solve_problem
 from kanatani_addon.nvector.distortion import distort_pixels, undistort_pixels
+from kanatani_addon.ui import overlay as ov
+from kanatani_addon.ui import raster
+from kanatani_addon.ui.tool import LineSetMarks, Marks
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "samples" / "board"

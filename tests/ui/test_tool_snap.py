@@ -4,7 +4,7 @@ happens on a refusal (carry_out with a fake apply and a fake snap; runs without 
 
 from test_tool_state import two_sets  # the same two line sets as the tool's state tests
 
-from kanatani_addon.blender.tool import (
+from kanatani_addon.ui.tool import (
     AddLine,
     Event,
     GestureOutcome,

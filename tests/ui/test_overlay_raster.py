@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from kanatani_addon.blender import overlay as ov
-from kanatani_addon.blender import raster
-from kanatani_addon.blender.tool import LineSetMarks, Marks
+from kanatani_addon.ui import overlay as ov
+from kanatani_addon.ui import raster
+from kanatani_addon.ui.tool import LineSetMarks, Marks
 
 RED = (1.0, 0.0, 0.0, 1.0)
 
