@@ -16,110 +16,37 @@ touches the marks.
 import json
 import math
 import os
-import traceback
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatVectorProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..nvector.errors import CalibrationError
+from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
+from .live import suspend_live_solve
 from .problem import (
     image_size,
     marks_digest,
     parse_problem_marks,
     problem_from_image,
     result_from_image,
-    result_is_current,
     write_marks,
 )
-from .properties import GRID_POINT_COUNT, ensure_grid_points, keep_image, next_grid_point, suspend_live_solve
+from .properties import ensure_grid_points, keep_image, next_grid_point
+from .solving import (
+    calibration_core,
+    current_result,
+    solve_if_live,
+    solve_image,
+    solve_problem_dict,
+    unexpected_message,
+)
 
 ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SAMPLES_DIR = os.path.join(ADDON_ROOT, "samples")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".webp", ".bmp")
 USABLE_IMAGE_TYPES = {"IMAGE", "UV_TEST"}
-
-
-# --- solving ------------------------------------------------------------------------------------------------
-
-
-def _core():
-    try:
-        from .. import nvector
-
-        nvector.solve_problem  # noqa: B018 - fail here, with a message, when the core is incomplete
-    except (ImportError, AttributeError):
-        raise CalibrationError(
-            "The calibration core is missing from this installation; reinstall the extension."
-        ) from None
-    return nvector
-
-
-def _unexpected(err, doing):
-    """A readable message for an exception that should not happen; the traceback goes to the console."""
-    traceback.print_exc()
-    return (
-        f"Unexpected problem while {doing} ({type(err).__name__}: {err}). Your marks are unchanged; "
-        "please report this with the exported marks (Export Marks)."
-    )
-
-
-def solve_problem_dict(problem):
-    """The core's result for a problem dict, checked to hold finite numbers only; raises CalibrationError."""
-    try:
-        result = _core().solve_problem(problem)
-        json.dumps(result, allow_nan=False)
-    except CalibrationError:
-        raise
-    except ValueError as err:
-        if "JSON compliant" in str(err) or "Out of range float" in str(err):
-            raise CalibrationError(
-                "The solver produced a non-finite number; the marks are probably degenerate (lines of a set "
-                "that are nearly the same line, or sets that are nearly parallel). Check them."
-            ) from None
-        raise CalibrationError(_unexpected(err, "solving")) from None
-    except Exception as err:  # never a traceback in the UI
-        raise CalibrationError(_unexpected(err, "solving")) from None
-    return result
-
-
-def solve_image(image):
-    """Solve an image's marks and store the result (or the error) on the image. Never raises.
-
-    Returns (result dict or None, error message or ""). Marks are never changed.
-    """
-    settings = image.kanatani
-    try:
-        problem = problem_from_image(image)
-        result = solve_problem_dict(problem)
-    except CalibrationError as err:
-        settings.result_json = ""
-        settings.result_digest = ""
-        settings.error = str(err)
-        return None, settings.error
-    settings.result_json = json.dumps(result, allow_nan=False)
-    settings.result_digest = marks_digest(image)
-    settings.error = ""
-    return result, ""
-
-
-def current_result(image):
-    """The image's result for its current marks: the stored one when current, else a fresh solve.
-
-    Raises CalibrationError when the marks cannot be solved. Stores a fresh result on the image.
-    """
-    if result_is_current(image):
-        return result_from_image(image)
-    result, error = solve_image(image)
-    if result is None:
-        raise CalibrationError(error)
-    return result
-
-
-def _live(image):
-    if image.kanatani.live_solve:
-        solve_image(image)
 
 
 # --- finding the image --------------------------------------------------------------------------------------
@@ -256,7 +183,7 @@ class _KanataniOperator:
         except CalibrationError as err:
             self.report({"ERROR"}, str(err))
         except Exception as err:  # never a traceback in the UI
-            self.report({"ERROR"}, _unexpected(err, self.doing))
+            self.report({"ERROR"}, unexpected_message(err, self.doing))
         return {"CANCELLED"}
 
     uses_image = True
@@ -302,7 +229,7 @@ class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
         line_set.active_line_index = len(line_set.lines) - 1
         settings.active_set_index = index
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -339,7 +266,7 @@ class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
         line_set.active_line_index = i
         settings.active_set_index = s
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -365,7 +292,7 @@ class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
         i = _line_index(line_set, self.line_index)
         line_set.lines.remove(i)
         line_set.active_line_index = max(0, min(line_set.active_line_index, len(line_set.lines) - 1))
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -428,7 +355,7 @@ class KANATANI_OT_remove_line_set(_KanataniOperator, bpy.types.Operator):
         s = _set_index(settings, self.set_index)
         settings.line_sets.remove(s)
         settings.active_set_index = max(0, min(settings.active_set_index, len(settings.line_sets) - 1))
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -474,7 +401,7 @@ class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
             points[index].co = (x, y)
             points[index].is_set = True
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -517,7 +444,7 @@ class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
             if not self.clear:
                 settings.reference = "SCALE"
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -564,7 +491,7 @@ class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
             settings.fused_result_json = ""
             settings.error = ""
         else:
-            _live(image)
+            solve_if_live(image)
         return {"FINISHED"}
 
 
@@ -731,7 +658,7 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
         settings = image.kanatani
         settings.lens_k1, settings.lens_k2, settings.lens_k3 = k1, k2, k3
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         if any((k1, k2, k3)):
             self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
         else:
@@ -772,7 +699,7 @@ class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelp
         marks = parse_problem_marks(problem, image_size(image))
         write_marks(image.kanatani, marks)
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         if marks["two_point_edge_lines"]:
             self.report(
                 {"INFO"},
@@ -984,7 +911,7 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
     )
 
     def run(self, context, image):
-        nvector = _core()
+        nvector = calibration_core()
         chosen = []
         for img in bpy.data.images:
             settings = img.kanatani
@@ -1023,7 +950,7 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
         except CalibrationError:
             raise
         except Exception as err:
-            raise CalibrationError(_unexpected(err, "fusing")) from None
+            raise CalibrationError(unexpected_message(err, "fusing")) from None
         poses = []
         if self.resolve_poses or self.place_cameras:
             for img, problem in chosen:
@@ -1153,11 +1080,11 @@ class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
             except CalibrationError as err:
                 raise CalibrationError(f"Image '{img.name}': {err}") from None
         try:
-            motion = _core().relative_motion_results(results[0], results[1])
+            motion = calibration_core().relative_motion_results(results[0], results[1])
         except CalibrationError:
             raise
         except Exception as err:
-            raise CalibrationError(_unexpected(err, "computing the motion")) from None
+            raise CalibrationError(unexpected_message(err, "computing the motion")) from None
         if self.place_cameras:
             for img in images:
                 camera_apply._check_target(context.scene, img, "NEW")

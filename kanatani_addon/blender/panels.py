@@ -19,10 +19,12 @@ from bpy.props import EnumProperty, IntVectorProperty, PointerProperty
 from bpy.types import Menu, Panel, PropertyGroup, UIList
 from mathutils import Matrix
 
+from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
 from . import preferences, snap_ops
+from .edge_marks import edge_point_residuals, line_edge_points
 from .problem import result_from_image, result_is_current
-from .properties import GRID_POINT_COUNT, edge_point_residuals, line_edge_points, next_grid_point
+from .properties import next_grid_point
 
 CATEGORY = "Calibrate"
 GRID_DIAGRAM = ("P1  P2  P3", "P8  P9  P4", "P7  P6  P5")

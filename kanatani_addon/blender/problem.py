@@ -22,10 +22,10 @@ import numpy as np
 
 from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
-from .properties import MIN_EDGE_POINTS, line_edge_points, set_edge_points
+from ..ui.tool import GRID_POINT_COUNT
+from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
 
 AXES = ("X", "Y", "Z")
-GRID_POINT_COUNT = 9
 
 
 def image_size(image):

@@ -43,16 +43,12 @@ from bpy.types import PropertyGroup
 
 from ..nvector.errors import CalibrationError
 from . import pixels
-from .operators import resolve_image, solve_image
+from .edge_marks import line_edge_points, set_edge_points
+from .live import suspend_live_solve
+from .operators import resolve_image
 from .problem import problem_line as _model_problem_line
-from .properties import (
-    KANATANI_PG_line,
-    ensure_grid_points,
-    keep_image,
-    line_edge_points,
-    set_edge_points,
-    suspend_live_solve,
-)
+from .properties import KANATANI_PG_line, ensure_grid_points, keep_image
+from .solving import solve_image
 
 KIND_ITEMS = (
     ("AUTO", "Automatic", "Find out whether the edge is a step, a dark line or a bright line"),

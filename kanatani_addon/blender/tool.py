@@ -39,6 +39,7 @@ from ..ui.tool import (
     region_to_image,
     screen_pixel_size,
 )
+from .solving import solve_image
 
 TOOL_ID = "kanatani.marking"
 MARK_OPERATOR = "kanatani.mark_tool"
@@ -243,8 +244,6 @@ def finish_gesture(operator, image, actions, marks, snap=None):
         operator.report({"INFO"} if ok else {"WARNING"}, message)
         messages.append(message)
     if snapped and image.kanatani.live_solve:
-        from .operators import solve_image
-
         solve_image(image)
     return outcome.changed or snapped, " ".join(messages)
 

@@ -12,8 +12,8 @@ OPS = bpy.ops.kanatani
 
 
 @pytest.fixture
-def properties(extension):
-    return installed("kanatani_addon.blender.properties")
+def edge_marks(extension):
+    return installed("kanatani_addon.blender.edge_marks")
 
 
 @pytest.fixture
@@ -70,19 +70,19 @@ def test_moving_an_endpoint_by_hand_makes_a_two_point_line(scene, problem):
     assert isinstance(problem.problem_from_image(image)["lines"]["y"][2], list)
 
 
-def test_edge_points_written_by_code(scene, properties, problem):
+def test_edge_points_written_by_code(scene, edge_marks, problem):
     image = bpy.data.images.new("photo", 800, 600)
     image.kanatani.live_solve = False
     assert OPS.add_line(image_name=image.name, p1=(0, 0), p2=(10, 10)) == {"FINISHED"}
     line = image.kanatani.line_sets[0].lines[0]
     points = [(100.0, 200.0), (300.0, 201.0), (500.0, 201.0), (700.0, 200.0)]
-    properties.set_edge_points(line, points, kind="step")
+    edge_marks.set_edge_points(line, points, kind="step")
     assert line.edge_kind == "step"
-    assert np.array_equal(properties.line_edge_points(line), np.array(points, dtype=np.float32))
+    assert np.array_equal(edge_marks.line_edge_points(line), np.array(points, dtype=np.float32))
     # the fitted endpoints: the extreme points projected onto the least-squares line y = 200.5
     assert (tuple(line.p1), tuple(line.p2)) == ((100.0, 200.5), (700.0, 200.5))
-    assert np.allclose(properties.edge_point_residuals(points), [-0.5, 0.5, 0.5, -0.5], atol=1e-12)
-    properties.set_edge_points(line, points[::-1], endpoints=(700, 200, 100, 200))
+    assert np.allclose(edge_marks.edge_point_residuals(points), [-0.5, 0.5, 0.5, -0.5], atol=1e-12)
+    edge_marks.set_edge_points(line, points[::-1], endpoints=(700, 200, 100, 200))
     assert (tuple(line.p1), tuple(line.p2)) == ((700.0, 200.0), (100.0, 200.0))
     assert problem.problem_line(line) == {
         "edge_points": [list(p) for p in points[::-1]],
@@ -95,13 +95,13 @@ def test_edge_points_written_by_code(scene, properties, problem):
         ([(1.0, 1.0), (2.0, float("nan")), (3.0, 3.0)], "non-finite"),
     ):
         with pytest.raises(installed("kanatani_addon.nvector").CalibrationError, match=message):
-            properties.set_edge_points(line, bad)
+            edge_marks.set_edge_points(line, bad)
     assert marks_snapshot(image) == before
     # endpoints moved without the update (foreach_set): the edge points no longer count
     image.kanatani.line_sets[0].lines.foreach_set("p1", [710.0, 200.0])
-    assert properties.line_edge_points(line) is None
+    assert edge_marks.line_edge_points(line) is None
     assert problem.problem_line(line) == [710.0, 200.0, 100.0, 200.0]
-    properties.clear_edge_points(line)
+    edge_marks.clear_edge_points(line)
     assert len(line.edge_points) == 0
 
 
