@@ -268,3 +268,23 @@ def _focal_fixed_point(problem, coefficients, solve, f):
         "The focal length does not settle with this lens distortion; check k1, k2 and k3 (they belong to a "
         "lens and a focal length), or undistort the photo before marking it."
     )
+
+
+def radial_profile(r, coefficients):
+    """Distorted normalised radii r (1 + k1 r^2 + k2 r^4 + k3 r^6) of undistorted normalised radii ``r``
+    (any shape; float array of the same shape): the radial part of :func:`distort_normalised`."""
+    k1, k2, k3 = coefficients
+    r2 = np.asarray(r, dtype=float) ** 2
+    return np.asarray(r, dtype=float) * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+
+
+def fold_radius(coefficients):
+    """The smallest undistorted normalised radius where the radial polynomial stops increasing, or inf.
+
+    d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6 = 0; beyond that radius the
+    photo folds over and the model describes no pixel (inf when it never does).
+    """
+    k1, k2, k3 = coefficients
+    roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]) if any((k1, k2, k3)) else []
+    squares = [z.real for z in roots if abs(z.imag) <= 1e-12 * max(1.0, abs(z)) and z.real > 0.0]
+    return math.sqrt(min(squares)) if squares else math.inf

@@ -99,13 +99,36 @@ def project_scene_points(R, h, f, principal_point, points):
     X_c = R^T (X_s - h), pixel = principal_point + f (X_c1, X_c2) / X_c3. Points behind the camera
     (X_c3 <= 0) give None rows in the returned list.
     """
+    Xc = scene_to_camera(R, h, points)
+    pixels = camera_to_pixels(f, principal_point, Xc)
+    return [
+        None if not front else [float(u), float(v)]
+        for (u, v), front in zip(pixels, in_front(Xc), strict=True)
+    ]
+
+
+def scene_to_camera(R, h, points):
+    """Camera coordinates (N, 3) of scene points (N, 3) for the camera {R, h}: X_c = R^T (X_s - h).
+
+    R (3, 3) has the scene axes e1, e2, e3 as rows in camera coordinates (Eq. 4), h (3,) is the camera
+    position in the scene (Eq. 5); the camera frame is x right, y down, z forward.
+    """
     P = np.asarray(points, dtype=float).reshape(-1, 3)
-    Xc = (P - np.asarray(h, dtype=float)) @ np.asarray(R, dtype=float)
-    c = np.asarray(principal_point, dtype=float)
-    out = []
-    for x in Xc:
-        if x[2] <= 1e-12 * max(1.0, float(np.abs(x).max())):
-            out.append(None)
-        else:
-            out.append([float(c[0] + f * x[0] / x[2]), float(c[1] + f * x[1] / x[2])])
-    return out
+    return (P - np.asarray(h, dtype=float)) @ np.asarray(R, dtype=float)
+
+
+def camera_to_pixels(f, principal_point, camera_points):
+    """Pixels (N, 2) of camera-frame points (N, 3): principal_point + f (x, y) / z (the pinhole).
+
+    No check of z: points at or behind the camera give meaningless (or infinite) pixels; see
+    :func:`in_front`.
+    """
+    Xc = np.asarray(camera_points, dtype=float).reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(principal_point, dtype=float) + f * Xc[:, :2] / Xc[:, 2:3]
+
+
+def in_front(camera_points):
+    """(N,) bool: camera-frame points (N, 3) in front of the camera, z > 1e-12 max(1, |x|, |y|, |z|)."""
+    Xc = np.asarray(camera_points, dtype=float).reshape(-1, 3)
+    return Xc[:, 2] > 1e-12 * np.maximum(1.0, np.abs(Xc).max(axis=1))

@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..nvector.distortion import distort_pixels, undistort_pixels
+from ..nvector.distortion import distort_pixels, fold_radius, radial_profile, undistort_pixels
 from ..nvector.errors import CalibrationError
+from ..nvector.pose import camera_to_pixels, scene_to_camera
 from .tool import GRID_POINT_COUNT, Marks, Preview
 
 # Blender's default theme axis colours (Preferences > Themes > User Interface > Axis X/Y/Z).
@@ -320,25 +321,12 @@ def solved_camera(result):
     return rot, h
 
 
-def project_points(points_scene, rotation, position, f, principal_point):
-    """Image pixels of scene points through the solved camera.
-
-    points_scene (N, 3) scene coordinates; rotation (3, 3) the paper's R; position (3,) h. X_cam = R^T (X - h)
-    (camera frame x right, y down, z forward), x = c + f X_cam[:2] / X_cam[2]. Returns (pixels (N, 2), depth
-    (N,)); pixels are NaN for points at or behind the camera (depth <= 0).
-    """
-    pts = np.asarray(points_scene, dtype=float).reshape(-1, 3)
-    cam = (pts - np.asarray(position, dtype=float)) @ np.asarray(rotation, dtype=float)
-    depth = cam[:, 2]
-    out = np.full((len(pts), 2), np.nan)
-    ok = depth > 0
-    out[ok] = np.asarray(principal_point, dtype=float) + f * cam[ok, :2] / depth[ok, None]
-    return out, depth
-
-
 def project_segment(a, b, rotation, position, f, principal_point, near):
-    """Image segment of the scene segment a -> b (3,) clipped to depth >= near; None when it is all behind."""
-    cam = (np.asarray([a, b], float) - np.asarray(position, float)) @ np.asarray(rotation, float)
+    """Image segment of the scene segment a -> b (3,) clipped to depth >= near; None when it is all behind.
+
+    The camera frame and the pinhole are nvector.pose's (scene_to_camera, camera_to_pixels).
+    """
+    cam = scene_to_camera(rotation, position, [a, b])
     za, zb = cam[0, 2], cam[1, 2]
     if za < near and zb < near:
         return None
@@ -347,8 +335,8 @@ def project_segment(a, b, rotation, position, f, principal_point, near):
         ca = ca + (near - za) / (zb - za) * (cb - ca)
     elif zb < near:
         cb = cb + (near - zb) / (za - zb) * (ca - cb)
-    c = np.asarray(principal_point, float)
-    return tuple(c + f * ca[:2] / ca[2]), tuple(c + f * cb[:2] / cb[2])
+    pa, pb = camera_to_pixels(f, principal_point, np.array([ca, cb]))
+    return tuple(pa), tuple(pb)
 
 
 def nice_length(value):
@@ -369,23 +357,6 @@ def nice_length(value):
 # segments, chords of the true curve: within 0.15 px of it on the photo and 0.5 px out in the margin for the
 # strong lenses of test_lens_overlay.py.
 LENS_SEGMENTS = 64
-
-
-def radial_profile(r, coefficients):
-    """Distorted radius r (1 + k1 r^2 + k2 r^4 + k3 r^6) of undistorted normalised radii ``r`` (array)."""
-    k1, k2, k3 = coefficients
-    r2 = np.asarray(r, dtype=float) ** 2
-    return np.asarray(r, dtype=float) * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
-
-
-def fold_radius(coefficients):
-    """The smallest undistorted normalised radius where the radial polynomial stops increasing
-    (d/dr [r (1 + k1 r^2 + k2 r^4 + k3 r^6)] = 1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6 = 0), or inf when it never
-    does. Beyond it the photo folds over: the model describes no pixel there."""
-    k1, k2, k3 = coefficients
-    roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]) if any((k1, k2, k3)) else []
-    squares = [z.real for z in roots if abs(z.imag) <= 1e-12 * max(1.0, abs(z)) and z.real > 0.0]
-    return math.sqrt(min(squares)) if squares else math.inf
 
 
 @dataclass(frozen=True)
@@ -433,7 +404,7 @@ def result_lens(result, image_size, rect):
     """The :class:`LensMap` of a result with non-zero "lens_distortion", else None (a pinhole result).
 
     rect: the clip rectangle in photo pixels; the map's radius is the undistorted radius whose photo reaches
-    the farthest corner of rect, or the fold radius (:func:`fold_radius`) when that is smaller.
+    the farthest corner of rect, or the fold radius (nvector.distortion.fold_radius) when that is smaller.
     """
     if not isinstance(result, dict) or not isinstance(result.get("lens_distortion"), dict):
         return None

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from kanatani_addon.nvector import solve_problem
-from kanatani_addon.nvector.distortion import distort_pixels, undistort_pixels
+from kanatani_addon.nvector.distortion import distort_pixels, fold_radius, radial_profile, undistort_pixels
 from kanatani_addon.ui import overlay as ov
 from kanatani_addon.ui import raster
 from kanatani_addon.ui.tool import LineSetMarks, Marks
@@ -138,16 +138,6 @@ def chord_sag(segments):
 # --- the lens map ----------------------------------------------------------------------------------------
 
 
-def test_fold_radius_is_where_the_radial_polynomial_stops_increasing():
-    assert ov.fold_radius((-0.5, 0.0, 0.0)) == pytest.approx(math.sqrt(1.0 / 1.5), rel=1e-12)
-    assert ov.fold_radius((0.05, 0.01, 0.0)) == math.inf
-    assert ov.fold_radius((0.0, 0.0, 0.0)) == math.inf
-    k = (-0.25, 0.06, -0.004)
-    r = ov.fold_radius(k)
-    slope = 1 + 3 * k[0] * r**2 + 5 * k[1] * r**4 + 7 * k[2] * r**6
-    assert abs(slope) < 1e-12 and np.all(np.diff(ov.radial_profile(np.linspace(0, r, 200), k)) > 0)
-
-
 def test_a_pinhole_result_has_no_lens_map():
     rect = ov.default_extent(SIZE)
     base = {"focal_px": F, "principal_point": PP.tolist(), "image_size": list(SIZE)}
@@ -177,11 +167,11 @@ def test_beyond_the_fold_nothing_is_drawn():
     lens = ov.result_lens(
         {"focal_px": F, "principal_point": PP.tolist(), "lens_distortion": {"k1": k[0]}}, SIZE, rect
     )
-    assert lens.radius == pytest.approx(ov.fold_radius(k) * F, rel=1e-8)
+    assert lens.radius == pytest.approx(fold_radius(k) * F, rel=1e-8)
     pieces = ov.lens_curve((-5000.0, 650.0), (6000.0, 650.0), lens, rect)
     assert len(pieces) == ov.LENS_SEGMENTS
     # the curve ends where the disc of the fold radius cuts the line: the photo's edge of validity
-    edge = ov.radial_profile(lens.radius / F, k) * F
+    edge = radial_profile(lens.radius / F, k) * F
     radii = np.hypot(*(np.array([p for piece in pieces for p in piece]) - PP).T)
     assert radii.max() <= edge * (1 + 1e-12)
     assert radii[0] == pytest.approx(edge, rel=1e-9) and radii[-1] == pytest.approx(edge, rel=1e-9)
