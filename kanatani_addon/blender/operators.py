@@ -998,49 +998,33 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-def _equation_of(source):
-    """The paper's equation named by a fusion "std_source" ("Eq. 20" or "Eq. 21"), else the text itself."""
-    text = str(source).lower().replace(" ", "").replace("_", "").replace("-", "")
-    if "21" in text or "posteriori" in text:
-        return "Eq. 21"
-    if "20" in text or "priori" in text:
-        return "Eq. 20"
-    return str(source)
+# The core's names of the two fused uncertainties (fuse_results' "std_source") and the paper's equations.
+_EQUATIONS = {"eq20": "Eq. 20", "eq21": "Eq. 21"}
 
 
 def fused_uncertainty(record):
-    """The standard deviation of a fused focal length and where it comes from.
+    """The standard deviation of a fused focal length as the core chose it (nvector.fuse_results).
 
-    Returns {"std": s (pixels), "equation": "Eq. 20" | "Eq. 21", "eq20": s20 or None, "eq21": s21 or None}.
-    Eq. (20) propagates the images' own variances; Eq. (21) measures the spread of their focal lengths.
-    When the core says which one it reports ("std_source"), that one. Otherwise: Eq. (20) when every noise
-    level was given (then the variances are known), else the larger of the two: estimated variances can be
-    too small, and a spread larger than they allow shows it.
+    Returns {"std": s (pixels), "equation": "Eq. 20" | "Eq. 21", "eq20": s20 or None, "eq21": s21 or None}:
+    Eq. (20) propagates the images' own variances, Eq. (21) measures the spread of their focal lengths;
+    ``std`` is the one the core reports ("focal_std_px", named by "std_source"). Raises KeyError for a record
+    that does not say which (not one of fuse_results).
     """
-    eq21 = record.get("focal_std_aposteriori_px")
-    eq21 = float(eq21) if eq21 is not None else None
-    std = float(record["focal_std_px"])
-    source = record.get("std_source")
-    if source is not None:
-        equation = _equation_of(source)
-        eq20 = record.get("focal_std_apriori_px")
-        if eq20 is None and equation == "Eq. 20":
-            eq20 = std
-        return {"std": std, "equation": equation, "eq20": None if eq20 is None else float(eq20), "eq21": eq21}
-    if record.get("noise_known") or eq21 is None or eq21 <= std:
-        return {"std": std, "equation": "Eq. 20", "eq20": std, "eq21": eq21}
-    return {"std": eq21, "equation": "Eq. 21", "eq20": std, "eq21": eq21}
+    equation = _EQUATIONS[record["std_source"]]
+    eq20, eq21 = record.get("focal_std_apriori_px"), record.get("focal_std_aposteriori_px")
+    return {
+        "std": float(record["focal_std_px"]),
+        "equation": equation,
+        "eq20": None if eq20 is None else float(eq20),
+        "eq21": None if eq21 is None else float(eq21),
+    }
 
 
 def fused_interval(record):
-    """95% interval (lo, hi) of a fused focal length, f +- 1.96 s with s from :func:`fused_uncertainty`
-    (the core's own "focal_ci95_px" when it reports which standard deviation it used)."""
-    f = float(record["focal_px"])
-    ci = record.get("focal_ci95_px")
-    if record.get("std_source") is not None and isinstance(ci, (list, tuple)) and len(ci) == 2:
-        return float(ci[0]), float(ci[1])
-    std = fused_uncertainty(record)["std"]
-    return f - 1.96 * std, f + 1.96 * std
+    """The 95% interval (lo, hi) of a fused focal length: the core's "focal_ci95_px" (normal for Eq. 20,
+    Student's t for Eq. 21). Raises KeyError / ValueError for a record without one."""
+    lo, hi = record["focal_ci95_px"]
+    return float(lo), float(hi)
 
 
 class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):

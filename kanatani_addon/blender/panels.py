@@ -19,6 +19,7 @@ from bpy.props import EnumProperty, IntVectorProperty, PointerProperty
 from bpy.types import Menu, Panel, PropertyGroup, UIList
 from mathutils import Matrix
 
+from ..nvector.problem import Z95
 from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
 from . import preferences, snap_ops
@@ -764,8 +765,8 @@ def fusion_lines(fused, lo, hi):
 
     u = fused_uncertainty(fused)
     f_bar = float(fused["focal_px"])
-    # 1.96 for a normal f-bar; the core widens it to Student's t when Eq. 21 rests on few images
-    factor = (hi - lo) / (2.0 * u["std"]) if u["std"] > 0.0 else 1.96
+    # the core's quantile: normal for Eq. 20, Student's t when Eq. 21 rests on few images
+    factor = (hi - lo) / (2.0 * u["std"]) if u["std"] > 0.0 else Z95
     lines = [
         (f"Fused f  {f_bar:.1f} px  ({len(fused.get('images', []))} images)", "NONE"),
         (f"   95%  {lo:.1f} \u2013 {hi:.1f} px  (\u00b1{factor:.2f}\u221aV, {u['equation']})", "NONE"),
@@ -773,10 +774,10 @@ def fusion_lines(fused, lo, hi):
     eq20, eq21 = u["eq20"], u["eq21"]
     if u["equation"] == "Eq. 21":
         why = "the spread of the focal lengths"
-        other = f", Eq. 20 gives \u00b1{1.96 * eq20:.1f} px" if eq20 is not None else ""
+        other = f", Eq. 20 gives \u00b1{Z95 * eq20:.1f} px" if eq20 is not None else ""
     else:
         why = "the images' own uncertainties"
-        other = f", Eq. 21 gives \u00b1{1.96 * eq21:.1f} px" if eq21 is not None else ""
+        other = f", Eq. 21 gives \u00b1{Z95 * eq21:.1f} px" if eq21 is not None else ""
     lines.append((f"   {u['equation']}: from {why}{other}", "NONE"))
     for warning in fused.get("warnings", []):
         for i, text in enumerate(_wrap(warning, 48)):

@@ -85,16 +85,12 @@ def test_fusion_of_real_photos_is_a_weighted_mean(scene):
     assert fused["count"] == 3
     operators = installed("kanatani_addon.blender.operators")
     lo, hi = operators.fused_interval(fused)
-    if "std_source" in fused:  # the core chose (the larger of Eqs. 20 and 21 for estimated noise)
-        assert (lo, hi) == pytest.approx(fused["focal_ci95_px"], rel=1e-12)
-    else:  # the noise was estimated: the larger of Eq. (20) and Eq. (21)
-        std = max(fused["focal_std_px"], fused["focal_std_aposteriori_px"])
-        assert (lo, hi) == pytest.approx((fused["focal_px"] - 1.96 * std, fused["focal_px"] + 1.96 * std))
+    assert (lo, hi) == tuple(fused["focal_ci95_px"])  # the core's interval, as it gave it
     used = operators.fused_uncertainty(fused)
-    assert used["equation"] in ("Eq. 20", "Eq. 21")
-    assert used["std"] == max(used["eq20"], used["eq21"])  # estimated noise: the larger of the two
+    assert used["equation"] == {"eq20": "Eq. 20", "eq21": "Eq. 21"}[fused["std_source"]]
+    assert used["std"] == fused["focal_std_px"] == max(used["eq20"], used["eq21"])  # estimated noise
     # 1.96 sigma, or Student's t for Eq. 21 from three images (4.30 for 2 degrees of freedom)
-    factor = 4.3027 if used["equation"] == "Eq. 21" and "std_source" in fused else 1.96
+    factor = 4.3027 if used["equation"] == "Eq. 21" else 1.96
     assert hi - lo == pytest.approx(2 * factor * used["std"], rel=1e-4)
 
 
@@ -117,29 +113,21 @@ def _record(**kw):
 def test_which_fused_uncertainty_is_shown(extension):
     operators = installed("kanatani_addon.blender.operators")
     panels = installed("kanatani_addon.blender.panels")
-    # Before the core says which one it used: Eq. (20) with given noise levels, else the larger of the two.
-    given = _record(noise_known=True)
+    # A record that does not say which one the core used is not one of fuse_results: nothing is shown.
+    with pytest.raises(KeyError):
+        operators.fused_uncertainty(_record())
+    # Eq. (20): the images' own variances, with the normal interval the core gives.
+    given = _record(std_source="eq20", focal_std_apriori_px=4.0, focal_ci95_px=[992.16, 1007.84])
     assert operators.fused_uncertainty(given) == {"std": 4.0, "equation": "Eq. 20", "eq20": 4.0, "eq21": 10.0}
-    assert operators.fused_interval(given) == pytest.approx((1000.0 - 7.84, 1000.0 + 7.84))
-    spread = _record()
-    assert operators.fused_uncertainty(spread)["equation"] == "Eq. 21"
-    assert operators.fused_interval(spread) == pytest.approx((1000.0 - 19.6, 1000.0 + 19.6))
-    agree = _record(focal_std_aposteriori_px=3.0)
-    assert operators.fused_uncertainty(agree)["std"] == 4.0
-    lines = [text for text, _icon in panels.fusion_lines(spread, *operators.fused_interval(spread))]
+    assert operators.fused_interval(given) == (992.16, 1007.84)
+    lines = [text for text, _icon in panels.fusion_lines(given, *operators.fused_interval(given))]
     assert lines == [
         "Fused f  1000.0 px  (3 images)",
-        "   95%  980.4 \u2013 1019.6 px  (\u00b11.96\u221aV, Eq. 21)",
-        "   Eq. 21: from the spread of the focal lengths, Eq. 20 gives \u00b17.8 px",
+        "   95%  992.2 \u2013 1007.8 px  (\u00b11.96\u221aV, Eq. 20)",
+        "   Eq. 20: from the images' own uncertainties, Eq. 21 gives \u00b119.6 px",
     ]
     # The core's choice wins, with its own interval (here Student's t for 2 degrees of freedom).
-    for source, equation in (
-        ("eq21", "Eq. 21"),
-        ("a_posteriori", "Eq. 21"),
-        ("eq20", "Eq. 20"),
-        ("Eq. 20", "Eq. 20"),
-        ("a priori", "Eq. 20"),
-    ):
+    for source, equation in (("eq21", "Eq. 21"), ("eq20", "Eq. 20")):
         chosen = _record(
             std_source=source, focal_std_px=10.0, focal_std_apriori_px=4.0, focal_ci95_px=[956.973, 1043.027]
         )
@@ -156,10 +144,14 @@ def test_which_fused_uncertainty_is_shown(extension):
     ]
     # A disagreement warning is shown as one, below the numbers.
     warned = _record(
+        std_source="eq21",
+        focal_std_px=10.0,
+        focal_std_apriori_px=4.0,
+        focal_ci95_px=[956.973, 1043.027],
         warnings=[
             "The focal lengths disagree more than their uncertainties allow (chi2 = 12.5 "
             "for 2 degrees of freedom); check the lenses."
-        ]
+        ],
     )
     shown = panels.fusion_lines(warned, *operators.fused_interval(warned))
     assert shown[3] == ("The focal lengths disagree more than their", "ERROR")
