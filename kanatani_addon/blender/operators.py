@@ -169,8 +169,9 @@ AXIS_SET_NAMES = {"X": "X lines", "Y": "Y lines", "Z": "Z lines"}
 # --- operator base ------------------------------------------------------------------------------------------
 
 
-class _KanataniOperator:
-    """Shared execute(): resolve the image, run, turn every failure into one readable sentence."""
+class KanataniOperator:
+    """The base of the add-on's operators: resolve the image, run with the live solve suspended (run()
+    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged)."""
 
     need_pixels = True
     doing = "running the operator"
@@ -197,7 +198,7 @@ _IMAGE_NAME = StringProperty(
 )
 
 
-class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_add_line(KanataniOperator, bpy.types.Operator):
     """Add a line to a line set"""
 
     bl_idname = "kanatani.add_line"
@@ -233,7 +234,7 @@ class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_move_endpoint(KanataniOperator, bpy.types.Operator):
     """Move one endpoint of a line (a line fitted to edge points becomes a two-point line)"""
 
     bl_idname = "kanatani.move_endpoint"
@@ -270,7 +271,7 @@ class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_remove_line(KanataniOperator, bpy.types.Operator):
     """Delete a line"""
 
     bl_idname = "kanatani.remove_line"
@@ -296,7 +297,7 @@ class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_add_line_set(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_add_line_set(KanataniOperator, bpy.types.Operator):
     """Add a set of lines parallel to one scene axis"""
 
     bl_idname = "kanatani.add_line_set"
@@ -338,7 +339,7 @@ class KANATANI_OT_add_line_set(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_remove_line_set(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_remove_line_set(KanataniOperator, bpy.types.Operator):
     """Delete a line set with all its lines"""
 
     bl_idname = "kanatani.remove_line_set"
@@ -359,7 +360,7 @@ class KANATANI_OT_remove_line_set(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_set_grid_point(KanataniOperator, bpy.types.Operator):
     """Mark one of the nine board points P1..P9"""
 
     bl_idname = "kanatani.set_grid_point"
@@ -405,7 +406,7 @@ class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_set_reference_point(KanataniOperator, bpy.types.Operator):
     """Mark the scene origin or the scale point of the reference distance"""
 
     bl_idname = "kanatani.set_reference_point"
@@ -448,7 +449,7 @@ class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_clear_marks(KanataniOperator, bpy.types.Operator):
     """Delete marks of the image (the settings stay)"""
 
     bl_idname = "kanatani.clear_marks"
@@ -495,7 +496,7 @@ class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_solve(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
     """Compute the focal length and camera pose from the marks"""
 
     bl_idname = "kanatani.solve"
@@ -518,7 +519,7 @@ class KANATANI_OT_solve(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_apply_camera(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
     """Set the camera from the result: lens, shift, resolution, background image and pose"""
 
     bl_idname = "kanatani.apply_camera"
@@ -635,7 +636,7 @@ def clip_principal_point_px(clip, image_size):
     return ((float(normalised[0]) + 1.0) * width / 2.0, (1.0 - float(normalised[1])) * height / 2.0)
 
 
-class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
     """Copy the radial lens distortion k1, k2, k3 of a Movie Clip's tracking camera (Polynomial model)"""
 
     bl_idname = "kanatani.lens_from_movie_clip"
@@ -682,7 +683,7 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelper):
+class KANATANI_OT_import_marks(KanataniOperator, bpy.types.Operator, ImportHelper):
     """Load marks and settings from a problem JSON file (docs/problem-schema.md)"""
 
     bl_idname = "kanatani.import_marks"
@@ -709,7 +710,7 @@ class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelp
         return {"FINISHED"}
 
 
-class KANATANI_OT_export_marks(_KanataniOperator, bpy.types.Operator, ExportHelper):
+class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelper):
     """Save the marks and settings as a problem JSON file (docs/problem-schema.md)"""
 
     bl_idname = "kanatani.export_marks"
@@ -826,7 +827,7 @@ def _sample_image(path, problem_name, stem, folder, images):
     return None
 
 
-class KANATANI_OT_load_sample(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_load_sample(KanataniOperator, bpy.types.Operator):
     """Load a bundled sample photo with its marks"""
 
     bl_idname = "kanatani.load_sample"
@@ -891,7 +892,7 @@ def calibrated_images():
     return sorted(out, key=lambda pair: pair[0].name)
 
 
-class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
     """Fuse the focal length over every calibrated image of the same camera (Prop. 4, Eqs. 19-21)"""
 
     bl_idname = "kanatani.fuse_focal"
@@ -983,7 +984,6 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
         record = dict(
             fused,
             images=[img.name for img, _ in chosen],
-            noise_known=all(p.get("line_noise_px") for _, p in chosen),
         )
         context.window_manager.kanatani_fused_json = json.dumps(record)
         lo, hi = fused_interval(record)
@@ -1027,7 +1027,7 @@ def fused_interval(record):
     return float(lo), float(hi)
 
 
-class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
     """Camera motion between two calibrated images of the same scene (Eq. 8)"""
 
     bl_idname = "kanatani.relative_motion"

@@ -13,7 +13,7 @@ The measurement is nvector/edges.py and nvector/detect.py on the image's pixels 
 per image and caches them). A snapped line keeps its marked extent: both endpoints move perpendicularly
 onto the fitted line.
 
-A snapped line becomes an edge-point line of the data model (properties.set_edge_points): its edge points
+A snapped line becomes an edge-point line of the data model (edge_marks.set_edge_points): its edge points
 (averaged in blocks of correlated neighbours, with the accuracy floor, see edges.SnapResult.problem_line)
 are what the solve fits with Appendix A's measured eps, gamma and w. The model forgets them when an
 endpoint is moved by hand. What else the snap measured (the measured block means and their residuals for
@@ -22,8 +22,8 @@ the overlay, eps, gamma, w, the edge kind) is kept in ``line.edge_snap`` (a
 returns it while the line's edge points are current.
 
 Per-image settings live in ``image.kanatani_snap`` (:class:`KANATANI_PG_snap_settings`): the search band,
-the edge kind, showing the edge points, and "snap on release", which the marking tool reads through
-:func:`snap_after_edit`.
+the edge kind and showing the edge points. Snap on release is a preference (preferences.py); the marking
+tool then snaps through :func:`snap_after_edit`.
 """
 
 import json
@@ -45,8 +45,7 @@ from ..nvector.errors import CalibrationError
 from . import pixels
 from .edge_marks import line_edge_points, set_edge_points
 from .live import suspend_live_solve
-from .operators import resolve_image
-from .problem import problem_line as _model_problem_line
+from .operators import KanataniOperator
 from .properties import KANATANI_PG_line, ensure_grid_points, keep_image
 from .solving import solve_image
 
@@ -188,12 +187,6 @@ def line_snap(line):
     }
 
 
-def problem_line(line):
-    """The LINE of the problem JSON for a mark, as the data model gives it (problem.problem_line):
-    {"edge_points", "endpoints"} for a snapped (or imported) edge-point line, else [x1, y1, x2, y2]."""
-    return _model_problem_line(line)
-
-
 def edge_points_for_overlay(image):
     """[(set_index, line_index, points (K, 2), residuals (K,)), ...] of the current snaps, for drawing."""
     out = []
@@ -325,30 +318,7 @@ _IMAGE_NAME = StringProperty(
 )
 
 
-class _SnapOperator:
-    """Resolve the image, run, and turn every failure into one sentence (marks unchanged)."""
-
-    doing = "snapping"
-
-    def execute(self, context):
-        try:
-            image = resolve_image(context, self.image_name, True)
-            return self.run(context, image)
-        except CalibrationError as err:
-            self.report({"ERROR"}, str(err))
-        except Exception as err:  # never a traceback in the UI
-            import traceback
-
-            traceback.print_exc()
-            self.report(
-                {"ERROR"},
-                f"Unexpected problem while {self.doing} ({type(err).__name__}: {err}); your "
-                "marks are unchanged.",
-            )
-        return {"CANCELLED"}
-
-
-class KANATANI_OT_snap_line(_SnapOperator, bpy.types.Operator):
+class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
     """Move a marked line onto the image edge it follows, measured to a fraction of a pixel"""
 
     bl_idname = "kanatani.snap_line"
@@ -375,7 +345,7 @@ class KANATANI_OT_snap_line(_SnapOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_snap_all(_SnapOperator, bpy.types.Operator):
+class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
     """Snap every line to its edge (Grid Board mode: refine the nine points from the six board lines)"""
 
     bl_idname = "kanatani.snap_all"
@@ -455,7 +425,7 @@ class KANATANI_OT_snap_all(_SnapOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_detect_board(_SnapOperator, bpy.types.Operator):
+class KANATANI_OT_detect_board(KanataniOperator, bpy.types.Operator):
     """Find the calibration board in the image and mark it (check the result, then solve)"""
 
     bl_idname = "kanatani.detect_board"

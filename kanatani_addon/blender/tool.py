@@ -203,7 +203,7 @@ def _apply_all(operator, image, actions):
     return changed
 
 
-def snap_on_release(image):
+def line_snapper(image):
     """The snap for :func:`carry_out` on a Blender image: snap_ops.snap_after_edit(image, set_index,
     line_index), which never raises and returns its sentence. The caller asks for it only when the
     preference is on."""
@@ -325,7 +325,7 @@ class KANATANI_OT_mark_tool(bpy.types.Operator):
             ev, pixel = _event("RELEASE", context, event)
             actions = tool.handle(ev, marks, pixel)
             # snapping inside the gesture keeps drawing and snapping one undo step
-            snap = snap_on_release(image) if preferences.snap_on_release(context) else None
+            snap = line_snapper(image) if preferences.snap_on_release(context) else None
             changed, tool.message = finish_gesture(self, image, actions, marks, snap)
             return self._finish(context, {"FINISHED"} if changed else {"CANCELLED"})
         if event.type in {"MOUSEMOVE", "INBETWEEN_MOUSEMOVE", "LEFT_SHIFT", "RIGHT_SHIFT"}:

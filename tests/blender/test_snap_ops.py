@@ -143,18 +143,18 @@ def test_snap_line_moves_the_mark_onto_the_edge_and_keeps_the_measurement(empty_
     snap = snap_ops.line_snap(line)
     assert snap is not None and snap["kind"] == "valley" and snap["eps_px"] > 0 and snap["gamma"] > 0
     assert len(snap["edge_points"]) == len(snap["residuals"]) >= 20
-    entry = snap_ops.problem_line(line)
+    entry = installed("kanatani_addon.blender.problem").problem_line(line)
     assert isinstance(entry, dict) and len(entry["edge_points"]) >= 20
     # The other lines are untouched two-point marks.
-    assert snap_ops.problem_line(settings.line_sets[0].lines[0]) == pytest.approx(
-        _line_segment(settings.line_sets[0].lines[0]).tolist()
-    )
+    assert installed("kanatani_addon.blender.problem").problem_line(
+        settings.line_sets[0].lines[0]
+    ) == pytest.approx(_line_segment(settings.line_sets[0].lines[0]).tolist())
     # Moving an endpoint by hand makes the snap stale: the line is an ordinary mark again.
     assert bpy.ops.kanatani.move_endpoint(
         image_name=image.name, set_index=0, line_index=1, endpoint=0, co=(after[0] + 2.0, after[1])
     ) == {"FINISHED"}
     assert snap_ops.line_snap(line) is None
-    assert isinstance(snap_ops.problem_line(line), list)
+    assert isinstance(installed("kanatani_addon.blender.problem").problem_line(line), list)
     assert snap_ops.edge_points_for_overlay(image) == []
 
 
@@ -174,8 +174,14 @@ def test_snap_all_then_solve_gives_the_focal_length(empty_scene, board_render):
     problem = {
         "image_size": list(image.size),
         "lines": {
-            "x": [snap_ops.problem_line(line) for line in image.kanatani.line_sets[0].lines],
-            "y": [snap_ops.problem_line(line) for line in image.kanatani.line_sets[1].lines],
+            "x": [
+                installed("kanatani_addon.blender.problem").problem_line(line)
+                for line in image.kanatani.line_sets[0].lines
+            ],
+            "y": [
+                installed("kanatani_addon.blender.problem").problem_line(line)
+                for line in image.kanatani.line_sets[1].lines
+            ],
         },
     }
     nvector = installed("kanatani_addon.nvector")

@@ -190,7 +190,7 @@ def test_a_line_drawn_with_snap_on_release_lands_on_the_edge_and_is_solved_again
     image = bpy.data.images["board.png"]
     true, actions, marks = _mark_again_off_by(tool, image, 0, 1, 2.0, 1.0)
     reports = Reports()
-    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.snap_on_release(image))
+    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.line_snapper(image))
     assert changed
     line_set = image.kanatani.line_sets[0]
     line = line_set.lines[len(line_set.lines) - 1]
@@ -217,7 +217,7 @@ def test_a_released_endpoint_snaps_the_line_again(scene, tool, ui_tool):
     moved = (true[0] + 1.5, true[1] - 1.0)
     actions = [ui_tool.MoveEndpoint(1, 0, 0, moved)]
     reports = Reports()
-    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.snap_on_release(image))
+    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.line_snapper(image))
     line = image.kanatani.line_sets[1].lines[0]
     assert changed and message.startswith("Snapped to a dark line") and snap_ops.line_snap(line) is not None
     # the released endpoint went perpendicularly onto the edge, the other one stayed on it
@@ -231,7 +231,7 @@ def test_a_failed_snap_is_a_warning_and_leaves_the_drawn_line(scene, tool, ui_to
     marks = tool.image_marks(image)
     actions = [ui_tool.AddLine(0, (20.0, 30.0), (300.0, 60.0)), ui_tool.Select(0, 0)]
     reports = Reports()
-    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.snap_on_release(image))
+    changed, message = tool.finish_gesture(reports, image, actions, marks, tool.line_snapper(image))
     line = image.kanatani.line_sets[0].lines[0]
     assert changed and message.startswith("No edge was found") and message.endswith(".")
     assert reports.reports == [({"WARNING"}, message)]
