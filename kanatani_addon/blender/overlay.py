@@ -378,7 +378,7 @@ def _stored_result(image):
         _result_cache["text"] = text
         _result_cache["result"] = problem.result_from_image(image)
     result = _result_cache["result"]
-    return result, result is not None and not problem.result_is_current(image)
+    return result, result is not None and not problem.shown_result_is_current(image)
 
 
 def draw_callback():

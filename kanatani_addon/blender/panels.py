@@ -24,7 +24,7 @@ from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
 from . import preferences, snap_ops
 from .edge_marks import edge_point_residuals, line_edge_points
-from .problem import result_from_image, result_is_current
+from .problem import result_from_image, shown_result_is_current
 from .properties import next_grid_point
 
 CATEGORY = "Calibrate"
@@ -578,7 +578,7 @@ class KANATANI_PT_result(_ImagePanel, Panel):
         if result is None:
             layout.label(text="Not solved yet", icon="INFO")
             return
-        if not result_is_current(image):
+        if not shown_result_is_current(image):
             box = layout.box()
             box.label(text="The marks changed since this result: Solve", icon="ERROR")
         draw_result(layout, context.scene, image, result)

@@ -24,6 +24,7 @@ from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
+from .live import marks_revision
 
 AXES = ("X", "Y", "Z")
 
@@ -72,8 +73,8 @@ def stored_float(value):
 def problem_line(line, digest=False):
     """The LINE of the problem JSON for a line mark: {"edge_points", "endpoints"} for an edge-point line,
     else [x1, y1, x2, y2]. With ``digest`` the edge points are given by a digest of their stored values
-    (for :func:`marks_digest`, which runs at every redraw of the overlay: thousands of snapped points are
-    hashed much faster than they are written out)."""
+    (for :func:`marks_digest`: thousands of snapped points are hashed much faster than they are written
+    out)."""
     segment = stored_floats([line.p1[0], line.p1[1], line.p2[0], line.p2[1]])
     points = line_edge_points(line)
     if points is None:
@@ -218,6 +219,56 @@ def marks_digest(image):
     return problem_digest(problem_from_settings(image.kanatani, size, strict=False, digest=True))
 
 
+def solved_marks_digest(problem):
+    """:func:`marks_digest` of the marks a strict problem (:func:`problem_from_image`) was built from,
+    derived from the problem itself, so that a solve builds it once.
+
+    For marks complete enough to solve, the strict and the non-strict conversion give the same problem; the
+    digest form only replaces each line's edge points by the SHA-1 of their 32-bit values, which the
+    stored floats of the problem give back exactly (:func:`stored_floats`).
+    """
+    lines = problem.get("lines")
+    if not lines:
+        return problem_digest(problem)
+    hashed = {}
+    for key, entries in lines.items():
+        hashed[key] = [
+            {
+                "edge_points_sha1": hashlib.sha1(
+                    np.asarray(entry["edge_points"], dtype=np.float32).tobytes()
+                ).hexdigest(),
+                "endpoints": entry["endpoints"],
+            }
+            if isinstance(entry, dict)
+            else entry
+            for entry in entries
+        ]
+    return problem_digest(dict(problem, lines=hashed))
+
+
+_digest_cache = {}  # image pointer -> (key, marks digest); see cached_marks_digest
+
+
+def cached_marks_digest(image):
+    """:func:`marks_digest`, computed once per change of the marks (live.marks_revision) rather than at
+    every redraw of the overlay and the panels."""
+    settings = image.kanatani
+    key = (
+        marks_revision(),
+        image.name,
+        tuple(image.size),
+        settings.mode,
+        tuple((len(s.lines), sum(len(ln.edge_points) for ln in s.lines)) for s in settings.line_sets),
+    )
+    pointer = image.as_pointer()
+    cached = _digest_cache.get(pointer)
+    if cached is None or cached[0] != key:
+        if len(_digest_cache) > 64:  # images come and go; the cache only needs the ones on screen
+            _digest_cache.clear()
+        cached = _digest_cache[pointer] = (key, marks_digest(image))
+    return cached[1]
+
+
 def result_from_image(image):
     """The last result stored on the image (a dict of docs/problem-schema.md), or None."""
     text = image.kanatani.result_json
@@ -234,6 +285,13 @@ def result_is_current(image):
     """True when the stored result was solved from the image's current marks and settings."""
     settings = image.kanatani
     return bool(settings.result_json) and settings.result_digest == marks_digest(image)
+
+
+def shown_result_is_current(image):
+    """:func:`result_is_current` for drawing (overlay, panels): the marks' digest comes from
+    :func:`cached_marks_digest`."""
+    settings = image.kanatani
+    return bool(settings.result_json) and settings.result_digest == cached_marks_digest(image)
 
 
 # --- import -----------------------------------------------------------------------------------------------

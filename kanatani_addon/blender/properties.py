@@ -34,7 +34,7 @@ from bpy.types import PropertyGroup
 
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import clear_edge_points, edge_points_current
-from .live import live_solve_suspended, suspend_live_solve
+from .live import live_solve_suspended, marks_changed, suspend_live_solve
 from .solving import solve_image
 
 AXIS_ITEMS = (
@@ -73,6 +73,7 @@ _LENS_DESCRIPTION = (
 
 def _live_update(self, context):
     """Update callback of every mark and setting: re-solve when the image asks for it."""
+    marks_changed()
     if live_solve_suspended():
         return
     image = self.id_data
@@ -121,6 +122,11 @@ def _endpoint_update(self, context):
     _live_update(self, context)
 
 
+def _edge_point_update(self, context):
+    """An edge point written one by one (scripts; the tools write them all at once, without callbacks)."""
+    marks_changed()
+
+
 class KANATANI_PG_edge_point(PropertyGroup):
     """One point measured on the image edge a line follows, in pixels (top-left origin, y down)."""
 
@@ -129,6 +135,7 @@ class KANATANI_PG_edge_point(PropertyGroup):
         size=2,
         subtype="XYZ",
         precision=3,
+        update=_edge_point_update,
         description="Edge point in image pixels (x right, y down from the top-left)",
     )
 
@@ -447,15 +454,32 @@ _WM_PROPERTIES = {
 }
 
 
+@bpy.app.handlers.persistent
+def _marks_restored(*_args):
+    """Undo, redo and loading a file change the marks without an update callback."""
+    marks_changed()
+
+
+_HANDLERS = ("undo_post", "redo_post", "load_post")
+
+
 def register():
     for cls in classes:
         bpy.utils.register_class(cls)
     bpy.types.Image.kanatani = PointerProperty(type=KANATANI_PG_image)
     for name, description in _WM_PROPERTIES.items():
         setattr(bpy.types.WindowManager, name, StringProperty(name=name, description=description, default=""))
+    for name in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if _marks_restored not in handlers:
+            handlers.append(_marks_restored)
 
 
 def unregister():
+    for name in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if _marks_restored in handlers:
+            handlers.remove(_marks_restored)
     for name in reversed(_WM_PROPERTIES):
         delattr(bpy.types.WindowManager, name)
     del bpy.types.Image.kanatani

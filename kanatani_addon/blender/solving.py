@@ -10,7 +10,7 @@ import json
 import traceback
 
 from ..nvector.errors import CalibrationError
-from .problem import marks_digest, problem_from_image, result_from_image, result_is_current
+from .problem import problem_from_image, result_from_image, result_is_current, solved_marks_digest
 
 
 def calibration_core():
@@ -68,7 +68,7 @@ def solve_image(image):
         settings.error = str(err)
         return None, settings.error
     settings.result_json = json.dumps(result, allow_nan=False)
-    settings.result_digest = marks_digest(image)
+    settings.result_digest = solved_marks_digest(problem)
     settings.error = ""
     return result, ""
 

@@ -40,9 +40,39 @@ def test_a_result_is_current_for_exactly_its_edge_points(scene, problem):
     point = image.kanatani.line_sets[1].lines[4].edge_points[2]
     x, y = point.co
     point.co = (x + 0.01, y)
-    assert not problem.result_is_current(image)
+    assert not problem.result_is_current(image) and not problem.shown_result_is_current(image)
     point.co = (x, y)
-    assert problem.result_is_current(image)
+    assert problem.result_is_current(image) and problem.shown_result_is_current(image)
+
+
+def test_a_solve_stores_the_digest_of_the_marks_without_building_them_again(scene, problem):
+    """solved_marks_digest (from the strict problem a solve uses) is marks_digest (the non-strict digest
+    form of the marks): for edge-point lines and for two-point lines."""
+    for sample in ("opencv_left11", "board_lines"):
+        image = load_sample(sample)
+        built = problem.problem_from_image(image)
+        assert problem.solved_marks_digest(built) == problem.marks_digest(image), sample
+        assert image.kanatani.result_digest == problem.marks_digest(image), sample
+
+
+def test_the_digest_shown_follows_every_change_once(scene, problem):
+    image = load_sample("opencv_left11")
+    name = image.name
+    settings = image.kanatani
+    settings.live_solve = False
+    first = problem.cached_marks_digest(image)
+    assert first == problem.marks_digest(image) and problem.shown_result_is_current(image)
+    undo_step("before the edit")
+    line = settings.line_sets[0].lines[0]
+    line.p1 = (line.p1[0] + 1.0, line.p1[1])  # a hand-moved endpoint: a two-point line now
+    assert problem.cached_marks_digest(image) == problem.marks_digest(image) != first
+    assert not problem.shown_result_is_current(image)
+    settings.line_sets[1].lines.remove(0)  # a collection edit from a script (no update callback)
+    assert problem.cached_marks_digest(image) == problem.marks_digest(image)
+    undo_step("after the edit")
+    bpy.ops.ed.undo()
+    image = bpy.data.images[name]
+    assert problem.cached_marks_digest(image) == problem.marks_digest(image) == first  # undone
 
 
 def test_moving_an_endpoint_by_hand_makes_a_two_point_line(scene, problem):
