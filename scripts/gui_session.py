@@ -147,8 +147,8 @@ class Editor:
 
     def image_of_region(self, rx, ry):
         """Image pixels of an integer region position, as the tool computes them."""
-        tool = installed("kanatani_addon.blender.tool")
-        return tool.region_to_image(self.region.view2d, rx, ry, tuple(self.image.size))
+        states = installed("kanatani_addon.ui.tool")
+        return states.region_to_image(self.region.view2d, rx, ry, tuple(self.image.size))
 
     def redraw(self):
         self.area.tag_redraw()
@@ -370,7 +370,7 @@ def gui_test():
     for k, axis in ((0, "X"), (2, "Y")):
         x1, y1, x2, y2 = flat[k]
         (px, py), _ = editor.screen_of(0.5 * (x1 + x2), 0.5 * (y1 + y2))
-        want = overlay.AXIS_COLORS[axis][:3]
+        want = installed("kanatani_addon.ui.overlay").AXIS_COLORS[axis][:3]
         # the line is 2.5 px wide and anti-aliased: its core is one of the 3 x 3 pixels around the point
         patch = pixels[py - 1 : py + 2, px - 1 : px + 2].reshape(-1, 3)
         best = min(patch, key=lambda c: max(abs(u - v) for u, v in zip(c, want, strict=True)))

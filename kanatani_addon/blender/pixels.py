@@ -6,17 +6,10 @@ the centre of pixel (i, j) at (j + 0.5, i + 0.5)), the Rec. 709 luminance of the
 rows bottom-up, so they are flipped. Byte images give their stored (display-encoded) values in 0..1, float
 images their linear values; the edge localisation in nvector/edges.py is symmetric, so either works.
 
-Reading a 4K image with ``Image.pixels.foreach_get`` takes tens of milliseconds and the grey conversion
-as long again, so the result is cached. The cache key is everything cheap that changes when the pixels can
-change:
-
-- the image datablock (``as_pointer``, so a reloaded file or a renamed image is a new entry) and its name;
-- size, channels, float buffer or not, source, file path, packed file, colour space, alpha mode, frame;
-- ``is_dirty``: while an image has unsaved edits (texture painting, a script writing ``pixels``) it is
-  re-read every time, because Blender offers no cheap change counter for the buffer.
-
-Call :func:`invalidate` after changing an image's pixels from Python without marking it dirty, and the cache
-is emptied when a .blend file is loaded. At most ``MAX_CACHED`` images are kept (least recently used).
+The result is cached, keyed on everything cheap that changes when the pixels can (the datablock, its size,
+source, colour space, ``is_dirty`` ...; why: docs/design-blender.md). Call :func:`invalidate` after
+changing an image's pixels from Python without marking it dirty; loading a .blend empties the cache. At most
+``MAX_CACHED`` images are kept (least recently used).
 """
 
 from collections import OrderedDict

@@ -9,12 +9,9 @@ pixel at (0.5, 0.5).
 An image with zero users is not written to the .blend. :func:`keep_image` gives every image that carries marks
 a fake user, so marking a freshly opened photo and saving never loses the work.
 
-A line mark is either two endpoints, or edge points measured along an image edge (imported from a problem
-JSON, or found by snapping) with the endpoints for display. Edge points belong to the endpoints they were
-measured with: moving an endpoint by hand (the tool, the panel fields, ``kanatani.move_endpoint``) turns
-the line back into a plain two-point mark and forgets its edge points, because the user's edit wins.
-edge_marks.set_edge_points, clear_edge_points and line_edge_points are the only way to write and read
-them.
+A line mark is two endpoints, or edge points along an image edge with the endpoints for display
+(edge_marks.py reads and writes them; moving an endpoint by hand forgets them). Every mark and setting
+re-solves on change through solving.py when the image's Live Solve is on (docs/design-blender.md).
 """
 
 import json

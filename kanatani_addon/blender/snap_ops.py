@@ -13,13 +13,9 @@ The measurement is nvector/edges.py and nvector/detect.py on the image's pixels 
 per image and caches them). A snapped line keeps its marked extent: both endpoints move perpendicularly
 onto the fitted line.
 
-A snapped line becomes an edge-point line of the data model (edge_marks.set_edge_points): its edge points
-(averaged in blocks of correlated neighbours, with the accuracy floor, see edges.SnapResult.problem_line)
-are what the solve fits with Appendix A's measured eps, gamma and w. The model forgets them when an
-endpoint is moved by hand. What else the snap measured (the measured block means and their residuals for
-the overlay, eps, gamma, w, the edge kind) is kept in ``line.edge_snap`` (a
-:class:`KANATANI_PG_line_snap` that this module attaches to the data model's line); :func:`line_snap`
-returns it while the line's edge points are current.
+A snapped line becomes an edge-point line of the data model (edge_marks.set_edge_points); what else the
+snap measured is kept in ``line.edge_snap`` (:class:`KANATANI_PG_line_snap`), which :func:`line_snap`
+returns while the line's edge points are current (docs/design-blender.md).
 
 Per-image settings live in ``image.kanatani_snap`` (:class:`KANATANI_PG_snap_settings`): the search band,
 the edge kind and showing the edge points. Snap on release is a preference (preferences.py); the marking
