@@ -27,10 +27,10 @@ from . import camera as camera_apply
 from .live import suspend_live_solve
 from .problem import (
     image_size,
-    marks_digest,
     parse_problem_marks,
     problem_from_image,
     result_from_image,
+    solved_marks_digest,
     write_marks,
 )
 from .properties import ensure_grid_points, keep_image, next_grid_point
@@ -892,6 +892,28 @@ def calibrated_images():
     return sorted(out, key=lambda pair: pair[0].name)
 
 
+def _fusion_problems():
+    """[(image, problem dict), ...] sorted by name: the calibrated images with 'Use in Fusion' on whose focal
+    length was measured (not given). Raises CalibrationError when one of them can no longer be solved."""
+    chosen = []
+    for img in bpy.data.images:
+        settings = img.kanatani
+        if img.library is not None or img.type not in USABLE_IMAGE_TYPES:
+            continue
+        if not settings.include_in_fusion:
+            continue
+        if not settings.result_json or settings.use_known_focal:
+            continue  # not calibrated, or its focal length was given rather than measured
+        try:
+            chosen.append((img, problem_from_image(img)))
+        except CalibrationError as err:
+            raise CalibrationError(
+                f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for it)"
+            ) from None
+    chosen.sort(key=lambda pair: pair[0].name)
+    return chosen
+
+
 class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
     """Fuse the focal length over every calibrated image of the same camera (Prop. 4, Eqs. 19-21)"""
 
@@ -913,22 +935,7 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
 
     def run(self, context, image):
         nvector = calibration_core()
-        chosen = []
-        for img in bpy.data.images:
-            settings = img.kanatani
-            if img.library is not None or img.type not in USABLE_IMAGE_TYPES:
-                continue
-            if not settings.include_in_fusion:
-                continue
-            if not settings.result_json or settings.use_known_focal:
-                continue  # not calibrated, or its focal length was given rather than measured
-            try:
-                chosen.append((img, problem_from_image(img)))
-            except CalibrationError as err:
-                raise CalibrationError(
-                    f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for it)"
-                ) from None
-        chosen.sort(key=lambda pair: pair[0].name)
+        chosen = _fusion_problems()
         if len(chosen) < 2:
             raise CalibrationError(
                 f"Fusing needs at least two images with solved focal lengths; {len(chosen)} found. Mark and "
@@ -964,9 +971,9 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
             for img, _problem in chosen:
                 camera_apply._check_target(context.scene, img, "NEW")
         # everything is computed: now write
-        for (img, _problem), result in zip(chosen, results, strict=True):
+        for (img, problem), result in zip(chosen, results, strict=True):
             img.kanatani.result_json = json.dumps(result)
-            img.kanatani.result_digest = marks_digest(img)
+            img.kanatani.result_digest = solved_marks_digest(problem)
             img.kanatani.error = ""
         posed = [(img, pose) for (img, _problem), pose in zip(chosen, poses, strict=False)]
         for img, pose in posed:
@@ -981,10 +988,7 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
                 )
-        record = dict(
-            fused,
-            images=[img.name for img, _ in chosen],
-        )
+        record = dict(fused, images=[img.name for img, _ in chosen])
         context.window_manager.kanatani_fused_json = json.dumps(record)
         lo, hi = fused_interval(record)
         equation = fused_uncertainty(record)["equation"]

@@ -376,17 +376,7 @@ def _parse_problem_marks(problem, size):
     """
     if not isinstance(problem, dict):
         raise CalibrationError("The marks file must hold a JSON object (docs/problem-schema.md).")
-    width, height = size
-    if "image_size" in problem:
-        try:
-            w, h = (int(v) for v in problem["image_size"])
-        except (TypeError, ValueError):
-            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
-        if (w, h) != (int(width), int(height)):
-            raise CalibrationError(
-                f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
-                "open the image the marks belong to."
-            )
+    _check_image_size(problem, size)
     marks = {
         "mode": None,
         "sets": [],
@@ -403,6 +393,37 @@ def _parse_problem_marks(problem, size):
         "lens_distortion": None,
         "two_point_edge_lines": 0,
     }
+    _parse_settings(problem, marks)
+    has_grid = problem.get("grid") is not None
+    has_lines = problem.get("lines") is not None
+    if has_grid and has_lines:
+        raise CalibrationError('The marks file has both "lines" and "grid"; keep one of them.')
+    if not has_grid and not has_lines:
+        raise CalibrationError('The marks file has neither "lines" nor "grid"; there is nothing to import.')
+    if has_grid:
+        _parse_grid(problem["grid"], marks)
+    else:
+        _parse_line_sets(problem, marks)
+        _parse_reference(problem, marks)
+    return marks
+
+
+def _check_image_size(problem, size):
+    width, height = size
+    if "image_size" in problem:
+        try:
+            w, h = (int(v) for v in problem["image_size"])
+        except (TypeError, ValueError):
+            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
+        if (w, h) != (int(width), int(height)):
+            raise CalibrationError(
+                f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
+                "open the image the marks belong to."
+            )
+
+
+def _parse_settings(problem, marks):
+    """The principal point, noise level, known focal length and lens distortion of a marks file."""
     if "principal_point" in problem and problem["principal_point"] is not None:
         marks["principal_point"] = _finite_pair(problem["principal_point"], '"principal_point"')
     if problem.get("line_noise_px") is not None:
@@ -418,30 +439,35 @@ def _parse_problem_marks(problem, size):
         raise CalibrationError(message) from None
     marks["estimate_principal_point"] = bool(problem.get("estimate_principal_point", False))
 
-    has_grid = problem.get("grid") is not None
-    has_lines = problem.get("lines") is not None
-    if has_grid and has_lines:
-        raise CalibrationError('The marks file has both "lines" and "grid"; keep one of them.')
-    if not has_grid and not has_lines:
-        raise CalibrationError('The marks file has neither "lines" nor "grid"; there is nothing to import.')
 
-    if has_grid:
-        grid = problem["grid"]
-        if (
-            not isinstance(grid, dict)
-            or not isinstance(grid.get("points"), list)
-            or len(grid["points"]) != GRID_POINT_COUNT
-        ):
-            raise CalibrationError('"grid" must hold "points": a list of nine [x, y] pairs, P1..P9.')
-        marks["mode"] = "GRID"
-        marks["grid_points"] = [
-            None if p is None else _finite_pair(p, f"Grid point P{i + 1}")
-            for i, p in enumerate(grid["points"])
-        ]
-        if grid.get("square_size") is not None:
-            marks["square_size"] = _positive(grid["square_size"], '"square_size"')
-        return marks
+def _parse_grid(grid, marks):
+    if (
+        not isinstance(grid, dict)
+        or not isinstance(grid.get("points"), list)
+        or len(grid["points"]) != GRID_POINT_COUNT
+    ):
+        raise CalibrationError('"grid" must hold "points": a list of nine [x, y] pairs, P1..P9.')
+    marks["mode"] = "GRID"
+    marks["grid_points"] = [
+        None if p is None else _finite_pair(p, f"Grid point P{i + 1}") for i, p in enumerate(grid["points"])
+    ]
+    if grid.get("square_size") is not None:
+        marks["square_size"] = _positive(grid["square_size"], '"square_size"')
 
+
+def _set_axis(axes, key):
+    """(axis, negate) of the line set under ``key`` ("x", "y", "z") from the file's "axes"."""
+    spec = str(axes.get(key, "+" + key.upper())).strip().upper()
+    if spec in AXES:
+        spec = "+" + spec
+    if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
+        raise CalibrationError(
+            f'"axes"."{key}" is {axes.get(key)!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".'
+        )
+    return spec[1], spec[0] == "-"
+
+
+def _parse_line_sets(problem, marks):
     lines = problem["lines"]
     if not isinstance(lines, dict) or not lines:
         raise CalibrationError('"lines" must be an object with line lists under "x", "y" and "z".')
@@ -456,14 +482,7 @@ def _parse_problem_marks(problem, size):
         items = lines[key]
         if not isinstance(items, list):
             raise CalibrationError(f'"lines"."{key}" must be a list of lines.')
-        spec = str(axes.get(key, "+" + key.upper())).strip().upper()
-        if spec in AXES:
-            spec = "+" + spec
-        if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
-            raise CalibrationError(
-                f'"axes"."{key}" is {axes.get(key)!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".'
-            )
-        axis, negate = spec[1], spec[0] == "-"
+        axis, negate = _set_axis(axes, key)
         if axis in used:
             raise CalibrationError(
                 f'Two line sets are mapped to the {axis} axis in "axes"; give each its own.'
@@ -479,6 +498,8 @@ def _parse_problem_marks(problem, size):
     if unknown:
         raise CalibrationError(f'Unknown line set {unknown[0]!r} in "lines"; use "x", "y" and "z".')
 
+
+def _parse_reference(problem, marks):
     if problem.get("scale") is not None:
         scale = problem["scale"]
         if not isinstance(scale, dict):
@@ -490,7 +511,6 @@ def _parse_problem_marks(problem, size):
     elif problem.get("origin") is not None:
         marks["reference"] = "ORIGIN"
         marks["origin"] = _finite_pair(problem["origin"], '"origin"')
-    return marks
 
 
 def write_marks(settings, marks):
