@@ -13,6 +13,7 @@ import bpy
 
 from ..ui.overlay import GRID_COLOR, build_overlay, default_extent, union_extent
 from ..ui.tool import MarkingTool
+from .live import once_per_change
 
 _handle = None
 _shaders = {}
@@ -467,7 +468,8 @@ def shown_edge_points(image, context=None):
     magnification = preferences.residual_magnification(context)
     if settings is None or not settings.show_edge_points:
         return None, magnification
-    return snap_ops.edge_points_for_overlay(image), magnification
+    entries = once_per_change(image, "edge_points", lambda: snap_ops.edge_points_for_overlay(image))
+    return entries, magnification
 
 
 def _has_marks(marks):

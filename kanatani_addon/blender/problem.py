@@ -24,7 +24,7 @@ from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
-from .live import marks_revision
+from .live import once_per_change
 
 AXES = ("X", "Y", "Z")
 
@@ -246,27 +246,10 @@ def solved_marks_digest(problem):
     return problem_digest(dict(problem, lines=hashed))
 
 
-_digest_cache = {}  # image pointer -> (key, marks digest); see cached_marks_digest
-
-
 def cached_marks_digest(image):
-    """:func:`marks_digest`, computed once per change of the marks (live.marks_revision) rather than at
+    """:func:`marks_digest`, computed once per change of the marks (live.once_per_change) rather than at
     every redraw of the overlay and the panels."""
-    settings = image.kanatani
-    key = (
-        marks_revision(),
-        image.name,
-        tuple(image.size),
-        settings.mode,
-        tuple((len(s.lines), sum(len(ln.edge_points) for ln in s.lines)) for s in settings.line_sets),
-    )
-    pointer = image.as_pointer()
-    cached = _digest_cache.get(pointer)
-    if cached is None or cached[0] != key:
-        if len(_digest_cache) > 64:  # images come and go; the cache only needs the ones on screen
-            _digest_cache.clear()
-        cached = _digest_cache[pointer] = (key, marks_digest(image))
-    return cached[1]
+    return once_per_change(image, "marks_digest", lambda: marks_digest(image))
 
 
 def result_from_image(image):

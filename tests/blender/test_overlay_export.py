@@ -173,3 +173,18 @@ def test_snapped_lines_export_their_edge_points_when_the_image_shows_them(empty_
         checked += 1
     assert checked > 40
     assert np.abs(a[900:950, 20:120] - b[900:950, 20:120]).max() == 0.0  # far from the lines: the same
+
+
+def test_the_edge_points_shown_are_read_once_per_change(empty_scene):
+    overlay = installed("kanatani_addon.blender.overlay")
+    image = load_sample("board_lines")
+    image.kanatani.live_solve = False
+    assert bpy.ops.kanatani.snap_all(image_name=image.name) == {"FINISHED"}
+    first = overlay.shown_edge_points(image)[0]
+    assert len(first) == 6 and overlay.shown_edge_points(image)[0] is first  # no change: not read again
+    line = image.kanatani.line_sets[0].lines[0]
+    line.p1 = (line.p1[0] + 2.0, line.p1[1])  # a hand-moved endpoint drops that line's edge points
+    again = overlay.shown_edge_points(image)[0]
+    assert [(s, i) for s, i, _p, _r in again] == [(s, i) for s, i, _p, _r in first][1:]
+    assert bpy.ops.kanatani.snap_line(image_name=image.name, set_index=0, line_index=0) == {"FINISHED"}
+    assert len(overlay.shown_edge_points(image)[0]) == 6
