@@ -33,9 +33,9 @@ from ..ui.tool import (
     Select,
     SetGridPoint,
     SetReferencePoint,
-    _op_error,
     carry_out,
     marks_from_settings,
+    operator_error_sentence,
     region_to_image,
     screen_pixel_size,
 )
@@ -198,7 +198,7 @@ def _apply_all(operator, image, actions):
         try:
             changed |= apply_action(image, action)
         except RuntimeError as err:
-            operator.report({"ERROR"}, _op_error(err))
+            operator.report({"ERROR"}, operator_error_sentence(err))
             break
     return changed
 

@@ -784,7 +784,7 @@ def snap_targets(actions, marks):
     return targets
 
 
-def _op_error(err):
+def operator_error_sentence(err):
     """The sentence of an operator's ERROR report (bpy raises it as RuntimeError 'Error: ...')."""
     text = str(err).strip()
     for prefix in ("Error:", "error:"):
@@ -820,7 +820,7 @@ def carry_out(actions, marks, apply, snap=None):
         try:
             changed |= bool(apply(action))
         except RuntimeError as err:
-            return GestureOutcome(changed, _op_error(err), ())
+            return GestureOutcome(changed, operator_error_sentence(err), ())
         done.append(action)
     snapped = []
     if snap is not None:

@@ -124,8 +124,8 @@ def test_a_refused_action_raises_the_operators_sentence(empty_scene, tool, ui_to
     image.kanatani.mode = "GRID"
     with pytest.raises(RuntimeError) as info:
         tool.apply_action(image, ui_tool.AddLine(0, (1.0, 1.0), (50.0, 50.0)))
-    assert "Grid Board mode" in ui_tool._op_error(info.value)
-    assert not ui_tool._op_error(info.value).startswith("Error")
+    assert "Grid Board mode" in ui_tool.operator_error_sentence(info.value)
+    assert not ui_tool.operator_error_sentence(info.value).startswith("Error")
 
 
 def test_the_session_starts_afresh_for_another_image(empty_scene, tool, ui_tool):
