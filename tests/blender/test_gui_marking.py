@@ -7,8 +7,8 @@ in grid mode, and checks that every mark is stored at the pixel the pointer was 
 of the intended image point, that the live solve finds the focal length, and that the overlay is drawn in
 the axis colours. This test launches it and asserts on its report.
 
-It needs ../shared/tools/real-blender, set up (its chroot holds Blender 4.3, Xvfb, xdotool and ImageMagick),
-and root for the chroot; otherwise it is skipped. Set KANATANI_SKIP_GUI=1 to skip it anyway. It takes 30 to
+It needs ../shared/tools/real-blender (or the path in KANATANI_REAL_BLENDER), set up (its chroot holds
+Blender 4.3, Xvfb, xdotool and ImageMagick), and root for the chroot; otherwise it is skipped. Set KANATANI_SKIP_GUI=1 to skip it anyway. It takes 30 to
 60 s. Sessions of this project take turns through a lock file: two on one virtual display would move each
 other's pointer.
 """
@@ -26,7 +26,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-REAL_BLENDER = ROOT.parent / "shared" / "tools" / "real-blender"
+# KANATANI_REAL_BLENDER: where it is when the checkout has no ../shared (a git worktree, for example)
+REAL_BLENDER = Path(
+    os.environ.get("KANATANI_REAL_BLENDER", ROOT.parent / "shared" / "tools" / "real-blender")
+)
 CHROOT = Path(os.environ.get("BLENDER_CHROOT", "/opt/blender-trixie"))
 ZIP = ROOT / "dist" / "kanatani_calibration-0.1.0.zip"
 LOCK = Path("/tmp/kanatani_calibration_gui.lock")
