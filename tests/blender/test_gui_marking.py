@@ -9,8 +9,8 @@ the axis colours. This test launches it and asserts on its report.
 
 It needs ../shared/tools/real-blender (or the path in KANATANI_REAL_BLENDER), set up (its chroot holds
 Blender 4.3, Xvfb, xdotool and ImageMagick), and root for the chroot; otherwise it is skipped. Set
-KANATANI_SKIP_GUI=1 to skip it anyway. It takes 30 to 60 s. Sessions of this project take turns through a lock file: two on one virtual display would move each
-other's pointer.
+KANATANI_SKIP_GUI=1 to skip it anyway. It takes 30 to 60 s. Sessions of this project take turns through a
+lock file: two on one virtual display would move each other's pointer.
 """
 
 import contextlib
