@@ -76,12 +76,32 @@ def load_problem(folder, name):
 
 
 def load_sample(sample):
-    """Run kanatani.load_sample and return the new image."""
+    """Run kanatani.load_sample and return the new image.
+
+    The OpenCV photos (``opencv_*``) are not in the zip (Apache-2.0, samples/README.md): they are loaded from
+    the repository's samples/ the way Load Sample would (the image packed, the marks imported, solved).
+    """
     before = set(bpy.data.images.keys())
+    if sample.startswith("opencv_"):
+        return _load_repository_sample(sample, before)
     assert bpy.ops.kanatani.load_sample(sample=sample) == {"FINISHED"}
     new = [name for name in bpy.data.images.keys() if name not in before]
     assert len(new) == 1, new
     return bpy.data.images[new[0]]
+
+
+def _load_repository_sample(sample, before):
+    with open(os.path.join(SAMPLES, "index.json"), encoding="utf-8") as fh:
+        entry = json.load(fh)["samples"][sample]
+    image = bpy.data.images.load(os.path.join(SAMPLES, entry["image"]), check_existing=True)
+    image.pack()
+    assert bpy.ops.kanatani.import_marks(
+        image_name=image.name, filepath=os.path.join(SAMPLES, entry["problem"])
+    ) == {"FINISHED"}
+    assert bpy.ops.kanatani.solve(image_name=image.name) == {"FINISHED"}
+    new = [name for name in bpy.data.images.keys() if name not in before]
+    assert new == [image.name], new
+    return image
 
 
 def projected_px(scene, cam_obj, points_world):

@@ -76,6 +76,15 @@ def test_user_directory_is_isolated(user_dir, extension):
     # dev files stay out of the zip
     assert not os.path.exists(os.path.join(installed_at, "tests"))
     assert not os.path.exists(os.path.join(installed_at, "scripts"))
+    # the Apache-2.0 photos stay in the repository (tests, benchmarks): the platform takes CC0 assets only
+    assert not os.path.exists(os.path.join(installed_at, "samples", "opencv_chessboard"))
+    assert sorted(os.listdir(os.path.join(installed_at, "samples"))) == [
+        "README.md",
+        "board",
+        "board_lens",
+        "board_portrait",
+        "index.json",
+    ]
 
 
 def test_everything_is_registered(scene):

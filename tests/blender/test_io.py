@@ -3,11 +3,12 @@
 
 import json
 import math
+import os
 
 import bpy
 import numpy as np
 import pytest
-from blender_test_support import installed, load_problem, load_sample, marks_snapshot
+from blender_test_support import SAMPLES, installed, load_problem, load_sample, marks_snapshot
 
 OPS = bpy.ops.kanatani
 
@@ -156,9 +157,17 @@ def problem_module():
 
 
 def _samples():
-    """{sample id: problem JSON path} of every bundled sample."""
+    """{sample id: problem JSON path} of every bundled sample, and of the OpenCV photos, which only the
+    repository has (load_sample loads them from there)."""
     listed = installed("kanatani_addon.blender.operators").list_samples()
-    return {sample_id: problem_path for sample_id, problem_path, _image in listed}
+    samples = {sample_id: problem_path for sample_id, problem_path, _image in listed}
+    assert not any(sample_id.startswith("opencv_") for sample_id in samples)
+    with open(os.path.join(SAMPLES, "index.json"), encoding="utf-8") as fh:
+        index = json.load(fh)["samples"]
+    for sample_id, entry in index.items():
+        if sample_id.startswith("opencv_"):
+            samples[sample_id] = os.path.join(SAMPLES, entry["problem"])
+    return samples
 
 
 def test_every_bundled_sample_solves_in_blender_as_on_the_command_line(scene):

@@ -10,6 +10,7 @@ import json
 import bpy
 import pytest
 from blender_test_support import (
+    call_error,
     installed,
     load_problem,
     load_sample,
@@ -221,9 +222,20 @@ def test_sample_ids_from_the_index_and_from_the_folders(scene):
     operators = installed("kanatani_addon.blender.operators")
     ids = [sample_id for sample_id, _problem, _image in operators.list_samples()]
     assert ids[:4] == ["board", "board_lines", "board_portrait", "board_portrait_lines"]
-    assert "opencv_left11" in ids
-    a = load_sample("opencv_left11")
-    assert bpy.ops.kanatani.load_sample(sample="opencv_chessboard/left11") == {"FINISHED"}
+    # the OpenCV photos (Apache-2.0) are not in the zip, so Load Sample does not offer them
+    assert ids == [
+        "board",
+        "board_lines",
+        "board_portrait",
+        "board_portrait_lines",
+        "board_lens",
+        "board_lens_lines",
+    ]
+    assert "There is no sample 'opencv_left11'" in call_error(
+        bpy.ops.kanatani.load_sample, sample="opencv_left11"
+    )
+    a = load_sample("board")
+    assert bpy.ops.kanatani.load_sample(sample="board/board") == {"FINISHED"}
     photos = [i for i in bpy.data.images if i.type == "IMAGE"]
     assert photos == [a]  # the same file, loaded once
 
