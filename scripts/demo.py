@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib
 import json
 import math
 import os
@@ -23,6 +24,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXT_ID = "kanatani_calibration"
 MODULE = f"bl_ext.user_default.{EXT_ID}"
+OPERATORS = f"{MODULE}.kanatani_addon.blender.operators"
 
 
 def _sha256(path: str) -> str:
@@ -122,7 +124,17 @@ def calibrate(bpy, sample: str, entry: dict, out_dir: str) -> str:
     """Load, solve, apply and draw one bundled sample through the extension; print its report."""
     ops = bpy.ops.kanatani
     before = set(bpy.data.images.keys())
-    _call(ops.load_sample, sample=sample)
+    offered = {sample_id for sample_id, _, _ in importlib.import_module(OPERATORS).list_samples()}
+    if sample in offered or not entry:
+        _call(ops.load_sample, sample=sample)
+    else:
+        # Not in the zip (the OpenCV photos are Apache-2.0, samples/README.md): the repository's files, the
+        # way Load Sample would load them (image packed, marks imported).
+        image = bpy.data.images.load(os.path.join(ROOT, "samples", entry["image"]), check_existing=True)
+        image.pack()
+        _call(
+            ops.import_marks, image_name=image.name, filepath=os.path.join(ROOT, "samples", entry["problem"])
+        )
     new = [name for name in bpy.data.images.keys() if name not in before]
     if not new:
         _fail(f"the sample '{sample}' did not load an image.")
