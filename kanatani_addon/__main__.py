@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Command line: ``python -m kanatani_addon solve|fuse|motion ...`` (docs/problem-schema.md).
+"""Command line: ``python -m kanatani_addon solve|fuse|motion|import-fspy ...`` (docs/problem-schema.md).
 
 JSON results go to stdout. Any input that cannot be used ends with exit status 2 and exactly one line
 ``error: <sentence>`` on stderr, never a traceback.
@@ -23,6 +23,9 @@ commands:
   fuse RESULT.json ...        fuse the focal lengths of several results of the same camera
                               (Prop. 4, Eqs. 19-20, and the a-posteriori variance of Eq. 21)
   motion A.json B.json        camera motion from result A to result B (Eq. 8)
+  import-fspy FILE.fspy -o PROBLEM.json
+                              turn an fSpy project into a problem: writes PROBLEM.json and the
+                              photo next to it (PROBLEM.png or .jpg); prints what was converted
 
 options:
   -h, --help                  show this help
@@ -107,8 +110,18 @@ def _run(argv):
         if len(rest) != 2:
             raise _UsageError("motion takes exactly two result files, A and B.")
         out = relative_motion_results(_read_json(rest[0]), _read_json(rest[1]))
+    elif cmd == "import-fspy":
+        from .io.fspy import write_import
+
+        if "-o" not in rest or rest.index("-o") + 1 >= len(rest):
+            raise _UsageError("import-fspy needs -o PROBLEM.json (the photo is written next to it).")
+        i = rest.index("-o")
+        output, inputs = rest[i + 1], rest[:i] + rest[i + 2 :]
+        if len(inputs) != 1:
+            raise _UsageError("import-fspy takes exactly one fSpy project (.fspy) and -o PROBLEM.json.")
+        out = write_import(inputs[0], output)
     else:
-        raise _UsageError(f"unknown command {cmd!r}; use solve, fuse or motion (see --help).")
+        raise _UsageError(f"unknown command {cmd!r}; use solve, fuse, motion or import-fspy (see --help).")
     sys.stdout.write(json.dumps(_json_ready(out), indent=indent or None, allow_nan=False) + "\n")
     return 0
 

@@ -637,3 +637,33 @@ def import_fspy(path, image_size=None):
     imported = problem_from_fspy(project.state, size, name)
     imported.notes[:0] = list(project.notes)
     return project, imported
+
+
+def write_import(path, output):
+    """``python -m kanatani_addon import-fspy FILE.fspy -o PROBLEM.json``: write the problem and, next to it,
+    the embedded image (PROBLEM.png, .jpg, ...; the problem's "image" names it, relative to the problem).
+    Returns the report printed on stdout: {"problem", "image" (paths), "mode", "notes", "fspy_camera"}.
+    Raises CalibrationError."""
+    project, imported = import_fspy(path)
+    out = os.path.abspath(output)
+    if os.path.isdir(out):
+        raise CalibrationError(f"'{output}' is a folder; give the path of the problem file to write (-o).")
+    stem = out[:-5] if out.lower().endswith(".json") else out
+    image_path = stem + project.image_extension
+    problem = dict(imported.problem)
+    problem["image"] = os.path.basename(image_path)
+    text = json.dumps(problem, indent=1, allow_nan=False) + "\n"
+    try:
+        with open(image_path, "wb") as fh:
+            fh.write(project.image_bytes)
+        with open(out, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    except OSError as err:
+        raise CalibrationError(f"Could not write '{err.filename or out}': {err.strerror or err}.") from None
+    return {
+        "problem": out,
+        "image": image_path,
+        "mode": imported.mode,
+        "notes": imported.notes,
+        "fspy_camera": imported.fspy_camera,
+    }
