@@ -9,7 +9,18 @@ import importlib
 
 # Imported when Blender calls register(), not at package import, so that ``import kanatani_addon`` works
 # without bpy (the CLI, and the pure ui/ and nvector/ packages).
-MODULES = ("preferences", "properties", "operators", "snap_ops", "tool", "overlay", "raster", "panels", "cli")
+MODULES = (
+    "preferences",
+    "properties",
+    "operators",
+    "snap_ops",
+    "tool",
+    "overlay",
+    "raster",
+    "panels",
+    "fspy_ops",
+    "cli",
+)
 
 _registered = []
 

@@ -1,0 +1,140 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Import fSpy Project: an fSpy project (.fspy) becomes a packed image with its control points as marks.
+
+The file is read and converted by ``kanatani_addon.io.fspy`` (no Blender there); this module loads the
+embedded photo into Blender, packs it into the .blend (the project file may move), and stores the marks the
+way Import Marks does (``parse_problem_marks`` then ``write_marks``), then solves once. Everything is one
+undo step; a file that cannot be used changes nothing (a half-made image is removed again).
+
+Menus: Image Editor > Image > Import fSpy Project, File > Import > fSpy Project (Kanatani Calibration), and
+a button at the bottom of the Calibrate tab's main panel.
+"""
+
+import os
+import tempfile
+
+import bpy
+from bpy.props import StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from ..io.fspy import problem_from_fspy, read_fspy_file
+from ..nvector.errors import CalibrationError
+from .operators import _KanataniOperator, _show_in_editor, solve_image
+from .problem import image_size, parse_problem_marks, write_marks
+from .properties import keep_image
+
+
+def load_embedded_image(project, path):
+    """A new Blender image of the project's photo, packed into the .blend; raises CalibrationError when
+    Blender cannot read it. The photo goes through a temporary file, since Blender loads images from files;
+    the packed copy keeps the name and a relative path ``//<project name><ext>`` (where Unpack puts it)."""
+    stem = os.path.splitext(os.path.basename(path))[0] or "fspy"
+    filename = stem + project.image_extension
+    with tempfile.TemporaryDirectory(prefix="kanatani_fspy_") as tmp:
+        tmp_path = os.path.join(tmp, filename)
+        with open(tmp_path, "wb") as fh:
+            fh.write(project.image_bytes)
+        try:
+            image = bpy.data.images.load(tmp_path, check_existing=False)
+        except RuntimeError:
+            image = None
+        if image is not None and (image.size[0] == 0 or image.size[1] == 0):
+            bpy.data.images.remove(image)
+            image = None
+        if image is None:
+            kind = project.image_format.upper() if project.image_format else "an unknown format"
+            raise CalibrationError(
+                f"Blender cannot read the photo inside '{os.path.basename(path)}' ({kind}); open the project "
+                "in fSpy, load the photo as PNG or JPEG and save it again."
+            )
+        image.pack()
+    image.name = filename
+    image.filepath_raw = "//" + filename
+    return image
+
+
+class KANATANI_OT_import_fspy(_KanataniOperator, bpy.types.Operator, ImportHelper):
+    """Load an fSpy project: its photo as a packed image and its control points as marks, ready for more
+    lines"""
+
+    bl_idname = "kanatani.import_fspy"
+    bl_label = "Import fSpy Project"
+    bl_options = {"REGISTER", "UNDO"}
+    uses_image = False
+    doing = "importing the fSpy project"
+
+    filename_ext = ".fspy"
+    filter_glob: StringProperty(default="*.fspy", options={"HIDDEN"})
+
+    def run(self, context, image):
+        if not self.filepath:
+            raise CalibrationError("Give the path of an fSpy project (.fspy) to import.")
+        path = bpy.path.abspath(self.filepath)
+        name = os.path.basename(path)
+        project = read_fspy_file(path)
+        image = load_embedded_image(project, path)
+        try:
+            size = image_size(image)
+            imported = problem_from_fspy(project.state, size, name)
+            marks = parse_problem_marks(imported.problem, size)
+        except Exception:
+            bpy.data.images.remove(image)
+            raise
+        write_marks(image.kanatani, marks)
+        keep_image(image)
+        _show_in_editor(context, image)
+        result, error = solve_image(image)
+        notes = list(project.notes) + list(imported.notes)
+        if project.image_size is not None and tuple(project.image_size) != tuple(size):
+            notes.append(
+                f"The photo's header says {project.image_size[0]} x {project.image_size[1]} pixels, Blender "
+                f"decoded {size[0]} x {size[1]}; the marks follow Blender's image."
+            )
+        for note in notes:
+            self.report({"INFO"}, note)
+        count = sum(len(lines) for lines in imported.problem["lines"].values())
+        solved = f"f = {result['focal_px']:.1f} px" if result is not None else "not solved yet"
+        self.report(
+            {"INFO"},
+            f"Imported '{name}' as image '{image.name}': {len(imported.problem['lines'])} line set(s), "
+            f"{count} lines ({solved}).",
+        )
+        return {"FINISHED"}
+
+
+def _menu_entry(self, context):
+    self.layout.operator(KANATANI_OT_import_fspy.bl_idname, text="Import fSpy Project...", icon="IMPORT")
+
+
+def _file_import_entry(self, context):
+    self.layout.operator(
+        KANATANI_OT_import_fspy.bl_idname, text="fSpy Project (Kanatani Calibration) (.fspy)"
+    )
+
+
+def _panel_entry(self, context):
+    self.layout.operator(KANATANI_OT_import_fspy.bl_idname, text="Import fSpy Project", icon="IMPORT")
+
+
+# (menu or panel type name, draw function): each gets the entry appended on register
+_ENTRIES = (
+    ("IMAGE_MT_image", _menu_entry),
+    ("TOPBAR_MT_file_import", _file_import_entry),
+    ("KANATANI_PT_image", _panel_entry),
+)
+
+
+def register():
+    bpy.utils.register_class(KANATANI_OT_import_fspy)
+    for type_name, draw in _ENTRIES:
+        owner = getattr(bpy.types, type_name, None)
+        if owner is not None:
+            owner.append(draw)
+
+
+def unregister():
+    for type_name, draw in _ENTRIES:
+        owner = getattr(bpy.types, type_name, None)
+        if owner is not None:
+            owner.remove(draw)
+    bpy.utils.unregister_class(KANATANI_OT_import_fspy)
