@@ -7,7 +7,7 @@ way Import Marks does (``parse_problem_marks`` then ``write_marks``), then solve
 undo step; a file that cannot be used changes nothing (a half-made image is removed again).
 
 Menus: Image Editor > Image > Import fSpy Project, File > Import > fSpy Project (Kanatani Calibration), and
-a button at the bottom of the Calibrate tab's main panel.
+a button in the "From fSpy" sub-panel of the Calibrate tab.
 """
 
 import os
@@ -112,20 +112,33 @@ def _file_import_entry(self, context):
     )
 
 
-def _panel_entry(self, context):
-    self.layout.operator(KANATANI_OT_import_fspy.bl_idname, text="Import fSpy Project", icon="IMPORT")
+class KANATANI_PT_fspy(bpy.types.Panel):
+    """A sub-panel of the Calibrate tab's main panel (its own class, so panels.py stays as it is)."""
+
+    bl_idname = "KANATANI_PT_fspy"
+    bl_label = "From fSpy"
+    bl_space_type = "IMAGE_EDITOR"
+    bl_region_type = "UI"
+    bl_category = "Calibrate"
+    bl_parent_id = "KANATANI_PT_image"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.operator(KANATANI_OT_import_fspy.bl_idname, text="Import fSpy Project", icon="IMPORT")
+        layout.label(text="Its photo and lines, then add more lines")
 
 
-# (menu or panel type name, draw function): each gets the entry appended on register
+# (menu type name, draw function): each gets the entry appended on register
 _ENTRIES = (
     ("IMAGE_MT_image", _menu_entry),
     ("TOPBAR_MT_file_import", _file_import_entry),
-    ("KANATANI_PT_image", _panel_entry),
 )
 
 
 def register():
     bpy.utils.register_class(KANATANI_OT_import_fspy)
+    bpy.utils.register_class(KANATANI_PT_fspy)
     for type_name, draw in _ENTRIES:
         owner = getattr(bpy.types, type_name, None)
         if owner is not None:
@@ -137,4 +150,5 @@ def unregister():
         owner = getattr(bpy.types, type_name, None)
         if owner is not None:
             owner.remove(draw)
+    bpy.utils.unregister_class(KANATANI_PT_fspy)
     bpy.utils.unregister_class(KANATANI_OT_import_fspy)

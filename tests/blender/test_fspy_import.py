@@ -125,3 +125,11 @@ def test_entries_in_the_menus_and_the_panel(scene):
     assert bpy.ops.kanatani.import_fspy.get_rna_type().properties["filter_glob"].default == "*.fspy"
     for type_name, draw in ops._ENTRIES:
         assert draw in getattr(bpy.types, type_name)._dyn_ui_initialize(), type_name
+    panel = bpy.types.KANATANI_PT_fspy
+    assert panel.bl_parent_id == "KANATANI_PT_image" and panel.bl_category == "Calibrate"
+    drawn = []
+    layout = type(
+        "Layout", (), {"operator": lambda self, idname, **kw: drawn.append(idname), "label": print}
+    )()
+    ops.KANATANI_PT_fspy.draw(type("Panel", (), {"layout": layout})(), bpy.context)
+    assert drawn == ["kanatani.import_fspy"]
