@@ -129,7 +129,9 @@ def test_entries_in_the_menus_and_the_panel(scene):
     assert panel.bl_parent_id == "KANATANI_PT_image" and panel.bl_category == "Calibrate"
     drawn = []
     layout = type(
-        "Layout", (), {"operator": lambda self, idname, **kw: drawn.append(idname), "label": print}
+        "Layout",
+        (),
+        {"operator": lambda self, idname, **kw: drawn.append(idname), "label": lambda self, **kw: None},
     )()
     ops.KANATANI_PT_fspy.draw(type("Panel", (), {"layout": layout})(), bpy.context)
     assert drawn == ["kanatani.import_fspy"]
