@@ -8,6 +8,7 @@ written independently in tests/fspy_synth.py for synthetic ones.
 
 import copy
 import json
+import math
 import os
 import struct
 import subprocess
@@ -24,6 +25,7 @@ from fspy_synth import (  # noqa: E402
     fspy_reference,
     image_bytes,
     look_at,
+    project,
     synthetic_project,
 )
 
@@ -104,7 +106,7 @@ def test_a_vanishing_point_near_infinity_is_refused_where_fspy_gives_a_number(tm
     project, imported = fspy.import_fspy(str(path))
     assert project.image_format == "png"
     assert imported.fspy_camera["focal_px"] == pytest.approx(1.8251018650552107 * 2016)
-    assert any("reference distance (17 millimeters along xPositive)" in n for n in imported.notes)
+    assert any("reference distance (17 millimeters along X) was left out" in n for n in imported.notes)
     assert any("axis signs follow fSpy's assignment unchecked" in n for n in imported.notes)
     with pytest.raises(CalibrationError, match="undetermined"):
         solve_problem(imported.problem)
@@ -260,13 +262,94 @@ def test_one_vp_focal_length_from_a_preset_sensor():
     assert any("Known Focal Length" in n for n in imported.notes)
 
 
-def test_reference_distance_is_reported_as_left_out():
-    state = base_state()
+@pytest.mark.parametrize(
+    "ref_axis, foot, handles, unit, per_metre",
+    [
+        ("zPositive", (1.3, 0.4, 0.0), (0.25, 1.65), "Meters", 1.0),
+        ("zPositive", (-0.5, 2.0, 0.0), (1.0, 0.1), "Centimeters", 100.0),
+        ("xPositive", (0.0, 1.1, 0.7), (-0.4, 1.5), "Feet", 1 / 0.3048),
+        ("yPositive", (0.9, 0.0, 0.3), (0.2, 1.2), "Millimeters", 1000.0),
+    ],
+)
+def test_reference_distance_becomes_a_scale_that_gives_the_true_camera_position(
+    tmp_path, ref_axis, foot, handles, unit, per_metre
+):
+    """fSpy's reference: the anchor is the image of a point of the plane across the axis (through the
+    origin), the two handles are images of points above it along the axis, at the given distance apart.
+    Imported as a scale, Eq. (9) puts the camera at its true position (metres)."""
+    W, H, f, pp, position = CAMERAS["landscape"]
+    R, h = look_at(position), np.array(position)
+    # the signs a user picks in fSpy so that its frame is the true one: +X and +Y towards the vanishing
+    # points in front of the camera or away from them
+    a1 = "xPositive" if R[0, 2] > 0 else "xNegative"
+    a2 = "yPositive" if R[1, 2] > 0 else "yNegative"
+    state, photo, _ = synthetic_project(W, H, f, pp, R, h, a1, a2)
+    _, _, rot_ref, _ = fspy_reference(state, W, H)
+    np.testing.assert_allclose(rot_ref, R @ np.diag([1, -1, -1]), atol=1e-9)
+    w = np.array({"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}[ref_axis[0]], float)
+    Q = np.array(foot)
+    anchor, h1, h2 = project(R, h, f, pp, [Q, Q + handles[0] * w, Q + handles[1] * w])
+    vp = project(R, h, f, pp, [Q + 1e9 * w])[0]  # the vanishing point of the axis
+    rel_of = np.array([1.0 / W, 1.0 / H])
+    direction = (vp - anchor) * rel_of
+    direction /= np.linalg.norm(direction)
+    base = state["controlPointsStateBase"]
+    base["referenceDistanceAnchor"] = {"x": anchor[0] / W, "y": anchor[1] / H}
+    base["referenceDistanceHandleOffsets"] = [float((p - anchor) * rel_of @ direction) for p in (h1, h2)]
+    settings = state["calibrationSettingsBase"]
+    settings["referenceDistanceAxis"] = ref_axis
+    settings["referenceDistance"] = abs(handles[1] - handles[0]) * per_metre
+    settings["referenceDistanceUnit"] = unit
+    imported = fspy.problem_from_fspy(state, (W, H))
+    problem = imported.problem
+    assert "origin" not in problem and problem["scale"]["origin"] == pytest.approx(
+        list(project(R, h, f, pp, [[0, 0, 0]])[0])
+    )
+    assert any("became the scale" in n for n in imported.notes)
+    result = solve_problem(problem)
+    np.testing.assert_allclose(result["camera_position"], h, rtol=1e-9)
+    # the derived point lies a quarter of the image's long side from the origin, on the first set's axis
+    scale = problem["scale"]
+    assert math.dist(scale["point"], scale["origin"]) == pytest.approx(0.25 * W, rel=1e-9)
+
+
+def test_reference_distance_reproduces_fspys_stored_camera_position():
+    """On fSpy's real fspy_github_bug_5 project (17 mm along +X): the core refuses its marks (a vanishing
+    point within noise of infinity), so the scale is made from fSpy's own stored f, principal point and
+    rotation; Eq. (9) on that scale puts the camera where fSpy stored it (fSpy's units are millimetres)."""
+    from kanatani_addon.nvector.pose import camera_position, origin_distance
+
+    state = json.loads((DATA / "fspy_github_bug_5.state.json").read_text(encoding="utf-8"))
+    W, H = REAL["fspy_github_bug_5"]
+    stored = state["cameraParameters"]
+    L = max(W, H) / 2
+    f = stored["relativeFocalLength"] * L
+    pp = [W / 2 + stored["principalPoint"]["x"] * L, H / 2 - stored["principalPoint"]["y"] * L]
+    M = np.array(stored["cameraTransform"]["rows"])
+    R = M[:3, :3] @ np.diag([1, -1, -1])  # the paper's R: rows are fSpy's axes in the camera frame
+
+    def fspys_solution(problem):
+        return {"focal_px": f, "principal_point": pp, "axes_camera": R.tolist()}
+
+    imported = fspy.problem_from_fspy(state, (W, H), solve=fspys_solution)
+    scale = imported.problem["scale"]
+
+    def m(p):
+        v = np.array([p[0] - pp[0], p[1] - pp[1], f])
+        return v / np.linalg.norm(v)
+
+    # the sets are y and z, so Eq. (9) uses the Y-Z plane, whose normal is X
+    r0 = origin_distance(m(scale["origin"]), m(scale["point"]), R[0], scale["distance"])
+    np.testing.assert_allclose(camera_position(R, m(scale["origin"]), r0) * 1000.0, M[:3, 3], rtol=1e-9)
+
+
+def test_reference_distance_in_one_vp_mode_is_left_out():
+    state = base_state("OneVanishingPoint")
     state["calibrationSettingsBase"]["referenceDistanceAxis"] = "zPositive"
     state["calibrationSettingsBase"]["referenceDistance"] = 2.5
     imported = fspy.problem_from_fspy(state, (800, 600))
-    assert "scale" not in imported.problem
-    assert any("reference distance (2.5 meters along zPositive)" in n for n in imported.notes)
+    assert "scale" not in imported.problem and "origin" in imported.problem
+    assert any("reference distance (2.5 meters along Z) was left out" in n for n in imported.notes)
 
 
 # --- bad files ----------------------------------------------------------------------------------------------

@@ -34,9 +34,14 @@ L = max(W, H).
 Every set's lines are drawn towards their vanishing point, and ``axes`` signs are chosen so that the solved
 scene axes point as fSpy's (fSpy's axis +A of a vanishing point is the viewing direction of that point, times
 the sign of its axis assignment), with fSpy's right-handed third axis. The origin control point is
-``origin``. fSpy's reference distance is measured along an axis through a point of the perpendicular plane,
-which the problem format's ``scale`` (a distance in the plane of the first two sets, from the origin) cannot
-express; it is left out with a note, as are the 3D guide, the image opacity and the display settings.
+``origin``. fSpy's reference distance (measured along an axis above a point of the plane across that axis)
+has no direct counterpart in ``scale`` (a distance in the plane of the first two sets, from the origin), so
+it is converted: fSpy's construction fixes the scale of the solved camera, and the scale point is the scene
+point on the first set's axis that this camera sees a quarter of the image away from the origin, at its
+distance in metres (see _reference_scale); Eq. (9) then gives fSpy's camera position. That point is derived
+from fSpy's solution, and a note says so. Left out, with a note: the one-vanishing-point horizon, the
+reference distance in one-vanishing-point mode (the marks do not solve there); ignored: the 3D guide, the
+image opacity and the display settings.
 
 A two-vanishing-point project then gives fSpy's own focal length and rotation: with two lines per set the
 vanishing points are the same exact intersections, Eq. (17) is fSpy's (Guillou et al.) focal length, and
@@ -420,20 +425,38 @@ def problem_from_fspy(state, image_size, name="the project", solve=None):
             "fSpy's horizon (one-vanishing-point mode) has no counterpart in the marks and was left out: "
             "add a second set of lines (for example along the horizon) to solve."
         )
-    ref_axis = s.get("calibrationSettingsBase.referenceDistanceAxis", str, optional=True)
-    if ref_axis is not None:
-        distance = s.get("calibrationSettingsBase.referenceDistance", float, optional=True)
-        unit = s.get("calibrationSettingsBase.referenceDistanceUnit", str, optional=True) or ""
-        notes.append(
-            f"fSpy's reference distance ({_number(distance)} {unit.lower()} along {ref_axis}) is measured "
-            "in a way the marks cannot express and was left out: set Origin and Scale (a known distance "
-            "from the origin in the plane of the first two sets) for an absolute camera position."
-        )
-
     wanted = {letter.lower(): (letter, sign) for (letter, sign), _ in sets}
     problem["axes"] = {key: ("-" if sign < 0 else "+") + letter for key, (letter, sign) in wanted.items()}
     if two:
         _match_fspy_signs(problem, wanted, vps, notes, solve)
+
+    ref_axis = s.get("calibrationSettingsBase.referenceDistanceAxis", str, optional=True)
+    if ref_axis is not None:
+        distance = s.get("calibrationSettingsBase.referenceDistance", float)
+        unit = s.get("calibrationSettingsBase.referenceDistanceUnit", str, optional=True) or "No unit"
+        if ref_axis not in ("xPositive", "yPositive", "zPositive"):
+            raise s.damaged("calibrationSettingsBase.referenceDistanceAxis", f"is {ref_axis!r}")
+        said = f"{_number(distance)} {unit.lower()} along {ref_axis[0].upper()}"
+        scale = None
+        if two and distance > 0:
+            scale = _reference_scale(
+                s, problem, ref_axis[0].upper(), distance * _UNITS.get(unit, 1.0), W, H, solve
+            )
+        if scale is None:
+            notes.append(
+                f"fSpy's reference distance ({said}) was left out: it needs marks that solve (two vanishing "
+                "points); set Origin and Scale for an absolute camera position."
+            )
+        else:
+            problem.pop("origin", None)
+            problem["scale"] = scale
+            notes.append(
+                f"fSpy's reference distance ({said}, measured above a point of the plane across that axis) "
+                f"became the scale: the point {_number(scale['distance'])}{' m' if unit in _UNITS else ''} "
+                "from the origin along the first set's axis, where fSpy's camera sees it. It is derived from "
+                "fSpy's solution, not from the photo: move it onto a feature of known distance when you have "
+                "one."
+            )
     camera = _stored_camera(s, W, H, notes)
     return FspyImport(problem=problem, mode="two_vp" if two else "one_vp", notes=notes, fspy_camera=camera)
 
@@ -446,6 +469,10 @@ def _checked_size(image_size):
     if W <= 0 or H <= 0 or W > 1_000_000 or H > 1_000_000:
         raise CalibrationError(f"The image of the fSpy project is {W} x {H} pixels, which cannot be right.")
     return W, H
+
+
+def _is_number(v):
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 def _number(v):
@@ -578,6 +605,99 @@ def _match_fspy_signs(problem, wanted, vps, notes, solve):
         e = axes_camera["XYZ".index(letter)]
         signs[key] = 1 if sign * sum(a * b for a, b in zip(e, d, strict=True)) >= 0 else -1
     problem["axes"] = {key: ("-" if signs[key] < 0 else "+") + letter for key, (letter, _) in wanted.items()}
+
+
+# fSpy's reference distance units in metres (Blender's scene unit); "No unit" stays as it is.
+_UNITS = {
+    "Millimeters": 0.001,
+    "Centimeters": 0.01,
+    "Meters": 1.0,
+    "Kilometers": 1000.0,
+    "Inches": 0.0254,
+    "Feet": 0.3048,
+    "Miles": 1609.344,
+    "Yards": 0.9144,  # fSpy renamed its old yards to feet x 3 when loading; the length is the same
+}
+
+
+def _reference_scale(s, problem, axis, distance, W, H, solve):
+    """fSpy's reference distance as the problem's ``scale`` ({"origin", "point", "distance"}), or None.
+
+    fSpy's reference: a plane through the scene origin perpendicular to the axis w; the anchor's viewing ray
+    meets it at Q; the two handles lie on the image line from the anchor towards the vanishing point of w
+    (offsets in relative coordinates along the unit direction of that line), and their rays meet the scene
+    line Q + t w at t1, t2; |t1 - t2| is the distance. With the camera at the origin, the scene origin at
+    depth 1 along its ray and the solved axes (fSpy's), that fixes the scale k = distance / |t1 - t2|. The
+    scale point is then the scene point at c along the first set's axis (towards its vanishing point in
+    front), chosen to lie a quarter of the long image side from the origin in the image; its distance is
+    k c. Eq. (9) on these marks gives fSpy's camera distance again.
+    """
+    if solve is None:
+        from ..nvector import solve_problem as solve
+    try:
+        result = solve(problem)
+        anchor = s.point(s.get("controlPointsStateBase.referenceDistanceAnchor"), "referenceDistanceAnchor")
+    except CalibrationError:
+        return None
+    offsets = s.get("controlPointsStateBase.referenceDistanceHandleOffsets", list)
+    if len(offsets) != 2 or not all(_is_number(v) for v in offsets):
+        raise s.damaged("controlPointsStateBase.referenceDistanceHandleOffsets", "is not two numbers")
+    f = float(result["focal_px"])
+    cx, cy = (float(v) for v in result["principal_point"])
+    axes = {name: [float(v) for v in row] for name, row in zip("XYZ", result["axes_camera"], strict=True)}
+    w = axes[axis]
+    ox, oy = problem["origin"]
+
+    def ray(px, py):
+        return ((px - cx) / f, (py - cy) / f, 1.0)
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    origin = ray(ox, oy)  # the scene origin at depth 1
+    if abs(w[2]) < 1e-12:
+        return None  # the reference axis is parallel to the image: its vanishing point is at infinity
+    vp = (cx + f * w[0] / w[2], cy + f * w[1] / w[2])
+    ax, ay = anchor[0] * W, anchor[1] * H
+    dx, dy = (vp[0] - ax) / W, (vp[1] - ay) / H
+    norm = math.hypot(dx, dy)
+    a = ray(ax, ay)
+    if norm == 0.0 or abs(dot(a, w)) < 1e-12:
+        return None
+    lam = dot(origin, w) / dot(a, w)
+    Q = tuple(lam * v for v in a)
+    ts = []
+    for off in offsets:
+        hx, hy = (anchor[0] + off * dx / norm) * W, (anchor[1] + off * dy / norm) * H
+        r = ray(hx, hy)
+        # the point of Q + t w nearest the ray mu r (they meet for exact marks): minimise |Q + t w - mu r|
+        rr, rw, ww = dot(r, r), dot(r, w), dot(w, w)
+        qr, qw = dot(Q, r), dot(Q, w)
+        den = rr * ww - rw * rw
+        if den <= 1e-18 * rr * ww:
+            return None
+        ts.append((rw * qr - rr * qw) / den)
+    d0 = abs(ts[0] - ts[1])
+    if not d0 > 0.0 or not math.isfinite(d0):
+        return None
+    k = distance / d0
+    first = next(iter(problem["lines"]))
+    u = axes[first.upper()]
+    if u[2] < 0:
+        u = [-v for v in u]
+    # |P(c) - O| = c G / (z0 + c uz), z0 = 1 (the image moves from O towards the vanishing point of u)
+    gx = f * (u[0] - origin[0] * u[2])
+    gy = f * (u[1] - origin[1] * u[2])
+    G = math.hypot(gx, gy)
+    target = 0.25 * max(W, H)
+    if u[2] > 0:
+        target = min(target, 0.5 * G / u[2])
+    if not G > 0.0:
+        return None
+    c = target / (G - target * u[2])
+    X = [origin[i] + c * u[i] for i in range(3)]
+    point = [cx + f * X[0] / X[2], cy + f * X[1] / X[2]]
+    return {"origin": [ox, oy], "point": point, "distance": k * c}
 
 
 def _stored_camera(s, W, H, notes):
