@@ -12,6 +12,7 @@ import io
 import json
 import math
 import struct
+import zlib
 
 import numpy as np
 
@@ -31,9 +32,31 @@ def fspy_bytes(state, image, version=1):
     return struct.pack("<4sIII", b"fspy", version, len(raw), len(image)) + raw + image
 
 
+def png_bytes(width, height, grey=150):
+    """A plain grey 8-bit PNG, encoded with the standard library (a real Blender's Python has no pillow)."""
+    row = b"\x00" + bytes([grey]) * width  # filter type 0, then the pixels
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(row * height))
+        + chunk(b"IEND", b"")
+    )
+
+
 def image_bytes(width, height, segments_px=(), fmt="PNG"):
-    """A grey photo with the segments drawn dark (pillow), encoded as ``fmt``."""
-    from PIL import Image, ImageDraw
+    """A grey photo with the segments drawn dark (pillow), encoded as ``fmt``; a plain grey PNG where pillow
+    is missing (inside a real Blender)."""
+    try:
+        from PIL import Image, ImageDraw
+    except ImportError:
+        if fmt != "PNG":
+            raise
+        return png_bytes(width, height)
 
     img = Image.new("L", (width, height), 150)
     draw = ImageDraw.Draw(img)
