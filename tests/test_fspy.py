@@ -263,16 +263,18 @@ def test_one_vp_focal_length_from_a_preset_sensor():
 
 
 @pytest.mark.parametrize(
-    "ref_axis, foot, handles, unit, per_metre",
+    "ref_axis, foot, handles, unit, per_metre, vp_axes, pp_mode",
     [
-        ("zPositive", (1.3, 0.4, 0.0), (0.25, 1.65), "Meters", 1.0),
-        ("zPositive", (-0.5, 2.0, 0.0), (1.0, 0.1), "Centimeters", 100.0),
-        ("xPositive", (0.0, 1.1, 0.7), (-0.4, 1.5), "Feet", 1 / 0.3048),
-        ("yPositive", (0.9, 0.0, 0.3), (0.2, 1.2), "Millimeters", 1000.0),
+        ("zPositive", (1.3, 0.4, 0.0), (0.25, 1.65), "Meters", 1.0, "xy", "Default"),
+        ("zPositive", (-0.5, 2.0, 0.0), (1.0, 0.1), "Centimeters", 100.0, "xy", "Default"),
+        ("xPositive", (0.0, 1.1, 0.7), (-0.4, 1.5), "Feet", 1 / 0.3048, "xy", "Default"),
+        ("yPositive", (0.9, 0.0, 0.3), (0.2, 1.2), "Millimeters", 1000.0, "xy", "Default"),
+        ("xPositive", (0.0, 0.6, 0.9), (0.3, 1.4), "Meters", 1.0, "zy", "Default"),
+        ("yPositive", (0.9, 0.0, 0.3), (0.2, 1.2), "Inches", 1 / 0.0254, "zx", "FromThirdVanishingPoint"),
     ],
 )
 def test_reference_distance_becomes_a_scale_that_gives_the_true_camera_position(
-    tmp_path, ref_axis, foot, handles, unit, per_metre
+    tmp_path, ref_axis, foot, handles, unit, per_metre, vp_axes, pp_mode
 ):
     """fSpy's reference: the anchor is the image of a point of the plane across the axis (through the
     origin), the two handles are images of points above it along the axis, at the given distance apart.
@@ -281,9 +283,8 @@ def test_reference_distance_becomes_a_scale_that_gives_the_true_camera_position(
     R, h = look_at(position), np.array(position)
     # the signs a user picks in fSpy so that its frame is the true one: +X and +Y towards the vanishing
     # points in front of the camera or away from them
-    a1 = "xPositive" if R[0, 2] > 0 else "xNegative"
-    a2 = "yPositive" if R[1, 2] > 0 else "yNegative"
-    state, photo, _ = synthetic_project(W, H, f, pp, R, h, a1, a2)
+    a1, a2 = (k + ("Positive" if R["xyz".index(k), 2] > 0 else "Negative") for k in vp_axes)
+    state, photo, _ = synthetic_project(W, H, f, pp, R, h, a1, a2, pp_mode=pp_mode)
     _, _, rot_ref, _ = fspy_reference(state, W, H)
     np.testing.assert_allclose(rot_ref, R @ np.diag([1, -1, -1]), atol=1e-9)
     w = np.array({"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}[ref_axis[0]], float)

@@ -629,8 +629,9 @@ def _reference_scale(s, problem, axis, distance, W, H, solve):
     line Q + t w at t1, t2; |t1 - t2| is the distance. With the camera at the origin, the scene origin at
     depth 1 along its ray and the solved axes (fSpy's), that fixes the scale k = distance / |t1 - t2|. The
     scale point is then the scene point at c along the first set's axis (towards its vanishing point in
-    front), chosen to lie a quarter of the long image side from the origin in the image; its distance is
-    k c. Eq. (9) on these marks gives fSpy's camera distance again.
+    front; the first in x, y, z order, which lies in the plane Eq. (9) uses), chosen to lie a quarter of
+    the long image side from the origin in the image; its distance is k c. Eq. (9) on these marks gives
+    fSpy's camera distance again.
     """
     if solve is None:
         from ..nvector import solve_problem as solve
@@ -681,7 +682,8 @@ def _reference_scale(s, problem, axis, distance, W, H, solve):
     if not d0 > 0.0 or not math.isfinite(d0):
         return None
     k = distance / d0
-    first = next(iter(problem["lines"]))
+    # Eq. (9) takes the plane of the core's first two sets in x, y, z order; the first of them lies in it
+    first = next(key for key in ("x", "y", "z") if key in problem["lines"])
     u = axes[first.upper()]
     if u[2] < 0:
         u = [-v for v in u]
