@@ -539,8 +539,17 @@ def gui_screenshots():
     yield 1.0
     editor = Editor(None)
     before = set(bpy.data.images.keys())
+    folder, _, stem = ARGS.sample.partition("/")
+    repository_only = os.path.join(ROOT, "samples", folder, stem + ".png")
     with editor.override():
-        res = bpy.ops.kanatani.load_sample(sample=ARGS.sample)
+        if folder == "opencv_chessboard" and os.path.isfile(repository_only):
+            # not in the zip (Apache-2.0, samples/README.md): the repository's photo and marks
+            photo = bpy.data.images.load(repository_only, check_existing=True)
+            photo.pack()
+            problem = os.path.join(ROOT, "samples", folder, stem + ".problem.json")
+            res = bpy.ops.kanatani.import_marks(image_name=photo.name, filepath=problem)
+        else:
+            res = bpy.ops.kanatani.load_sample(sample=ARGS.sample)
     new = [n for n in bpy.data.images.keys() if n not in before]
     if res != {"FINISHED"} or not new:
         REPORT["errors"].append(f"could not load the sample {ARGS.sample}")
