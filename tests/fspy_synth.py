@@ -178,6 +178,28 @@ def synthetic_project(
     return state, image_bytes(W, H, drawn), drawn
 
 
+def add_reference(state, W, H, f, pp, R, h, ref_axis, foot, handles, unit="Meters", per_metre=1.0):
+    """Put fSpy's reference distance into ``state`` as fSpy's user would mark it: the anchor on the image of
+    ``foot`` (a scene point of the plane through the origin across the axis), the two handles on the images
+    of foot + t w for t in ``handles`` (metres), as offsets in relative coordinates along the unit direction
+    from the anchor to the axis' vanishing point; the distance |t1 - t2| in ``unit`` (``per_metre`` of
+    them in a metre)."""
+    w = np.array({"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}[ref_axis[0]], float)
+    Q = np.array(foot, float)
+    anchor, h1, h2 = project(R, h, f, pp, [Q, Q + handles[0] * w, Q + handles[1] * w])
+    vp = project(R, h, f, pp, [Q + 1e9 * w])[0]  # the vanishing point of the axis
+    rel_of = np.array([1.0 / W, 1.0 / H])
+    direction = (vp - anchor) * rel_of
+    direction /= np.linalg.norm(direction)
+    base = state["controlPointsStateBase"]
+    base["referenceDistanceAnchor"] = {"x": anchor[0] / W, "y": anchor[1] / H}
+    base["referenceDistanceHandleOffsets"] = [float((p - anchor) * rel_of @ direction) for p in (h1, h2)]
+    settings = state["calibrationSettingsBase"]
+    settings["referenceDistanceAxis"] = ref_axis
+    settings["referenceDistance"] = abs(handles[1] - handles[0]) * per_metre
+    settings["referenceDistanceUnit"] = unit
+
+
 # --- fSpy's two-vanishing-point solution, from Guillou et al. ---------------------------------------------
 
 

@@ -20,6 +20,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from fspy_synth import (  # noqa: E402
+    add_reference,
     base_state,
     fspy_bytes,
     fspy_reference,
@@ -287,20 +288,7 @@ def test_reference_distance_becomes_a_scale_that_gives_the_true_camera_position(
     state, photo, _ = synthetic_project(W, H, f, pp, R, h, a1, a2, pp_mode=pp_mode)
     _, _, rot_ref, _ = fspy_reference(state, W, H)
     np.testing.assert_allclose(rot_ref, R @ np.diag([1, -1, -1]), atol=1e-9)
-    w = np.array({"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}[ref_axis[0]], float)
-    Q = np.array(foot)
-    anchor, h1, h2 = project(R, h, f, pp, [Q, Q + handles[0] * w, Q + handles[1] * w])
-    vp = project(R, h, f, pp, [Q + 1e9 * w])[0]  # the vanishing point of the axis
-    rel_of = np.array([1.0 / W, 1.0 / H])
-    direction = (vp - anchor) * rel_of
-    direction /= np.linalg.norm(direction)
-    base = state["controlPointsStateBase"]
-    base["referenceDistanceAnchor"] = {"x": anchor[0] / W, "y": anchor[1] / H}
-    base["referenceDistanceHandleOffsets"] = [float((p - anchor) * rel_of @ direction) for p in (h1, h2)]
-    settings = state["calibrationSettingsBase"]
-    settings["referenceDistanceAxis"] = ref_axis
-    settings["referenceDistance"] = abs(handles[1] - handles[0]) * per_metre
-    settings["referenceDistanceUnit"] = unit
+    add_reference(state, W, H, f, pp, R, h, ref_axis, foot, handles, unit, per_metre)
     imported = fspy.problem_from_fspy(state, (W, H))
     problem = imported.problem
     assert "origin" not in problem and problem["scale"]["origin"] == pytest.approx(
@@ -524,6 +512,19 @@ def test_cli_writes_the_problem_and_the_photo(tmp_path):
     result = json.loads(solved.stdout)
     assert result["focal_px"] == pytest.approx(f_ref, rel=1e-9)
     np.testing.assert_allclose(_rotation(result["camera_matrix_world"]), rot_ref, rtol=0, atol=1e-9)
+
+
+def test_cli_keeps_a_jpeg_photo_as_it_is(tmp_path):
+    out = tmp_path / "box.json"
+    proc = _cli("import-fspy", str(DATA / "one_vp_control_test.fspy"), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["mode"] == "one_vp" and report["image"] == str(tmp_path / "box.jpg")
+    assert any("horizon" in n for n in report["notes"])
+    project = fspy.read_fspy_file(str(DATA / "one_vp_control_test.fspy"))
+    assert (tmp_path / "box.jpg").read_bytes() == project.image_bytes
+    problem = json.loads(out.read_text(encoding="utf-8"))
+    assert problem["image"] == "box.jpg" and problem["focal_px"] == 1000.0
 
 
 def test_cli_errors_are_one_sentence(tmp_path):

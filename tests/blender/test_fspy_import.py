@@ -12,7 +12,14 @@ import pytest
 from blender_test_support import call_error, installed, undo_step
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from fspy_synth import fspy_bytes, fspy_reference, image_bytes, look_at, synthetic_project  # noqa: E402
+from fspy_synth import (  # noqa: E402
+    add_reference,
+    fspy_bytes,
+    fspy_reference,
+    image_bytes,
+    look_at,
+    synthetic_project,
+)
 
 DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "fspy")
 W, H, F, PP, POSITION = 1200, 800, 950.0, (600.0, 400.0), (6.0, -7.5, 4.0)
@@ -59,6 +66,24 @@ def test_import_gives_fspys_camera(scene, tmp_path):
     f_ref, _, rot_ref, _ = fspy_reference(state, W, H)
     assert result["focal_px"] == pytest.approx(f_ref, rel=1e-5)
     np.testing.assert_allclose(np.array(result["camera_matrix_world"])[:3, :3], rot_ref, rtol=0, atol=1e-5)
+
+
+def test_reference_distance_places_the_camera(scene, tmp_path):
+    """fSpy's reference distance (1.4 m along +Z above a floor point) becomes the image's scale reference,
+    and Apply puts the camera at its true position (within the 32-bit floats of the stored marks)."""
+    R, h = look_at(POSITION), np.array(POSITION)
+    a1, a2 = (k + ("Positive" if R["xyz".index(k), 2] > 0 else "Negative") for k in "xy")
+    state, photo, _ = synthetic_project(W, H, F, PP, R, h, a1, a2)
+    add_reference(state, W, H, F, PP, R, h, "zPositive", (1.2, 0.5, 0.0), (0.1, 1.5), "Centimeters", 100.0)
+    path = tmp_path / "ref.fspy"
+    path.write_bytes(fspy_bytes(state, photo))
+    image = _import(str(path))
+    settings = image.kanatani
+    assert (
+        settings.reference == "SCALE" and settings.reference_origin_is_set and settings.reference_point_is_set
+    )
+    result = json.loads(settings.result_json)
+    np.testing.assert_allclose(result["camera_position"], h, rtol=1e-5)
 
 
 def test_the_packed_photo_outlives_the_project_file(scene, tmp_path):
