@@ -126,7 +126,7 @@ class KANATANI_PT_fspy(bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         layout.operator(KANATANI_OT_import_fspy.bl_idname, text="Import fSpy Project", icon="IMPORT")
-        layout.label(text="Its photo and lines, then add more lines")
+        layout.label(text="The photo and its lines become marks")
 
 
 # (menu type name, draw function): each gets the entry appended on register
