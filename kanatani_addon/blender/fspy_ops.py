@@ -19,9 +19,10 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..io.fspy import problem_from_fspy, read_fspy_file
 from ..nvector.errors import CalibrationError
-from .operators import _KanataniOperator, _show_in_editor, solve_image
+from .operators import KanataniOperator, _show_in_editor
 from .problem import image_size, parse_problem_marks, write_marks
 from .properties import keep_image
+from .solving import solve_image
 
 
 def load_embedded_image(project, path):
@@ -53,7 +54,7 @@ def load_embedded_image(project, path):
     return image
 
 
-class KANATANI_OT_import_fspy(_KanataniOperator, bpy.types.Operator, ImportHelper):
+class KANATANI_OT_import_fspy(KanataniOperator, bpy.types.Operator, ImportHelper):
     """Load an fSpy project: its photo as a packed image and its control points as marks, ready for more
     lines"""
 
