@@ -1,0 +1,117 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Replay the fixed corpus recorded before the problem.py split (tests/nvector/replay/make_corpus.py).
+
+Every case is re-run through the public API (solve_problem, fuse_results, relative_motion_results) and must
+give the recorded output: the same keys, strings and error messages, and every number within 1e-12
+relative (with an absolute floor of 1e-12 for values near zero).
+
+The only exceptions are the values that the single Student-t / chi-square quantile of nvector/stats.py
+changed on purpose (CHANGED below): where the old copies of a quantile disagreed, the exact one was kept.
+Those values are compared to QUANTILE_REL instead, so that an unrelated change there still fails.
+"""
+
+import copy
+import json
+import math
+import pathlib
+
+import pytest
+
+from kanatani_addon.nvector import CalibrationError, fuse_results, relative_motion_results, solve_problem
+
+CORPUS = pathlib.Path(__file__).resolve().parent / "replay" / "corpus.json"
+REL = 1e-12
+ABS = 1e-12
+
+# (case, path prefix) -> why it moved. A path is the key path into the output joined by "/", list
+# indices included; a prefix covers everything below it.
+CHANGED = {}
+# How far a listed value may move: the old quantile approximations were within 1% of the exact ones.
+QUANTILE_REL = 1e-2
+
+
+def _cases():
+    return json.loads(CORPUS.read_text())
+
+
+def _run(case, outputs):
+    call = case["call"]
+    if call == "solve":
+        return solve_problem(copy.deepcopy(case["input"]))
+    inputs = [copy.deepcopy(outputs[name]) for name in case["input"]]
+    if call == "fuse":
+        return fuse_results(inputs)
+    if call == "motion":
+        return relative_motion_results(*inputs)
+    raise AssertionError(f"unknown call {call!r}")
+
+
+def _changed(name, path):
+    return any(c == name and (path == p or path.startswith(p + "/")) for c, p in CHANGED)
+
+
+def _compare(name, path, want, got, problems):
+    if isinstance(want, dict):
+        if not isinstance(got, dict) or set(want) != set(got):
+            keys = sorted(got) if isinstance(got, dict) else got
+            problems.append(f"{path or '<root>'}: keys {sorted(want)} != {keys!r}")
+            return
+        for k in want:
+            _compare(name, f"{path}/{k}" if path else k, want[k], got[k], problems)
+    elif isinstance(want, list):
+        if not isinstance(got, (list, tuple)) or len(want) != len(got):
+            problems.append(f"{path}: {want!r} != {got!r}")
+            return
+        for i, (a, b) in enumerate(zip(want, got, strict=True)):
+            _compare(name, f"{path}/{i}", a, b, problems)
+    elif isinstance(want, bool) or want is None or isinstance(want, str):
+        if want != got:
+            problems.append(f"{path}: {want!r} != {got!r}")
+    elif isinstance(want, (int, float)):
+        if isinstance(got, bool) or not isinstance(got, (int, float)):
+            problems.append(f"{path}: {want!r} != {got!r}")
+            return
+        rel = QUANTILE_REL if _changed(name, path) else REL
+        if not math.isclose(want, got, rel_tol=rel, abs_tol=ABS):
+            problems.append(
+                f"{path}: {want!r} != {got!r} (rel {abs(want - got) / max(abs(want), 1e-300):.2e})"
+            )
+    else:
+        problems.append(f"{path}: unexpected recorded type {type(want).__name__}")
+
+
+def test_replay_corpus_matches_the_recording():
+    cases = _cases()
+    assert len(cases) >= 50
+    outputs = {}
+    problems = {}
+    for case in cases:
+        name = case["name"]
+        try:
+            got = _run(case, outputs)
+        except CalibrationError as err:
+            if "error" not in case:
+                problems[name] = [f"raised {err}"]
+            elif str(err) != case["error"]:
+                problems[name] = [f"message {str(err)!r} != {case['error']!r}"]
+            continue
+        if "error" in case:
+            problems[name] = [f"expected the error {case['error']!r}"]
+            continue
+        found = []
+        _compare(name, "", case["output"], json.loads(json.dumps(got)), found)
+        if found:
+            problems[name] = found[:8]
+        # Later fuse/motion cases take the recorded outputs, so that one change is reported once.
+        outputs[name] = case["output"]
+    assert not problems, "\n".join(f"{n}: " + "; ".join(p) for n, p in problems.items())
+
+
+@pytest.mark.parametrize("case, prefix", sorted(CHANGED))
+def test_listed_quantile_changes_still_exist(case, prefix):
+    """Every entry of CHANGED names a case and a value that exist (the list does not go stale)."""
+    names = {c["name"]: c for c in _cases()}
+    assert case in names
+    node = names[case]["output"]
+    for part in prefix.split("/"):
+        node = node[int(part)] if isinstance(node, list) else node[part]
