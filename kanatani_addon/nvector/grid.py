@@ -97,6 +97,7 @@ from .intersection import common_intersection
 from .lines import fit_line, line_nvectors_with_covariance
 from .nvectors import image_point, point_nvectors
 from .pose import camera_position, origin_distance
+from .stats import chi2_quantile, t_quantile
 
 # Scene coordinates (units of one square) of P1..P9, Fig. 8.
 GRID_COORDINATES = np.array(
@@ -126,29 +127,6 @@ _POOR_FOCAL = 0.1
 # Residual RMS per point, as a fraction of the mean square side in the image: warn (noise unknown) / reject.
 _ROUGH_GRID = 0.015
 _NOT_A_GRID = 0.25
-
-
-def _t_quantile_975(dof):
-    """Two-sided 95% quantile of Student's t with ``dof`` degrees of freedom (Cornish-Fisher expansion in
-    1/dof about the normal quantile; better than 1e-3 for dof >= 5)."""
-    z = 1.959963984540054
-    if dof is None or not np.isfinite(dof):
-        return z
-    v = float(dof)
-    z3, z5, z7 = z**3, z**5, z**7
-    return float(
-        z
-        + (z3 + z) / (4 * v)
-        + (5 * z5 + 16 * z3 + 3 * z) / (96 * v**2)
-        + (3 * z7 + 19 * z5 + 17 * z3 - 15 * z) / (384 * v**3)
-        + (79 * z**9 + 776 * z7 + 1482 * z5 - 1920 * z3 - 945 * z) / (92160 * v**4)
-    )
-
-
-def _chi2_quantile(dof, z):
-    """Upper quantile of chi^2(dof) for the normal quantile ``z`` (Wilson-Hilferty)."""
-    k = 2.0 / (9.0 * dof)
-    return dof * (1.0 - k + z * np.sqrt(k)) ** 3
 
 
 def _cross2(a, b):
@@ -788,7 +766,7 @@ def _check_fit(points, model, side, noise_px, chi2, dof, warnings):
         )
     where = f"the largest displacement is {d[worst]:.3g} px at P{worst + 1}"
     if noise_px is not None:
-        if chi2 > _chi2_quantile(dof, 3.090232):
+        if chi2 > chi2_quantile(0.999, dof):
             warnings.append(
                 f"The marked points deviate from an exact square-grid image by {rms:.3g} px RMS, more than "
                 f"the given point noise of {noise_px:.3g} px explains (chi2 = {chi2:.1f} for {dof} degrees "
@@ -830,7 +808,7 @@ def _plain_result(p, c, size, square, noise_px, known, plain, warnings):
     _check_fit(p, model, side, noise_px, chi2, 6, warnings)
     if not known:
         _focal_checks(f, std_f, warnings)
-    half = _t_quantile_975(dof) * std_f
+    half = t_quantile(0.975, dof) * std_f
     orth_deg, orth_z = _orthogonality(plain, eps)
     vps = {
         "x": _vanishing_entry(
@@ -950,7 +928,7 @@ def _corrected_result(
     return _result(
         f=f,
         std_f=std_f,
-        half=_t_quantile_975(noise_dof) * std_f,
+        half=t_quantile(0.975, noise_dof) * std_f,
         known=known,
         method="grid_corrected",
         R=R,

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .stats import chi2_quantile
+
 # 1% point of the 50:50 mixture of chi2(0) and chi2(1): P(chi2(1) > c) = 0.02.
 ANGULAR_TEST_THRESHOLD = 5.411894431054476
 
@@ -46,18 +48,6 @@ class VarianceComponents:
     angular_variance: float
     loglik: float
     iterations: int
-
-
-def chi2_quantile(p, k):
-    """Chi-square quantile at p in (0.90, 0.95, 0.99): exact for k = 1 and 2, else Wilson-Hilferty
-    (accurate to ~1% for k >= 3)."""
-    if k == 2:
-        return -2.0 * math.log(1.0 - p)
-    # An inverse normal (Acklam's rational approximation) is overkill here: p is one of a few fixed levels.
-    if k == 1:
-        return {0.99: 2.5758293035489004, 0.95: 1.959963984540054, 0.90: 1.6448536269514722}[p] ** 2
-    z = {0.99: 2.3263478740408408, 0.95: 1.6448536269514722, 0.90: 1.2815515655446004}[p]
-    return k * (1 - 2 / (9 * k) + z * math.sqrt(2 / (9 * k))) ** 3
 
 
 def _loglik(u, s):

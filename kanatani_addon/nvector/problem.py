@@ -88,7 +88,6 @@ from .noise import (
     fit_variance_components,
     moderated_variances,
 )
-from .noise import chi2_quantile as _chi2_quantile
 from .nvectors import image_point_py, point_nvectors, rescale_point_nvectors, rescale_point_py
 from .pose import (
     blender_matrix_world,
@@ -101,6 +100,7 @@ from .pose import (
     relative_motion,
 )
 from .principal_point import principal_point_from_vanishing_points, vanishing_point_pixel_covariance
+from .stats import chi2_quantile, t_quantile
 
 SET_NAMES = ("x", "y", "z")
 AXIS_NAMES = ("X", "Y", "Z")
@@ -112,31 +112,6 @@ Z95 = 1.959963984540054
 # Marks farther than this many image sizes from the image are rejected as implausible.
 _FAR = 1000.0
 _MIN_LENGTH_PX = 1e-6
-
-
-def t_quantile_975(dof):
-    """Two-sided 95% quantile of Student's t with ``dof`` degrees of freedom (1.96 for None).
-
-    Exact for dof 1 and 2; for dof >= 3 the Cornish-Fisher expansion about the normal quantile (better than
-    0.2% at dof 3, 1e-4 from dof 5). Used for focal_ci95_px when the noise level was estimated from the
-    residuals, so that the interval keeps its 95% coverage with few redundant lines.
-    """
-    if dof is None or not math.isfinite(dof) or dof <= 0:
-        return Z95
-    v = float(dof)
-    if v < 1.5:
-        return math.tan(math.pi * 0.475)
-    if v < 2.5:
-        return 0.95 * math.sqrt(2.0 / (4.0 * 0.975 * 0.025))
-    z = Z95
-    z3, z5, z7, z9 = z**3, z**5, z**7, z**9
-    return (
-        z
-        + (z3 + z) / (4 * v)
-        + (5 * z5 + 16 * z3 + 3 * z) / (96 * v**2)
-        + (3 * z7 + 19 * z5 + 17 * z3 - 15 * z) / (384 * v**3)
-        + (79 * z9 + 776 * z7 + 1482 * z5 - 1920 * z3 - 945 * z) / (92160 * v**4)
-    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -1395,7 +1370,7 @@ def _solve_lines(problem, s):
     # (Exact marks, with the noise estimated at round-off level, have no misfit to measure.)
     if orth_dof > 0 and scale2 > 1e-18 and s.noise_model != "paper":
         misfit = max(core["chi2"] - core["sep_chi2"], 0.0) / scale2
-        phi = 1.0 + max(misfit - _chi2_quantile(0.90, orth_dof), 0.0) / orth_dof
+        phi = 1.0 + max(misfit - chi2_quantile(0.90, orth_dof), 0.0) / orth_dof
         noise_model["orthogonality_misfit"] = misfit
         noise_model["orthogonality_dof"] = int(orth_dof)
         if phi > 1.0:
@@ -1441,7 +1416,7 @@ def _solve_lines(problem, s):
             )
     cov_w = [[scale2 * x for x in r] for r in _rows(core["cov_w"])]
     cx, cy = float(s.pp[0]), float(s.pp[1])
-    t95 = t_quantile_975(interval_dof)
+    t95 = t_quantile(0.975, interval_dof)
 
     result = {
         "mode": "lines",
@@ -2330,7 +2305,7 @@ def fuse_results(results):
     std_post = math.sqrt(var_post)
     chi2 = float(sum((f - f_bar) ** 2 / v for f, v in zip(fs, vs, strict=True)))
     k = len(fs) - 1
-    large = k >= 1 and chi2 > _chi2_quantile(0.99, k)
+    large = k >= 1 and chi2 > chi2_quantile(0.99, k)
     if large:
         warnings.append(
             f"The images disagree more than their intervals allow: chi2 = {chi2:.1f} for {k} degrees of "
@@ -2340,7 +2315,7 @@ def fuse_results(results):
         )
     std, source, quantile = std_prior, "eq20", Z95
     if k >= 1 and (estimated or large) and std_post > std_prior:
-        std, source, quantile = std_post, "eq21", t_quantile_975(k)
+        std, source, quantile = std_post, "eq21", t_quantile(0.975, k)
     return {
         "focal_px": f_bar,
         "focal_std_px": std,

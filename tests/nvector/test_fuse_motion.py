@@ -30,7 +30,7 @@ def test_fuse_results_matches_prop4_and_eq21():
 
 
 def test_fuse_results_reports_the_larger_of_eq20_and_eq21_when_noise_was_estimated():
-    from kanatani_addon.nvector.problem import t_quantile_975
+    from kanatani_addon.nvector.stats import t_quantile
 
     fs = [1000.0, 1012.0, 991.0, 1006.0]
     # Estimated noise levels, scatter larger than the stated uncertainties: Eq. (21), Student's t (3 dof).
@@ -45,7 +45,7 @@ def test_fuse_results_reports_the_larger_of_eq20_and_eq21_when_noise_was_estimat
     assert out["focal_std_apriori_px"] == pytest.approx(eq20)
     assert out["focal_std_aposteriori_px"] == pytest.approx(eq21)
     lo, hi = out["focal_ci95_px"]
-    assert (hi - lo) / 2 == pytest.approx(t_quantile_975(3) * eq21)
+    assert (hi - lo) / 2 == pytest.approx(t_quantile(0.975, 3) * eq21)
     assert out["chi2_dof"] == 3
     # Given noise levels and a chi2 that is not improbable: Eq. (20) stands, even below Eq. (21).
     out = fuse_results([_res(f, 7.5, noise_source="given") for f in fs])

@@ -11,7 +11,6 @@ from test_grid_synth import board_camera, board_points, noisy, rotation_about
 from kanatani_addon.nvector import CalibrationError, fit_line
 from kanatani_addon.nvector.grid import (
     GRID_LINES,
-    _t_quantile_975,
     consistency_residuals,
     homography_camera,
     reference_camera_positions,
@@ -19,6 +18,7 @@ from kanatani_addon.nvector.grid import (
     validate_grid_points,
     vanishing_point_solution,
 )
+from kanatani_addon.nvector.stats import t_quantile
 
 FACING = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # rows e1, e2, e3: upright board
 SIZE = (1920, 1080)
@@ -280,7 +280,7 @@ def test_result_has_the_schema_keys_and_only_finite_numbers(correction, noise):
     if correction:
         assert len(res["camera_position_std"]) == 3 and res["camera_distance_std"] > 0
         # The interval of f uses Student's t with the residual's degrees of freedom when eps is estimated.
-        q = _t_quantile_975(11) if noise is None else 1.959963984540054
+        q = t_quantile(0.975, 11) if noise is None else 1.959963984540054
         assert (hi - lo) / 2 == pytest.approx(q * res["focal_std_px"], rel=1e-12)
 
 
@@ -417,13 +417,6 @@ def test_line_covariance_reflects_the_actual_three_points():
                 - fit_line((p.ravel() - d).reshape(3, 2), pp, 900.0, noise_px=2.0).n
             ) / (2 * step)
         np.testing.assert_allclose(fit.V, 2.0**2 / 2 * J @ J.T, atol=1e-6 * np.abs(fit.V).max())
-
-
-def test_student_t_quantile():
-    stats = pytest.importorskip("scipy.stats")
-    for dof in (5, 6, 8, 11, 12, 30, 1000):
-        assert _t_quantile_975(dof) == pytest.approx(stats.t.ppf(0.975, dof), abs=2e-3)
-    assert _t_quantile_975(None) == pytest.approx(1.959963984540054)
 
 
 # --- property: any input gives a finite result or a CalibrationError --------------------------------------

@@ -25,7 +25,55 @@ ABS = 1e-12
 
 # (case, path prefix) -> why it moved. A path is the key path into the output joined by "/", list
 # indices included; a prefix covers everything below it.
-CHANGED = {}
+_T = (
+    "focal_ci95_px: the two-sided 95% Student-t quantile is now exact (stats.t_quantile); problem.py and "
+    "grid.py used the Cornish-Fisher expansion in 1/dof (0.2% off at dof 3, ~1e-12 at dof 100)"
+)
+_CHI2_90 = (
+    "the 90% chi-square point of the orthogonality misfit (set_overdispersion phi) is now exact; noise.py "
+    "used Wilson-Hilferty (~1% off at low dof), which widened the covariances by a slightly different phi"
+)
+CHANGED = {
+    **{
+        (case, "focal_ci95_px"): _T
+        for case in (
+            "two_xy_noisy_estimated",
+            "two_xy_uniform",
+            "three_joint",
+            "three_paper_pair",
+            "three_noise_paper",
+            "three_noise_angular",
+            "three_estimate_pp",
+            "three_estimate_pp_few",
+            "two_large",
+            "two_edge_points",
+            "three_mixed",
+            "three_axes",
+            "sample_opencv_left01",
+            "sample_opencv_left02",
+            "sample_opencv_left04",
+            "sample_opencv_left05",
+            "sample_opencv_left06",
+            "sample_opencv_left07",
+            "sample_opencv_left11",
+            "sample_opencv_left12",
+            "fuse_three",
+        )
+    },
+    **{
+        ("three_known_focal", prefix): _CHI2_90
+        for prefix in (
+            "vanishing_points/x/covariance",
+            "vanishing_points/y/covariance",
+            "vanishing_points/z/covariance",
+            "noise_model/interval_dof",
+            "noise_model/set_overdispersion",
+            "camera_position_std",
+            "camera_distance_std",
+            "rotation_std_deg",
+        )
+    },
+}
 # How far a listed value may move: the old quantile approximations were within 1% of the exact ones.
 QUANTILE_REL = 1e-2
 
