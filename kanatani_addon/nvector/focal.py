@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from .errors import CalibrationError
-from .fast3 import sym_quad
+from .vec3 import sym_quad
 
 # |m3 m3'| below this: a vanishing point is at infinity and Eq. (17) is 0/0.
 _INFINITY_PRODUCT = 1e-14

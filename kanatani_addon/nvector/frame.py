@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from . import fast3
-from .linalg3 import cross
+from . import vec3
+from .vec3 import cross_arrays
 
 
 def orthonormal_frame(m1, V1, m2, V2):
@@ -52,7 +52,7 @@ def orthonormal_frame_py(m1, m2, w1, w2):
     ct, st = math.cos(t), math.sin(t)
     e1 = (ct * p1 + st * q1, ct * p2 + st * q2, ct * p3 + st * q3)
     e2 = (ct * q1 - st * p1, ct * q2 - st * p2, ct * q3 - st * p3)
-    return (e1, e2, fast3.cross(e1, e2))
+    return (e1, e2, vec3.cross(e1, e2))
 
 
 def orthonormal_frame_svd(m1, V1, m2, V2):
@@ -65,7 +65,7 @@ def orthonormal_frame_svd(m1, V1, m2, V2):
     E = Vl @ Ut
     e1 = E[:, 0]
     e2 = E[:, 1]
-    return np.array([e1, e2, cross(e1, e2)])
+    return np.array([e1, e2, cross_arrays(e1, e2)])
 
 
 def _weights(V1, V2):

@@ -98,6 +98,7 @@ from .lines import fit_line, line_nvectors_with_covariance
 from .nvectors import image_point, point_nvectors
 from .pose import camera_position, origin_distance
 from .stats import chi2_quantile, t_quantile
+from .vec3 import skew_array
 
 # Scene coordinates (units of one square) of P1..P9, Fig. 8.
 GRID_COORDINATES = np.array(
@@ -220,14 +221,10 @@ def validate_grid_points(points_px):
     )
 
 
-def _cross_matrix(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _rotation_exp(w):
     """exp([w]x) (3, 3), Rodrigues."""
     theta = float(np.linalg.norm(w))
-    K = _cross_matrix(w)
+    K = skew_array(w)
     if theta < 1e-8:
         return np.eye(3) + K + 0.5 * K @ K
     return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
@@ -923,7 +920,7 @@ def _corrected_result(
         diag = vanishing_point_solution(p, c, f, focal_known=True, weighting=weighting, fits=fits)
     vps = {}
     for key, e, lines in (("x", R[0], GRID_LINES[:3]), ("y", R[1], GRID_LINES[3:6])):
-        E = _cross_matrix(e)
+        E = skew_array(e)
         vps[key] = _vanishing_entry(e, E @ cov_w @ E.T, c, f, _perpendicular_rms(p, best.points, lines))
     return _result(
         f=f,

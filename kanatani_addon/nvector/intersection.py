@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import CalibrationError
-from .fast3 import dot as dot3
-from .fast3 import smallest_eigen_near, smallest_eigen_pinv, sym_quad
+from .vec3 import dot as dot3
+from .vec3 import smallest_eigen_near, smallest_eigen_pinv, sym_quad
 
 
 @dataclass
@@ -217,7 +217,7 @@ def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_m
     step, d^T M d with d the change of m in it and M its moment matrix (the inverse of Prop. 2's covariance
     on the plane orthogonal to m); 0.0 without a refresh. It tells the f-loop whether another refresh
     would still matter. With ``near`` and an ``initial`` point, each refresh solves its eigenproblem by
-    inverse iteration from the current m (fast3.smallest_eigen_near, to about rounding) instead of the
+    inverse iteration from the current m (vec3.smallest_eigen_near, to about rounding) instead of the
     trigonometric solution: the f-loop's warm-started passes, where m is already close.
     Raises CalibrationError when the lines all lie on one line.
     """

@@ -21,7 +21,7 @@ known only w is estimated.
 import numpy as np
 
 from .errors import CalibrationError
-from .linalg3 import cross
+from .vec3 import cross_arrays
 
 _INCONSISTENT = (
     "The three line sets are not consistent with three mutually perpendicular directions seen by one camera; "
@@ -94,7 +94,7 @@ def _model(geometry, k, R, f, pp, free_f, free_pp=False):
     if free_f:
         # n = N[(-t_y, t_x, kappa / f)]: dn/df = -(n3 / f) P_n z; d braw / df = (-t, 0); dL/df = 2 f.
         cols.append(derivative(-(n3 / f)[:, None] * p_n, np.stack([-tx, -ty, zero], axis=1), 2 * f))
-    Jw = cross(r, n) / s[:, None] - (e / s2)[:, None] * cross(r, Vr)
+    Jw = cross_arrays(r, n) / s[:, None] - (e / s2)[:, None] * cross_arrays(r, Vr)
     cols += [Jw[:, 0], Jw[:, 1], Jw[:, 2]]
     if free_pp:
         # c = centroid - pp: d kappa = -(t_y, -t_x) . d pp, d braw3 = -t . d pp; dn/dkappa = P_n z / sq.

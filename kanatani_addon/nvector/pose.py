@@ -8,7 +8,7 @@ X_s has camera coordinates X_c = R^T (X_s - h).
 
 import numpy as np
 
-from . import fast3
+from . import vec3 as fast3
 from .errors import CalibrationError
 
 

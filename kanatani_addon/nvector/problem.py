@@ -55,10 +55,10 @@ Design decisions (where the paper is silent):
   camera_position_std is first order over f, R, the principal point and the two marked points (taken to
   carry the endpoint noise).
 - Empty line sets are ignored (the sidebar may send one); a set with one line is an error.
-- Speed (the sidebar re-solves on every mouse move): all 3x3 algebra is in plain floats (fast3.py), and
+- Speed (the sidebar re-solves on every mouse move): all 3x3 algebra is in plain floats (vec3.py), and
   problems of up to _SMALL lines are solved without numpy (parsing, duplicates, vanishing points by
   intersection_small, signs, residuals), since numpy's per-call overhead is most of the time there. Larger
-  problems use the vectorised path. Both give the same numbers to rounding (tests/nvector/test_fast3.py).
+  problems use the vectorised path. Both give the same numbers to rounding (tests/nvector/test_vec3.py).
 """
 
 import itertools
@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from . import fast3
+from . import vec3
 from .distortion import parse_lens_distortion, solve_with_lens_distortion
 from .errors import CalibrationError
 from .focal import (
@@ -79,7 +79,6 @@ from .focal import (
 from .frame import axis_angle_std_deg_py, frame_rotation_jacobian_py, orthonormal_frame_py, weights_py
 from .intersection import batched_intersections, intersection_chi2, intersection_small
 from .joint import solve_orthogonal_sets
-from .linalg3 import cross, inv3
 from .lines import LineBundle, fit_line, segment_geometry
 from .noise import (
     ANGULAR_TEST_THRESHOLD,
@@ -101,6 +100,7 @@ from .pose import (
 )
 from .principal_point import principal_point_from_vanishing_points, vanishing_point_pixel_covariance
 from .stats import chi2_quantile, t_quantile
+from .vec3 import cross_arrays, inverse_array
 
 SET_NAMES = ("x", "y", "z")
 AXIS_NAMES = ("X", "Y", "Z")
@@ -642,7 +642,7 @@ class _VP:
     @property
     def cov(self):
         if self._cov is None:
-            self._cov = np.array(fast3.sym(self.ct))
+            self._cov = np.array(vec3.sym(self.ct))
         return self._cov
 
 
@@ -928,16 +928,16 @@ def _default_signs(vps, mapping, pp, f, origin_px=None):
     if vertical is not None:
         signs[vertical] = _up_sign(by[vertical], pp, f)
     if remaining is not None:
-        d = {name: fast3.scale(signs.get(name, 1.0), by[name].mt) for name in by}
+        d = {name: vec3.scale(signs.get(name, 1.0), by[name].mt) for name in by}
         axis_of = {mapping[name][0]: name for name in by}
         if vertical is not None:
-            det = fast3.dot(d[axis_of[0]], fast3.cross(d[axis_of[1]], d[axis_of[2]]))
+            det = vec3.dot(d[axis_of[0]], vec3.cross(d[axis_of[1]], d[axis_of[2]]))
             signs[remaining] = 1.0 if det >= 0 else -1.0
         else:
-            n = fast3.cross(d[axis_of[0]], d[axis_of[1]])
+            n = vec3.cross(d[axis_of[0]], d[axis_of[1]])
             ray = (float(origin_px[0]) - float(pp[0]), float(origin_px[1]) - float(pp[1]), f)
-            side = fast3.dot(n, ray)
-            if abs(side) > 1e-12 * math.sqrt(fast3.dot(n, n) * fast3.dot(ray, ray)):
+            side = vec3.dot(n, ray)
+            if abs(side) > 1e-12 * math.sqrt(vec3.dot(n, n) * vec3.dot(ray, ray)):
                 signs[remaining] = 1.0 if side < 0 else -1.0
             else:
                 signs[remaining] = 1.0 if n[1] <= 0 else -1.0
@@ -1029,7 +1029,7 @@ def _rms_residual_px(vp, pp, f):
             total += da * da + db * db
         return math.sqrt(total / (2 * len(ls)))
     rays = _endpoint_rays(ls, pp, f)
-    nc = cross(0.5 * (rays[:, 0] + rays[:, 1]), vp.m)
+    nc = cross_arrays(0.5 * (rays[:, 0] + rays[:, 1]), vp.m)
     d = np.abs(np.einsum("ai,abi->ab", nc, rays)) / np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)[:, None]
     return float(np.sqrt(np.mean(d * d)))
 
@@ -1057,7 +1057,7 @@ def _not_orthogonal_message(a, b):
 
 
 def _check_distinct_vps(a, b):
-    if fast3.norm(fast3.cross(a.mt, b.mt)) < 1e-9:
+    if vec3.norm(vec3.cross(a.mt, b.mt)) < 1e-9:
         raise CalibrationError(
             f"All lines of the {a.set.name} and {b.set.name} sets pass through one point, so they cannot "
             "show two perpendicular directions; mark each set on edges that run in its own direction."
@@ -1203,7 +1203,7 @@ def _frame_from_two(dA, cA, dB, cB, A, B):
     R = [None, None, None]
     R[A] = F[0]
     R[B] = F[1]
-    R[3 - A - B] = fast3.scale(_third_axis_sign(A, B), F[2])
+    R[3 - A - B] = vec3.scale(_third_axis_sign(A, B), F[2])
     return tuple(R), frame_rotation_jacobian_py(F[0], F[1], wA, wB)
 
 
@@ -1226,17 +1226,17 @@ def _frame_from_three(d, V, axes):
         H += wk * (np.eye(3) - np.outer(e, e))
         X = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
         B += wk**2 * X @ Vk @ X.T
-    Hi = inv3(H)
+    Hi = inverse_array(H)
     return R, Hi @ B @ Hi
 
 
 def _orthogonality(da, ca, db, cb, scale2):
     """Angle (degrees) between two directions (3-tuples) and |cos| in units of its standard deviation (ca,
     cb: covariances as six symmetric entries, scaled by scale2)."""
-    c = fast3.dot(da, db)
+    c = vec3.dot(da, db)
     c = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)
     angle = math.degrees(math.acos(c))
-    var = scale2 * (fast3.sym_quad(ca, db) + fast3.sym_quad(cb, da))
+    var = scale2 * (vec3.sym_quad(ca, db) + vec3.sym_quad(cb, da))
     z = abs(c) / math.sqrt(var) if var > 0 else (0.0 if abs(c) < 1e-12 else math.inf)
     return angle, z
 
@@ -1448,7 +1448,7 @@ def _solve_lines(problem, s):
             scale2 * c33,
         )
         vp_out[vp.set.name] = {
-            "nvector": list(fast3.scale(core["signs"][vp.set.name] * sign, vp.mt)),
+            "nvector": list(vec3.scale(core["signs"][vp.set.name] * sign, vp.mt)),
             "covariance": [[c11, c12, c13], [c12, c22, c23], [c13, c23, c33]],
             "image_px": image_point_py(vp.mt, cx, cy, f),
             "residual_rms_px": _rms_residual_px(vp, s.pp, f),
@@ -1459,7 +1459,7 @@ def _solve_lines(problem, s):
 
     # Orthogonality of the X and Y (else the first two) sets, and a warning for any inconsistent pair.
     vps = core["vps"]
-    dirs = {vp.set.name: fast3.scale(core["signs"][vp.set.name], vp.mt) for vp in vps}
+    dirs = {vp.set.name: vec3.scale(core["signs"][vp.set.name], vp.mt) for vp in vps}
     pairs = [(vps[i], vps[j]) for i in range(len(vps)) for j in range(i + 1, len(vps))]
     ortho = {}
     for a, b in pairs:
@@ -1524,7 +1524,7 @@ def _solve_two(sets, mapping, s, noise_known, origin_px, reference=None):
     """f (Eq. 17) and R (Appendix C) from two sets. origin_px (2,) pixels: the pose origin, which fixes the
     remaining axis sign of an X-Y pair. ``reference`` (signs, vps, f_ref), optional: the signs decided on
     these sets' vanishing points at f_ref by the caller (three sets, the best pair), carried over.
-    All 3x3 algebra in plain floats (fast3): R as three row tuples, cov_w (3x3) and cov_fw (4x4, over f and
+    All 3x3 algebra in plain floats (vec3): R as three row tuples, cov_w (3x3) and cov_fw (4x4, over f and
     the small rotation w) as nested tuples."""
     sa, sb = sets
     f_start = s.focal if s.focal is not None else s.size
@@ -1545,13 +1545,13 @@ def _solve_two(sets, mapping, s, noise_known, origin_px, reference=None):
         signs, against = dict(ref_signs), {}
         for vp in (a, b):
             old = next(v for v in ref_vps if v.set is vp.set)
-            if fast3.dot(vp.mt, rescale_point_py(old.mt, f_ref, f)) < 0:
+            if vec3.dot(vp.mt, rescale_point_py(old.mt, f_ref, f)) < 0:
                 signs[vp.set.name] = -signs[vp.set.name]
     sign_a, sign_b = signs[sa.name], signs[sb.name]
     A, ta = mapping[sa.name]
     B, tb = mapping[sb.name]
     ka, kb = ta * sign_a, tb * sign_b
-    R, L = _frame_from_two(fast3.scale(ka, a.mt), a.ct, fast3.scale(kb, b.mt), b.ct, A, B)
+    R, L = _frame_from_two(vec3.scale(ka, a.mt), a.ct, vec3.scale(kb, b.mt), b.ct, A, B)
     # Linear map M (4 x 6) from the two vanishing points (as estimated, m3 >= 0) to (f, w): w = L S dm with
     # S the signs of the two directions.
     LS = [(ka * r[0], ka * r[1], ka * r[2], kb * r[3], kb * r[4], kb * r[5]) for r in L]
@@ -1772,7 +1772,7 @@ def _align_signs(vps_old, vps_new, f_old, f_new, signs, against):
     """Keep each set's drawn sign attached to the same direction after re-solving at another f (the
     intersection returns m3 >= 0, which can flip for a vanishing point near infinity)."""
     for old, new in zip(vps_old, vps_new, strict=True):
-        if fast3.dot(new.mt, rescale_point_py(old.mt, f_old, f_new)) < 0:
+        if vec3.dot(new.mt, rescale_point_py(old.mt, f_old, f_new)) < 0:
             name = new.set.name
             signs[name] = -signs[name]
             if name in against:

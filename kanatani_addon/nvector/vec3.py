@@ -1,13 +1,18 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""3-vectors and 3x3 matrices as plain Python floats.
+"""3-vectors and 3x3 matrices for the solver's hot path: plain floats first, then three numpy helpers.
 
 The live sidebar re-solves on every mouse move, and a problem of six lines is all 3x3 algebra: a numpy call
-costs ~1 us of overhead for a few nanoseconds of arithmetic, so these helpers work on tuples of floats.
+costs ~1 us of overhead for a few nanoseconds of arithmetic, so most helpers work on tuples of floats.
 Vectors are 3-tuples; a 3x3 matrix is a tuple of three row tuples; a symmetric matrix is also passed as
 its six entries (a11, a12, a13, a22, a23, a33). Frames as elsewhere: camera x right, y down, z forward.
+
+The numpy helpers at the end (``cross_arrays``, ``inverse_array``, ``skew_array``) take arrays, for the
+vectorised path of larger problems, where np.cross and LAPACK would cost more in overhead than in work.
 """
 
 import math
+
+import numpy as np
 
 _TWO_THIRDS_PI = 2.0943951023931957
 # Module-level names for the functions of the hot eigen-solve (one lookup each instead of two).
@@ -405,3 +410,36 @@ def smallest_eigen_near(s, m0):
         (d33 - u3 * u3 * kt) * kd,
     )
     return l1, l2, l3, (m1, m2, m3), pinv
+
+
+# ----------------------------------------------------------------------------------------------------------
+# numpy arrays (the vectorised path)
+
+
+def cross_arrays(a, b):
+    """Cross product of (..., 3) arrays (broadcasting), the same as np.cross without its overhead."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast(a, b).shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def inverse_array(A):
+    """Inverse (3, 3) of a (3, 3) array by the adjugate. Raises ZeroDivisionError for an exactly singular
+    matrix (callers turn it into a CalibrationError)."""
+    A = np.asarray(A, dtype=float)
+    c0 = cross_arrays(A[1], A[2])
+    c1 = cross_arrays(A[2], A[0])
+    c2 = cross_arrays(A[0], A[1])
+    det = float(A[0] @ c0)
+    if det == 0.0 or not np.isfinite(det):
+        raise ZeroDivisionError("singular 3x3 matrix")
+    return np.array([c0, c1, c2]).T / det
+
+
+def skew_array(v):
+    """[v]x (3, 3) with [v]x w = v x w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

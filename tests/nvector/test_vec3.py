@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The plain-float paths for small problems agree with the vectorised numpy ones.
 
-fast3 (3x3 algebra on tuples), intersection_small (Props. 1-2 for a few lines) and the small-problem
+vec3 (3x3 algebra on tuples), intersection_small (Props. 1-2 for a few lines) and the small-problem
 branches of solve_problem (parsing, duplicates, vanishing points, signs, residuals) give the same numbers
 as numpy/LAPACK to rounding, and the same errors. The f-loop's stopping rule leaves f at its fixed point to
 far below its standard deviation.
@@ -13,7 +13,9 @@ from nvector_synth import manhattan_camera, project, scene_segments
 
 import kanatani_addon.nvector.problem as problem_module
 from kanatani_addon.nvector import CalibrationError, solve_problem
-from kanatani_addon.nvector.fast3 import (
+from kanatani_addon.nvector.intersection import batched_intersections, intersection_small
+from kanatani_addon.nvector.lines import LineBundle
+from kanatani_addon.nvector.vec3 import (
     inverse,
     plane_restriction,
     smallest_eigen,
@@ -22,8 +24,6 @@ from kanatani_addon.nvector.fast3 import (
     sym,
     sym_inverse,
 )
-from kanatani_addon.nvector.intersection import batched_intersections, intersection_small
-from kanatani_addon.nvector.lines import LineBundle
 
 
 def _random_symmetric(rng, kind):
