@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-import kanatani_addon.nvector.problem as problem_module
 from kanatani_addon.nvector import CalibrationError
 from kanatani_addon.nvector.intersection import intersection_chi2, intersection_small
+from kanatani_addon.nvector.problem import output, schema, vanishing
 
 
 class _Set:
@@ -41,14 +41,14 @@ def _reference_duplicate(sets):
     k = int(np.argmax(same))
     names = [(ls.name, i) for ls in sets for i in range(len(ls))]
     try:
-        problem_module._duplicate_error(names, *sorted((int(order[k]), int(order[k + 1]))))
+        schema._duplicate_error(names, *sorted((int(order[k]), int(order[k + 1]))))
     except CalibrationError as err:
         return str(err)
 
 
 def _checked(sets):
     try:
-        problem_module._check_duplicates(sets)
+        schema._check_duplicates(sets)
     except CalibrationError as err:
         return str(err)
     return None
@@ -75,7 +75,7 @@ def test_duplicate_check_matches_its_definition(seed):
         y[1] = x[2]
         x[4] = np.concatenate([y[9][2:], y[9][:2]])
     sets = [_Set("x", x), _Set("y", y)]
-    assert len(x) + len(y) > problem_module._SMALL
+    assert len(x) + len(y) > schema._SMALL
     expected = _reference_duplicate(sets)
     assert _checked(sets) == expected
     if kind:
@@ -97,15 +97,15 @@ def test_duplicate_check_near_miss_is_no_duplicate():
 
 def _finalized(x):
     try:
-        return ("ok", problem_module._finalize(x))
-    except problem_module._NonFinite:
+        return ("ok", output._finalize(x))
+    except output._NonFinite:
         return ("nonfinite", None)
 
 
 def _plain(x):
     try:
-        return problem_module._plain_finite(x)
-    except problem_module._NonFinite:
+        return output._plain_finite(x)
+    except output._NonFinite:
         return "nonfinite"
 
 
@@ -142,7 +142,7 @@ def test_plain_result_check_agrees_with_the_converting_walk(bad):
         x = dict(base, z=value)
         assert _plain(x) is False
         status, out = _finalized(x)
-        assert status == "ok" and problem_module._plain_finite(out) is True
+        assert status == "ok" and output._plain_finite(out) is True
         assert np.asarray(out["z"], dtype=float).tolist() == np.asarray(value, dtype=float).tolist()
 
 
@@ -155,5 +155,5 @@ def test_lazy_chi2_is_the_eager_one():
         m2, cov2, none = intersection_small(rows, None, 2, want_chi2=False)
         assert none is None and m2 == m and cov2 == cov
         assert intersection_chi2(rows, m) == chi2
-        vp = problem_module._VP(None, 1.0, m2, cov2, None, rows)
+        vp = vanishing._VP(None, 1.0, m2, cov2, None, rows)
         assert vp.chi2 == chi2

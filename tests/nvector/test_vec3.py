@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from nvector_synth import manhattan_camera, project, scene_segments
 
-import kanatani_addon.nvector.problem as problem_module
 from kanatani_addon.nvector import CalibrationError, solve_problem
 from kanatani_addon.nvector.intersection import batched_intersections, intersection_small
 from kanatani_addon.nvector.lines import LineBundle
+from kanatani_addon.nvector.problem import focal_loop, schema, vanishing
 from kanatani_addon.nvector.vec3 import (
     inverse,
     plane_restriction,
@@ -171,7 +171,8 @@ def test_small_and_vectorised_paths_give_the_same_results(monkeypatch):
     probs = _problems()
     small = [_solve(p) for p in probs]
     assert sum(isinstance(r, dict) for r in small) >= 20
-    monkeypatch.setattr(problem_module, "_SMALL", 0)
+    for module in (schema, vanishing):
+        monkeypatch.setattr(module, "_SMALL", 0)
     large = [_solve(p) for p in probs]
     for a, b in zip(small, large, strict=True):
         _compare(a, b)
@@ -209,7 +210,8 @@ def test_small_and_vectorised_paths_give_the_same_errors(monkeypatch, mutate, me
     mutate(prob)
     with pytest.raises(CalibrationError, match=message):
         solve_problem(prob)
-    monkeypatch.setattr(problem_module, "_SMALL", 0)
+    for module in (schema, vanishing):
+        monkeypatch.setattr(module, "_SMALL", 0)
     with pytest.raises(CalibrationError, match=message):
         solve_problem(prob)
 
@@ -263,7 +265,7 @@ def test_focal_loop_stops_at_its_fixed_point(monkeypatch):
             prob["line_noise_px"] = 1.0
         probs.append(prob)
     loose = [_solve(p) for p in probs]
-    monkeypatch.setattr(problem_module, "FOCAL_TOL", 1e-9)
+    monkeypatch.setattr(focal_loop, "FOCAL_TOL", 1e-9)
     tight = [_solve(p) for p in probs]
     checked = 0
     for a, b in zip(loose, tight, strict=True):
@@ -291,12 +293,12 @@ def test_rescaled_vanishing_point_is_eq16():
         P = np.eye(3) - np.outer(m, m)
         A = rng.normal(size=(3, 3))
         C = P @ A @ A.T @ P
-        vp = problem_module._VP(
+        vp = vanishing._VP(
             None, 900.0, tuple(m), (C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]), 3.5, move=0.25
         )
-        out = problem_module._rescaled_vp(vp, 1010.0)
+        out = focal_loop._rescaled_vp(vp, 1010.0)
         q = m * [1.0, 1.0, 1010.0 / 900.0]
         np.testing.assert_allclose(out.mt, q / np.linalg.norm(q), rtol=0, atol=1e-15)
-        ref = problem_module._rescaled_cov(m, C, 900.0, 1010.0)
+        ref = focal_loop._rescaled_cov(m, C, 900.0, 1010.0)
         np.testing.assert_allclose(sym(out.ct), ref, rtol=0, atol=1e-14 * np.abs(ref).max())
         assert (out.f, out.chi2, out.move) == (1010.0, 3.5, 0.25)

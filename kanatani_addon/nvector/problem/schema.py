@@ -1,0 +1,535 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The problem schema: settings, line sets and axes parsed and validated into plain data."""
+
+import itertools
+import math
+
+import numpy as np
+
+from ..errors import CalibrationError
+from ..lines import fit_line, segment_geometry
+
+SET_NAMES = ("x", "y", "z")
+AXIS_NAMES = ("X", "Y", "Z")
+PLACEHOLDER_DISTANCE = 10.0
+Z95 = 1.959963984540054
+# Marks farther than this many image sizes from the image are rejected as implausible.
+_FAR = 1000.0
+_MIN_LENGTH_PX = 1e-6
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Validation helpers
+
+
+def _is_number(v):
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _subject(what):
+    return what if what[:1].isupper() else f"The value of {what}"
+
+
+def _number(v, what, positive=False, nonnegative=False):
+    t = type(v)
+    if t is not float and t is not int and not _is_number(v):
+        raise CalibrationError(f"{_subject(what)} must be a number.")
+    x = float(v)
+    if x - x != 0.0:
+        raise CalibrationError(f"{_subject(what)} must be a finite number.")
+    if positive and not x > 0:
+        raise CalibrationError(f"{_subject(what)} must be a positive number.")
+    if nonnegative and not x >= 0:
+        raise CalibrationError(f"{_subject(what)} must not be negative.")
+    return x
+
+
+def _point(v, what):
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise CalibrationError(f"{_subject(what)} must be a pair of pixel coordinates [x, y].")
+    return np.array([_number(v[0], what), _number(v[1], what)])
+
+
+def _bool(v, what):
+    if not isinstance(v, (bool, np.bool_)):
+        raise CalibrationError(f"{_subject(what)} must be true or false.")
+    return bool(v)
+
+
+class _Settings:
+    """Parsed problem settings. ``pp`` is the principal point as an array (2,); ``cx``, ``cy`` the same as
+    plain floats, kept in step whenever pp is set."""
+
+    @property
+    def pp(self):
+        return self._pp
+
+    @pp.setter
+    def pp(self, value):
+        self._pp = value
+        self.cx = float(value[0])
+        self.cy = float(value[1])
+
+
+def _parse_settings(problem):
+    s = _Settings()
+    size = problem.get("image_size")
+    if size is None:
+        raise CalibrationError("The problem has no image_size; give the image width and height in pixels.")
+    if not isinstance(size, (list, tuple)) or len(size) != 2:
+        raise CalibrationError("The image_size must be [width, height] in pixels.")
+    wh = []
+    for v in size:
+        x = _number(v, "image_size", positive=True)
+        if x != round(x) or x > 1e6:
+            raise CalibrationError(
+                "The image_size must be two positive whole numbers of pixels (at most 1e6)."
+            )
+        wh.append(int(round(x)))
+    s.W, s.H = wh
+    s.size = float(max(wh))
+    pp = problem.get("principal_point")
+    if pp is None:
+        s.pp = np.array([s.W / 2.0, s.H / 2.0])
+        s.pp_source = "default"
+    else:
+        s.pp = _point(pp, "principal_point")
+        s.pp_source = "given"
+        _check_principal_point(s.pp, s)
+    noise = problem.get("line_noise_px")
+    s.noise = None
+    if noise is not None:
+        x = _number(noise, "line_noise_px", nonnegative=True)
+        # 0 means "estimate" (the Blender sidebar's convention).
+        s.noise = x if x > 0 else None
+        if s.noise is not None and s.noise > s.size:
+            raise CalibrationError(
+                "The line_noise_px is larger than the image; give the marking noise in pixels."
+            )
+    focal = problem.get("focal_px")
+    s.focal = None
+    if focal is not None:
+        s.focal = _number(focal, "focal_px", positive=True)
+        if not 1e-3 * s.size < s.focal < 1e4 * s.size:
+            raise CalibrationError(
+                "The focal_px is implausible for this image size; give the focal length in pixels "
+                "(focal length in mm times image width in pixels divided by sensor width in mm)."
+            )
+    epp = problem.get("estimate_principal_point", False)
+    s.estimate_pp = False if epp is None else _bool(epp, "estimate_principal_point")
+    options = problem.get("options") or {}
+    if not isinstance(options, dict):
+        raise CalibrationError('The options must be an object such as {"weighting": "optimal"}.')
+    s.weighting = options.get("weighting", "optimal")
+    if s.weighting not in ("optimal", "uniform"):
+        raise CalibrationError('The options.weighting must be "optimal" or "uniform".')
+    s.grid_correction = _bool(options.get("grid_correction", True), "options.grid_correction")
+    s.joint = _bool(options.get("joint", True), "options.joint")
+    s.noise_model = options.get("noise_model", "auto")
+    if s.noise_model not in ("auto", "angular", "paper"):
+        raise CalibrationError('The options.noise_model must be "auto" (the default), "angular" or "paper".')
+    return s
+
+
+def _check_principal_point(pp, s):
+    if not (-0.5 * s.W <= pp[0] <= 1.5 * s.W and -0.5 * s.H <= pp[1] <= 1.5 * s.H):
+        raise CalibrationError(
+            f"The principal point ({pp[0]:.1f}, {pp[1]:.1f}) is far outside the {s.W}x{s.H} image; give it "
+            "in pixels from the top-left corner, or leave it out to use the image centre."
+        )
+
+
+def _check_extent(arr, s, what):
+    lim = _FAR * s.size
+    if type(arr) is tuple and len(arr) == 2:
+        far = abs(arr[0]) > lim or abs(arr[1]) > lim
+    elif isinstance(arr, np.ndarray) and arr.size > 4:
+        far = bool(np.any(np.abs(arr) > lim))
+    else:
+        far = any(abs(float(v)) > lim for v in np.ravel(arr))
+    if far:
+        raise CalibrationError(f"{what} lies implausibly far outside the image; check the coordinates.")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Line sets
+
+
+class _LazyArray:
+    """A per-line attribute of _LineSet held as a numpy array, a Python list, or both: a small problem solved
+    in plain floats never needs the array, the vectorised code never needs the list. Assigning either
+    replaces both."""
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        arr = obj._arrays.get(self.name)
+        if arr is None:
+            arr = np.array(obj._lists[self.name], dtype=bool if self.name == "is_edge" else float)
+            obj._arrays[self.name] = arr
+        return arr
+
+    def __set__(self, obj, value):
+        if isinstance(value, list):
+            obj._lists[self.name] = value
+            obj._arrays.pop(self.name, None)
+        else:
+            obj._arrays[self.name] = value
+            obj._lists.pop(self.name, None)
+
+
+class _LineSet:
+    """Lines of one set: 2-D geometry (pixels), independent of f and of the principal point. Per line:
+    centroid (2), direction (2, unit), count K, second_moment S2, eps, ends (4), is_edge, angular (the
+    angular variance of noise.py, radians^2 at the noise scale of eps; 0: Appendix A only), each as a numpy
+    array (N, ...) or, through ``rows``, as a list."""
+
+    centroid = _LazyArray()
+    direction = _LazyArray()
+    count = _LazyArray()
+    second_moment = _LazyArray()
+    eps = _LazyArray()
+    ends = _LazyArray()
+    is_edge = _LazyArray()
+    angular = _LazyArray()
+
+    def __init__(
+        self, name, centroid, direction, count, second_moment, eps, ends, is_edge, n=None, has_edge=None
+    ):
+        values = {
+            "centroid": centroid,
+            "direction": direction,
+            "count": count,
+            "second_moment": second_moment,
+            "eps": eps,
+            "ends": ends,
+            "is_edge": is_edge,
+        }
+        self._arrays = {k: v for k, v in values.items() if not isinstance(v, list)}
+        self._lists = {k: v for k, v in values.items() if isinstance(v, list)}
+        self.name = name
+        self.count_lines = len(centroid) if n is None else n
+        self.has_edge = bool(np.any(is_edge)) if has_edge is None else has_edge
+        self._lists["angular"] = [0.0] * self.count_lines
+        self.batches = {}
+        self.rays = None
+        self.rays_key = None
+
+    def __len__(self):
+        return self.count_lines
+
+    @classmethod
+    def from_lists(cls, name, lists, n):
+        """A set of ``n`` endpoint lines from per-line Python lists (no numpy until asked for)."""
+        self = cls.__new__(cls)
+        self._arrays = {}
+        self._lists = lists
+        self.name = name
+        self.count_lines = n
+        self.has_edge = False
+        self.batches = {}
+        self.rays = None
+        self.rays_key = None
+        return self
+
+    def first_end(self):
+        """[x1, y1, x2, y2] of the first line."""
+        ends = self._lists.get("ends")
+        return ends[0] if ends is not None else self._arrays["ends"][0].tolist()
+
+    def rows(self, key):
+        """Per-line attribute ``key`` as a list (of row lists for the 2-D ones)."""
+        out = self._lists.get(key)
+        if out is None:
+            out = self._lists[key] = self._arrays[key].tolist()
+        return out
+
+
+def _ordinal(i):
+    return f"line {i + 1}"
+
+
+def _parse_set(name, lines, s):
+    label = f"the {name} set"
+    if not isinstance(lines, (list, tuple)):
+        raise CalibrationError(f"The lines of {label} must be a list of [x1, y1, x2, y2] segments.")
+    N = len(lines)
+    if N == 0:
+        return None
+    if N == 1:
+        raise CalibrationError(
+            f"The {name} set has only one line; mark at least two lines per set (or remove the set)."
+        )
+    if N <= _SMALL:
+        fast = all(isinstance(line, (list, tuple)) and len(line) == 4 for line in lines)
+        if fast:
+            ls = _parse_endpoint_lines_small(name, lines, s, label)
+            if ls is not None:
+                return ls
+    else:
+        # numpy checks the shape and the element types (an object or bool array falls through to the
+        # line-by-line path, which says what is wrong).
+        fast = True
+    arr = None
+    if fast:
+        try:
+            arr = np.array(lines)
+        except (ValueError, TypeError):
+            arr = None
+        if arr is not None and (arr.dtype.kind not in "iuf" or arr.shape != (N, 4)):
+            arr = None
+    if arr is not None:
+        arr = arr.astype(float)
+        if not np.all(np.isfinite(arr)):
+            i = int(np.nonzero(~np.all(np.isfinite(arr), axis=1))[0][0])
+            raise CalibrationError(f"{_ordinal(i).capitalize()} of {label} has a non-finite coordinate.")
+        _check_extent(arr, s, f"A line of {label}")
+        centroid, direction, length = segment_geometry(arr)
+        short = np.nonzero(~(length > _MIN_LENGTH_PX))[0]
+        if short.size:
+            raise CalibrationError(
+                f"{_ordinal(int(short[0])).capitalize()} of {label} has zero length; drag its endpoints "
+                "apart or remove it."
+            )
+        eps = np.full(N, np.nan if s.noise is None else s.noise)
+        return _LineSet(
+            name, centroid, direction, np.full(N, 2.0), 0.5 * length**2, eps, arr, np.zeros(N, dtype=bool)
+        )
+    cen = np.empty((N, 2))
+    dirs = np.empty((N, 2))
+    cnt = np.empty(N)
+    s2 = np.empty(N)
+    eps = np.empty(N)
+    ends = np.empty((N, 4))
+    is_edge = np.zeros(N, dtype=bool)
+    for i, line in enumerate(lines):
+        where = f"{_ordinal(i).capitalize()} of {label}"
+        if isinstance(line, dict):
+            pts = line.get("edge_points")
+            if not isinstance(pts, (list, tuple)):
+                raise CalibrationError(f"{where} must have edge_points, a list of [x, y] pixels.")
+            P = np.array([_point(p, f"{where}: an edge point") for p in pts]).reshape(-1, 2)
+            _check_extent(P, s, where)
+            try:
+                fit = fit_line(P, s.pp, s.size, noise_px=s.noise)
+            except CalibrationError as err:
+                raise CalibrationError(f"{where}: {err}") from err
+            direction = fit.direction
+            e = line.get("endpoints")
+            if e is not None:
+                if not isinstance(e, (list, tuple)) or len(e) != 4:
+                    raise CalibrationError(f"{where}: endpoints must be [x1, y1, x2, y2].")
+                E = np.array([_number(v, f"{where}: endpoints") for v in e])
+                if np.dot(E[2:] - E[:2], direction) < 0:
+                    direction = -direction
+            fe = fit.endpoints
+            if np.dot(fe[2:] - fe[:2], direction) < 0:
+                fe = np.concatenate([fe[2:], fe[:2]])
+            cen[i] = fit.centroid
+            dirs[i] = direction
+            cnt[i] = fit.count
+            s2[i] = fit.second_moment
+            eps[i] = fit.eps
+            ends[i] = fe
+            is_edge[i] = True
+        elif isinstance(line, (list, tuple)) and len(line) == 4:
+            seg = np.array([_number(v, f"{where}: a coordinate") for v in line])
+            _check_extent(seg, s, where)
+            c, d, L = segment_geometry(seg[None])
+            if not L[0] > _MIN_LENGTH_PX:
+                raise CalibrationError(f"{where} has zero length; drag its endpoints apart or remove it.")
+            cen[i] = c[0]
+            dirs[i] = d[0]
+            cnt[i] = 2.0
+            s2[i] = 0.5 * L[0] ** 2
+            eps[i] = np.nan if s.noise is None else s.noise
+            ends[i] = seg
+        else:
+            raise CalibrationError(f"{where} must be [x1, y1, x2, y2] or an object with edge_points.")
+    return _LineSet(name, cen, dirs, cnt, s2, eps, ends, is_edge)
+
+
+def _parse_endpoint_lines_small(name, lines, s, label):
+    """The endpoint-line branch of _parse_set in plain Python for a few lines (same checks, same messages,
+    with the same precedence: a non-finite coordinate anywhere, then a line far outside, then a zero
+    length); None when a coordinate is not a plain int or float (the general path handles it)."""
+    rows = []
+    centroid, direction, second = [], [], []
+    nonfinite = far = short = None
+    lim = _FAR * s.size
+    plain = _PLAIN
+    for i, line in enumerate(lines):
+        x1, y1, x2, y2 = line
+        if not (type(x1) in plain and type(y1) in plain and type(x2) in plain and type(y2) in plain):
+            return None
+        x1, y1, x2, y2 = float(x1), float(y1), float(x2), float(y2)
+        rows.append([x1, y1, x2, y2])
+        if x1 - x1 != 0.0 or y1 - y1 != 0.0 or x2 - x2 != 0.0 or y2 - y2 != 0.0:
+            if nonfinite is None:
+                nonfinite = i
+            continue
+        if abs(x1) > lim or abs(y1) > lim or abs(x2) > lim or abs(y2) > lim:
+            far = i if far is None else far
+            continue
+        dx, dy = x2 - x1, y2 - y1
+        length = math.hypot(dx, dy)
+        if not length > _MIN_LENGTH_PX:
+            short = i if short is None else short
+            continue
+        k = 1.0 / length
+        centroid.append([0.5 * (x1 + x2), 0.5 * (y1 + y2)])
+        direction.append([dx * k, dy * k])
+        second.append(0.5 * length * length)
+    if nonfinite is not None:
+        raise CalibrationError(f"{_ordinal(nonfinite).capitalize()} of {label} has a non-finite coordinate.")
+    if far is not None:
+        raise CalibrationError(
+            f"A line of {label} lies implausibly far outside the image; check the coordinates."
+        )
+    if short is not None:
+        raise CalibrationError(
+            f"{_ordinal(short).capitalize()} of {label} has zero length; drag its endpoints apart or remove "
+            "it."
+        )
+    N = len(rows)
+    eps = math.nan if s.noise is None else s.noise
+    return _LineSet.from_lists(
+        name,
+        {
+            "centroid": centroid,
+            "direction": direction,
+            "count": [2.0] * N,
+            "second_moment": second,
+            "eps": [eps] * N,
+            "ends": rows,
+            "is_edge": [False] * N,
+            "angular": [0.0] * N,
+        },
+        N,
+    )
+
+
+_PLAIN = (int, float)
+
+
+def _check_duplicates(sets):
+    """Reject a line marked twice (the same two endpoints, in either order, within 1e-9 of the image scale),
+    within a set or across sets. Sorting the canonical rows keeps this O(N log N) for thousands of lines."""
+    if sum(len(ls) for ls in sets) <= _SMALL:
+        _check_duplicates_small(sets)
+        return
+    E = np.vstack([ls.ends for ls in sets])
+    swap = (E[:, 0] > E[:, 2]) | ((E[:, 0] == E[:, 2]) & (E[:, 1] > E[:, 3]))
+    # The canonical rows (the endpoint with the smaller x first) in lexicographic order. That order is the
+    # order of their first column alone when no two first coordinates tie (the usual case for marked
+    # pixels): one argsort instead of lexsort's four (any sort gives that order, so the fastest), and the
+    # full rows only for close neighbours.
+    first = np.where(swap, E[:, 2], E[:, 0])
+    order = np.argsort(first)
+    lead = first[order]
+    canon = None
+    if np.any(lead[1:] == lead[:-1]):
+        canon = np.where(swap[:, None], np.hstack([E[:, 2:], E[:, :2]]), E)
+        order = np.lexsort(canon.T[::-1])
+        lead = first[order]
+    tol = 1e-9 * max(1.0, float(np.abs(E).max()))
+    # Only neighbours whose first coordinates agree within tol can be the same line.
+    near = np.nonzero(np.abs(lead[1:] - lead[:-1]) <= tol)[0]
+    if near.size:
+        if canon is None:
+            canon = np.where(swap[:, None], np.hstack([E[:, 2:], E[:, :2]]), E)
+        srt = canon[order]
+        same = np.abs(srt[near + 1] - srt[near]).max(axis=1) <= tol
+        if not same.any():
+            return
+        k = int(near[np.argmax(same)])
+        names = [(ls.name, i) for ls in sets for i in range(len(ls))]
+        _duplicate_error(names, *sorted((int(order[k]), int(order[k + 1]))))
+
+
+def _check_duplicates_small(sets):
+    """_check_duplicates in plain Python: the same canonical rows, the same lexicographic order (Python's
+    stable tuple sort is numpy's lexsort on the columns), the same first adjacent pair."""
+    E = [r for ls in sets for r in ls.rows("ends")]
+    canon = [
+        (x2, y2, x1, y1) if (x1 > x2 or (x1 == x2 and y1 > y2)) else (x1, y1, x2, y2) for x1, y1, x2, y2 in E
+    ]
+    order = sorted(range(len(canon)), key=canon.__getitem__)
+    tol = 1e-9 * max(1.0, max(map(abs, itertools.chain.from_iterable(E))))
+    for k in range(len(order) - 1):
+        p, q = canon[order[k]], canon[order[k + 1]]
+        if (
+            abs(p[0] - q[0]) <= tol
+            and abs(p[1] - q[1]) <= tol
+            and abs(p[2] - q[2]) <= tol
+            and abs(p[3] - q[3]) <= tol
+        ):
+            names = [(ls.name, i) for ls in sets for i in range(len(ls))]
+            _duplicate_error(names, *sorted((order[k], order[k + 1])))
+
+
+def _duplicate_error(names, a, b):
+    (na, ia), (nb, ib) = names[a], names[b]
+    if na == nb:
+        msg = f"Line {ib + 1} of the {nb} set duplicates line {ia + 1}; remove one of them."
+    else:
+        msg = (
+            f"Line {ia + 1} of the {na} set and line {ib + 1} of the {nb} set are the same line; a "
+            "line belongs to one set only, so remove one of them."
+        )
+    raise CalibrationError(msg)
+
+
+def _parse_axes(problem, set_names):
+    axes = problem.get("axes")
+    mapping = {}
+    if axes is None:
+        axes = {}
+    if not isinstance(axes, dict):
+        raise CalibrationError('The axes must be an object such as {"x": "+X", "y": "+Y"}.')
+    for name in set_names:
+        v = axes.get(name)
+        if v is None:
+            mapping[name] = (SET_NAMES.index(name), 1.0)
+            continue
+        if not isinstance(v, str) or v.strip().upper().lstrip("+-") not in AXIS_NAMES or len(v.strip()) > 2:
+            raise CalibrationError(f'The axes.{name} must be one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".')
+        t = v.strip().upper()
+        sign = -1.0 if t.startswith("-") else 1.0
+        mapping[name] = (AXIS_NAMES.index(t.lstrip("+-")), sign)
+    used = [mapping[n][0] for n in set_names]
+    if len(set(used)) != len(used):
+        raise CalibrationError("Two line sets are assigned the same scene axis; give each set its own axis.")
+    return mapping
+
+
+# Up to this many lines in all, vanishing points are computed in plain Python floats (intersection_small):
+# numpy's call overhead dominates below it.
+_SMALL = 40
+
+
+def _lists_from_arrays(problem):
+    """Python callers may pass numpy arrays where JSON has lists (image_size, principal_point, a line set,
+    grid points, scale points): convert them, one level deep, without walking every line."""
+
+    def conv(v):
+        return v.tolist() if isinstance(v, np.ndarray) else v
+
+    def has_array(d):
+        for v in d.values():
+            if isinstance(v, np.ndarray):
+                return True
+        return False
+
+    keys = ("lines", "grid", "scale", "axes", "options")
+    nested = [problem[k] for k in keys if type(problem.get(k)) is dict]
+    if not has_array(problem) and not any(has_array(d) for d in nested):
+        return problem
+    out = {k: conv(v) for k, v in problem.items()}
+    for key in ("lines", "grid", "scale", "axes", "options"):
+        if isinstance(out.get(key), dict):
+            out[key] = {k: conv(v) for k, v in out[key].items()}
+    return out

@@ -1,0 +1,57 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""solve_problem: the front door that dispatches to line or grid mode (and lens distortion)."""
+
+import numpy as np
+
+from ..distortion import parse_lens_distortion, solve_with_lens_distortion
+from ..errors import CalibrationError
+from .grid_mode import _solve_grid
+from .line_solve import _solve_lines
+from .output import _finalize, _NonFinite, _plain_finite
+from .schema import _lists_from_arrays, _parse_settings
+
+_DEGENERATE = (
+    "The marks give a degenerate geometry that cannot be solved; move the lines so that each set "
+    "spreads across the image and the sets run in clearly different directions."
+)
+
+
+def solve_problem(problem):
+    """Solve a calibration problem (docs/problem-schema.md) and return the result dict.
+
+    problem: dict with "image_size" and either "lines" (two or three orthogonal sets) or "grid" (nine
+    points). Returns a dict of plain Python numbers, lists and strings, all finite. Raises CalibrationError
+    with a sentence for the user for every input that cannot be used.
+    """
+    if not isinstance(problem, dict):
+        raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
+    problem = _lists_from_arrays(problem)
+    coefficients = parse_lens_distortion(problem.get("lens_distortion"))
+    if coefficients is not None:
+        return solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
+    return _solve_pinhole(problem)
+
+
+def _solve_pinhole(problem):
+    """solve_problem for marks on a pinhole image (problem already converted by _lists_from_arrays)."""
+    with np.errstate(all="ignore"):
+        try:
+            s = _parse_settings(problem)
+            has_lines = problem.get("lines") is not None
+            has_grid = problem.get("grid") is not None
+            if has_lines and has_grid:
+                raise CalibrationError("The problem has both lines and grid; give one of them.")
+            if has_lines:
+                result = _solve_lines(problem, s)
+            elif has_grid:
+                result = _solve_grid(problem, s)
+            else:
+                raise CalibrationError(
+                    "The problem has no marks; give line sets (lines) or the nine grid points (grid)."
+                )
+        except (np.linalg.LinAlgError, ZeroDivisionError, OverflowError, FloatingPointError) as err:
+            raise CalibrationError(_DEGENERATE) from err
+    try:
+        return result if _plain_finite(result) else _finalize(result)
+    except _NonFinite:
+        raise CalibrationError(_DEGENERATE) from None
