@@ -2,6 +2,7 @@
 """Line mode, step by step: parse, noise, solve, noise scale a posteriori, output."""
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -91,7 +92,20 @@ def _angular_noise(sets, s, f, scale_known):
 # Lines mode
 
 
-def _solve_lines(problem, s):
+@dataclass
+class _Noise:
+    """The endpoint noise as the steps know it: known (given, or pooled from edge-point residuals) or to be
+    estimated from the solve's residuals; px, source and dof as reported."""
+
+    known: bool
+    source: str | None
+    px: float | None
+    dof: float | None
+    edge_prior_dof: float | None = None
+
+
+def _parse_line_sets(problem, s):
+    """The non-empty line sets of the problem (at least two), validated and checked for duplicates."""
     lines = problem.get("lines")
     if not isinstance(lines, dict):
         raise CalibrationError('The lines must be an object with line sets "x", "y" and optionally "z".')
@@ -110,106 +124,87 @@ def _solve_lines(problem, s):
             "length and the camera orientation need two perpendicular directions."
         )
     _check_duplicates(sets)
-    mapping = _parse_axes(problem, [ls.name for ls in sets])
-    marks = _pose_marks(problem, s)
-    warnings = []
+    return sets
 
-    # Noise (see the module docstring).
-    noise_known = s.noise is not None
-    noise_source = "given" if noise_known else None
-    noise_px = s.noise
-    noise_dof = None
-    edge_prior_dof = None
-    if not noise_known:
-        if any(ls.has_edge for ls in sets):
-            eps_e = np.concatenate([ls.eps[ls.is_edge] for ls in sets])
-            k_e = np.concatenate([ls.count[ls.is_edge] for ls in sets])
-            pooled = float(np.sqrt(np.sum(eps_e**2 * (k_e - 2)) / np.sum(k_e - 2)))
-            # A line fitted to a few points has a poor noise estimate of its own (4 degrees of freedom for
-            # six points): moderate them towards the common level (noise.py), as much as their spread allows.
-            if s.noise_model == "paper":
-                moderated, edge_prior_dof = eps_e, 0.0
-            else:
-                moderated, edge_prior_dof, _ = moderated_variances(eps_e**2, k_e - 2)
-                moderated = np.sqrt(moderated)
-            start = 0
-            for ls in sets:
-                k = int(ls.is_edge.sum())
-                eps_l = np.full(len(ls), pooled)
-                eps_l[ls.is_edge] = moderated[start : start + k]
-                start += k
-                ls.eps = eps_l
-            noise_known = True
-            noise_source = "estimated"
-            noise_px = pooled
-            noise_dof = float(np.sum(k_e - 2))
-        else:
-            for ls in sets:
-                ls.eps = [1.0] * len(ls)
 
-    if s.estimate_pp and len(sets) != 3:
-        raise CalibrationError(
-            "Estimating the principal point needs three line sets (x, y and z); mark a third set or "
-            "turn estimate_principal_point off."
-        )
-    pp_given = s.pp.copy()
-    if len(sets) == 2:
-        # The principal point stays as given: the default origin can be fixed now, once.
-        marks = (_origin_pixel(marks, sets, s),) + marks[1:]
-
-    def solve_core():
-        if s.estimate_pp:
-            # The orthocentre of the three vanishing points starts the joint estimate of f, R and the
-            # principal point, whose covariance then includes the principal point's uncertainty.
-            s.pp = pp_given.copy()
-            _estimate_principal_point(sets, s, noise_known)
-        if len(sets) == 2:
-            return _solve_two(sets, mapping, s, noise_known, _origin_pixel(marks, sets, s))
-        return _solve_three(sets, mapping, s, noise_known)
-
-    core = solve_core()
-    # Beyond Appendix A (noise.py): an angular term per line, estimated from the residuals and adopted when
-    # the data need it; then everything is solved again with those covariances.
-    ratio, noise_model = _angular_noise(sets, s, core["f"], noise_known)
-    if edge_prior_dof is not None:
-        noise_model["edge_noise_prior_dof"] = edge_prior_dof if math.isfinite(edge_prior_dof) else None
-    if ratio > 0:
+def _prior_noise(sets, s):
+    """Set each line's eps (its RMS endpoint noise, px) before the solve: the given noise; else edge-point
+    lines' own noise moderated towards the pooled level, and the pooled level for endpoint lines (noise
+    then counts as known); else unit noise, scaled after the solve (docs/design.md "Noise")."""
+    if s.noise is not None:
+        return _Noise(True, "given", s.noise, None)
+    if not any(ls.has_edge for ls in sets):
         for ls in sets:
-            ls.angular = np.full(len(ls), ratio)
-            ls.batches = {}
-        core = solve_core()
+            ls.eps = [1.0] * len(ls)
+        return _Noise(False, None, None, None)
+    eps_e = np.concatenate([ls.eps[ls.is_edge] for ls in sets])
+    k_e = np.concatenate([ls.count[ls.is_edge] for ls in sets])
+    pooled = float(np.sqrt(np.sum(eps_e**2 * (k_e - 2)) / np.sum(k_e - 2)))
+    # A line fitted to a few points has a poor noise estimate of its own (4 degrees of freedom for six
+    # points): moderate them towards the common level (noise.py), as much as their spread allows.
+    if s.noise_model == "paper":
+        moderated, edge_prior_dof = eps_e, 0.0
+    else:
+        moderated, edge_prior_dof, _ = moderated_variances(eps_e**2, k_e - 2)
+        moderated = np.sqrt(moderated)
+    start = 0
+    for ls in sets:
+        k = int(ls.is_edge.sum())
+        eps_l = np.full(len(ls), pooled)
+        eps_l[ls.is_edge] = moderated[start : start + k]
+        start += k
+        ls.eps = eps_l
+    return _Noise(True, "estimated", pooled, float(np.sum(k_e - 2)), edge_prior_dof)
 
-    # Noise scale a posteriori.
+
+def _solve_sets(sets, mapping, s, noise_known, marks, pp_given):
+    """One solve of f and R (and the principal point when estimated) from the sets as they are weighted."""
+    if s.estimate_pp:
+        # The orthocentre of the three vanishing points starts the joint estimate of f, R and the principal
+        # point, whose covariance then includes the principal point's uncertainty.
+        s.pp = pp_given.copy()
+        _estimate_principal_point(sets, s, noise_known)
+    if len(sets) == 2:
+        return _solve_two(sets, mapping, s, noise_known, _origin_pixel(marks, sets, s))
+    return _solve_three(sets, mapping, s, noise_known)
+
+
+def _posterior_noise(core, noise, ratio, noise_model, warnings):
+    """The noise scale a posteriori: scale2 multiplies every covariance (1 when the noise was known; else
+    chi2 / dof of the solve, or 1 px assumed without redundancy). Updates noise in place."""
     extra_dof = 1 if ratio > 0 else 0
-    if noise_known:
-        scale2 = 1.0
+    if noise.known:
         if extra_dof:
-            noise_dof = noise_model["dof"] - extra_dof
-    elif core["dof"] > 0:
+            noise.dof = noise_model["dof"] - extra_dof
+        return 1.0
+    if core["dof"] > 0:
         scale2 = max(core["chi2"] / core["dof"], 1e-24)
-        noise_source = "estimated"
-        noise_px = math.sqrt(scale2)
-        noise_dof = core["dof"] - extra_dof
+        noise.source = "estimated"
+        noise.px = math.sqrt(scale2)
+        noise.dof = core["dof"] - extra_dof
         if core["dof"] < 3:
             warnings.append(
-                f"The noise level ({noise_px:.2g} px) is estimated from only {core['dof']} redundant "
+                f"The noise level ({noise.px:.2g} px) is estimated from only {core['dof']} redundant "
                 "line(s), so the uncertainties are rough; mark more lines for a reliable interval."
             )
-    else:
-        scale2 = 1.0
-        noise_source = "assumed"
-        noise_px = 1.0
-        warnings.append(
-            "With only two lines per set the marking noise cannot be estimated, so 1 px is assumed and the "
-            "uncertainties are only indicative; mark more lines or give line_noise_px."
-        )
+        return scale2
+    noise.source = "assumed"
+    noise.px = 1.0
+    warnings.append(
+        "With only two lines per set the marking noise cannot be estimated, so 1 px is assumed and the "
+        "uncertainties are only indicative; mark more lines or give line_noise_px."
+    )
+    return 1.0
 
-    # Three sets: the joint cost exceeds the sum of the separate vanishing-point costs by the misfit of the
-    # orthogonality constraints, ~ chi2(orth_dof) when the model holds. A larger misfit means errors common
-    # to all lines of a set (lens distortion, a wrong principal point, a scene that is not quite square)
-    # that the residuals about each vanishing point cannot show; the covariances are then widened by the
-    # moment estimate phi of that set-level excess beyond the 90% point of chi2(orth_dof).
-    scale2_lines = scale2
+
+def _set_overdispersion(core, s, scale2, noise_dof, noise_model, warnings):
+    """(scale2 widened by phi, interval dof) for three sets (docs/design.md "Noise").
+
+    The joint cost exceeds the sum of the separate vanishing-point costs by the misfit of the orthogonality
+    constraints, ~ chi2(orth_dof) when the model holds. A larger misfit means errors common to all lines of
+    a set (lens distortion, a wrong principal point, a scene that is not quite square) that the residuals
+    about each vanishing point cannot show; the covariances are then widened by the moment estimate phi of
+    that set-level excess beyond the 90% point of chi2(orth_dof)."""
     phi = 1.0
     interval_dof = noise_dof
     orth_dof = core["dof"] - core["sep_dof"] if "sep_dof" in core else 0
@@ -233,7 +228,11 @@ def _solve_lines(problem, s):
                 "that are not quite square cause this."
             )
     noise_model["set_overdispersion"] = phi
+    return scale2, interval_dof
 
+
+def _focal_std(core, s, sets, scale2, warnings):
+    """The focal standard deviation (Eq. 18 times scale2), or the error that f is undetermined."""
     if s.focal is None and len(sets) == 2:
         # Eq. (18) is first order in the vanishing points; when one of them is within 3 sigma of infinity
         # its m3 may even change sign, f is not determined and V[f] is meaningless.
@@ -241,8 +240,6 @@ def _solve_lines(problem, s):
             if _at_infinity_z(vp, scale2) < 3.0:
                 raise CalibrationError(_undetermined_message(vp.set.name))
     f = core["f"]
-    # Three sets return numpy arrays, two sets tuples: from here on plain floats.
-    R = _rows(core["R"])
     var_f = scale2 * float(core["var_f"])
     std_f = math.sqrt(max(var_f, 0.0))
     if s.focal is None:
@@ -260,10 +257,14 @@ def _solve_lines(problem, s):
                 "vanishing points are far from the image centre; lines that converge more strongly give a "
                 "better estimate."
             )
-    cov_w = [[scale2 * x for x in r] for r in _rows(core["cov_w"])]
+    return std_f
+
+
+def _camera_result(core, s, scale2, std_f, interval_dof):
+    """The result's focal length (with its Student-t interval) and principal point entries."""
+    f = core["f"]
     cx, cy = float(s.pp[0]), float(s.pp[1])
     t95 = t_quantile(0.975, interval_dof)
-
     result = {
         "mode": "lines",
         "image_size": [s.W, s.H],
@@ -279,8 +280,13 @@ def _solve_lines(problem, s):
         C = scale2 * core["pp_cov"]
         result["principal_point_std_px"] = np.sqrt(np.maximum(np.diag(C), 0.0)).tolist()
         result["principal_point_covariance"] = C.tolist()
+    return result
 
-    # Vanishing points, oriented along the positive scene axis of their set.
+
+def _vanishing_point_output(core, mapping, s, scale2):
+    """result["vanishing_points"]: each oriented along the positive scene axis of its set."""
+    f = core["f"]
+    cx, cy = float(s.pp[0]), float(s.pp[1])
     vp_out = {}
     for vp in core["vps"]:
         A, sign = mapping[vp.set.name]
@@ -301,9 +307,11 @@ def _solve_lines(problem, s):
             "line_count": len(vp.set),
             "axis": ("+" if sign > 0 else "-") + AXIS_NAMES[A],
         }
-    result["vanishing_points"] = vp_out
+    return vp_out
 
-    # Orthogonality of the X and Y (else the first two) sets, and a warning for any inconsistent pair.
+
+def _orthogonality_output(core, s, scale2_lines, result, warnings):
+    """Orthogonality of the X and Y (else the first two) sets, and a warning for any inconsistent pair."""
     vps = core["vps"]
     dirs = {vp.set.name: vec3.scale(core["signs"][vp.set.name], vp.mt) for vp in vps}
     pairs = [(vps[i], vps[j]) for i in range(len(vps)) for j in range(i + 1, len(vps))]
@@ -324,15 +332,10 @@ def _solve_lines(problem, s):
     if len(vps) == 3:
         result["orthogonality"] = ortho
 
-    result["noise_px"] = noise_px
-    result["noise_source"] = noise_source
-    result["noise_dof"] = None if noise_dof is None else int(noise_dof)
-    noise_model["endpoint_noise_px"] = noise_px
-    noise_model["angular_noise_deg"] = angular_noise_deg(scale2 * ratio)
-    result["noise_model"] = noise_model
 
-    # Only the drawn set's sign comes from the drawing direction; mixed directions there leave its axis to a
-    # vote that the user may not have meant.
+def _drawn_against_warnings(core, warnings):
+    """Only the drawn set's sign comes from the drawing direction; mixed directions there leave its axis to a
+    vote that the user may not have meant."""
     for name, (_, against) in core["against"].items():
         if against:
             idx = ", ".join(str(int(i) + 1) for i in against[:12])
@@ -344,6 +347,62 @@ def _solve_lines(problem, s):
                 "positive axis (or flip the axis)."
             )
 
+
+def _solve_lines(problem, s):
+    """Line mode: the result dict (before _finalize) of a problem with two or three line sets.
+
+    The steps: parse the sets, axes and pose marks; the prior noise; solve f and R (again with the angular
+    term when it is adopted); the noise scale a posteriori and, with three sets, the set-level
+    overdispersion; check that f is determined; write the camera, vanishing points, orthogonality and noise
+    entries; place the camera from the marks (Eq. 9).
+    """
+    sets = _parse_line_sets(problem, s)
+    mapping = _parse_axes(problem, [ls.name for ls in sets])
+    marks = _pose_marks(problem, s)
+    warnings = []
+    noise = _prior_noise(sets, s)
+    if s.estimate_pp and len(sets) != 3:
+        raise CalibrationError(
+            "Estimating the principal point needs three line sets (x, y and z); mark a third set or "
+            "turn estimate_principal_point off."
+        )
+    pp_given = s.pp.copy()
+    if len(sets) == 2:
+        # The principal point stays as given: the default origin can be fixed now, once.
+        marks = (_origin_pixel(marks, sets, s),) + marks[1:]
+
+    core = _solve_sets(sets, mapping, s, noise.known, marks, pp_given)
+    # Beyond Appendix A (noise.py): an angular term per line, estimated from the residuals and adopted when
+    # the data need it; then everything is solved again with those covariances.
+    ratio, noise_model = _angular_noise(sets, s, core["f"], noise.known)
+    if noise.edge_prior_dof is not None:
+        edge_prior_dof = noise.edge_prior_dof
+        noise_model["edge_noise_prior_dof"] = edge_prior_dof if math.isfinite(edge_prior_dof) else None
+    if ratio > 0:
+        for ls in sets:
+            ls.angular = np.full(len(ls), ratio)
+            ls.batches = {}
+        core = _solve_sets(sets, mapping, s, noise.known, marks, pp_given)
+
+    scale2_lines = _posterior_noise(core, noise, ratio, noise_model, warnings)
+    scale2, interval_dof = _set_overdispersion(core, s, scale2_lines, noise.dof, noise_model, warnings)
+    std_f = _focal_std(core, s, sets, scale2, warnings)
+    f = core["f"]
+    # Three sets return numpy arrays, two sets tuples: from here on plain floats.
+    R = _rows(core["R"])
+    cov_w = [[scale2 * x for x in r] for r in _rows(core["cov_w"])]
+
+    result = _camera_result(core, s, scale2, std_f, interval_dof)
+    result["vanishing_points"] = _vanishing_point_output(core, mapping, s, scale2)
+    _orthogonality_output(core, s, scale2_lines, result, warnings)
+    result["noise_px"] = noise.px
+    result["noise_source"] = noise.source
+    result["noise_dof"] = None if noise.dof is None else int(noise.dof)
+    noise_model["endpoint_noise_px"] = noise.px
+    noise_model["angular_noise_deg"] = angular_noise_deg(scale2 * ratio)
+    result["noise_model"] = noise_model
+    _drawn_against_warnings(core, warnings)
+
     def cov_params():
         out = np.zeros((6, 6))
         if core.get("cov_fwp") is not None:
@@ -352,6 +411,6 @@ def _solve_lines(problem, s):
             out[:4, :4] = scale2 * np.asarray(core["cov_fw"])
         return out
 
-    _pose_lines(marks, s, sets, mapping, f, R, cov_w, result, warnings, cov_params, 0.5 * noise_px**2)
+    _pose_lines(marks, s, sets, mapping, f, R, cov_w, result, warnings, cov_params, 0.5 * noise.px**2)
     result["warnings"] = warnings + core["warnings"]
     return result

@@ -72,46 +72,9 @@ def _finalize(x):
             raise _NonFinite
         return x
     if t is dict:
-        changed = None
-        for k, v in x.items():
-            tv = type(v)
-            if tv is float:
-                if v - v != 0.0:
-                    raise _NonFinite
-                continue
-            if v is None or tv is str or tv is int or tv is bool:
-                continue
-            if tv is list and _plain_floats(v):
-                continue
-            w = _finalize(v)
-            if w is not v:
-                if changed is None:
-                    changed = {}
-                changed[k] = w
-        if changed is None:
-            return x
-        return {k: changed.get(k, v) for k, v in x.items()}
+        return _finalize_dict(x)
     if t is list:
-        if not x:
-            return x
-        t0 = type(x[0])
-        if t0 is float:
-            if _plain_floats(x):
-                return x
-        elif t0 is list:
-            for r in x:
-                if not (type(r) is list and _plain_floats(r)):
-                    break
-            else:
-                return x
-        elif t0 is int:
-            if all(type(v) is int for v in x):
-                return x
-        elif t0 is str:
-            if all(type(v) is str for v in x):
-                return x
-        out = [_finalize(v) for v in x]
-        return x if all(a is b for a, b in zip(out, x, strict=True)) else out
+        return _finalize_list(x)
     if x is None or t is int or t is str or t is bool:
         return x
     if isinstance(x, np.ndarray):
@@ -125,3 +88,50 @@ def _finalize(x):
     if t is tuple:
         return _finalize(list(x))
     return x
+
+
+def _finalize_dict(x):
+    """_finalize of a dict: a new dict only when some value changed."""
+    changed = None
+    for k, v in x.items():
+        tv = type(v)
+        if tv is float:
+            if v - v != 0.0:
+                raise _NonFinite
+            continue
+        if v is None or tv is str or tv is int or tv is bool:
+            continue
+        if tv is list and _plain_floats(v):
+            continue
+        w = _finalize(v)
+        if w is not v:
+            if changed is None:
+                changed = {}
+            changed[k] = w
+    if changed is None:
+        return x
+    return {k: changed.get(k, v) for k, v in x.items()}
+
+
+def _finalize_list(x):
+    """_finalize of a list: lists of plain floats, ints or strings (and rows of floats) pass unchanged."""
+    if not x:
+        return x
+    t0 = type(x[0])
+    if t0 is float:
+        if _plain_floats(x):
+            return x
+    elif t0 is list:
+        for r in x:
+            if not (type(r) is list and _plain_floats(r)):
+                break
+        else:
+            return x
+    elif t0 is int:
+        if all(type(v) is int for v in x):
+            return x
+    elif t0 is str:
+        if all(type(v) is str for v in x):
+            return x
+    out = [_finalize(v) for v in x]
+    return x if all(a is b for a, b in zip(out, x, strict=True)) else out

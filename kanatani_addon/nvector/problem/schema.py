@@ -282,22 +282,61 @@ def _parse_set(name, lines, s):
         if arr is not None and (arr.dtype.kind not in "iuf" or arr.shape != (N, 4)):
             arr = None
     if arr is not None:
-        arr = arr.astype(float)
-        if not np.all(np.isfinite(arr)):
-            i = int(np.nonzero(~np.all(np.isfinite(arr), axis=1))[0][0])
-            raise CalibrationError(f"{_ordinal(i).capitalize()} of {label} has a non-finite coordinate.")
-        _check_extent(arr, s, f"A line of {label}")
-        centroid, direction, length = segment_geometry(arr)
-        short = np.nonzero(~(length > _MIN_LENGTH_PX))[0]
-        if short.size:
-            raise CalibrationError(
-                f"{_ordinal(int(short[0])).capitalize()} of {label} has zero length; drag its endpoints "
-                "apart or remove it."
-            )
-        eps = np.full(N, np.nan if s.noise is None else s.noise)
-        return _LineSet(
-            name, centroid, direction, np.full(N, 2.0), 0.5 * length**2, eps, arr, np.zeros(N, dtype=bool)
+        return _endpoint_array_set(name, arr, s, label)
+    return _mixed_line_set(name, lines, s, label)
+
+
+def _endpoint_array_set(name, arr, s, label):
+    """A _LineSet from an (N, 4) numeric array of endpoint segments (the vectorised path)."""
+    N = len(arr)
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        i = int(np.nonzero(~np.all(np.isfinite(arr), axis=1))[0][0])
+        raise CalibrationError(f"{_ordinal(i).capitalize()} of {label} has a non-finite coordinate.")
+    _check_extent(arr, s, f"A line of {label}")
+    centroid, direction, length = segment_geometry(arr)
+    short = np.nonzero(~(length > _MIN_LENGTH_PX))[0]
+    if short.size:
+        raise CalibrationError(
+            f"{_ordinal(int(short[0])).capitalize()} of {label} has zero length; drag its endpoints "
+            "apart or remove it."
         )
+    eps = np.full(N, np.nan if s.noise is None else s.noise)
+    return _LineSet(
+        name, centroid, direction, np.full(N, 2.0), 0.5 * length**2, eps, arr, np.zeros(N, dtype=bool)
+    )
+
+
+def _edge_point_line(line, s, where):
+    """(centroid, direction, count, second_moment, eps, endpoints) of an edge-point line object, its
+    direction the way its endpoints (if given) are drawn."""
+    pts = line.get("edge_points")
+    if not isinstance(pts, (list, tuple)):
+        raise CalibrationError(f"{where} must have edge_points, a list of [x, y] pixels.")
+    P = np.array([_point(p, f"{where}: an edge point") for p in pts]).reshape(-1, 2)
+    _check_extent(P, s, where)
+    try:
+        fit = fit_line(P, s.pp, s.size, noise_px=s.noise)
+    except CalibrationError as err:
+        raise CalibrationError(f"{where}: {err}") from err
+    direction = fit.direction
+    e = line.get("endpoints")
+    if e is not None:
+        if not isinstance(e, (list, tuple)) or len(e) != 4:
+            raise CalibrationError(f"{where}: endpoints must be [x1, y1, x2, y2].")
+        E = np.array([_number(v, f"{where}: endpoints") for v in e])
+        if np.dot(E[2:] - E[:2], direction) < 0:
+            direction = -direction
+    fe = fit.endpoints
+    if np.dot(fe[2:] - fe[:2], direction) < 0:
+        fe = np.concatenate([fe[2:], fe[:2]])
+    return fit.centroid, direction, fit.count, fit.second_moment, fit.eps, fe
+
+
+def _mixed_line_set(name, lines, s, label):
+    """A _LineSet line by line: endpoint segments and edge-point objects mixed (or malformed input, which
+    gets the sentence that says what is wrong)."""
+    N = len(lines)
     cen = np.empty((N, 2))
     dirs = np.empty((N, 2))
     cnt = np.empty(N)
@@ -308,32 +347,7 @@ def _parse_set(name, lines, s):
     for i, line in enumerate(lines):
         where = f"{_ordinal(i).capitalize()} of {label}"
         if isinstance(line, dict):
-            pts = line.get("edge_points")
-            if not isinstance(pts, (list, tuple)):
-                raise CalibrationError(f"{where} must have edge_points, a list of [x, y] pixels.")
-            P = np.array([_point(p, f"{where}: an edge point") for p in pts]).reshape(-1, 2)
-            _check_extent(P, s, where)
-            try:
-                fit = fit_line(P, s.pp, s.size, noise_px=s.noise)
-            except CalibrationError as err:
-                raise CalibrationError(f"{where}: {err}") from err
-            direction = fit.direction
-            e = line.get("endpoints")
-            if e is not None:
-                if not isinstance(e, (list, tuple)) or len(e) != 4:
-                    raise CalibrationError(f"{where}: endpoints must be [x1, y1, x2, y2].")
-                E = np.array([_number(v, f"{where}: endpoints") for v in e])
-                if np.dot(E[2:] - E[:2], direction) < 0:
-                    direction = -direction
-            fe = fit.endpoints
-            if np.dot(fe[2:] - fe[:2], direction) < 0:
-                fe = np.concatenate([fe[2:], fe[:2]])
-            cen[i] = fit.centroid
-            dirs[i] = direction
-            cnt[i] = fit.count
-            s2[i] = fit.second_moment
-            eps[i] = fit.eps
-            ends[i] = fe
+            cen[i], dirs[i], cnt[i], s2[i], eps[i], ends[i] = _edge_point_line(line, s, where)
             is_edge[i] = True
         elif isinstance(line, (list, tuple)) and len(line) == 4:
             seg = np.array([_number(v, f"{where}: a coordinate") for v in line])
