@@ -9,7 +9,7 @@ BLENDER ?= blender
 # The solves are many tiny matrices: a multi-threaded BLAS only adds contention on small machines.
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: all setup build validate demo readme-images samples test test-core test-blender test-real-blender bench lint clean
+.PHONY: all setup build validate demo readme-images samples test test-fast test-core test-blender test-real-blender bench lint clean
 
 all: demo
 
@@ -42,6 +42,10 @@ test: build
 	$(VPY) -m ruff check .
 	$(VPY) -m pytest
 
+# The suite without the tests marked slow (Monte Carlo, rendering); the Blender tests build the zip themselves
+test-fast: $(STAMP)
+	$(VPY) -m pytest -m "not slow"
+
 test-core: $(STAMP)
 	$(VPY) -m pytest tests/nvector
 
@@ -54,8 +58,10 @@ test-real-blender: build
 bench: build
 	$(VPY) bench/run.py
 
+# ruff only: no build, no bpy import
 lint: $(STAMP)
 	$(VPY) -m ruff check .
+	$(VPY) -m ruff format --check kanatani_addon/nvector tests/nvector tests/test_structure.py
 
 clean:
 	rm -rf dist out .cache .pytest_cache
