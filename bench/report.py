@@ -500,7 +500,8 @@ def _synthetic_section(raw, plots):
     L.append(
         f"{raw['trials']} trials per cell; trial k of cell c uses seed {SEED_BASE} + 10000·c + k (cells "
         "numbered in the order below). Each trial draws a fresh scene and fresh noise; all methods see the "
-        "same input. Noise: σ is the RMS 2-D displacement of a point (NOTES.md), i.e. N(0, σ²/2) per "
+        "same input. Noise: σ is the RMS 2-D displacement of a point (docs/paper-notes.md), "
+        "i.e. N(0, σ²/2) per "
         "coordinate; the solvers are told σ (`line_noise_px`) except *ours, noise est.*, which estimates "
         "it a posteriori. Camera: 1024x768 px, f = 900 px, principal point (519.3, 379.9), known. "
         "The board and the plane are turned 30° in their plane and the camera tilted about its x axis; "

@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Synthetic Monte Carlo inputs: the paper's 3x3 board and Manhattan scenes with many lines.
 
-Noise convention (NOTES.md, Appendix A): sigma is the RMS *2-D* displacement of a point, so each image
-coordinate gets independent Gaussian noise of standard deviation sigma / sqrt(2). The same sigma is
-given to the solver as ``line_noise_px``.
+Noise convention (docs/paper-notes.md "Conventions"): sigma is the RMS *2-D* displacement of a point, so
+each image coordinate gets independent Gaussian noise of standard deviation sigma / sqrt(2). The same sigma
+is given to the solver as ``line_noise_px``.
 
 Every trial draws a fresh scene (random lines) and fresh noise from its own seed, so the statistics are
 over geometry and noise together and every method sees exactly the same input.

@@ -15,7 +15,7 @@ The ground truth is computed from the camera, never from the picture:
   coordinates as its rows, h (Eq. 5) is the camera position in scene coordinates, X_cam = R^T (X - h);
 - Blender camera world matrix = [[R diag(1, -1, -1), h], [0, 0, 0, 1]]; the scene frame is Blender's world.
 
-Grid numbering (NOTES.md), P9 in the middle, clockwise from the top-left seen from +Z with +Y up::
+Grid numbering (docs/paper-notes.md), P9 in the middle, clockwise from the top-left seen from +Z with +Y up::
 
     P1  P2  P3
     P8  P9  P4       X along P9->P4, Y along P9->P2, Z = X x Y (towards the camera)

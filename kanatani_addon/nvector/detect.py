@@ -1,42 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Find the calibration board in an image: the paper's 3x3 grid board (Fig. 8) or a chessboard.
 
-Sect. 7, step 1 of the paper: "Detect line segments in the calibration pattern image, say, by the Hough
-transform or by manual specification". This module does the detection; edges.py then measures every line
-sub-pixel. The user checks and corrects the result, so the detectors prefer to fail with a clear sentence
-over guessing.
-
-Grid board (:func:`detect_grid_board`):
-
-1. The grey image is reduced (box average) to at most ``WORK_SIZE`` pixels on its long side.
-2. Line strength: at three scales, the scale-normalised largest Hessian eigenvalue across a dark (or bright)
-   line, minus the scaled gradient magnitude. The subtraction suppresses the dark side of step edges,
-   where the Hessian responds too but the gradient is large.
-3. Hough voting: each strong pixel votes for the line through it along its own Hessian orientation, with
-   weights bincounted into a (theta, rho) accumulator. The strongest peaks (non-maximum suppressed) are the
-   candidate lines.
-4. Model search: three candidate lines of one family and three of another must look like a 2 x 2 grid of
-   squares seen in perspective. The families must be concurrent (they meet at a vanishing point). The centre
-   P9 must lie on both diagonals P1-P5 and P3-P7, which holds for any projected lattice of equal spacings.
-   All six lines must be supported by line pixels between their outer crossings. The best supported grid wins.
-5. The six lines are snapped at full resolution (edges.snap_line) and intersected. The nine points are
-   ordered as in NOTES.md: P9 is the centre, P1 the corner towards the top-left of the image, and P1..P8
-   run clockwise on screen. X then runs towards P4 and Y towards P2, so Z = X x Y faces the camera.
-
-Chessboard (:func:`detect_chessboard`):
-
-1. X-corners: the scale-normalised negative Hessian determinant (a saddle), non-maximum suppressed, then
-   a ring test: opposite sectors of a small circle look alike and neighbouring quarters differ. Each corner is
-   refined to sub-pixel precision by the gradient-orthogonality equations (the gradients of a corner's
-   neighbourhood are orthogonal to their offsets from it).
-2. Lattice growing from a strong seed near the image centre: each neighbour is predicted by extrapolating the
-   known lattice and accepted within a third of the local spacing. The largest consistent lattice (rows x
-   columns of inner corners) is kept.
-3. Every row and column of corners defines a line, which is snapped along its alternating edge.
-
-``x`` lines are the rows along the pattern's first dimension (OpenCV's pattern width, 9 for a 9 x 6
-board). They run towards +X, which points rightwards on screen; ``y`` lines run towards +Y, chosen so that
-Z = X x Y faces the camera.
+Sect. 7, step 1 of the paper (line detection). :func:`detect_grid_board` returns the nine points P1..P9 of the
+grid board, numbered as in docs/paper-notes.md "The grid board" (P9 the centre, P1 towards the top-left of the
+image, P1..P8 clockwise on screen, so X runs towards P4, Y towards P2 and Z = X x Y faces the camera).
+:func:`detect_chessboard` returns the rows (``x`` lines, along the pattern's first dimension, towards +X) and
+columns (``y`` lines, towards +Y) of a chessboard's inner corners. Every line is snapped with
+edges.snap_line. The detectors prefer a clear failure to a guess; how they work: docs/design.md "Board
+detection".
 
 All coordinates are pixels in the project convention (top-left image corner at (0, 0), pixel centres at +0.5).
 Pure numpy.
@@ -64,7 +35,7 @@ __all__ = [
 
 # Long side of the working image for detection, pixels.
 WORK_SIZE = 800
-# Index pairs (0-based into P1..P9) of the ends of the six grid lines l1..l6 (NOTES.md):
+# Index pairs (0-based into P1..P9) of the ends of the six grid lines l1..l6 (docs/paper-notes.md):
 # x set {P1,P2,P3}, {P8,P9,P4}, {P7,P6,P5} (towards +X);
 # y set {P7,P8,P1}, {P6,P9,P2}, {P5,P4,P3} (towards +Y).
 GRID_LINE_ENDS = ((0, 2), (7, 3), (6, 4), (6, 0), (5, 1), (4, 2))

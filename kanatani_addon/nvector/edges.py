@@ -1,47 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Snap a marked line to the image edge it was meant to follow (Sect. 7, steps 1-2; Appendix A).
 
-The paper fits lines to *edge points*, and Appendix A gives the covariance of the fitted line in terms of the
-measured edge-point noise ``eps``, the density ``gamma`` of edge points per pixel and the segment length
-``w``. This module measures those edge points on an image array, sub-pixel, so the numbers in V[n] are
-measured rather than guessed.
-
-Method (one call of :func:`snap_line`):
-
-1. The marked segment is clipped to the image. The search region is a wedge of half-width
-   ``band_px + tan(angle_tol_deg) * |s - L/2|`` at arc length ``s``, so it covers a line that is both
-   offset from the mark and turned against it.
-2. Coarse pass: two dozen profiles across the mark (bilinear samples, 1 px apart) are filtered with a
-   Gaussian first derivative (steps) and with scale-normalised Gaussian second derivatives at several scales
-   (thin printed lines: a dark ``valley`` or a bright ``ridge``). The strongest extrema of each profile are
-   candidates. A deterministic consensus search follows: pairs of candidates from distant profiles define
-   lines, and the line supported by the most profiles (then the strongest) wins. The kind is decided from
-   the responses and the intensity profile across the winners. A thin line has both sides brighter (or both
-   darker) than its middle. A wide printed line is two parallel steps of opposite sign in the same profiles,
-   up to ``BAR_MAX_PX`` apart, whose middle is the line. Anything else is a step, of one polarity or
-   alternating (the rows of a chessboard).
-3. Fine pass: one profile per pixel row (for lines closer to vertical) or column, over the mark's extent
-   (at most ``max_profiles``), searched within 2 px of the coarse line with the filter of the chosen kind
-   and polarity. Steps, and the two edges of a wide line, are measured along the rows or columns
-   themselves, on the pixel grid without any interpolation; the midpoints of a wide line are then moved
-   along their rows onto the bisector of its two edges, because in perspective the edges converge and the
-   row midpoints drift off the middle. Thin lines are measured across the line by bilinear profiles, for
-   the same reason. Each peak is localised to
-   sub-pixel precision with a Gaussian fit (a parabola through the logarithms of three samples). Weak peaks
-   (junctions, chessboard corners, gaps) are rejected. An iteratively re-weighted total-least-squares line
-   fit follows (Tukey biweight, MAD scale). A second, narrower pass runs only when the fit moved the line by
-   more than a pixel or rejected many points.
-4. The statistics Appendix A needs. ``eps`` is the RMS 2-D displacement of an edge point (NOTES.md: the
-   perpendicular noise has variance eps^2 / 2), from the inlier residuals with two degrees of freedom
-   removed. Neighbouring profiles can share pixels and blur, so their errors are correlated. The
-   integrated autocorrelation time ``tau`` of the residual sequence (in profiles) turns the raw density into
-   the *effective* density ``gamma = K / (w * tau)``. :meth:`SnapResult.problem_line` averages blocks of
-   ``tau`` neighbouring points, so that a plain least-squares fit of the returned points (lines.fit_line)
-   reproduces this honest covariance.
-
-The line found is the symmetric middle of what the image shows. For a printed line of width b seen in
-perspective, that middle lies about b^2 / 8 * d(log scale)/dn off the image of the line's centre line (0.01 px
-for 5-8 px lines on a steeply tilted board). This is geometry, not detector bias.
+:func:`snap_line` measures sub-pixel edge points along a marked segment (a step, a thin dark or bright line,
+or a wide printed line), fits a robust line to them and returns the statistics Appendix A needs: ``eps``,
+the RMS 2-D displacement of an edge point (docs/paper-notes.md "Conventions"), and the effective density of
+independent points. The method (coarse consensus pass, fine pass, autocorrelation of the residuals) and why:
+docs/design.md "Edge snapping".
 
 Pixel convention: the origin is the top-left corner, x points right and y down, and the centre of pixel
 (row i, column j) is at (j + 0.5, i + 0.5). Images are (H, W) or (H, W, C) arrays, uint8, uint16 or float.

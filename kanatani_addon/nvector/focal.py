@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Focal length from two orthogonal vanishing points, its variance, and fusion over images.
 
-Eq. (17), Prop. 3 (Eq. 18, with the erratum of NOTES.md) and Prop. 4 (Eqs. 19-20) with the a-posteriori
-variance of Eq. (21). N-vectors are in the camera frame (x right, y down, z forward); f in pixels.
+Eq. (17), Prop. 3 (Eq. 18, with the erratum in docs/paper-notes.md) and Prop. 4 (Eqs. 19-20) with the
+a-posteriori variance of Eq. (21). N-vectors are in the camera frame (x right, y down, z forward); f in
+pixels.
 """
 
 import math

@@ -22,7 +22,7 @@ def orthonormal_frame(m1, V1, m2, V2):
     plane of m1 and m2 and the maximiser has a closed form there, which we use (tests check it against the
     SVD): with p = m1, q the unit vector in the plane orthogonal to p on m2's side, m2 = c p + s q,
     e1 = cos t p + sin t q, e2 = -sin t p + cos t q, t = atan2(-w2 c, w1 + w2 s). The free third singular
-    pair is fixed by e3 = e1 x e2, which makes the frame right-handed (NOTES.md).
+    pair is fixed by e3 = e1 x e2, which makes the frame right-handed (docs/paper-notes.md, erratum 6).
     Returns (3, 3) rows e1, e2, e3.
     """
     w1, w2 = _weights(V1, V2)

@@ -2,88 +2,27 @@
 r"""The square-grid calibration board: Sects. 7-8 and the consistency correction of Appendix D.
 
 The board (Fig. 8) is a 2 x 2 grid of squares whose nine corners are marked in the image, P9 in the middle and
-P1..P8 clockwise from the top-left::
+P1..P8 clockwise from the top-left (numbering, lines l1..l8 and axes: docs/paper-notes.md "The grid board")::
 
     P1  P2  P3
     P8  P9  P4         scene origin P9, e1 along P9->P4 (X), e2 along P9->P2 (Y), e3 = e1 x e2 (Z)
     P7  P6  P5
 
-In scene units of one square, P_k = (i_k, j_k, 0) with (i, j) = (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1),
-(0, -1), (-1, -1), (-1, 0), (0, 0) for k = 1..9. Lines l1..l6 run through {P1,P2,P3}, {P8,P9,P4}, {P7,P6,P5}
-(direction e1) and {P1,P8,P7}, {P2,P9,P6}, {P3,P4,P5} (direction e2); the diagonals l7, l8 run through
-{P1,P9,P5} and {P3,P9,P7}.
-
 Frames and units: pixels with the origin at the top-left corner of the image, x right, y down; the camera
 frame x right, y down, z forward; R (3, 3) is the paper's rotation of Eq. (4) (rows e1, e2, e3 in camera
 coordinates); h (3,) the camera position in scene units (Eq. 5), scaled by ``square_size``; f in pixels. Point
-noise ``eps`` is the RMS 2-D displacement of a marked point (NOTES.md), so each image axis has variance
-eps^2 / 2.
+noise ``eps`` is the RMS 2-D displacement of a marked point, so each image axis has variance eps^2 / 2.
 
-Plain procedure (``correction=False``), the paper's Sects. 7-8:
+Plain procedure (``correction=False``), the paper's Sects. 7-8: fit l1..l6 to their three points
+(``fit_line``, Appendix A for the actual spacing); vanishing points of l1..l3 and l4..l6 (Eq. 13, Props.
+1-2); f by Eq. (17) at its own fixed point, V[f] by Eq. (18) with the erratum (docs/paper-notes.md); the signs
+of Step 5 and the right-handed frame of Appendix C; depth by Eq. (9) averaged over the reference points
+P1..P8; h by Eq. (5). Without ``noise_px`` the noise comes from the perpendicular residuals of the six fits.
 
-1. Fit l1..l6 to their three points by least squares (``fit_line``); V[n] is the exact first-order covariance
-   for the actual three-point spacing (Appendix A, general form).
-2. Vanishing points m (l1..l3) and m' (l4..l6) by the optimally weighted intersection (Eq. 13, Props. 1-2).
-3. f by Eq. (17), re-evaluated: the N-vectors are recomputed with the estimated f until Eq. (17) returns the
-   f it was computed with (NOTES.md, Prop. 3), then V[f] by Eq. (18) with the erratum.
-4. Signs of Step 5, (m, m4 - m8) > 0 and (m', m2 - m6) > 0; the right-handed frame of Appendix C; R by
-   Eq. (4).
-5. Depth r0 by Eq. (9) with the reference points P1..P8 (distance 1 for P2, P4, P6, P8 and sqrt 2 for P1, P3,
-   P5, P7, times ``square_size``). Without the correction the eight values differ; the plain result uses
-   their mean. h by Eq. (5).
-
-Noise: ``noise_px`` if given; otherwise estimated a posteriori from the perpendicular residuals of the six
-line fits (one degree of freedom each, eps^2 = 2 sum r^2 / 6).
-
-Consistency correction (``correction=True``), Appendix D. The paper lists the constraints (A.10)-(A.21) that
-the nine points must satisfy to be "a perspective projection of an orthogonal square-grid pattern" and omits
-the adjustment. The design here rests on one observation:
-
-**Claim.** With the principal point known, nine image points satisfy (A.10)-(A.21) (for the N-vectors of
-some focal length f) if and only if they are the perspective image of the unit square grid by a pinhole camera
-{f, R, t} with the board in front of the camera (t the scene origin in camera coordinates).
-
-*Proof.* (If) A pinhole camera maps lines to lines and parallel lines to lines through their vanishing point,
-so (A.10)-(A.19) hold; the vanishing points lie on the vanishing line of the board plane, (A.20); and the
-N-vector of a vanishing point is the 3-D direction of its lines (Fig. 7), so (m_P, m_Q) = (e1, e2) = 0 and
-(m_R, m_S) ~ (e1 - e2, e1 + e2) = |e1|^2 - |e2|^2 = 0, (A.21).
-(Only if) Take the four corners P1, P3, P5, P7 in general position: one homography H, centred pixel
-coordinates (x, y, 1) ~ H (i, j, 1), maps the grid corners onto them. (A.16)-(A.17) put P9 at the
-intersection of the diagonals, the image of (0, 0). (A.10), (A.12), (A.13), (A.15) put P2, P6, P8, P4 on the
-sides, one degree of freedom each, and (A.11), (A.14) with the concurrencies (A.18)-(A.19) fix each of them
-at the intersection of its side with the line through P9 and the opposite vanishing point: the images of
-(0, 1), (0, -1), (-1, 0), (1, 0). So (A.10)-(A.19) say exactly that the nine points are H applied to the grid
-(10 constraints on 18 coordinates leave the 8 parameters of H), and (A.20) then holds automatically (R and S,
-the intersections of l7, l8 with l_inf, are the vanishing points of the diagonals). With K = diag(f, f, 1),
-the N-vectors of the vanishing points are N[a], N[b], N[a + b], N[a - b] with a, b the first two columns of
-K^-1 H, and (A.21) reads (a, b) = 0 and |a| = |b|: a = s r1, b = s r2 with r1, r2 orthonormal. Choosing the
-sign of the scale s so that the board lies in front of the camera, K^-1 H = s [r1, r2, t], i.e. P_k is the
-projection of (i_k, j_k, 0) by the camera R = [r1, r2, r1 x r2]^T with focal length f and scene origin t in
-camera coordinates. []
-
-When one vanishing point is at infinity (a = (a1, a2, 0)), (a, b) = 0 no longer involves f, and f is fixed by
-|a| = |b| alone; the plain Eq. (17) fails there but the correction does not. When both are at infinity (the
-board parallel to the image plane), neither condition involves f: the set is the same for every f, and f is
-undetermined (with f given, the pose still is).
-
-Counting: the cameras have 7 parameters (f, 3 for R, 3 for t), 6 with f given, so the consistent
-configurations form a 7- (6-) dimensional set in the 18-dimensional space of the nine points, and the
-constraints remove 11 (12) degrees of freedom (the 10 projective ones and one (two) of (A.21)). The nearest
-consistent configuration in the Mahalanobis sense -- Euclidean for isotropic point noise -- is therefore
-
-    min over {f, R, t} of  sum_k |p_k - pi(f, R, t; P_k)|^2,
-
-a 7- (6-) parameter nonlinear least-squares problem. It is solved by Levenberg-Marquardt with the Jacobian in
-closed form and the rotation updated multiplicatively (e_k <- exp([w]x) e_k), started from the plain
-vanishing-point solution above (and, as a safeguard, from a planar-homography estimate; the lower cost wins).
-The corrected points p_bar_k = pi(f, R, t; P_k) satisfy (A.10)-(A.21) to rounding error, and f, R, h follow
-from them: the vanishing points of the corrected lines are e1 and e2, Eq. (17) returns f, and Eq. (9) gives
-r0 = |t| for every choice of the reference point among P1..P8, the consistency that Sect. 8 relies on.
-This is the maximum-likelihood estimate of {f, R, t} for Gaussian point noise.
-
-Uncertainty of the correction: V[theta] = (eps^2 / 2) (J^T J)^-1 over theta = (f, w, t) at the solution. When
-``noise_px`` is None, eps^2 / 2 = sum |p_k - p_bar_k|^2 / (18 - 7) (18 - 6 with f given). The reported 95%
-interval of f then uses Student's t with that many degrees of freedom instead of 1.96.
+Consistency correction (``correction=True``, Appendix D): the nearest configuration that is the image of a
+square grid, i.e. the least-squares pinhole camera {f, R, t} over the nine points (Levenberg-Marquardt, a
+7-parameter problem, 6 with f given), with V[theta] = (eps^2 / 2) (J^T J)^-1 and a Student-t interval when
+the noise is estimated. Why this is the same as enforcing (A.10)-(A.21): docs/design.md "Grid board".
 """
 
 from dataclasses import dataclass

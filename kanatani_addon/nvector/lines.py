@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Lines from marked endpoints or fitted to edge points, with the covariance of their N-vectors (Appendix A).
 
-Noise model (NOTES.md): every image point of a line is displaced independently by isotropic noise whose
-root-mean-square 2-D size is ``eps`` pixels, so the displacement perpendicular to the line has variance
-``eps**2 / 2``. Only the perpendicular displacement moves a line, to first order.
+Noise model (docs/paper-notes.md "Conventions"): every image point of a line is displaced independently by
+isotropic noise whose root-mean-square 2-D size is ``eps`` pixels, so the displacement perpendicular to the
+line has variance ``eps**2 / 2``. Only the perpendicular displacement moves a line, to first order.
 
 The covariance is derived from the actual point distribution, which makes it exact to first order for any
 point spacing and any position in the image. A least-squares line through K points with centroid ``c`` and

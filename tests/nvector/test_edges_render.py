@@ -150,7 +150,7 @@ def gaussian_blur(img, sigma):
 
 
 def grid_lines(extend=0.0):
-    """The six board lines l1..l6 of NOTES.md as (board_line (A,B,C), (start XY, end XY)).
+    """The six board lines l1..l6 of docs/paper-notes.md as (board_line (A,B,C), (start XY, end XY)).
 
     l1..l3 through {P1,P2,P3}, {P8,P9,P4}, {P7,P6,P5}: Y = 1, 0, -1 (X varies: the 'x' set);
     l4..l6 through {P1,P8,P7}, {P2,P9,P6}, {P3,P4,P5}: X = -1, 0, 1 (the 'y' set).

@@ -75,7 +75,7 @@ def test_line_nvector_is_orthogonal_to_its_points_and_signed_by_drawing_order():
     )
     n_cov, V = endpoint_line_covariance(seg, pp, 900.0, 1.0)
     np.testing.assert_allclose(n_cov, n, atol=1e-14)
-    # V[n] is tangent to the sphere at n (NOTES.md, Appendix A) and symmetric PSD of rank 2.
+    # V[n] is tangent to the sphere at n (docs/paper-notes.md, erratum 4) and symmetric PSD of rank 2.
     np.testing.assert_allclose(np.einsum("nij,nj->ni", V, n), 0, atol=1e-18)
     assert np.all(np.linalg.eigvalsh(V)[:, 0] > -1e-20)
 
