@@ -1,5 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The focal length of a pair of vanishing points (Eqs. 16-18) and its conditioning loop."""
+"""The focal length of a pair of vanishing points and its conditioning loop (Eqs. 16-18, Prop. 3).
+
+``_solve_pair_focal`` estimates f from two orthogonal sets by Eq. (17), re-forms the lines' N-vectors at the
+new f (Eq. 16 rescaling, covariances from the raw pixels) and re-intersects them until f and the vanishing
+points settle to FOCAL_TOL of their standard deviations; V[f] is Eq. (18) with the erratum, evaluated at
+that f. N-vectors are 3-tuples in the camera frame (x right, y down, z forward); covariances six-entry
+symmetric tuples (vec3.py); f in pixels. Why the loop: docs/design.md "Conditioning".
+"""
 
 import math
 

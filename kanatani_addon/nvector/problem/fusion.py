@@ -1,5 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""fuse_results (Prop. 4, Eqs. 19-21) and relative_motion_results (Eq. 8)."""
+"""Several images: ``fuse_results`` (Prop. 4, Eqs. 19-21) and ``relative_motion_results`` (Eq. 8).
+
+Both take result dicts of solve_problem. Fusion weights each focal length by 1 / V[f_a] (Eq. 19), reports
+Eq. (20) or, when the noise was estimated or the chi-square of the values is improbable, the larger of Eqs.
+(20) and (21), with a Student-t interval (stats.py); docs/design.md "Fusion". Motion: R~ = R^T R' and
+h~ = R^T (h' - h) between two poses (rows of R = scene axes in camera coordinates).
+"""
 
 import math
 

@@ -1,5 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Grid mode: the nine-point board through grid.solve_grid, completed into a result."""
+"""Grid mode: the nine marked points P1..P9 of the board through grid.solve_grid, as a result dict.
+
+Validates ``grid.points`` (nine [x, y] pixels, numbered as in docs/paper-notes.md "The grid board") and
+``square_size`` (scene units per square), and completes the solver's camera (f px, R rows = scene axes in
+camera coordinates, h in scene units) with the result entries that line mode also writes.
+"""
 
 import numpy as np
 

@@ -1,5 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Line mode, step by step: parse, noise, solve, noise scale a posteriori, output."""
+"""Line mode as named steps: parse the sets, prior noise, solve, noise a posteriori, output.
+
+``_solve_lines(problem, settings)`` is the reading order of a line solve: ``_parse_line_sets`` (two or
+three sets), ``_prior_noise`` (given, from edge points, or unit), ``_solve_sets`` (sets.py, again with the
+angular term of noise.py when adopted), ``_posterior_noise`` (the scale chi2 / dof), ``_set_overdispersion``
+(three sets: the orthogonality misfit widens the covariances), ``_focal_std`` (f determined or an error),
+then the camera, vanishing point, orthogonality and noise entries, and the position (pose_marks.py). Every
+covariance is scaled by scale2 (px^2 of endpoint noise); pixels top-left origin, camera frame x right,
+y down, z forward. Why: docs/design.md "Noise".
+"""
 
 import math
 from dataclasses import dataclass

@@ -1,5 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The result as plain, finite JSON values."""
+"""The result as plain JSON values: numpy arrays and scalars converted, NaN and infinity refused.
+
+``_finalize`` returns the result with Python floats, ints, lists and dicts only and raises _NonFinite for
+any non-finite number (solve.py turns that into a CalibrationError sentence). It is on the sidebar's hot path,
+so containers that need no conversion are returned as they are.
+"""
 
 import numpy as np
 

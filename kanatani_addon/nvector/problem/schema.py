@@ -1,5 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The problem schema: settings, line sets and axes parsed and validated into plain data."""
+"""The problem schema (docs/problem-schema.md): settings, line sets and axes, validated.
+
+``_parse_settings`` reads image size, principal point, noise, focal length and options into _Settings;
+``_parse_set`` one set of lines (endpoint segments [x1, y1, x2, y2] and edge-point objects, pixels with the
+origin at the top-left corner) into a _LineSet of per-line centroids (N, 2), directions (N, 2), point counts,
+second moments, noise eps and endpoints (N, 4); ``_check_duplicates`` refuses a line marked twice;
+``_parse_axes`` maps sets to signed scene axes. Every error is a CalibrationError sentence. Problems of up
+to _SMALL lines stay in plain Python lists (docs/design.md "Speed").
+"""
 
 import itertools
 import math

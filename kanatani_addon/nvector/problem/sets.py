@@ -1,5 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The two-set (Appendix C) and three-set (joint) solves of f and R; the principal point estimate."""
+"""The solves of f and R from two or three sets of lines, and the principal point estimate.
+
+Two sets: f by Eq. (17) at its fixed point (focal_loop.py), R by Appendix C with e3 = e1 x e2, and the 4x4
+covariance over (f, rotation vector) including the correlation of the two directions through f. Three
+sets: f and R jointly under orthogonality (joint.py), started from the pair with the smallest V[f], or with
+``options.joint`` false the paper's best pair. ``_estimate_principal_point`` starts from the orthocentre of
+the three vanishing points. R (3, 3) rows = scene axes in camera coordinates (x right, y down, z forward).
+docs/design.md "Two and three sets", "Signs of the axes".
+"""
 
 import math
 

@@ -1,5 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""solve_problem: the front door that dispatches to line or grid mode (and lens distortion)."""
+"""``solve_problem``: the front door for a JSON problem (docs/problem-schema.md).
+
+Parses the settings, dispatches to line mode (line_solve.py) or grid mode (grid_mode.py), wraps both in the
+lens-distortion solve when the problem has ``lens_distortion`` (distortion.py), and returns plain finite
+values (output.py); degenerate input gets a CalibrationError sentence, never a traceback or a NaN.
+"""
 
 import numpy as np
 

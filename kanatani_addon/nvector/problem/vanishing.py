@@ -1,5 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Vanishing points of the line sets (Props. 1-2) and the rules that fix their signs."""
+"""Vanishing points of the line sets (Eq. 13, Props. 1-2) and the sign rules of the scene axes.
+
+``_vanishing_points`` intersects each set with the optimal weights of Prop. 1 (iterated from uniform
+weights), with the covariance of Prop. 2: m a unit 3-vector in the camera frame, its covariance six
+symmetric entries (plain floats for up to _SMALL lines, the vectorised intersection beyond). The sign rules
+(``_default_signs``: Z up in the image, the drawn set by its drawing direction, the rest right-handed) are
+explained in docs/design.md "Signs of the axes".
+"""
 
 import math
 
