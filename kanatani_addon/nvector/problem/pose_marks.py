@@ -2,7 +2,8 @@
 """The camera position from the marks: the scene origin pixel, the scale, Eq. (9) and Eq. (5).
 
 The origin is ``scale.origin``, else ``origin``, else the crossing of the first lines of the first two sets;
-Eq. (9) gives the depth r0 from the scale point at ``scale.distance``; h = -r0 R m_origin (Eq. 5, scene units).
+Eq. (9) gives the depth r0 from the scale point at ``scale.distance``; h = -r0 R m_origin (Eq. 5, scene
+units).
 ``camera_position_std`` is first order over f, R, the principal point (the 6x6 covariance over f, the
 rotation vector and the principal point) and the two marked pixels. Pixels top-left origin; R rows = scene
 axes in camera coordinates. docs/design.md "Pose".
