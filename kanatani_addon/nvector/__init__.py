@@ -4,7 +4,9 @@ Points", in pure numpy.
 
 Front door: ``solve_problem`` (problem dict -> result dict, docs/problem-schema.md), ``fuse_results``
 (Prop. 4, Eq. 21) and ``relative_motion_results`` (Eq. 8). The primitives below are one module per concept
-of the paper; see each docstring for shapes, frames and equations.
+of the paper; see each docstring for shapes, frames and equations. ``t_quantile`` and ``chi2_quantile``
+(stats.py) are the only quantiles; use them rather than 1.96 where the noise was estimated. The conventions
+and errata: docs/paper-notes.md; the design decisions: docs/design.md.
 """
 
 from .errors import CalibrationError
@@ -33,12 +35,14 @@ from .pose import (
     relative_motion,
 )
 from .problem import fuse_results, relative_motion_results, solve_problem
+from .stats import chi2_quantile, t_quantile
 
 __all__ = [
     "CalibrationError",
     "Intersection",
     "LineFit",
     "axis_angle_std_deg",
+    "chi2_quantile",
     "blender_matrix_world",
     "camera_position",
     "common_intersection",
@@ -61,6 +65,7 @@ __all__ = [
     "rescale_line_nvectors",
     "rescale_point_nvectors",
     "segment_geometry",
+    "t_quantile",
     "fuse_results",
     "relative_motion_results",
     "solve_problem",
