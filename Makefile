@@ -61,7 +61,7 @@ bench: build
 # ruff only: no build, no bpy import
 lint: $(STAMP)
 	$(VPY) -m ruff check .
-	$(VPY) -m ruff format --check kanatani_addon/nvector tests/nvector tests/test_structure.py
+	$(VPY) -m ruff format --check .
 
 clean:
 	rm -rf dist out .cache .pytest_cache
