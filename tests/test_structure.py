@@ -5,8 +5,7 @@
 (b) no function is longer than MAX_FUNCTION_LINES;
 (c) no docstring or comment cites a file that a clone of the repository does not have (NOTES.md, ../shared).
 
-The allow-lists name today's known offenders on the Blender side, which are being fixed on branch ui; the
-lead empties them after merging. Do not add to them: fix the code instead.
+The allow-lists name the known offenders that are not split yet. Do not add to them: fix the code instead.
 """
 
 import ast
@@ -21,28 +20,18 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "kanatani_addon"
 MAX_FUNCTION_LINES = 150
 
-# Being fixed on branch ui (issue 10): the two import circles of the Blender layer, as the sorted set of
-# modules in each strongly connected component.
-KNOWN_CIRCLES_BEING_FIXED_ON_BRANCH_UI = {
-    # properties calls up into operators.solve_image (through blender/problem.py)
-    (
-        "kanatani_addon.blender.operators",
-        "kanatani_addon.blender.problem",
-        "kanatani_addon.blender.properties",
-    ),
-    # overlay registers raster, which imports overlay
-    ("kanatani_addon.blender.overlay", "kanatani_addon.blender.raster"),
-}
-# Being fixed on branch ui: functions over MAX_FUNCTION_LINES, as "module:function".
-KNOWN_LONG_FUNCTIONS_BEING_FIXED_ON_BRANCH_UI = set()
-# Not on the Blender side and not yet split (edges.py belongs to the edge-snapping work, not to branch ui
-# or core): listed so that the limit holds for everything else; split them and empty this.
+# Import circles still to be broken, as the sorted set of modules in each strongly connected component
+# (none: keep it that way).
+KNOWN_CIRCLES = set()
+# Functions over MAX_FUNCTION_LINES in the Blender layer, as "module:function" (none).
+KNOWN_LONG_BLENDER_FUNCTIONS = set()
+# Not yet split (the edge snap, being reworked for issue 11): listed so that the limit holds for everything else; split them and empty this.
 KNOWN_LONG_FUNCTIONS_NOT_YET_SPLIT = {
     "kanatani_addon.nvector.edges:_coarse_model",
     "kanatani_addon.nvector.edges:snap_line",
 }
-# Being fixed on branch ui: files that cite something outside the repository.
-KNOWN_OUTSIDE_CITATIONS_BEING_FIXED_ON_BRANCH_UI = set()
+# Files that cite something outside the repository (none).
+KNOWN_OUTSIDE_CITATIONS = set()
 
 
 @functools.cache
@@ -157,10 +146,10 @@ def test_import_graph_has_no_circles():
     circles = {}
     for comp in _strongly_connected(graph):
         circles[comp] = " -> ".join(_a_cycle(graph, comp))
-    unknown = {c: text for c, text in circles.items() if c not in KNOWN_CIRCLES_BEING_FIXED_ON_BRANCH_UI}
+    unknown = {c: text for c, text in circles.items() if c not in KNOWN_CIRCLES}
     assert not unknown, "import circles:\n" + "\n".join(unknown.values())
     # The allow-list does not go stale: every entry still is a circle (empty it when it is fixed).
-    stale = KNOWN_CIRCLES_BEING_FIXED_ON_BRANCH_UI - set(circles)
+    stale = KNOWN_CIRCLES - set(circles)
     assert not stale, f"fixed, remove from the allow-list: {sorted(stale)}"
 
 
@@ -187,7 +176,7 @@ def test_no_function_is_longer_than_the_limit():
             n = fn.end_lineno - fn.lineno + 1
             if n > MAX_FUNCTION_LINES:
                 long[f"{name}:{fn.name}"] = n
-    known = KNOWN_LONG_FUNCTIONS_BEING_FIXED_ON_BRANCH_UI | KNOWN_LONG_FUNCTIONS_NOT_YET_SPLIT
+    known = KNOWN_LONG_BLENDER_FUNCTIONS | KNOWN_LONG_FUNCTIONS_NOT_YET_SPLIT
     unknown = {k: n for k, n in long.items() if k not in known}
     assert not unknown, f"functions over {MAX_FUNCTION_LINES} lines: {unknown}"
     stale = known - set(long)
@@ -253,9 +242,9 @@ def test_no_module_cites_a_file_outside_the_repository():
             for ref in _PATHLIKE.findall(_URL.sub("", text)):
                 if not _exists(ref, path, files, names):
                     outside.setdefault(path.relative_to(ROOT).as_posix(), []).append(f"{ref} (line {line})")
-    unknown = {k: v for k, v in outside.items() if k not in KNOWN_OUTSIDE_CITATIONS_BEING_FIXED_ON_BRANCH_UI}
+    unknown = {k: v for k, v in outside.items() if k not in KNOWN_OUTSIDE_CITATIONS}
     assert not unknown, "citations of files outside the repository:\n" + "\n".join(
         f"{k}: {', '.join(v)}" for k, v in sorted(unknown.items())
     )
-    stale = KNOWN_OUTSIDE_CITATIONS_BEING_FIXED_ON_BRANCH_UI - set(outside)
+    stale = KNOWN_OUTSIDE_CITATIONS - set(outside)
     assert not stale, f"fixed, remove from the allow-list: {sorted(stale)}"

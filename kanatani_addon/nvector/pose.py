@@ -8,7 +8,7 @@ X_s has camera coordinates X_c = R^T (X_s - h).
 
 import numpy as np
 
-from . import vec3 as fast3
+from . import vec3
 from .errors import CalibrationError
 
 
@@ -28,9 +28,9 @@ def origin_distance(m_origin, m_q, e3, distance):
 
 def origin_distance_py(m_o, m_q, e3, distance):
     """origin_distance on 3-tuples."""
-    a = fast3.dot(m_o, e3)
-    b = fast3.dot(m_q, e3)
-    den = fast3.norm((a * m_q[0] - b * m_o[0], a * m_q[1] - b * m_o[1], a * m_q[2] - b * m_o[2]))
+    a = vec3.dot(m_o, e3)
+    b = vec3.dot(m_q, e3)
+    den = vec3.norm((a * m_q[0] - b * m_o[0], a * m_q[1] - b * m_o[1], a * m_q[2] - b * m_o[2]))
     if not den > 1e-12:
         raise CalibrationError(
             "The scale reference point coincides with the origin in the image; mark a second point at a "
@@ -46,7 +46,7 @@ def camera_position(R, m_origin, r0):
 
 def camera_position_py(R, m_origin, r0):
     """camera_position on rows (3-tuples) and a 3-tuple; returns a 3-tuple."""
-    return (-r0 * fast3.dot(R[0], m_origin), -r0 * fast3.dot(R[1], m_origin), -r0 * fast3.dot(R[2], m_origin))
+    return (-r0 * vec3.dot(R[0], m_origin), -r0 * vec3.dot(R[1], m_origin), -r0 * vec3.dot(R[2], m_origin))
 
 
 def relative_motion(R1, h1, R2, h2):
