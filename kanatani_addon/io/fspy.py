@@ -4,9 +4,9 @@ docs/problem-schema.md, so that an fSpy user can add lines and get the interval.
 
 Pure Python (the core is called once to learn its default axis signs); nothing here imports bpy.
 
-**File** (fSpy's project_file_format.md, version 1): the bytes ``fspy``; three little-endian uint32: the file
-version (1), the byte length S of the project state and the byte length I of the image; S bytes of UTF-8 JSON
-(the state); I bytes of image data in any format fSpy's browser could show (PNG, JPEG, ...).
+**File** (fSpy's documented project file format, version 1): the bytes ``fspy``; three little-endian uint32:
+the file version (1), the byte length S of the project state and the byte length I of the image; S bytes of
+UTF-8 JSON (the state); I bytes of image data in any format fSpy's browser could show (PNG, JPEG, ...).
 
 **Coordinates.** fSpy keeps every control point in *relative* image coordinates: x = 0 at the left edge of the
 image and 1 at the right edge, y = 0 at the top edge and 1 at the bottom edge, independently of the aspect.
