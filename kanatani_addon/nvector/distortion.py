@@ -80,36 +80,50 @@ def undistort_normalised(xy_d, coefficients):
     CalibrationError when a point lies where the polynomial folds over (no unique undistorted point):
     the coefficients do not describe the photo out to that radius.
     """
-    k1, k2, k3 = coefficients
     xy_d = np.asarray(xy_d, float)
-    rd = np.sqrt(np.sum(xy_d * xy_d, axis=-1))
-    r = rd.copy()
-    for _ in range(_NEWTON_STEPS):
+    scale, ok = _undistort_scale(xy_d.reshape(-1, 2), coefficients)
+    if not np.all(ok):
+        raise CalibrationError(_FOLD)
+    return xy_d * scale.reshape(xy_d.shape[:-1])[..., None]
+
+
+_FOLD = (
+    "The lens distortion coefficients fold the image over inside the marked area, so the marks "
+    "cannot be undistorted; check k1, k2 and k3 (and that they belong to this lens and focal length)."
+)
+
+
+def _undistort_scale(xy_d, coefficients):
+    """(M, 2) distorted normalised points -> (scale (M,), ok (M,) bool): x_u = scale * x_d.
+
+    One vectorised Newton iteration on all radii at once (a point that has converged stays put); ok is
+    False where the polynomial folds over before the point's radius, or the radius overflows.
+    """
+    k1, k2, k3 = coefficients
+    with np.errstate(all="ignore"):
+        rd = np.sqrt(np.einsum("ij,ij->i", xy_d, xy_d))
+        r = rd.copy()
+        active = np.ones(rd.shape, bool)
+        for _ in range(_NEWTON_STEPS):
+            ra = r[active]
+            r2 = ra * ra
+            g = ra * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd[active]
+            dg = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
+            # beyond the fold (dg <= 0) Newton would run away: stop there, the check below fails it
+            step = np.where(dg > 0.0, g / np.where(dg > 0.0, dg, 1.0), 0.0)
+            r[active] = ra - step
+            done = ~(np.abs(step) > 1e-15 * np.maximum(ra, 1.0))  # also true for NaN steps
+            if np.all(done):
+                break
+            idx = np.flatnonzero(active)
+            active[idx[done]] = False
         r2 = r * r
-        g = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd
         dg = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
-        if np.any(dg <= 0.0):
-            break
-        step = g / dg
-        r = r - step
-        if np.all(np.abs(step) <= 1e-15 * np.maximum(r, 1.0)):
-            break
-    r2 = r * r
-    dg = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
-    residual = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd
-    if not (
-        np.all(np.isfinite(r))
-        and np.all(dg > 0.0)
-        and np.all(r >= 0.0)
-        and np.all(np.abs(residual) <= 1e-9 * np.maximum(rd, 1.0))
-    ):
-        raise CalibrationError(
-            "The lens distortion coefficients fold the image over inside the marked area, so the marks "
-            "cannot be undistorted; check k1, k2 and k3 (and that they belong to this lens and focal length)."
-        )
-    # at the centre the map is the identity to first order: scale 1
-    scale = np.where(rd > 0.0, r / np.where(rd > 0.0, rd, 1.0), 1.0)
-    return xy_d * scale[..., None]
+        residual = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd
+        ok = np.isfinite(r) & (dg > 0.0) & (r >= 0.0) & (np.abs(residual) <= 1e-9 * np.maximum(rd, 1.0))
+        # at the centre the map is the identity to first order: scale 1
+        scale = np.where(rd > 0.0, r / np.where(rd > 0.0, rd, 1.0), 1.0)
+    return scale, ok
 
 
 def undistort_pixels(points_px, principal_point, focal_px, coefficients):
@@ -130,66 +144,224 @@ def undistort_problem(problem, focal_px, coefficients):
     """A copy of the problem dict with every marked pixel undistorted at focal length focal_px.
 
     Covers line endpoints, edge points, display endpoints, grid points and the pose marks (scale.origin,
-    scale.point, origin). The principal point is the centre of distortion.
+    scale.point, origin). The principal point is the centre of distortion. Marks that are malformed (not
+    plain numbers, not finite, implausibly far outside the image) are left as they are, for the solver's
+    own validation and its message.
     """
-    out = dict(problem)
-    out.pop("lens_distortion", None)
-    c = _distortion_centre(problem)
-    if c is None:
-        return out  # no usable image size or principal point: the solver's own message says which
+    return MarkTable(problem).problem_at(focal_px, coefficients)
 
-    def points(pts):
+
+def _plain_number(v):
+    t = type(v)
+    return (t is float or t is int) and v - v == 0  # not bool, str, None; finite (also for huge ints)
+
+
+def _plain_points(pts, count=None):
+    """True when pts is a list or tuple of [x, y] pairs of plain finite numbers (count of them if given)."""
+    if not isinstance(pts, (list, tuple)) or (count is not None and len(pts) != count):
+        return False
+    for p in pts:
+        if not (isinstance(p, (list, tuple)) and len(p) == 2 and _plain_number(p[0]) and _plain_number(p[1])):
+            return False
+    return True
+
+
+def _plain_row(row, count):
+    return isinstance(row, (list, tuple)) and len(row) == count and all(_plain_number(v) for v in row)
+
+
+class MarkTable:
+    """The marked pixels of a problem gathered into one (M, 2) array, undistorted at any focal length
+    with one vectorised call (the focal fixed point and the lens estimate undistort the same marks many
+    times; a 20,000-line problem must not cost 20,000 numpy calls per step).
+
+    Attributes: points (M, 2) the marks as given (pixels of the photo); centre (2,) the centre of
+    distortion (the given or default principal point) or None when the problem has none usable (then
+    nothing is undistorted and the solver's own validation says what is wrong); line_start, line_count,
+    line_set (L,) int arrays: the rows of ``points`` of each well-formed line (its edge points, else its
+    two endpoints) and the index of its set in ``set_names``; grid (9,) rows of the grid points or None.
+    """
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.centre = _distortion_centre(problem)
         try:
-            arr = np.asarray(pts, float).reshape(-1, 2)
-        except (TypeError, ValueError):
-            return pts  # malformed: left for the solver's own validation and its error message
-        if not np.all(np.isfinite(arr)):
-            return pts
-        return undistort_pixels(arr, c, focal_px, coefficients).tolist()
+            w, h = problem["image_size"]
+            far = 1000.0 * max(float(w), float(h))  # the solver rejects marks beyond this (its _FAR)
+            if not far > 0:
+                far = math.inf
+        except (KeyError, TypeError, ValueError, OverflowError):
+            far = math.inf
+        self._far = far
+        self._chunks = []  # (n, 2) arrays of marks, concatenated into points
+        self._labels = []  # (first row, description) for the fold-over message
+        self._count = 0
+        self.set_names = []
+        starts, counts, sets = [], [], []
+        self._sets = {}  # name -> ("block", first row, N) or ("entries", [entry descriptors])
+        lines = problem.get("lines") if self.centre is not None else None
+        if isinstance(lines, dict):
+            for name, entries in lines.items():
+                if not isinstance(entries, list):
+                    continue
+                si = len(self.set_names)
+                self.set_names.append(name)
+                block = self._block(entries, name)
+                if block is not None:
+                    first, n = block
+                    self._sets[name] = ("block", first, n)
+                    starts.append(first + 2 * np.arange(n))
+                    counts.append(np.full(n, 2))
+                    sets.append(np.full(n, si))
+                    continue
+                descr = []
+                for i, entry in enumerate(entries):
+                    d = self._entry(entry, f"line {i + 1} of the {name} set")
+                    descr.append(d)
+                    if d[0] == "segment":
+                        starts.append([d[1]]), counts.append([2]), sets.append([si])
+                    elif d[0] == "edge":
+                        starts.append([d[1]]), counts.append([d[2]]), sets.append([si])
+                self._sets[name] = ("entries", descr)
+        self.line_start = np.concatenate(starts).astype(int) if starts else np.zeros(0, int)
+        self.line_count = np.concatenate(counts).astype(int) if counts else np.zeros(0, int)
+        self.line_set = np.concatenate(sets).astype(int) if sets else np.zeros(0, int)
+        self.grid = None
+        grid = problem.get("grid") if self.centre is not None else None
+        if isinstance(grid, dict):
+            first = self._add(grid.get("points"), "a grid point")
+            if first is not None:
+                self.grid = first + np.arange(len(grid["points"]))
+        self._pose = {}
+        scale = problem.get("scale") if self.centre is not None else None
+        if isinstance(scale, dict):
+            for key in ("origin", "point"):
+                if scale.get(key) is not None:
+                    self._pose[("scale", key)] = self._add([scale[key]], f"the scale {key}")
+        if problem.get("origin") is not None and self.centre is not None:
+            self._pose[("origin",)] = self._add([problem["origin"]], "the origin")
+        self.points = np.concatenate(self._chunks) if self._chunks else np.zeros((0, 2))
+        self._label_rows = np.array([row for row, _ in self._labels], int)
 
-    def point(pt):
-        converted = points(pt)
-        return converted[0] if converted is not pt and len(converted) == 1 else pt
+    def _add(self, pts, label):
+        """Append well-formed marks (a list of [x, y]); returns their first row, or None (left as given)."""
+        if not _plain_points(pts) or len(pts) == 0:
+            return None
+        try:
+            arr = np.array(pts, float)
+        except OverflowError:  # an integer of hundreds of digits: the solver says what is wrong
+            return None
+        if not np.all(np.abs(arr) <= self._far):
+            return None
+        return self._push(arr, label)
 
-    def segment(seg):
-        converted = points(seg)
-        if converted is seg or len(converted) != 2:
-            return seg
-        return [v for p in converted for v in p]
+    def _push(self, arr, label):
+        first = self._count
+        self._chunks.append(arr)
+        self._labels.append((first, label))
+        self._count += len(arr)
+        return first
 
-    lines = problem.get("lines")
-    if isinstance(lines, dict):
-        new_lines = {}
-        for name, entries in lines.items():
-            if not isinstance(entries, list):
-                new_lines[name] = entries
-                continue
-            converted = []
-            for entry in entries:
-                if isinstance(entry, dict):
-                    e = dict(entry)
-                    if e.get("edge_points") is not None:
-                        e["edge_points"] = points(e["edge_points"])
-                    if e.get("endpoints") is not None:
-                        e["endpoints"] = segment(e["endpoints"])
-                    converted.append(e)
+    def _block(self, entries, name):
+        """A set of plain [x1, y1, x2, y2] rows in one array: (first row, N), or None."""
+        if not entries or not all(_plain_row(e, 4) for e in entries):
+            return None
+        try:
+            arr = np.array(entries, float)
+        except OverflowError:
+            return None
+        if not np.all(np.abs(arr) <= self._far):
+            return None
+        first = self._count
+        for i in range(len(entries)) if len(entries) <= 64 else ():
+            self._labels.append((first + 2 * i, f"line {i + 1} of the {name} set"))
+        if len(entries) > 64:
+            self._labels.append((first, f"a line of the {name} set"))
+        self._chunks.append(arr.reshape(-1, 2))
+        self._count += 2 * len(entries)
+        return first, len(entries)
+
+    def _entry(self, entry, label):
+        if isinstance(entry, dict):
+            pts = entry.get("edge_points")
+            first = self._add(pts, label) if pts is not None and len(pts) >= 1 else None
+            if first is None:
+                return ("raw",)
+            ends = entry.get("endpoints")
+            e_first = None
+            if _plain_row(ends, 4):
+                e_first = self._add([ends[:2], ends[2:]], label)
+            return ("edge", first, len(pts), e_first)
+        if _plain_row(entry, 4):
+            first = self._add([entry[:2], entry[2:]], label)
+            if first is not None:
+                return ("segment", first)
+        return ("raw",)
+
+    def undistorted(self, focal_px, coefficients):
+        """(M, 2) the marks undistorted at focal length focal_px (pixels of the pinhole image)."""
+        if len(self.points) == 0:
+            return self.points
+        c = self.centre
+        scale, ok = _undistort_scale((self.points - c) / focal_px, coefficients)
+        if not np.all(ok):
+            row = int(np.flatnonzero(~ok)[0])
+            label = self._labels[int(np.searchsorted(self._label_rows, row, side="right")) - 1][1]
+            x, y = self.points[row]
+            raise CalibrationError(
+                f"The lens distortion coefficients fold the image over before {label} (at {x:.1f}, {y:.1f} "
+                "px), so the marks cannot be undistorted; check k1, k2 and k3 (and that they belong to "
+                "this lens and focal length)."
+            )
+        return c + (self.points - c) * scale[:, None]
+
+    def problem_at(self, focal_px, coefficients, undistorted=None):
+        """A copy of the problem (without lens_distortion) with the marks undistorted at focal_px;
+        ``undistorted`` (M, 2) may pass the result of ``undistorted`` when it is already at hand."""
+        problem = self.problem
+        out = dict(problem)
+        out.pop("lens_distortion", None)
+        if self.centre is None:
+            return out
+        U = self.undistorted(focal_px, coefficients) if undistorted is None else undistorted
+        lines = problem.get("lines")
+        if isinstance(lines, dict):
+            new_lines = {}
+            for name, entries in lines.items():
+                kind = self._sets.get(name)
+                if kind is None:
+                    new_lines[name] = entries
+                elif kind[0] == "block":
+                    _, first, n = kind
+                    new_lines[name] = U[first : first + 2 * n].reshape(n, 4).tolist()
                 else:
-                    converted.append(segment(entry))
-            new_lines[name] = converted
-        out["lines"] = new_lines
-    grid = problem.get("grid")
-    if isinstance(grid, dict) and grid.get("points") is not None:
-        out["grid"] = {**grid, "points": points(grid["points"])}
-    scale = problem.get("scale")
-    if isinstance(scale, dict):
-        scale = dict(scale)
-        for key in ("origin", "point"):
-            if scale.get(key) is not None:
-                scale[key] = point(scale[key])
-        out["scale"] = scale
-    if problem.get("origin") is not None:
-        out["origin"] = point(problem["origin"])
-    return out
+                    new_lines[name] = [_rebuild(e, d, U) for e, d in zip(entries, kind[1], strict=True)]
+            out["lines"] = new_lines
+        if self.grid is not None:
+            out["grid"] = {**problem["grid"], "points": U[self.grid].tolist()}
+        if self._pose.get(("scale", "origin")) is not None or self._pose.get(("scale", "point")) is not None:
+            scale = dict(problem["scale"])
+            for key in ("origin", "point"):
+                row = self._pose.get(("scale", key))
+                if row is not None:
+                    scale[key] = U[row].tolist()
+            out["scale"] = scale
+        row = self._pose.get(("origin",))
+        if row is not None:
+            out["origin"] = U[row].tolist()
+        return out
+
+
+def _rebuild(entry, d, U):
+    if d[0] == "segment":
+        return U[d[1] : d[1] + 2].reshape(4).tolist()
+    if d[0] == "edge":
+        e = dict(entry)
+        e["edge_points"] = U[d[1] : d[1] + d[2]].tolist()
+        if d[3] is not None:
+            e["endpoints"] = U[d[3] : d[3] + 2].reshape(4).tolist()
+        return e
+    return entry
 
 
 def _distortion_centre(problem):
@@ -199,8 +371,10 @@ def _distortion_centre(problem):
         if c is None:
             w, h = problem["image_size"]
             c = (w / 2.0, h / 2.0)
-        c = np.asarray(c, float).reshape(2)
-    except (KeyError, TypeError, ValueError):
+        if not _plain_row(c, 2):
+            return None
+        c = np.array(c, float)
+    except (KeyError, TypeError, ValueError, OverflowError):
         return None
     return c if np.all(np.isfinite(c)) else None
 
@@ -217,9 +391,10 @@ def solve_with_lens_distortion(problem, coefficients, solve):
     "lens_distortion" {"model", "k1", "k2", "k3", "focal_iterations"}; its pixel coordinates (vanishing
     points, residuals) are those of the undistorted image.
     """
+    table = MarkTable(problem)
     known = problem.get("focal_px")
     if isinstance(known, (int, float)) and not isinstance(known, bool) and math.isfinite(known) and known > 0:
-        result = solve(undistort_problem(problem, float(known), coefficients))
+        result = solve(table.problem_at(float(known), coefficients))
         iterations = 1
     else:
         raw = dict(problem)
@@ -230,9 +405,9 @@ def solve_with_lens_distortion(problem, coefficients, solve):
             size = problem.get("image_size")
             try:
                 f = float(max(size))
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 return solve(raw)  # the solver's own message says what is wrong with the image size
-        result, iterations = _focal_fixed_point(problem, coefficients, solve, f)
+        result, iterations = _focal_fixed_point(table, coefficients, solve, f)
     k1, k2, k3 = coefficients
     result["lens_distortion"] = {
         "model": "polynomial",
@@ -244,16 +419,17 @@ def solve_with_lens_distortion(problem, coefficients, solve):
     return result
 
 
-def _focal_fixed_point(problem, coefficients, solve, f):
+def _focal_fixed_point(table, coefficients, solve, f):
     """Solve F(f) = f by the secant method on F(f) - f, F(f) = the focal length solved from the marks
-    undistorted at f; returns (result at the fixed point, number of solves).
+    undistorted at f (table: the problem's MarkTable); returns (result at the fixed point, number of
+    solves).
 
     A plain iteration f <- F(f) converges only while |F'| < 1, which strong wide-angle distortion can
     break; the secant step does not need it and converges superlinearly.
     """
     f_prev = h_prev = None
     for iterations in range(1, _FIXED_POINT_STEPS + 1):
-        result = solve(undistort_problem(problem, f, coefficients))
+        result = solve(table.problem_at(f, coefficients))
         h = result["focal_px"] - f
         if abs(h) <= _FIXED_POINT_TOL * result["focal_px"]:
             return result, iterations
