@@ -57,9 +57,13 @@ def parse_lens_distortion(value):
     coefficients = []
     for name in ("k1", "k2", "k3"):
         k = value.get(name, 0.0)
-        if isinstance(k, bool) or not isinstance(k, (int, float)) or not math.isfinite(k):
+        try:
+            x = float(k) if _plain_number(k) else math.nan
+        except OverflowError:  # an integer of hundreds of digits
+            x = math.nan
+        if not math.isfinite(x):
             raise CalibrationError(f"The lens distortion coefficient {name} must be a finite number.")
-        coefficients.append(float(k))
+        coefficients.append(x)
     if not any(coefficients):
         return None
     return tuple(coefficients)
@@ -379,23 +383,26 @@ def _distortion_centre(problem):
     return c if np.all(np.isfinite(c)) else None
 
 
-def solve_with_lens_distortion(problem, coefficients, solve):
+def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_start=None):
     """Solve a problem whose marks were made on a distorted photo.
 
     problem: the problem dict (with "lens_distortion"); coefficients: (k1, k2, k3) from
     ``parse_lens_distortion``; solve: the pinhole solver, problem dict -> result dict. With a known focal
     length the marks are undistorted once. Otherwise f is the fixed point of
     F(f) = solve(undistort(marks, f)),
-    started from the solve of the marks as they are (the distortion moves f by a small fraction); if that
-    first solve fails, the start is the image's larger side, a normal lens. Returns the pinhole result with
-    "lens_distortion" {"model", "k1", "k2", "k3", "focal_iterations"}; its pixel coordinates (vanishing
-    points, residuals) are those of the undistorted image.
+    started from focal_start when given (the lens estimate re-solves at nearby lenses), else from the solve
+    of the marks as they are (the distortion moves f by a small fraction); if that first solve fails, the
+    start is the image's larger side, a normal lens. table: the problem's MarkTable, when already built.
+    Returns the pinhole result with "lens_distortion" {"model", "k1", "k2", "k3", "focal_iterations"}; its
+    pixel coordinates (vanishing points, residuals) are those of the undistorted image.
     """
-    table = MarkTable(problem)
+    table = MarkTable(problem) if table is None else table
     known = problem.get("focal_px")
     if isinstance(known, (int, float)) and not isinstance(known, bool) and math.isfinite(known) and known > 0:
         result = solve(table.problem_at(float(known), coefficients))
         iterations = 1
+    elif focal_start is not None:
+        result, iterations = _focal_fixed_point(table, coefficients, solve, float(focal_start))
     else:
         raw = dict(problem)
         raw.pop("lens_distortion", None)

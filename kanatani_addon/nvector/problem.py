@@ -79,6 +79,7 @@ from .focal import (
 from .frame import axis_angle_std_deg_py, frame_rotation_jacobian_py, orthonormal_frame_py, weights_py
 from .intersection import batched_intersections, intersection_chi2, intersection_small
 from .joint import solve_orthogonal_sets
+from .lens_estimate import estimate_lens_distortion, estimation_request
 from .linalg3 import cross, inv3
 from .lines import LineBundle, fit_line, segment_geometry
 from .noise import (
@@ -2241,6 +2242,10 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
+    # --- lens estimate hook (lens_estimate.py): "lens_distortion": {"estimate": [...]} ---
+    if estimation_request(problem.get("lens_distortion")) is not None:
+        return estimate_lens_distortion(problem, _solve_pinhole)
+    # --- end of the lens estimate hook ---
     coefficients = parse_lens_distortion(problem.get("lens_distortion"))
     if coefficients is not None:
         return solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
