@@ -8,8 +8,9 @@ Sections (fixed seeds; trial i of a section uses seed SEED + i, the same scene f
 - edge: three sets of 6 lines, 40 edge points per line, 0.3 px RMS 2-D noise, k1 = -0.1 (bench/lens_scenes.py,
   f 800-1400 px on 1280 x 960), noise estimated: k1 RMS error, RMS of error / k1_std, f RMS error with k1
   estimated and with the true k1 given; and with k1 = 0 the fraction of trials within 3 sd of 0.
-- endpoints: three sets of 8 endpoint lines, 0.5 px noise, a known lens per scene (k1 uniform in
-  -0.2..0, k2 = 0): median relative focal error with k1 estimated, with the true k1, and as a pinhole.
+- endpoints: three sets of 8 endpoint lines (each 20-70% of its visible chord), 0.5 px noise, a known
+  lens per scene (k1 uniform in -0.2..0, k2 = 0): median relative focal error with k1 estimated, with the
+  true k1, and as a pinhole.
 - board_lens: the sample's marks snapped to its picture (edges.snap_line, the block points), k1 estimated.
 - york: the York Urban training half (../shared, skipped when absent), three-set photos, the labelled
   segments as endpoint lines: the per-photo k1 (against the cross-validated -0.06 of bench/real.py) and
@@ -81,7 +82,9 @@ def edge_trial(i, k1=-0.1, seed_base=SEED_EDGE):
 def endpoint_trial(i):
     rng = np.random.default_rng(SEED_ENDS_LENS + i)
     k1 = float(rng.uniform(-0.2, 0.0))
-    prob, truth = lens_scene(SEED_ENDS + i, k=(k1, 0.0, 0.0), per_set=8, edge_points=0, sigma=0.5)
+    prob, truth = lens_scene(
+        SEED_ENDS + i, k=(k1, 0.0, 0.0), per_set=8, edge_points=0, sigma=0.5, fraction=(0.2, 0.7)
+    )
     f = truth["focal_px"]
     out = {"k1_true": k1}
     for name, lens in (("estimated", {"estimate": ["k1"]}), ("known", {"k1": k1}), ("pinhole", None)):
@@ -302,13 +305,14 @@ def markdown(raw):
     lines = [
         "## Lens distortion estimated from the lines (issue 14)",
         "",
-        f"`bench/lens.py`, {raw['trials']} trials per row (seeds {SEED_EDGE}+i, {SEED_ZERO}+i, {SEED_ENDS}+i);"
-        ' `"lens_distortion": {"estimate": ["k1"]}`, noise estimated from the residuals.',
+        f"`bench/lens.py`, {raw['trials']} trials per row (seeds {SEED_EDGE}+i, {SEED_ZERO}+i, "
+        f'{SEED_ENDS}+i); `"lens_distortion": {{"estimate": ["k1"]}}`, noise estimated from the residuals.',
         "",
         "| edge points: 3 sets x 6 lines x 40 points, 0.3 px, k1 = -0.1 | value | target |",
         "|---|---|---|",
         f"| k1 RMS error | {_fmt(e['k1_rms_error'])} (bias {_fmt(e['k1_bias'], 5)}) | <= 0.01 |",
-        f"| RMS of error / k1_std | {_fmt(e['z_rms'], 2)} (median k1_std {_fmt(e['k1_std_median'])}) | 0.75-1.35 |",
+        f"| RMS of error / k1_std | {_fmt(e['z_rms'], 2)} (median k1_std {_fmt(e['k1_std_median'])})"
+        " | 0.75-1.35 |",
         f"| f RMS error, k1 estimated / true k1 given | {_fmt(e['f_rms_error'], 3)} / "
         f"{_fmt(e['f_rms_error_known'], 3)} px (ratio {_fmt(e['f_ratio'], 2)}) | ratio <= 1.5 |",
         f"| RMS of f error / focal_std_px, estimated / given | {_fmt(e['f_z_rms'], 2)} / "
@@ -319,7 +323,7 @@ def markdown(raw):
         f"| time per estimate (median) | {e['seconds_median']:.2f} s, {e['solves_median']:.0f} pinhole solves"
         " | |",
         "",
-        "| endpoint lines only: 3 sets x 8 lines, 0.5 px, k1 in -0.2..0 | median focal error | target |",
+        "| endpoint lines only: 3 sets x 8 lines, 0.5 px, k1 in -0.2..0 | median abs focal error | target |",
         "|---|---|---|",
         f"| k1 estimated | {_fmt(ends['estimated_median_pct'], 3)}% | <= 0.45% |",
         f"| true k1 given | {_fmt(ends['known_median_pct'], 3)}% | |",

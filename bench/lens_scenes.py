@@ -35,12 +35,13 @@ def lens_scene(
     sigma=0.3,
     focal_px=None,
     size=SIZE,
-    min_fraction=0.5,
+    fraction=(0.5, 0.95),
 ):
     """One noisy photo: (problem dict, truth dict).
 
     k: (k1, k2, k3) of the lens; per_set: lines per set (x, y, z); edge_points: marks per line (0: the two
-    endpoints only); sigma: RMS 2-D noise of a mark (pixels); focal_px: None draws f from 800..1400 px.
+    endpoints only); sigma: RMS 2-D noise of a mark (pixels); focal_px: None draws f from 800..1400 px;
+    fraction: (lo, hi), each line covers a uniform fraction in lo..hi of its visible chord.
     The problem has image_size and principal_point (the truth, off-centre by up to 20 px) and lines; truth
     has focal_px, rotation (R), principal_point and lens_distortion.
     """
@@ -79,7 +80,7 @@ def lens_scene(
             chord = np.hypot(*(b - a))
             if chord < 0.25 * min(W, H):
                 continue
-            frac = rng.uniform(min_fraction, 0.95)
+            frac = rng.uniform(*fraction)
             s0 = rng.uniform(0.0, 1.0 - frac)
             p1, p2 = a + s0 * (b - a), a + (s0 + frac) * (b - a)
             count = edge_points if edge_points else 2
