@@ -49,7 +49,7 @@ from .distortion import MarkTable, parse_lens_distortion, solve_with_lens_distor
 from .errors import CalibrationError
 
 ESTIMABLE = ("k1", "k2")
-_STEP = 1e-4  # forward-difference step in k (k is dimensionless, of order 0.01-0.3)
+_STEP = 1e-6  # forward-difference step in k (dimensionless, of order 0.01-0.3): 1e-5 relative accuracy
 _MAX_ITERATIONS = 12
 _MAX_HALVINGS = 8
 Z95 = 1.959963984540054
