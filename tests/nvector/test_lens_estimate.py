@@ -210,7 +210,10 @@ def test_a_fold_over_names_the_mark():
 def test_the_mark_table_undistorts_every_mark_as_the_per_point_function_does():
     prob, _ = lens_scene(14, per_set=3, edge_points=6, sigma=0.3)
     prob["lines"]["x"][1]["endpoints"] = [100.0, 120.0, 300.0, 330.0]
-    prob["lines"]["y"] = [[200.0, 210.0, 400.0, 380.0], {"edge_points": [[5.0, 6.0], [7.0, 8.0], [9.0, 11.0]]}]
+    prob["lines"]["y"] = [
+        [200.0, 210.0, 400.0, 380.0],
+        {"edge_points": [[5.0, 6.0], [7.0, 8.0], [9.0, 11.0]]},
+    ]
     prob["lines"]["z"] = [[1.0, 2.0, 3.0, 4.0], [10.0, 20.0, 30.0, 45.0]]
     prob["scale"] = {"origin": [600.0, 500.0], "point": [700.0, 420.0], "distance": 2.0}
     prob["origin"] = [610.0, 480.0]
@@ -225,15 +228,22 @@ def test_the_mark_table_undistorts_every_mark_as_the_per_point_function_does():
     for name, entries in prob["lines"].items():
         for before, after in zip(entries, out["lines"][name], strict=True):
             if isinstance(before, dict):
-                np.testing.assert_allclose(after["edge_points"], und(before["edge_points"]), rtol=0, atol=1e-9)
+                np.testing.assert_allclose(
+                    after["edge_points"], und(before["edge_points"]), rtol=0, atol=1e-9
+                )
                 if "endpoints" in before:
-                    np.testing.assert_allclose(np.reshape(after["endpoints"], (-1, 2)), und(before["endpoints"]))
+                    np.testing.assert_allclose(
+                        np.reshape(after["endpoints"], (-1, 2)), und(before["endpoints"])
+                    )
             else:
                 np.testing.assert_allclose(np.reshape(after, (-1, 2)), und(before), rtol=0, atol=1e-9)
     np.testing.assert_allclose([out["scale"]["origin"]], und(prob["scale"]["origin"]), atol=1e-9)
     np.testing.assert_allclose([out["origin"]], und(prob["origin"]), atol=1e-9)
     assert out["scale"]["distance"] == 2.0
-    grid = {"image_size": [1280, 960], "grid": {"points": [[100.0 + 10 * i, 200.0 + 7 * i] for i in range(9)]}}
+    grid = {
+        "image_size": [1280, 960],
+        "grid": {"points": [[100.0 + 10 * i, 200.0 + 7 * i] for i in range(9)]},
+    }
     g = MarkTable(grid).problem_at(f, k)["grid"]["points"]
     np.testing.assert_allclose(g, undistort_pixels(grid["grid"]["points"], [640, 480], f, k), atol=1e-9)
 
@@ -247,7 +257,9 @@ def test_a_large_set_is_undistorted_in_one_block():
     np.testing.assert_array_equal(table.line_count, 2)
     out = table.problem_at(900.0, (-0.1, 0.0, 0.0))["lines"]["x"]
     np.testing.assert_allclose(
-        np.reshape(out, (-1, 2)), undistort_pixels(seg.reshape(-1, 2), [500, 400], 900.0, (-0.1, 0, 0)), atol=1e-9
+        np.reshape(out, (-1, 2)),
+        undistort_pixels(seg.reshape(-1, 2), [500, 400], 900.0, (-0.1, 0, 0)),
+        atol=1e-9,
     )
 
 
