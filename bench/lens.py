@@ -224,6 +224,7 @@ def york(log=print, limit=None):
         else:
             L = est["lens_distortion"]
             row.update(k1=L["k1"], k1_std=L["k1_std"], k1_significant=L["k1_significant"])
+            row["phi"] = L["set_overdispersion"]
             row["df_estimated"] = abs(est["focal_px"] - case["f"])
         fixed, _ = _solve({**prob, "lens_distortion": {"k1": YORK_CROSS_VALIDATED_K1}})
         row["df_fixed"] = None if fixed is None else abs(fixed["focal_px"] - case["f"])
@@ -251,6 +252,8 @@ def york_summary(rows):
         "k1_significant": int(sum(r.get("k1_significant", False) for r in rows)),
         # how far the per-photo values scatter about the cross-validated lens, in their own sd
         "z_vs_cross_validated_rms": float(np.sqrt(np.mean(((k - YORK_CROSS_VALIDATED_K1) / sd) ** 2))),
+        "covers_cross_validated": float(np.mean(np.abs(k - YORK_CROSS_VALIDATED_K1) <= 1.96 * sd)),
+        "phi_median": float(np.median([r["phi"] for r in rows if "phi" in r])),
         "df_median_estimated": med("df_estimated"),
         "df_median_pinhole": med("df_pinhole"),
         "df_median_fixed": med("df_fixed"),
@@ -351,7 +354,9 @@ def markdown(raw):
             f"| per-photo k1: median (quartiles) | {y['k1_median']:+.4f} ({y['k1_quartiles'][0]:+.4f}, "
             f"{y['k1_quartiles'][1]:+.4f}); cross-validated lens {YORK_CROSS_VALIDATED_K1} |",
             f"| median k1_std; significant at 95% | {y['k1_std_median']:.4f}; {y['k1_significant']} photos |",
-            f"| RMS of (k1 - {YORK_CROSS_VALIDATED_K1}) / k1_std | {y['z_vs_cross_validated_rms']:.2f} |",
+            f"| RMS of (k1 - {YORK_CROSS_VALIDATED_K1}) / k1_std; k1 +- 1.96 sd covers it | "
+            f"{y['z_vs_cross_validated_rms']:.2f}; {100 * y['covers_cross_validated']:.0f}% of photos "
+            f"(median set overdispersion {y['phi_median']:.2f}) |",
             f"| median abs(df): pinhole / k1 estimated / k1 = {YORK_CROSS_VALIDATED_K1} given | "
             f"{_fmt(y['df_median_pinhole'], 1)} / {_fmt(y['df_median_estimated'], 1)} / "
             f"{_fmt(y['df_median_fixed'], 1)} px |",

@@ -34,6 +34,9 @@ R; 3 with f given) - 2 (estimated principal point) - n_kappa. Grid mode: the res
 2-D offsets from the board seen by the solved camera, mapped by J (dof = 18 - 7 - 2 [pp] - n_kappa, one less
 camera parameter with f given).
 
+With three sets, the solver's set overdispersion phi (errors common to all lines of a set, measured by the
+orthogonality misfit; problem.py) widens V[kappa] phi-fold, as it widens the solver's own covariances.
+
 The reported uncertainties of f, the axes, the camera position and the principal point add the lens's
 share, g^T V[kappa] g with g = d theta_hat / d kappa along the profile (the profile is linear in kappa to
 first order, so this is the marginal covariance of the joint maximum-likelihood estimate).
@@ -169,6 +172,15 @@ def estimate_lens_distortion(problem, solve):
         cov = sigma**2 * np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
         cov = None
+    # Errors common to all lines of a set (a scene not quite square, a principal point off), which the
+    # solver measures by the three-set orthogonality misfit at the estimated lens and answers by widening
+    # every covariance phi-fold (problem.py, noise_model.set_overdispersion), widen the lens's too: its
+    # information comes partly from the same misfit.
+    noise_model = state.result.get("noise_model")
+    phi = noise_model.get("set_overdispersion", 1.0) if isinstance(noise_model, dict) else 1.0
+    phi = float(phi) if isinstance(phi, (int, float)) and math.isfinite(phi) and phi > 1.0 else 1.0
+    if cov is not None:
+        cov = phi * cov
     std = None if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
     if cov is None or not np.all(np.isfinite(cov)) or std[0] > _HOPELESS_STD or not np.all(np.diag(JtJ) > 0):
         raise CalibrationError(
@@ -194,6 +206,7 @@ def estimate_lens_distortion(problem, solve):
     lens["covariance"] = cov.tolist()
     lens["noise_px"] = sigma * math.sqrt(2.0)
     lens["noise_source"] = source
+    lens["set_overdispersion"] = phi
     lens["chi2"] = float(state.cost / sigma**2) if sigma > 0 else 0.0
     lens["dof"] = int(dof)
     lens["iterations"] = iterations
