@@ -100,27 +100,22 @@ _FOLD = (
 def _undistort_scale(xy_d, coefficients):
     """(M, 2) distorted normalised points -> (scale (M,), ok (M,) bool): x_u = scale * x_d.
 
-    One vectorised Newton iteration on all radii at once (a point that has converged stays put); ok is
-    False where the polynomial folds over before the point's radius, or the radius overflows.
+    Newton's method on all radii at once, from r = r_d (quadratic convergence: a few steps); ok is False
+    where the polynomial folds over before the point's radius, or the radius overflows.
     """
     k1, k2, k3 = coefficients
     with np.errstate(all="ignore"):
         rd = np.sqrt(np.einsum("ij,ij->i", xy_d, xy_d))
         r = rd.copy()
-        active = np.ones(rd.shape, bool)
         for _ in range(_NEWTON_STEPS):
-            ra = r[active]
-            r2 = ra * ra
-            g = ra * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd[active]
+            r2 = r * r
+            g = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd
             dg = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
             # beyond the fold (dg <= 0) Newton would run away: stop there, the check below fails it
             step = np.where(dg > 0.0, g / np.where(dg > 0.0, dg, 1.0), 0.0)
-            r[active] = ra - step
-            done = ~(np.abs(step) > 1e-15 * np.maximum(ra, 1.0))  # also true for NaN steps
-            if np.all(done):
+            r -= step
+            if not np.any(np.abs(step) > 1e-15 * np.maximum(r, 1.0)):  # NaN steps count as done
                 break
-            idx = np.flatnonzero(active)
-            active[idx[done]] = False
         r2 = r * r
         dg = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
         residual = r * (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) - rd
@@ -267,13 +262,29 @@ class MarkTable:
         return first
 
     def _block(self, entries, name):
-        """A set of plain [x1, y1, x2, y2] rows in one array: (first row, N), or None."""
-        if not entries or not all(_plain_row(e, 4) for e in entries):
+        """A set of plain [x1, y1, x2, y2] rows in one array: (first row, N), or None.
+
+        A large set is checked as the solver checks it (numpy's element types: numbers, shape (N, 4)); a
+        small one value by value (the solver's plain-float path, which refuses bools)."""
+        if not entries:
             return None
-        try:
-            arr = np.array(entries, float)
-        except OverflowError:
+        if len(entries) > 40:
+            try:
+                arr = np.array(entries)
+            except (ValueError, TypeError, OverflowError):
+                return None
+            if arr.dtype.kind not in "iuf" or arr.shape != (len(entries), 4):
+                return None
+            arr = arr.astype(float)
+            if not np.all(np.isfinite(arr)):
+                return None
+        elif not all(_plain_row(e, 4) for e in entries):
             return None
+        else:
+            try:
+                arr = np.array(entries, float)
+            except OverflowError:
+                return None
         if not np.all(np.abs(arr) <= self._far):
             return None
         first = self._count
