@@ -13,8 +13,8 @@ Sections (fixed seeds; trial i of a section uses seed SEED + i, the same scene f
   true k1, and as a pinhole.
 - board_lens: the sample's marks snapped to its picture (edges.snap_line, the block points), k1 estimated.
 - york: the York Urban training half (../shared, skipped when absent), three-set photos, the labelled
-  segments as endpoint lines: the per-photo k1 (against the cross-validated -0.06 of bench/real.py) and
-  |df| against the ground truth, with the pinhole for comparison.
+  segments as endpoint lines and snapped to the photo: the per-photo k1 (against the cross-validated
+  -0.06 of bench/real.py) and |df| against the ground truth, with the pinhole for comparison.
 - speed: 20,003 endpoint lines (bench/speed.py's problem), with and without a known lens.
 """
 
@@ -202,8 +202,41 @@ def board_lens(log=print):
     return out
 
 
+def _york_snapped(prob, photo):
+    """The labelled segments snapped to the photo (edges.snap_line, band 3 px; the block points); a segment
+    whose snap fails, is poor (residual RMS above 1.5 px) or lands on a line already taken stays an
+    endpoint line."""
+    from PIL import Image
+
+    from kanatani_addon.nvector.edges import luminance, snap_line
+
+    gray = luminance(np.asarray(Image.open(photo)))
+    lines, snapped = {}, 0
+    for name, segs in prob["lines"].items():
+        out, taken = [], []
+        for seg in segs:
+            try:
+                res = snap_line(gray, seg, band_px=3.0)
+            except CalibrationError:
+                out.append(seg)
+                continue
+            pts = res.block_points()
+            same = any(
+                abs(res.line[:2] @ t[:2]) > 1 - 1e-6 and abs(abs(res.line[2]) - abs(t[2])) < 0.5 for t in taken
+            )
+            if len(pts) >= 3 and res.rms_px < 1.5 and not same:
+                out.append({"edge_points": pts.tolist()})
+                taken.append(res.line)
+                snapped += 1
+            else:
+                out.append(seg)
+        lines[name] = out
+    return {**prob, "lines": lines}, snapped
+
+
 def york(log=print, limit=None):
-    """Per three-set York photo: k1 estimated from the labelled segments, |df| with it and as a pinhole."""
+    """Per three-set York photo: k1 estimated from the labelled segments (as endpoint lines, and snapped
+    to the photo), |df| with it, as a pinhole, and with the cross-validated k1 given."""
     import real
 
     paths = real.york_images()[:limit]
@@ -214,49 +247,57 @@ def york(log=print, limit=None):
         case = real.york_case(path)
         if len(case["groups"]) != 3:
             continue
-        prob = real._lines_problem(case, 3)
+        labelled = real._lines_problem(case, 3)
         row = {"name": case["name"], "f_true": case["f"], "lines": len(case["lines"])}
-        pin, err = _solve(prob)
-        row["df_pinhole"] = None if pin is None else abs(pin["focal_px"] - case["f"])
-        est, err = _solve({**prob, "lens_distortion": {"estimate": ["k1"]}})
-        if est is None:
-            row["error"] = err
-        else:
-            L = est["lens_distortion"]
-            row.update(k1=L["k1"], k1_std=L["k1_std"], k1_significant=L["k1_significant"])
-            row["phi"] = L["set_overdispersion"]
-            row["df_estimated"] = abs(est["focal_px"] - case["f"])
-        fixed, _ = _solve({**prob, "lens_distortion": {"k1": YORK_CROSS_VALIDATED_K1}})
-        row["df_fixed"] = None if fixed is None else abs(fixed["focal_px"] - case["f"])
+        snapped, row["snapped"] = _york_snapped(labelled, os.path.splitext(path)[0] + ".jpg")
+        for variant, prob in (("", labelled), ("snap_", snapped)):
+            pin, err = _solve(prob)
+            row[f"{variant}df_pinhole"] = None if pin is None else abs(pin["focal_px"] - case["f"])
+            est, err = _solve({**prob, "lens_distortion": {"estimate": ["k1"]}})
+            if est is None:
+                row[f"{variant}error"] = err
+            else:
+                L = est["lens_distortion"]
+                row[f"{variant}k1"] = L["k1"]
+                row[f"{variant}k1_std"] = L["k1_std"]
+                row[f"{variant}k1_significant"] = L["k1_significant"]
+                row[f"{variant}phi"] = L["set_overdispersion"]
+                row[f"{variant}df_estimated"] = abs(est["focal_px"] - case["f"])
+            fixed, _ = _solve({**prob, "lens_distortion": {"k1": YORK_CROSS_VALIDATED_K1}})
+            row[f"{variant}df_fixed"] = None if fixed is None else abs(fixed["focal_px"] - case["f"])
         rows.append(row)
     log(f"  lens: york {len(rows)} three-set photos")
     return rows
 
 
-def york_summary(rows):
+def york_summary(rows, variant=""):
+    """Summary of the York rows for one variant ("" endpoint lines, "snap_" snapped)."""
     if not rows:
         return None
-    k = np.array([r["k1"] for r in rows if "k1" in r])
-    sd = np.array([r["k1_std"] for r in rows if "k1" in r])
+    ok = [r for r in rows if f"{variant}k1" in r]
+    k = np.array([r[f"{variant}k1"] for r in ok])
+    sd = np.array([r[f"{variant}k1_std"] for r in ok])
 
     def med(key):
-        v = [r[key] for r in rows if r.get(key) is not None]
+        v = [r[f"{variant}{key}"] for r in rows if r.get(f"{variant}{key}") is not None]
         return float(np.median(v)) if v else None
 
     return {
         "photos": len(rows),
-        "failed": sum(1 for r in rows if "k1" not in r),
+        "failed": len(rows) - len(ok),
         "k1_median": float(np.median(k)),
         "k1_quartiles": [float(np.percentile(k, 25)), float(np.percentile(k, 75))],
         "k1_std_median": float(np.median(sd)),
-        "k1_significant": int(sum(r.get("k1_significant", False) for r in rows)),
+        "k1_significant": int(sum(r[f"{variant}k1_significant"] for r in ok)),
         # how far the per-photo values scatter about the cross-validated lens, in their own sd
         "z_vs_cross_validated_rms": float(np.sqrt(np.mean(((k - YORK_CROSS_VALIDATED_K1) / sd) ** 2))),
         "covers_cross_validated": float(np.mean(np.abs(k - YORK_CROSS_VALIDATED_K1) <= 1.96 * sd)),
-        "phi_median": float(np.median([r["phi"] for r in rows if "phi" in r])),
+        "phi_median": float(np.median([r[f"{variant}phi"] for r in ok])),
         "df_median_estimated": med("df_estimated"),
         "df_median_pinhole": med("df_pinhole"),
         "df_median_fixed": med("df_fixed"),
+        "snapped_lines": int(sum(r["snapped"] for r in rows)),
+        "lines": int(sum(r["lines"] for r in rows)),
     }
 
 
@@ -293,6 +334,7 @@ def run(quick=False, trials=None, workers=1, log=print, york_limit=None):
     rows = york(log, limit=8 if quick else york_limit)
     raw["york"] = rows
     raw["york_summary"] = york_summary(rows)
+    raw["york_snap_summary"] = york_summary(rows, "snap_")
     raw["speed"] = speed(log, repeats=1 if quick else 3)
     return raw
 
@@ -343,11 +385,18 @@ def markdown(raw):
         f"| true k1 given | {bk['k1']:+.4f} | {bk['f_error_pct']:+.4f}% |",
         "",
     ]
-    y = raw.get("york_summary")
-    if y:
+    for key, what in (
+        ("york_summary", "the labelled segments as endpoint lines"),
+        ("york_snap_summary", "the labelled segments snapped to the photo (edge points)"),
+    ):
+        y = raw.get(key)
+        if not y:
+            continue
+        if key == "york_snap_summary":
+            what += f", {y['snapped_lines']} of {y['lines']} snapped"
         lines += [
-            f"York Urban training half, {y['photos']} three-set photos, labelled segments as endpoint lines,"
-            f" given principal point ({y['failed']} estimates failed):",
+            f"York Urban training half, {y['photos']} three-set photos, {what}, given principal point"
+            f" ({y['failed']} estimates failed):",
             "",
             "| York | value |",
             "|---|---|",

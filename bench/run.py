@@ -102,6 +102,10 @@ def main(argv=None) -> int:
 
         raw["speed"] = speed.solve_latency(args.quick, log=log)
         raw["speed_other"] = speed.other_latency(args.quick, log=log)
+    if "lens" in sections:  # not in the default run: python bench/run.py --only lens (bench/lens.py)
+        import lens
+
+        raw["lens"] = lens.run(args.quick, trials=args.trials, workers=workers, log=log)
     if "blender" in sections:
         import speed
 
