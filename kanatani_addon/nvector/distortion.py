@@ -184,10 +184,13 @@ class MarkTable:
     def __init__(self, problem):
         self.problem = problem
         self.centre = _distortion_centre(problem)
+        self._size = None
         try:
             w, h = problem["image_size"]
             far = 1000.0 * max(float(w), float(h))  # the solver rejects marks beyond this (its _FAR)
-            if not far > 0:
+            if far > 0 and math.isfinite(far):
+                self._size = (float(w), float(h))
+            else:
                 far = math.inf
         except (KeyError, TypeError, ValueError, OverflowError):
             far = math.inf
@@ -241,6 +244,18 @@ class MarkTable:
             self._pose[("origin",)] = self._add([problem["origin"]], "the origin")
         self.points = np.concatenate(self._chunks) if self._chunks else np.zeros((0, 2))
         self._label_rows = np.array([row for row, _ in self._labels], int)
+
+    def first_outside(self, margin):
+        """(description, x, y) of the first mark farther than margin (pixels) outside the image, or None."""
+        if self._size is None or len(self.points) == 0:
+            return None
+        P = self.points
+        out = np.any((P < -margin) | (P > np.array(self._size) + margin), axis=1)
+        if not np.any(out):
+            return None
+        row = int(np.flatnonzero(out)[0])
+        label = self._labels[int(np.searchsorted(self._label_rows, row, side="right")) - 1][1]
+        return label, float(P[row, 0]), float(P[row, 1])
 
     def _add(self, pts, label):
         """Append well-formed marks (a list of [x, y]); returns their first row, or None (left as given)."""
@@ -323,6 +338,12 @@ class MarkTable:
             row = int(np.flatnonzero(~ok)[0])
             label = self._labels[int(np.searchsorted(self._label_rows, row, side="right")) - 1][1]
             x, y = self.points[row]
+            if self._size is not None and not (0 <= x <= self._size[0] and 0 <= y <= self._size[1]):
+                raise CalibrationError(
+                    f"{label[0].upper()}{label[1:]} has a mark at ({x:.1f}, {y:.1f}) px outside the "
+                    f"{self._size[0]:.0f}x{self._size[1]:.0f} image, beyond the radius where the lens "
+                    "distortion folds over; check that mark (or k1, k2 and k3)."
+                )
             raise CalibrationError(
                 f"The lens distortion coefficients fold the image over before {label} (at {x:.1f}, {y:.1f} "
                 "px), so the marks cannot be undistorted; check k1, k2 and k3 (and that they belong to "

@@ -123,6 +123,14 @@ def estimate_lens_distortion(problem, solve):
         raise CalibrationError(
             "The lens distortion cannot be estimated from these marks; mark lines (or the grid) first."
         )
+    W, H = problem["image_size"]  # well-formed: MarkTable found a centre
+    outside = table.first_outside(0.5 * max(W, H))
+    if outside is not None:
+        label, x, y = outside
+        raise CalibrationError(
+            f"{label[0].upper()}{label[1:]} has a mark at ({x:.1f}, {y:.1f}) px far outside the {W}x{H} "
+            "image; the lens can only be estimated from marks on the photo: move or remove that mark."
+        )
     dof = _degrees_of_freedom(problem, table, grid_mode, len(names))
     if dof < 1:
         raise CalibrationError(

@@ -204,6 +204,19 @@ def test_a_fold_over_names_the_mark():
         solve_problem({**prob, "lens_distortion": {"k1": -3.0}, "focal_px": 500.0})
 
 
+def test_a_mark_far_outside_the_image_is_blamed_for_a_fold_over():
+    prob, _ = lens_scene(13, per_set=3, edge_points=0, sigma=0.3)
+    prob["lines"]["z"][2][3] = 5e5
+    for lens in ({"k1": -0.1}, {"estimate": ["k1"]}):
+        with pytest.raises(
+            CalibrationError, match=r"Line 3 of the z set has a mark at .* outside the 1280x960"
+        ):
+            solve_problem({**prob, "lens_distortion": lens, "focal_px": 1000.0})
+    prob["lines"]["z"][2][3] = 2000.0  # no fold-over there, but the photo's lens says nothing so far out
+    with pytest.raises(CalibrationError, match=r"Line 3 of the z set has a mark at .* far outside the 1280x"):
+        solve_problem({**prob, "lens_distortion": {"estimate": ["k1"]}})
+
+
 # --------------------------------------------------------------------------- the vectorised undistortion
 
 
