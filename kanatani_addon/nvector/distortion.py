@@ -345,9 +345,9 @@ class MarkTable:
                     "distortion folds over; check that mark (or k1, k2 and k3)."
                 )
             raise CalibrationError(
-                f"The lens distortion coefficients fold the image over before {label} (at {x:.1f}, {y:.1f} "
-                "px), so the marks cannot be undistorted; check k1, k2 and k3 (and that they belong to "
-                "this lens and focal length)."
+                "The lens distortion coefficients fold the image over inside the marked area (first at "
+                f"{label}, {x:.1f}, {y:.1f} px), so the marks cannot be undistorted; check k1, k2 and k3 "
+                "(and that they belong to this lens and focal length)."
             )
         return c + (self.points - c) * scale[:, None]
 

@@ -200,7 +200,9 @@ def test_a_huge_integer_coefficient_is_a_sentence():
 
 def test_a_fold_over_names_the_mark():
     prob, _ = lens_scene(13, per_set=3, edge_points=0, sigma=0.3)
-    with pytest.raises(CalibrationError, match="fold the image over before line 1 of the x set"):
+    with pytest.raises(
+        CalibrationError, match=r"fold the image over inside the marked area \(first at line 1 of the x set"
+    ):
         solve_problem({**prob, "lens_distortion": {"k1": -3.0}, "focal_px": 500.0})
 
 
