@@ -222,7 +222,8 @@ def _york_snapped(prob, photo):
                 continue
             pts = res.block_points()
             same = any(
-                abs(res.line[:2] @ t[:2]) > 1 - 1e-6 and abs(abs(res.line[2]) - abs(t[2])) < 0.5 for t in taken
+                abs(res.line[:2] @ t[:2]) > 1 - 1e-6 and abs(abs(res.line[2]) - abs(t[2])) < 0.5
+                for t in taken
             )
             if len(pts) >= 3 and res.rms_px < 1.5 and not same:
                 out.append({"edge_points": pts.tolist()})

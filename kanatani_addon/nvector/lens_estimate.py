@@ -50,6 +50,7 @@ import numpy as np
 
 from .distortion import MarkTable, parse_lens_distortion, solve_with_lens_distortion
 from .errors import CalibrationError
+from .stats import t_quantile
 
 ESTIMABLE = ("k1", "k2")
 _STEP = 1e-6  # forward-difference step in k (dimensionless, of order 0.01-0.3): 1e-5 relative accuracy
@@ -204,7 +205,7 @@ def estimate_lens_distortion(problem, solve):
         lens[n] = float(k)
     lens["source"] = "estimated"
     lens["estimated"] = list(names)
-    q = Z95 if given_noise else _t975(dof)
+    q = Z95 if given_noise else t_quantile(0.975, dof)
     for j, n in enumerate(names):
         sd = float(std[j])
         z = float(kappa[j] / sd) if sd > 0 else (0.0 if kappa[j] == 0 else math.copysign(1e300, kappa[j]))
@@ -238,13 +239,6 @@ def _gauss_newton_step(J, r):
     """argmin_s |r + J s|^2, by least squares (J may be badly conditioned for k1 with k2)."""
     step, *_ = np.linalg.lstsq(J, -r, rcond=None)
     return step
-
-
-def _t975(dof):
-    """Student's t two-sided 95% point (Cornish-Fisher, two terms; 1e-3 from dof 5 on)."""
-    v = float(dof)
-    z = Z95
-    return z + (z**3 + z) / (4 * v) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
 
 
 def _degrees_of_freedom(problem, table, grid_mode, n_kappa):
