@@ -464,14 +464,21 @@ def _focal_fixed_point(table, coefficients, solve, f):
     solves).
 
     A plain iteration f <- F(f) converges only while |F'| < 1, which strong wide-angle distortion can
-    break; the secant step does not need it and converges superlinearly.
+    break; the secant step does not need it and converges superlinearly. F itself is the solver's f, which
+    its own loop settles to a small fraction of its standard deviation (problem/focal_loop.py), so F - f can
+    jitter above 1e-11 relative: a step within 1e-6 sigma_f is converged as well, and when the steps run
+    out, the best one within 1e-3 sigma_f is kept.
     """
     f_prev = h_prev = None
+    best = None
     for iterations in range(1, _FIXED_POINT_STEPS + 1):
         result = solve(table.problem_at(f, coefficients))
         h = result["focal_px"] - f
-        if abs(h) <= _FIXED_POINT_TOL * result["focal_px"]:
+        sd = result.get("focal_std_px") or 0.0
+        if abs(h) <= max(_FIXED_POINT_TOL * result["focal_px"], 1e-6 * sd):
             return result, iterations
+        if best is None or abs(h) < best[0]:
+            best = (abs(h), result, sd)
         if h_prev is None or h == h_prev:
             f_next = result["focal_px"]
         else:
@@ -479,6 +486,8 @@ def _focal_fixed_point(table, coefficients, solve, f):
         if not (math.isfinite(f_next) and f_next > 0):
             break
         f_prev, h_prev, f = f, h, f_next
+    if best is not None and best[0] <= 1e-3 * best[2]:
+        return best[1], iterations
     raise CalibrationError(
         "The focal length does not settle with this lens distortion; check k1, k2 and k3 (they belong to a "
         "lens and a focal length), or undistort the photo before marking it."
