@@ -245,6 +245,11 @@ class MarkTable:
         self.points = np.concatenate(self._chunks) if self._chunks else np.zeros((0, 2))
         self._label_rows = np.array([row for row, _ in self._labels], int)
 
+    @property
+    def size(self):
+        """(W, H) of the image as floats, or None when the problem's image_size is unusable."""
+        return self._size
+
     def first_outside(self, margin):
         """(description, x, y) of the first mark farther than margin (pixels) outside the image, or None."""
         if self._size is None or len(self.points) == 0:

@@ -117,14 +117,15 @@ def estimate_lens_distortion(problem, solve):
     names, fixed = estimation_request(problem["lens_distortion"])
     table = MarkTable(problem)
     grid_mode = problem.get("grid") is not None and problem.get("lines") is None
-    if table.centre is None or (table.grid is None if grid_mode else len(table.line_start) == 0):
+    no_marks = table.grid is None if grid_mode else len(table.line_start) == 0
+    if table.centre is None or table.size is None or no_marks:
         # malformed marks or image size: the pinhole solver's own validation says what is wrong
         raw = {k: v for k, v in problem.items() if k != "lens_distortion"}
         solve(raw)
         raise CalibrationError(
             "The lens distortion cannot be estimated from these marks; mark lines (or the grid) first."
         )
-    W, H = problem["image_size"]  # well-formed: MarkTable found a centre
+    W, H = problem["image_size"]  # well-formed: MarkTable read it
     outside = table.first_outside(0.5 * max(W, H))
     if outside is not None:
         label, x, y = outside

@@ -178,6 +178,21 @@ def test_malformed_marks_get_the_solvers_own_message():
         assert str(err.value) == str(pinhole.value)
 
 
+@pytest.mark.parametrize(
+    "change", [{"image_size": None}, {"image_size": "ab"}, {"image_size": [10**400, 960]}, {"lines": {}}]
+)
+def test_a_bad_image_size_or_no_lines_gets_the_solvers_message(change):
+    prob, _ = lens_scene(11, per_set=3, edge_points=0, sigma=0.3)
+    prob.update(change)
+    if change.get("image_size", 0) is None:
+        del prob["image_size"]
+    with pytest.raises(CalibrationError) as pinhole:
+        solve_problem(prob)
+    with pytest.raises(CalibrationError) as err:
+        _estimate(prob)
+    assert str(err.value) == str(pinhole.value)
+
+
 @pytest.mark.parametrize("value", [1e308, 1e300, float("inf")])
 def test_a_far_coordinate_is_blamed_not_the_lens(value, recwarn):
     prob, _ = lens_scene(12, per_set=3, edge_points=0, sigma=0.3)
