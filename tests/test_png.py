@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The stdlib PNG reader against Pillow: every colour type and depth Pillow writes, every row filter and
-Adam7 interlacing (written here by a small encoder and cross-checked with Pillow's decoder), and damaged files.
+"""The stdlib PNG reader against Pillow: every colour type and depth Pillow writes, every row filter
+and Adam7 interlacing (written here by a small encoder, cross-checked with Pillow's decoder), damaged files.
 """
 
 import io
@@ -24,7 +24,7 @@ def _pillow_png(img, **kw):
 
 
 def _smooth(h, w, c, top):
-    """A gradient plus noise: smooth enough that Pillow's adaptive filtering picks Sub, Up, Average and Paeth."""
+    """A gradient plus noise: smooth, so that Pillow's adaptive filtering uses Sub, Up, Average and Paeth."""
     y, x = np.mgrid[0:h, 0:w]
     base = (x * 3 + y * 5)[..., None] + np.arange(c)[None, None, :] * 40
     return ((base + RNG.integers(0, 6, size=(h, w, c))) % (top + 1)).astype(
