@@ -1,0 +1,610 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Line sets found automatically: straight segments -> two or three mutually orthogonal sets -> a problem.
+
+The front door is :func:`detect_line_sets` (grey image -> problem dict, docs/problem-schema.md);
+:func:`line_sets_from_segments` does the same from segments already detected (segments.py).
+
+Method (f unknown unless given; the principal point is given or the image centre):
+
+1. Segments shorter than ``min_length_px`` are dropped; at most ``max_segments`` of the longest are kept.
+   Coordinates are centred on the principal point and scaled by s = max(W, H), so that an image point u and
+   a scene direction (X, Y, Z) are related by u = phi (X / Z, Y / Z) with phi = f / s (Eq. 10 of the paper
+   with f0 = s). A segment's image line is l = N[(u1, 1) x (u2, 1)]; its plane through the centre has the
+   normal (phi l_x, phi l_y, l_z), and a vanishing point v = (v_x, v_y, v_z) (homogeneous u) is the
+   direction (v_x, v_y, phi v_z).
+2. Minimal-sample hypotheses of an orthogonal frame (Manhattan world), drawn with probability in
+   proportion to segment length:
+   - "2 + 2" (f unknown): v1 = l_i x l_j and v2 = l_k x l_l; orthogonality of the two directions,
+     v1x v2x + v1y v2y + phi^2 v1z v2z = 0 (Eq. 17 in this form), gives phi, kept when it lies in
+     ``focal_range`` (multiples of s); d3 = d1 x d2.
+   - "2 + 1": v1 = l_i x l_j, phi given or drawn log-uniformly from ``focal_range``, d2 = N[d1 x n_k] (on
+     the plane of segment k and orthogonal to d1), d3 = d1 x d2. These cover frames whose second vanishing
+     point is near infinity, where the 2 + 2 phi is ill-conditioned.
+3. Score: a segment of half-length h (pixels) and unit image direction t agrees with a vanishing point P
+   when the line from its midpoint to P turns it by a small angle theta: the residual r = h sin(theta) is
+   how far its endpoints lie from that line, in pixels. Each segment counts for its best vanishing point
+   with weight length * max(0, 1 - (r / tau)^2) (a truncated quadratic, as in MSAC), tau = ``inlier_px``.
+   The best-scoring frame wins.
+4. Local refinement (a few rounds): segments are assigned to their best vanishing point (r < tau); each
+   set's direction is the least-squares common point of its segments' planes (smallest eigenvector of
+   sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to the pairwise orthogonality
+   conditions; the three directions are replaced by the nearest rotation.
+5. Sets of fewer than ``min_set_lines`` lines are dropped (so a floor or one facade gives two sets); fewer
+   than two remaining sets is a CalibrationError. Collinear fragments of one edge (the same image line
+   within ``merge_px``) are merged into one edge-point line, so that a broken edge counts once. The
+   ``max_lines_per_set`` longest lines of each set go into the problem; the others are "spare" (consistent,
+   but they add little to the longer ones and would slow the live re-solve). A line keeps
+   at most ``max_points_per_line`` of its edge points, evenly spread along it: neighbouring edge points of a
+   smoothed gradient are correlated, so a few dozen carry nearly all of a line's information, and Appendix
+   A's independent-point covariance is more honest for them (and the problem stays small).
+6. Axes (a documented, stable rule): with three sets, Z is the set whose lines are the most vertical in the
+   image (largest length-weighted mean |t_y|), and of the other two X is the more horizontal (largest
+   mean |t_x|), Y the remaining one. With two sets, the more vertical one is Z when its lines are on
+   average within 30 degrees of the image vertical (a facade: sets x and z), otherwise the sets are X (the
+   more horizontal) and Y (a floor or a board). Lines are drawn left to right in x and y, bottom to top in
+   z. The solver's sign rules (docs/problem-schema.md) then fix the axis signs.
+7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
+   their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`) are dropped and the
+   problem re-solved, until none is dropped (at most ``outlier_rounds`` rounds).
+
+Segments in no set (no vanishing point within tau, a dropped set, or a chi-square outlier) are "rejected";
+their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for display. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .errors import CalibrationError
+from .lines import LineBundle
+
+__all__ = [
+    "CHI2_1_999",
+    "DEFAULTS",
+    "detect_line_sets",
+    "line_chi2",
+    "line_sets_from_segments",
+]
+
+# The 99.9% point of chi-square with one degree of freedom (scipy.stats.chi2.ppf(0.999, 1)).
+CHI2_1_999 = 10.827566170662733
+
+DEFAULTS = {
+    "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
+    "max_segments": 400,  # the longest ones are kept
+    "score_segments": 200,  # the longest ones score the hypotheses
+    "max_lines_per_set": 40,  # the longest lines of each set go into the problem (step 5)
+    "max_points_per_line": 16,  # edge points written per line, evenly spread (see step 5)
+    "inlier_px": 1.0,  # tau of step 3, pixels
+    "hypotheses": 1500,  # minimal samples (half 2 + 2, half 2 + 1 when f is unknown)
+    "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
+    "min_set_lines": 3,
+    "merge_px": 1.0,
+    "merge_angle_deg": 1.0,
+    "refine_rounds": 4,
+    "outlier_chi2": CHI2_1_999,
+    "outlier_rounds": 2,
+    "seed": 0,
+    "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
+}
+
+
+# ------------------------------------------------------------------------------------------ the test
+def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noise_deg=0.0):
+    """Chi-square of each line against a vanishing direction, one degree of freedom (Appendix A).
+
+    lines: list of (K_i, 2) edge-point arrays, pixels (K_i >= 2); direction: (3,) the set's vanishing
+    direction in the camera frame (x right, y down, z forward), any sign or length; focal_px: f in pixels;
+    principal_point: (2,) pixels; noise_px: RMS 2-D edge-point noise eps (pixels), so the perpendicular
+    variance of a point is eps^2 / 2; angular_noise_deg: an extra per-line angular noise (noise.py), 0 for
+    Appendix A alone.
+    A line whose N-vector n has covariance V[n] agrees with the direction m when (n, m) = 0, and
+    (n, m)^2 / (m, V[n] m) is then chi-square with one degree of freedom. Returns (N,) floats.
+    """
+    m = np.asarray(direction, dtype=float)
+    m = m / np.linalg.norm(m)
+    cen, dirs, cnt, s2 = _fit_many(lines)
+    bundle = LineBundle(
+        cen, dirs, cnt, s2, noise_px, principal_point, angular_variance=math.radians(angular_noise_deg) ** 2
+    )
+    n, V = bundle.at(float(focal_px))
+    num = (n @ m) ** 2
+    den = np.einsum("i,nij,j->n", m, V, m)
+    return num / np.maximum(den, 1e-300)
+
+
+# ------------------------------------------------------------------------------------ the geometry
+def _fit_many(lines):
+    """Orthogonal least-squares lines through many point sets at once. lines: list of (K_i, 2) pixels.
+    Returns centroid (N, 2), unit direction (N, 2) (sign arbitrary), count (N,), S2 (N,) = sum of squared
+    positions along the line about the centroid (pixels^2)."""
+    counts = np.array([len(p) for p in lines])
+    P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines])
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
+    q = P - np.repeat(cen, counts, axis=0)
+    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
+    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
+    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    # the major axis of the 2 x 2 scatter matrix, at angle 0.5 atan2(2 sxy, sxx - syy)
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    dirs = np.c_[np.cos(ang), np.sin(ang)]
+    s2 = 0.5 * (sxx + syy) + 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+    return cen, dirs, counts.astype(float), s2
+
+
+def _normalise(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+def _residual_px(P, mid, t, half):
+    """r = h sin(theta) of step 3. P (..., 3) homogeneous vanishing points in scaled image coordinates;
+    mid (N, 2) scaled midpoints; t (N, 2) unit directions; half (N,) half-lengths in pixels.
+    Returns (..., N) pixels (the leading axes of P broadcast against N)."""
+    Px, Py, Pz = P[..., 0, None], P[..., 1, None], P[..., 2, None]
+    wx = Px - mid[:, 0] * Pz
+    wy = Py - mid[:, 1] * Pz
+    cross = np.abs(t[:, 0] * wy - t[:, 1] * wx)
+    norm = np.sqrt(wx * wx + wy * wy)
+    return half * cross / np.maximum(norm, 1e-300)
+
+
+def _vp_images(D, phi):
+    """Directions D (..., 3, 3) (rows) at phi (...,) -> homogeneous scaled image points (..., 3, 3)."""
+    P = D.copy()
+    P[..., 2] = D[..., 2] / phi[..., None]
+    return P
+
+
+def _hypotheses(lines, prob, phi_given, focal_range, count, rng):
+    """Minimal-sample frames (step 2). Returns D (M, 3, 3) rows d1, d2, d3 and phi (M,)."""
+    N = len(lines)
+    out_D, out_phi = [], []
+    n_b = count if phi_given is not None else count // 2
+    n_a = count - n_b
+    lo, hi = focal_range
+    if n_a > 0:
+        idx = rng.choice(N, size=(n_a, 4), p=prob)
+        v1 = np.cross(lines[idx[:, 0]], lines[idx[:, 1]])
+        v2 = np.cross(lines[idx[:, 2]], lines[idx[:, 3]])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            phi2 = -(v1[:, 0] * v2[:, 0] + v1[:, 1] * v2[:, 1]) / (v1[:, 2] * v2[:, 2])
+        ok = np.isfinite(phi2) & (phi2 > lo * lo) & (phi2 < hi * hi)
+        ok &= (np.linalg.norm(v1, axis=1) > 1e-9) & (np.linalg.norm(v2, axis=1) > 1e-9)
+        if ok.any():
+            phi = np.sqrt(phi2[ok])
+            d1 = _normalise(np.c_[v1[ok, :2], phi * v1[ok, 2]])
+            d2 = _normalise(np.c_[v2[ok, :2], phi * v2[ok, 2]])
+            d2 = _normalise(d2 - np.sum(d1 * d2, axis=1)[:, None] * d1)
+            out_D.append(np.stack([d1, d2, np.cross(d1, d2)], axis=1))
+            out_phi.append(phi)
+    if n_b > 0:
+        idx = rng.choice(N, size=(n_b, 3), p=prob)
+        if phi_given is not None:
+            phi = np.full(n_b, phi_given)
+        else:
+            phi = np.exp(rng.uniform(np.log(lo), np.log(hi), size=n_b))
+        v1 = np.cross(lines[idx[:, 0]], lines[idx[:, 1]])
+        lk = lines[idx[:, 2]]
+        d1 = np.c_[v1[:, :2], phi * v1[:, 2]]
+        nk = np.c_[phi[:, None] * lk[:, :2], lk[:, 2]]
+        d2 = np.cross(d1, nk)
+        ok = (np.linalg.norm(d1, axis=1) > 1e-9) & (np.linalg.norm(d2, axis=1) > 1e-9)
+        if ok.any():
+            d1, d2 = _normalise(d1[ok]), _normalise(d2[ok])
+            out_D.append(np.stack([d1, d2, np.cross(d1, d2)], axis=1))
+            out_phi.append(phi[ok])
+    if not out_D:
+        return np.zeros((0, 3, 3)), np.zeros(0)
+    return np.concatenate(out_D), np.concatenate(out_phi)
+
+
+def _score(D, phi, mid, t, half, length, tau, chunk=256):
+    """MSAC score of each frame (step 3). Returns (M,)."""
+    out = np.empty(len(D))
+    for a in range(0, len(D), chunk):
+        P = _vp_images(D[a : a + chunk], phi[a : a + chunk])  # (m, 3, 3)
+        r = _residual_px(P, mid, t, half)  # (m, 3, N)
+        best = r.min(axis=1)
+        out[a : a + chunk] = np.sum(length * np.clip(1.0 - (best / tau) ** 2, 0.0, None), axis=1)
+    return out
+
+
+def _nearest_rotation(D, weights):
+    """Rows of D (3, 3) replaced by the nearest orthonormal right-handed rows, weighted (weighted polar)."""
+    W = np.diag(np.maximum(weights, 1e-12))
+    U, _, Vt = np.linalg.svd(W @ D)
+    R = U @ Vt
+    # R maximises tr(R^T W D) over orthogonal R; the rows keep D's order and signs.
+    if np.linalg.det(R) < 0:
+        R[np.argmin(weights)] *= -1
+    return R
+
+
+def _phi_from_pairs(D, phi, support, focal_range):
+    """Re-fit phi to the orthogonality of the supported pairs: with P the vanishing points at the current
+    phi, a_jk + phi^2 b_jk = 0, a = P_jx P_kx + P_jy P_ky, b = P_jz P_kz; least squares weighted by the
+    pairs' support. Returns the new phi, or the old one when the pairs do not determine it."""
+    P = _vp_images(D[None], np.array([phi]))[0]
+    P = _normalise(P)
+    num = den = 0.0
+    for j in range(3):
+        for k in range(j + 1, 3):
+            w = min(support[j], support[k])
+            if w <= 0:
+                continue
+            a = P[j, 0] * P[k, 0] + P[j, 1] * P[k, 1]
+            b = P[j, 2] * P[k, 2]
+            num += w * a * b
+            den += w * b * b
+    if den <= 0:
+        return phi
+    phi2 = -num / den
+    lo, hi = focal_range
+    if not (lo * lo < phi2 < hi * hi):
+        return phi
+    return math.sqrt(phi2)
+
+
+def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines):
+    """Step 4. Returns D, phi, labels (N,) in {-1, 0, 1, 2}."""
+    labels = np.full(len(mid), -1)
+    for _ in range(rounds + 1):
+        r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
+        k = np.argmin(r, axis=0)
+        new = np.where(r[k, np.arange(len(k))] < tau, k, -1)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        support = np.array([length[labels == j].sum() for j in range(3)])
+        counts = np.array([np.sum(labels == j) for j in range(3)])
+        normals = np.c_[phi * lines[:, :2], lines[:, 2]]
+        normals = _normalise(normals)
+        newD = D.copy()
+        for j in range(3):
+            if counts[j] >= 2:
+                nj = normals[labels == j]
+                M = (nj * length[labels == j, None]).T @ nj
+                w, vecs = np.linalg.eigh(M)
+                d = vecs[:, 0]
+                newD[j] = d if d @ D[j] >= 0 else -d
+        good = counts >= min_lines
+        if good.sum() >= 2:
+            D = _nearest_rotation(newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
+            if fit_phi:
+                phi_new = _phi_from_pairs(D, phi, np.where(good, support, 0.0), focal_range)
+                if phi_new != phi:
+                    # the directions move with phi: keep their image points, re-read them at the new phi
+                    P = _vp_images(D[None], np.array([phi]))[0]
+                    D2 = P.copy()
+                    D2[:, 2] = P[:, 2] * phi_new
+                    D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
+                    phi = phi_new
+    return D, phi, labels
+
+
+def _merge_collinear(pts, ends, tol_px, tol_deg):
+    """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2); ends:
+    (n, 2, 2). Two segments join when their directions differ by less than tol_deg and each one's
+    endpoints lie within tol_px of the other's line. Returns a list of index arrays (groups)."""
+    n = len(ends)
+    if n < 2:
+        return [np.arange(n)]
+    d = ends[:, 1] - ends[:, 0]
+    L = np.linalg.norm(d, axis=1)
+    t = d / L[:, None]
+    nu = np.c_[-t[:, 1], t[:, 0]]
+    c = ends.mean(axis=1)
+    # distance of segment j's two endpoints from segment i's line: (n, n, 2)
+    rel = ends[None, :, :, :] - c[:, None, None, :]
+    dist = np.abs(np.einsum("ijkc,ic->ijk", rel, nu)).max(axis=2)
+    cos = np.abs(t @ t.T)
+    close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
+    parent = np.arange(n)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+    roots = np.array([find(i) for i in range(n)])
+    return [np.nonzero(roots == r)[0] for r in np.unique(roots)]
+
+
+def _verticality(dirs, length):
+    w = length / length.sum()
+    return float(np.sum(w * np.abs(dirs[:, 1]))), float(np.sum(w * np.abs(dirs[:, 0])))
+
+
+def _name_sets(set_dirs, set_lengths):
+    """Step 6: set index -> "x" | "y" | "z"."""
+    vert = [_verticality(d, L) for d, L in zip(set_dirs, set_lengths, strict=True)]
+    order = list(range(len(set_dirs)))
+    if len(order) == 3:
+        z = max(order, key=lambda j: vert[j][0])
+        rest = [j for j in order if j != z]
+        x = max(rest, key=lambda j: vert[j][1])
+        y = next(j for j in rest if j != x)
+        return {x: "x", y: "y", z: "z"}
+    a, b = order
+    z = a if vert[a][0] >= vert[b][0] else b
+    other = b if z == a else a
+    if vert[z][0] >= math.cos(math.radians(30.0)):
+        return {other: "x", z: "z"}
+    x = a if vert[a][1] >= vert[b][1] else b
+    return {x: "x", (b if x == a else a): "y"}
+
+
+# ------------------------------------------------------------------------------------- the front door
+def _options(options):
+    unknown = sorted(set(options) - set(DEFAULTS) - {"segment_options"})
+    if unknown:
+        raise CalibrationError(
+            f"Unknown line detection option {unknown[0]!r}; the options are {', '.join(sorted(DEFAULTS))}."
+        )
+    opt = {**DEFAULTS, **{k: v for k, v in options.items() if k != "segment_options"}}
+    return opt
+
+
+def _image_size_and_pp(image_size, principal_point):
+    W, H = (int(v) for v in image_size)
+    pp = np.array([W / 2.0, H / 2.0]) if principal_point is None else np.asarray(principal_point, float)
+    if pp.shape != (2,) or not np.all(np.isfinite(pp)):
+        raise CalibrationError("The principal point must be two finite pixel coordinates [cx, cy].")
+    return W, H, pp
+
+
+def line_sets_from_segments(segments, image_size, principal_point=None, focal_px=None, **options) -> dict:
+    """Group detected segments into two or three orthogonal line sets and return a problem dict.
+
+    segments: an object with ``endpoints`` (N, 2, 2) pixels and ``points`` (a list of N (M_i, 2) edge-point
+    arrays, pixels), as segments.detect_segments returns; image_size: (W, H) pixels; principal_point:
+    (2,) pixels or None (the image centre); focal_px: a known focal length in pixels, or None (estimated);
+    options: see DEFAULTS and the module docstring.
+    Returns the problem (docs/problem-schema.md) with edge-point lines and their endpoints, plus
+    "detection": {"segments", "considered", "sets": {name: lines}, "segments_per_set", "merged",
+    "rejected", "outliers", "rejected_segments", "focal_px_initial", "time_s"}.
+    Raises CalibrationError when there are too few straight edges, only one direction, or the sets do not
+    determine the camera.
+    """
+    from .problem import solve_problem  # the problem module is large; imported on use
+
+    t0 = time.perf_counter()
+    opt = _options(options)
+    W, H, pp = _image_size_and_pp(image_size, principal_point)
+    s = float(max(W, H))
+    E_all = np.asarray(segments.endpoints, dtype=float).reshape(-1, 2, 2)
+    pts_all = list(segments.points)
+    n_total = len(E_all)
+    min_len = opt["min_length_px"]
+    if min_len is None:
+        min_len = max(10.0, 0.025 * s)
+    L_all = np.linalg.norm(E_all[:, 1] - E_all[:, 0], axis=1)
+    usable = np.nonzero((L_all >= min_len) & np.array([len(p) >= 3 for p in pts_all], dtype=bool))[0]
+    usable = usable[np.argsort(-L_all[usable], kind="stable")][: int(opt["max_segments"])]
+    if len(usable) < 4:
+        raise CalibrationError(
+            f"The photo has too few long straight edges ({len(usable)} of at least {min_len:.0f} px); "
+            "use a photo with more straight lines (buildings, a room, a board) or mark the lines by hand."
+        )
+    E = E_all[usable]
+    L = L_all[usable]
+    ends_s = (E - pp) / s
+    mid = ends_s.mean(axis=1)
+    t = (E[:, 1] - E[:, 0]) / L[:, None]
+    half = 0.5 * L
+    hom = np.concatenate([ends_s, np.ones((len(E), 2, 1))], axis=2)
+    lines = _normalise(np.cross(hom[:, 0], hom[:, 1]))
+    phi_given = None if focal_px is None else float(focal_px) / s
+    fr = tuple(float(v) for v in opt["focal_range"])
+    rng = np.random.default_rng(int(opt["seed"]))
+    tau = float(opt["inlier_px"])
+
+    D, phi = _hypotheses(lines, L / L.sum(), phi_given, fr, int(opt["hypotheses"]), rng)
+    if len(D) == 0:
+        raise CalibrationError(
+            "The straight edges of the photo do not meet at perpendicular vanishing points for any "
+            "plausible focal length; use a photo of a scene with perpendicular lines, or mark them by hand."
+        )
+    ns = int(opt["score_segments"])  # the segments are sorted longest first
+    score = _score(D, phi, mid[:ns], t[:ns], half[:ns], L[:ns], tau)
+    best = int(np.argmax(score))
+    D, phi, labels = _refine(
+        D[best],
+        float(phi[best]),
+        lines,
+        mid,
+        t,
+        half,
+        L,
+        tau,
+        int(opt["refine_rounds"]),
+        phi_given is None,
+        fr,
+        int(opt["min_set_lines"]),
+    )
+    if phi_given is not None:
+        phi = phi_given
+    t_cluster = time.perf_counter()
+
+    # Step 5: the sets that survive, their collinear fragments merged.
+    kept = [j for j in range(3) if np.sum(labels == j) >= int(opt["min_set_lines"])]
+    if len(kept) < 2:
+        n_dir = len(kept)
+        raise CalibrationError(
+            (
+                "The photo's straight edges run in only one direction"
+                if n_dir == 1
+                else "The photo has no group of straight edges that meet at one vanishing point"
+            )
+            + "; calibration needs two perpendicular directions (for example horizontal edges of two walls, "
+            "or the rows and columns of a board). Use another photo or mark the lines by hand."
+        )
+    groups_per_set = []
+    spare = []
+    merged = 0
+    for j in kept:
+        members = np.nonzero(labels == j)[0]
+        groups = _merge_collinear(
+            [pts_all[usable[i]] for i in members], E[members], float(opt["merge_px"]), opt["merge_angle_deg"]
+        )
+        merged += len(members) - len(groups)
+        groups = [members[g] for g in groups]
+        # the longest lines (by their summed segment length) go into the problem
+        groups.sort(key=lambda g: -float(L[g].sum()))
+        cap = int(opt["max_lines_per_set"])
+        spare.extend(i for g in groups[cap:] for i in g)
+        groups_per_set.append(groups[:cap])
+    set_dirs, set_len = [], []
+    for groups in groups_per_set:
+        members = np.concatenate(groups)
+        set_dirs.append(t[members])
+        set_len.append(L[members])
+    names = _name_sets(set_dirs, set_len)
+
+    def line_of(group, name):
+        """One edge-point line from a group of collinear segments, drawn by the rule of step 6."""
+        P = np.concatenate([np.asarray(pts_all[usable[i]], dtype=float) for i in group])
+        e = E[group].reshape(-1, 2)
+        c = P.mean(axis=0)
+        q = P - c
+        w, vecs = np.linalg.eigh(q.T @ q)
+        u = vecs[:, 1]
+        if name == "z":
+            u = u if u[1] < 0 else -u  # bottom to top
+        elif abs(u[0]) > 1e-12:
+            u = u if u[0] > 0 else -u  # left to right
+        else:
+            u = u if u[1] < 0 else -u
+        P = P[np.argsort(q @ u, kind="stable")]
+        k = int(opt["max_points_per_line"])
+        if len(P) > k:
+            P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
+        sproj = (e - c) @ u
+        endpoints = np.r_[c + sproj.min() * u, c + sproj.max() * u]
+        return P, endpoints
+
+    sets = {}
+    members_of = {}
+    for j_pos in range(len(kept)):
+        name = names[j_pos]
+        sets[name] = [line_of(g, name) for g in groups_per_set[j_pos]]
+        members_of[name] = list(groups_per_set[j_pos])
+
+    problem = {"image_size": [W, H]}
+    if principal_point is not None:
+        problem["principal_point"] = [float(pp[0]), float(pp[1])]
+    if focal_px is not None:
+        problem["focal_px"] = float(focal_px)
+    if opt["noise_model"] != "auto":
+        problem["options"] = {"noise_model": opt["noise_model"]}
+
+    def build():
+        return {
+            **problem,
+            "lines": {
+                k: [{"edge_points": P.tolist(), "endpoints": e.tolist()} for P, e in sets[k]]
+                for k in ("x", "y", "z")
+                if k in sets
+            },
+        }
+
+    # Step 7: the optimal solver and the per-line test.
+    outliers = []
+    result = None
+    for _ in range(int(opt["outlier_rounds"]) + 1):
+        prob = build()
+        result = solve_problem(prob)
+        R = np.asarray(result["rotation"], dtype=float)
+        f = float(result["focal_px"])
+        noise = float(result["noise_px"])
+        kappa = float((result.get("noise_model") or {}).get("angular_noise_deg") or 0.0)
+        dropped = False
+        for name in list(sets):
+            axis = result["vanishing_points"][name]["axis"]
+            m = R["XYZ".index(axis[-1])]
+            chi2 = line_chi2([P for P, _ in sets[name]], m, f, pp, noise, kappa)
+            bad = chi2 > float(opt["outlier_chi2"])
+            # never drop a set below two lines: the solver needs two, and the worst ones go first
+            if bad.any() and len(sets[name]) - bad.sum() < 2:
+                bad[:] = False
+            if bad.any():
+                dropped = True
+                for i in np.nonzero(bad)[0]:
+                    outliers.extend(members_of[name][i])
+                sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
+        if not dropped:
+            break
+    else:
+        prob = build()
+        result = solve_problem(prob)
+    t_end = time.perf_counter()
+
+    in_sets = np.zeros(n_total, dtype=bool)
+    for name in sets:
+        for g in members_of[name]:
+            in_sets[usable[g]] = True
+    considered = np.zeros(n_total, dtype=bool)
+    considered[usable] = True
+    spare_mask = np.zeros(n_total, dtype=bool)
+    spare_mask[usable[np.asarray(spare, dtype=int)]] = True
+    rejected = np.nonzero(considered & ~in_sets & ~spare_mask)[0]
+    prob["detection"] = {
+        "segments": int(n_total),
+        "considered": int(len(usable)),
+        "sets": {k: len(v) for k, v in prob["lines"].items()},
+        "segments_per_set": {k: int(sum(len(g) for g in members_of[k])) for k in prob["lines"]},
+        "merged": int(merged),
+        "spare": int(spare_mask.sum()),
+        "rejected": int(len(rejected)),
+        "outliers": int(len(outliers)),
+        "rejected_segments": E_all[rejected].reshape(-1, 4).tolist(),
+        "focal_px_initial": float(phi * s),
+        "focal_px": float(result["focal_px"]),
+        "time_s": {
+            "sets": t_cluster - t0,
+            "solve": t_end - t_cluster,
+        },
+    }
+    return prob
+
+
+def detect_line_sets(gray, principal_point=None, focal_px=None, **options) -> dict:
+    """Find the line sets of a photo: segments (segments.py), then :func:`line_sets_from_segments`.
+
+    gray: (H, W) float array in 0..1, row 0 at the top; principal_point: (2,) pixels or None (the image
+    centre, not written into the problem); focal_px: known focal length in pixels or None; options: those
+    of :func:`line_sets_from_segments` (DEFAULTS), and ``segment_options`` (a dict passed to
+    segments.detect_segments).
+    Returns the problem dict with a "detection" entry whose time_s has "segments", "sets", "solve" and
+    "total" seconds. Raises CalibrationError as line_sets_from_segments, and for an unusable image.
+    """
+    from .segments import detect_segments
+
+    t0 = time.perf_counter()
+    g = np.asarray(gray)
+    if g.ndim != 2 or g.shape[0] < 8 or g.shape[1] < 8:
+        raise CalibrationError("The image must be a grey (H, W) array of at least 8 x 8 pixels.")
+    if not np.issubdtype(g.dtype, np.floating):
+        raise CalibrationError("The grey image must be floats in 0..1 (convert it with luminance()).")
+    if not np.all(np.isfinite(g)):
+        raise CalibrationError("The grey image has non-finite pixel values.")
+    seg_opts = dict(options.get("segment_options") or {})
+    segs = detect_segments(g.astype(np.float32, copy=False), **seg_opts)
+    t_seg = time.perf_counter()
+    prob = line_sets_from_segments(
+        segs, (g.shape[1], g.shape[0]), principal_point, focal_px, **{k: v for k, v in options.items()}
+    )
+    ts = prob["detection"]["time_s"]
+    ts["segments"] = t_seg - t0
+    ts["total"] = time.perf_counter() - t0
+    return prob
