@@ -1,0 +1,693 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Straight line segments in a photo, with sub-pixel edge points (the automatic mode's first step).
+
+This is a line segment detector in the spirit of LSD (Grompone von Gioi, Jakubowicz, Morel and Randall,
+"LSD: a Line Segment Detector", IPOL 2012): line-support regions of pixels whose gradient directions agree,
+approximated by rectangles and kept only when they are meaningful in the a-contrario sense (the expected
+number of such rectangles in a noise image, the NFA, is at most ``10 ** -log_eps``). Every step is
+vectorised numpy; where LSD is sequential (region growing from seeds) this module uses an equivalent that
+runs on whole arrays. Method (one call of :func:`detect_segments`):
+
+1. **Work image.** Photos larger than ``max_work_pixels`` are reduced by an integer factor k (k x k block
+   means: exact anti-aliasing, and a work pixel's centre maps to full-resolution pixels by x_full =
+   k x_work in the project's pixel convention). A Gaussian of ``smooth_sigma`` work pixels follows, the
+   role of LSD's 0.8 scaling: it removes the staircase of pixel-aligned edges.
+2. **Gradient** by LSD's 2 x 2 differences, located at pixel corners. Pixels whose gradient is below
+   ``quant / sin(tau)`` (the gradient error of grey-level quantisation ``quant``; tau = ``angle_tol_deg``)
+   have no reliable direction and take no part.
+3. **Line-support regions.** LSD grows a region from a seed while neighbours stay within tau of the
+   region's direction. Here the gradient direction (0..2 pi: the polarity is kept) is quantised into bins of
+   2 tau, in ``n_grids`` grids offset by 2 tau / n_grids, so that an edge whose directions stay within
+   +-tau (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The 8-connected components of
+   each bin, in each grid, are the candidate regions (union-find by vectorised hooking and pointer jumping).
+4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
+   region; length and width from the extreme projections of its pixels.
+5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
+   is aligned when its pixel's gradient lies within tau of the rectangle's normal, probability p = tau / pi
+   under the noise model. With n samples of which k are aligned, NFA = (W H)^(5/2) * 2 * B(n, k, p), B the
+   binomial tail (the factor 2: both p and p / 2 are tried, LSD's precision refinement). log_nfa = -log10
+   NFA.
+6. **One region per pixel.** A pixel lies in one candidate of every grid; it goes to the most meaningful
+   one. Candidates that lose more than half their pixels are dropped, the rest are measured again (steps 4
+   and 5) on the pixels they keep.
+7. **Sub-pixel edge points at full resolution.** Along each rectangle's axis, one profile per pixel row (for
+   segments closer to vertical) or column, on the full-resolution image without interpolation, as in the
+   fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
+   response within the search window is located with edges.py's Gaussian peak fit. Weak peaks (junctions,
+   gaps) are dropped, a Tukey-biweight total-least-squares line is fitted to the rest, and the segment's
+   endpoints are the extreme inlier points projected on that line.
+
+Pixel convention: the origin is the top-left corner, x right, y down, the centre of pixel (row i, column j)
+is at (j + 0.5, i + 0.5). Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .edges import _kernel, _peak_offset
+from .errors import CalibrationError
+
+__all__ = ["Segments", "detect_segments"]
+
+# Default limits; see detect_segments.
+MAX_WORK_PIXELS = 1_600_000
+ANGLE_TOL_DEG = 22.5
+N_GRIDS = 4
+SMOOTH_SIGMA = 0.6
+QUANT = 2.0 / 255.0
+FINE_SIGMA_PX = 1.0
+MAX_POINTS = 512
+_LN10 = math.log(10.0)
+
+
+@dataclass
+class Segments:
+    """Line segments found in an image, N of them, most meaningful first.
+
+    Attributes:
+        endpoints: (N, 2, 2) float64: endpoints[i, 0] and endpoints[i, 1], (x, y) pixels of the full image,
+            ordered so that the direction endpoints[i, 1] - endpoints[i, 0] has a positive component along
+            its dominant image axis (x for segments closer to horizontal, y for the others).
+        points: N arrays (M_i, 2) float64: the sub-pixel edge points of segment i (inliers of its line fit),
+            pixels of the full image, ordered from endpoints[i, 0] to endpoints[i, 1].
+        log_nfa: (N,) float64: -log10(NFA) of the segment's rectangle (larger = more meaningful; >= -log_eps).
+        polarity: (N,) int8: +1 when the image is brighter on the side of the normal (-dy, dx) of the
+            direction (dx, dy) = endpoints[i, 1] - endpoints[i, 0], -1 when darker.
+        lines: (N, 3) float64: the fitted line a x + b y + c = 0 of each segment, a^2 + b^2 = 1, (a, b) the
+            normal (-dy, dx) above.
+        rms_px: (N,) float64: RMS perpendicular distance of the inlier points from the line, pixels.
+        scale: the reduction factor k of the work image (1: detection at full resolution).
+        image_size: (W, H) of the full image, pixels.
+        timings: seconds spent per stage.
+    """
+
+    endpoints: np.ndarray
+    points: list
+    log_nfa: np.ndarray
+    polarity: np.ndarray
+    lines: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    rms_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scale: int = 1
+    image_size: tuple = (0, 0)
+    timings: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.endpoints)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """(N,) segment lengths, pixels."""
+        return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
+
+
+# --------------------------------------------------------------------------------------------- utilities
+
+
+def _lgamma(x: np.ndarray) -> np.ndarray:
+    """log Gamma(x) for x >= 1 (float64 array): Stirling's series after shifting the argument by 8."""
+    x = np.asarray(x, dtype=np.float64)
+    z = x + 8.0
+    shift = np.log(x * (x + 1) * (x + 2) * (x + 3) * (x + 4) * (x + 5) * (x + 6) * (x + 7))
+    zi = 1.0 / z
+    zi2 = zi * zi
+    series = zi * (1.0 / 12.0 - zi2 * (1.0 / 360.0 - zi2 * (1.0 / 1260.0 - zi2 / 1680.0)))
+    return (z - 0.5) * np.log(z) - z + 0.5 * math.log(2.0 * math.pi) + series - shift
+
+
+def _log10_binomial_tail(n: np.ndarray, k: np.ndarray, p: float) -> np.ndarray:
+    """log10 of P[X >= k] for X ~ Binomial(n, p), elementwise; an upper bound within log10(1 / (1 - r)).
+
+    The first term T_k = C(n, k) p^k (1 - p)^(n - k) and the ratio r = T_{k+1} / T_k = (n - k) p /
+    ((k + 1)(1 - p)), which only falls with k, bound the tail: T_k <= tail <= T_k / (1 - r) (LSD bounds it
+    the same way). Where k <= n p the tail is taken as 1 (log 0): such rectangles are never meaningful.
+    """
+    n = np.asarray(n, dtype=np.float64)
+    k = np.asarray(k, dtype=np.float64)
+    out = np.zeros(np.broadcast(n, k).shape)
+    sel = (k > n * p) & (n > 0)
+    if not np.any(sel):
+        return out
+    nn, kk = n[sel], k[sel]
+    log_term = (
+        _lgamma(nn + 1.0)
+        - _lgamma(kk + 1.0)
+        - _lgamma(nn - kk + 1.0)
+        + kk * math.log(p)
+        + (nn - kk) * math.log1p(-p)
+    )
+    r = (nn - kk) * p / ((kk + 1.0) * (1.0 - p))
+    log_tail = log_term - np.log1p(-np.minimum(r, 1.0 - 1e-12))
+    out[sel] = np.minimum(log_tail / _LN10, 0.0)
+    return out
+
+
+def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur (edge-replicated borders), float32."""
+    if sigma <= 0:
+        return img
+    r = max(1, int(math.ceil(3.0 * sigma)))
+    t = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (t / sigma) ** 2)
+    k = (k / k.sum()).astype(np.float32)
+    h, w = img.shape
+    pad = np.pad(img, ((r, r), (0, 0)), mode="edge")
+    out = k[0] * pad[0:h]
+    for i in range(1, 2 * r + 1):
+        out += k[i] * pad[i : i + h]
+    pad = np.pad(out, ((0, 0), (r, r)), mode="edge")
+    out = k[0] * pad[:, 0:w]
+    for i in range(1, 2 * r + 1):
+        out += k[i] * pad[:, i : i + w]
+    return out
+
+
+def _reduce(gray: np.ndarray, k: int) -> np.ndarray:
+    """k x k block means (the last rows / columns that do not fill a block are dropped)."""
+    if k == 1:
+        return gray
+    h, w = gray.shape
+    hk, wk = h // k, w // k
+    blocks = gray[: hk * k, : wk * k].reshape(hk, k, wk, k)
+    return blocks.mean(axis=(1, 3), dtype=np.float32)
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the graph with nodes 0..n-1 and edges (a[i], b[i]): root label per node.
+
+    Vectorised union-find: every round hooks the larger root of each unsatisfied edge onto the smaller one
+    (so no cycle can form) and then compresses all paths by pointer jumping. Edges whose ends share a root
+    stay satisfied and are dropped.
+    """
+    parent = np.arange(n, dtype=np.int32)
+    while len(a):
+        ra = parent[a]
+        rb = parent[b]
+        open_ = ra != rb
+        if not np.any(open_):
+            break
+        a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
+        hi = np.maximum(ra, rb)
+        parent[hi] = np.minimum(ra, rb)
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    return parent
+
+
+def _group_starts(labels_sorted: np.ndarray, count: int) -> np.ndarray:
+    sizes = np.bincount(labels_sorted, minlength=count)
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]), sizes
+
+
+# ------------------------------------------------------------------------------------------- rectangles
+
+
+@dataclass
+class _Rects:
+    """Rectangles of candidate regions (work-image pixels), R of them."""
+
+    cx: np.ndarray  # (R,) centre
+    cy: np.ndarray
+    dx: np.ndarray  # (R,) unit axis (along the segment)
+    dy: np.ndarray
+    nx: np.ndarray  # (R,) unit normal, towards the brighter side (the mean gradient)
+    ny: np.ndarray
+    lmin: np.ndarray  # (R,) extent along the axis from the centre
+    lmax: np.ndarray
+    wmin: np.ndarray  # (R,) extent across
+    wmax: np.ndarray
+    size: np.ndarray  # (R,) pixels in the region
+
+
+def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
+    """LSD's rectangle of every region: label (M,) region of each pixel, x, y (M,) its position, mag its
+    gradient magnitude, gx, gy its unit gradient."""
+    w = mag.astype(np.float64)
+    sw = np.bincount(label, w, count)
+    safe = np.maximum(sw, 1e-30)
+    cx = np.bincount(label, w * x, count) / safe
+    cy = np.bincount(label, w * y, count) / safe
+    ddx = x - cx[label]
+    ddy = y - cy[label]
+    sxx = np.bincount(label, w * ddx * ddx, count)
+    sxy = np.bincount(label, w * ddx * ddy, count)
+    syy = np.bincount(label, w * ddy * ddy, count)
+    # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    dxv, dyv = np.cos(theta), np.sin(theta)
+    # Normal towards the mean gradient (the brighter side).
+    mgx = np.bincount(label, gx, count)
+    mgy = np.bincount(label, gy, count)
+    nx, ny = -dyv, dxv
+    flip = nx * mgx + ny * mgy < 0
+    nx = np.where(flip, -nx, nx)
+    ny = np.where(flip, -ny, ny)
+    s = ddx * dxv[label] + ddy * dyv[label]
+    t = ddx * nx[label] + ddy * ny[label]
+    order = np.argsort(label, kind="stable")
+    starts, sizes = _group_starts(label[order], count)
+    nonempty = sizes > 0
+    lmin = np.zeros(count)
+    lmax = np.zeros(count)
+    wmin = np.zeros(count)
+    wmax = np.zeros(count)
+    st = starts[nonempty]
+    lmin[nonempty] = np.minimum.reduceat(s[order], st)
+    lmax[nonempty] = np.maximum.reduceat(s[order], st)
+    wmin[nonempty] = np.minimum.reduceat(t[order], st)
+    wmax[nonempty] = np.maximum.reduceat(t[order], st)
+    return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
+
+
+def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
+    """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
+
+    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1);
+    valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
+    """
+    h, w = valid.shape
+    ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
+    nt = np.floor(rects.wmax - rects.wmin).astype(np.int64) + 1
+    total = ns * nt
+    out = np.full(len(ns), -np.inf)
+    todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
+    if len(todo) == 0:
+        return out
+    nsu, ntu = ns[todo], nt[todo]
+    tot = nsu * ntu
+    owner = np.repeat(np.arange(len(todo)), tot)
+    starts = np.concatenate([[0], np.cumsum(tot)[:-1]])
+    q = np.arange(int(tot.sum())) - starts[owner]
+    ntq = ntu[owner]
+    si = q // ntq
+    ti = q - si * ntq
+    r = todo[owner]
+    s = rects.lmin[r] + si
+    t = rects.wmin[r] + ti
+    px = rects.cx[r] + s * rects.dx[r] + t * rects.nx[r]
+    py = rects.cy[r] + s * rects.dy[r] + t * rects.ny[r]
+    col = np.rint(px - 1.0).astype(np.int64)
+    row = np.rint(py - 1.0).astype(np.int64)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = np.where(inside, row * w + col, 0)
+    ok = inside & valid.ravel()[flat]
+    cosang = gxu.ravel()[flat] * rects.nx[r] + gyu.ravel()[flat] * rects.ny[r]
+    n = np.bincount(owner, inside, len(todo))
+    k1 = np.bincount(owner, ok & (cosang >= math.cos(tau)), len(todo))
+    k2 = np.bincount(owner, ok & (cosang >= math.cos(0.5 * tau)), len(todo))
+    p = tau / math.pi
+    b1 = _log10_binomial_tail(n, k1, p)
+    b2 = _log10_binomial_tail(n, k2, 0.5 * p)
+    out[todo] = -(log_tests + np.minimum(b1, b2))
+    return out
+
+
+# ---------------------------------------------------------------------------------------- fine pass
+
+
+def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points):
+    """Sub-pixel edge points along near-vertical lines of `img` (one profile per pixel row).
+
+    Line i passes (cx, cy) with unit direction (dx, dy), |dy| >= |dx|, and runs over y in [lo, hi]. sign:
+    (S,) +1 where the image rises with x across the edge, -1 where it falls. Returns (owner (P,), x (P,),
+    y (P,), strength (P,)) of the found peaks (owner = index of the line).
+    """
+    h, w = img.shape
+    kern = _kernel(sigma, 1, 1.0)
+    kr = (len(kern) - 1) // 2
+    y0 = np.maximum(np.floor(lo - 0.5), 0).astype(np.int64)
+    y1 = np.minimum(np.floor(hi - 0.5), h - 1).astype(np.int64)
+    nrows = np.maximum(y1 - y0 + 1, 0)
+    stride = np.maximum(1, np.ceil(nrows / max_points)).astype(np.int64)
+    counts = np.where(nrows > 0, (nrows + stride - 1) // stride, 0)
+    owner = np.repeat(np.arange(len(cx)), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    step = np.arange(int(counts.sum())) - starts[owner]
+    rows = y0[owner] + step * stride[owner]
+    yc = rows + 0.5
+    xline = cx[owner] + (yc - cy[owner]) * (dx[owner] / dy[owner])
+    hw = half_window
+    base = np.floor(xline).astype(np.int64)  # column whose centre is nearest x - 0.5 .. x + 0.5
+    offs = np.arange(-hw - kr, hw + kr + 1)
+    cols = base[:, None] + offs[None, :]
+    inside = (cols[:, 0] >= 0) & (cols[:, -1] < w)
+    cols = np.clip(cols, 0, w - 1)
+    prof = img[rows[:, None], cols]
+    win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
+    resp = (win @ kern) * sign[owner][:, None].astype(np.float32)  # (P, 2 hw + 1)
+    idx = np.argmax(resp, axis=1)
+    ar = np.arange(len(idx))
+    peak = resp[ar, idx]
+    interior = (idx > 0) & (idx < resp.shape[1] - 1)
+    left = resp[ar, np.maximum(idx - 1, 0)]
+    right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
+    off = _peak_offset(left, peak, right)
+    x = base + (idx - hw) + 0.5 + off
+    good = inside & interior & (peak > 0)
+    return owner[good], x[good], yc[good], peak[good]
+
+
+def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """Lower median of values per group (count groups); 0 for empty groups."""
+    order = np.lexsort((values, group))
+    sizes = np.bincount(group, minlength=count)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    mid = starts + np.maximum(sizes - 1, 0) // 2
+    out = np.zeros(count)
+    ne = sizes > 0
+    out[ne] = values[order][mid[ne]]
+    return out
+
+
+def _fit_lines(owner, x, y, weights, count):
+    """Weighted total-least-squares line per group: centre (S, 2), unit direction (S, 2)."""
+    sw = np.maximum(np.bincount(owner, weights, count), 1e-30)
+    mx = np.bincount(owner, weights * x, count) / sw
+    my = np.bincount(owner, weights * y, count) / sw
+    ex = x - mx[owner]
+    ey = y - my[owner]
+    sxx = np.bincount(owner, weights * ex * ex, count)
+    sxy = np.bincount(owner, weights * ex * ey, count)
+    syy = np.bincount(owner, weights * ey * ey, count)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return mx, my, np.cos(theta), np.sin(theta)
+
+
+# -------------------------------------------------------------------------------------------- the detector
+
+
+def _validate(gray) -> np.ndarray:
+    arr = np.asarray(gray)
+    if arr.ndim != 2:
+        raise CalibrationError(
+            f"The image array has shape {arr.shape}; give a 2-D (H, W) grey image to detect lines in."
+        )
+    if (
+        not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer))
+        or arr.dtype == bool
+    ):
+        raise CalibrationError(
+            f"The image has pixel type {arr.dtype}; give a float grey image with values in 0..1."
+        )
+    if arr.shape[0] < 16 or arr.shape[1] < 16:
+        raise CalibrationError(
+            f"The image is only {arr.shape[1]} x {arr.shape[0]} pixels; give an image of at least 16 x 16 "
+            "pixels to detect lines in."
+        )
+    img = np.ascontiguousarray(arr, dtype=np.float32)
+    if not np.all(np.isfinite(img)):
+        raise CalibrationError(
+            "The image contains NaN or infinite pixel values; give an image with finite grey levels in 0..1."
+        )
+    if float(img.max()) - float(img.min()) < 1e-6:
+        raise CalibrationError("The image is flat (one grey level everywhere); it has no edges to detect.")
+    return img
+
+
+def detect_segments(
+    gray: np.ndarray,
+    *,
+    min_length_px: float | None = None,
+    max_work_pixels: int = MAX_WORK_PIXELS,
+    angle_tol_deg: float = ANGLE_TOL_DEG,
+    log_eps: float = 0.0,
+    n_grids: int = N_GRIDS,
+    smooth_sigma: float = SMOOTH_SIGMA,
+    quant: float = QUANT,
+    fine_sigma_px: float = FINE_SIGMA_PX,
+    max_points: int = MAX_POINTS,
+) -> Segments:
+    """Find the straight line segments of a grey image (see the module docstring for the method).
+
+    Args:
+        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other real types are converted).
+        min_length_px: shortest segment returned (full-resolution pixels); None keeps every segment the
+            false-alarm test accepts.
+        max_work_pixels: larger images are reduced by an integer factor for detection (the edge points are
+            still measured at full resolution).
+        angle_tol_deg: LSD's angle tolerance tau (p = tau / 180 deg).
+        log_eps: segments need NFA <= 10 ** -log_eps, i.e. log_nfa >= log_eps (0: at most one false
+            detection per image of noise, on average).
+        n_grids: offset orientation quantisations of the region step.
+        smooth_sigma: Gaussian blur of the work image, work pixels.
+        quant: grey-level quantisation step of the input (2 / 255 for 8-bit photos as in LSD's q = 2).
+        fine_sigma_px: scale of the full-resolution edge filter, pixels.
+        max_points: most edge points per segment (longer segments use every n-th row or column).
+    Returns:
+        Segments, most meaningful first.
+    Raises:
+        CalibrationError: for an array that is not 2-D, smaller than 16 x 16, not finite, or flat.
+    """
+    t_start = time.perf_counter()
+    timings = {}
+    img = _validate(gray)
+    H, W = img.shape
+    tau = math.radians(angle_tol_deg)
+
+    # ---- 1. work image
+    k = max(1, int(math.ceil(math.sqrt(H * W / float(max_work_pixels)))))
+    work = _smooth(_reduce(img, k), smooth_sigma)
+    h, w = work.shape
+
+    # ---- 2. gradient at pixel corners (LSD's 2 x 2 differences)
+    a = work[:-1, :-1]
+    b = work[:-1, 1:]
+    c = work[1:, :-1]
+    d = work[1:, 1:]
+    gx = 0.5 * ((b - a) + (d - c))
+    gy = 0.5 * ((c - a) + (d - b))
+    mag = np.sqrt(gx * gx + gy * gy)
+    valid = mag > quant / math.sin(tau)
+    # Directions near the border are biased by the replicated edge of the blur.
+    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+    gxu = gx * inv
+    gyu = gy * inv
+    gh, gw = valid.shape
+    timings["gradient"] = time.perf_counter() - t_start
+
+    # ---- 3. regions: components of each orientation bin, in n_grids offset quantisations
+    t0 = time.perf_counter()
+    pix = np.flatnonzero(valid.ravel())
+    npix = len(pix)
+    if npix == 0:
+        return _empty(W, H, k, timings)
+    compact = np.full(gh * gw, -1, dtype=np.int32)
+    compact[pix] = np.arange(npix, dtype=np.int32)
+    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
+    n_bins = max(1, int(round(math.pi / tau)))  # bins of width 2 tau over 2 pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
+    pr, pc = np.divmod(pix, gw)
+    pairs_a, pairs_b = [], []
+    for drow, dcol in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        rr, cc = pr + drow, pc + dcol
+        ok = (rr < gh) & (cc >= 0) & (cc < gw)
+        src = np.flatnonzero(ok)
+        dst = compact[rr[ok] * gw + cc[ok]]
+        has = dst >= 0
+        pairs_a.append(src[has].astype(np.int32))
+        pairs_b.append(dst[has])
+    pa = np.concatenate(pairs_a)
+    pb = np.concatenate(pairs_b)
+    node_a, node_b = [], []
+    bins = np.empty((n_grids, npix), dtype=np.int32)
+    for g in range(n_grids):
+        bins[g] = np.floor(unit + g / n_grids).astype(np.int32) % n_bins
+        same = bins[g, pa] == bins[g, pb]
+        node_a.append(pa[same] + g * npix)
+        node_b.append(pb[same] + g * npix)
+    roots = _components(n_grids * npix, np.concatenate(node_a), np.concatenate(node_b))
+    timings["regions"] = time.perf_counter() - t0
+
+    # Small components can never be meaningful: a fully aligned rectangle of n pixels has
+    # log10 NFA = log_tests + n log10(p), so n must exceed log_tests / -log10(p).
+    t0 = time.perf_counter()
+    log_tests = 2.5 * math.log10(float(gw) * gh) + math.log10(2.0)
+    min_size = max(4, int(math.floor((log_tests + log_eps) / -math.log10(tau / math.pi))))
+    sizes = np.bincount(roots, minlength=n_grids * npix)
+    big = sizes[roots] >= min_size
+    nodes = np.flatnonzero(big)
+    uniq, label = np.unique(roots[nodes], return_inverse=True)
+    n_cand = len(uniq)
+    if n_cand == 0:
+        return _empty(W, H, k, timings)
+    node_pix = nodes % npix
+    xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
+    ys = pr[node_pix] + 1.0
+    mg = mag.ravel()[pix][node_pix]
+    ugx = gxu.ravel()[pix][node_pix].astype(np.float64)
+    ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
+    max_samples = 40 * int(math.hypot(gw, gh))
+    rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
+    lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
+
+    # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
+    score = np.full(n_grids * npix, -np.inf)
+    score[nodes] = lnfa[label]
+    grid_score = score.reshape(n_grids, npix)
+    best_grid = np.argmax(grid_score, axis=0)
+    winner_node = best_grid * npix + np.arange(npix)
+    wins = np.zeros(n_grids * npix, dtype=bool)
+    wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
+    won = wins[nodes]
+    kept = np.bincount(label, won, n_cand)
+    good = (kept >= 0.5 * rects.size) & (lnfa >= log_eps) & (kept >= min_size)
+    keep_node = won & good[label]
+    if not np.any(keep_node):
+        return _empty(W, H, k, timings)
+    lab2_u, lab2 = np.unique(label[keep_node], return_inverse=True)
+    n2 = len(lab2_u)
+    sel = keep_node
+    rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
+    lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
+    ok = lnfa >= log_eps
+    timings["validation"] = time.perf_counter() - t0
+
+    # ---- 7. full-resolution edge points
+    t0 = time.perf_counter()
+    idx = np.flatnonzero(ok)
+    seg = _refine(img, rects, idx, k, fine_sigma_px, max_points)
+    timings["refine"] = time.perf_counter() - t0
+    if seg is None:
+        return _empty(W, H, k, timings)
+    keep_idx, endpoints, points, polarity, lines, rms = seg
+    log_nfa = lnfa[idx][keep_idx]
+    lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
+    final = np.ones(len(log_nfa), dtype=bool)
+    if min_length_px is not None:
+        final &= lengths >= float(min_length_px)
+    order = np.flatnonzero(final)[np.argsort(-log_nfa[final], kind="stable")]
+    timings["total"] = time.perf_counter() - t_start
+    return Segments(
+        endpoints=endpoints[order],
+        points=[points[i] for i in order],
+        log_nfa=log_nfa[order],
+        polarity=polarity[order],
+        lines=lines[order],
+        rms_px=rms[order],
+        scale=k,
+        image_size=(W, H),
+        timings=timings,
+    )
+
+
+def _empty(W, H, k, timings) -> Segments:
+    return Segments(
+        endpoints=np.zeros((0, 2, 2)),
+        points=[],
+        log_nfa=np.zeros(0),
+        polarity=np.zeros(0, dtype=np.int8),
+        lines=np.zeros((0, 3)),
+        rms_px=np.zeros(0),
+        scale=k,
+        image_size=(W, H),
+        timings=timings,
+    )
+
+
+def _refine(img, rects: _Rects, idx, k, sigma, max_points):
+    """Edge points, lines and endpoints of the rectangles idx at full resolution (step 7), or None."""
+    if len(idx) == 0:
+        return None
+    H, W = img.shape
+    # Rectangle axis and extent in full-resolution pixels (x_full = k x_work).
+    cx, cy = k * rects.cx[idx], k * rects.cy[idx]
+    dx, dy = rects.dx[idx], rects.dy[idx]
+    nx, ny = rects.nx[idx], rects.ny[idx]
+    ext = 0.5 * k
+    lo_s = k * rects.lmin[idx] - ext
+    hi_s = k * rects.lmax[idx] + ext
+    n_seg = len(idx)
+    vertical = np.abs(dy) >= np.abs(dx)
+    out_owner, out_x, out_y, out_s = [], [], [], []
+    for vert in (True, False):
+        sub = np.flatnonzero(vertical == vert)
+        if len(sub) == 0:
+            continue
+        if vert:
+            image, pcx, pcy, pdx, pdy, pnx = img, cx[sub], cy[sub], dx[sub], dy[sub], nx[sub]
+        else:
+            # Columns of the image are the rows of its transpose: swap x and y.
+            image, pcx, pcy, pdx, pdy, pnx = img.T, cy[sub], cx[sub], dy[sub], dx[sub], ny[sub]
+        e1 = pcy + lo_s[sub] * pdy
+        e2 = pcy + hi_s[sub] * pdy
+        lo, hi = np.minimum(e1, e2), np.maximum(e1, e2)
+        sign = np.where(pnx >= 0, 1.0, -1.0)
+        # Search window: the rectangle's line is good to about a work pixel.
+        hw = 2 + k
+        o, px, py, st = _fine_pass(image, pcx, pcy, pdx, pdy, lo, hi, sign, hw, sigma, max_points)
+        if not vert:
+            px, py = py, px
+        out_owner.append(sub[o])
+        out_x.append(px)
+        out_y.append(py)
+        out_s.append(st)
+    owner = np.concatenate(out_owner)
+    x = np.concatenate(out_x)
+    y = np.concatenate(out_y)
+    strength = np.concatenate(out_s).astype(np.float64)
+    if len(owner) == 0:
+        return None
+    # Sort by segment (stable: keeps the profile order along each segment).
+    order = np.argsort(owner, kind="stable")
+    owner, x, y, strength = owner[order], x[order], y[order], strength[order]
+    n_prof = np.bincount(owner, minlength=n_seg)
+    # Weak peaks: junctions, gaps, the segment's ends.
+    med = _group_median(owner, strength, n_seg)
+    strong = strength >= 0.35 * med[owner]
+    owner, x, y = owner[strong], x[strong], y[strong]
+    # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
+    lx, ly, ldx, ldy = cx, cy, dx, dy
+    res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), 0.1)
+    for _ in range(4):
+        u = res / (4.685 * scale[owner])
+        wts = np.maximum(1.0 - u * u, 0.0) ** 2
+        lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
+        res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), 0.1)
+    inl = np.abs(res) <= 3.5 * scale[owner]
+    owner, x, y = owner[inl], x[inl], y[inl]
+    lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
+    n_in = np.bincount(owner, minlength=n_seg)
+    ok = (n_in >= 5) & (n_in >= 0.5 * n_prof)
+    # Orientation: positive along the dominant axis.
+    flip = np.where(np.abs(ldy) >= np.abs(ldx), ldy < 0, ldx < 0)
+    ldx = np.where(flip, -ldx, ldx)
+    ldy = np.where(flip, -ldy, ldy)
+    s = (x - lx[owner]) * ldx[owner] + (y - ly[owner]) * ldy[owner]
+    res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    starts = np.concatenate([[0], np.cumsum(n_in)[:-1]])
+    ne = n_in > 0
+    smin = np.zeros(n_seg)
+    smax = np.zeros(n_seg)
+    smin[ne] = np.minimum.reduceat(s, starts[ne])
+    smax[ne] = np.maximum.reduceat(s, starts[ne])
+    rms = np.sqrt(np.bincount(owner, res * res, n_seg) / np.maximum(n_in - 2, 1))
+    ok &= smax - smin > 0
+    endpoints = np.stack(
+        [
+            np.stack([lx + smin * ldx, ly + smin * ldy], axis=1),
+            np.stack([lx + smax * ldx, ly + smax * ldy], axis=1),
+        ],
+        axis=1,
+    )
+    # Normal (-dy, dx) and the side of the brighter region (the rectangle's normal points there).
+    na, nb = -ldy, ldx
+    polarity = np.where(na * nx + nb * ny >= 0, 1, -1).astype(np.int8)
+    lines = np.stack([na, nb, -(na * lx + nb * ly)], axis=1)
+    # Points ordered along the segment.
+    order = np.lexsort((s, owner))
+    pts = np.stack([x, y], axis=1)[order]
+    points = np.split(pts, np.cumsum(n_in)[:-1])
+    keep = np.flatnonzero(ok)
+    return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
