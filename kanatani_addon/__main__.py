@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Command line: ``python -m kanatani_addon solve|fuse|motion ...`` (docs/problem-schema.md).
+"""Command line: ``python -m kanatani_addon solve|fuse|motion|detect ...`` (docs/problem-schema.md).
 
 JSON results go to stdout. Any input that cannot be used ends with exit status 2 and exactly one line
 ``error: <sentence>`` on stderr, never a traceback.
@@ -23,6 +23,10 @@ commands:
   fuse RESULT.json ...        fuse the focal lengths of several results of the same camera
                               (Prop. 4, Eqs. 19-20, and the a-posteriori variance of Eq. 21)
   motion A.json B.json        camera motion from result A to result B (Eq. 8)
+  detect IMAGE [-o PROBLEM.json] [--solve] [--principal-point CX CY] [--focal-px F]
+                              find two or three orthogonal line sets in a photo (PNG, or a
+                              .npy grey/colour array) and print the problem JSON (or write it
+                              to -o); with --solve print the result of solving it instead
 
 options:
   -h, --help                  show this help
@@ -107,8 +111,12 @@ def _run(argv):
         if len(rest) != 2:
             raise _UsageError("motion takes exactly two result files, A and B.")
         out = relative_motion_results(_read_json(rest[0]), _read_json(rest[1]))
+    elif cmd == "detect":
+        from ._detect_cli import run_detect
+
+        return run_detect(rest, indent, _json_ready, _UsageError)
     else:
-        raise _UsageError(f"unknown command {cmd!r}; use solve, fuse or motion (see --help).")
+        raise _UsageError(f"unknown command {cmd!r}; use solve, fuse, motion or detect (see --help).")
     sys.stdout.write(json.dumps(_json_ready(out), indent=indent or None, allow_nan=False) + "\n")
     return 0
 

@@ -11,6 +11,7 @@ from .errors import CalibrationError
 from .focal import focal_from_vanishing_points, focal_gradient, focal_variance, fuse_focal_lengths
 from .frame import axis_angle_std_deg, frame_rotation_covariance, frame_rotation_jacobian, orthonormal_frame
 from .intersection import Intersection, common_intersection
+from .line_sets import detect_line_sets, line_sets_from_segments
 from .lines import (
     LineFit,
     endpoint_line_covariance,
@@ -42,6 +43,7 @@ __all__ = [
     "blender_matrix_world",
     "camera_position",
     "common_intersection",
+    "detect_line_sets",
     "endpoint_line_covariance",
     "fit_line",
     "focal_from_vanishing_points",
@@ -53,6 +55,7 @@ __all__ = [
     "image_point",
     "line_nvector_from_endpoints",
     "line_nvectors_with_covariance",
+    "line_sets_from_segments",
     "orthonormal_frame",
     "origin_distance",
     "point_nvectors",

@@ -29,7 +29,9 @@ Method (f unknown unless given; the principal point is given or the image centre
    set's direction is the least-squares common point of its segments' planes (smallest eigenvector of
    sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to the pairwise orthogonality
    conditions; the three directions are replaced by the nearest rotation.
-5. Sets of fewer than ``min_set_lines`` lines are dropped (so a floor or one facade gives two sets); fewer
+5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
+   times that of the strongest set (a few clutter segments that happen to fit the third direction), are
+   dropped (so a floor, one facade or a board gives two sets); fewer
    than two remaining sets is a CalibrationError. Collinear fragments of one edge (the same image line
    within ``merge_px``) are merged into one edge-point line, so that a broken edge counts once. The
    ``max_lines_per_set`` longest lines of each set go into the problem; the others are "spare" (consistent,
@@ -82,6 +84,7 @@ DEFAULTS = {
     "hypotheses": 1500,  # minimal samples (half 2 + 2, half 2 + 1 when f is unknown)
     "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
     "min_set_lines": 3,
+    "min_set_support": 0.15,  # a set's total segment length, as a fraction of the strongest set's
     "merge_px": 1.0,
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
@@ -436,7 +439,13 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     t_cluster = time.perf_counter()
 
     # Step 5: the sets that survive, their collinear fragments merged.
-    kept = [j for j in range(3) if np.sum(labels == j) >= int(opt["min_set_lines"])]
+    support = np.array([L[labels == j].sum() for j in range(3)])
+    kept = [
+        j
+        for j in range(3)
+        if np.sum(labels == j) >= int(opt["min_set_lines"])
+        and support[j] >= float(opt["min_set_support"]) * support.max()
+    ]
     if len(kept) < 2:
         n_dir = len(kept)
         raise CalibrationError(
