@@ -46,8 +46,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    more horizontal) and Y (a floor or a board). Lines are drawn left to right in x and y, bottom to top in
    z. The solver's sign rules (docs/problem-schema.md) then fix the axis signs.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
-   their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`) are dropped and the
-   problem re-solved, until none is dropped (at most ``outlier_rounds`` rounds).
+   their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
+   pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
+   dropped (at most ``outlier_rounds`` rounds). A round drops only the lines above both the threshold and
+   a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
+   pushed over the threshold are judged again without it.
 
 Segments in no set (no vanishing point within tau, a dropped set, or a chi-square outlier) are "rejected";
 their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for display. Pure numpy.
@@ -89,7 +92,7 @@ DEFAULTS = {
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
     "outlier_chi2": CHI2_1_999,
-    "outlier_rounds": 2,
+    "outlier_rounds": 3,
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
 }
@@ -291,8 +294,9 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
     """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2); ends:
-    (n, 2, 2). Two segments join when their directions differ by less than tol_deg and each one's
-    endpoints lie within tol_px of the other's line. Returns a list of index arrays (groups)."""
+    (n, 2, 2). Two segments join when their directions differ by less than tol_deg, each one's endpoints
+    lie within tol_px of the other's line, and they overlap by less than 2 px along it. Returns a list of
+    index arrays (groups)."""
     n = len(ends)
     if n < 2:
         return [np.arange(n)]
@@ -305,7 +309,13 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     rel = ends[None, :, :, :] - c[:, None, None, :]
     dist = np.abs(np.einsum("ijkc,ic->ijk", rel, nu)).max(axis=2)
     cos = np.abs(t @ t.T)
+    # Fragments of one broken edge follow each other along it; two distinct lines that converge towards
+    # their vanishing point can be as close, but they run side by side (their extents overlap).
+    s = np.einsum("jkc,ic->ijk", ends, t)  # (n, n, 2): positions of j's endpoints along i's direction
+    lo, hi = s.min(axis=2), s.max(axis=2)
+    overlap = np.minimum(hi, hi.diagonal()[:, None]) - np.maximum(lo, lo.diagonal()[:, None])
     close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
+    close &= overlap < 2.0
     parent = np.arange(n)
 
     def find(a):
@@ -373,8 +383,11 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     (2,) pixels or None (the image centre); focal_px: a known focal length in pixels, or None (estimated);
     options: see DEFAULTS and the module docstring.
     Returns the problem (docs/problem-schema.md) with edge-point lines and their endpoints, plus
-    "detection": {"segments", "considered", "sets": {name: lines}, "segments_per_set", "merged",
-    "rejected", "outliers", "rejected_segments", "focal_px_initial", "time_s"}.
+    "detection": {"segments" (found), "considered" (long enough), "sets": {name: lines},
+    "segments_per_set": {name: segments}, "line_segments": {name: [[segment indices of each line], ...]},
+    "merged", "spare", "rejected", "outliers" (segments dropped by the chi-square test), "rejected_segments"
+    ([x1, y1, x2, y2] of the rejected ones), "focal_px_initial" (of the clustering), "focal_px" (of the
+    solve), "time_s": {"sets", "solve"}}.
     Raises CalibrationError when there are too few straight edges, only one direction, or the sets do not
     determine the camera.
     """
@@ -541,7 +554,9 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
             axis = result["vanishing_points"][name]["axis"]
             m = R["XYZ".index(axis[-1])]
             chi2 = line_chi2([P for P, _ in sets[name]], m, f, pp, noise, kappa)
-            bad = chi2 > float(opt["outlier_chi2"])
+            # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
+            # near the threshold are judged again once it is gone.
+            bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
             # never drop a set below two lines: the solver needs two, and the worst ones go first
             if bad.any() and len(sets[name]) - bad.sum() < 2:
                 bad[:] = False
@@ -572,6 +587,7 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
         "considered": int(len(usable)),
         "sets": {k: len(v) for k, v in prob["lines"].items()},
         "segments_per_set": {k: int(sum(len(g) for g in members_of[k])) for k in prob["lines"]},
+        "line_segments": {k: [usable[g].tolist() for g in members_of[k]] for k in prob["lines"]},
         "merged": int(merged),
         "spare": int(spare_mask.sum()),
         "rejected": int(len(rejected)),
