@@ -81,20 +81,21 @@ DEFAULTS = {
     "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
     "max_segments": 400,  # the longest ones are kept
     "score_segments": 200,  # the longest ones score the hypotheses
-    "max_lines_per_set": 40,  # the longest lines of each set go into the problem (step 5)
+    "max_lines_per_set": 24,  # the longest lines of each set go into the problem (step 5)
     "max_points_per_line": 16,  # edge points written per line, evenly spread (see step 5)
     "inlier_px": 1.0,  # tau of step 3, pixels
     "hypotheses": 1500,  # minimal samples (half 2 + 2, half 2 + 1 when f is unknown)
     "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
     "min_set_lines": 3,
-    "min_set_support": 0.15,  # a set's total segment length, as a fraction of the strongest set's
+    "min_set_support": 0.05,  # a set's total segment length, as a fraction of the strongest set's
     "merge_px": 1.0,
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
     "outlier_chi2": CHI2_1_999,
-    "outlier_rounds": 3,
+    "outlier_rounds": 1,
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
+    "solver_options": None,  # more problem options (a dict), for benchmarks
 }
 
 
@@ -516,10 +517,13 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
 
     sets = {}
     members_of = {}
+    set_dirs_by, set_len_by, support_by = {}, {}, {}
     for j_pos in range(len(kept)):
         name = names[j_pos]
         sets[name] = [line_of(g, name) for g in groups_per_set[j_pos]]
         members_of[name] = list(groups_per_set[j_pos])
+        set_dirs_by[name], set_len_by[name] = set_dirs[j_pos], set_len[j_pos]
+        support_by[name] = float(set_len[j_pos].sum())
 
     problem = {"image_size": [W, H]}
     if principal_point is not None:
@@ -528,8 +532,10 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
         problem["focal_px"] = float(focal_px)
     if opt["noise_model"] != "auto":
         problem["options"] = {"noise_model": opt["noise_model"]}
+    if opt.get("solver_options"):
+        problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
 
-    def build():
+    def build(sets):
         return {
             **problem,
             "lines": {
@@ -540,41 +546,73 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
         }
 
     # Step 7: the optimal solver and the per-line test.
-    outliers = []
-    result = None
-    for _ in range(int(opt["outlier_rounds"]) + 1):
-        prob = build()
-        result = solve_problem(prob)
-        R = np.asarray(result["rotation"], dtype=float)
-        f = float(result["focal_px"])
-        noise = float(result["noise_px"])
-        kappa = float((result.get("noise_model") or {}).get("angular_noise_deg") or 0.0)
-        dropped = False
-        for name in list(sets):
-            axis = result["vanishing_points"][name]["axis"]
-            m = R["XYZ".index(axis[-1])]
-            chi2 = line_chi2([P for P, _ in sets[name]], m, f, pp, noise, kappa)
-            # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
-            # near the threshold are judged again once it is gone.
-            bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
-            # never drop a set below two lines: the solver needs two, and the worst ones go first
-            if bad.any() and len(sets[name]) - bad.sum() < 2:
-                bad[:] = False
-            if bad.any():
-                dropped = True
-                for i in np.nonzero(bad)[0]:
-                    outliers.extend(members_of[name][i])
-                sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
-                members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
-        if not dropped:
-            break
-    else:
-        prob = build()
-        result = solve_problem(prob)
+    def solve_sets(sets, members_of):
+        sets = dict(sets)
+        members_of = dict(members_of)
+        outliers = []
+        for _ in range(int(opt["outlier_rounds"]) + 1):
+            prob = build(sets)
+            result = solve_problem(prob)
+            R = np.asarray(result["rotation"], dtype=float)
+            f = float(result["focal_px"])
+            noise = float(result["noise_px"])
+            kappa = float((result.get("noise_model") or {}).get("angular_noise_deg") or 0.0)
+            dropped = False
+            for name in list(sets):
+                axis = result["vanishing_points"][name]["axis"]
+                m = R["XYZ".index(axis[-1])]
+                chi2 = line_chi2([P for P, _ in sets[name]], m, f, pp, noise, kappa)
+                # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
+                # near the threshold are judged again once it is gone.
+                bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
+                # never drop a set below two lines: the solver needs two
+                if bad.any() and len(sets[name]) - bad.sum() < 2:
+                    bad[:] = False
+                if bad.any():
+                    dropped = True
+                    for i in np.nonzero(bad)[0]:
+                        outliers.extend(members_of[name][i])
+                    sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                    members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
+            if not dropped:
+                return prob, result, members_of, outliers
+        prob = build(sets)
+        return prob, solve_problem(prob), members_of, outliers
+
+    def without(name):
+        """The sets without one of three, renamed by the two-set rule of step 6."""
+        rest = [k for k in sets if k != name]
+        new = _name_sets([set_dirs_by[k] for k in rest], [set_len_by[k] for k in rest])
+        return (
+            {new[i]: sets[k] for i, k in enumerate(rest)},
+            {new[i]: members_of[k] for i, k in enumerate(rest)},
+        )
+
+    # With three sets the weakest one may be clutter that happens to fit the third direction, or a
+    # direction that spoils more than it helps: the two strongest sets are solved too, and the solution
+    # with the smaller focal-length uncertainty wins (the solver's sigma_f includes the orthogonality misfit
+    # of three sets). With f known the three sets are kept.
+    candidates = []
+    first_error = None
+    try:
+        candidates.append(solve_sets(sets, members_of))
+    except CalibrationError as err:
+        first_error = err
+    if len(sets) == 3 and (focal_px is None or first_error is not None):
+        weakest = min(sets, key=lambda k: support_by[k])
+        try:
+            candidates.append(solve_sets(*without(weakest)))
+        except CalibrationError as err:
+            first_error = first_error or err
+    if not candidates:
+        raise first_error
+    prob, result, members_of, outliers = min(
+        candidates, key=lambda c: float(c[1].get("focal_std_px") or 0.0) if focal_px is None else 0.0
+    )
     t_end = time.perf_counter()
 
     in_sets = np.zeros(n_total, dtype=bool)
-    for name in sets:
+    for name in members_of:
         for g in members_of[name]:
             in_sets[usable[g]] = True
     considered = np.zeros(n_total, dtype=bool)
