@@ -1,0 +1,377 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One-click calibration (issue 12): line sets found automatically, no hand marks.
+
+    python bench/detect.py            # York half, city renders, samples; writes bench/DETECT.md + picture
+    python bench/detect.py --quick    # a few photos of each
+    python bench/run.py --only detect # the same section inside the full report (RESULTS.md)
+
+Sections:
+- York Urban, training half (../shared, read in place): the first half of the photo list sorted by name,
+  with the dataset's principal point and f unknown. Beside it, on the same photos: ours on the hand-labelled
+  segments (3 sets when labelled, else the 2 horizontal ones), the two-line method on the labelled
+  segments, and our line sets on OpenCV's LSD segments (dev-only comparison of the segment detector).
+- City renders (bench/city_scenes.py): known f, R, principal point; many Manhattan edges plus clutter, blur
+  and noise; the principal point is given.
+- The bundled samples: the rendered boards (truth and hand-marked problem) and the OpenCV chessboard photos
+  (their hand-marked problems); detection gets the principal point of the hand-marked problem.
+- Speed: the split (segments, sets, solve) per 640 x 480 York photo in this Python.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for p in (HERE, ROOT):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+from kanatani_addon.io.png import read_png_gray  # noqa: E402
+from kanatani_addon.nvector import CalibrationError, detect_line_sets, solve_problem  # noqa: E402
+from kanatani_addon.nvector.edges import luminance  # noqa: E402
+from kanatani_addon.nvector.line_sets import line_sets_from_segments  # noqa: E402
+
+YORK = os.path.join(os.path.dirname(ROOT), "shared", "datasets", "york_urban_train")
+SAMPLES = os.path.join(ROOT, "samples")
+
+
+def _read_jpg_gray(path):
+    from PIL import Image  # dev-only: the add-on reads photos through Blender or io/png.py
+
+    return luminance(np.asarray(Image.open(path).convert("RGB")))
+
+
+def _solve(prob):
+    try:
+        r = solve_problem(prob)
+    except CalibrationError as err:
+        return None, str(err)
+    return r, None
+
+
+def _detect(gray, pp=None, focal=None):
+    """(problem or None, result or None, error or None)."""
+    try:
+        prob = detect_line_sets(gray, principal_point=pp, focal_px=focal)
+    except CalibrationError as err:
+        return None, None, str(err)
+    r, err = _solve(prob)
+    return prob, r, err
+
+
+def york_photos(quick=False):
+    paths = sorted(glob.glob(os.path.join(YORK, "*", "*.json")))
+    half = paths[: (len(paths) + 1) // 2]
+    return half[:6] if quick else half
+
+
+def york_run(quick=False, log=print):
+    from baselines import BaselineFailure, two_line
+    from lsd_standin import lsd_segments
+    from methods import run_ours
+    from real import _lines_problem, york_case
+
+    paths = york_photos(quick)
+    if not paths:
+        return None
+    rows = []
+    for path in paths:
+        case = york_case(path)
+        name, f_true, pp = case["name"], case["f"], list(case["pp"])
+        gray = _read_jpg_gray(os.path.join(os.path.dirname(path), name + ".jpg"))
+        rec = {"name": name, "f": f_true}
+        prob, r, err = _detect(gray, pp)
+        if r is not None:
+            d = prob["detection"]
+            rec["ours"] = {
+                "df": r["focal_px"] - f_true,
+                "f_std": r.get("focal_std_px"),
+                "sets": d["sets"],
+                "segments": d["segments"],
+                "rejected": d["rejected"],
+                "outliers": d["outliers"],
+                "time_s": d["time_s"],
+            }
+        else:
+            rec["ours"] = {"error": err}
+        # our line sets on LSD's segments (dev-only)
+        try:
+            t0 = time.perf_counter()
+            segs = lsd_segments(gray)
+            t_lsd = time.perf_counter() - t0
+            p2 = line_sets_from_segments(segs, case["size"], pp)
+            r2, err2 = _solve(p2)
+            rec["lsd"] = {"df": r2["focal_px"] - f_true, "t_lsd": t_lsd} if r2 else {"error": err2}
+        except CalibrationError as e:
+            rec["lsd"] = {"error": str(e)}
+        # the labelled segments
+        n = len(case["groups"])
+        lab = run_ours(_lines_problem(case, 3 if n == 3 else 2))
+        rec["labelled"] = {"df": lab["f"] - f_true} if lab["error"] is None else {"error": lab["error"]}
+        if case["groups"][:2] == [1, 3]:
+            try:
+                rec["two_line"] = {"df": two_line(case["lines"], case["pp"])["f"] - f_true}
+            except BaselineFailure as e:
+                rec["two_line"] = {"error": str(e)}
+        else:
+            rec["two_line"] = {"error": "the two horizontal groups are not both labelled"}
+        rows.append(rec)
+        o = rec["ours"]
+        log(f"york {name}: ours {o.get('df', o.get('error'))}")
+    return rows
+
+
+def city_run(quick=False, log=print):
+    from city_scenes import render_city
+
+    rows = []
+    for seed in range(3 if quick else 16):
+        t0 = time.perf_counter()
+        sc = render_city(seed)
+        t_render = time.perf_counter() - t0
+        prob, r, err = _detect(sc.image, list(sc.principal_point))
+        rec = {"seed": seed, "f": sc.focal_px, "size": list(sc.image.shape[::-1]), "t_render": t_render}
+        if r is not None:
+            rec.update(
+                rel=r["focal_px"] / sc.focal_px - 1,
+                sets=prob["detection"]["sets"],
+                time_s=prob["detection"]["time_s"],
+            )
+        else:
+            rec["error"] = err
+        rows.append(rec)
+        log(f"city {seed}: {rec.get('rel', rec.get('error'))}")
+    return rows
+
+
+def samples_run(log=print):
+    with open(os.path.join(SAMPLES, "index.json")) as fh:
+        index = json.load(fh)["samples"]
+    rows = []
+    for key, s in sorted(index.items()):
+        if "lens" in key:
+            continue  # the detection is a pinhole one; board_lens has distorted lines
+        marked_path = os.path.join(SAMPLES, s.get("problem_lines") or s["problem"])
+        with open(marked_path) as fh:
+            marked = json.load(fh)
+        r_marked, err = _solve(marked)
+        if r_marked is None:
+            continue
+        gray = read_png_gray(os.path.join(SAMPLES, s["image"]))
+        prob, r, err = _detect(gray, marked.get("principal_point"))
+        rec = {"name": key, "f_marked": r_marked["focal_px"]}
+        if r is not None:
+            rec.update(
+                f=r["focal_px"],
+                rel=r["focal_px"] / r_marked["focal_px"] - 1,
+                sets=prob["detection"]["sets"],
+                time_s=prob["detection"]["time_s"],
+            )
+        else:
+            rec["error"] = err
+        rows.append(rec)
+        log(f"sample {key}: {rec.get('rel', rec.get('error'))}")
+    return rows
+
+
+def pictures(out_path, york_names=("P1020177", "P1040812", "P1020845")):
+    """Detected sets drawn on a few photos: x red, y green, z blue, rejected grey."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from city_scenes import render_city
+
+    panels = []
+    for nm in york_names:
+        jpg = os.path.join(YORK, nm, nm + ".jpg")
+        if os.path.exists(jpg):
+            with open(os.path.join(YORK, nm, nm + ".json")) as fh:
+                pp = json.load(fh)["principal_point"]
+            panels.append((f"York {nm}", _read_jpg_gray(jpg), pp))
+    sc = render_city(1)
+    panels.append(("city render, seed 1", sc.image, list(sc.principal_point)))
+    panels.append(("samples/board", read_png_gray(os.path.join(SAMPLES, "board", "board.png")), None))
+    with open(os.path.join(SAMPLES, "opencv_chessboard", "left11.problem.json")) as fh:
+        pp11 = json.load(fh).get("principal_point")
+    panels.append(
+        ("chessboard left11", read_png_gray(os.path.join(SAMPLES, "opencv_chessboard", "left11.png")), pp11)
+    )
+    cols = 3
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.2 * rows))
+    colours = {"x": "#e41a1c", "y": "#4daf4a", "z": "#377eb8"}
+    for ax, (title, gray, pp) in zip(np.ravel(axes), panels, strict=False):
+        ax.imshow(gray, cmap="gray", vmin=0, vmax=1, extent=(0, gray.shape[1], gray.shape[0], 0))
+        prob, r, err = _detect(gray, pp)
+        if prob is not None:
+            for s in prob["detection"]["rejected_segments"]:
+                ax.plot([s[0], s[2]], [s[1], s[3]], color="0.75", lw=0.6)
+            for k, lines in prob["lines"].items():
+                for ln in lines:
+                    e = ln["endpoints"]
+                    ax.plot([e[0], e[2]], [e[1], e[3]], color=colours[k], lw=1.6)
+            n = ", ".join(f"{k} {v}" for k, v in prob["detection"]["sets"].items())
+            ftxt = f"f = {r['focal_px']:.0f} px" if r else f"solve: {err[:40]}"
+            title = f"{title}: {n}; {ftxt}"
+        else:
+            title = f"{title}: {err[:50]}"
+        ax.set_title(title, fontsize=8)
+        ax.set_axis_off()
+    for ax in np.ravel(axes)[len(panels) :]:
+        ax.set_axis_off()
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=90)
+    plt.close(fig)
+
+
+def run(quick=False, log=print):
+    return {
+        "york": york_run(quick, log),
+        "city": city_run(quick, log),
+        "samples": samples_run(log),
+    }
+
+
+# --------------------------------------------------------------------------------------------- report
+def _med(v):
+    return float(np.median(v)) if len(v) else float("nan")
+
+
+def summary(res):
+    out = {}
+    york = res.get("york") or []
+    if york:
+        for key in ("ours", "lsd", "labelled", "two_line"):
+            ok = [abs(r[key]["df"]) for r in york if "df" in r.get(key, {})]
+            out[f"york_{key}"] = {
+                "n": len(york),
+                "ok": len(ok),
+                "median_abs_df": _med(ok),
+                "p80_abs_df": float(np.percentile(ok, 80)) if ok else float("nan"),
+            }
+        t = [r["ours"]["time_s"] for r in york if "time_s" in r["ours"]]
+        if t:
+            out["york_time"] = {k: _med([x[k] for x in t]) for k in ("segments", "sets", "solve", "total")}
+    city = res.get("city") or []
+    if city:
+        ok = [abs(r["rel"]) for r in city if "rel" in r]
+        out["city"] = {"n": len(city), "ok": len(ok), "median_abs_rel": _med(ok)}
+    return out
+
+
+def markdown(res, picture=None):
+    s = summary(res)
+    L = ["## Detection: one-click calibration (issue 12)\n"]
+    L.append(
+        "Line sets found automatically (segments.py, then line_sets.py) and solved with solve_problem; no "
+        "hand marks. f is unknown, the principal point given (the dataset's, the render's, or the "
+        "hand-marked problem's).\n"
+    )
+    if "york_ours" in s:
+        L.append("### York Urban, training half (first half of the sorted photo list)\n")
+        L.append("| method | photos | failed | median \\|Δf\\| px | p80 \\|Δf\\| px |")
+        L.append("|---|---|---|---|---|")
+        names = {
+            "ours": "**ours, detected** (segments.py + line_sets.py)",
+            "lsd": "our line sets on OpenCV LSD segments (dev-only)",
+            "labelled": "ours on the hand-labelled segments",
+            "two_line": "two-line method on the labelled segments",
+        }
+        for k, label in names.items():
+            v = s[f"york_{k}"]
+            failed = v["n"] - v["ok"]
+            L.append(f"| {label} | {v['n']} | {failed} | {v['median_abs_df']:.1f} | {v['p80_abs_df']:.1f} |")
+        L.append("")
+        L.append("Per photo (Δf px; ours detected / LSD / labelled / two-line; sets found):\n")
+        L.append("| photo | ours | LSD | labelled | two-line | sets | time s (segments + sets + solve) |")
+        L.append("|---|---|---|---|---|---|---|")
+        for r in res["york"]:
+
+            def cell(k, r=r):
+                v = r.get(k, {})
+                return f"{v['df']:+.1f}" if "df" in v else "fail"
+
+            o = r["ours"]
+            sets = ", ".join(f"{a} {b}" for a, b in o.get("sets", {}).items())
+            t = o.get("time_s")
+            tt = f"{t['segments']:.2f} + {t['sets']:.2f} + {t['solve']:.2f}" if t else ""
+            L.append(
+                f"| {r['name']} | {cell('ours')} | {cell('lsd')} | {cell('labelled')} | {cell('two_line')} "
+                f"| {sets} | {tt} |"
+            )
+        L.append("")
+    if "york_time" in s:
+        t = s["york_time"]
+        L.append(
+            f"Speed per 640 x 480 York photo (median, this machine, shared with other jobs): segments "
+            f"{t['segments']:.3f} s, line sets {t['sets']:.3f} s, solve and outlier test {t['solve']:.3f} s, "
+            f"total {t['total']:.3f} s.\n"
+        )
+    if "city" in s:
+        c = s["city"]
+        L.append("### City renders (bench/city_scenes.py, 640 x 480, known f)\n")
+        L.append(
+            f"{c['n']} scenes, {c['n'] - c['ok']} failed; median |Δf|/f = {100 * c['median_abs_rel']:.2f}%.\n"
+        )
+        L.append("| seed | f px | Δf/f | sets |")
+        L.append("|---|---|---|---|")
+        for r in res["city"]:
+            sets = ", ".join(f"{a} {b}" for a, b in r.get("sets", {}).items())
+            rel = f"{100 * r['rel']:+.2f}%" if "rel" in r else "fail: " + r["error"][:60]
+            L.append(f"| {r['seed']} | {r['f']:.1f} | {rel} | {sets} |")
+        L.append("")
+    if res.get("samples"):
+        L.append("### Bundled samples: detected vs hand-marked\n")
+        L.append("| sample | f hand-marked px | f detected px | difference | sets |")
+        L.append("|---|---|---|---|---|")
+        for r in res["samples"]:
+            sets = ", ".join(f"{a} {b}" for a, b in r.get("sets", {}).items())
+            if "rel" in r:
+                L.append(
+                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {sets} |"
+                )
+            else:
+                L.append(f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | |")
+        L.append("")
+    if picture:
+        L.append(f"![detected line sets]({picture})\n")
+        L.append("x red, y green, z blue, rejected segments grey.\n")
+    return L
+
+
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=HERE)
+    args = ap.parse_args(argv)
+    t0 = time.time()
+
+    def log(msg):
+        print(f"[{time.time() - t0:7.1f} s] {msg}", flush=True)
+
+    res = run(args.quick, log)
+    pic = os.path.join(args.out, "plot_detect.png")
+    pictures(pic)
+    with open(os.path.join(args.out, "DETECT.md"), "w") as fh:
+        fh.write("# Detection benchmark\n\n")
+        fh.write(f"Generated by `python bench/detect.py{' --quick' if args.quick else ''}` in ")
+        fh.write(f"{(time.time() - t0) / 60:.1f} min.\n\n")
+        fh.write("\n".join(markdown(res, "plot_detect.png")) + "\n")
+    log(f"wrote {os.path.join(args.out, 'DETECT.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
