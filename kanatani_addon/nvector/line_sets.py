@@ -71,6 +71,7 @@ __all__ = [
     "DEFAULTS",
     "detect_line_sets",
     "line_chi2",
+    "robust_angular_noise_deg",
     "line_sets_from_segments",
 ]
 
@@ -88,11 +89,14 @@ DEFAULTS = {
     "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
     "min_set_lines": 3,
     "min_set_support": 0.05,  # a set's total segment length, as a fraction of the strongest set's
+    "weak_set_support": 0.15,  # ... below which a third set needs the check of step 7
+    "two_set_focal_rsd": 0.03,  # sigma_f / f of the two strong sets below which they judge the third
     "merge_px": 1.0,
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
     "outlier_chi2": CHI2_1_999,
-    "outlier_rounds": 1,
+    "outlier_rounds": 2,
+    "robust_kappa": True,  # the test's angular noise: robust (median) rather than the solver's ML one
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
     "solver_options": None,  # more problem options (a dict), for benchmarks
@@ -100,6 +104,18 @@ DEFAULTS = {
 
 
 # ------------------------------------------------------------------------------------------ the test
+def _chi2_parts(lines, direction, focal_px, principal_point, noise_px):
+    """num (N,) = (n, m)^2 and the two parts of (m, V[n] m): c0 (N,) from Appendix A at noise_px, and c1
+    (N,) the factor of an angular variance kappa^2 (radians^2), so chi2 = num / (c0 + kappa^2 c1)."""
+    m = np.asarray(direction, dtype=float)
+    m = m / np.linalg.norm(m)
+    cen, dirs, cnt, s2 = _fit_many(lines)
+    bundle = LineBundle(cen, dirs, cnt, s2, noise_px, principal_point)
+    n, a, b = bundle.parts(float(focal_px))
+    ma, mb = a @ m, b @ m
+    return (n @ m) ** 2, bundle.wa0 * ma**2 + bundle.wb_endpoint * mb**2, mb**2
+
+
 def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noise_deg=0.0):
     """Chi-square of each line against a vanishing direction, one degree of freedom (Appendix A).
 
@@ -111,16 +127,32 @@ def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noi
     A line whose N-vector n has covariance V[n] agrees with the direction m when (n, m) = 0, and
     (n, m)^2 / (m, V[n] m) is then chi-square with one degree of freedom. Returns (N,) floats.
     """
-    m = np.asarray(direction, dtype=float)
-    m = m / np.linalg.norm(m)
-    cen, dirs, cnt, s2 = _fit_many(lines)
-    bundle = LineBundle(
-        cen, dirs, cnt, s2, noise_px, principal_point, angular_variance=math.radians(angular_noise_deg) ** 2
-    )
-    n, V = bundle.at(float(focal_px))
-    num = (n @ m) ** 2
-    den = np.einsum("i,nij,j->n", m, V, m)
-    return num / np.maximum(den, 1e-300)
+    num, c0, c1 = _chi2_parts(lines, direction, focal_px, principal_point, noise_px)
+    return num / np.maximum(c0 + math.radians(angular_noise_deg) ** 2 * c1, 1e-300)
+
+
+def robust_angular_noise_deg(parts):
+    """A per-line angular noise kappa (degrees) estimated robustly: the kappa at which the median of the
+    lines' chi-square statistics is the median of chi2(1), 0.4549. parts: list of (num, c0, c1) of
+    _chi2_parts, one per set. 0 when Appendix A alone already gives a median at or below it. Unlike a
+    maximum-likelihood fit, up to half the lines may be outliers without inflating kappa."""
+    num = np.concatenate([p[0] for p in parts])
+    c0 = np.concatenate([p[1] for p in parts])
+    c1 = np.concatenate([p[2] for p in parts])
+    target = 0.45493642311957283  # scipy.stats.chi2.ppf(0.5, 1)
+
+    def med(k2):
+        return float(np.median(num / np.maximum(c0 + k2 * c1, 1e-300)))
+
+    if med(0.0) <= target:
+        return 0.0
+    lo, hi = 0.0, math.radians(10.0) ** 2
+    if med(hi) > target:
+        return 10.0
+    for _ in range(60):  # bisection on kappa^2: the median falls monotonically as kappa grows
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if med(mid) > target else (lo, mid)
+    return math.degrees(math.sqrt(0.5 * (lo + hi)))
 
 
 # ------------------------------------------------------------------------------------ the geometry
@@ -556,12 +588,18 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
             R = np.asarray(result["rotation"], dtype=float)
             f = float(result["focal_px"])
             noise = float(result["noise_px"])
-            kappa = float((result.get("noise_model") or {}).get("angular_noise_deg") or 0.0)
+            parts = {}
+            for name in sets:
+                m = R["XYZ".index(result["vanishing_points"][name]["axis"][-1])]
+                parts[name] = _chi2_parts([P for P, _ in sets[name]], m, f, pp, noise)
+            if opt["robust_kappa"]:
+                kappa2 = math.radians(robust_angular_noise_deg(list(parts.values()))) ** 2
+            else:
+                kappa2 = math.radians(float(result["noise_model"].get("angular_noise_deg") or 0.0)) ** 2
             dropped = False
             for name in list(sets):
-                axis = result["vanishing_points"][name]["axis"]
-                m = R["XYZ".index(axis[-1])]
-                chi2 = line_chi2([P for P, _ in sets[name]], m, f, pp, noise, kappa)
+                num, c0, c1 = parts[name]
+                chi2 = num / np.maximum(c0 + kappa2 * c1, 1e-300)
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
                 bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
@@ -588,27 +626,62 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
             {new[i]: members_of[k] for i, k in enumerate(rest)},
         )
 
-    # With three sets the weakest one may be clutter that happens to fit the third direction, or a
-    # direction that spoils more than it helps: the two strongest sets are solved too, and the solution
-    # with the smaller focal-length uncertainty wins (the solver's sigma_f includes the orthogonality misfit
-    # of three sets). With f known the three sets are kept.
-    candidates = []
+    # With three sets the weakest one may be clutter that happens to fit the third direction at the
+    # hypothesis' focal length. The two strongest sets are solved alone too; the weakest set is kept when
+    # most of its lines (by length) pass the chi-square test against the third direction that the two
+    # strong sets predict (their R's third row), at that solution's f and noise. When one of the two
+    # solves fails (f undetermined from the two strong sets, say), the other one is taken.
     first_error = None
+    full = two = None
     try:
-        candidates.append(solve_sets(sets, members_of))
+        full = solve_sets(sets, members_of)
     except CalibrationError as err:
         first_error = err
-    if len(sets) == 3 and (focal_px is None or first_error is not None):
+    if len(sets) == 3:
         weakest = min(sets, key=lambda k: support_by[k])
+        two_sets, two_members = without(weakest)
         try:
-            candidates.append(solve_sets(*without(weakest)))
+            two = solve_sets(two_sets, two_members)
         except CalibrationError as err:
             first_error = first_error or err
-    if not candidates:
+        well_determined = two is not None and float(two[1].get("focal_std_px") or 0.0) <= float(
+            opt["two_set_focal_rsd"]
+        ) * float(two[1]["focal_px"])
+        if full is not None and two is not None and not well_determined:
+            # the third direction that the two strong sets predict is too uncertain to judge the weak set
+            # by: it stays when it is well supported
+            if support_by[weakest] < float(opt["weak_set_support"]) * max(support_by.values()):
+                full = None
+        elif full is not None and two is not None:
+            r2 = two[1]
+            R2 = np.asarray(r2["rotation"], dtype=float)
+            f2, noise2 = float(r2["focal_px"]), float(r2["noise_px"])
+            strong = [
+                _chi2_parts(
+                    [P for P, _ in two_sets[k]],
+                    R2["XYZ".index(r2["vanishing_points"][k]["axis"][-1])],
+                    f2,
+                    pp,
+                    noise2,
+                )
+                for k in two_sets
+            ]
+            kappa = robust_angular_noise_deg(strong)
+            lines_w = [P for P, _ in sets[weakest]]
+            chi2 = line_chi2(lines_w, R2[2], f2, pp, noise2, kappa)
+            lw = np.array([float(L[g].sum()) for g in members_of[weakest]])
+            passed = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum())
+            if passed < 0.5:
+                full = None
+        elif two is None and full is not None:
+            # the two strong sets alone do not determine the camera, and the weak one cannot be checked
+            # against them: keep it only when it is well supported
+            if support_by[weakest] < float(opt["weak_set_support"]) * max(support_by.values()):
+                full = None
+    chosen = full or two
+    if chosen is None:
         raise first_error
-    prob, result, members_of, outliers = min(
-        candidates, key=lambda c: float(c[1].get("focal_std_px") or 0.0) if focal_px is None else 0.0
-    )
+    prob, result, members_of, outliers = chosen
     t_end = time.perf_counter()
 
     in_sets = np.zeros(n_total, dtype=bool)
