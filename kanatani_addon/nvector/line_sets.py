@@ -70,6 +70,7 @@ __all__ = [
     "CHI2_1_999",
     "DEFAULTS",
     "detect_line_sets",
+    "estimate_radial_distortion",
     "line_chi2",
     "robust_angular_noise_deg",
     "line_sets_from_segments",
@@ -96,7 +97,9 @@ DEFAULTS = {
     "refine_rounds": 4,
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
-    "robust_kappa": True,  # the test's angular noise: robust (median) rather than the solver's ML one
+    "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
+    "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
+    "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
     "solver_options": None,  # more problem options (a dict), for benchmarks
@@ -131,28 +134,97 @@ def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noi
     return num / np.maximum(c0 + math.radians(angular_noise_deg) ** 2 * c1, 1e-300)
 
 
-def robust_angular_noise_deg(parts):
-    """A per-line angular noise kappa (degrees) estimated robustly: the kappa at which the median of the
-    lines' chi-square statistics is the median of chi2(1), 0.4549. parts: list of (num, c0, c1) of
-    _chi2_parts, one per set. 0 when Appendix A alone already gives a median at or below it. Unlike a
-    maximum-likelihood fit, up to half the lines may be outliers without inflating kappa."""
+def robust_angular_noise_deg(parts, quantile=0.5):
+    """A per-line angular noise kappa (degrees) estimated robustly: the kappa at which the given quantile
+    of the lines' chi-square statistics is that quantile of chi2(1). parts: list of (num, c0, c1) of
+    _chi2_parts, one per set. 0 when Appendix A alone already gives a quantile at or below it. Unlike a
+    maximum-likelihood fit, up to 1 - quantile of the lines may be outliers without inflating kappa."""
     num = np.concatenate([p[0] for p in parts])
     c0 = np.concatenate([p[1] for p in parts])
     c1 = np.concatenate([p[2] for p in parts])
-    target = 0.45493642311957283  # scipy.stats.chi2.ppf(0.5, 1)
+    # the quantile of chi2(1): the square of the normal quantile (1 + q) / 2
+    target = _normal_quantile(0.5 * (1.0 + quantile)) ** 2
 
-    def med(k2):
-        return float(np.median(num / np.maximum(c0 + k2 * c1, 1e-300)))
+    def stat(k2):
+        return float(np.quantile(num / np.maximum(c0 + k2 * c1, 1e-300), quantile))
 
-    if med(0.0) <= target:
+    if stat(0.0) <= target:
         return 0.0
     lo, hi = 0.0, math.radians(10.0) ** 2
-    if med(hi) > target:
+    if stat(hi) > target:
         return 10.0
-    for _ in range(60):  # bisection on kappa^2: the median falls monotonically as kappa grows
+    for _ in range(60):  # bisection on kappa^2: the quantile falls monotonically as kappa grows
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if med(mid) > target else (lo, mid)
+        lo, hi = (mid, hi) if stat(mid) > target else (lo, mid)
     return math.degrees(math.sqrt(0.5 * (lo + hi)))
+
+
+def _normal_quantile(p):
+    """Inverse of the standard normal distribution function (bisection on math.erf; p in (0, 1))."""
+    lo, hi = -10.0, 10.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if 0.5 * (1.0 + math.erf(mid / math.sqrt(2.0))) < p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+# ------------------------------------------------------------------------------------------ the lens
+def _undistort(P, pp, lam):
+    """u = c + d (1 + lam |d|^2), d = P - c: the first-order undistortion of radial lens distortion,
+    pixels. P (..., 2)."""
+    d = np.asarray(P, dtype=float) - pp
+    return pp + d * (1.0 + lam * np.sum(d * d, axis=-1, keepdims=True))
+
+
+def _straightness(lines, pp, lam):
+    """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2)."""
+    und = [_undistort(P, pp, lam) for P in lines]
+    counts = np.array([len(p) for p in und])
+    Q = np.concatenate(und)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
+    q = Q - np.repeat(cen, counts, axis=0)
+    sxx = np.add.reduceat(q[:, 0] ** 2, starts)
+    syy = np.add.reduceat(q[:, 1] ** 2, starts)
+    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+    return float(np.sum(np.maximum(minor, 0.0)))
+
+
+def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gain=0.002):
+    """Plumb-line calibration of one radial coefficient: the lam of u = c + d (1 + lam |d|^2) (c the
+    principal point, d = u_photo - c, pixels) that makes the lines straightest.
+
+    lines: list of (K_i, 2) edge points of straight scene edges, pixels; scale: a length in pixels (the
+    image's long side); the search runs over lam (scale / 2)^2 in [-limit, limit] (golden section).
+    Returns lam (1 / pixels^2), or 0 when it lowers the residual sum of squares by less than min_gain of
+    its value at lam = 0 (no distortion worth modelling)."""
+    pp = np.asarray(principal_point, dtype=float)
+    long_lines = [np.asarray(P, dtype=float) for P in lines if len(P) >= 5]
+    if len(long_lines) < 4:
+        return 0.0
+    unit = 1.0 / (0.5 * scale) ** 2
+    a, b = -limit, limit
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = _straightness(long_lines, pp, c * unit), _straightness(long_lines, pp, d * unit)
+    for _ in range(40):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = _straightness(long_lines, pp, c * unit)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = _straightness(long_lines, pp, d * unit)
+    mu = 0.5 * (a + b)
+    f0, f1 = _straightness(long_lines, pp, 0.0), _straightness(long_lines, pp, mu * unit)
+    if not f1 < (1.0 - min_gain) * f0:
+        return 0.0
+    return mu * unit
 
 
 # ------------------------------------------------------------------------------------ the geometry
@@ -567,15 +639,46 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     if opt.get("solver_options"):
         problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
 
-    def build(sets):
-        return {
+    # Step 6b: the lens (beyond the paper). Barrel distortion bows long lines, and a straight line fitted
+    # to a bowed edge lies towards its bulge, which moves every vanishing point outwards (f too large).
+    # With estimate_lens, one radial coefficient is fitted to the lines' straightness (plumb-line
+    # calibration); the solves inside run on the undistorted points (pinhole, fast), and the problem keeps
+    # the photo's points with the equivalent "lens_distortion" k1 (docs/problem-schema.md).
+    lam = 0.0
+    if opt["estimate_lens"]:
+        # the long segments of the sets, with all their edge points (a merged line may join pieces of
+        # edges that are straight only together)
+        plumb = [
+            np.asarray(pts_all[usable[i]], dtype=float)
+            for k in members_of
+            for g in members_of[k]
+            for i in g
+            if L[i] >= 0.1 * s
+        ]
+        lam = estimate_radial_distortion(plumb, pp, s)
+    if lam != 0.0:
+        for k in sets:
+            sets[k] = [
+                (_undistort(P, pp, lam), _undistort(e.reshape(2, 2), pp, lam).ravel(), P, e)
+                for P, e in sets[k]
+            ]
+    else:
+        for k in sets:
+            sets[k] = [(P, e, P, e) for P, e in sets[k]]
+
+    def build(sets, photo=False):
+        """The problem of the current sets: undistorted points (photo False, for the solves inside) or the
+        photo's points with the lens (photo True, the returned problem)."""
+        i = 2 if photo else 0
+        out = {
             **problem,
             "lines": {
-                k: [{"edge_points": P.tolist(), "endpoints": e.tolist()} for P, e in sets[k]]
+                k: [{"edge_points": ln[i].tolist(), "endpoints": ln[i + 1].tolist()} for ln in sets[k]]
                 for k in ("x", "y", "z")
                 if k in sets
             },
         }
+        return out
 
     # Step 7: the optimal solver and the per-line test.
     def solve_sets(sets, members_of):
@@ -591,9 +694,10 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
             parts = {}
             for name in sets:
                 m = R["XYZ".index(result["vanishing_points"][name]["axis"][-1])]
-                parts[name] = _chi2_parts([P for P, _ in sets[name]], m, f, pp, noise)
+                parts[name] = _chi2_parts([ln[0] for ln in sets[name]], m, f, pp, noise)
             if opt["robust_kappa"]:
-                kappa2 = math.radians(robust_angular_noise_deg(list(parts.values()))) ** 2
+                q = float(opt["kappa_quantile"])
+                kappa2 = math.radians(robust_angular_noise_deg(list(parts.values()), q)) ** 2
             else:
                 kappa2 = math.radians(float(result["noise_model"].get("angular_noise_deg") or 0.0)) ** 2
             dropped = False
@@ -613,9 +717,9 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
                     sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
                     members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
             if not dropped:
-                return prob, result, members_of, outliers
+                return prob, result, members_of, outliers, sets
         prob = build(sets)
-        return prob, solve_problem(prob), members_of, outliers
+        return prob, solve_problem(prob), members_of, outliers, sets
 
     def without(name):
         """The sets without one of three, renamed by the two-set rule of step 6."""
@@ -658,7 +762,7 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
             f2, noise2 = float(r2["focal_px"]), float(r2["noise_px"])
             strong = [
                 _chi2_parts(
-                    [P for P, _ in two_sets[k]],
+                    [ln[0] for ln in two_sets[k]],
                     R2["XYZ".index(r2["vanishing_points"][k]["axis"][-1])],
                     f2,
                     pp,
@@ -666,8 +770,8 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
                 )
                 for k in two_sets
             ]
-            kappa = robust_angular_noise_deg(strong)
-            lines_w = [P for P, _ in sets[weakest]]
+            kappa = robust_angular_noise_deg(strong, float(opt["kappa_quantile"]))
+            lines_w = [ln[0] for ln in sets[weakest]]
             chi2 = line_chi2(lines_w, R2[2], f2, pp, noise2, kappa)
             lw = np.array([float(L[g].sum()) for g in members_of[weakest]])
             passed = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum())
@@ -681,7 +785,14 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     chosen = full or two
     if chosen is None:
         raise first_error
-    prob, result, members_of, outliers = chosen
+    prob, result, members_of, outliers, _ = chosen
+    lens_k1 = None
+    if lam != 0.0:
+        # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
+        # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
+        lens_k1 = -lam * float(result["focal_px"]) ** 2
+        prob = build(chosen[4], photo=True)
+        prob["lens_distortion"] = {"k1": lens_k1}
     t_end = time.perf_counter()
 
     in_sets = np.zeros(n_total, dtype=bool)
@@ -706,6 +817,7 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
         "rejected_segments": E_all[rejected].reshape(-1, 4).tolist(),
         "focal_px_initial": float(phi * s),
         "focal_px": float(result["focal_px"]),
+        "lens_k1": lens_k1,
         "time_s": {
             "sets": t_cluster - t0,
             "solve": t_end - t_cluster,
