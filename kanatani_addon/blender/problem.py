@@ -22,10 +22,11 @@ import numpy as np
 
 from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
-from .properties import MIN_EDGE_POINTS, line_edge_points, set_edge_points
+from ..ui.tool import GRID_POINT_COUNT
+from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
+from .live import once_per_change
 
 AXES = ("X", "Y", "Z")
-GRID_POINT_COUNT = 9
 
 
 def image_size(image):
@@ -72,8 +73,8 @@ def stored_float(value):
 def problem_line(line, digest=False):
     """The LINE of the problem JSON for a line mark: {"edge_points", "endpoints"} for an edge-point line,
     else [x1, y1, x2, y2]. With ``digest`` the edge points are given by a digest of their stored values
-    (for :func:`marks_digest`, which runs at every redraw of the overlay: thousands of snapped points are
-    hashed much faster than they are written out)."""
+    (for :func:`marks_digest`: thousands of snapped points are hashed much faster than they are written
+    out)."""
     segment = stored_floats([line.p1[0], line.p1[1], line.p2[0], line.p2[1]])
     points = line_edge_points(line)
     if points is None:
@@ -218,6 +219,39 @@ def marks_digest(image):
     return problem_digest(problem_from_settings(image.kanatani, size, strict=False, digest=True))
 
 
+def solved_marks_digest(problem):
+    """:func:`marks_digest` of the marks a strict problem (:func:`problem_from_image`) was built from,
+    derived from the problem itself, so that a solve builds it once.
+
+    For marks complete enough to solve, the strict and the non-strict conversion give the same problem; the
+    digest form only replaces each line's edge points by the SHA-1 of their 32-bit values, which the
+    stored floats of the problem give back exactly (:func:`stored_floats`).
+    """
+    lines = problem.get("lines")
+    if not lines:
+        return problem_digest(problem)
+    hashed = {}
+    for key, entries in lines.items():
+        hashed[key] = [
+            {
+                "edge_points_sha1": hashlib.sha1(
+                    np.asarray(entry["edge_points"], dtype=np.float32).tobytes()
+                ).hexdigest(),
+                "endpoints": entry["endpoints"],
+            }
+            if isinstance(entry, dict)
+            else entry
+            for entry in entries
+        ]
+    return problem_digest(dict(problem, lines=hashed))
+
+
+def cached_marks_digest(image):
+    """:func:`marks_digest`, computed once per change of the marks (live.once_per_change) rather than at
+    every redraw of the overlay and the panels."""
+    return once_per_change(image, "marks_digest", lambda: marks_digest(image))
+
+
 def result_from_image(image):
     """The last result stored on the image (a dict of docs/problem-schema.md), or None."""
     text = image.kanatani.result_json
@@ -234,6 +268,13 @@ def result_is_current(image):
     """True when the stored result was solved from the image's current marks and settings."""
     settings = image.kanatani
     return bool(settings.result_json) and settings.result_digest == marks_digest(image)
+
+
+def shown_result_is_current(image):
+    """:func:`result_is_current` for drawing (overlay, panels): the marks' digest comes from
+    :func:`cached_marks_digest`."""
+    settings = image.kanatani
+    return bool(settings.result_json) and settings.result_digest == cached_marks_digest(image)
 
 
 # --- import -----------------------------------------------------------------------------------------------
@@ -318,17 +359,7 @@ def _parse_problem_marks(problem, size):
     """
     if not isinstance(problem, dict):
         raise CalibrationError("The marks file must hold a JSON object (docs/problem-schema.md).")
-    width, height = size
-    if "image_size" in problem:
-        try:
-            w, h = (int(v) for v in problem["image_size"])
-        except (TypeError, ValueError):
-            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
-        if (w, h) != (int(width), int(height)):
-            raise CalibrationError(
-                f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
-                "open the image the marks belong to."
-            )
+    _check_image_size(problem, size)
     marks = {
         "mode": None,
         "sets": [],
@@ -345,6 +376,37 @@ def _parse_problem_marks(problem, size):
         "lens_distortion": None,
         "two_point_edge_lines": 0,
     }
+    _parse_settings(problem, marks)
+    has_grid = problem.get("grid") is not None
+    has_lines = problem.get("lines") is not None
+    if has_grid and has_lines:
+        raise CalibrationError('The marks file has both "lines" and "grid"; keep one of them.')
+    if not has_grid and not has_lines:
+        raise CalibrationError('The marks file has neither "lines" nor "grid"; there is nothing to import.')
+    if has_grid:
+        _parse_grid(problem["grid"], marks)
+    else:
+        _parse_line_sets(problem, marks)
+        _parse_reference(problem, marks)
+    return marks
+
+
+def _check_image_size(problem, size):
+    width, height = size
+    if "image_size" in problem:
+        try:
+            w, h = (int(v) for v in problem["image_size"])
+        except (TypeError, ValueError):
+            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
+        if (w, h) != (int(width), int(height)):
+            raise CalibrationError(
+                f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
+                "open the image the marks belong to."
+            )
+
+
+def _parse_settings(problem, marks):
+    """The principal point, noise level, known focal length and lens distortion of a marks file."""
     if "principal_point" in problem and problem["principal_point"] is not None:
         marks["principal_point"] = _finite_pair(problem["principal_point"], '"principal_point"')
     if problem.get("line_noise_px") is not None:
@@ -360,30 +422,35 @@ def _parse_problem_marks(problem, size):
         raise CalibrationError(message) from None
     marks["estimate_principal_point"] = bool(problem.get("estimate_principal_point", False))
 
-    has_grid = problem.get("grid") is not None
-    has_lines = problem.get("lines") is not None
-    if has_grid and has_lines:
-        raise CalibrationError('The marks file has both "lines" and "grid"; keep one of them.')
-    if not has_grid and not has_lines:
-        raise CalibrationError('The marks file has neither "lines" nor "grid"; there is nothing to import.')
 
-    if has_grid:
-        grid = problem["grid"]
-        if (
-            not isinstance(grid, dict)
-            or not isinstance(grid.get("points"), list)
-            or len(grid["points"]) != GRID_POINT_COUNT
-        ):
-            raise CalibrationError('"grid" must hold "points": a list of nine [x, y] pairs, P1..P9.')
-        marks["mode"] = "GRID"
-        marks["grid_points"] = [
-            None if p is None else _finite_pair(p, f"Grid point P{i + 1}")
-            for i, p in enumerate(grid["points"])
-        ]
-        if grid.get("square_size") is not None:
-            marks["square_size"] = _positive(grid["square_size"], '"square_size"')
-        return marks
+def _parse_grid(grid, marks):
+    if (
+        not isinstance(grid, dict)
+        or not isinstance(grid.get("points"), list)
+        or len(grid["points"]) != GRID_POINT_COUNT
+    ):
+        raise CalibrationError('"grid" must hold "points": a list of nine [x, y] pairs, P1..P9.')
+    marks["mode"] = "GRID"
+    marks["grid_points"] = [
+        None if p is None else _finite_pair(p, f"Grid point P{i + 1}") for i, p in enumerate(grid["points"])
+    ]
+    if grid.get("square_size") is not None:
+        marks["square_size"] = _positive(grid["square_size"], '"square_size"')
 
+
+def _set_axis(axes, key):
+    """(axis, negate) of the line set under ``key`` ("x", "y", "z") from the file's "axes"."""
+    spec = str(axes.get(key, "+" + key.upper())).strip().upper()
+    if spec in AXES:
+        spec = "+" + spec
+    if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
+        raise CalibrationError(
+            f'"axes"."{key}" is {axes.get(key)!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".'
+        )
+    return spec[1], spec[0] == "-"
+
+
+def _parse_line_sets(problem, marks):
     lines = problem["lines"]
     if not isinstance(lines, dict) or not lines:
         raise CalibrationError('"lines" must be an object with line lists under "x", "y" and "z".')
@@ -398,14 +465,7 @@ def _parse_problem_marks(problem, size):
         items = lines[key]
         if not isinstance(items, list):
             raise CalibrationError(f'"lines"."{key}" must be a list of lines.')
-        spec = str(axes.get(key, "+" + key.upper())).strip().upper()
-        if spec in AXES:
-            spec = "+" + spec
-        if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
-            raise CalibrationError(
-                f'"axes"."{key}" is {axes.get(key)!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".'
-            )
-        axis, negate = spec[1], spec[0] == "-"
+        axis, negate = _set_axis(axes, key)
         if axis in used:
             raise CalibrationError(
                 f'Two line sets are mapped to the {axis} axis in "axes"; give each its own.'
@@ -421,6 +481,8 @@ def _parse_problem_marks(problem, size):
     if unknown:
         raise CalibrationError(f'Unknown line set {unknown[0]!r} in "lines"; use "x", "y" and "z".')
 
+
+def _parse_reference(problem, marks):
     if problem.get("scale") is not None:
         scale = problem["scale"]
         if not isinstance(scale, dict):
@@ -432,7 +494,6 @@ def _parse_problem_marks(problem, size):
     elif problem.get("origin") is not None:
         marks["reference"] = "ORIGIN"
         marks["origin"] = _finite_pair(problem["origin"], '"origin"')
-    return marks
 
 
 def write_marks(settings, marks):

@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Focal length from two orthogonal vanishing points, its variance, and fusion over images.
 
-Eq. (17), Prop. 3 (Eq. 18, with the erratum of NOTES.md) and Prop. 4 (Eqs. 19-20) with the a-posteriori
-variance of Eq. (21). N-vectors are in the camera frame (x right, y down, z forward); f in pixels.
+Eq. (17), Prop. 3 (Eq. 18, with the erratum in docs/paper-notes.md) and Prop. 4 (Eqs. 19-20) with the
+a-posteriori variance of Eq. (21). N-vectors are in the camera frame (x right, y down, z forward); f in
+pixels.
 """
 
 import math
@@ -10,7 +11,7 @@ import math
 import numpy as np
 
 from .errors import CalibrationError
-from .fast3 import sym_quad
+from .vec3 import sym_quad
 
 # |m3 m3'| below this: a vanishing point is at infinity and Eq. (17) is 0/0.
 _INFINITY_PRODUCT = 1e-14
