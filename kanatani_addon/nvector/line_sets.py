@@ -65,6 +65,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .lines import LineBundle
+from .stats import chi2_quantile
 
 __all__ = [
     "CHI2_1_999",
@@ -76,8 +77,8 @@ __all__ = [
     "line_sets_from_segments",
 ]
 
-# The 99.9% point of chi-square with one degree of freedom (scipy.stats.chi2.ppf(0.999, 1)).
-CHI2_1_999 = 10.827566170662733
+# The 99.9% point of chi-square with one degree of freedom (10.8276).
+CHI2_1_999 = chi2_quantile(0.999, 1)
 
 DEFAULTS = {
     "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
@@ -142,8 +143,7 @@ def robust_angular_noise_deg(parts, quantile=0.5):
     num = np.concatenate([p[0] for p in parts])
     c0 = np.concatenate([p[1] for p in parts])
     c1 = np.concatenate([p[2] for p in parts])
-    # the quantile of chi2(1): the square of the normal quantile (1 + q) / 2
-    target = _normal_quantile(0.5 * (1.0 + quantile)) ** 2
+    target = chi2_quantile(quantile, 1)
 
     def stat(k2):
         return float(np.quantile(num / np.maximum(c0 + k2 * c1, 1e-300), quantile))
@@ -157,18 +157,6 @@ def robust_angular_noise_deg(parts, quantile=0.5):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if stat(mid) > target else (lo, mid)
     return math.degrees(math.sqrt(0.5 * (lo + hi)))
-
-
-def _normal_quantile(p):
-    """Inverse of the standard normal distribution function (bisection on math.erf; p in (0, 1))."""
-    lo, hi = -10.0, 10.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        if 0.5 * (1.0 + math.erf(mid / math.sqrt(2.0))) < p:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
 
 
 # ------------------------------------------------------------------------------------------ the lens
@@ -222,7 +210,13 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
             fd = _straightness(long_lines, pp, d * unit)
     mu = 0.5 * (a + b)
     f0, f1 = _straightness(long_lines, pp, 0.0), _straightness(long_lines, pp, mu * unit)
-    if not f1 < (1.0 - min_gain) * f0:
+    n_points = sum(len(P) for P in long_lines)
+    dof = n_points - 2 * len(long_lines) - 1
+    # significant (an F-like test at 99.9% on one parameter), worth it (min_gain of the residual sum) and
+    # visible (the RMS residual falls by at least 0.01 px)
+    significant = dof > 0 and (f0 - f1) > chi2_quantile(0.999, 1) * f1 / dof
+    visible = math.sqrt(f0 / n_points) - math.sqrt(f1 / n_points) >= 0.01
+    if not (significant and visible and f1 < (1.0 - min_gain) * f0):
         return 0.0
     return mu * unit
 
@@ -487,120 +481,160 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     arrays, pixels), as segments.detect_segments returns; image_size: (W, H) pixels; principal_point:
     (2,) pixels or None (the image centre); focal_px: a known focal length in pixels, or None (estimated);
     options: see DEFAULTS and the module docstring.
-    Returns the problem (docs/problem-schema.md) with edge-point lines and their endpoints, plus
-    "detection": {"segments" (found), "considered" (long enough), "sets": {name: lines},
-    "segments_per_set": {name: segments}, "line_segments": {name: [[segment indices of each line], ...]},
-    "merged", "spare", "rejected", "outliers" (segments dropped by the chi-square test), "rejected_segments"
-    ([x1, y1, x2, y2] of the rejected ones), "focal_px_initial" (of the clustering), "focal_px" (of the
-    solve), "time_s": {"sets", "solve"}}.
+    Returns the problem (docs/problem-schema.md) with edge-point lines and their endpoints (and
+    "lens_distortion" when a lens was estimated), plus "detection": {"segments" (found), "considered"
+    (long enough), "sets": {name: lines}, "segments_per_set": {name: segments}, "line_segments": {name:
+    [[segment indices of each line], ...]}, "merged", "spare", "rejected", "outliers" (segments dropped by
+    the chi-square test), "rejected_segments" ([x1, y1, x2, y2] of the rejected ones), "focal_px_initial"
+    (of the clustering), "focal_px" (of the last solve), "lens_k1" (or None), "time_s": {"sets", "solve"}}.
     Raises CalibrationError when there are too few straight edges, only one direction, or the sets do not
     determine the camera.
     """
-    from .problem import solve_problem  # the problem module is large; imported on use
-
     t0 = time.perf_counter()
-    opt = _options(options)
-    W, H, pp = _image_size_and_pp(image_size, principal_point)
-    s = float(max(W, H))
-    E_all = np.asarray(segments.endpoints, dtype=float).reshape(-1, 2, 2)
-    pts_all = list(segments.points)
-    n_total = len(E_all)
-    min_len = opt["min_length_px"]
-    if min_len is None:
-        min_len = max(10.0, 0.025 * s)
-    L_all = np.linalg.norm(E_all[:, 1] - E_all[:, 0], axis=1)
-    usable = np.nonzero((L_all >= min_len) & np.array([len(p) >= 3 for p in pts_all], dtype=bool))[0]
-    usable = usable[np.argsort(-L_all[usable], kind="stable")][: int(opt["max_segments"])]
-    if len(usable) < 4:
-        raise CalibrationError(
-            f"The photo has too few long straight edges ({len(usable)} of at least {min_len:.0f} px); "
-            "use a photo with more straight lines (buildings, a room, a board) or mark the lines by hand."
-        )
-    E = E_all[usable]
-    L = L_all[usable]
-    ends_s = (E - pp) / s
-    mid = ends_s.mean(axis=1)
-    t = (E[:, 1] - E[:, 0]) / L[:, None]
-    half = 0.5 * L
-    hom = np.concatenate([ends_s, np.ones((len(E), 2, 1))], axis=2)
-    lines = _normalise(np.cross(hom[:, 0], hom[:, 1]))
-    phi_given = None if focal_px is None else float(focal_px) / s
-    fr = tuple(float(v) for v in opt["focal_range"])
-    rng = np.random.default_rng(int(opt["seed"]))
-    tau = float(opt["inlier_px"])
-
-    D, phi = _hypotheses(lines, L / L.sum(), phi_given, fr, int(opt["hypotheses"]), rng)
-    if len(D) == 0:
-        raise CalibrationError(
-            "The straight edges of the photo do not meet at perpendicular vanishing points for any "
-            "plausible focal length; use a photo of a scene with perpendicular lines, or mark them by hand."
-        )
-    ns = int(opt["score_segments"])  # the segments are sorted longest first
-    score = _score(D, phi, mid[:ns], t[:ns], half[:ns], L[:ns], tau)
-    best = int(np.argmax(score))
-    D, phi, labels = _refine(
-        D[best],
-        float(phi[best]),
-        lines,
-        mid,
-        t,
-        half,
-        L,
-        tau,
-        int(opt["refine_rounds"]),
-        phi_given is None,
-        fr,
-        int(opt["min_set_lines"]),
-    )
-    if phi_given is not None:
-        phi = phi_given
+    work = _Work(segments, image_size, principal_point, focal_px, _options(options))
+    work.cluster()
+    work.make_sets()
     t_cluster = time.perf_counter()
+    work.estimate_lens()
+    prob, result, members_of, outliers, final_sets = work.choose()
+    lens_k1 = None
+    if work.lam != 0.0:
+        # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
+        # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
+        lens_k1 = -work.lam * float(result["focal_px"]) ** 2
+        prob = work.build(final_sets, photo=True)
+        prob["lens_distortion"] = {"k1": lens_k1}
+    prob["detection"] = work.detection(prob, result, members_of, outliers, lens_k1)
+    prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
+    return prob
 
-    # Step 5: the sets that survive, their collinear fragments merged.
-    support = np.array([L[labels == j].sum() for j in range(3)])
-    kept = [
-        j
-        for j in range(3)
-        if np.sum(labels == j) >= int(opt["min_set_lines"])
-        and support[j] >= float(opt["min_set_support"]) * support.max()
-    ]
-    if len(kept) < 2:
-        n_dir = len(kept)
-        raise CalibrationError(
-            (
-                "The photo's straight edges run in only one direction"
-                if n_dir == 1
-                else "The photo has no group of straight edges that meet at one vanishing point"
+
+class _Work:
+    """The state of one line_sets_from_segments call, step by step (module docstring)."""
+
+    def __init__(self, segments, image_size, principal_point, focal_px, opt):
+        """Step 1: the usable segments, longest first, and their geometry in scaled centred coordinates."""
+        self.opt = opt
+        W, H, pp = _image_size_and_pp(image_size, principal_point)
+        self.W, self.H, self.pp, self.s = W, H, pp, float(max(W, H))
+        self.principal_point, self.focal_px = principal_point, focal_px
+        self.E_all = np.asarray(segments.endpoints, dtype=float).reshape(-1, 2, 2)
+        self.pts_all = list(segments.points)
+        min_len = opt["min_length_px"]
+        if min_len is None:
+            min_len = max(10.0, 0.025 * self.s)
+        L_all = np.linalg.norm(self.E_all[:, 1] - self.E_all[:, 0], axis=1)
+        enough = np.array([len(p) >= 3 for p in self.pts_all], dtype=bool).reshape(-1)
+        usable = np.nonzero((L_all >= min_len) & enough)[0]
+        self.usable = usable[np.argsort(-L_all[usable], kind="stable")][: int(opt["max_segments"])]
+        if len(self.usable) < 4:
+            raise CalibrationError(
+                f"The photo has too few long straight edges ({len(self.usable)} of at least {min_len:.0f} "
+                "px); use a photo with more straight lines (buildings, a room, a board) or mark the lines by "
+                "hand."
             )
-            + "; calibration needs two perpendicular directions (for example horizontal edges of two walls, "
-            "or the rows and columns of a board). Use another photo or mark the lines by hand."
-        )
-    groups_per_set = []
-    spare = []
-    merged = 0
-    for j in kept:
-        members = np.nonzero(labels == j)[0]
-        groups = _merge_collinear(
-            [pts_all[usable[i]] for i in members], E[members], float(opt["merge_px"]), opt["merge_angle_deg"]
-        )
-        merged += len(members) - len(groups)
-        groups = [members[g] for g in groups]
-        # the longest lines (by their summed segment length) go into the problem
-        groups.sort(key=lambda g: -float(L[g].sum()))
-        cap = int(opt["max_lines_per_set"])
-        spare.extend(i for g in groups[cap:] for i in g)
-        groups_per_set.append(groups[:cap])
-    set_dirs, set_len = [], []
-    for groups in groups_per_set:
-        members = np.concatenate(groups)
-        set_dirs.append(t[members])
-        set_len.append(L[members])
-    names = _name_sets(set_dirs, set_len)
+        self.E = E = self.E_all[self.usable]
+        self.L = L = L_all[self.usable]
+        ends_s = (E - pp) / self.s
+        self.mid = ends_s.mean(axis=1)
+        self.t = (E[:, 1] - E[:, 0]) / L[:, None]
+        self.half = 0.5 * L
+        hom = np.concatenate([ends_s, np.ones((len(E), 2, 1))], axis=2)
+        self.lines = _normalise(np.cross(hom[:, 0], hom[:, 1]))
+        self.lam = 0.0
 
-    def line_of(group, name):
+    def cluster(self):
+        """Steps 2-4: the best orthogonal frame and the segments' labels."""
+        opt = self.opt
+        phi_given = None if self.focal_px is None else float(self.focal_px) / self.s
+        fr = tuple(float(v) for v in opt["focal_range"])
+        rng = np.random.default_rng(int(opt["seed"]))
+        tau = float(opt["inlier_px"])
+        L = self.L
+        D, phi = _hypotheses(self.lines, L / L.sum(), phi_given, fr, int(opt["hypotheses"]), rng)
+        if len(D) == 0:
+            raise CalibrationError(
+                "The straight edges of the photo do not meet at perpendicular vanishing points for any "
+                "plausible focal length; use a photo of a scene with perpendicular lines, or mark them by "
+                "hand."
+            )
+        ns = int(opt["score_segments"])  # the segments are sorted longest first
+        score = _score(D, phi, self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
+        best = int(np.argmax(score))
+        geometry = (self.lines, self.mid, self.t, self.half, L, tau)
+        D, phi, self.labels = _refine(
+            D[best],
+            float(phi[best]),
+            *geometry,
+            int(opt["refine_rounds"]),
+            phi_given is None,
+            fr,
+            int(opt["min_set_lines"]),
+        )
+        self.phi = phi if phi_given is None else phi_given
+
+    def make_sets(self):
+        """Steps 5-6: the surviving sets, collinear fragments merged, the longest lines, named."""
+        opt, labels, L = self.opt, self.labels, self.L
+        support = np.array([L[labels == j].sum() for j in range(3)])
+        kept = [
+            j
+            for j in range(3)
+            if np.sum(labels == j) >= int(opt["min_set_lines"])
+            and support[j] >= float(opt["min_set_support"]) * support.max()
+        ]
+        if len(kept) < 2:
+            raise CalibrationError(
+                (
+                    "The photo's straight edges run in only one direction"
+                    if len(kept) == 1
+                    else "The photo has no group of straight edges that meet at one vanishing point"
+                )
+                + "; calibration needs two perpendicular directions (for example horizontal edges of two "
+                "walls, or the rows and columns of a board). Use another photo or mark the lines by hand."
+            )
+        groups_per_set, self.spare, self.merged = [], [], 0
+        for j in kept:
+            members = np.nonzero(labels == j)[0]
+            groups = _merge_collinear(
+                [self.pts_all[self.usable[i]] for i in members],
+                self.E[members],
+                float(opt["merge_px"]),
+                opt["merge_angle_deg"],
+            )
+            self.merged += len(members) - len(groups)
+            groups = [members[g] for g in groups]
+            # the longest lines (by their summed segment length) go into the problem
+            groups.sort(key=lambda g: -float(L[g].sum()))
+            cap = int(opt["max_lines_per_set"])
+            self.spare.extend(i for g in groups[cap:] for i in g)
+            groups_per_set.append(groups[:cap])
+        set_dirs = [self.t[np.concatenate(g)] for g in groups_per_set]
+        set_len = [L[np.concatenate(g)] for g in groups_per_set]
+        names = _name_sets(set_dirs, set_len)
+        self.sets, self.members_of = {}, {}
+        self.dirs_by, self.len_by, self.support_by = {}, {}, {}
+        for j_pos in range(len(kept)):
+            name = names[j_pos]
+            self.sets[name] = [self._line_of(g, name) for g in groups_per_set[j_pos]]
+            self.members_of[name] = list(groups_per_set[j_pos])
+            self.dirs_by[name], self.len_by[name] = set_dirs[j_pos], set_len[j_pos]
+            self.support_by[name] = float(set_len[j_pos].sum())
+        problem = {"image_size": [self.W, self.H]}
+        if self.principal_point is not None:
+            problem["principal_point"] = [float(self.pp[0]), float(self.pp[1])]
+        if self.focal_px is not None:
+            problem["focal_px"] = float(self.focal_px)
+        if opt["noise_model"] != "auto":
+            problem["options"] = {"noise_model": opt["noise_model"]}
+        if opt.get("solver_options"):
+            problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
+        self.problem = problem
+
+    def _line_of(self, group, name):
         """One edge-point line from a group of collinear segments, drawn by the rule of step 6."""
-        P = np.concatenate([np.asarray(pts_all[usable[i]], dtype=float) for i in group])
-        e = E[group].reshape(-1, 2)
+        P = np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in group])
+        e = self.E[group].reshape(-1, 2)
         c = P.mean(axis=0)
         q = P - c
         w, vecs = np.linalg.eigh(q.T @ q)
@@ -612,89 +646,79 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
         else:
             u = u if u[1] < 0 else -u
         P = P[np.argsort(q @ u, kind="stable")]
-        k = int(opt["max_points_per_line"])
+        k = int(self.opt["max_points_per_line"])
         if len(P) > k:
             P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
         sproj = (e - c) @ u
-        endpoints = np.r_[c + sproj.min() * u, c + sproj.max() * u]
-        return P, endpoints
+        return P, np.r_[c + sproj.min() * u, c + sproj.max() * u]
 
-    sets = {}
-    members_of = {}
-    set_dirs_by, set_len_by, support_by = {}, {}, {}
-    for j_pos in range(len(kept)):
-        name = names[j_pos]
-        sets[name] = [line_of(g, name) for g in groups_per_set[j_pos]]
-        members_of[name] = list(groups_per_set[j_pos])
-        set_dirs_by[name], set_len_by[name] = set_dirs[j_pos], set_len[j_pos]
-        support_by[name] = float(set_len[j_pos].sum())
-
-    problem = {"image_size": [W, H]}
-    if principal_point is not None:
-        problem["principal_point"] = [float(pp[0]), float(pp[1])]
-    if focal_px is not None:
-        problem["focal_px"] = float(focal_px)
-    if opt["noise_model"] != "auto":
-        problem["options"] = {"noise_model": opt["noise_model"]}
-    if opt.get("solver_options"):
-        problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
-
-    # Step 6b: the lens (beyond the paper). Barrel distortion bows long lines, and a straight line fitted
-    # to a bowed edge lies towards its bulge, which moves every vanishing point outwards (f too large).
-    # With estimate_lens, one radial coefficient is fitted to the lines' straightness (plumb-line
-    # calibration); the solves inside run on the undistorted points (pinhole, fast), and the problem keeps
-    # the photo's points with the equivalent "lens_distortion" k1 (docs/problem-schema.md).
-    lam = 0.0
-    if opt["estimate_lens"]:
-        # the long segments of the sets, with all their edge points (a merged line may join pieces of
-        # edges that are straight only together)
-        plumb = [
-            np.asarray(pts_all[usable[i]], dtype=float)
-            for k in members_of
-            for g in members_of[k]
-            for i in g
-            if L[i] >= 0.1 * s
-        ]
-        lam = estimate_radial_distortion(plumb, pp, s)
-    if lam != 0.0:
-        for k in sets:
-            sets[k] = [
-                (_undistort(P, pp, lam), _undistort(e.reshape(2, 2), pp, lam).ravel(), P, e)
-                for P, e in sets[k]
+    def estimate_lens(self):
+        """Step 6b (beyond the paper). Barrel distortion bows long lines, and a straight line fitted to a
+        bowed edge lies towards its bulge, which moves every vanishing point outwards (f too large). With
+        estimate_lens, one radial coefficient is fitted to the lines' straightness (plumb-line
+        calibration); the solves inside run on the undistorted points (pinhole, fast), and the problem
+        keeps the photo's points with the equivalent "lens_distortion" k1 (docs/problem-schema.md). Each
+        line becomes (undistorted points, undistorted endpoints, photo points, photo endpoints)."""
+        pp, lam = self.pp, 0.0
+        if self.opt["estimate_lens"] and self.focal_px is None:
+            # the long segments of the sets, with all their edge points (a merged line may join pieces of
+            # edges that are straight only together)
+            plumb = [
+                np.asarray(self.pts_all[self.usable[i]], dtype=float)
+                for k in self.members_of
+                for g in self.members_of[k]
+                for i in g
+                if self.L[i] >= 0.1 * self.s
             ]
-    else:
-        for k in sets:
-            sets[k] = [(P, e, P, e) for P, e in sets[k]]
+            lam = estimate_radial_distortion(plumb, pp, self.s)
+        self.lam = lam
+        for k in self.sets:
+            if lam != 0.0:
+                self.sets[k] = [
+                    (_undistort(P, pp, lam), _undistort(e.reshape(2, 2), pp, lam).ravel(), P, e)
+                    for P, e in self.sets[k]
+                ]
+            else:
+                self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
 
-    def build(sets, photo=False):
-        """The problem of the current sets: undistorted points (photo False, for the solves inside) or the
-        photo's points with the lens (photo True, the returned problem)."""
+    def build(self, sets, photo=False):
+        """The problem of the given sets: undistorted points (photo False, for the solves inside) or the
+        photo's points (photo True, the returned problem; the caller adds the lens)."""
         i = 2 if photo else 0
-        out = {
-            **problem,
+        return {
+            **self.problem,
             "lines": {
                 k: [{"edge_points": ln[i].tolist(), "endpoints": ln[i + 1].tolist()} for ln in sets[k]]
                 for k in ("x", "y", "z")
                 if k in sets
             },
         }
-        return out
 
-    # Step 7: the optimal solver and the per-line test.
-    def solve_sets(sets, members_of):
-        sets = dict(sets)
-        members_of = dict(members_of)
-        outliers = []
+    def _parts(self, sets, result):
+        R = np.asarray(result["rotation"], dtype=float)
+        f, noise = float(result["focal_px"]), float(result["noise_px"])
+        return {
+            k: _chi2_parts(
+                [ln[0] for ln in sets[k]],
+                R["XYZ".index(result["vanishing_points"][k]["axis"][-1])],
+                f,
+                self.pp,
+                noise,
+            )
+            for k in sets
+        }
+
+    def solve_sets(self, sets, members_of):
+        """Step 7: solve, drop the clear chi-square outliers, solve again (outlier_rounds times).
+        Returns (problem, result, members_of, outlier segment indices, sets)."""
+        from .problem import solve_problem  # the problem package is large; imported on use
+
+        opt = self.opt
+        sets, members_of, outliers = dict(sets), dict(members_of), []
         for _ in range(int(opt["outlier_rounds"]) + 1):
-            prob = build(sets)
+            prob = self.build(sets)
             result = solve_problem(prob)
-            R = np.asarray(result["rotation"], dtype=float)
-            f = float(result["focal_px"])
-            noise = float(result["noise_px"])
-            parts = {}
-            for name in sets:
-                m = R["XYZ".index(result["vanishing_points"][name]["axis"][-1])]
-                parts[name] = _chi2_parts([ln[0] for ln in sets[name]], m, f, pp, noise)
+            parts = self._parts(sets, result)
             if opt["robust_kappa"]:
                 q = float(opt["kappa_quantile"])
                 kappa2 = math.radians(robust_angular_noise_deg(list(parts.values()), q)) ** 2
@@ -718,112 +742,93 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
                     members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
             if not dropped:
                 return prob, result, members_of, outliers, sets
-        prob = build(sets)
+        prob = self.build(sets)
         return prob, solve_problem(prob), members_of, outliers, sets
 
-    def without(name):
+    def _without(self, name):
         """The sets without one of three, renamed by the two-set rule of step 6."""
-        rest = [k for k in sets if k != name]
-        new = _name_sets([set_dirs_by[k] for k in rest], [set_len_by[k] for k in rest])
+        rest = [k for k in self.sets if k != name]
+        new = _name_sets([self.dirs_by[k] for k in rest], [self.len_by[k] for k in rest])
         return (
-            {new[i]: sets[k] for i, k in enumerate(rest)},
-            {new[i]: members_of[k] for i, k in enumerate(rest)},
+            {new[i]: self.sets[k] for i, k in enumerate(rest)},
+            {new[i]: self.members_of[k] for i, k in enumerate(rest)},
         )
 
-    # With three sets the weakest one may be clutter that happens to fit the third direction at the
-    # hypothesis' focal length. The two strongest sets are solved alone too; the weakest set is kept when
-    # most of its lines (by length) pass the chi-square test against the third direction that the two
-    # strong sets predict (their R's third row), at that solution's f and noise. When one of the two
-    # solves fails (f undetermined from the two strong sets, say), the other one is taken.
-    first_error = None
-    full = two = None
-    try:
-        full = solve_sets(sets, members_of)
-    except CalibrationError as err:
-        first_error = err
-    if len(sets) == 3:
-        weakest = min(sets, key=lambda k: support_by[k])
-        two_sets, two_members = without(weakest)
+    def choose(self):
+        """Step 7 with the third set in question. The weakest of three may be clutter that happens to fit
+        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too;
+        when their f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when
+        most of its lines (by length) pass the chi-square test against the third direction they predict
+        (the row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise
+        it is kept when its support is at least weak_set_support of the strongest set's. When one solve
+        fails (f undetermined by the two strong sets, say), the other is taken. Returns solve_sets' tuple."""
+        opt, first_error, full, two = self.opt, None, None, None
         try:
-            two = solve_sets(two_sets, two_members)
+            full = self.solve_sets(self.sets, self.members_of)
         except CalibrationError as err:
-            first_error = first_error or err
-        well_determined = two is not None and float(two[1].get("focal_std_px") or 0.0) <= float(
-            opt["two_set_focal_rsd"]
-        ) * float(two[1]["focal_px"])
-        if full is not None and two is not None and not well_determined:
-            # the third direction that the two strong sets predict is too uncertain to judge the weak set
-            # by: it stays when it is well supported
-            if support_by[weakest] < float(opt["weak_set_support"]) * max(support_by.values()):
+            first_error = err
+        if len(self.sets) == 3:
+            weakest = min(self.sets, key=lambda k: self.support_by[k])
+            weak_support = self.support_by[weakest] >= float(opt["weak_set_support"]) * max(
+                self.support_by.values()
+            )
+            two_sets, two_members = self._without(weakest)
+            try:
+                two = self.solve_sets(two_sets, two_members)
+            except CalibrationError as err:
+                first_error = first_error or err
+            if full is not None and two is not None:
+                r2 = two[1]
+                if float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
+                    keep = weak_support
+                else:
+                    kappa = robust_angular_noise_deg(
+                        list(self._parts(two_sets, r2).values()), float(opt["kappa_quantile"])
+                    )
+                    used = {r2["vanishing_points"][k]["axis"][-1] for k in two_sets}
+                    third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
+                    lines_w = [ln[0] for ln in self.sets[weakest]]
+                    chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
+                    lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
+                    keep = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
+                if not keep:
+                    full = None
+            elif full is not None and not weak_support:
+                # the two strong sets alone do not determine the camera, and the weak one cannot be
+                # checked against them: it is kept only when it is well supported
                 full = None
-        elif full is not None and two is not None:
-            r2 = two[1]
-            R2 = np.asarray(r2["rotation"], dtype=float)
-            f2, noise2 = float(r2["focal_px"]), float(r2["noise_px"])
-            strong = [
-                _chi2_parts(
-                    [ln[0] for ln in two_sets[k]],
-                    R2["XYZ".index(r2["vanishing_points"][k]["axis"][-1])],
-                    f2,
-                    pp,
-                    noise2,
-                )
-                for k in two_sets
-            ]
-            kappa = robust_angular_noise_deg(strong, float(opt["kappa_quantile"]))
-            lines_w = [ln[0] for ln in sets[weakest]]
-            chi2 = line_chi2(lines_w, R2[2], f2, pp, noise2, kappa)
-            lw = np.array([float(L[g].sum()) for g in members_of[weakest]])
-            passed = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum())
-            if passed < 0.5:
-                full = None
-        elif two is None and full is not None:
-            # the two strong sets alone do not determine the camera, and the weak one cannot be checked
-            # against them: keep it only when it is well supported
-            if support_by[weakest] < float(opt["weak_set_support"]) * max(support_by.values()):
-                full = None
-    chosen = full or two
-    if chosen is None:
-        raise first_error
-    prob, result, members_of, outliers, _ = chosen
-    lens_k1 = None
-    if lam != 0.0:
-        # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
-        # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
-        lens_k1 = -lam * float(result["focal_px"]) ** 2
-        prob = build(chosen[4], photo=True)
-        prob["lens_distortion"] = {"k1": lens_k1}
-    t_end = time.perf_counter()
+        chosen = full or two
+        if chosen is None:
+            raise first_error
+        return chosen
 
-    in_sets = np.zeros(n_total, dtype=bool)
-    for name in members_of:
-        for g in members_of[name]:
-            in_sets[usable[g]] = True
-    considered = np.zeros(n_total, dtype=bool)
-    considered[usable] = True
-    spare_mask = np.zeros(n_total, dtype=bool)
-    spare_mask[usable[np.asarray(spare, dtype=int)]] = True
-    rejected = np.nonzero(considered & ~in_sets & ~spare_mask)[0]
-    prob["detection"] = {
-        "segments": int(n_total),
-        "considered": int(len(usable)),
-        "sets": {k: len(v) for k, v in prob["lines"].items()},
-        "segments_per_set": {k: int(sum(len(g) for g in members_of[k])) for k in prob["lines"]},
-        "line_segments": {k: [usable[g].tolist() for g in members_of[k]] for k in prob["lines"]},
-        "merged": int(merged),
-        "spare": int(spare_mask.sum()),
-        "rejected": int(len(rejected)),
-        "outliers": int(len(outliers)),
-        "rejected_segments": E_all[rejected].reshape(-1, 4).tolist(),
-        "focal_px_initial": float(phi * s),
-        "focal_px": float(result["focal_px"]),
-        "lens_k1": lens_k1,
-        "time_s": {
-            "sets": t_cluster - t0,
-            "solve": t_end - t_cluster,
-        },
-    }
-    return prob
+    def detection(self, prob, result, members_of, outliers, lens_k1):
+        """The "detection" entry (line_sets_from_segments), without time_s."""
+        n_total, usable = len(self.E_all), self.usable
+        in_sets = np.zeros(n_total, dtype=bool)
+        for name in members_of:
+            for g in members_of[name]:
+                in_sets[usable[g]] = True
+        considered = np.zeros(n_total, dtype=bool)
+        considered[usable] = True
+        spare_mask = np.zeros(n_total, dtype=bool)
+        spare_mask[usable[np.asarray(self.spare, dtype=int)]] = True
+        rejected = np.nonzero(considered & ~in_sets & ~spare_mask)[0]
+        return {
+            "segments": int(n_total),
+            "considered": int(len(usable)),
+            "sets": {k: len(v) for k, v in prob["lines"].items()},
+            "segments_per_set": {k: int(sum(len(g) for g in members_of[k])) for k in prob["lines"]},
+            "line_segments": {k: [usable[g].tolist() for g in members_of[k]] for k in prob["lines"]},
+            "merged": int(self.merged),
+            "spare": int(spare_mask.sum()),
+            "rejected": int(len(rejected)),
+            "outliers": int(len(outliers)),
+            "rejected_segments": self.E_all[rejected].reshape(-1, 4).tolist(),
+            "focal_px_initial": float(self.phi * self.s),
+            "focal_px": float(result["focal_px"]),
+            "lens_k1": lens_k1,
+        }
 
 
 def detect_line_sets(gray, principal_point=None, focal_px=None, **options) -> dict:
