@@ -213,9 +213,9 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
     n_points = sum(len(P) for P in long_lines)
     dof = n_points - 2 * len(long_lines) - 1
     # significant (an F-like test at 99.9% on one parameter), worth it (min_gain of the residual sum) and
-    # visible (the RMS residual falls by at least 0.01 px)
+    # visible (the RMS residual falls by at least 0.002 px)
     significant = dof > 0 and (f0 - f1) > chi2_quantile(0.999, 1) * f1 / dof
-    visible = math.sqrt(f0 / n_points) - math.sqrt(f1 / n_points) >= 0.01
+    visible = math.sqrt(f0 / n_points) - math.sqrt(f1 / n_points) >= 0.002
     if not (significant and visible and f1 < (1.0 - min_gain) * f0):
         return 0.0
     return mu * unit
