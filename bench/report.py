@@ -485,6 +485,10 @@ def write(raw, out_dir):
     L.extend(_york_section(raw, plots))
     L.extend(_chess_section(raw, plots))
     L.extend(_speed_section(raw, plots))
+    if raw.get("detect"):
+        import detect
+
+        L.extend(detect.markdown(raw["detect"], "plot_detect.png"))
     L.extend(_methods_section(raw))
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
         fh.write("\n".join(L) + "\n")

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=None, help="trials per Monte Carlo cell (default 500)")
     ap.add_argument("--workers", type=int, default=None, help="processes for the Monte Carlo (default 2)")
     ap.add_argument(
-        "--only", default="synthetic,york,chess,speed,blender", help="comma-separated sections to run"
+        "--only", default="synthetic,york,chess,speed,detect,blender", help="comma-separated sections to run"
     )
     ap.add_argument(
         "--out",
@@ -102,6 +102,11 @@ def main(argv=None) -> int:
 
         raw["speed"] = speed.solve_latency(args.quick, log=log)
         raw["speed_other"] = speed.other_latency(args.quick, log=log)
+    if "detect" in sections:
+        import detect
+
+        raw["detect"] = detect.run(args.quick, log=log)
+        detect.pictures(os.path.join(args.out, "plot_detect.png"))
     if "blender" in sections:
         import speed
 

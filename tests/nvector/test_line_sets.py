@@ -325,3 +325,27 @@ def test_cli_detect_bad_files(tmp_path):
     _one_error(_cli("detect", str(tmp_path / "d.npy")), "too few long straight edges")
     _one_error(_cli("detect"), "needs an image")
     _one_error(_cli("detect", "x.png", "--bogus"), "unknown detect option")
+
+
+def test_plumb_line_lens_estimate():
+    """Straight lines seen through u = c + d (1 + lam |d|^2)^-1 (exactly inverted): the plumb-line fit
+    finds lam; straight lines give 0."""
+    from kanatani_addon.nvector.line_sets import estimate_radial_distortion
+
+    rng = np.random.default_rng(12)
+    pp = np.array([330.0, 235.0])
+    lam = -0.08 / 320.0**2
+    lines, straight = [], []
+    for _ in range(12):
+        a, b = rng.uniform([20, 20], [620, 460], size=(2, 2))
+        P = a + np.linspace(0, 1, 200)[:, None] * (b - a)
+        straight.append(P)
+        d = P - pp
+        ru = np.linalg.norm(d, axis=1)
+        rd = ru.copy()
+        for _ in range(50):  # Newton on rd (1 + lam rd^2) = ru
+            rd -= (rd * (1 + lam * rd**2) - ru) / (1 + 3 * lam * rd**2)
+        lines.append(pp + d * (rd / ru)[:, None])
+    got = estimate_radial_distortion(lines, pp, 640.0)
+    assert got == pytest.approx(lam, rel=1e-5)
+    assert estimate_radial_distortion(straight, pp, 640.0) == 0.0
