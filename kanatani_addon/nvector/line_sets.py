@@ -45,6 +45,13 @@ Method (f unknown unless given; the principal point is given or the image centre
    average within 30 degrees of the image vertical (a facade: sets x and z), otherwise the sets are X (the
    more horizontal) and Y (a floor or a board). Lines are drawn left to right in x and y, bottom to top in
    z. The solver's sign rules (docs/problem-schema.md) then fix the axis signs.
+6b. The lens (beyond the paper, ``estimate_lens``, f unknown): barrel distortion bows long lines, and the
+   straight line fitted to a bowed edge lies towards its bulge, which moves every vanishing point outwards
+   (f comes out too large; York Urban's photos show it). One radial coefficient lam of the undistortion
+   u = c + d (1 + lam |d|^2) (c the principal point, d = u_photo - c) is fitted to the straightness of the
+   sets' long segments (plumb-line calibration, :func:`estimate_radial_distortion`), kept when significant.
+   The solves of step 7 then run on undistorted points, and the returned problem keeps the photo's points
+   with "lens_distortion": {"k1": -lam f^2} (the same model to first order, docs/problem-schema.md).
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
