@@ -489,6 +489,10 @@ def write(raw, out_dir):
         import lens
 
         L.append(lens.markdown(raw["lens"]))
+    if raw.get("detect"):
+        import detect
+
+        L.extend(detect.markdown(raw["detect"], "plot_detect.png"))
     L.extend(_methods_section(raw))
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
         fh.write("\n".join(L) + "\n")
