@@ -14,6 +14,7 @@ MODULES = (
     "properties",
     "operators",
     "snap_ops",
+    "lens_ops",
     "tool",
     "overlay",
     "raster",

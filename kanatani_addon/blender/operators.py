@@ -570,7 +570,11 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
             {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
         )
         if isinstance(result.get("lens_distortion"), dict):
-            self.report({"INFO"}, LENS_APPLY_NOTE)
+            # the camera sees the undistorted photo: it becomes the background (lens_ops.py)
+            from .lens_ops import apply_undistorted_background
+
+            for note in apply_undistorted_background(image, result, obj):
+                self.report({"INFO"}, note)
         if len(obj.constraints):
             self.report(
                 {"WARNING"},
@@ -578,12 +582,6 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
                 "disable them to see the calibrated view.",
             )
         return {"FINISHED"}
-
-
-LENS_APPLY_NOTE = (
-    "The camera matches the undistorted photo (Blender cameras have no lens distortion): for a pixel-exact "
-    "background, undistort the photo, for example with the compositor's Movie Distortion node."
-)
 
 
 def movie_clip(clip_name):

@@ -520,8 +520,8 @@ class KANATANI_PT_settings(_ImagePanel, Panel):
 
 
 LENS_NOTE = (
-    "The camera matches the undistorted photo. Blender's camera has no lens distortion: for a "
-    "pixel-exact background, undistort the photo (e.g. the compositor's Movie Distortion node)."
+    "The camera matches the undistorted photo. Blender's camera has no lens distortion: Apply to Camera "
+    "uses an undistorted copy of the photo as its background, so the view matches it pixel for pixel."
 )
 
 
@@ -561,6 +561,10 @@ class KANATANI_PT_lens(_ImagePanel, Panel):
         op.image_name = image.name
         chosen = wm.kanatani_lens_clip
         op.clip_name = chosen if chosen in clips else (clips[0].name if len(clips) == 1 else chosen)
+        if hasattr(image, "kanatani_lens"):
+            from .lens_ops import draw_lens_estimate
+
+            draw_lens_estimate(layout, image)
         col = layout.column(align=True)
         for i, line in enumerate(_wrap(LENS_NOTE, 40)):
             col.label(text=line, icon="INFO" if i == 0 else "BLANK1")
@@ -660,6 +664,10 @@ class KANATANI_PT_camera(_ImagePanel, Panel):
         sub.active = settings.use_sensor_width
         sub.prop(settings, "sensor_width")
         layout.prop(settings, "add_board")
+        if hasattr(image, "kanatani_lens"):
+            from .lens_ops import draw_background_options
+
+            draw_background_options(layout, image)
         draw_apply_button(layout, image, settings.camera_target, settings.add_board)
 
 

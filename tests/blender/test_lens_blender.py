@@ -251,7 +251,8 @@ def test_the_lens_panel_draws(scene, tmp_path):
     assert "kanatani.lens_from_movie_clip" in layout.operators()
     assert not any(entry[0] == "prop_search" for entry in layout.log)  # no clips: nothing to choose
     text = " ".join(layout.labels())
-    assert "matches the undistorted photo" in text and "Movie Distortion node" in text
+    assert "matches the undistorted photo" in text and "undistorted copy of the photo" in text
+    assert "kanatani.estimate_lens" in layout.operators()
     assert ("opprop", "kanatani.lens_from_movie_clip", "image_name", image.name) in layout.log
 
 
@@ -286,11 +287,10 @@ def test_the_result_says_the_marks_were_undistorted_and_apply_says_what_to_do(sc
         result["focal_px"], *SIZE, cam.sensor_width, cam.sensor_height, cam.sensor_fit
     )
     assert cam.lens == pytest.approx(expected, rel=1e-6)
-    note = installed("kanatani_addon.blender.operators").LENS_APPLY_NOTE
-    assert note.count(". ") == 0 and note.endswith(".")  # one sentence
-    assert "Movie Distortion node" in note
     printed = "".join(capfd.readouterr())  # background Blender prints the operator's reports
-    assert "mm lens" in printed and note in printed
+    copy = bpy.data.images[image.name + " (undistorted)"]
+    assert "mm lens" in printed and f"The background is the undistorted photo '{copy.name}'" in printed
+    assert [bg.image for bg in cam.background_images] == [copy]
 
 
 def test_a_pinhole_result_shows_no_lens_line_and_apply_no_note(scene, tmp_path, capfd):
