@@ -103,10 +103,15 @@ def load_gray(path, usage_error):
         raise usage_error(str(err)) from err
 
 
+# The image reader: load_gray, replaced by the Blender command (blender/cli.py) with one that reads every
+# format Blender reads; a callable (path, usage_error) -> (H, W) float32 grey array in 0..1.
+image_reader = None
+
+
 def run_detect(args, indent, json_ready, usage_error):
     """Run ``detect``; returns the exit status (errors are raised for __main__ to print)."""
     image, out, solve, pp, focal = _parse(args, usage_error)
-    gray = load_gray(image, usage_error)
+    gray = (image_reader or load_gray)(image, usage_error)
     problem = detect_line_sets(gray, principal_point=pp, focal_px=focal)
     text = json.dumps(json_ready(problem), indent=indent or None, allow_nan=False) + "\n"
     result = solve_problem(problem) if solve else None

@@ -15,6 +15,7 @@ MODULES = (
     "operators",
     "snap_ops",
     "lens_ops",
+    "detect_ops",
     "tool",
     "overlay",
     "raster",

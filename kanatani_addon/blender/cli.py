@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The Blender command-line command: ``blender -b -c kanatani_calibration solve|fuse|motion ...``.
+"""The Blender command-line command: ``blender -b -c kanatani_calibration solve|fuse|motion|detect ...``.
 
 The same command line as ``python -m kanatani_addon`` (kanatani_addon/__main__.py, docs/problem-schema.md),
 run by an installed extension, for pipelines that only have Blender:
@@ -7,6 +7,10 @@ run by an installed extension, for pipelines that only have Blender:
     blender -b -c kanatani_calibration solve marks.problem.json -o result.json
     blender -b -c kanatani_calibration fuse a.result.json b.result.json
     blender -b -c kanatani_calibration motion a.result.json b.result.json
+    blender -b -c kanatani_calibration detect photo.jpg -o problem.json [--solve]
+
+``detect`` reads the photo with Blender (any format Blender reads) and writes the problem to its own -o
+file; stdout gets the detection summary (the result with --solve).
 
 Blender itself prints its version line on stdout in background mode (after our output, when stdout is a
 file), so for clean JSON give ``-o FILE``. Every error is one line ``error: <sentence>`` on stderr and the
@@ -63,6 +67,8 @@ def run(argv):
         return 2
     if any(a in ("-h", "--help") for a in rest) or not rest:
         sys.stdout.write(OUTPUT_HELP)
+    if rest and rest[0] == "detect":
+        return _detect(argv, main)
     if output is None:
         code = main(rest)
         sys.stdout.flush()
@@ -80,6 +86,21 @@ def run(argv):
         sys.stderr.write(f"error: Could not write '{output}': {err.strerror or err}.\n")
         return 2
     return 0
+
+
+def _detect(argv, main):
+    """``detect PHOTO -o PROBLEM.json [--solve]``: the command's own -o (the problem file; stdout gets the
+    detection summary, or the result with --solve), with Blender reading the photo (any format it reads)."""
+    from .. import _detect_cli
+    from .detect_ops import blender_gray
+
+    _detect_cli.image_reader = blender_gray
+    try:
+        code = main(list(argv))
+    finally:
+        _detect_cli.image_reader = None
+    sys.stdout.flush()
+    return code
 
 
 def register():

@@ -12,6 +12,7 @@ import math
 import bpy
 
 from ..ui.overlay import GRID_COLOR, build_overlay, default_extent, union_extent
+from ..ui.overlay import rejected_segments as ui_rejected_segments
 from ..ui.tool import MarkingTool
 from .live import once_per_change
 
@@ -435,6 +436,11 @@ def _draw(context):
         residual_magnification=magnification,
         edge_point_spacing=3.0 * ui_scale * transform.pixel_size,
     )
+    from .detect_ops import rejected_segments
+
+    rejected = rejected_segments(image)  # the line detection's, on request: beneath the marks
+    if rejected is not None:
+        overlay.segments[:0] = ui_rejected_segments(rejected, extent)
     viewport = (region.width, region.height)
     gpu.state.blend_set("ALPHA")
     try:

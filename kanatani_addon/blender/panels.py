@@ -259,6 +259,10 @@ class KANATANI_PT_image(Panel):
         tool = _tool_id()
         if tool is not None:
             layout.operator("wm.tool_set_by_id", text="Marking Tool", icon="GREASEPENCIL").name = tool
+        if hasattr(image, "kanatani_detection"):
+            from .detect_ops import draw_detect
+
+            draw_detect(layout, image)
         row = layout.row(align=True)
         row.prop(settings, "live_solve", toggle=True, icon="FILE_REFRESH")
         row.operator("kanatani.solve", text="Solve", icon="PLAY").image_name = image.name

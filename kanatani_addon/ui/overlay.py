@@ -537,6 +537,26 @@ def build_overlay(
     return out
 
 
+REJECTED_COLOR = (1.0, 0.35, 0.3, 0.6)
+
+
+def rejected_segments(segments, rect=None, color=REJECTED_COLOR, width=1.0):
+    """Segments of kind "rejected_segment" for the line detection's rejected segments (blender/detect_ops).
+
+    segments: (N, 4) x1, y1, x2, y2 pixels (any iterable of four numbers each); rect: an optional clip
+    rectangle (xmin, ymin, xmax, ymax) pixels. Non-finite or zero-length segments are left out.
+    """
+    out = []
+    for seg in segments:
+        x1, y1, x2, y2 = (float(v) for v in seg)
+        if not all(math.isfinite(v) for v in (x1, y1, x2, y2)) or (x1, y1) == (x2, y2):
+            continue
+        part = ((x1, y1), (x2, y2)) if rect is None else clip_segment((x1, y1), (x2, y2), rect)
+        if part is not None:
+            out.append(Segment(part[0], part[1], color, width, "rejected_segment"))
+    return out
+
+
 def residual_ticks(points, residuals, segment, magnification=RESIDUAL_MAGNIFICATION):
     """The residual ticks of a snapped line's edge points: (feet (K, 2), tips (K, 2)) in pixels.
 
