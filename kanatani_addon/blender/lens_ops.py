@@ -319,6 +319,39 @@ def apply_undistorted_background(image, result, camera_object):
     return notes
 
 
+# --- snapping through the lens (snap_ops.py) --------------------------------------------------------------
+
+
+def snap_focal_px(image):
+    """The focal length (pixels) the lens is normalised by when snapping: the known one, else the last
+    result's (a stale one is close enough: the strip only has to follow the curve within the band), else
+    max(W, H) (a normal lens; the next snap after a solve uses the solved f)."""
+    settings = image.kanatani
+    if settings.use_known_focal and settings.focal_px > 0:
+        return float(settings.focal_px)
+    if settings.result_json:
+        try:
+            f = float(json.loads(settings.result_json)["focal_px"])
+            if math.isfinite(f) and f > 0:
+                return f
+        except (ValueError, KeyError, TypeError):
+            pass
+    return float(max(int(v) for v in image.size))
+
+
+def snap_through_lens(image, grey, segment, options):
+    """edges.snap_line of a mark, or, when the image has a lens, lens_snap.snap_line_lens (the edge that is
+    straight in the undistorted image) with the image's centre of distortion and :func:`snap_focal_px`."""
+    lens = lens_coefficients(image.kanatani)
+    if lens is None:
+        from ..nvector.edges import snap_line
+
+        return snap_line(grey, segment, **options)
+    from ..nvector.lens_snap import snap_line_lens
+
+    return snap_line_lens(grey, segment, distortion_centre(image), snap_focal_px(image), lens, **options)
+
+
 # --- panel parts (panels.py draws them) --------------------------------------------------------------------
 
 

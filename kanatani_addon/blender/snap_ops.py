@@ -199,7 +199,7 @@ def _store(line, result, endpoints=None):
     snapped line) and the measured data."""
     ends = [float(v) for v in (result.endpoints if endpoints is None else endpoints)]
     points = result.block_points()
-    residuals = points @ result.line[:2] + result.line[2]
+    residuals = result.distance(points)  # from the snapped line, or the curve of a lens snap
     # The solver's points carry the accuracy floor (edges.SnapResult.problem_line); the displayed ones are
     # the measured block means.
     solver_points = np.asarray(result.problem_line()["edge_points"], dtype=float)
@@ -264,13 +264,13 @@ def snap_mark(image, set_index=-1, line_index=-1):
 
     Raises CalibrationError (the mark is then unchanged).
     """
-    from ..nvector.edges import snap_line
+    from .lens_ops import snap_through_lens
 
     settings = image.kanatani
     s, i = _set_and_line(settings, set_index, line_index)
     line = settings.line_sets[s].lines[i]
     grey = pixels.grey_pixels(image)
-    result = snap_line(grey, _line_segment(line), **_options(image))
+    result = snap_through_lens(image, grey, _line_segment(line), _options(image))
     with suspend_live_solve():
         _store(line, result)
     keep_image(image)
@@ -355,7 +355,7 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         settings = image.kanatani
         if settings.mode == "GRID":
             return self._grid(image)
-        from ..nvector.edges import snap_line
+        from .lens_ops import snap_through_lens
 
         todo = [(s, i) for s, line_set in enumerate(settings.line_sets) for i in range(len(line_set.lines))]
         if not todo:
@@ -366,7 +366,7 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         for s, i in todo:
             line_set = settings.line_sets[s]
             try:
-                result = snap_line(grey, _line_segment(line_set.lines[i]), **options)
+                result = snap_through_lens(image, grey, _line_segment(line_set.lines[i]), options)
             except CalibrationError as err:
                 failed.append(f"line {i + 1} of '{line_set.name}': {err}")
                 continue
