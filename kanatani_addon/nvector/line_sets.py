@@ -493,7 +493,8 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     (long enough), "sets": {name: lines}, "segments_per_set": {name: segments}, "line_segments": {name:
     [[segment indices of each line], ...]}, "merged", "spare", "rejected", "outliers" (segments dropped by
     the chi-square test), "rejected_segments" ([x1, y1, x2, y2] of the rejected ones), "focal_px_initial"
-    (of the clustering), "focal_px" (of the last solve), "lens_k1" (or None), "time_s": {"sets", "solve"}}.
+    (of the clustering), "focal_px" (of the last solve), "lens_k1" (or None), "warnings" (sentences),
+    "time_s": {"sets", "solve"}}.
     Raises CalibrationError when there are too few straight edges, only one direction, or the sets do not
     determine the camera.
     """
@@ -768,8 +769,10 @@ class _Work:
         most of its lines (by length) pass the chi-square test against the third direction they predict
         (the row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise
         it is kept when its support is at least weak_set_support of the strongest set's. When one solve
-        fails (f undetermined by the two strong sets, say), the other is taken. Returns solve_sets' tuple."""
+        fails, the other is taken (with a warning when f then rests on a weak third set). Returns
+        solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
+        self.warnings = []
         try:
             full = self.solve_sets(self.sets, self.members_of)
         except CalibrationError as err:
@@ -802,8 +805,11 @@ class _Work:
                     full = None
             elif full is not None and not weak_support:
                 # the two strong sets alone do not determine the camera, and the weak one cannot be
-                # checked against them: it is kept only when it is well supported
-                full = None
+                # checked against them: it is kept, with a warning
+                self.warnings.append(
+                    f"The focal length rests on the {weakest} set, which has few lines and could not be "
+                    "checked against the other two; check its lines, or give the focal length."
+                )
         chosen = full or two
         if chosen is None:
             raise first_error
@@ -835,6 +841,7 @@ class _Work:
             "focal_px_initial": float(self.phi * self.s),
             "focal_px": float(result["focal_px"]),
             "lens_k1": lens_k1,
+            "warnings": list(self.warnings),
         }
 
 
