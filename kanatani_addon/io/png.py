@@ -119,36 +119,24 @@ def _samples(rows: np.ndarray, width: int, depth: int, channels: int) -> np.ndar
     return (bits * weights).sum(axis=2, dtype=np.uint8).reshape(h, width, 1)
 
 
-def read_png(path_or_bytes, name: str | None = None) -> dict:
-    """Decode a PNG file.
-
-    Args:
-        path_or_bytes: a file path or the file's bytes.
-        name: how to call the file in error messages (default: the path, or "the PNG data").
-    Returns:
-        {"pixels": (H, W, C) uint8 (bit depths 1-8; palette images expanded to RGB, or RGBA with tRNS) or
-        uint16 (16-bit), "max_value": 2**depth - 1 (255 for palette), "channels": "L" | "LA" | "RGB" |
-        "RGBA", "bit_depth": depth, "interlaced": bool}. Row 0 is the top of the image.
-    Raises:
-        PNGError: the file is unreadable, not a PNG, damaged, or uses a feature outside the PNG standard.
-    """
+def _read_bytes(path_or_bytes, name):
     if isinstance(path_or_bytes, (bytes, bytearray, memoryview)):
-        data = bytes(path_or_bytes)
-        name = name or "the PNG data"
-    else:
-        name = name or str(path_or_bytes)
-        try:
-            with open(path_or_bytes, "rb") as fh:
-                data = fh.read()
-        except FileNotFoundError as err:
-            raise PNGError(f"cannot read {name}: no such file.") from err
-        except IsADirectoryError as err:
-            raise PNGError(f"cannot read {name}: it is a directory; give the path of a PNG file.") from err
-        except OSError as err:
-            raise PNGError(f"cannot read {name}: {err.strerror or err}.") from err
-    header = None
-    palette = None
-    trns = None
+        return bytes(path_or_bytes), name or "the PNG data"
+    name = name or str(path_or_bytes)
+    try:
+        with open(path_or_bytes, "rb") as fh:
+            return fh.read(), name
+    except FileNotFoundError as err:
+        raise PNGError(f"cannot read {name}: no such file.") from err
+    except IsADirectoryError as err:
+        raise PNGError(f"cannot read {name}: it is a directory; give the path of a PNG file.") from err
+    except OSError as err:
+        raise PNGError(f"cannot read {name}: {err.strerror or err}.") from err
+
+
+def _parse_chunks(data, name):
+    """(IHDR fields, palette (n, 3) or None, tRNS bytes or None, joined IDAT bytes)."""
+    header = palette = trns = None
     idat = []
     for ctype, body in _chunks(data, name):
         if ctype == b"IHDR":
@@ -184,11 +172,12 @@ def read_png(path_or_bytes, name: str | None = None) -> dict:
         raise PNGError(f"{name} is a palette image without a palette (PLTE chunk).")
     if not idat:
         raise PNGError(f"{name} has no image data (IDAT chunk).")
-    try:
-        raw = zlib.decompress(b"".join(idat))
-    except zlib.error as err:
-        raise PNGError(f"{name} is damaged (its image data does not decompress: {err}).") from err
-    raw = np.frombuffer(raw, dtype=np.uint8)
+    return header, palette, trns, b"".join(idat)
+
+
+def _decode(raw, header, name):
+    """Inflated image data -> samples (H, W, C), interlaced or not."""
+    width, height, depth, ctype_, _, _, interlace = header
     channels = _CHANNELS[ctype_]
     bits = depth * channels
     bpp = max(1, bits // 8)
@@ -201,21 +190,44 @@ def read_png(path_or_bytes, name: str | None = None) -> dict:
         if raw.size < need:
             raise PNGError(f"{name} is truncated (its image data is shorter than {width} x {height} pixels).")
         rows = _unfilter(raw[:need], height, stride_of(width), bpp, name)
-        samples = _samples(rows, width, depth, channels)
-    else:
-        samples = np.zeros((height, width, channels), dtype=np.uint16 if depth == 16 else np.uint8)
-        pos = 0
-        for x0, y0, dx, dy in _ADAM7:
-            pw = (width - x0 + dx - 1) // dx if width > x0 else 0
-            ph = (height - y0 + dy - 1) // dy if height > y0 else 0
-            if pw == 0 or ph == 0:
-                continue
-            need = ph * (stride_of(pw) + 1)
-            if raw.size < pos + need:
-                raise PNGError(f"{name} is truncated (its interlaced image data ends early).")
-            rows = _unfilter(raw[pos : pos + need], ph, stride_of(pw), bpp, name)
-            samples[y0::dy, x0::dx] = _samples(rows, pw, depth, channels)
-            pos += need
+        return _samples(rows, width, depth, channels)
+    samples = np.zeros((height, width, channels), dtype=np.uint16 if depth == 16 else np.uint8)
+    pos = 0
+    for x0, y0, dx, dy in _ADAM7:
+        pw = (width - x0 + dx - 1) // dx if width > x0 else 0
+        ph = (height - y0 + dy - 1) // dy if height > y0 else 0
+        if pw == 0 or ph == 0:
+            continue
+        need = ph * (stride_of(pw) + 1)
+        if raw.size < pos + need:
+            raise PNGError(f"{name} is truncated (its interlaced image data ends early).")
+        rows = _unfilter(raw[pos : pos + need], ph, stride_of(pw), bpp, name)
+        samples[y0::dy, x0::dx] = _samples(rows, pw, depth, channels)
+        pos += need
+    return samples
+
+
+def read_png(path_or_bytes, name: str | None = None) -> dict:
+    """Decode a PNG file.
+
+    Args:
+        path_or_bytes: a file path or the file's bytes.
+        name: how to call the file in error messages (default: the path, or "the PNG data").
+    Returns:
+        {"pixels": (H, W, C) uint8 (bit depths 1-8; palette images expanded to RGB, or RGBA with tRNS) or
+        uint16 (16-bit), "max_value": 2**depth - 1 (255 for palette), "channels": "L" | "LA" | "RGB" |
+        "RGBA", "bit_depth": depth, "interlaced": bool}. Row 0 is the top of the image.
+    Raises:
+        PNGError: the file is unreadable, not a PNG, damaged, or uses a feature outside the PNG standard.
+    """
+    data, name = _read_bytes(path_or_bytes, name)
+    header, palette, trns, compressed = _parse_chunks(data, name)
+    try:
+        raw = np.frombuffer(zlib.decompress(compressed), dtype=np.uint8)
+    except zlib.error as err:
+        raise PNGError(f"{name} is damaged (its image data does not decompress: {err}).") from err
+    samples = _decode(raw, header, name)
+    depth, ctype_, interlace = header[2], header[3], header[6]
     max_value = (1 << depth) - 1
     mode = {0: "L", 2: "RGB", 3: "RGB", 4: "LA", 6: "RGBA"}[ctype_]
     if ctype_ == 3:
