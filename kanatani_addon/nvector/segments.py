@@ -129,6 +129,7 @@ def _log10_binomial_tail(n: np.ndarray, k: np.ndarray, p: float) -> np.ndarray:
     n = np.asarray(n, dtype=np.float64)
     k = np.asarray(k, dtype=np.float64)
     out = np.zeros(np.broadcast(n, k).shape)
+    k = np.minimum(k, n)
     sel = (k > n * p) & (n > 0)
     if not np.any(sel):
         return out
@@ -264,6 +265,19 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     wmin[nonempty] = np.minimum.reduceat(t[order], st)
     wmax[nonempty] = np.maximum.reduceat(t[order], st)
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
+
+
+def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float, count: int):
+    """-log10 NFA of every rectangle with only its region's pixels counted as aligned (a lower bound)."""
+    ns = np.floor(rects.lmax - rects.lmin) + 1.0
+    nt = np.floor(rects.wmax - rects.wmin) + 1.0
+    cosang = ugx * rects.nx[label] + ugy * rects.ny[label]
+    k1 = np.bincount(label, cosang >= math.cos(tau), count)
+    k2 = np.bincount(label, cosang >= math.cos(0.5 * tau), count)
+    p = tau / math.pi
+    b1 = _log10_binomial_tail(ns * nt, k1, p)
+    b2 = _log10_binomial_tail(ns * nt, k2, 0.5 * p)
+    return -(log_tests + np.minimum(b1, b2))
 
 
 def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
@@ -498,29 +512,56 @@ def detect_segments(
         pairs_b.append(dst[has])
     pa = np.concatenate(pairs_a)
     pb = np.concatenate(pairs_b)
-    node_a, node_b = [], []
-    bins = np.empty((n_grids, npix), dtype=np.int32)
-    for g in range(n_grids):
-        bins[g] = np.floor(unit + g / n_grids).astype(np.int32) % n_bins
-        same = bins[g, pa] == bins[g, pb]
-        node_a.append(pa[same] + g * npix)
-        node_b.append(pb[same] + g * npix)
-    roots = _components(n_grids * npix, np.concatenate(node_a), np.concatenate(node_b))
-    timings["regions"] = time.perf_counter() - t0
-
-    # Small components can never be meaningful: a fully aligned rectangle of n pixels has
-    # log10 NFA = log_tests + n log10(p), so n must exceed log_tests / -log10(p).
-    t0 = time.perf_counter()
+    timings["pairs"] = time.perf_counter() - t0
+    # Components of each fine bin (width 2 tau / n_grids) first, on the pixel graph; the components of
+    # the coarse bins (width 2 tau) of grid g are unions of fine components, found on the much smaller
+    # graph of touching fine components whose fine bins share a coarse bin of that grid.
+    n_fine = n_bins * n_grids
+    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
+    fa, fb = fbin[pa], fbin[pb]
+    same = fa == fb
+    froot = _components(npix, pa[same], pb[same])
+    timings["fine_components"] = time.perf_counter() - t0
+    is_root = froot == np.arange(npix, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[froot]  # fine component of each pixel
+    nfc = int(np.count_nonzero(is_root))
+    fc_bin = fbin[is_root]
+    fc_size = np.bincount(flab, minlength=nfc)
+    diff = (fb - fa) % n_fine
+    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    ca, cb = flab[pa[near]], flab[pb[near]]
+    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
+    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
+    # Coarse components: global id g * nfc + root fine component; keep the ones big enough to matter.
+    # A fully aligned rectangle of n pixels has log10 NFA = log_tests + n log10(p): smaller ones never pass.
     log_tests = 2.5 * math.log10(float(gw) * gh) + math.log10(2.0)
     min_size = max(4, int(math.floor((log_tests + log_eps) / -math.log10(tau / math.pi))))
-    sizes = np.bincount(roots, minlength=n_grids * npix)
-    big = sizes[roots] >= min_size
-    nodes = np.flatnonzero(big)
-    uniq, label = np.unique(roots[nodes], return_inverse=True)
-    n_cand = len(uniq)
+    node_grid, node_pixel, node_comp = [], [], []
+    n_cand = 0
+    for g in range(n_grids):
+        coarse = ((fc_bin + g) // n_grids) % n_bins
+        sel = coarse[ca] == coarse[cb]
+        groot = _components(nfc, ca[sel], cb[sel])
+        gsize = np.bincount(groot, fc_size, nfc)
+        big_root = gsize >= min_size
+        new_id = np.cumsum(big_root) - 1 + n_cand
+        n_cand += int(np.count_nonzero(big_root))
+        comp_of_pixel = groot[flab]
+        keep = big_root[comp_of_pixel]
+        px_idx = np.flatnonzero(keep)
+        node_grid.append(np.full(len(px_idx), g, dtype=np.int8))
+        node_pixel.append(px_idx)
+        node_comp.append(new_id[comp_of_pixel[px_idx]])
+    timings["regions"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     if n_cand == 0:
         return _empty(W, H, k, timings)
-    node_pix = nodes % npix
+    node_g = np.concatenate(node_grid)
+    node_pix = np.concatenate(node_pixel)
+    label = np.concatenate(node_comp)
+    nodes = node_g.astype(np.int64) * npix + node_pix
     xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
     ys = pr[node_pix] + 1.0
     mg = mag.ravel()[pix][node_pix]
@@ -528,7 +569,10 @@ def detect_segments(
     ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
     max_samples = 40 * int(math.hypot(gw, gh))
     rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
-    lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
+    timings["rectangles"] = time.perf_counter() - t0
+    # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
+    # in the rectangle are few; leaving them out can only understate the meaningfulness).
+    lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
 
     # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
     score = np.full(n_grids * npix, -np.inf)
@@ -544,8 +588,10 @@ def detect_segments(
     keep_node = won & good[label]
     if not np.any(keep_node):
         return _empty(W, H, k, timings)
-    lab2_u, lab2 = np.unique(label[keep_node], return_inverse=True)
-    n2 = len(lab2_u)
+    kept_comp = np.zeros(n_cand, dtype=bool)
+    kept_comp[label[keep_node]] = True
+    lab2 = (np.cumsum(kept_comp) - 1)[label[keep_node]]
+    n2 = int(np.count_nonzero(kept_comp))
     sel = keep_node
     rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
     lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
