@@ -148,8 +148,9 @@ def york(limit=None):
         o, *_ = np.linalg.lstsq(nn, r, rcond=None)
         r0 = r - nn @ o
         t = np.array(times[name])
+        single, union = np.mean(cov[:, 0] >= COVER), np.mean(cov[:, 1] >= COVER)
         print(
-            f"  {name:5s} recall {np.mean(cov[:, 0] >= COVER):.3f} (union {np.mean(cov[:, 1] >= COVER):.3f}), "
+            f"  {name:5s} recall {single:.3f} (union {union:.3f}), "
             f"segments/photo {counts[name] / len(paths):.0f}, time median {1000 * np.median(t):.0f} ms; "
             f"offset to labels ({o[0]:+.3f}, {o[1]:+.3f}) px; |perp| median {np.median(np.abs(r)):.3f} px, "
             f"after the offset median {np.median(np.abs(r0)):.3f} RMS {np.sqrt(np.mean(r0**2)):.3f} px"
@@ -187,10 +188,9 @@ def speed():
     t0 = time.perf_counter()
     s = detect_segments(big)
     t_det = time.perf_counter() - t0
-    print(
-        f"12 MP ({big.shape[1]} x {big.shape[0]}): {len(s)} segments in {t_det:.2f} s, np.sort {t_sort:.2f} s "
-        f"(ratio {t_det / t_sort:.1f}); stages { ({k: round(v, 2) for k, v in s.timings.items()}) } s"
-    )
+    stages = {k: round(v, 2) for k, v in s.timings.items()}
+    print(f"12 MP ({big.shape[1]} x {big.shape[0]}): {len(s)} segments in {t_det:.2f} s")
+    print(f"  np.sort of its pixels {t_sort:.2f} s: ratio {t_det / t_sort:.1f}; stages {stages} s")
 
 
 if __name__ == "__main__":

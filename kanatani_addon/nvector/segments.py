@@ -62,6 +62,10 @@ SMOOTH_SIGMA = 0.6
 QUANT = 2.0 / 255.0
 FINE_SIGMA_PX = 1.0
 MAX_POINTS = 512
+# Least robust scale of the edge-point residuals, pixels: on clean images the peak fit's own pixel-phase
+# error (a few hundredths) would otherwise make the inlier band reject sound points; points bent by a
+# corner or a junction (0.2 px and more) still fall outside 3.5 times this.
+SCALE_FLOOR_PX = 0.05
 _LN10 = math.log(10.0)
 
 
@@ -694,13 +698,13 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
     lx, ly, ldx, ldy = cx, cy, dx, dy
     res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), 0.1)
+    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
     for _ in range(4):
         u = res / (4.685 * scale[owner])
         wts = np.maximum(1.0 - u * u, 0.0) ** 2
         lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
         res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), 0.1)
+    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
     inl = np.abs(res) <= 3.5 * scale[owner]
     owner, x, y = owner[inl], x[inl], y[inl]
     lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
@@ -718,6 +722,11 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     smax = np.zeros(n_seg)
     smin[ne] = np.minimum.reduceat(s, starts[ne])
     smax[ne] = np.maximum.reduceat(s, starts[ne])
+    # Each point stands for one pixel row (or column) of the edge: the segment covered by the extreme
+    # points' rows reaches half a row beyond their centres.
+    half_row = 0.5 / np.maximum(np.abs(np.where(np.abs(ldy) >= np.abs(ldx), ldy, ldx)), 0.7)
+    smin[ne] -= half_row[ne]
+    smax[ne] += half_row[ne]
     rms = np.sqrt(np.bincount(owner, res * res, n_seg) / np.maximum(n_in - 2, 1))
     ok &= smax - smin > 0
     endpoints = np.stack(
