@@ -157,6 +157,50 @@ def york(limit=None):
         )
 
 
+def renders(seeds=range(8), min_contrast=0.04, min_length=20.0):
+    """Exact truth: city renders (bench/city_scenes.py, pinhole) with their visible true edges."""
+    import city_scenes
+
+    found = {"ours": [], "cv2": []}
+    errs = {"ours": [], "cv2": []}
+    n_edges = 0
+    for seed in seeds:
+        sc = city_scenes.render_city(seed)
+        edges = [e for e in sc.edges if e.contrast >= min_contrast and e.length_px >= min_length]
+        n_edges += len(edges)
+        labels = np.array([[*e.endpoints[0], *e.endpoints[1]] for e in edges])
+        ours = detect_segments(sc.image)
+        theirs = cv2_lsd(sc.image)
+        for name, segs in (("ours", ours.endpoints), ("cv2", theirs)):
+            best, _, which = coverage(labels, segs)
+            found[name].append(best >= COVER)
+            for lab, j in zip(labels, which, strict=True):
+                if j is None:
+                    continue
+                if name == "ours":
+                    pts = ours.points[j]
+                else:
+                    e = segs[j]
+                    t = np.linspace(0, 1, max(2, int(np.linalg.norm(e[1] - e[0])) + 1))[:, None]
+                    pts = e[0] + t * (e[1] - e[0])
+                d = lab[2:] - lab[:2]
+                sfrac = (pts - lab[:2]) @ d / (d @ d)
+                pts = pts[(sfrac >= 0) & (sfrac <= 1)]
+                if len(pts) >= 3:
+                    errs[name].append(perp_dist(lab, pts)[0])
+    print(
+        f"City renders ({len(list(seeds))} x 640 x 480, exact truth): {n_edges} visible edges, contrast >= "
+        f"{min_contrast} and length >= {min_length:.0f} px"
+    )
+    for name in ("ours", "cv2"):
+        r = np.concatenate(errs[name])
+        print(
+            f"  {name:5s} recall {np.mean(np.concatenate(found[name])):.3f}; perpendicular error of the "
+            f"points: median |e| {np.median(np.abs(r)):.3f} px, RMS {np.sqrt(np.mean(r**2)):.3f} px, "
+            f"mean {np.mean(r):+.3f} px"
+        )
+
+
 def speed():
     """Time per 640 x 480 city render and for a 12 MP image, against one np.sort of its pixels."""
     import city_scenes
@@ -198,8 +242,11 @@ if __name__ == "__main__":
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--no-york", action="store_true")
+    ap.add_argument("--renders", action="store_true")
     args = ap.parse_args()
     if not args.no_york:
         york(args.limit)
+    if args.renders:
+        renders()
     if args.speed:
         speed()

@@ -13,13 +13,14 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    k x_work in the project's pixel convention). A Gaussian of ``smooth_sigma`` work pixels follows, the
    role of LSD's 0.8 scaling: it removes the staircase of pixel-aligned edges.
 2. **Gradient** by LSD's 2 x 2 differences, located at pixel corners. Pixels whose gradient is below
-   ``quant / sin(tau)`` (the gradient error of grey-level quantisation ``quant``; tau = ``angle_tol_deg``)
-   have no reliable direction and take no part.
+   ``quant / sin(tau)`` (LSD's bound on the direction error from grey-level quantisation; tau =
+   ``angle_tol_deg``) have no reliable direction and take no part.
 3. **Line-support regions.** LSD grows a region from a seed while neighbours stay within tau of the
    region's direction. Here the gradient direction (0..2 pi: the polarity is kept) is quantised into bins of
-   2 tau, in ``n_grids`` grids offset by 2 tau / n_grids, so that an edge whose directions stay within
-   +-tau (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The 8-connected components of
-   each bin, in each grid, are the candidate regions (union-find by vectorised hooking and pointer jumping).
+   2 rho (rho = ``region_tol_deg``), in ``n_grids`` grids offset by 2 rho / n_grids, so that an edge whose
+   directions stay within +-rho (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The
+   8-connected components of each bin, in each grid, are the candidate regions (union-find by vectorised
+   hooking and pointer jumping; the bins of width 2 rho / n_grids first, then their unions).
 4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
    region; length and width from the extreme projections of its pixels.
 5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
@@ -59,7 +60,13 @@ MAX_WORK_PIXELS = 1_600_000
 ANGLE_TOL_DEG = 22.5
 N_GRIDS = 4
 SMOOTH_SIGMA = 0.6
-QUANT = 2.0 / 255.0
+# Gradient threshold quant / sin(tau): LSD's q = 2 grey levels would drop edges of 0.04 contrast after
+# a mild blur (a 2 x 2 gradient of about 0.02); 1.3 levels keep them and the NFA test still rejects noise
+# (tests/nvector/test_segments.py). Chosen on York Urban and the city renders (bench/segments_bench.py).
+QUANT = 1.3 / 255.0
+# Half-width of the orientation bins that make the regions: wider than tau, so that the directions of a
+# noisy edge rarely straddle two bins (tau itself, the NFA's tolerance, stays LSD's 22.5 deg).
+REGION_TOL_DEG = 36.0
 FINE_SIGMA_PX = 1.0
 MAX_POINTS = 512
 # Least robust scale of the edge-point residuals, pixels: on clean images the peak fit's own pixel-phase
@@ -88,6 +95,9 @@ class Segments:
         scale: the reduction factor k of the work image (1: detection at full resolution).
         image_size: (W, H) of the full image, pixels.
         timings: seconds spent per stage.
+        stats: how many regions each stage kept: "candidates" (components of every grid big enough to
+            pass), "regions" (after one region per pixel), "validated" (NFA test), "refined" (enough edge
+            points at full resolution).
     """
 
     endpoints: np.ndarray
@@ -99,6 +109,7 @@ class Segments:
     scale: int = 1
     image_size: tuple = (0, 0)
     timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.endpoints)
@@ -437,6 +448,7 @@ def detect_segments(
     angle_tol_deg: float = ANGLE_TOL_DEG,
     log_eps: float = 0.0,
     n_grids: int = N_GRIDS,
+    region_tol_deg: float = REGION_TOL_DEG,
     smooth_sigma: float = SMOOTH_SIGMA,
     quant: float = QUANT,
     fine_sigma_px: float = FINE_SIGMA_PX,
@@ -454,8 +466,9 @@ def detect_segments(
         log_eps: segments need NFA <= 10 ** -log_eps, i.e. log_nfa >= log_eps (0: at most one false
             detection per image of noise, on average).
         n_grids: offset orientation quantisations of the region step.
+        region_tol_deg: half-width of the orientation bins of the region step (bins of 2 region_tol_deg).
         smooth_sigma: Gaussian blur of the work image, work pixels.
-        quant: grey-level quantisation step of the input (2 / 255 for 8-bit photos as in LSD's q = 2).
+        quant: gradient threshold quant / sin(tau), in grey levels 0..1 (LSD's q; see QUANT).
         fine_sigma_px: scale of the full-resolution edge filter, pixels.
         max_points: most edge points per segment (longer segments use every n-th row or column).
     Returns:
@@ -501,7 +514,8 @@ def detect_segments(
     compact = np.full(gh * gw, -1, dtype=np.int32)
     compact[pix] = np.arange(npix, dtype=np.int32)
     ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
-    n_bins = max(1, int(round(math.pi / tau)))  # bins of width 2 tau over 2 pi
+    region_tol = math.radians(region_tol_deg)
+    n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
     unit = ang / (2.0 * math.pi) * n_bins
     # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
     pr, pc = np.divmod(pix, gw)
@@ -517,8 +531,8 @@ def detect_segments(
     pa = np.concatenate(pairs_a)
     pb = np.concatenate(pairs_b)
     timings["pairs"] = time.perf_counter() - t0
-    # Components of each fine bin (width 2 tau / n_grids) first, on the pixel graph; the components of
-    # the coarse bins (width 2 tau) of grid g are unions of fine components, found on the much smaller
+    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
+    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
     # graph of touching fine components whose fine bins share a coarse bin of that grid.
     n_fine = n_bins * n_grids
     fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
@@ -601,6 +615,7 @@ def detect_segments(
     lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
     ok = lnfa >= log_eps
     timings["validation"] = time.perf_counter() - t0
+    stats = {"candidates": n_cand, "regions": n2, "validated": int(np.count_nonzero(ok))}
 
     # ---- 7. full-resolution edge points
     t0 = time.perf_counter()
@@ -610,6 +625,7 @@ def detect_segments(
     if seg is None:
         return _empty(W, H, k, timings)
     keep_idx, endpoints, points, polarity, lines, rms = seg
+    stats["refined"] = len(keep_idx)
     log_nfa = lnfa[idx][keep_idx]
     lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
     final = np.ones(len(log_nfa), dtype=bool)
@@ -627,6 +643,7 @@ def detect_segments(
         scale=k,
         image_size=(W, H),
         timings=timings,
+        stats=stats,
     )
 
 
