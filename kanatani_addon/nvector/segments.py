@@ -36,7 +36,11 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
    response within the search window is located with edges.py's Gaussian peak fit. Weak peaks (junctions,
    gaps) are dropped, a Tukey-biweight total-least-squares line is fitted to the rest, and the segment's
-   endpoints are the extreme inlier points projected on that line.
+   endpoints are the extreme inlier points projected on that line (reaching half a row beyond them).
+8. **Collinear pieces** of one edge (split by a junction, a gap or step 6) are joined: same brighter side,
+   directions within ``MERGE_ANGLE_DEG``, each one's ends within ``MERGE_OFFSET_PX`` of the other's line,
+   a gap of at most ``MERGE_GAP_PX`` + ``MERGE_GAP_FRACTION`` of their lengths, and a joint line fit whose
+   RMS residual stays within 1.5 times the worse of the two (+ 0.05 px).
 
 Pixel convention: the origin is the top-left corner, x right, y down, the centre of pixel (row i, column j)
 is at (j + 0.5, i + 0.5). Pure numpy.
@@ -97,7 +101,7 @@ class Segments:
         timings: seconds spent per stage.
         stats: how many regions each stage kept: "candidates" (components of every grid big enough to
             pass), "regions" (after one region per pixel), "validated" (NFA test), "refined" (enough edge
-            points at full resolution).
+            points at full resolution), "merged" (after joining collinear pieces).
     """
 
     endpoints: np.ndarray
@@ -118,6 +122,12 @@ class Segments:
     def lengths(self) -> np.ndarray:
         """(N,) segment lengths, pixels."""
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
+
+
+MERGE_ANGLE_DEG = 2.0
+MERGE_OFFSET_PX = 1.0
+MERGE_GAP_PX = 3.0
+MERGE_GAP_FRACTION = 0.1
 
 
 # --------------------------------------------------------------------------------------------- utilities
@@ -453,6 +463,7 @@ def detect_segments(
     quant: float = QUANT,
     fine_sigma_px: float = FINE_SIGMA_PX,
     max_points: int = MAX_POINTS,
+    merge: bool = True,
 ) -> Segments:
     """Find the straight line segments of a grey image (see the module docstring for the method).
 
@@ -471,6 +482,7 @@ def detect_segments(
         quant: gradient threshold quant / sin(tau), in grey levels 0..1 (LSD's q; see QUANT).
         fine_sigma_px: scale of the full-resolution edge filter, pixels.
         max_points: most edge points per segment (longer segments use every n-th row or column).
+        merge: join collinear pieces of one edge (step 8 of the module docstring).
     Returns:
         Segments, most meaningful first.
     Raises:
@@ -627,6 +639,13 @@ def detect_segments(
     keep_idx, endpoints, points, polarity, lines, rms = seg
     stats["refined"] = len(keep_idx)
     log_nfa = lnfa[idx][keep_idx]
+    if merge:
+        t0 = time.perf_counter()
+        endpoints, points, polarity, lines, rms, log_nfa = _merge_collinear(
+            endpoints, points, polarity, lines, rms, log_nfa
+        )
+        timings["merge"] = time.perf_counter() - t0
+    stats["merged"] = len(log_nfa)
     lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
     final = np.ones(len(log_nfa), dtype=bool)
     if min_length_px is not None:
@@ -763,3 +782,140 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
     return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
+
+
+def _point_moments(points: list):
+    """Per segment: count n (N,), mean (N, 2) and central scatter sxx, sxy, syy (N,) of its points."""
+    n = np.array([len(p) for p in points], dtype=np.float64)
+    allp = np.concatenate(points)
+    owner = np.repeat(np.arange(len(points)), n.astype(np.int64))
+    mean = np.stack([np.bincount(owner, allp[:, 0]), np.bincount(owner, allp[:, 1])], axis=1) / n[:, None]
+    e = allp - mean[owner]
+    sxx = np.bincount(owner, e[:, 0] * e[:, 0], len(points))
+    sxy = np.bincount(owner, e[:, 0] * e[:, 1], len(points))
+    syy = np.bincount(owner, e[:, 1] * e[:, 1], len(points))
+    return n, mean, sxx, sxy, syy
+
+
+def _smallest_eig(sxx, sxy, syy):
+    """Smaller eigenvalue of [[sxx, sxy], [sxy, syy]], elementwise."""
+    half_tr = 0.5 * (sxx + syy)
+    return half_tr - np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+
+
+def _candidate_pairs(angle: np.ndarray, width: float):
+    """Index pairs (i < j) of items whose angles (0..2 pi) lie in the same or neighbouring bins of `width`."""
+    n_bins = max(1, int(2 * math.pi / width))
+    key = np.floor(angle / (2 * math.pi) * n_bins).astype(np.int64) % n_bins
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key, minlength=n_bins)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pos = np.empty(len(key), dtype=np.int64)
+    pos[order] = np.arange(len(key))
+    out_i, out_j = [], []
+    # Same bin, later in the order.
+    same_n = starts[key] + counts[key] - pos - 1
+    i = np.repeat(np.arange(len(key)), same_n)
+    first = np.repeat(pos + 1 - np.cumsum(np.concatenate([[0], same_n[:-1]])), same_n)
+    out_i.append(i)
+    out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    # The next bin (cyclic), unless there is only one.
+    if n_bins > 1:
+        nxt = (key + 1) % n_bins
+        nn = counts[nxt]
+        i = np.repeat(np.arange(len(key)), nn)
+        first = np.repeat(starts[nxt] - np.cumsum(np.concatenate([[0], nn[:-1]])), nn)
+        out_i.append(i)
+        out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
+    """Join collinear pieces of one edge (step 8). Returns the arrays of the merged segments."""
+    n_seg = len(endpoints)
+    if n_seg < 2:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Normal towards the brighter side: pieces of one edge agree on it.
+    m = lines[:, :2] * polarity[:, None]
+    angle = np.arctan2(m[:, 1], m[:, 0]) % (2 * math.pi)
+    i, j = _candidate_pairs(angle, math.radians(MERGE_ANGLE_DEG))
+    ok = np.sum(m[i] * m[j], axis=1) >= math.cos(math.radians(MERGE_ANGLE_DEG))
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Each piece's ends close to the other's line.
+    off_j = np.abs(np.einsum("pek,pk->pe", endpoints[j], lines[i, :2]) + lines[i, 2:3])
+    off_i = np.abs(np.einsum("pek,pk->pe", endpoints[i], lines[j, :2]) + lines[j, 2:3])
+    ok = (off_j.max(axis=1) <= MERGE_OFFSET_PX) & (off_i.max(axis=1) <= MERGE_OFFSET_PX)
+    i, j = i[ok], j[ok]
+    # Gap along the line.
+    d = endpoints[:, 1] - endpoints[:, 0]
+    length = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(length, 1e-12)[:, None]
+    a_i = np.einsum("pk,pk->p", endpoints[i, 0], u[i])
+    b_i = np.einsum("pk,pk->p", endpoints[i, 1], u[i])
+    pj = np.einsum("pek,pk->pe", endpoints[j], u[i])
+    a_j, b_j = pj.min(axis=1), pj.max(axis=1)
+    gap = np.maximum(a_j - b_i, a_i - b_j)
+    ok = gap <= MERGE_GAP_PX + MERGE_GAP_FRACTION * (length[i] + length[j])
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # The joint fit must stay as straight as the pieces.
+    n, mean, sxx, sxy, syy = _point_moments(points)
+    nt = n[i] + n[j]
+    dm = mean[i] - mean[j]
+    f = n[i] * n[j] / nt
+    jxx = sxx[i] + sxx[j] + f * dm[:, 0] ** 2
+    jxy = sxy[i] + sxy[j] + f * dm[:, 0] * dm[:, 1]
+    jyy = syy[i] + syy[j] + f * dm[:, 1] ** 2
+    joint_rms = np.sqrt(np.maximum(_smallest_eig(jxx, jxy, jyy), 0.0) / np.maximum(nt - 2, 1))
+    ok = joint_rms <= 1.5 * np.maximum(rms[i], rms[j]) + 0.05
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    root = _components(n_seg, i.astype(np.int32), j.astype(np.int32))
+    is_root = root == np.arange(n_seg)
+    sizes = np.bincount(root, minlength=n_seg)
+    single = is_root & (sizes == 1)
+    out_e, out_p, out_pol, out_l, out_r, out_n = [], [], [], [], [], []
+    keep = np.flatnonzero(single)
+    out_e.append(endpoints[keep])
+    out_p.extend(points[q] for q in keep)
+    out_pol.append(polarity[keep])
+    out_l.append(lines[keep])
+    out_r.append(rms[keep])
+    out_n.append(log_nfa[keep])
+    groups = np.flatnonzero(is_root & (sizes > 1))
+    members_sorted = np.argsort(root, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    for g in groups:
+        mem = members_sorted[starts[g] : starts[g] + sizes[g]]
+        pts = np.concatenate([points[q] for q in mem])
+        c = pts.mean(axis=0)
+        e = pts - c
+        theta = 0.5 * math.atan2(2.0 * float(e[:, 0] @ e[:, 1]), float(e[:, 0] @ e[:, 0] - e[:, 1] @ e[:, 1]))
+        dx, dy = math.cos(theta), math.sin(theta)
+        if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
+            dx, dy = -dx, -dy
+        sv = e @ np.array([dx, dy])
+        rv = e @ np.array([-dy, dx])
+        order = np.argsort(sv, kind="stable")
+        half_row = 0.5 / max(abs(dy) if abs(dy) >= abs(dx) else abs(dx), 0.7)
+        s0, s1 = float(sv[order[0]]) - half_row, float(sv[order[-1]]) + half_row
+        out_e.append(np.array([[[c[0] + s0 * dx, c[1] + s0 * dy], [c[0] + s1 * dx, c[1] + s1 * dy]]]))
+        out_p.append(pts[order])
+        na, nb = -dy, dx
+        bright = m[mem[0]]
+        out_pol.append(np.array([1 if na * bright[0] + nb * bright[1] >= 0 else -1], dtype=np.int8))
+        out_l.append(np.array([[na, nb, -(na * c[0] + nb * c[1])]]))
+        out_r.append(np.array([math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))]))
+        out_n.append(np.array([float(np.max(log_nfa[mem]))]))
+    return (
+        np.concatenate(out_e),
+        out_p,
+        np.concatenate(out_pol),
+        np.concatenate(out_l),
+        np.concatenate(out_r),
+        np.concatenate(out_n),
+    )

@@ -139,6 +139,28 @@ def test_blurred_noisy_step_edge():
     assert ends[0, 1] < 5 and ends[1, 1] > h - 5
 
 
+def test_pieces_of_an_interrupted_edge_are_joined():
+    h, w = 80, 200
+    corners = np.array([[-10.0, -10.0], [210.0, -10.0], [210.0, 41.3], [-10.0, 37.9]])
+    img = render_polygon((h, w), corners, inside=0.7, outside=0.25)
+    # A flat patch of the mean grey level cuts the edge in two, 5 px wide.
+    img[30:50, 98:103] = 0.475
+    a, b = corners[3], corners[2]
+    apart = detect_segments(img, merge=False)
+    joined = detect_segments(img)
+
+    def along_edge(seg):
+        return [i for i in range(len(seg)) if np.max(np.abs(distance_to_line(seg.points[i], a, b))) < 0.1]
+
+    assert len(along_edge(apart)) == 2
+    on_edge = along_edge(joined)
+    assert len(on_edge) == 1
+    e = joined.endpoints[on_edge[0]]
+    assert e[0, 0] < 3 and e[1, 0] > w - 3
+    assert np.max(np.abs(distance_to_line(e, a, b))) < 0.02
+    assert joined.stats["merged"] == len(joined) == len(apart) - 1
+
+
 @pytest.mark.parametrize("sigma", [0.05, 0.2])
 def test_pure_noise_gives_at_most_one_false_alarm(sigma):
     rng = np.random.default_rng(11)
