@@ -497,100 +497,25 @@ def detect_segments(
     # ---- 1. work image
     k = max(1, int(math.ceil(math.sqrt(H * W / float(max_work_pixels)))))
     work = _smooth(_reduce(img, k), smooth_sigma)
-    h, w = work.shape
 
     # ---- 2. gradient at pixel corners (LSD's 2 x 2 differences)
-    a = work[:-1, :-1]
-    b = work[:-1, 1:]
-    c = work[1:, :-1]
-    d = work[1:, 1:]
-    gx = 0.5 * ((b - a) + (d - c))
-    gy = 0.5 * ((c - a) + (d - b))
-    mag = np.sqrt(gx * gx + gy * gy)
-    valid = mag > quant / math.sin(tau)
-    # Directions near the border are biased by the replicated edge of the blur.
-    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
-    gxu = gx * inv
-    gyu = gy * inv
+    gx, gy, mag, valid, gxu, gyu = _gradient(work, quant / math.sin(tau))
     gh, gw = valid.shape
     timings["gradient"] = time.perf_counter() - t_start
 
     # ---- 3. regions: components of each orientation bin, in n_grids offset quantisations
-    t0 = time.perf_counter()
-    pix = np.flatnonzero(valid.ravel())
-    npix = len(pix)
-    if npix == 0:
-        return _empty(W, H, k, timings)
-    compact = np.full(gh * gw, -1, dtype=np.int32)
-    compact[pix] = np.arange(npix, dtype=np.int32)
-    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
-    region_tol = math.radians(region_tol_deg)
-    n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
-    unit = ang / (2.0 * math.pi) * n_bins
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
-    pr, pc = np.divmod(pix, gw)
-    pairs_a, pairs_b = [], []
-    for drow, dcol in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        rr, cc = pr + drow, pc + dcol
-        ok = (rr < gh) & (cc >= 0) & (cc < gw)
-        src = np.flatnonzero(ok)
-        dst = compact[rr[ok] * gw + cc[ok]]
-        has = dst >= 0
-        pairs_a.append(src[has].astype(np.int32))
-        pairs_b.append(dst[has])
-    pa = np.concatenate(pairs_a)
-    pb = np.concatenate(pairs_b)
-    timings["pairs"] = time.perf_counter() - t0
-    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
-    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
-    # graph of touching fine components whose fine bins share a coarse bin of that grid.
-    n_fine = n_bins * n_grids
-    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
-    fa, fb = fbin[pa], fbin[pb]
-    same = fa == fb
-    froot = _components(npix, pa[same], pb[same])
-    timings["fine_components"] = time.perf_counter() - t0
-    is_root = froot == np.arange(npix, dtype=np.int32)
-    fid = np.cumsum(is_root, dtype=np.int32) - 1
-    flab = fid[froot]  # fine component of each pixel
-    nfc = int(np.count_nonzero(is_root))
-    fc_bin = fbin[is_root]
-    fc_size = np.bincount(flab, minlength=nfc)
-    diff = (fb - fa) % n_fine
-    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
-    ca, cb = flab[pa[near]], flab[pb[near]]
-    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
-    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
-    # Coarse components: global id g * nfc + root fine component; keep the ones big enough to matter.
     # A fully aligned rectangle of n pixels has log10 NFA = log_tests + n log10(p): smaller ones never pass.
     log_tests = 2.5 * math.log10(float(gw) * gh) + math.log10(2.0)
     min_size = max(4, int(math.floor((log_tests + log_eps) / -math.log10(tau / math.pi))))
-    node_grid, node_pixel, node_comp = [], [], []
-    n_cand = 0
-    for g in range(n_grids):
-        coarse = ((fc_bin + g) // n_grids) % n_bins
-        sel = coarse[ca] == coarse[cb]
-        groot = _components(nfc, ca[sel], cb[sel])
-        gsize = np.bincount(groot, fc_size, nfc)
-        big_root = gsize >= min_size
-        new_id = np.cumsum(big_root) - 1 + n_cand
-        n_cand += int(np.count_nonzero(big_root))
-        comp_of_pixel = groot[flab]
-        keep = big_root[comp_of_pixel]
-        px_idx = np.flatnonzero(keep)
-        node_grid.append(np.full(len(px_idx), g, dtype=np.int8))
-        node_pixel.append(px_idx)
-        node_comp.append(new_id[comp_of_pixel[px_idx]])
+    t0 = time.perf_counter()
+    regions = _candidate_regions(valid, gx, gy, n_grids, math.radians(region_tol_deg), min_size)
     timings["regions"] = time.perf_counter() - t0
+    if regions is None:
+        return _empty(W, H, k, timings)
+    pix, pr, pc, node_g, node_pix, label, n_cand = regions
+    npix = len(pix)
 
     t0 = time.perf_counter()
-    if n_cand == 0:
-        return _empty(W, H, k, timings)
-    node_g = np.concatenate(node_grid)
-    node_pix = np.concatenate(node_pixel)
-    label = np.concatenate(node_comp)
     nodes = node_g.astype(np.int64) * npix + node_pix
     xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
     ys = pr[node_pix] + 1.0
@@ -599,7 +524,6 @@ def detect_segments(
     ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
     max_samples = 40 * int(math.hypot(gw, gh))
     rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
-    timings["rectangles"] = time.perf_counter() - t0
     # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
     # in the rectangle are few; leaving them out can only understate the meaningfulness).
     lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
@@ -663,6 +587,104 @@ def detect_segments(
         image_size=(W, H),
         timings=timings,
         stats=stats,
+    )
+
+
+def _gradient(work: np.ndarray, threshold: float):
+    """LSD's 2 x 2 gradient of the (h, w) work image at the (h - 1, w - 1) inner pixel corners.
+
+    Returns gx, gy, magnitude, valid (magnitude above threshold, border excluded), unit gx, unit gy
+    (0 where not valid); float32 arrays.
+    """
+    a = work[:-1, :-1]
+    b = work[:-1, 1:]
+    c = work[1:, :-1]
+    d = work[1:, 1:]
+    gx = 0.5 * ((b - a) + (d - c))
+    gy = 0.5 * ((c - a) + (d - b))
+    mag = np.sqrt(gx * gx + gy * gy)
+    valid = mag > threshold
+    # Directions near the border are biased by the replicated edge of the blur.
+    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+    return gx, gy, mag, valid, gx * inv, gy * inv
+
+
+def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
+    """Step 3: the 8-connected components of every orientation bin in every grid, of min_size pixels or more.
+
+    Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
+    gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
+    """
+    gh, gw = valid.shape
+    pix = np.flatnonzero(valid.ravel())
+    npix = len(pix)
+    if npix == 0:
+        return None
+    compact = np.full(gh * gw, -1, dtype=np.int32)
+    compact[pix] = np.arange(npix, dtype=np.int32)
+    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
+    n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
+    pr, pc = np.divmod(pix, gw)
+    pairs_a, pairs_b = [], []
+    for drow, dcol in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        rr, cc = pr + drow, pc + dcol
+        ok = (rr < gh) & (cc >= 0) & (cc < gw)
+        src = np.flatnonzero(ok)
+        dst = compact[rr[ok] * gw + cc[ok]]
+        has = dst >= 0
+        pairs_a.append(src[has].astype(np.int32))
+        pairs_b.append(dst[has])
+    pa = np.concatenate(pairs_a)
+    pb = np.concatenate(pairs_b)
+    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
+    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
+    # graph of touching fine components whose fine bins share a coarse bin of that grid.
+    n_fine = n_bins * n_grids
+    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
+    fa, fb = fbin[pa], fbin[pb]
+    same = fa == fb
+    froot = _components(npix, pa[same], pb[same])
+    is_root = froot == np.arange(npix, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[froot]  # fine component of each pixel
+    nfc = int(np.count_nonzero(is_root))
+    fc_bin = fbin[is_root]
+    fc_size = np.bincount(flab, minlength=nfc)
+    diff = (fb - fa) % n_fine
+    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    ca, cb = flab[pa[near]], flab[pb[near]]
+    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
+    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
+    node_grid, node_pixel, node_comp = [], [], []
+    n_cand = 0
+    for g in range(n_grids):
+        coarse = ((fc_bin + g) // n_grids) % n_bins
+        sel = coarse[ca] == coarse[cb]
+        groot = _components(nfc, ca[sel], cb[sel])
+        gsize = np.bincount(groot, fc_size, nfc)
+        big_root = gsize >= min_size
+        new_id = np.cumsum(big_root) - 1 + n_cand
+        n_cand += int(np.count_nonzero(big_root))
+        comp_of_pixel = groot[flab]
+        px_idx = np.flatnonzero(big_root[comp_of_pixel])
+        node_grid.append(np.full(len(px_idx), g, dtype=np.int8))
+        node_pixel.append(px_idx)
+        node_comp.append(new_id[comp_of_pixel[px_idx]])
+    if n_cand == 0:
+        return None
+    return (
+        pix,
+        pr,
+        pc,
+        np.concatenate(node_grid),
+        np.concatenate(node_pixel),
+        np.concatenate(node_comp),
+        n_cand,
     )
 
 
