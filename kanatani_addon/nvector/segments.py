@@ -623,22 +623,23 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     npix = len(pix)
     if npix == 0:
         return None
-    compact = np.full(gh * gw, -1, dtype=np.int32)
-    compact[pix] = np.arange(npix, dtype=np.int32)
+    compact = np.full((gh, gw), -1, dtype=np.int32)
+    compact.ravel()[pix] = np.arange(npix, dtype=np.int32)
     ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
     unit = ang / (2.0 * math.pi) * n_bins
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
     pr, pc = np.divmod(pix, gw)
     pairs_a, pairs_b = [], []
-    for drow, dcol in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        rr, cc = pr + drow, pc + dcol
-        ok = (rr < gh) & (cc >= 0) & (cc < gw)
-        src = np.flatnonzero(ok)
-        dst = compact[rr[ok] * gw + cc[ok]]
-        has = dst >= 0
-        pairs_a.append(src[has].astype(np.int32))
-        pairs_b.append(dst[has])
+    for src_sl, dst_sl in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+        ((slice(0, -1), slice(0, -1)), (slice(1, None), slice(1, None))),
+    ):
+        both = valid[src_sl] & valid[dst_sl]
+        pairs_a.append(compact[src_sl][both])
+        pairs_b.append(compact[dst_sl][both])
     pa = np.concatenate(pairs_a)
     pb = np.concatenate(pairs_b)
     # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
