@@ -108,12 +108,13 @@ def york(limit=None):
             meta = json.load(fh)
         gray = load_gray(os.path.join(os.path.dirname(path), meta["image"]))
         labels = np.asarray(meta["segments"], float)[:, :4]
-        t0 = time.perf_counter()
+        # CPU time of this process: the benchmark machine is shared, wall time mostly measures the others.
+        t0 = time.process_time()
         ours = detect_segments(gray)
-        times["ours"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        times["ours"].append(time.process_time() - t0)
+        t0 = time.process_time()
         theirs = cv2_lsd(gray)
-        times["cv2"].append(time.perf_counter() - t0)
+        times["cv2"].append(time.process_time() - t0)
         counts["ours"] += len(ours)
         counts["cv2"] += len(theirs)
         for name, segs in (("ours", ours.endpoints), ("cv2", theirs)):
@@ -151,7 +152,7 @@ def york(limit=None):
         single, union = np.mean(cov[:, 0] >= COVER), np.mean(cov[:, 1] >= COVER)
         print(
             f"  {name:5s} recall {single:.3f} (union {union:.3f}), "
-            f"segments/photo {counts[name] / len(paths):.0f}, time median {1000 * np.median(t):.0f} ms; "
+            f"segments/photo {counts[name] / len(paths):.0f}, CPU median {1000 * np.median(t):.0f} ms; "
             f"offset to labels ({o[0]:+.3f}, {o[1]:+.3f}) px; |perp| median {np.median(np.abs(r)):.3f} px, "
             f"after the offset median {np.median(np.abs(r0)):.3f} RMS {np.sqrt(np.mean(r0**2)):.3f} px"
         )
@@ -201,20 +202,36 @@ def renders(seeds=range(8), min_contrast=0.04, min_length=20.0):
         )
 
 
+def _clock():
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start):
+    wall, cpu = _clock()
+    return wall - start[0], cpu - start[1]
+
+
 def speed():
-    """Time per 640 x 480 city render and for a 12 MP image, against one np.sort of its pixels."""
+    """Time per 640 x 480 city render and for a 12 MP image, against one np.sort of its pixels.
+
+    Wall and CPU time of this process are both reported: on a shared machine the CPU time is the fairer
+    measure of the code, the wall time what a user would see at that load (os.getloadavg() is printed).
+    """
     import city_scenes
 
+    print(f"load average {os.getloadavg()[0]:.1f}")
     sc = city_scenes.render_city(5)
     detect_segments(sc.image)
     t = []
-    for _ in range(5):
-        t0 = time.perf_counter()
+    for _ in range(7):
+        start = _clock()
         s = detect_segments(sc.image)
-        t.append(time.perf_counter() - t0)
+        t.append(_since(start))
+    t = np.array(t)
     print(
-        f"640 x 480 city render: {len(s)} segments, best {1000 * min(t):.0f} ms, median "
-        f"{1000 * np.median(t):.0f} ms; stages { ({k: round(1000 * v) for k, v in s.timings.items()}) } ms"
+        f"640 x 480 city render: {len(s)} segments; wall best {1000 * t[:, 0].min():.0f} ms median "
+        f"{1000 * np.median(t[:, 0]):.0f} ms; CPU best {1000 * t[:, 1].min():.0f} ms median "
+        f"{1000 * np.median(t[:, 1]):.0f} ms"
     )
     cache = "/tmp/segments_bench_12mp.npy"
     if os.path.exists(cache):
@@ -226,15 +243,22 @@ def speed():
         big = city_scenes._gaussian_blur(big, 1.0)
         big = np.clip(big + np.random.default_rng(1).normal(0, 0.008, big.shape), 0, 1).astype(np.float32)
         np.save(cache, big)
-    t0 = time.perf_counter()
-    np.sort(big, axis=None)
-    t_sort = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    s = detect_segments(big)
-    t_det = time.perf_counter() - t0
-    stages = {k: round(v, 2) for k, v in s.timings.items()}
-    print(f"12 MP ({big.shape[1]} x {big.shape[0]}): {len(s)} segments in {t_det:.2f} s")
-    print(f"  np.sort of its pixels {t_sort:.2f} s: ratio {t_det / t_sort:.1f}; stages {stages} s")
+    sorts, dets = [], []
+    for _ in range(2):
+        start = _clock()
+        np.sort(big, axis=None)
+        sorts.append(_since(start))
+        start = _clock()
+        s = detect_segments(big)
+        dets.append(_since(start))
+    t_sort = np.min(np.array(sorts), axis=0)
+    t_det = np.min(np.array(dets), axis=0)
+    print(f"12 MP ({big.shape[1]} x {big.shape[0]}): {len(s)} segments (work image 1/{s.scale})")
+    print(
+        f"  detection wall {t_det[0]:.2f} s, CPU {t_det[1]:.2f} s; np.sort of its pixels wall "
+        f"{t_sort[0]:.2f} s, CPU {t_sort[1]:.2f} s; ratio (CPU) {t_det[1] / t_sort[1]:.1f}"
+    )
+    print(f"  stages (wall, s): { ({k: round(v, 2) for k, v in s.timings.items()}) }")
 
 
 if __name__ == "__main__":
