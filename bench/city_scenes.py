@@ -23,9 +23,10 @@ x_u = X_cam[:2] / X_cam[2], to distorted ones x_d = x_u (1 + k1 |x_u|^2) (the po
 kanatani_addon/nvector/distortion.py with k2 = k3 = 0) and to pixels u = principal_point + focal_px x_d.
 Pixels: origin at the top-left image corner, x right, y down, centre of the top-left pixel at (0.5, 0.5).
 
-Image formation: every pixel is the mean of ``supersample`` x ``supersample`` rays (anti-aliasing), then a
-Gaussian blur of ``blur_px`` (optics), Gaussian noise of ``noise`` (0..1 units) and, when ``quantize``, 8-bit
-rounding. Shading is Lambertian under a random sun with ambient light; windows are dark glass.
+Image formation: every pixel is the mean of ``supersample`` x ``supersample`` rays (anti-aliasing with
+stratified jitter), then a Gaussian blur of ``blur_px`` (optics), Gaussian noise of ``noise`` (0..1 units)
+and, when ``quantize``, 8-bit rounding. Shading is Lambertian under a random sun with ambient light;
+windows are dark glass.
 
 Truth edges: every 3-D straight edge (box edges, window outlines, tile joints, pole edges) is sampled about
 every pixel in the image; a sample is visible when nothing lies in front of it (a ray cast) and it is inside
@@ -579,9 +580,14 @@ def render_city(
     acc = np.zeros(h * w)
     jj, ii = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     jj, ii = jj.ravel(), ii.ravel()
+    # Stratified jitter: each ray at a random place in its cell of the s x s grid, so that the coverage
+    # error of an edge is independent from pixel to pixel (a regular grid makes it a periodic bias along
+    # edges close to the pixel axes). A generator of its own keeps the scene and the noise of a seed.
+    jitter = np.random.default_rng([int(seed), 7])
     for oy in offsets:
         for ox in offsets:
-            u, v = jj + ox, ii + oy
+            u = jj + ox + jitter.uniform(-0.5 / s, 0.5 / s, jj.shape)
+            v = ii + oy + jitter.uniform(-0.5 / s, 0.5 / s, ii.shape)
             for lo in range(0, h * w, _CHUNK):
                 sl = slice(lo, lo + _CHUNK)
                 dirs = _pixel_rays(u[sl], v[sl], R, f, pp, k1)
