@@ -441,6 +441,9 @@ def _validate(gray) -> np.ndarray:
             "pixels to detect lines in."
         )
     img = np.ascontiguousarray(arr, dtype=np.float32)
+    if np.issubdtype(arr.dtype, np.integer):
+        # 8- or 16-bit grey levels: to 0..1, the scale of the gradient threshold.
+        img = img * np.float32(1.0 / np.iinfo(arr.dtype).max)
     if not np.all(np.isfinite(img)):
         raise CalibrationError(
             "The image contains NaN or infinite pixel values; give an image with finite grey levels in 0..1."
@@ -468,7 +471,8 @@ def detect_segments(
     """Find the straight line segments of a grey image (see the module docstring for the method).
 
     Args:
-        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other real types are converted).
+        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other float types are converted,
+            integer images are scaled by their type's maximum).
         min_length_px: shortest segment returned (full-resolution pixels); None keeps every segment the
             false-alarm test accepts.
         max_work_pixels: larger images are reduced by an integer factor for detection (the edge points are

@@ -103,6 +103,14 @@ def test_polarity_and_orientation_convention(square):
         assert np.all(np.diff(s) > 0)
 
 
+def test_integer_images_are_scaled_to_unit_range(square):
+    _, img = square
+    as_float = detect_segments(img)
+    as_uint16 = detect_segments(np.round(img * 65535).astype(np.uint16))
+    assert len(as_uint16) == len(as_float)
+    assert np.allclose(as_uint16.endpoints, as_float.endpoints, atol=1e-3)
+
+
 def test_reduced_work_image_keeps_full_resolution_accuracy(square):
     corners, img = square
     seg = detect_segments(img, max_work_pixels=img.size // 3)
