@@ -158,12 +158,22 @@ def york(limit=None):
         )
 
 
+def _sample_segment(e):
+    """(M, 2) points every pixel along a segment (2, 2)."""
+    t = np.linspace(0, 1, max(2, int(np.linalg.norm(e[1] - e[0])) + 1))[:, None]
+    return e[0] + t * (e[1] - e[0])
+
+
 def renders(seeds=range(8), min_contrast=0.04, min_length=20.0):
-    """Exact truth: city renders (bench/city_scenes.py, pinhole) with their visible true edges."""
+    """Exact truth: city renders (bench/city_scenes.py, pinhole) with their visible true edges.
+
+    Accuracy: the perpendicular distance from the true edge of our edge points ("ours points"), and of
+    the fitted segments sampled every pixel ("ours line", "cv2 line"), over the part alongside the edge.
+    """
     import city_scenes
 
     found = {"ours": [], "cv2": []}
-    errs = {"ours": [], "cv2": []}
+    errs = {"ours points": [], "ours line": [], "cv2 line": []}
     n_edges = 0
     for seed in seeds:
         sc = city_scenes.render_city(seed)
@@ -178,27 +188,26 @@ def renders(seeds=range(8), min_contrast=0.04, min_length=20.0):
             for lab, j in zip(labels, which, strict=True):
                 if j is None:
                     continue
+                variants = {f"{name} line": _sample_segment(segs[j])}
                 if name == "ours":
-                    pts = ours.points[j]
-                else:
-                    e = segs[j]
-                    t = np.linspace(0, 1, max(2, int(np.linalg.norm(e[1] - e[0])) + 1))[:, None]
-                    pts = e[0] + t * (e[1] - e[0])
+                    variants["ours points"] = ours.points[j]
                 d = lab[2:] - lab[:2]
-                sfrac = (pts - lab[:2]) @ d / (d @ d)
-                pts = pts[(sfrac >= 0) & (sfrac <= 1)]
-                if len(pts) >= 3:
-                    errs[name].append(perp_dist(lab, pts)[0])
+                for key, pts in variants.items():
+                    sfrac = (pts - lab[:2]) @ d / (d @ d)
+                    pts = pts[(sfrac >= 0) & (sfrac <= 1)]
+                    if len(pts) >= 3:
+                        errs[key].append(perp_dist(lab, pts)[0])
     print(
         f"City renders ({len(list(seeds))} x 640 x 480, exact truth): {n_edges} visible edges, contrast >= "
         f"{min_contrast} and length >= {min_length:.0f} px"
     )
     for name in ("ours", "cv2"):
-        r = np.concatenate(errs[name])
+        print(f"  {name:5s} recall {np.mean(np.concatenate(found[name])):.3f}")
+    for key, vals in errs.items():
+        r = np.concatenate(vals)
         print(
-            f"  {name:5s} recall {np.mean(np.concatenate(found[name])):.3f}; perpendicular error of the "
-            f"points: median |e| {np.median(np.abs(r)):.3f} px, RMS {np.sqrt(np.mean(r**2)):.3f} px, "
-            f"mean {np.mean(r):+.3f} px"
+            f"  {key:12s} perpendicular error: median |e| {np.median(np.abs(r)):.3f} px, "
+            f"RMS {np.sqrt(np.mean(r**2)):.3f} px, mean {np.mean(r):+.3f} px"
         )
 
 
