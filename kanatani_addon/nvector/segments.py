@@ -13,13 +13,14 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    k x_work in the project's pixel convention). A Gaussian of ``smooth_sigma`` work pixels follows, the
    role of LSD's 0.8 scaling: it removes the staircase of pixel-aligned edges.
 2. **Gradient** by LSD's 2 x 2 differences, located at pixel corners. Pixels whose gradient is below
-   ``quant / sin(tau)`` (the gradient error of grey-level quantisation ``quant``; tau = ``angle_tol_deg``)
-   have no reliable direction and take no part.
+   ``quant / sin(tau)`` (LSD's bound on the direction error from grey-level quantisation; tau =
+   ``angle_tol_deg``) have no reliable direction and take no part.
 3. **Line-support regions.** LSD grows a region from a seed while neighbours stay within tau of the
    region's direction. Here the gradient direction (0..2 pi: the polarity is kept) is quantised into bins of
-   2 tau, in ``n_grids`` grids offset by 2 tau / n_grids, so that an edge whose directions stay within
-   +-tau (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The 8-connected components of
-   each bin, in each grid, are the candidate regions (union-find by vectorised hooking and pointer jumping).
+   2 rho (rho = ``region_tol_deg``), in ``n_grids`` grids offset by 2 rho / n_grids, so that an edge whose
+   directions stay within +-rho (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The
+   8-connected components of each bin, in each grid, are the candidate regions (union-find by vectorised
+   hooking and pointer jumping; the bins of width 2 rho / n_grids first, then their unions).
 4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
    region; length and width from the extreme projections of its pixels.
 5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
@@ -35,7 +36,11 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
    response within the search window is located with edges.py's Gaussian peak fit. Weak peaks (junctions,
    gaps) are dropped, a Tukey-biweight total-least-squares line is fitted to the rest, and the segment's
-   endpoints are the extreme inlier points projected on that line.
+   endpoints are the extreme inlier points projected on that line (reaching half a row beyond them).
+8. **Collinear pieces** of one edge (split by a junction, a gap or step 6) are joined: same brighter side,
+   directions within ``MERGE_ANGLE_DEG``, each one's ends within ``MERGE_OFFSET_PX`` of the other's line,
+   a gap of at most ``MERGE_GAP_PX`` + ``MERGE_GAP_FRACTION`` of their lengths, and a joint line fit whose
+   RMS residual stays within 1.5 times the worse of the two (+ 0.05 px).
 
 Pixel convention: the origin is the top-left corner, x right, y down, the centre of pixel (row i, column j)
 is at (j + 0.5, i + 0.5). Pure numpy.
@@ -59,9 +64,19 @@ MAX_WORK_PIXELS = 1_600_000
 ANGLE_TOL_DEG = 22.5
 N_GRIDS = 4
 SMOOTH_SIGMA = 0.6
-QUANT = 2.0 / 255.0
+# Gradient threshold quant / sin(tau): LSD's q = 2 grey levels would drop edges of 0.04 contrast after
+# a mild blur (a 2 x 2 gradient of about 0.02); 1.3 levels keep them and the NFA test still rejects noise
+# (tests/nvector/test_segments.py). Chosen on York Urban and the city renders (bench/segments_bench.py).
+QUANT = 1.3 / 255.0
+# Half-width of the orientation bins that make the regions: wider than tau, so that the directions of a
+# noisy edge rarely straddle two bins (tau itself, the NFA's tolerance, stays LSD's 22.5 deg).
+REGION_TOL_DEG = 36.0
 FINE_SIGMA_PX = 1.0
 MAX_POINTS = 512
+# Least robust scale of the edge-point residuals, pixels: on clean images the peak fit's own pixel-phase
+# error (a few hundredths) would otherwise make the inlier band reject sound points; points bent by a
+# corner or a junction (0.2 px and more) still fall outside 3.5 times this.
+SCALE_FLOOR_PX = 0.05
 _LN10 = math.log(10.0)
 
 
@@ -84,6 +99,9 @@ class Segments:
         scale: the reduction factor k of the work image (1: detection at full resolution).
         image_size: (W, H) of the full image, pixels.
         timings: seconds spent per stage.
+        stats: how many regions each stage kept: "candidates" (components of every grid big enough to
+            pass), "regions" (after one region per pixel), "validated" (NFA test), "refined" (enough edge
+            points at full resolution), "merged" (after joining collinear pieces).
     """
 
     endpoints: np.ndarray
@@ -95,6 +113,7 @@ class Segments:
     scale: int = 1
     image_size: tuple = (0, 0)
     timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.endpoints)
@@ -103,6 +122,12 @@ class Segments:
     def lengths(self) -> np.ndarray:
         """(N,) segment lengths, pixels."""
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
+
+
+MERGE_ANGLE_DEG = 2.0
+MERGE_OFFSET_PX = 1.0
+MERGE_GAP_PX = 3.0
+MERGE_GAP_FRACTION = 0.1
 
 
 # --------------------------------------------------------------------------------------------- utilities
@@ -129,6 +154,7 @@ def _log10_binomial_tail(n: np.ndarray, k: np.ndarray, p: float) -> np.ndarray:
     n = np.asarray(n, dtype=np.float64)
     k = np.asarray(k, dtype=np.float64)
     out = np.zeros(np.broadcast(n, k).shape)
+    k = np.minimum(k, n)
     sel = (k > n * p) & (n > 0)
     if not np.any(sel):
         return out
@@ -264,6 +290,19 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     wmin[nonempty] = np.minimum.reduceat(t[order], st)
     wmax[nonempty] = np.maximum.reduceat(t[order], st)
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
+
+
+def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float, count: int):
+    """-log10 NFA of every rectangle with only its region's pixels counted as aligned (a lower bound)."""
+    ns = np.floor(rects.lmax - rects.lmin) + 1.0
+    nt = np.floor(rects.wmax - rects.wmin) + 1.0
+    cosang = ugx * rects.nx[label] + ugy * rects.ny[label]
+    k1 = np.bincount(label, cosang >= math.cos(tau), count)
+    k2 = np.bincount(label, cosang >= math.cos(0.5 * tau), count)
+    p = tau / math.pi
+    b1 = _log10_binomial_tail(ns * nt, k1, p)
+    b2 = _log10_binomial_tail(ns * nt, k2, 0.5 * p)
+    return -(log_tests + np.minimum(b1, b2))
 
 
 def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
@@ -402,6 +441,9 @@ def _validate(gray) -> np.ndarray:
             "pixels to detect lines in."
         )
     img = np.ascontiguousarray(arr, dtype=np.float32)
+    if np.issubdtype(arr.dtype, np.integer):
+        # 8- or 16-bit grey levels: to 0..1, the scale of the gradient threshold.
+        img = img * np.float32(1.0 / np.iinfo(arr.dtype).max)
     if not np.all(np.isfinite(img)):
         raise CalibrationError(
             "The image contains NaN or infinite pixel values; give an image with finite grey levels in 0..1."
@@ -419,15 +461,18 @@ def detect_segments(
     angle_tol_deg: float = ANGLE_TOL_DEG,
     log_eps: float = 0.0,
     n_grids: int = N_GRIDS,
+    region_tol_deg: float = REGION_TOL_DEG,
     smooth_sigma: float = SMOOTH_SIGMA,
     quant: float = QUANT,
     fine_sigma_px: float = FINE_SIGMA_PX,
     max_points: int = MAX_POINTS,
+    merge: bool = True,
 ) -> Segments:
     """Find the straight line segments of a grey image (see the module docstring for the method).
 
     Args:
-        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other real types are converted).
+        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other float types are converted,
+            integer images are scaled by their type's maximum).
         min_length_px: shortest segment returned (full-resolution pixels); None keeps every segment the
             false-alarm test accepts.
         max_work_pixels: larger images are reduced by an integer factor for detection (the edge points are
@@ -436,10 +481,12 @@ def detect_segments(
         log_eps: segments need NFA <= 10 ** -log_eps, i.e. log_nfa >= log_eps (0: at most one false
             detection per image of noise, on average).
         n_grids: offset orientation quantisations of the region step.
+        region_tol_deg: half-width of the orientation bins of the region step (bins of 2 region_tol_deg).
         smooth_sigma: Gaussian blur of the work image, work pixels.
-        quant: grey-level quantisation step of the input (2 / 255 for 8-bit photos as in LSD's q = 2).
+        quant: gradient threshold quant / sin(tau), in grey levels 0..1 (LSD's q; see QUANT).
         fine_sigma_px: scale of the full-resolution edge filter, pixels.
         max_points: most edge points per segment (longer segments use every n-th row or column).
+        merge: join collinear pieces of one edge (step 8 of the module docstring).
     Returns:
         Segments, most meaningful first.
     Raises:
@@ -454,73 +501,26 @@ def detect_segments(
     # ---- 1. work image
     k = max(1, int(math.ceil(math.sqrt(H * W / float(max_work_pixels)))))
     work = _smooth(_reduce(img, k), smooth_sigma)
-    h, w = work.shape
 
     # ---- 2. gradient at pixel corners (LSD's 2 x 2 differences)
-    a = work[:-1, :-1]
-    b = work[:-1, 1:]
-    c = work[1:, :-1]
-    d = work[1:, 1:]
-    gx = 0.5 * ((b - a) + (d - c))
-    gy = 0.5 * ((c - a) + (d - b))
-    mag = np.sqrt(gx * gx + gy * gy)
-    valid = mag > quant / math.sin(tau)
-    # Directions near the border are biased by the replicated edge of the blur.
-    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
-    gxu = gx * inv
-    gyu = gy * inv
+    gx, gy, mag, valid, gxu, gyu = _gradient(work, quant / math.sin(tau))
     gh, gw = valid.shape
     timings["gradient"] = time.perf_counter() - t_start
 
     # ---- 3. regions: components of each orientation bin, in n_grids offset quantisations
-    t0 = time.perf_counter()
-    pix = np.flatnonzero(valid.ravel())
-    npix = len(pix)
-    if npix == 0:
-        return _empty(W, H, k, timings)
-    compact = np.full(gh * gw, -1, dtype=np.int32)
-    compact[pix] = np.arange(npix, dtype=np.int32)
-    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
-    n_bins = max(1, int(round(math.pi / tau)))  # bins of width 2 tau over 2 pi
-    unit = ang / (2.0 * math.pi) * n_bins
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels.
-    pr, pc = np.divmod(pix, gw)
-    pairs_a, pairs_b = [], []
-    for drow, dcol in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        rr, cc = pr + drow, pc + dcol
-        ok = (rr < gh) & (cc >= 0) & (cc < gw)
-        src = np.flatnonzero(ok)
-        dst = compact[rr[ok] * gw + cc[ok]]
-        has = dst >= 0
-        pairs_a.append(src[has].astype(np.int32))
-        pairs_b.append(dst[has])
-    pa = np.concatenate(pairs_a)
-    pb = np.concatenate(pairs_b)
-    node_a, node_b = [], []
-    bins = np.empty((n_grids, npix), dtype=np.int32)
-    for g in range(n_grids):
-        bins[g] = np.floor(unit + g / n_grids).astype(np.int32) % n_bins
-        same = bins[g, pa] == bins[g, pb]
-        node_a.append(pa[same] + g * npix)
-        node_b.append(pb[same] + g * npix)
-    roots = _components(n_grids * npix, np.concatenate(node_a), np.concatenate(node_b))
-    timings["regions"] = time.perf_counter() - t0
-
-    # Small components can never be meaningful: a fully aligned rectangle of n pixels has
-    # log10 NFA = log_tests + n log10(p), so n must exceed log_tests / -log10(p).
-    t0 = time.perf_counter()
+    # A fully aligned rectangle of n pixels has log10 NFA = log_tests + n log10(p): smaller ones never pass.
     log_tests = 2.5 * math.log10(float(gw) * gh) + math.log10(2.0)
     min_size = max(4, int(math.floor((log_tests + log_eps) / -math.log10(tau / math.pi))))
-    sizes = np.bincount(roots, minlength=n_grids * npix)
-    big = sizes[roots] >= min_size
-    nodes = np.flatnonzero(big)
-    uniq, label = np.unique(roots[nodes], return_inverse=True)
-    n_cand = len(uniq)
-    if n_cand == 0:
+    t0 = time.perf_counter()
+    regions = _candidate_regions(valid, gx, gy, n_grids, math.radians(region_tol_deg), min_size)
+    timings["regions"] = time.perf_counter() - t0
+    if regions is None:
         return _empty(W, H, k, timings)
-    node_pix = nodes % npix
+    pix, pr, pc, node_g, node_pix, label, n_cand = regions
+    npix = len(pix)
+
+    t0 = time.perf_counter()
+    nodes = node_g.astype(np.int64) * npix + node_pix
     xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
     ys = pr[node_pix] + 1.0
     mg = mag.ravel()[pix][node_pix]
@@ -528,7 +528,9 @@ def detect_segments(
     ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
     max_samples = 40 * int(math.hypot(gw, gh))
     rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
-    lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
+    # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
+    # in the rectangle are few; leaving them out can only understate the meaningfulness).
+    lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
 
     # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
     score = np.full(n_grids * npix, -np.inf)
@@ -544,13 +546,16 @@ def detect_segments(
     keep_node = won & good[label]
     if not np.any(keep_node):
         return _empty(W, H, k, timings)
-    lab2_u, lab2 = np.unique(label[keep_node], return_inverse=True)
-    n2 = len(lab2_u)
+    kept_comp = np.zeros(n_cand, dtype=bool)
+    kept_comp[label[keep_node]] = True
+    lab2 = (np.cumsum(kept_comp) - 1)[label[keep_node]]
+    n2 = int(np.count_nonzero(kept_comp))
     sel = keep_node
     rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
     lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
     ok = lnfa >= log_eps
     timings["validation"] = time.perf_counter() - t0
+    stats = {"candidates": n_cand, "regions": n2, "validated": int(np.count_nonzero(ok))}
 
     # ---- 7. full-resolution edge points
     t0 = time.perf_counter()
@@ -560,7 +565,15 @@ def detect_segments(
     if seg is None:
         return _empty(W, H, k, timings)
     keep_idx, endpoints, points, polarity, lines, rms = seg
+    stats["refined"] = len(keep_idx)
     log_nfa = lnfa[idx][keep_idx]
+    if merge:
+        t0 = time.perf_counter()
+        endpoints, points, polarity, lines, rms, log_nfa = _merge_collinear(
+            endpoints, points, polarity, lines, rms, log_nfa
+        )
+        timings["merge"] = time.perf_counter() - t0
+    stats["merged"] = len(log_nfa)
     lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
     final = np.ones(len(log_nfa), dtype=bool)
     if min_length_px is not None:
@@ -577,6 +590,106 @@ def detect_segments(
         scale=k,
         image_size=(W, H),
         timings=timings,
+        stats=stats,
+    )
+
+
+def _gradient(work: np.ndarray, threshold: float):
+    """LSD's 2 x 2 gradient of the (h, w) work image at the (h - 1, w - 1) inner pixel corners.
+
+    Returns gx, gy, magnitude, valid (magnitude above threshold, border excluded), unit gx, unit gy
+    (0 where not valid); float32 arrays.
+    """
+    a = work[:-1, :-1]
+    b = work[:-1, 1:]
+    c = work[1:, :-1]
+    d = work[1:, 1:]
+    gx = 0.5 * ((b - a) + (d - c))
+    gy = 0.5 * ((c - a) + (d - b))
+    mag = np.sqrt(gx * gx + gy * gy)
+    valid = mag > threshold
+    # Directions near the border are biased by the replicated edge of the blur.
+    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+    return gx, gy, mag, valid, gx * inv, gy * inv
+
+
+def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
+    """Step 3: the 8-connected components of every orientation bin in every grid, of min_size pixels or more.
+
+    Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
+    gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
+    """
+    gh, gw = valid.shape
+    pix = np.flatnonzero(valid.ravel())
+    npix = len(pix)
+    if npix == 0:
+        return None
+    compact = np.full((gh, gw), -1, dtype=np.int32)
+    compact.ravel()[pix] = np.arange(npix, dtype=np.int32)
+    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
+    n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
+    pr, pc = np.divmod(pix, gw)
+    pairs_a, pairs_b = [], []
+    for src_sl, dst_sl in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+        ((slice(0, -1), slice(0, -1)), (slice(1, None), slice(1, None))),
+    ):
+        both = valid[src_sl] & valid[dst_sl]
+        pairs_a.append(compact[src_sl][both])
+        pairs_b.append(compact[dst_sl][both])
+    pa = np.concatenate(pairs_a)
+    pb = np.concatenate(pairs_b)
+    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
+    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
+    # graph of touching fine components whose fine bins share a coarse bin of that grid.
+    n_fine = n_bins * n_grids
+    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
+    fa, fb = fbin[pa], fbin[pb]
+    same = fa == fb
+    froot = _components(npix, pa[same], pb[same])
+    is_root = froot == np.arange(npix, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[froot]  # fine component of each pixel
+    nfc = int(np.count_nonzero(is_root))
+    fc_bin = fbin[is_root]
+    fc_size = np.bincount(flab, minlength=nfc)
+    diff = (fb - fa) % n_fine
+    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    ca, cb = flab[pa[near]], flab[pb[near]]
+    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
+    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
+    node_grid, node_pixel, node_comp = [], [], []
+    n_cand = 0
+    for g in range(n_grids):
+        coarse = ((fc_bin + g) // n_grids) % n_bins
+        sel = coarse[ca] == coarse[cb]
+        groot = _components(nfc, ca[sel], cb[sel])
+        gsize = np.bincount(groot, fc_size, nfc)
+        big_root = gsize >= min_size
+        new_id = np.cumsum(big_root) - 1 + n_cand
+        n_cand += int(np.count_nonzero(big_root))
+        comp_of_pixel = groot[flab]
+        px_idx = np.flatnonzero(big_root[comp_of_pixel])
+        node_grid.append(np.full(len(px_idx), g, dtype=np.int8))
+        node_pixel.append(px_idx)
+        node_comp.append(new_id[comp_of_pixel[px_idx]])
+    if n_cand == 0:
+        return None
+    return (
+        pix,
+        pr,
+        pc,
+        np.concatenate(node_grid),
+        np.concatenate(node_pixel),
+        np.concatenate(node_comp),
+        n_cand,
     )
 
 
@@ -648,13 +761,13 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
     lx, ly, ldx, ldy = cx, cy, dx, dy
     res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), 0.1)
+    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
     for _ in range(4):
         u = res / (4.685 * scale[owner])
         wts = np.maximum(1.0 - u * u, 0.0) ** 2
         lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
         res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), 0.1)
+    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
     inl = np.abs(res) <= 3.5 * scale[owner]
     owner, x, y = owner[inl], x[inl], y[inl]
     lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
@@ -672,6 +785,11 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     smax = np.zeros(n_seg)
     smin[ne] = np.minimum.reduceat(s, starts[ne])
     smax[ne] = np.maximum.reduceat(s, starts[ne])
+    # Each point stands for one pixel row (or column) of the edge: the segment covered by the extreme
+    # points' rows reaches half a row beyond their centres.
+    half_row = 0.5 / np.maximum(np.abs(np.where(np.abs(ldy) >= np.abs(ldx), ldy, ldx)), 0.7)
+    smin[ne] -= half_row[ne]
+    smax[ne] += half_row[ne]
     rms = np.sqrt(np.bincount(owner, res * res, n_seg) / np.maximum(n_in - 2, 1))
     ok &= smax - smin > 0
     endpoints = np.stack(
@@ -691,3 +809,140 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
     return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
+
+
+def _point_moments(points: list):
+    """Per segment: count n (N,), mean (N, 2) and central scatter sxx, sxy, syy (N,) of its points."""
+    n = np.array([len(p) for p in points], dtype=np.float64)
+    allp = np.concatenate(points)
+    owner = np.repeat(np.arange(len(points)), n.astype(np.int64))
+    mean = np.stack([np.bincount(owner, allp[:, 0]), np.bincount(owner, allp[:, 1])], axis=1) / n[:, None]
+    e = allp - mean[owner]
+    sxx = np.bincount(owner, e[:, 0] * e[:, 0], len(points))
+    sxy = np.bincount(owner, e[:, 0] * e[:, 1], len(points))
+    syy = np.bincount(owner, e[:, 1] * e[:, 1], len(points))
+    return n, mean, sxx, sxy, syy
+
+
+def _smallest_eig(sxx, sxy, syy):
+    """Smaller eigenvalue of [[sxx, sxy], [sxy, syy]], elementwise."""
+    half_tr = 0.5 * (sxx + syy)
+    return half_tr - np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+
+
+def _candidate_pairs(angle: np.ndarray, width: float):
+    """Index pairs (i < j) of items whose angles (0..2 pi) lie in the same or neighbouring bins of `width`."""
+    n_bins = max(1, int(2 * math.pi / width))
+    key = np.floor(angle / (2 * math.pi) * n_bins).astype(np.int64) % n_bins
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key, minlength=n_bins)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pos = np.empty(len(key), dtype=np.int64)
+    pos[order] = np.arange(len(key))
+    out_i, out_j = [], []
+    # Same bin, later in the order.
+    same_n = starts[key] + counts[key] - pos - 1
+    i = np.repeat(np.arange(len(key)), same_n)
+    first = np.repeat(pos + 1 - np.cumsum(np.concatenate([[0], same_n[:-1]])), same_n)
+    out_i.append(i)
+    out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    # The next bin (cyclic), unless there is only one.
+    if n_bins > 1:
+        nxt = (key + 1) % n_bins
+        nn = counts[nxt]
+        i = np.repeat(np.arange(len(key)), nn)
+        first = np.repeat(starts[nxt] - np.cumsum(np.concatenate([[0], nn[:-1]])), nn)
+        out_i.append(i)
+        out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
+    """Join collinear pieces of one edge (step 8). Returns the arrays of the merged segments."""
+    n_seg = len(endpoints)
+    if n_seg < 2:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Normal towards the brighter side: pieces of one edge agree on it.
+    m = lines[:, :2] * polarity[:, None]
+    angle = np.arctan2(m[:, 1], m[:, 0]) % (2 * math.pi)
+    i, j = _candidate_pairs(angle, math.radians(MERGE_ANGLE_DEG))
+    ok = np.sum(m[i] * m[j], axis=1) >= math.cos(math.radians(MERGE_ANGLE_DEG))
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Each piece's ends close to the other's line.
+    off_j = np.abs(np.einsum("pek,pk->pe", endpoints[j], lines[i, :2]) + lines[i, 2:3])
+    off_i = np.abs(np.einsum("pek,pk->pe", endpoints[i], lines[j, :2]) + lines[j, 2:3])
+    ok = (off_j.max(axis=1) <= MERGE_OFFSET_PX) & (off_i.max(axis=1) <= MERGE_OFFSET_PX)
+    i, j = i[ok], j[ok]
+    # Gap along the line.
+    d = endpoints[:, 1] - endpoints[:, 0]
+    length = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(length, 1e-12)[:, None]
+    a_i = np.einsum("pk,pk->p", endpoints[i, 0], u[i])
+    b_i = np.einsum("pk,pk->p", endpoints[i, 1], u[i])
+    pj = np.einsum("pek,pk->pe", endpoints[j], u[i])
+    a_j, b_j = pj.min(axis=1), pj.max(axis=1)
+    gap = np.maximum(a_j - b_i, a_i - b_j)
+    ok = gap <= MERGE_GAP_PX + MERGE_GAP_FRACTION * (length[i] + length[j])
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # The joint fit must stay as straight as the pieces.
+    n, mean, sxx, sxy, syy = _point_moments(points)
+    nt = n[i] + n[j]
+    dm = mean[i] - mean[j]
+    f = n[i] * n[j] / nt
+    jxx = sxx[i] + sxx[j] + f * dm[:, 0] ** 2
+    jxy = sxy[i] + sxy[j] + f * dm[:, 0] * dm[:, 1]
+    jyy = syy[i] + syy[j] + f * dm[:, 1] ** 2
+    joint_rms = np.sqrt(np.maximum(_smallest_eig(jxx, jxy, jyy), 0.0) / np.maximum(nt - 2, 1))
+    ok = joint_rms <= 1.5 * np.maximum(rms[i], rms[j]) + 0.05
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    root = _components(n_seg, i.astype(np.int32), j.astype(np.int32))
+    is_root = root == np.arange(n_seg)
+    sizes = np.bincount(root, minlength=n_seg)
+    single = is_root & (sizes == 1)
+    out_e, out_p, out_pol, out_l, out_r, out_n = [], [], [], [], [], []
+    keep = np.flatnonzero(single)
+    out_e.append(endpoints[keep])
+    out_p.extend(points[q] for q in keep)
+    out_pol.append(polarity[keep])
+    out_l.append(lines[keep])
+    out_r.append(rms[keep])
+    out_n.append(log_nfa[keep])
+    groups = np.flatnonzero(is_root & (sizes > 1))
+    members_sorted = np.argsort(root, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    for g in groups:
+        mem = members_sorted[starts[g] : starts[g] + sizes[g]]
+        pts = np.concatenate([points[q] for q in mem])
+        c = pts.mean(axis=0)
+        e = pts - c
+        theta = 0.5 * math.atan2(2.0 * float(e[:, 0] @ e[:, 1]), float(e[:, 0] @ e[:, 0] - e[:, 1] @ e[:, 1]))
+        dx, dy = math.cos(theta), math.sin(theta)
+        if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
+            dx, dy = -dx, -dy
+        sv = e @ np.array([dx, dy])
+        rv = e @ np.array([-dy, dx])
+        order = np.argsort(sv, kind="stable")
+        half_row = 0.5 / max(abs(dy) if abs(dy) >= abs(dx) else abs(dx), 0.7)
+        s0, s1 = float(sv[order[0]]) - half_row, float(sv[order[-1]]) + half_row
+        out_e.append(np.array([[[c[0] + s0 * dx, c[1] + s0 * dy], [c[0] + s1 * dx, c[1] + s1 * dy]]]))
+        out_p.append(pts[order])
+        na, nb = -dy, dx
+        bright = m[mem[0]]
+        out_pol.append(np.array([1 if na * bright[0] + nb * bright[1] >= 0 else -1], dtype=np.int8))
+        out_l.append(np.array([[na, nb, -(na * c[0] + nb * c[1])]]))
+        out_r.append(np.array([math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))]))
+        out_n.append(np.array([float(np.max(log_nfa[mem]))]))
+    return (
+        np.concatenate(out_e),
+        out_p,
+        np.concatenate(out_pol),
+        np.concatenate(out_l),
+        np.concatenate(out_r),
+        np.concatenate(out_n),
+    )
