@@ -570,10 +570,12 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
             {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
         )
         if isinstance(result.get("lens_distortion"), dict):
-            # the camera sees the undistorted photo: it becomes the background (lens_ops.py)
-            from .lens_ops import apply_undistorted_background
+            # the camera sees the undistorted photo: it becomes the background (undistorted.py)
+            from .undistorted import apply_undistorted_background
 
-            for note in apply_undistorted_background(image, result, obj):
+            options = image.kanatani_lens
+            clip = movie_clip(options.clip_name) if options.copy_to_clip else None
+            for note in apply_undistorted_background(image, result, obj, clip):
                 self.report({"INFO"}, note)
         if len(obj.constraints):
             self.report(
