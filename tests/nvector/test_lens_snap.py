@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.special import erf
 
 from kanatani_addon.nvector.distortion import distort_pixels, undistort_pixels
 from kanatani_addon.nvector.edges import snap_line
@@ -19,6 +18,7 @@ PP = np.array([640.0, 480.0])
 F = 1100.0
 K = (-0.12, 0.0, 0.0)
 BLUR = 0.8  # px, Gaussian edge spread in the photo
+erf = np.frompyfunc(math.erf, 1, 1)  # no scipy: the Blender tests import this module in a real Blender
 
 
 def render_edge(line_u, k=K, noise=0.01, seed=3):
@@ -32,7 +32,7 @@ def render_edge(line_u, k=K, noise=0.01, seed=3):
     Jt = J @ t
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
     d_photo = (u @ line_u[:2] + line_u[2]) * det / np.hypot(Jt[:, 0], Jt[:, 1])
-    value = 0.25 + 0.5 * 0.5 * (1.0 + erf(d_photo / (math.sqrt(2.0) * BLUR)))
+    value = 0.25 + 0.5 * 0.5 * (1.0 + erf(d_photo / (math.sqrt(2.0) * BLUR)).astype(float))
     img = value.reshape(H, W) + np.random.default_rng(seed).normal(0.0, noise, (H, W))
     return img.astype(np.float32)
 
