@@ -538,6 +538,12 @@ def lens_summary(result):
         k = [float(lens.get(name, 0.0)) for name in ("k1", "k2", "k3")]
     except (TypeError, ValueError):
         return ""
+    if lens.get("source") == "estimated":
+        from .lens_ops import estimate_summary
+
+        estimated = estimate_summary(lens)
+        if estimated:
+            return f"Lens  {'; '.join(estimated)}, estimated"
     terms = [f"k1 {k[0]:.4f}"] + [f"{name} {v:.4f}" for name, v in (("k2", k[1]), ("k3", k[2])) if v != 0.0]
     return f"Lens  {', '.join(terms)} (marks undistorted)"
 

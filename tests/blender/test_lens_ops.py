@@ -42,6 +42,8 @@ def test_estimate_from_lines_finds_the_lens_of_the_lens_sample_and_stores_it(sce
     expected = f"k1 = {lens['k1']:.3f} \u00b1 {lens['k1_std']:.3f} (significant)"
     assert expected in text
     assert lens_ops.estimate_summary(lens) == [expected]
+    result_text = _draw(installed("kanatani_addon.blender.panels").KANATANI_PT_result, _context(image)).text()
+    assert f"Lens  {expected}, estimated" in result_text
     # typing another k1 drops the line (the estimate no longer describes the lens)
     settings.lens_k1 = -0.05
     assert lens_ops.stored_estimate(image) is None
