@@ -3,13 +3,18 @@ PYTHON ?= python3.11
 VENV   := .venv
 VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# Blender 4.2 LTS, the oldest version the manifest accepts, as a module: a second venv for `make test-blender-4.2`
+VENV42  := .venv-4.2
+VPY42   := $(VENV42)/bin/python
+STAMP42 := $(VENV42)/.installed
+BPY42   ?= 4.2.23
 ZIP    := dist/kanatani_calibration-0.1.0.zip
 # A real Blender binary for `make test-real-blender`, e.g. BLENDER="../shared/tools/real-blender run"
 BLENDER ?= blender
 # The solves are many tiny matrices: a multi-threaded BLAS only adds contention on small machines.
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: all setup build validate demo readme-images samples test test-fast test-core test-blender test-real-blender bench lint clean
+.PHONY: all setup build validate demo readme-images samples test test-fast test-core test-blender test-blender-4.2 test-real-blender bench lint clean
 
 all: demo
 
@@ -51,6 +56,17 @@ test-core: $(STAMP)
 
 test-blender: build
 	$(VPY) -m pytest tests/blender
+
+# The same Blender suite on 4.2 LTS (bpy 4.2.x for Python 3.11 pins numpy<2). The venv is a download of
+# about 400 MB the first time; later runs reuse it.
+$(STAMP42):
+	$(PYTHON) -m venv $(VENV42)
+	$(VPY42) -m pip install --quiet --upgrade pip
+	$(VPY42) -m pip install --quiet "bpy==$(BPY42)" "numpy<2" pytest hypothesis
+	touch $(STAMP42)
+
+test-blender-4.2: build $(STAMP42)
+	$(VPY42) -m pytest tests/blender -p no:cacheprovider
 
 test-real-blender: build
 	$(VPY) scripts/run_real_blender_tests.py --blender "$(BLENDER)" --zip $(ZIP)
