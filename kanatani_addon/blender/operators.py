@@ -163,18 +163,101 @@ def _free_axis(settings):
     return None
 
 
+def _lines_mode(settings):
+    """poll()'s sentence when the image is not in Line Sets mode, else None."""
+    if settings.mode != "LINES":
+        return "This image is in Grid Board mode; switch the mode to Line Sets to mark lines."
+    return None
+
+
+def _active_line_missing(settings):
+    """poll()'s sentence when there is no active line to work on, else None."""
+    line_set = _active_line_set(settings)
+    if line_set is None:
+        return "There is no line set yet; add a set (X, Y or Z) first."
+    if not 0 <= line_set.active_line_index < len(line_set.lines):
+        return f"The set '{line_set.name}' has no lines."
+    return None
+
+
 AXIS_SET_NAMES = {"X": "X lines", "Y": "Y lines", "Z": "Z lines"}
 
 
 # --- operator base ------------------------------------------------------------------------------------------
 
 
+def has_marks(settings):
+    """True when the image has anything marked: a line in any set, or a grid point (in its mode)."""
+    if settings.mode == "GRID":
+        return any(point.is_set for point in settings.grid_points)
+    return any(len(line_set.lines) for line_set in settings.line_sets)
+
+
+def _active_line_set(settings):
+    """The active line set, or None when there is none."""
+    index = settings.active_set_index
+    return settings.line_sets[index] if 0 <= index < len(settings.line_sets) else None
+
+
+def image_unavailable(image, need_pixels=True):
+    """Why an operator cannot work on ``image`` (a sentence for poll()'s tooltip), or None."""
+    if image is None:
+        return "Open the photo in the Image Editor first (Image > Open)."
+    if image.type not in USABLE_IMAGE_TYPES:
+        return f"'{image.name}' is a {image.type.replace('_', ' ').lower()}, not a photo."
+    if image.library is not None:
+        return f"The image '{image.name}' is linked from another file; make it local first."
+    if need_pixels and not (image.size[0] > 0 and image.size[1] > 0):
+        return f"The image '{image.name}' has no pixels; check its file path, or reload it."
+    return None
+
+
+def poll_image(context):
+    """(in_editor, image): whether ``context`` is an Image Editor, where the add-on's buttons are, and
+    its image. Elsewhere (scripts, the Python console, the search menu of another editor) poll() lets the
+    call through, because a script names its image with ``image_name``, which poll() cannot see; execute()
+    checks it then."""
+    space = getattr(context, "space_data", None)
+    if space is None or getattr(space, "type", "") != "IMAGE_EDITOR":
+        return False, None
+    return True, space.image
+
+
 class KanataniOperator:
     """The base of the add-on's operators: resolve the image, run with the live solve suspended (run()
-    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged)."""
+    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged).
+
+    poll() greys the buttons out with the reason as tooltip (:meth:`unavailable`) where they are drawn, in
+    the Image Editor; execute() checks everything again, for calls from scripts.
+    """
 
     need_pixels = True
     doing = "running the operator"
+
+    @classmethod
+    def poll(cls, context):
+        reason = cls.unavailable(context)
+        if reason is None:
+            return True
+        cls.poll_message_set(reason)
+        return False
+
+    @classmethod
+    def unavailable(cls, context):
+        """Why the operator cannot run in ``context`` (one sentence), or None when it can."""
+        in_editor, image = poll_image(context)
+        if not in_editor:
+            return None
+        if cls.uses_image:
+            reason = image_unavailable(image, cls.need_pixels)
+            if reason is not None:
+                return reason
+        return cls.precondition(context, image)
+
+    @classmethod
+    def precondition(cls, context, image):
+        """What the operator needs beyond a usable image (a sentence when it is missing), or None."""
+        return None
 
     def execute(self, context):
         try:
@@ -205,6 +288,10 @@ class KANATANI_OT_add_line(KanataniOperator, bpy.types.Operator):
     bl_label = "Add Line"
     bl_options = {"REGISTER", "UNDO"}
     doing = "adding a line"
+
+    @classmethod
+    def precondition(cls, context, image):
+        return _lines_mode(image.kanatani)
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
@@ -241,6 +328,10 @@ class KANATANI_OT_move_endpoint(KanataniOperator, bpy.types.Operator):
     bl_label = "Move Endpoint"
     bl_options = {"REGISTER", "UNDO"}
     doing = "moving an endpoint"
+
+    @classmethod
+    def precondition(cls, context, image):
+        return _active_line_missing(image.kanatani)
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
@@ -280,6 +371,10 @@ class KANATANI_OT_remove_line(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "removing a line"
 
+    @classmethod
+    def precondition(cls, context, image):
+        return _active_line_missing(image.kanatani)
+
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
     line_index: IntProperty(
@@ -306,10 +401,17 @@ class KANATANI_OT_add_line_set(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "adding a line set"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if _free_axis(image.kanatani) is None:
+            return "All three axes X, Y and Z have a line set already."
+        return None
+
     image_name: _IMAGE_NAME
     axis: EnumProperty(
         name="Axis",
         default="NEXT",
+        description="The scene axis the lines of the new set are parallel to",
         items=(
             ("NEXT", "Next Free", "The first of X, Y, Z that has no set yet"),
             ("X", "X", "Lines parallel to the scene X axis"),
@@ -348,6 +450,12 @@ class KANATANI_OT_remove_line_set(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "removing a line set"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if _active_line_set(image.kanatani) is None:
+            return "There is no line set to remove."
+        return None
+
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
 
@@ -367,6 +475,12 @@ class KANATANI_OT_set_grid_point(KanataniOperator, bpy.types.Operator):
     bl_label = "Set Grid Point"
     bl_options = {"REGISTER", "UNDO"}
     doing = "setting a grid point"
+
+    @classmethod
+    def precondition(cls, context, image):
+        if image.kanatani.mode != "GRID":
+            return "Grid points belong to Grid Board mode; switch the mode first."
+        return None
 
     image_name: _IMAGE_NAME
     index: IntProperty(
@@ -414,10 +528,17 @@ class KANATANI_OT_set_reference_point(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "setting a reference point"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if image.kanatani.mode != "LINES":
+            return "Reference points belong to Line Sets mode; switch the mode first."
+        return None
+
     image_name: _IMAGE_NAME
     which: EnumProperty(
         name="Which",
         default="ORIGIN",
+        description="Which reference point to set",
         items=(
             ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
             ("POINT", "Point", "A second point on the X-Y plane at the reference distance from the origin"),
@@ -458,10 +579,25 @@ class KANATANI_OT_clear_marks(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "clearing marks"
 
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        anything = (
+            any(len(line_set.lines) for line_set in settings.line_sets)
+            or any(point.is_set for point in settings.grid_points)
+            or settings.reference_origin_is_set
+            or settings.reference_point_is_set
+            or settings.result_json
+        )
+        if not anything:
+            return "There is nothing to clear: the image has no marks."
+        return None
+
     image_name: _IMAGE_NAME
     what: EnumProperty(
         name="What",
         default="ALL",
+        description="Which marks to delete",
         items=(
             ("ALL", "All", "Lines, grid points, reference points and the result"),
             ("LINES", "Lines", "The lines of every set (the sets stay)"),
@@ -504,6 +640,12 @@ class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "solving"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if not has_marks(image.kanatani):
+            return "Mark lines (or the grid points) first."
+        return None
+
     image_name: _IMAGE_NAME
 
     def run(self, context, image):
@@ -527,10 +669,27 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "applying the result to the camera"
 
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        if not (settings.result_json or has_marks(settings)):
+            return "Mark and solve the image first."
+        return None
+
+    @classmethod
+    def unavailable(cls, context):
+        # The list of calibrated images has an Apply button for each of them (image_name, which poll() does
+        # not see): the operator is available while any image has a result.
+        reason = super().unavailable(context)
+        if reason is not None and any(img.kanatani.result_json for img in bpy.data.images):
+            return None
+        return reason
+
     image_name: _IMAGE_NAME
     target: EnumProperty(
         name="Camera",
         default="SCENE",
+        description="Which camera to set",
         items=(
             ("SCENE", "Scene Camera", "Set the scene's active camera"),
             ("NEW", "Image Camera", "This image's own camera: added the first time, updated afterwards"),
@@ -564,6 +723,7 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
             add_board=self.add_board,
             sensor_width=sensor,
             square_size=settings.square_size,
+            context=context,
         )
         keep_image(image)
         self.report(
@@ -645,6 +805,12 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "copying the lens distortion"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if len(bpy.data.movieclips) == 0:
+            return "There is no Movie Clip in this file; open the tracked clip first."
+        return None
+
     image_name: _IMAGE_NAME
     clip_name: StringProperty(
         name="Movie Clip",
@@ -717,6 +883,12 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
     bl_label = "Export Marks"
     bl_options = {"REGISTER"}
     doing = "exporting marks"
+
+    @classmethod
+    def precondition(cls, context, image):
+        if not has_marks(image.kanatani):
+            return "There are no marks to export."
+        return None
 
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
@@ -923,6 +1095,19 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
     uses_image = False
     doing = "fusing the focal length"
 
+    @classmethod
+    def precondition(cls, context, image):
+        count = sum(
+            1
+            for img in bpy.data.images
+            if img.kanatani.result_json
+            and img.kanatani.include_in_fusion
+            and not img.kanatani.use_known_focal
+        )
+        if count < 2:
+            return "Fusing needs at least two solved images of one camera with 'Use in Fusion' on."
+        return None
+
     image_name: _IMAGE_NAME
     resolve_poses: BoolProperty(
         name="Re-solve Poses",
@@ -987,6 +1172,7 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
                     target="NEW",
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
+                    context=context,
                 )
         record = dict(fused, images=[img.name for img, _ in chosen])
         context.window_manager.kanatani_fused_json = json.dumps(record)
@@ -1040,6 +1226,12 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
     uses_image = False
     doing = "computing the relative motion"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if sum(1 for img in bpy.data.images if img.kanatani.result_json) < 2:
+            return "The relative motion needs two solved images."
+        return None
+
     image_name: _IMAGE_NAME
     image_a: StringProperty(name="First Image", default="", description="The first calibrated image")
     image_b: StringProperty(name="Second Image", default="", description="The second calibrated image")
@@ -1084,6 +1276,7 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
                     target="NEW",
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
+                    context=context,
                 )
         wm = context.window_manager
         wm.kanatani_motion_json = json.dumps(dict(motion, image_a=images[0].name, image_b=images[1].name))

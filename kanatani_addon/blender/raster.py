@@ -11,6 +11,7 @@ the photo.
 import bpy
 import numpy as np
 from bpy.props import FloatProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
 from ..ui.raster import compose, linear_to_srgb
 from ..ui.tool import marks_from_settings
@@ -47,12 +48,15 @@ def save_png(rgb, filepath, name="kanatani_overlay_export"):
         bpy.data.images.remove(img)
 
 
-class KANATANI_OT_export_overlay_image(bpy.types.Operator):
+class KANATANI_OT_export_overlay_image(bpy.types.Operator, ExportHelper):
     """Save the reference image with the marks, the vanishing lines and the reprojected board as a PNG"""
 
     bl_idname = "kanatani.export_overlay_image"
     bl_label = "Export Overlay Image"
     bl_options = {"REGISTER"}
+
+    # ExportHelper: the file browser warns before overwriting (check_existing) and keeps the extension
+    filename_ext = ".png"
 
     filepath: StringProperty(
         name="File Path", subtype="FILE_PATH", default="", description="Where to write the PNG"
@@ -72,6 +76,17 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
     )
     filter_glob: StringProperty(default="*.png", options={"HIDDEN"})
 
+    @classmethod
+    def poll(cls, context):
+        from .operators import image_unavailable, poll_image
+
+        in_editor, image = poll_image(context)
+        reason = image_unavailable(image) if in_editor else None
+        if reason is not None:
+            cls.poll_message_set(reason)
+            return False
+        return True
+
     def _image(self, context):
         if self.image_name:
             return bpy.data.images.get(self.image_name)
@@ -83,8 +98,7 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
         if not self.filepath:
             stem = bpy.path.clean_name(image.name if image else "overlay")
             self.filepath = f"//{stem}_overlay.png" if bpy.data.filepath else f"{stem}_overlay.png"
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
+        return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):
         from .overlay import shown_edge_points

@@ -42,7 +42,7 @@ from . import pixels
 from .edge_marks import line_edge_points, set_edge_points
 from .live import suspend_live_solve
 from .operators import KanataniOperator
-from .properties import KANATANI_PG_line, ensure_grid_points, keep_image
+from .properties import KANATANI_PG_line, ensure_grid_points, keep_image, next_grid_point
 from .solving import solve_image
 
 KIND_ITEMS = (
@@ -82,12 +82,14 @@ class KANATANI_PG_line_snap(PropertyGroup):
         name="Residual RMS",
         default=0.0,
         precision=3,
+        subtype="PIXEL",
         description="RMS distance of the edge points from the snapped line, pixels",
     )
     eps_px: FloatProperty(
         name="Edge Noise",
         default=0.0,
         precision=3,
+        subtype="PIXEL",
         description="Appendix A's epsilon: RMS 2-D displacement of one edge point, pixels",
     )
     gamma: FloatProperty(
@@ -100,9 +102,16 @@ class KANATANI_PG_line_snap(PropertyGroup):
         name="Edge Length",
         default=0.0,
         precision=1,
+        subtype="PIXEL",
         description="Appendix A's w: length covered by edge points, pixels",
     )
-    width_px: FloatProperty(name="Line Width", default=0.0, precision=2)
+    width_px: FloatProperty(
+        name="Line Width",
+        default=0.0,
+        precision=2,
+        subtype="PIXEL",
+        description="Width of the printed line the edge points were measured on, pixels",
+    )
     point_count: IntProperty(name="Edge Points", default=0)
     data: StringProperty(
         name="Edge Data",
@@ -124,16 +133,22 @@ class KANATANI_PG_snap_settings(PropertyGroup):
         subtype="PIXEL",
         description="How far from the middle of the marked line the edge is searched, pixels",
     )
-    angle_tol_deg: FloatProperty(
+    # An ANGLE property stores radians (the UI shows degrees in the user's rotation unit); nvector/edges.py
+    # takes degrees (_options). Files saved before 0.1.0's Blender conventions stored degrees in
+    # "angle_tol_deg": migrate_angle_tolerance() converts them when a file loads.
+    angle_tolerance: FloatProperty(
         name="Angle Tolerance",
-        default=2.5,
+        default=math.radians(2.5),
         min=0.0,
-        max=20.0,
+        max=math.radians(20.0),
         precision=1,
-        description="How much the marked line may be turned against the edge, degrees (widens the band "
-        "towards the ends)",
+        subtype="ANGLE",
+        description="How much the marked line may be turned against the edge (widens the band towards the "
+        "ends)",
     )
-    kind: EnumProperty(name="Edge Kind", items=KIND_ITEMS, default="AUTO")
+    kind: EnumProperty(
+        name="Edge Kind", items=KIND_ITEMS, default="AUTO", description="What kind of image edge to snap to"
+    )
     show_edge_points: BoolProperty(
         name="Show Edge Points", default=True, description="Draw the measured edge points of snapped lines"
     )
@@ -238,7 +253,48 @@ def clear_snap(line):
 
 def _options(image):
     s = image.kanatani_snap
-    return {"band_px": float(s.band_px), "angle_tol_deg": float(s.angle_tol_deg), "kind": _EDGES_KIND[s.kind]}
+    return {"band_px": float(s.band_px), "angle_tol_deg": angle_tolerance_deg(s), "kind": _EDGES_KIND[s.kind]}
+
+
+def angle_tolerance_deg(snap_settings):
+    """The snap's angle tolerance in degrees, as nvector/edges.py takes it.
+
+    The property stores radians in single precision: rounding to 1e-5 degrees gives back the degrees the
+    user typed (2.5, not 2.4999999), far below anything the tolerance decides.
+    """
+    return round(math.degrees(float(snap_settings.angle_tolerance)), 5)
+
+
+_OLD_ANGLE_KEY = "angle_tol_deg"
+
+
+def migrate_angle_tolerance(images):
+    """Convert the angle tolerance of files saved before it was an ANGLE property: the degrees stored under
+    "angle_tol_deg" become radians in ``angle_tolerance`` (clamped to its range), and the old key goes.
+    Returns the number of images converted (linked images cannot be changed and keep theirs)."""
+    converted = 0
+    for image in images:
+        snap = getattr(image, "kanatani_snap", None)
+        if snap is None or image.library is not None:
+            continue
+        old = snap.get(_OLD_ANGLE_KEY)
+        if old is None:
+            continue
+        try:
+            degrees = float(old)
+        except (TypeError, ValueError):
+            degrees = 2.5  # not a number (a damaged file): the default
+        if not math.isfinite(degrees):
+            degrees = 2.5
+        snap.angle_tolerance = math.radians(min(max(degrees, 0.0), 20.0))
+        del snap[_OLD_ANGLE_KEY]
+        converted += 1
+    return converted
+
+
+@bpy.app.handlers.persistent
+def _migrate_on_load(*_args):
+    migrate_angle_tolerance(bpy.data.images)
 
 
 def _set_and_line(settings, set_index, line_index):
@@ -322,6 +378,19 @@ class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "snapping a line"
 
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        if settings.mode != "LINES":
+            return "In Grid Board mode, Snap All refines the grid points."
+        index = settings.active_set_index
+        if not 0 <= index < len(settings.line_sets):
+            return "There is no line to snap; mark a line first."
+        line_set = settings.line_sets[index]
+        if not 0 <= line_set.active_line_index < len(line_set.lines):
+            return f"The set '{line_set.name}' has no lines to snap."
+        return None
+
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
     line_index: IntProperty(
@@ -348,6 +417,16 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
     bl_label = "Snap All"
     bl_options = {"REGISTER", "UNDO"}
     doing = "snapping the lines"
+
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        if settings.mode == "GRID":
+            if next_grid_point(settings) is not None:
+                return "Mark all nine grid points before snapping."
+        elif not any(len(line_set.lines) for line_set in settings.line_sets):
+            return "There are no lines to snap; mark some lines first."
+        return None
 
     image_name: _IMAGE_NAME
 
@@ -430,7 +509,9 @@ class KANATANI_OT_detect_board(KanataniOperator, bpy.types.Operator):
     doing = "detecting the board"
 
     image_name: _IMAGE_NAME
-    pattern: EnumProperty(name="Pattern", items=PATTERN_ITEMS, default="AUTO")
+    pattern: EnumProperty(
+        name="Pattern", items=PATTERN_ITEMS, default="AUTO", description="Which calibration board to look for"
+    )
     pattern_size: IntVectorProperty(
         name="Inner Corners",
         size=2,
@@ -439,7 +520,9 @@ class KANATANI_OT_detect_board(KanataniOperator, bpy.types.Operator):
         max=100,
         description="Chessboard inner corners per row and number of rows, e.g. 9 x 6 (0 x 0: any size)",
     )
-    target: EnumProperty(name="Fill", items=TARGET_ITEMS, default="AUTO")
+    target: EnumProperty(
+        name="Fill", items=TARGET_ITEMS, default="AUTO", description="Which marks the found board fills"
+    )
 
     def run(self, context, image):
         from ..nvector.detect import BoardDetection, detect_board
@@ -521,9 +604,15 @@ def register():
     # Our own property groups, attached to the data model's line and to the image.
     KANATANI_PG_line.edge_snap = bpy.props.PointerProperty(type=KANATANI_PG_line_snap)
     bpy.types.Image.kanatani_snap = bpy.props.PointerProperty(type=KANATANI_PG_snap_settings)
+    if _migrate_on_load not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(_migrate_on_load)
+    if isinstance(bpy.data, bpy.types.BlendData):  # enabled with a file open (not at startup)
+        migrate_angle_tolerance(bpy.data.images)
 
 
 def unregister():
+    if _migrate_on_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_migrate_on_load)
     del bpy.types.Image.kanatani_snap
     del KANATANI_PG_line.edge_snap
     for cls in reversed(classes):

@@ -94,6 +94,14 @@ def editor_image(context):
     return image
 
 
+def editor_poll(cls, context):
+    """poll() of the tool's operators: an image with pixels in the Image Editor (else the tooltip says so)."""
+    if editor_image(context) is not None:
+        return True
+    cls.poll_message_set("Open the photo in the Image Editor first (Image > Open).")
+    return False
+
+
 def image_marks(image):
     """:class:`Marks` of a Blender image."""
     return marks_from_settings(image.kanatani, (int(image.size[0]), int(image.size[1])))
@@ -288,7 +296,7 @@ class KANATANI_OT_mark_tool(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -350,7 +358,7 @@ class KANATANI_OT_mark_hover(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -374,7 +382,7 @@ class KANATANI_OT_mark_delete(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -400,6 +408,7 @@ class KANATANI_OT_mark_place_reference(bpy.types.Operator):
     which: EnumProperty(
         name="Which",
         default="ORIGIN",
+        description="Which reference point the next click places",
         items=(
             ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
             (
@@ -409,6 +418,15 @@ class KANATANI_OT_mark_place_reference(bpy.types.Operator):
             ),
         ),
     )
+
+    @classmethod
+    def poll(cls, context):
+        if not editor_poll(cls, context):
+            return False
+        if editor_image(context).kanatani.mode != "LINES":
+            cls.poll_message_set("Reference points belong to Line Sets mode; switch the mode first.")
+            return False
+        return True
 
     def execute(self, context):
         image = editor_image(context)
