@@ -172,16 +172,43 @@ def _check_target(scene, image, target):
             )
 
 
-def _new_camera(scene, name):
-    data = bpy.data.cameras.new(name)
+def target_collection(scene, context=None):
+    """The collection new objects go to: the active collection of ``context`` (``context.collection``, where
+    Add > Camera puts them), else the scene's own collection (no context, or one that cannot take objects:
+    linked from a library, or of another scene)."""
+    collection = getattr(context, "collection", None) if context is not None else None
+    if collection is None or collection.library is not None or getattr(context, "scene", None) != scene:
+        return scene.collection
+    return collection
+
+
+def _select_only(context, obj):
+    """Make ``obj`` the only selected and the active object, as bpy_extras.object_utils.object_data_add does
+    for a new object (when it is in the context's view layer)."""
+    view_layer = getattr(context, "view_layer", None) if context is not None else None
+    if view_layer is None or view_layer.objects.get(obj.name) is None:
+        return
+    for other in view_layer.objects:
+        other.select_set(False)
+    obj.select_set(True)
+    view_layer.objects.active = obj
+
+
+def _new_object(scene, name, data, context=None):
+    """A new object in the active collection, selected and active (object_data_add's behaviour)."""
     obj = bpy.data.objects.new(name, data)
-    scene.collection.objects.link(obj)
+    target_collection(scene, context).objects.link(obj)
+    _select_only(context, obj)
     return obj
 
 
-def _link_to_scene(scene, obj):
+def _new_camera(scene, name, context=None):
+    return _new_object(scene, name, bpy.data.cameras.new(name), context)
+
+
+def _link_to_scene(scene, obj, context=None):
     if scene.objects.get(obj.name) is None:
-        scene.collection.objects.link(obj)
+        target_collection(scene, context).objects.link(obj)
 
 
 def set_background_image(camera_data, image):
@@ -213,7 +240,7 @@ def set_background_image(camera_data, image):
     return entry
 
 
-def board_object(scene, image, result, square_size):
+def board_object(scene, image, result, square_size, context=None):
     """Add or update an object that shows the calibration target at its scene position.
 
     Grid mode: a mesh of the 3x3 board points (vertex i = P(i+1), four faces). Line sets: an Empty with
@@ -221,6 +248,7 @@ def board_object(scene, image, result, square_size):
     """
     name = f"{image.name} Board"
     obj = bpy.data.objects.get(name)
+    new = None
     if result.get("mode") == "grid":
         points = board_points_scene(square_size)
         # faces of the 2x2 squares, counter-clockwise seen from +Z (the camera side)
@@ -236,32 +264,37 @@ def board_object(scene, image, result, square_size):
         else:
             if obj is not None:
                 obj.name = name + ".old"
-            obj = bpy.data.objects.new(name, mesh)
+            obj = new = _new_object(scene, name, mesh, context)
         obj.display_type = "WIRE"
         obj.show_in_front = True
     else:
         if obj is None or obj.type != "EMPTY":
             if obj is not None:
                 obj.name = name + ".old"
-            obj = bpy.data.objects.new(name, None)
+            obj = new = _new_object(scene, name, None, context)
         obj.empty_display_type = "ARROWS"
         distance = result.get("camera_distance")
         if not distance:
             distance = Matrix(result["camera_matrix_world"]).translation.length
         obj.empty_display_size = max(float(distance) / 10.0, 1e-6)
     obj.matrix_world = Matrix.Identity(4)
-    _link_to_scene(scene, obj)
+    if new is None:
+        _link_to_scene(scene, obj, context)
     return obj
 
 
-def apply_result(scene, image, result, target="SCENE", add_board=False, sensor_width=None, square_size=1.0):
+def apply_result(
+    scene, image, result, target="SCENE", add_board=False, sensor_width=None, square_size=1.0, context=None
+):
     """Set a camera from a result dict (docs/problem-schema.md); returns the camera object.
 
     target: 'SCENE' (the scene's camera; it must exist) or 'NEW' (this image's own camera, created the first
     time). sensor_width (mm) replaces the camera's sensor width when given; otherwise the camera keeps its
     sensor and sensor fit and the lens is computed for them. Sets lens (mm), shift, perspective type, render
     resolution (image size, 100%, square pixels), the background image, matrix_world and scene.camera.
-    Everything is checked before anything changes; raises CalibrationError for unusable input.
+    Everything is checked before anything changes; raises CalibrationError for unusable input. New objects
+    (the image's camera, the board) go to the active collection of ``context`` when given, selected and
+    active, as Add > Camera does; without a context, to the scene's collection.
     """
     focal, width, height, principal_point = _result_numbers(result)
     matrix = _matrix_from_result(result)
@@ -276,8 +309,8 @@ def apply_result(scene, image, result, target="SCENE", add_board=False, sensor_w
 
     obj = scene.camera if target == "SCENE" else find_target_camera(scene, image, target)
     if obj is None:
-        obj = _new_camera(scene, image_camera_name(image))
-    _link_to_scene(scene, obj)
+        obj = _new_camera(scene, image_camera_name(image), context)
+    _link_to_scene(scene, obj, context)
     cam = obj.data
     cam.type = "PERSP"
     if sensor_width is not None:
@@ -308,5 +341,5 @@ def apply_result(scene, image, result, target="SCENE", add_board=False, sensor_w
             cam.clip_start = 0.01 * distance
     scene.camera = obj
     if add_board:
-        board_object(scene, image, result, square_size)
+        board_object(scene, image, result, square_size, context)
     return obj

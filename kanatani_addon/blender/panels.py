@@ -194,7 +194,12 @@ def snap_lines(line, line_index, set_name):
 class KANATANI_PG_detect_settings(PropertyGroup):
     """What the Snap panel's Detect Board button looks for (the session's choice, not saved with a file)."""
 
-    pattern: EnumProperty(name="Pattern", items=snap_ops.PATTERN_ITEMS, default="AUTO")
+    pattern: EnumProperty(
+        name="Pattern",
+        items=snap_ops.PATTERN_ITEMS,
+        default="AUTO",
+        description="Which calibration board to look for",
+    )
     pattern_size: IntVectorProperty(
         name="Inner Corners",
         size=2,
@@ -203,7 +208,12 @@ class KANATANI_PG_detect_settings(PropertyGroup):
         max=100,
         description="Chessboard inner corners per row and number of rows, e.g. 9 x 6 (0 x 0: any size)",
     )
-    target: EnumProperty(name="Fill", items=snap_ops.TARGET_ITEMS, default="AUTO")
+    target: EnumProperty(
+        name="Fill",
+        items=snap_ops.TARGET_ITEMS,
+        default="AUTO",
+        description="Which marks the found board fills",
+    )
 
 
 class KANATANI_MT_samples(Menu):
@@ -425,7 +435,7 @@ class KANATANI_PT_snap(_ImagePanel, Panel):
             col.prop(prefs, "snap_on_release")
         col = layout.column(align=True)
         col.prop(snap, "band_px")
-        col.prop(snap, "angle_tol_deg")
+        col.prop(snap, "angle_tolerance")
         col.prop(snap, "kind", text="Edge")
         col.prop(snap, "show_edge_points")
         if settings.mode == "LINES":

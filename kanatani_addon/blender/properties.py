@@ -234,6 +234,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-6,
         soft_max=100.0,
         precision=4,
+        subtype="DISTANCE",
+        unit="LENGTH",
         update=_live_update,
         description="Side of one board square in scene units; sets the camera distance",
     )
@@ -244,8 +246,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=0.0,
         soft_max=10.0,
         precision=2,
+        subtype="PIXEL",
         update=_live_update,
-        unit="NONE",
         description="RMS displacement of a marked endpoint in pixels "
         "(0: estimate it from how well the lines meet)",
     )
@@ -261,6 +263,7 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-3,
         soft_max=1e5,
         precision=2,
+        subtype="PIXEL",
         update=_live_update,
         description="The known focal length in pixels",
     )
@@ -350,6 +353,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-6,
         soft_max=1000.0,
         precision=4,
+        subtype="DISTANCE",
+        unit="LENGTH",
         update=_live_update,
         description="Scene distance between the origin and the point",
     )

@@ -389,7 +389,7 @@ def test_the_snap_panel_snaps_the_active_line_or_all_with_the_images_settings(sc
     assert ("set", "enabled", False) not in layout.log
     assert _props(layout, "KANATANI_PG_snap_settings") == [
         "band_px",
-        "angle_tol_deg",
+        "angle_tolerance",
         "kind",
         "show_edge_points",
     ]
