@@ -10,6 +10,7 @@ import importlib
 # Imported when Blender calls register(), not at package import, so that ``import kanatani_addon`` works
 # without bpy (the CLI, and the pure ui/ and nvector/ packages).
 MODULES = (
+    "i18n",
     "preferences",
     "properties",
     "operators",

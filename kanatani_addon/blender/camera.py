@@ -186,11 +186,14 @@ def _select_only(context, obj):
     """Make ``obj`` the only selected and the active object, as bpy_extras.object_utils.object_data_add does
     for a new object (when it is in the context's view layer)."""
     view_layer = getattr(context, "view_layer", None) if context is not None else None
-    if view_layer is None or view_layer.objects.get(obj.name) is None:
+    if view_layer is None:
         return
     for other in view_layer.objects:
         other.select_set(False)
-    obj.select_set(True)
+    try:
+        obj.select_set(True, view_layer=view_layer)
+    except RuntimeError:
+        return  # its collection is excluded from the view layer: nothing to select
     view_layer.objects.active = obj
 
 

@@ -24,6 +24,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..nvector.errors import CalibrationError
 from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
+from .i18n import rpt_, tip_
 from .live import suspend_live_solve
 from .problem import (
     image_size,
@@ -166,7 +167,7 @@ def _free_axis(settings):
 def _lines_mode(settings):
     """poll()'s sentence when the image is not in Line Sets mode, else None."""
     if settings.mode != "LINES":
-        return "This image is in Grid Board mode; switch the mode to Line Sets to mark lines."
+        return tip_("This image is in Grid Board mode; switch the mode to Line Sets to mark lines.")
     return None
 
 
@@ -174,9 +175,9 @@ def _active_line_missing(settings):
     """poll()'s sentence when there is no active line to work on, else None."""
     line_set = _active_line_set(settings)
     if line_set is None:
-        return "There is no line set yet; add a set (X, Y or Z) first."
+        return tip_("There is no line set yet; add a set (X, Y or Z) first.")
     if not 0 <= line_set.active_line_index < len(line_set.lines):
-        return f"The set '{line_set.name}' has no lines."
+        return tip_("The set '{}' has no lines.").format(line_set.name)
     return None
 
 
@@ -202,13 +203,13 @@ def _active_line_set(settings):
 def image_unavailable(image, need_pixels=True):
     """Why an operator cannot work on ``image`` (a sentence for poll()'s tooltip), or None."""
     if image is None:
-        return "Open the photo in the Image Editor first (Image > Open)."
+        return tip_("Open the photo in the Image Editor first (Image > Open).")
     if image.type not in USABLE_IMAGE_TYPES:
-        return f"'{image.name}' is a {image.type.replace('_', ' ').lower()}, not a photo."
+        return tip_("'{}' is a {}, not a photo.").format(image.name, image.type.replace("_", " ").lower())
     if image.library is not None:
-        return f"The image '{image.name}' is linked from another file; make it local first."
+        return tip_("The image '{}' is linked from another file; make it local first.").format(image.name)
     if need_pixels and not (image.size[0] > 0 and image.size[1] > 0):
-        return f"The image '{image.name}' has no pixels; check its file path, or reload it."
+        return tip_("The image '{}' has no pixels; check its file path, or reload it.").format(image.name)
     return None
 
 
@@ -265,7 +266,8 @@ class KanataniOperator:
             with suspend_live_solve():
                 return self.run(context, image)
         except CalibrationError as err:
-            self.report({"ERROR"}, str(err))
+            # the sentence as a whole: a translation catches the fixed ones (those with names stay English)
+            self.report({"ERROR"}, rpt_(str(err)))
         except Exception as err:  # never a traceback in the UI
             self.report({"ERROR"}, unexpected_message(err, self.doing))
         return {"CANCELLED"}
@@ -404,7 +406,7 @@ class KANATANI_OT_add_line_set(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if _free_axis(image.kanatani) is None:
-            return "All three axes X, Y and Z have a line set already."
+            return tip_("All three axes X, Y and Z have a line set already.")
         return None
 
     image_name: _IMAGE_NAME
@@ -453,7 +455,7 @@ class KANATANI_OT_remove_line_set(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if _active_line_set(image.kanatani) is None:
-            return "There is no line set to remove."
+            return tip_("There is no line set to remove.")
         return None
 
     image_name: _IMAGE_NAME
@@ -479,7 +481,7 @@ class KANATANI_OT_set_grid_point(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if image.kanatani.mode != "GRID":
-            return "Grid points belong to Grid Board mode; switch the mode first."
+            return tip_("Grid points belong to Grid Board mode; switch the mode first.")
         return None
 
     image_name: _IMAGE_NAME
@@ -531,7 +533,7 @@ class KANATANI_OT_set_reference_point(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if image.kanatani.mode != "LINES":
-            return "Reference points belong to Line Sets mode; switch the mode first."
+            return tip_("Reference points belong to Line Sets mode; switch the mode first.")
         return None
 
     image_name: _IMAGE_NAME
@@ -590,7 +592,7 @@ class KANATANI_OT_clear_marks(KanataniOperator, bpy.types.Operator):
             or settings.result_json
         )
         if not anything:
-            return "There is nothing to clear: the image has no marks."
+            return tip_("There is nothing to clear: the image has no marks.")
         return None
 
     image_name: _IMAGE_NAME
@@ -643,7 +645,7 @@ class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if not has_marks(image.kanatani):
-            return "Mark lines (or the grid points) first."
+            return tip_("Mark lines (or the grid points) first.")
         return None
 
     image_name: _IMAGE_NAME
@@ -655,9 +657,9 @@ class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         f = result["focal_px"]
         lo, hi = result.get("focal_ci95_px") or (f, f)
-        self.report({"INFO"}, f"Focal length {f:.1f} px (95%: {lo:.1f} to {hi:.1f} px)")
+        self.report({"INFO"}, rpt_("Focal length {:.1f} px (95%: {:.1f} to {:.1f} px)").format(f, lo, hi))
         for warning in result.get("warnings", []):
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -673,7 +675,7 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
     def precondition(cls, context, image):
         settings = image.kanatani
         if not (settings.result_json or has_marks(settings)):
-            return "Mark and solve the image first."
+            return tip_("Mark and solve the image first.")
         return None
 
     @classmethod
@@ -727,15 +729,20 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
         )
         keep_image(image)
         self.report(
-            {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
+            {"INFO"},
+            rpt_("'{}': {:.2f} mm lens, {:.1f} mm sensor").format(
+                obj.name, obj.data.lens, obj.data.sensor_width
+            ),
         )
         if isinstance(result.get("lens_distortion"), dict):
-            self.report({"INFO"}, LENS_APPLY_NOTE)
+            self.report({"INFO"}, rpt_(LENS_APPLY_NOTE))
         if len(obj.constraints):
             self.report(
                 {"WARNING"},
-                f"'{obj.name}' has constraints that may override the solved pose; "
-                "disable them to see the calibrated view.",
+                rpt_(
+                    "'{}' has constraints that may override the solved pose; "
+                    "disable them to see the calibrated view."
+                ).format(obj.name),
             )
         return {"FINISHED"}
 
@@ -808,7 +815,7 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if len(bpy.data.movieclips) == 0:
-            return "There is no Movie Clip in this file; open the tracked clip first."
+            return tip_("There is no Movie Clip in this file; open the tracked clip first.")
         return None
 
     image_name: _IMAGE_NAME
@@ -827,12 +834,19 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         solve_if_live(image)
         if any((k1, k2, k3)):
-            self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
+            self.report(
+                {"INFO"},
+                rpt_("Lens distortion of '{}': k1 {:.5f}, k2 {:.5f}, k3 {:.5f}").format(
+                    clip.name, k1, k2, k3
+                ),
+            )
         else:
             self.report(
                 {"INFO"},
-                f"The camera of '{clip.name}' has no lens distortion (k1 = k2 = k3 = 0); "
-                "the photo is treated as a pinhole image.",
+                rpt_(
+                    "The camera of '{}' has no lens distortion (k1 = k2 = k3 = 0); "
+                    "the photo is treated as a pinhole image."
+                ).format(clip.name),
             )
         width, height = (int(v) for v in image.size)
         pp = clip_principal_point_px(clip, (width, height)) if width > 0 and height > 0 else None
@@ -842,9 +856,10 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
         if pp is not None and math.hypot(pp[0] - used[0], pp[1] - used[1]) > 1e-3 * max(width, height):
             self.report(
                 {"WARNING"},
-                f"The principal point of '{clip.name}' is at ({pp[0]:.1f}, "
-                f"{pp[1]:.1f}) px on this image, and its distortion is centred there; "
-                "set this image's Principal Point to it (Settings).",
+                rpt_(
+                    "The principal point of '{}' is at ({:.1f}, {:.1f}) px on this image, and its distortion "
+                    "is centred there; set this image's Principal Point to it (Settings)."
+                ).format(clip.name, pp[0], pp[1]),
             )
         return {"FINISHED"}
 
@@ -870,8 +885,9 @@ class KANATANI_OT_import_marks(KanataniOperator, bpy.types.Operator, ImportHelpe
         if marks["two_point_edge_lines"]:
             self.report(
                 {"INFO"},
-                f"{marks['two_point_edge_lines']} edge-point line(s) with only two points "
-                "became ordinary two-point lines through them.",
+                rpt_(
+                    "{} edge-point line(s) with only two points became ordinary two-point lines through them."
+                ).format(marks["two_point_edge_lines"]),
             )
         return {"FINISHED"}
 
@@ -887,7 +903,7 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
     @classmethod
     def precondition(cls, context, image):
         if not has_marks(image.kanatani):
-            return "There are no marks to export."
+            return tip_("There are no marks to export.")
         return None
 
     filename_ext = ".json"
@@ -905,7 +921,7 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
                 fh.write("\n")
         except OSError as err:
             raise CalibrationError(f"Could not write '{path}': {err.strerror or err}.") from None
-        self.report({"INFO"}, f"Marks written to {path}")
+        self.report({"INFO"}, rpt_("Marks written to {}").format(path))
         return {"FINISHED"}
 
 
@@ -1032,7 +1048,7 @@ class KANATANI_OT_load_sample(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         _show_in_editor(context, image)
         solve_image(image)
-        self.report({"INFO"}, f"Loaded the sample '{self.sample}' as image '{image.name}'")
+        self.report({"INFO"}, rpt_("Loaded the sample '{}' as image '{}'").format(self.sample, image.name))
         return {"FINISHED"}
 
 
@@ -1105,7 +1121,7 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
             and not img.kanatani.use_known_focal
         )
         if count < 2:
-            return "Fusing needs at least two solved images of one camera with 'Use in Fusion' on."
+            return tip_("Fusing needs at least two solved images of one camera with 'Use in Fusion' on.")
         return None
 
     image_name: _IMAGE_NAME
@@ -1180,11 +1196,12 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
         equation = fused_uncertainty(record)["equation"]
         self.report(
             {"INFO"},
-            f"Fused focal length {fused['focal_px']:.1f} px (95%: {lo:.1f} to {hi:.1f} px, "
-            f"{equation}) from {len(chosen)} images",
+            rpt_("Fused focal length {:.1f} px (95%: {:.1f} to {:.1f} px, {}) from {} images").format(
+                fused["focal_px"], lo, hi, equation, len(chosen)
+            ),
         )
         for warning in fused.get("warnings", []):
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -1229,7 +1246,7 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
     @classmethod
     def precondition(cls, context, image):
         if sum(1 for img in bpy.data.images if img.kanatani.result_json) < 2:
-            return "The relative motion needs two solved images."
+            return tip_("The relative motion needs two solved images.")
         return None
 
     image_name: _IMAGE_NAME
@@ -1282,9 +1299,13 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
         wm.kanatani_motion_json = json.dumps(dict(motion, image_a=images[0].name, image_b=images[1].name))
         wm.kanatani_motion_a, wm.kanatani_motion_b = images[0].name, images[1].name
         distance = motion.get("distance")
-        text = f"Rotation {motion['angle_deg']:.2f} deg"
-        text += f", distance {distance:.4g}" if distance is not None else ", distance unknown (no scale)"
-        self.report({"INFO"}, f"'{images[1].name}' relative to '{images[0].name}': {text}")
+        if distance is not None:
+            text = rpt_("'{}' relative to '{}': rotation {:.2f} deg, distance {:.4g}")
+            text = text.format(images[1].name, images[0].name, motion["angle_deg"], distance)
+        else:
+            text = rpt_("'{}' relative to '{}': rotation {:.2f} deg, distance unknown (no scale)")
+            text = text.format(images[1].name, images[0].name, motion["angle_deg"])
+        self.report({"INFO"}, text)
         return {"FINISHED"}
 
 

@@ -24,6 +24,7 @@ from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
 from . import preferences, snap_ops
 from .edge_marks import edge_point_residuals, line_edge_points
+from .i18n import iface_
 from .problem import result_from_image, shown_result_is_current
 from .properties import next_grid_point
 
@@ -115,6 +116,12 @@ def _image(context):
     return getattr(space, "image", None)
 
 
+def _label(layout, template, *args, icon="NONE"):
+    """A label composed at draw time: the template is translated (i18n.iface_), then the values go in;
+    ``translate=False`` stops Blender from looking the finished text up again."""
+    layout.label(text=iface_(template).format(*args), icon=icon, translate=False)
+
+
 def _fmt(v, digits=3):
     return f"{v:.{digits}f}"
 
@@ -129,7 +136,7 @@ class KANATANI_UL_line_sets(UIList):
         row = layout.row(align=True)
         row.label(text="", icon=AXIS_ICONS.get(item.axis, "DOT"))
         row.prop(item, "name", text="", emboss=False)
-        row.label(text=f"{len(item.lines)} lines")
+        _label(row, "{} lines", len(item.lines))
         row.prop(item, "axis", text="")
         row.prop(item, "negate", text="", icon="ARROW_LEFTRIGHT")
 
@@ -142,7 +149,7 @@ class KANATANI_UL_lines(UIList):
         row.label(text=f"{index + 1}")
         row.label(text=f"{item.p1[0]:.0f}, {item.p1[1]:.0f}  \u2192  {item.p2[0]:.0f}, {item.p2[1]:.0f}")
         if len(item.edge_points):
-            row.label(text=f"{len(item.edge_points)} pts", icon="PARTICLE_POINT")
+            _label(row, "{} pts", len(item.edge_points), icon="PARTICLE_POINT")
 
 
 def edge_line_summary(line):
@@ -262,9 +269,9 @@ class KANATANI_PT_image(Panel):
         if image.size[0] == 0 or image.size[1] == 0:
             box = layout.box()
             box.alert = True
-            box.label(text=f"'{image.name}' has no pixels: check its file path", icon="ERROR")
+            _label(box, "'{}' has no pixels: check its file path", image.name, icon="ERROR")
             return
-        layout.label(text=f"{image.name}  ({image.size[0]} \u00d7 {image.size[1]} px)", icon="IMAGE_DATA")
+        _label(layout, "{}  ({} \u00d7 {} px)", image.name, image.size[0], image.size[1], icon="IMAGE_DATA")
         layout.prop(settings, "mode", expand=True)
         tool = _tool_id()
         if tool is not None:
@@ -329,7 +336,7 @@ class KANATANI_PT_line_sets(_ImagePanel, Panel):
         if settings.active_set_index >= len(settings.line_sets):
             return
         line_set = settings.line_sets[settings.active_set_index]
-        layout.label(text=f"Lines in '{line_set.name}':")
+        _label(layout, "Lines in '{}':", line_set.name)
         row = layout.row()
         row.template_list("KANATANI_UL_lines", "", line_set, "lines", line_set, "active_line_index", rows=3)
         col = row.column(align=True)
@@ -372,7 +379,7 @@ class KANATANI_PT_grid(_ImagePanel, Panel):
         if nxt is None:
             layout.label(text="All nine points are marked", icon="CHECKMARK")
         else:
-            layout.label(text=f"Next: click P{nxt + 1}", icon="RESTRICT_SELECT_OFF")
+            _label(layout, "Next: click P{}", nxt + 1, icon="RESTRICT_SELECT_OFF")
         col = layout.column(align=True)
         for index in range(GRID_POINT_COUNT):
             row = col.row(align=True)
@@ -385,7 +392,7 @@ class KANATANI_PT_grid(_ImagePanel, Panel):
                 op.index = index
                 op.clear = True
             else:
-                row.label(text=f"P{index + 1}  not marked", icon="RADIOBUT_OFF")
+                _label(row, "P{}  not marked", index + 1, icon="RADIOBUT_OFF")
         layout.prop(settings, "square_size")
 
 
@@ -602,43 +609,51 @@ def draw_result(layout, scene, image, result):
     given = result.get("focal_source") == "given"
     col = layout.column(align=True)
     if given:
-        col.label(text=f"Focal length  {f:.1f} px (given)")
+        _label(col, "Focal length  {:.1f} px (given)", f)
     else:
-        col.label(text=f"Focal length  {f:.1f} px")
-        col.label(text=f"   95%  {lo:.1f} \u2013 {hi:.1f} px")
+        _label(col, "Focal length  {:.1f} px", f)
+        _label(col, "   95%  {:.1f} \u2013 {:.1f} px", lo, hi)
     sw, sh, fit, cam_name = display_sensor(scene, image)
     mm = camera_apply.lens_mm_from_focal_px(f, width, height, sw, sh, fit)
     lo_mm = camera_apply.lens_mm_from_focal_px(lo, width, height, sw, sh, fit)
     hi_mm = camera_apply.lens_mm_from_focal_px(hi, width, height, sw, sh, fit)
-    col.label(text=f"   = {mm:.2f} mm" + ("" if given else f"  (95%  {lo_mm:.2f} \u2013 {hi_mm:.2f} mm)"))
-    sensor_text = f"{sh if fit == 'VERTICAL' else sw:.1f} mm sensor, fit {fit.lower()}"
-    col.label(text=f"   on a {sensor_text}" + (f" ({cam_name})" if cam_name else ""))
+    if given:
+        _label(col, "   = {:.2f} mm", mm)
+    else:
+        _label(col, "   = {:.2f} mm  (95%  {:.2f} \u2013 {:.2f} mm)", mm, lo_mm, hi_mm)
+    size = sh if fit == "VERTICAL" else sw
+    fit_name = iface_(fit.lower())
+    if cam_name:
+        _label(col, "   on a {:.1f} mm sensor, fit {} ({})", size, fit_name, cam_name)
+    else:
+        _label(col, "   on a {:.1f} mm sensor, fit {}", size, fit_name)
     fov_h, fov_v, _ = camera_apply.field_of_view_deg(f, width, height)
-    col.label(text=f"Field of view  {fov_h:.1f}\u00b0 \u00d7 {fov_v:.1f}\u00b0")
+    _label(col, "Field of view  {:.1f}\u00b0 \u00d7 {:.1f}\u00b0", fov_h, fov_v)
     col = layout.column(align=True)
     position = result.get("camera_position")
     if position is not None:
-        col.label(text="Camera  ({:.3f}, {:.3f}, {:.3f})".format(*position))
+        _label(col, "Camera  ({:.3f}, {:.3f}, {:.3f})", *position)
     else:
         col.label(text="Camera  distance unknown (placed at 10)")
     rx, ry, rz = rotation_euler_deg(result)
-    col.label(text=f"Rotation  ({rx:.2f}\u00b0, {ry:.2f}\u00b0, {rz:.2f}\u00b0) XYZ")
+    _label(col, "Rotation  ({:.2f}\u00b0, {:.2f}\u00b0, {:.2f}\u00b0) XYZ", rx, ry, rz)
     col = layout.column(align=True)
     angle = result.get("orthogonality_deg")
     z = result.get("orthogonality_z")
     if angle is not None:
         ok = z is None or float(z) <= 3.0
-        col.label(
-            text=f"X\u2013Y angle  "
-            f"{float(angle):.2f}\u00b0" + (f"  ({float(z):.1f} \u03c3)" if z is not None else ""),
-            icon="CHECKMARK" if ok else "ERROR",
-        )
+        icon = "CHECKMARK" if ok else "ERROR"
+        if z is not None:
+            _label(col, "X\u2013Y angle  {:.2f}\u00b0  ({:.1f} \u03c3)", float(angle), float(z), icon=icon)
+        else:
+            _label(col, "X\u2013Y angle  {:.2f}\u00b0", float(angle), icon=icon)
     noise = result.get("noise_px")
     if noise is not None:
-        col.label(text=f"Noise  {float(noise):.2f} px ({result.get('noise_source', 'estimated')})")
+        source = iface_(str(result.get("noise_source", "estimated")))
+        _label(col, "Noise  {:.2f} px ({})", float(noise), source)
     pp = result.get("principal_point")
     if pp is not None:
-        col.label(text=f"Principal point  ({pp[0]:.1f}, {pp[1]:.1f}) px")
+        _label(col, "Principal point  ({:.1f}, {:.1f}) px", pp[0], pp[1])
     lens = lens_summary(result)
     if lens:
         col.label(text=lens)
@@ -717,10 +732,12 @@ def draw_several_images(layout, context):
         f = float(result["focal_px"])
         std = result.get("focal_std_px")
         given = result.get("focal_source") == "given"
-        text = f"{image.name}: {f:.1f} px" + (
-            " (given)" if given else (f" \u00b1 {1.96 * float(std):.1f}" if std else "")
-        )
-        row.label(text=text)
+        if given:
+            _label(row, "{}: {:.1f} px (given)", image.name, f)
+        elif std:
+            _label(row, "{}: {:.1f} px \u00b1 {:.1f}", image.name, f, 1.96 * float(std))
+        else:
+            _label(row, "{}: {:.1f} px", image.name, f)
         op = row.operator("kanatani.apply_camera", text="", icon="CAMERA_DATA")
         op.image_name = image.name
         op.target = "NEW"
@@ -759,11 +776,11 @@ def draw_several_images(layout, context):
         if motion is not None:
             box = layout.box()
             box.label(text=f"{motion.get('image_a')} \u2192 {motion.get('image_b')}")
-            box.label(text=f"Rotation  {float(motion['angle_deg']):.2f}\u00b0")
+            _label(box, "Rotation  {:.2f}\u00b0", float(motion["angle_deg"]))
             t = motion.get("translation")
             if t is not None:
-                box.label(text="Translation  ({:.3f}, {:.3f}, {:.3f})".format(*t))
-                box.label(text=f"Distance  {float(motion['distance']):.4g}")
+                _label(box, "Translation  ({:.3f}, {:.3f}, {:.3f})", *t)
+                _label(box, "Distance  {:.4g}", float(motion["distance"]))
             else:
                 box.label(text="Translation unknown: set a scale reference")
 

@@ -15,6 +15,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from ..ui.raster import compose, linear_to_srgb
 from ..ui.tool import marks_from_settings
+from .i18n import rpt_
 
 
 def image_pixels(image):
@@ -107,27 +108,29 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator, ExportHelper):
         if image is None:
             self.report(
                 {"ERROR"},
-                f"There is no image named '{self.image_name}' in this file."
+                rpt_("There is no image named '{}' in this file.").format(self.image_name)
                 if self.image_name
-                else "No image to export; open the reference image in the Image Editor first.",
+                else rpt_("No image to export; open the reference image in the Image Editor first."),
             )
             return {"CANCELLED"}
         if not self.filepath:
-            self.report({"ERROR"}, "No file path given; choose where to save the PNG.")
+            self.report({"ERROR"}, rpt_("No file path given; choose where to save the PNG."))
             return {"CANCELLED"}
         width, height = (int(v) for v in image.size)
         if width <= 0 or height <= 0 or (not image.has_data and not _load(image)):
             self.report(
                 {"ERROR"},
-                f"The image '{image.name}' has no pixels (its file could not be "
-                "loaded); check its file path, or reload it.",
+                rpt_(
+                    "The image '{}' has no pixels (its file could not be loaded); "
+                    "check its file path, or reload it."
+                ).format(image.name),
             )
             return {"CANCELLED"}
         settings = getattr(image, "kanatani", None)
         if settings is None:
             self.report(
                 {"ERROR"},
-                "The Kanatani Calibration properties are not registered; enable the extension again.",
+                rpt_("The Kanatani Calibration properties are not registered; enable the extension again."),
             )
             return {"CANCELLED"}
         result, stale = _stored_result(image)
@@ -149,9 +152,12 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator, ExportHelper):
             save_png(picture, path)
         except (RuntimeError, OSError) as err:
             reason = str(err).strip().splitlines()[0].removeprefix("Error: ").rstrip(".")
-            self.report({"ERROR"}, f"Could not write {path} ({reason}); choose a folder you can write to.")
+            self.report(
+                {"ERROR"},
+                rpt_("Could not write {} ({}); choose a folder you can write to.").format(path, reason),
+            )
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Saved the overlay picture to {path}")
+        self.report({"INFO"}, rpt_("Saved the overlay picture to {}").format(path))
         return {"FINISHED"}
 
 

@@ -40,6 +40,7 @@ from bpy.types import PropertyGroup
 from ..nvector.errors import CalibrationError
 from . import pixels
 from .edge_marks import line_edge_points, set_edge_points
+from .i18n import rpt_, tip_
 from .live import suspend_live_solve
 from .operators import KanataniOperator
 from .properties import KANATANI_PG_line, ensure_grid_points, keep_image, next_grid_point
@@ -349,9 +350,8 @@ def snap_after_edit(image, set_index, line_index):
 
 
 def _summary(result):
-    return (
-        f"Snapped to a {_KIND_WORDS.get(result.kind, result.kind)}: {result.rms_px:.2f} px RMS over "
-        f"{int(np.count_nonzero(result.inliers))} edge points."
+    return rpt_("Snapped to a {}: {:.2f} px RMS over {} edge points.").format(
+        rpt_(_KIND_WORDS.get(result.kind, result.kind)), result.rms_px, int(np.count_nonzero(result.inliers))
     )
 
 
@@ -382,13 +382,13 @@ class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
     def precondition(cls, context, image):
         settings = image.kanatani
         if settings.mode != "LINES":
-            return "In Grid Board mode, Snap All refines the grid points."
+            return tip_("In Grid Board mode, Snap All refines the grid points.")
         index = settings.active_set_index
         if not 0 <= index < len(settings.line_sets):
-            return "There is no line to snap; mark a line first."
+            return tip_("There is no line to snap; mark a line first.")
         line_set = settings.line_sets[index]
         if not 0 <= line_set.active_line_index < len(line_set.lines):
-            return f"The set '{line_set.name}' has no lines to snap."
+            return tip_("The set '{}' has no lines to snap.").format(line_set.name)
         return None
 
     image_name: _IMAGE_NAME
@@ -406,7 +406,7 @@ class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
         _live(image)
         self.report({"INFO"}, _summary(result))
         for warning in result.warnings:
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -423,9 +423,9 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         settings = image.kanatani
         if settings.mode == "GRID":
             if next_grid_point(settings) is not None:
-                return "Mark all nine grid points before snapping."
+                return tip_("Mark all nine grid points before snapping.")
         elif not any(len(line_set.lines) for line_set in settings.line_sets):
-            return "There are no lines to snap; mark some lines first."
+            return tip_("There are no lines to snap; mark some lines first.")
         return None
 
     image_name: _IMAGE_NAME
@@ -460,14 +460,17 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         if failed:
             self.report(
                 {"WARNING"},
-                f"Snapped {len(done)} of {len(todo)} lines; not snapped (unchanged): "
-                + "; ".join(failed[:3])
-                + (" ..." if len(failed) > 3 else ""),
+                rpt_("Snapped {} of {} lines; not snapped (unchanged): {}").format(
+                    len(done), len(todo), "; ".join(failed[:3]) + (" ..." if len(failed) > 3 else "")
+                ),
             )
             if not done:
                 return {"CANCELLED"}
         else:
-            self.report({"INFO"}, f"Snapped all {len(done)} lines ({rms:.2f} px RMS of the edge points).")
+            self.report(
+                {"INFO"},
+                rpt_("Snapped all {} lines ({:.2f} px RMS of the edge points).").format(len(done), rms),
+            )
         return {"FINISHED"}
 
     def _grid(self, image):
@@ -493,10 +496,12 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         _live(image)
         self.report(
             {"INFO"},
-            f"Refined the nine grid points from the six snapped board lines (moved up to {moved:.2f} px).",
+            rpt_(
+                "Refined the nine grid points from the six snapped board lines (moved up to {:.2f} px)."
+            ).format(moved),
         )
         for warning in board.warnings[:3]:
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -559,9 +564,9 @@ class KANATANI_OT_detect_board(KanataniOperator, bpy.types.Operator):
                 settings.mode = "LINES"
         keep_image(image)
         _live(image)
-        self.report({"INFO"}, f"Found {what}. Check them before you rely on the result.")
+        self.report({"INFO"}, rpt_("Found {}. Check them before you rely on the result.").format(rpt_(what)))
         for warning in found.warnings[:3]:
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 

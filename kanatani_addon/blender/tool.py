@@ -39,6 +39,7 @@ from ..ui.tool import (
     region_to_image,
     screen_pixel_size,
 )
+from .i18n import tip_
 from .solving import solve_image
 
 TOOL_ID = "kanatani.marking"
@@ -98,7 +99,7 @@ def editor_poll(cls, context):
     """poll() of the tool's operators: an image with pixels in the Image Editor (else the tooltip says so)."""
     if editor_image(context) is not None:
         return True
-    cls.poll_message_set("Open the photo in the Image Editor first (Image > Open).")
+    cls.poll_message_set(tip_("Open the photo in the Image Editor first (Image > Open)."))
     return False
 
 
@@ -424,7 +425,7 @@ class KANATANI_OT_mark_place_reference(bpy.types.Operator):
         if not editor_poll(cls, context):
             return False
         if editor_image(context).kanatani.mode != "LINES":
-            cls.poll_message_set("Reference points belong to Line Sets mode; switch the mode first.")
+            cls.poll_message_set(tip_("Reference points belong to Line Sets mode; switch the mode first."))
             return False
         return True
 

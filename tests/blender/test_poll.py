@@ -81,7 +81,7 @@ IMAGE_OPERATORS = (
     "mark_delete",
     "mark_place_reference",
 )
-SCENE_OPERATORS = ("load_sample", "fuse_focal", "relative_motion")
+SCENE_OPERATORS = ("load_sample", "import_fspy", "fuse_focal", "relative_motion")
 
 
 def test_every_operator_is_covered(extension):
@@ -206,8 +206,9 @@ def test_several_image_operators_need_two_solved_images(editor, name, needed, me
         assert poll_message(editor, None, name) == message
 
 
-def test_samples_can_always_be_loaded(editor):
+def test_samples_and_fspy_projects_can_always_be_loaded(editor):
     assert poll_message(editor, None, "load_sample") is None
+    assert poll_message(editor, None, "import_fspy") is None
 
 
 def test_outside_an_image_editor_scripts_name_the_image(scene):
