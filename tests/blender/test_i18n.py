@@ -45,7 +45,7 @@ def test_the_result_panel_translates_its_templates(scene, marking):
     panels.draw_result(layout, scene, image, result)
     labels = layout.labels()
     f = float(result["focal_px"])
-    assert "\u00abFocal length  {:.1f} px\u00bb".format(f) in labels
+    assert f"\u00abFocal length  {f:.1f} px\u00bb" in labels
     assert ("iface", "Focal length  {:.1f} px", None) in marking.calls
     assert ("iface", "Field of view  {:.1f}\u00b0 \u00d7 {:.1f}\u00b0", None) in marking.calls
     # every composed label came through iface_ (the static ones Blender translates by itself)
