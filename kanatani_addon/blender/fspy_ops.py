@@ -19,6 +19,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..io.fspy import problem_from_fspy, read_fspy_file
 from ..nvector.errors import CalibrationError
+from .i18n import rpt_
 from .operators import KanataniOperator, _show_in_editor
 from .problem import image_size, parse_problem_marks, write_marks
 from .properties import keep_image
@@ -92,13 +93,17 @@ class KANATANI_OT_import_fspy(KanataniOperator, bpy.types.Operator, ImportHelper
                 f"decoded {size[0]} x {size[1]}; the marks follow Blender's image."
             )
         for note in notes:
-            self.report({"INFO"}, note)
+            self.report({"INFO"}, rpt_(note))
         count = sum(len(lines) for lines in imported.problem["lines"].values())
-        solved = f"f = {result['focal_px']:.1f} px" if result is not None else "not solved yet"
+        if result is not None:
+            solved = rpt_("f = {:.1f} px").format(result["focal_px"])
+        else:
+            solved = rpt_("not solved yet")
         self.report(
             {"INFO"},
-            f"Imported '{name}' as image '{image.name}': {len(imported.problem['lines'])} line set(s), "
-            f"{count} lines ({solved}).",
+            rpt_("Imported '{}' as image '{}': {} line set(s), {} lines ({}).").format(
+                name, image.name, len(imported.problem["lines"]), count, solved
+            ),
         )
         return {"FINISHED"}
 
