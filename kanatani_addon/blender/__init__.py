@@ -10,8 +10,8 @@ import importlib
 # Imported when Blender calls register(), not at package import, so that ``import kanatani_addon`` works
 # without bpy (the CLI, and the pure ui/ and nvector/ packages).
 MODULES = (
-    "i18n",
     "preferences",
+    "i18n",
     "properties",
     "operators",
     "snap_ops",
