@@ -58,7 +58,8 @@ test-blender: build
 	$(VPY) -m pytest tests/blender
 
 # The same Blender suite on 4.2 LTS (bpy 4.2.x for Python 3.11 pins numpy<2). The venv is a download of
-# about 400 MB the first time; later runs reuse it.
+# about 400 MB the first time; later runs reuse it. The real-GUI test is left out: it starts the real
+# Blender binary, whatever the bpy module, and `make test` runs it already.
 $(STAMP42):
 	$(PYTHON) -m venv $(VENV42)
 	$(VPY42) -m pip install --quiet --upgrade pip
@@ -66,7 +67,7 @@ $(STAMP42):
 	touch $(STAMP42)
 
 test-blender-4.2: build $(STAMP42)
-	$(VPY42) -m pytest tests/blender -p no:cacheprovider
+	$(VPY42) -m pytest tests/blender -p no:cacheprovider --ignore=tests/blender/test_gui_marking.py
 
 test-real-blender: build
 	$(VPY) scripts/run_real_blender_tests.py --blender "$(BLENDER)" --zip $(ZIP)
