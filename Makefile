@@ -58,7 +58,7 @@ test-blender: build
 	$(VPY) -m pytest tests/blender
 
 # The same Blender suite on 4.2 LTS (bpy 4.2.x for Python 3.11 pins numpy<2). The venv is a download of
-# about 400 MB the first time; later runs reuse it. The real-GUI test is left out: it starts the real
+# about 1 GB on disk, made the first time (1.5 minutes here); later runs reuse it. The real-GUI test is left out: it starts the real
 # Blender binary, whatever the bpy module, and `make test` runs it already.
 $(STAMP42):
 	$(PYTHON) -m venv $(VENV42)
