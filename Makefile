@@ -57,9 +57,9 @@ test-core: $(STAMP)
 test-blender: build
 	$(VPY) -m pytest tests/blender
 
-# The same Blender suite on 4.2 LTS (bpy 4.2.x for Python 3.11 pins numpy<2). The venv is a download of
-# about 1 GB on disk, made the first time (1.5 minutes here); later runs reuse it. The real-GUI test is left out: it starts the real
-# Blender binary, whatever the bpy module, and `make test` runs it already.
+# The same Blender suite on 4.2 LTS (bpy 4.2.x for Python 3.11 pins numpy<2), in a second venv of about
+# 1 GB, made the first time (1.5 minutes here); later runs reuse it. The real-GUI test is left out: it
+# starts the real Blender binary, whatever the bpy module, and `make test` runs it already.
 $(STAMP42):
 	$(PYTHON) -m venv $(VENV42)
 	$(VPY42) -m pip install --quiet --upgrade pip
