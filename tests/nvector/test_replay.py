@@ -76,6 +76,14 @@ CHANGED = {
 }
 # How far a listed value may move: the old quantile approximations were within 1% of the exact ones.
 QUANTILE_REL = 1e-2
+# Values that are ratios of rounding-level numbers on noise-free marks (the deviation from 90 degrees and its
+# standard deviation are both ~1e-13 there), compared to an absolute tolerance: the lens path's vectorised
+# undistortion (distortion.MarkTable, issue 13 item 8) rounds differently from the per-line one it replaced.
+ROUNDING = {
+    ("sample_lens_grid", "orthogonality_z"): "noise-free lens sample: 1e-13 degrees over its 1e-13 sd",
+    ("sample_lens_lines", "orthogonality_z"): "noise-free lens sample: 1e-13 degrees over its 1e-13 sd",
+}
+ROUNDING_ABS = 5.0
 
 
 def _cases():
@@ -120,7 +128,8 @@ def _compare(name, path, want, got, problems):
             problems.append(f"{path}: {want!r} != {got!r}")
             return
         rel = QUANTILE_REL if _changed(name, path) else REL
-        if not math.isclose(want, got, rel_tol=rel, abs_tol=ABS):
+        floor = ROUNDING_ABS if (name, path) in ROUNDING else ABS
+        if not math.isclose(want, got, rel_tol=rel, abs_tol=floor):
             problems.append(
                 f"{path}: {want!r} != {got!r} (rel {abs(want - got) / max(abs(want), 1e-300):.2e})"
             )
