@@ -48,7 +48,7 @@ def test_noise_free_edge_points_give_k1_f_and_r_exactly(seed):
 
 
 def test_noise_free_k1_and_k2_are_recovered_exactly():
-    prob, truth = lens_scene(3, k=(-0.12, 0.03, 0.0), per_set=4, edge_points=12, sigma=0.0)
+    prob, truth = lens_scene(3, k=(-0.12, 0.03, 0.0), per_set=3, edge_points=8, sigma=0.0)
     res = _estimate(prob, ("k1", "k2"))
     assert res["lens_distortion"]["k1"] == pytest.approx(-0.12, abs=REL)
     assert res["lens_distortion"]["k2"] == pytest.approx(0.03, abs=1e-8)
