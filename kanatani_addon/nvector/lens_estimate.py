@@ -166,9 +166,9 @@ def estimate_lens_distortion(problem, solve):
         if accepted is None:
             break
         kappa, state = kappa + step, accepted
-        # converged when the step is a thousandth of a standard deviation of kappa (exact marks: 1e-12)
+        # converged when the step is a thousandth of a standard deviation of kappa (exact marks: 1e-10)
         sigma_now = float(noise) / math.sqrt(2.0) if given_noise else math.sqrt(state.cost / dof)
-        if np.all(np.abs(step) <= np.maximum(1e-12, 1e-3 * sigma_now * _scale(J))):
+        if np.all(np.abs(step) <= np.maximum(1e-10, 1e-3 * sigma_now * _scale(J))):
             break
     J = model.jacobian(kappa, state)
     if given_noise:
