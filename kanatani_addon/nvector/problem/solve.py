@@ -2,7 +2,8 @@
 """``solve_problem``: the front door for a JSON problem (docs/problem-schema.md).
 
 Parses the settings, dispatches to line mode (line_solve.py) or grid mode (grid_mode.py), wraps both in the
-lens-distortion solve when the problem has ``lens_distortion`` (distortion.py), and returns plain finite
+lens-distortion solve when the problem has ``lens_distortion`` (distortion.py) or in the lens estimate when
+it asks for one (lens_estimate.py), and returns plain finite
 values (output.py); degenerate input gets a CalibrationError sentence, never a traceback or a NaN.
 """
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from ..distortion import parse_lens_distortion, solve_with_lens_distortion
 from ..errors import CalibrationError
+from ..lens_estimate import estimate_lens_distortion, estimation_request
 from .grid_mode import _solve_grid
 from .line_solve import _solve_lines
 from .output import _finalize, _NonFinite, _plain_finite
@@ -31,6 +33,10 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
+    # --- lens estimate hook (lens_estimate.py): "lens_distortion": {"estimate": [...]} ---
+    if estimation_request(problem.get("lens_distortion")) is not None:
+        return estimate_lens_distortion(problem, _solve_pinhole)
+    # --- end of the lens estimate hook ---
     coefficients = parse_lens_distortion(problem.get("lens_distortion"))
     if coefficients is not None:
         return solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
