@@ -24,6 +24,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..nvector.errors import CalibrationError
 from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
+from .i18n import rpt_, tip_
 from .live import suspend_live_solve
 from .problem import (
     image_size,
@@ -163,18 +164,101 @@ def _free_axis(settings):
     return None
 
 
+def _lines_mode(settings):
+    """poll()'s sentence when the image is not in Line Sets mode, else None."""
+    if settings.mode != "LINES":
+        return tip_("This image is in Grid Board mode; switch the mode to Line Sets to mark lines.")
+    return None
+
+
+def _active_line_missing(settings):
+    """poll()'s sentence when there is no active line to work on, else None."""
+    line_set = _active_line_set(settings)
+    if line_set is None:
+        return tip_("There is no line set yet; add a set (X, Y or Z) first.")
+    if not 0 <= line_set.active_line_index < len(line_set.lines):
+        return tip_("The set '{}' has no lines.").format(line_set.name)
+    return None
+
+
 AXIS_SET_NAMES = {"X": "X lines", "Y": "Y lines", "Z": "Z lines"}
 
 
 # --- operator base ------------------------------------------------------------------------------------------
 
 
+def has_marks(settings):
+    """True when the image has anything marked: a line in any set, or a grid point (in its mode)."""
+    if settings.mode == "GRID":
+        return any(point.is_set for point in settings.grid_points)
+    return any(len(line_set.lines) for line_set in settings.line_sets)
+
+
+def _active_line_set(settings):
+    """The active line set, or None when there is none."""
+    index = settings.active_set_index
+    return settings.line_sets[index] if 0 <= index < len(settings.line_sets) else None
+
+
+def image_unavailable(image, need_pixels=True):
+    """Why an operator cannot work on ``image`` (a sentence for poll()'s tooltip), or None."""
+    if image is None:
+        return tip_("Open the photo in the Image Editor first (Image > Open).")
+    if image.type not in USABLE_IMAGE_TYPES:
+        return tip_("'{}' is a {}, not a photo.").format(image.name, image.type.replace("_", " ").lower())
+    if image.library is not None:
+        return tip_("The image '{}' is linked from another file; make it local first.").format(image.name)
+    if need_pixels and not (image.size[0] > 0 and image.size[1] > 0):
+        return tip_("The image '{}' has no pixels; check its file path, or reload it.").format(image.name)
+    return None
+
+
+def poll_image(context):
+    """(in_editor, image): whether ``context`` is an Image Editor, where the add-on's buttons are, and
+    its image. Elsewhere (scripts, the Python console, the search menu of another editor) poll() lets the
+    call through, because a script names its image with ``image_name``, which poll() cannot see; execute()
+    checks it then."""
+    space = getattr(context, "space_data", None)
+    if space is None or getattr(space, "type", "") != "IMAGE_EDITOR":
+        return False, None
+    return True, space.image
+
+
 class KanataniOperator:
     """The base of the add-on's operators: resolve the image, run with the live solve suspended (run()
-    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged)."""
+    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged).
+
+    poll() greys the buttons out with the reason as tooltip (:meth:`unavailable`) where they are drawn, in
+    the Image Editor; execute() checks everything again, for calls from scripts.
+    """
 
     need_pixels = True
     doing = "running the operator"
+
+    @classmethod
+    def poll(cls, context):
+        reason = cls.unavailable(context)
+        if reason is None:
+            return True
+        cls.poll_message_set(reason)
+        return False
+
+    @classmethod
+    def unavailable(cls, context):
+        """Why the operator cannot run in ``context`` (one sentence), or None when it can."""
+        in_editor, image = poll_image(context)
+        if not in_editor:
+            return None
+        if cls.uses_image:
+            reason = image_unavailable(image, cls.need_pixels)
+            if reason is not None:
+                return reason
+        return cls.precondition(context, image)
+
+    @classmethod
+    def precondition(cls, context, image):
+        """What the operator needs beyond a usable image (a sentence when it is missing), or None."""
+        return None
 
     def execute(self, context):
         try:
@@ -182,7 +266,8 @@ class KanataniOperator:
             with suspend_live_solve():
                 return self.run(context, image)
         except CalibrationError as err:
-            self.report({"ERROR"}, str(err))
+            # the sentence as a whole: a translation catches the fixed ones (those with names stay English)
+            self.report({"ERROR"}, rpt_(str(err)))
         except Exception as err:  # never a traceback in the UI
             self.report({"ERROR"}, unexpected_message(err, self.doing))
         return {"CANCELLED"}
@@ -205,6 +290,10 @@ class KANATANI_OT_add_line(KanataniOperator, bpy.types.Operator):
     bl_label = "Add Line"
     bl_options = {"REGISTER", "UNDO"}
     doing = "adding a line"
+
+    @classmethod
+    def precondition(cls, context, image):
+        return _lines_mode(image.kanatani)
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
@@ -241,6 +330,10 @@ class KANATANI_OT_move_endpoint(KanataniOperator, bpy.types.Operator):
     bl_label = "Move Endpoint"
     bl_options = {"REGISTER", "UNDO"}
     doing = "moving an endpoint"
+
+    @classmethod
+    def precondition(cls, context, image):
+        return _active_line_missing(image.kanatani)
 
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
@@ -280,6 +373,10 @@ class KANATANI_OT_remove_line(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "removing a line"
 
+    @classmethod
+    def precondition(cls, context, image):
+        return _active_line_missing(image.kanatani)
+
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
     line_index: IntProperty(
@@ -306,10 +403,17 @@ class KANATANI_OT_add_line_set(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "adding a line set"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if _free_axis(image.kanatani) is None:
+            return tip_("All three axes X, Y and Z have a line set already.")
+        return None
+
     image_name: _IMAGE_NAME
     axis: EnumProperty(
         name="Axis",
         default="NEXT",
+        description="The scene axis the lines of the new set are parallel to",
         items=(
             ("NEXT", "Next Free", "The first of X, Y, Z that has no set yet"),
             ("X", "X", "Lines parallel to the scene X axis"),
@@ -348,6 +452,12 @@ class KANATANI_OT_remove_line_set(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "removing a line set"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if _active_line_set(image.kanatani) is None:
+            return tip_("There is no line set to remove.")
+        return None
+
     image_name: _IMAGE_NAME
     set_index: IntProperty(name="Set", default=-1, min=-1, description="Line set (-1: the active set)")
 
@@ -367,6 +477,12 @@ class KANATANI_OT_set_grid_point(KanataniOperator, bpy.types.Operator):
     bl_label = "Set Grid Point"
     bl_options = {"REGISTER", "UNDO"}
     doing = "setting a grid point"
+
+    @classmethod
+    def precondition(cls, context, image):
+        if image.kanatani.mode != "GRID":
+            return tip_("Grid points belong to Grid Board mode; switch the mode first.")
+        return None
 
     image_name: _IMAGE_NAME
     index: IntProperty(
@@ -414,10 +530,17 @@ class KANATANI_OT_set_reference_point(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "setting a reference point"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if image.kanatani.mode != "LINES":
+            return tip_("Reference points belong to Line Sets mode; switch the mode first.")
+        return None
+
     image_name: _IMAGE_NAME
     which: EnumProperty(
         name="Which",
         default="ORIGIN",
+        description="Which reference point to set",
         items=(
             ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
             ("POINT", "Point", "A second point on the X-Y plane at the reference distance from the origin"),
@@ -458,10 +581,25 @@ class KANATANI_OT_clear_marks(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "clearing marks"
 
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        anything = (
+            any(len(line_set.lines) for line_set in settings.line_sets)
+            or any(point.is_set for point in settings.grid_points)
+            or settings.reference_origin_is_set
+            or settings.reference_point_is_set
+            or settings.result_json
+        )
+        if not anything:
+            return tip_("There is nothing to clear: the image has no marks.")
+        return None
+
     image_name: _IMAGE_NAME
     what: EnumProperty(
         name="What",
         default="ALL",
+        description="Which marks to delete",
         items=(
             ("ALL", "All", "Lines, grid points, reference points and the result"),
             ("LINES", "Lines", "The lines of every set (the sets stay)"),
@@ -504,6 +642,12 @@ class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "solving"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if not has_marks(image.kanatani):
+            return tip_("Mark lines (or the grid points) first.")
+        return None
+
     image_name: _IMAGE_NAME
 
     def run(self, context, image):
@@ -513,9 +657,9 @@ class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         f = result["focal_px"]
         lo, hi = result.get("focal_ci95_px") or (f, f)
-        self.report({"INFO"}, f"Focal length {f:.1f} px (95%: {lo:.1f} to {hi:.1f} px)")
+        self.report({"INFO"}, rpt_("Focal length {:.1f} px (95%: {:.1f} to {:.1f} px)").format(f, lo, hi))
         for warning in result.get("warnings", []):
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -527,10 +671,27 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     doing = "applying the result to the camera"
 
+    @classmethod
+    def precondition(cls, context, image):
+        settings = image.kanatani
+        if not (settings.result_json or has_marks(settings)):
+            return tip_("Mark and solve the image first.")
+        return None
+
+    @classmethod
+    def unavailable(cls, context):
+        # The list of calibrated images has an Apply button for each of them (image_name, which poll() does
+        # not see): the operator is available while any image has a result.
+        reason = super().unavailable(context)
+        if reason is not None and any(img.kanatani.result_json for img in bpy.data.images):
+            return None
+        return reason
+
     image_name: _IMAGE_NAME
     target: EnumProperty(
         name="Camera",
         default="SCENE",
+        description="Which camera to set",
         items=(
             ("SCENE", "Scene Camera", "Set the scene's active camera"),
             ("NEW", "Image Camera", "This image's own camera: added the first time, updated afterwards"),
@@ -564,10 +725,14 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
             add_board=self.add_board,
             sensor_width=sensor,
             square_size=settings.square_size,
+            context=context,
         )
         keep_image(image)
         self.report(
-            {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
+            {"INFO"},
+            rpt_("'{}': {:.2f} mm lens, {:.1f} mm sensor").format(
+                obj.name, obj.data.lens, obj.data.sensor_width
+            ),
         )
         if isinstance(result.get("lens_distortion"), dict):
             # the camera sees the undistorted photo: it becomes the background (undistorted.py)
@@ -580,8 +745,10 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
         if len(obj.constraints):
             self.report(
                 {"WARNING"},
-                f"'{obj.name}' has constraints that may override the solved pose; "
-                "disable them to see the calibrated view.",
+                rpt_(
+                    "'{}' has constraints that may override the solved pose; "
+                    "disable them to see the calibrated view."
+                ).format(obj.name),
             )
         return {"FINISHED"}
 
@@ -645,6 +812,12 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
     need_pixels = False
     doing = "copying the lens distortion"
 
+    @classmethod
+    def precondition(cls, context, image):
+        if len(bpy.data.movieclips) == 0:
+            return tip_("There is no Movie Clip in this file; open the tracked clip first.")
+        return None
+
     image_name: _IMAGE_NAME
     clip_name: StringProperty(
         name="Movie Clip",
@@ -661,12 +834,19 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         solve_if_live(image)
         if any((k1, k2, k3)):
-            self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
+            self.report(
+                {"INFO"},
+                rpt_("Lens distortion of '{}': k1 {:.5f}, k2 {:.5f}, k3 {:.5f}").format(
+                    clip.name, k1, k2, k3
+                ),
+            )
         else:
             self.report(
                 {"INFO"},
-                f"The camera of '{clip.name}' has no lens distortion (k1 = k2 = k3 = 0); "
-                "the photo is treated as a pinhole image.",
+                rpt_(
+                    "The camera of '{}' has no lens distortion (k1 = k2 = k3 = 0); "
+                    "the photo is treated as a pinhole image."
+                ).format(clip.name),
             )
         width, height = (int(v) for v in image.size)
         pp = clip_principal_point_px(clip, (width, height)) if width > 0 and height > 0 else None
@@ -676,9 +856,10 @@ class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
         if pp is not None and math.hypot(pp[0] - used[0], pp[1] - used[1]) > 1e-3 * max(width, height):
             self.report(
                 {"WARNING"},
-                f"The principal point of '{clip.name}' is at ({pp[0]:.1f}, "
-                f"{pp[1]:.1f}) px on this image, and its distortion is centred there; "
-                "set this image's Principal Point to it (Settings).",
+                rpt_(
+                    "The principal point of '{}' is at ({:.1f}, {:.1f}) px on this image, and its distortion "
+                    "is centred there; set this image's Principal Point to it (Settings)."
+                ).format(clip.name, pp[0], pp[1]),
             )
         return {"FINISHED"}
 
@@ -704,8 +885,9 @@ class KANATANI_OT_import_marks(KanataniOperator, bpy.types.Operator, ImportHelpe
         if marks["two_point_edge_lines"]:
             self.report(
                 {"INFO"},
-                f"{marks['two_point_edge_lines']} edge-point line(s) with only two points "
-                "became ordinary two-point lines through them.",
+                rpt_(
+                    "{} edge-point line(s) with only two points became ordinary two-point lines through them."
+                ).format(marks["two_point_edge_lines"]),
             )
         return {"FINISHED"}
 
@@ -717,6 +899,12 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
     bl_label = "Export Marks"
     bl_options = {"REGISTER"}
     doing = "exporting marks"
+
+    @classmethod
+    def precondition(cls, context, image):
+        if not has_marks(image.kanatani):
+            return tip_("There are no marks to export.")
+        return None
 
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
@@ -733,7 +921,7 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
                 fh.write("\n")
         except OSError as err:
             raise CalibrationError(f"Could not write '{path}': {err.strerror or err}.") from None
-        self.report({"INFO"}, f"Marks written to {path}")
+        self.report({"INFO"}, rpt_("Marks written to {}").format(path))
         return {"FINISHED"}
 
 
@@ -860,7 +1048,7 @@ class KANATANI_OT_load_sample(KanataniOperator, bpy.types.Operator):
         keep_image(image)
         _show_in_editor(context, image)
         solve_image(image)
-        self.report({"INFO"}, f"Loaded the sample '{self.sample}' as image '{image.name}'")
+        self.report({"INFO"}, rpt_("Loaded the sample '{}' as image '{}'").format(self.sample, image.name))
         return {"FINISHED"}
 
 
@@ -922,6 +1110,19 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     uses_image = False
     doing = "fusing the focal length"
+
+    @classmethod
+    def precondition(cls, context, image):
+        count = sum(
+            1
+            for img in bpy.data.images
+            if img.kanatani.result_json
+            and img.kanatani.include_in_fusion
+            and not img.kanatani.use_known_focal
+        )
+        if count < 2:
+            return tip_("Fusing needs at least two solved images of one camera with 'Use in Fusion' on.")
+        return None
 
     image_name: _IMAGE_NAME
     resolve_poses: BoolProperty(
@@ -987,6 +1188,7 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
                     target="NEW",
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
+                    context=context,
                 )
         record = dict(fused, images=[img.name for img, _ in chosen])
         context.window_manager.kanatani_fused_json = json.dumps(record)
@@ -994,11 +1196,12 @@ class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
         equation = fused_uncertainty(record)["equation"]
         self.report(
             {"INFO"},
-            f"Fused focal length {fused['focal_px']:.1f} px (95%: {lo:.1f} to {hi:.1f} px, "
-            f"{equation}) from {len(chosen)} images",
+            rpt_("Fused focal length {:.1f} px (95%: {:.1f} to {:.1f} px, {}) from {} images").format(
+                fused["focal_px"], lo, hi, equation, len(chosen)
+            ),
         )
         for warning in fused.get("warnings", []):
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -1039,6 +1242,12 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     uses_image = False
     doing = "computing the relative motion"
+
+    @classmethod
+    def precondition(cls, context, image):
+        if sum(1 for img in bpy.data.images if img.kanatani.result_json) < 2:
+            return tip_("The relative motion needs two solved images.")
+        return None
 
     image_name: _IMAGE_NAME
     image_a: StringProperty(name="First Image", default="", description="The first calibrated image")
@@ -1084,14 +1293,19 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
                     target="NEW",
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
+                    context=context,
                 )
         wm = context.window_manager
         wm.kanatani_motion_json = json.dumps(dict(motion, image_a=images[0].name, image_b=images[1].name))
         wm.kanatani_motion_a, wm.kanatani_motion_b = images[0].name, images[1].name
         distance = motion.get("distance")
-        text = f"Rotation {motion['angle_deg']:.2f} deg"
-        text += f", distance {distance:.4g}" if distance is not None else ", distance unknown (no scale)"
-        self.report({"INFO"}, f"'{images[1].name}' relative to '{images[0].name}': {text}")
+        if distance is not None:
+            text = rpt_("'{}' relative to '{}': rotation {:.2f} deg, distance {:.4g}")
+            text = text.format(images[1].name, images[0].name, motion["angle_deg"], distance)
+        else:
+            text = rpt_("'{}' relative to '{}': rotation {:.2f} deg, distance unknown (no scale)")
+            text = text.format(images[1].name, images[0].name, motion["angle_deg"])
+        self.report({"INFO"}, text)
         return {"FINISHED"}
 
 

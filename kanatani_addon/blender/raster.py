@@ -11,9 +11,11 @@ the photo.
 import bpy
 import numpy as np
 from bpy.props import FloatProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
 from ..ui.raster import compose, linear_to_srgb
 from ..ui.tool import marks_from_settings
+from .i18n import rpt_
 
 
 def image_pixels(image):
@@ -47,12 +49,15 @@ def save_png(rgb, filepath, name="kanatani_overlay_export"):
         bpy.data.images.remove(img)
 
 
-class KANATANI_OT_export_overlay_image(bpy.types.Operator):
+class KANATANI_OT_export_overlay_image(bpy.types.Operator, ExportHelper):
     """Save the reference image with the marks, the vanishing lines and the reprojected board as a PNG"""
 
     bl_idname = "kanatani.export_overlay_image"
     bl_label = "Export Overlay Image"
     bl_options = {"REGISTER"}
+
+    # ExportHelper: the file browser warns before overwriting (check_existing) and keeps the extension
+    filename_ext = ".png"
 
     filepath: StringProperty(
         name="File Path", subtype="FILE_PATH", default="", description="Where to write the PNG"
@@ -72,6 +77,17 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
     )
     filter_glob: StringProperty(default="*.png", options={"HIDDEN"})
 
+    @classmethod
+    def poll(cls, context):
+        from .operators import image_unavailable, poll_image
+
+        in_editor, image = poll_image(context)
+        reason = image_unavailable(image) if in_editor else None
+        if reason is not None:
+            cls.poll_message_set(reason)
+            return False
+        return True
+
     def _image(self, context):
         if self.image_name:
             return bpy.data.images.get(self.image_name)
@@ -83,8 +99,7 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
         if not self.filepath:
             stem = bpy.path.clean_name(image.name if image else "overlay")
             self.filepath = f"//{stem}_overlay.png" if bpy.data.filepath else f"{stem}_overlay.png"
-        context.window_manager.fileselect_add(self)
-        return {"RUNNING_MODAL"}
+        return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):
         from .overlay import shown_edge_points
@@ -93,27 +108,29 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
         if image is None:
             self.report(
                 {"ERROR"},
-                f"There is no image named '{self.image_name}' in this file."
+                rpt_("There is no image named '{}' in this file.").format(self.image_name)
                 if self.image_name
-                else "No image to export; open the reference image in the Image Editor first.",
+                else rpt_("No image to export; open the reference image in the Image Editor first."),
             )
             return {"CANCELLED"}
         if not self.filepath:
-            self.report({"ERROR"}, "No file path given; choose where to save the PNG.")
+            self.report({"ERROR"}, rpt_("No file path given; choose where to save the PNG."))
             return {"CANCELLED"}
         width, height = (int(v) for v in image.size)
         if width <= 0 or height <= 0 or (not image.has_data and not _load(image)):
             self.report(
                 {"ERROR"},
-                f"The image '{image.name}' has no pixels (its file could not be "
-                "loaded); check its file path, or reload it.",
+                rpt_(
+                    "The image '{}' has no pixels (its file could not be loaded); "
+                    "check its file path, or reload it."
+                ).format(image.name),
             )
             return {"CANCELLED"}
         settings = getattr(image, "kanatani", None)
         if settings is None:
             self.report(
                 {"ERROR"},
-                "The Kanatani Calibration properties are not registered; enable the extension again.",
+                rpt_("The Kanatani Calibration properties are not registered; enable the extension again."),
             )
             return {"CANCELLED"}
         result, stale = _stored_result(image)
@@ -135,9 +152,12 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
             save_png(picture, path)
         except (RuntimeError, OSError) as err:
             reason = str(err).strip().splitlines()[0].removeprefix("Error: ").rstrip(".")
-            self.report({"ERROR"}, f"Could not write {path} ({reason}); choose a folder you can write to.")
+            self.report(
+                {"ERROR"},
+                rpt_("Could not write {} ({}); choose a folder you can write to.").format(path, reason),
+            )
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Saved the overlay picture to {path}")
+        self.report({"INFO"}, rpt_("Saved the overlay picture to {}").format(path))
         return {"FINISHED"}
 
 
