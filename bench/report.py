@@ -489,6 +489,10 @@ def write(raw, out_dir):
         import detect
 
         L.extend(detect.markdown(raw["detect"], "plot_detect.png"))
+    if raw.get("lens"):  # bench/lens.py (python bench/run.py --only lens)
+        import lens
+
+        L.append(lens.markdown(raw["lens"]))
     L.extend(_methods_section(raw))
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
         fh.write("\n".join(L) + "\n")
