@@ -27,6 +27,7 @@ from bpy.types import PropertyGroup
 
 from ..nvector.errors import CalibrationError
 from . import pixels
+from .i18n import rpt_
 from .operators import KanataniOperator, resolve_image
 from .problem import image_size, parse_problem_marks, write_marks
 from .properties import ensure_grid_points, keep_image
@@ -133,9 +134,8 @@ def detection_summary(problem):
     sets = det.get("sets") or {k: len(v) for k, v in (problem.get("lines") or {}).items()}
     parts = ", ".join(f"{k.upper()} {n}" for k, n in sets.items())
     total = float((det.get("time_s") or {}).get("total", 0.0))
-    return (
-        f"Detected {len(sets)} line sets ({parts} lines) from {det.get('segments', 0)} segments, "
-        f"{det.get('rejected', 0)} rejected, in {total:.1f} s."
+    return rpt_("Detected {} line sets ({} lines) from {} segments, {} rejected, in {:.1f} s.").format(
+        len(sets), parts, det.get("segments", 0), det.get("rejected", 0), total
     )
 
 
@@ -162,7 +162,7 @@ class KANATANI_OT_detect_lines(KanataniOperator, bpy.types.Operator):
         try:
             image = resolve_image(context, self.image_name, True)
         except CalibrationError as err:
-            self.report({"ERROR"}, str(err))
+            self.report({"ERROR"}, rpt_(str(err)))
             return {"CANCELLED"}
         if has_line_marks(image):
             return context.window_manager.invoke_confirm(
@@ -193,13 +193,16 @@ class KANATANI_OT_detect_lines(KanataniOperator, bpy.types.Operator):
         elapsed = time.perf_counter() - t0
         self.report({"INFO"}, store.summary)
         if elapsed > SLOW_S:
-            self.report({"INFO"}, f"Line detection took {elapsed:.1f} s.")
+            self.report({"INFO"}, rpt_("Line detection took {:.1f} s.").format(elapsed))
         if marks.get("lens_distortion") and image.kanatani.lens_k1 == np.float32(marks["lens_distortion"][0]):
-            self.report({"INFO"}, f"The lines are bent: the lens k1 = {image.kanatani.lens_k1:.4f} was set.")
+            self.report(
+                {"INFO"},
+                rpt_("The lines are bent: the lens k1 = {:.4f} was set.").format(image.kanatani.lens_k1),
+            )
         if result is not None:
-            self.report({"INFO"}, f"Focal length {float(result['focal_px']):.1f} px.")
+            self.report({"INFO"}, rpt_("Focal length {:.1f} px.").format(float(result["focal_px"])))
         elif image.kanatani.live_solve and image.kanatani.error:
-            self.report({"WARNING"}, image.kanatani.error)
+            self.report({"WARNING"}, rpt_(image.kanatani.error))
         return {"FINISHED"}
 
 

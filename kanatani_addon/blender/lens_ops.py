@@ -24,6 +24,7 @@ from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringPropert
 from bpy.types import PropertyGroup
 
 from ..nvector.errors import CalibrationError
+from .i18n import iface_, rpt_
 from .operators import KanataniOperator
 from .problem import lens_coefficients, problem_from_image, solved_marks_digest
 from .properties import keep_image
@@ -73,8 +74,9 @@ class KANATANI_PG_lens_settings(PropertyGroup):
 # --- the estimate -----------------------------------------------------------------------------------------
 
 
-def estimate_summary(lens):
-    """ "k1 = -0.118 ± 0.004 (significant)" lines of an estimated "lens_distortion" dict, or [] if none."""
+def estimate_rows(lens):
+    """[(text, significant), ...]: "k1 = -0.118 ± 0.004 (significant)" per coefficient of an estimated
+    "lens_distortion" dict, or [] when it is no estimate."""
     if not isinstance(lens, dict) or lens.get("source") != "estimated":
         return []
     out = []
@@ -85,10 +87,16 @@ def estimate_summary(lens):
             continue
         if not (math.isfinite(k) and math.isfinite(sd)):
             continue
-        significant = bool(lens.get(f"{name}_significant"))
-        word = "significant" if significant else "not significant"
-        out.append(f"{name} = {k:.3f} \u00b1 {sd:.3f} ({word})")
+        if lens.get(f"{name}_significant"):
+            out.append((iface_("{} = {:.3f} \u00b1 {:.3f} (significant)").format(name, k, sd), True))
+        else:
+            out.append((iface_("{} = {:.3f} \u00b1 {:.3f} (not significant)").format(name, k, sd), False))
     return out
+
+
+def estimate_summary(lens):
+    """The texts of :func:`estimate_rows`."""
+    return [text for text, _significant in estimate_rows(lens)]
 
 
 def stored_estimate(image):
@@ -158,15 +166,17 @@ class KANATANI_OT_estimate_lens(KanataniOperator, bpy.types.Operator):
         result = estimate_lens(image, self.estimate_k2)
         lens = result["lens_distortion"]
         f = float(result["focal_px"])
-        self.report({"INFO"}, "; ".join(estimate_summary(lens)) + f"; focal length {f:.1f} px")
+        self.report({"INFO"}, rpt_("{}; focal length {:.1f} px").format("; ".join(estimate_summary(lens)), f))
         if not lens.get("k1_significant"):
             self.report(
                 {"WARNING"},
-                "The lines do not show a lens distortion that differs from none; k1 is kept as estimated, "
-                "but a pinhole camera (k1 = 0) fits them as well.",
+                rpt_(
+                    "The lines do not show a lens distortion that differs from none; k1 is kept as "
+                    "estimated, but a pinhole camera (k1 = 0) fits them as well."
+                ),
             )
         for warning in result.get("warnings", []):
-            self.report({"WARNING"}, warning)
+            self.report({"WARNING"}, rpt_(warning))
         return {"FINISHED"}
 
 
@@ -217,9 +227,8 @@ def draw_lens_estimate(layout, image):
     lens = stored_estimate(image)
     if lens is not None:
         col = layout.column(align=True)
-        for name_line in estimate_summary(lens):
-            significant = "not significant" not in name_line
-            col.label(text=name_line, icon="CHECKMARK" if significant else "INFO")
+        for text, significant in estimate_rows(lens):
+            col.label(text=text, icon="CHECKMARK" if significant else "INFO", translate=False)
 
 
 def draw_background_options(layout, image):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..nvector.errors import CalibrationError
 from . import pixels
+from .i18n import rpt_
 
 UNDISTORTED_SUFFIX = " (undistorted)"
 
@@ -155,9 +156,15 @@ def apply_undistorted_background(image, result, camera_object, clip=None):
         if bg.source == "IMAGE" and bg.image == image:
             cam.background_images.remove(bg)
     camera_apply.set_background_image(cam, copy)
-    where = "packed into the .blend" if options.background == "PACK" else f"saved to {copy.filepath_raw}"
-    notes = [f"The background is the undistorted photo '{copy.name}' ({where}); the photo is unchanged."]
+    if options.background == "PACK":
+        note = rpt_(
+            "The background is the undistorted photo '{}' (packed into the .blend); the photo is unchanged."
+        )
+        notes = [note.format(copy.name)]
+    else:
+        note = rpt_("The background is the undistorted photo '{}' (saved to {}); the photo is unchanged.")
+        notes = [note.format(copy.name, copy.filepath_raw)]
     if clip is not None:
         copy_lens_to_clip(clip, image, result)
-        notes.append(f"The lens was copied to the tracking camera of '{clip.name}'.")
+        notes.append(rpt_("The lens was copied to the tracking camera of '{}'.").format(clip.name))
     return notes
