@@ -24,8 +24,8 @@ from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringPropert
 from bpy.types import PropertyGroup
 
 from ..nvector.errors import CalibrationError
-from .i18n import iface_, rpt_
-from .operators import KanataniOperator
+from .i18n import iface_, rpt_, tip_
+from .operators import KanataniOperator, has_marks
 from .problem import lens_coefficients, problem_from_image, solved_marks_digest
 from .properties import keep_image
 from .solving import solve_problem_dict
@@ -50,7 +50,12 @@ class KANATANI_PG_lens_settings(PropertyGroup):
         default="",
         description='JSON: the result\'s "lens_distortion" of the last estimate (k1, k1_std, ...)',
     )
-    background: EnumProperty(name="Undistorted Photo", items=BACKGROUND_ITEMS, default="PACK")
+    background: EnumProperty(
+        name="Undistorted Photo",
+        items=BACKGROUND_ITEMS,
+        default="PACK",
+        description="Where Apply to Camera keeps the undistorted copy of the photo it uses as the background",
+    )
     filepath: StringProperty(
         name="File",
         default="",
@@ -161,6 +166,12 @@ class KANATANI_OT_estimate_lens(KanataniOperator, bpy.types.Operator):
         description="Name of the image to work on (empty: the image of the active Image Editor)",
     )
     estimate_k2: BoolProperty(name="Also k2", default=False, description="Estimate k2 as well as k1")
+
+    @classmethod
+    def precondition(cls, context, image):
+        if not has_marks(image.kanatani):
+            return tip_("Mark lines (or the grid points) first.")
+        return None
 
     def run(self, context, image):
         result = estimate_lens(image, self.estimate_k2)

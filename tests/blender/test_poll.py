@@ -70,6 +70,8 @@ IMAGE_OPERATORS = (
     "solve",
     "apply_camera",
     "lens_from_movie_clip",
+    "estimate_lens",
+    "detect_lines",
     "import_marks",
     "export_marks",
     "snap_line",
@@ -173,6 +175,14 @@ def test_apply_needs_marks_or_a_result_somewhere(editor):
     other.kanatani.result_json = ""
     add_line(image)
     assert poll_message(editor, image, "apply_camera") is None
+
+
+def test_the_lens_estimate_needs_marks_and_detection_a_photo(editor):
+    image = photo()
+    assert poll_message(editor, image, "estimate_lens") == "Mark lines (or the grid points) first."
+    assert poll_message(editor, image, "detect_lines") is None
+    add_line(image)
+    assert poll_message(editor, image, "estimate_lens") is None
 
 
 def test_lens_from_movie_clip_needs_a_clip(editor):
