@@ -29,8 +29,9 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    binomial tail (the factor 2: both p and p / 2 are tried, LSD's precision refinement). log_nfa = -log10
    NFA.
 6. **One region per pixel.** A pixel lies in one candidate of every grid; it goes to the most meaningful
-   one. Candidates that lose more than half their pixels are dropped, the rest are measured again (steps 4
-   and 5) on the pixels they keep.
+   one (by the first-pass NFA, which counts only the region's own pixels as aligned: a lower bound).
+   Candidates that keep less than ``KEEP_FRACTION`` of their pixels are dropped, the rest are measured
+   again (steps 4 and 5, the exact NFA now) on the pixels they keep.
 7. **Sub-pixel edge points at full resolution.** Along each rectangle's axis, one profile per pixel row (for
    segments closer to vertical) or column, on the full-resolution image without interpolation, as in the
    fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
@@ -124,10 +125,14 @@ class Segments:
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
 
 
+# Step 6: a candidate survives when it keeps this fraction of its pixels, and when its first-pass NFA
+# (a lower bound on the meaningfulness) is within this many decades of the threshold.
+KEEP_FRACTION = 0.3
+FIRST_PASS_SLACK = 3.0
 MERGE_ANGLE_DEG = 2.0
 MERGE_OFFSET_PX = 1.0
 MERGE_GAP_PX = 3.0
-MERGE_GAP_FRACTION = 0.1
+MERGE_GAP_FRACTION = 0.25
 
 
 # --------------------------------------------------------------------------------------------- utilities
@@ -542,7 +547,7 @@ def detect_segments(
     wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
     won = wins[nodes]
     kept = np.bincount(label, won, n_cand)
-    good = (kept >= 0.5 * rects.size) & (lnfa >= log_eps) & (kept >= min_size)
+    good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
     keep_node = won & good[label]
     if not np.any(keep_node):
         return _empty(W, H, k, timings)
