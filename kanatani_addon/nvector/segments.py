@@ -232,11 +232,6 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return parent
 
 
-def _group_starts(labels_sorted: np.ndarray, count: int) -> np.ndarray:
-    sizes = np.bincount(labels_sorted, minlength=count)
-    return np.concatenate([[0], np.cumsum(sizes)[:-1]]), sizes
-
-
 # ------------------------------------------------------------------------------------------- rectangles
 
 
@@ -282,18 +277,19 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     ny = np.where(flip, -ny, ny)
     s = ddx * dxv[label] + ddy * dyv[label]
     t = ddx * nx[label] + ddy * ny[label]
-    order = np.argsort(label, kind="stable")
-    starts, sizes = _group_starts(label[order], count)
-    nonempty = sizes > 0
-    lmin = np.zeros(count)
-    lmax = np.zeros(count)
-    wmin = np.zeros(count)
-    wmax = np.zeros(count)
-    st = starts[nonempty]
-    lmin[nonempty] = np.minimum.reduceat(s[order], st)
-    lmax[nonempty] = np.maximum.reduceat(s[order], st)
-    wmin[nonempty] = np.minimum.reduceat(t[order], st)
-    wmax[nonempty] = np.maximum.reduceat(t[order], st)
+    sizes = np.bincount(label, minlength=count)
+    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
+    lmin = np.full(count, np.inf)
+    lmax = np.full(count, -np.inf)
+    wmin = np.full(count, np.inf)
+    wmax = np.full(count, -np.inf)
+    np.minimum.at(lmin, label, s)
+    np.maximum.at(lmax, label, s)
+    np.minimum.at(wmin, label, t)
+    np.maximum.at(wmax, label, t)
+    empty = sizes == 0
+    for arr in (lmin, lmax, wmin, wmax):
+        arr[empty] = 0.0
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
 
 
@@ -667,9 +663,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fc_size = np.bincount(flab, minlength=nfc)
     diff = (fb - fa) % n_fine
     near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
     ca, cb = flab[pa[near]], flab[pb[near]]
-    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
-    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
