@@ -63,7 +63,7 @@ __all__ = ["Segments", "detect_segments"]
 # Default limits; see detect_segments.
 MAX_WORK_PIXELS = 1_600_000
 ANGLE_TOL_DEG = 22.5
-N_GRIDS = 4
+N_GRIDS = 3
 SMOOTH_SIGMA = 0.6
 # Gradient threshold quant / sin(tau): LSD's q = 2 grey levels would drop edges of 0.04 contrast after
 # a mild blur (a 2 x 2 gradient of about 0.02); 1.3 levels keep them and the NFA test still rejects noise
