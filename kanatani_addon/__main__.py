@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Command line: ``python -m kanatani_addon solve|fuse|motion|import-fspy ...`` (docs/problem-schema.md).
+"""Command line: ``python -m kanatani_addon solve|fuse|motion|import-fspy|detect ...``
+(docs/problem-schema.md).
 
 JSON results go to stdout. Any input that cannot be used ends with exit status 2 and exactly one line
 ``error: <sentence>`` on stderr, never a traceback.
@@ -26,6 +27,10 @@ commands:
   import-fspy FILE.fspy -o PROBLEM.json
                               turn an fSpy project into a problem: writes PROBLEM.json and the
                               photo next to it (PROBLEM.png or .jpg); prints what was converted
+  detect IMAGE [-o PROBLEM.json] [--solve] [--principal-point CX CY] [--focal-px F]
+                              find two or three orthogonal line sets in a photo (PNG, or a
+                              .npy grey/colour array) and print the problem JSON (or write it
+                              to -o); with --solve print the result of solving it instead
 
 options:
   -h, --help                  show this help
@@ -120,8 +125,14 @@ def _run(argv):
         if len(inputs) != 1:
             raise _UsageError("import-fspy takes exactly one fSpy project (.fspy) and -o PROBLEM.json.")
         out = write_import(inputs[0], output)
+    elif cmd == "detect":
+        from ._detect_cli import run_detect
+
+        return run_detect(rest, indent, _json_ready, _UsageError)
     else:
-        raise _UsageError(f"unknown command {cmd!r}; use solve, fuse, motion or import-fspy (see --help).")
+        raise _UsageError(
+            f"unknown command {cmd!r}; use solve, fuse, motion, import-fspy or detect (see --help)."
+        )
     sys.stdout.write(json.dumps(_json_ready(out), indent=indent or None, allow_nan=False) + "\n")
     return 0
 
