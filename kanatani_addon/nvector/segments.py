@@ -29,8 +29,9 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    binomial tail (the factor 2: both p and p / 2 are tried, LSD's precision refinement). log_nfa = -log10
    NFA.
 6. **One region per pixel.** A pixel lies in one candidate of every grid; it goes to the most meaningful
-   one. Candidates that lose more than half their pixels are dropped, the rest are measured again (steps 4
-   and 5) on the pixels they keep.
+   one (by the first-pass NFA, which counts only the region's own pixels as aligned: a lower bound).
+   Candidates that keep less than ``KEEP_FRACTION`` of their pixels are dropped, the rest are measured
+   again (steps 4 and 5, the exact NFA now) on the pixels they keep.
 7. **Sub-pixel edge points at full resolution.** Along each rectangle's axis, one profile per pixel row (for
    segments closer to vertical) or column, on the full-resolution image without interpolation, as in the
    fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
@@ -62,7 +63,7 @@ __all__ = ["Segments", "detect_segments"]
 # Default limits; see detect_segments.
 MAX_WORK_PIXELS = 1_600_000
 ANGLE_TOL_DEG = 22.5
-N_GRIDS = 4
+N_GRIDS = 3
 SMOOTH_SIGMA = 0.6
 # Gradient threshold quant / sin(tau): LSD's q = 2 grey levels would drop edges of 0.04 contrast after
 # a mild blur (a 2 x 2 gradient of about 0.02); 1.3 levels keep them and the NFA test still rejects noise
@@ -124,10 +125,14 @@ class Segments:
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
 
 
+# Step 6: a candidate survives when it keeps this fraction of its pixels, and when its first-pass NFA
+# (a lower bound on the meaningfulness) is within this many decades of the threshold.
+KEEP_FRACTION = 0.3
+FIRST_PASS_SLACK = 3.0
 MERGE_ANGLE_DEG = 2.0
 MERGE_OFFSET_PX = 1.0
 MERGE_GAP_PX = 3.0
-MERGE_GAP_FRACTION = 0.1
+MERGE_GAP_FRACTION = 0.25
 
 
 # --------------------------------------------------------------------------------------------- utilities
@@ -227,11 +232,6 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return parent
 
 
-def _group_starts(labels_sorted: np.ndarray, count: int) -> np.ndarray:
-    sizes = np.bincount(labels_sorted, minlength=count)
-    return np.concatenate([[0], np.cumsum(sizes)[:-1]]), sizes
-
-
 # ------------------------------------------------------------------------------------------- rectangles
 
 
@@ -277,18 +277,19 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     ny = np.where(flip, -ny, ny)
     s = ddx * dxv[label] + ddy * dyv[label]
     t = ddx * nx[label] + ddy * ny[label]
-    order = np.argsort(label, kind="stable")
-    starts, sizes = _group_starts(label[order], count)
-    nonempty = sizes > 0
-    lmin = np.zeros(count)
-    lmax = np.zeros(count)
-    wmin = np.zeros(count)
-    wmax = np.zeros(count)
-    st = starts[nonempty]
-    lmin[nonempty] = np.minimum.reduceat(s[order], st)
-    lmax[nonempty] = np.maximum.reduceat(s[order], st)
-    wmin[nonempty] = np.minimum.reduceat(t[order], st)
-    wmax[nonempty] = np.maximum.reduceat(t[order], st)
+    sizes = np.bincount(label, minlength=count)
+    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
+    lmin = np.full(count, np.inf)
+    lmax = np.full(count, -np.inf)
+    wmin = np.full(count, np.inf)
+    wmax = np.full(count, -np.inf)
+    np.minimum.at(lmin, label, s)
+    np.maximum.at(lmax, label, s)
+    np.minimum.at(wmin, label, t)
+    np.maximum.at(wmax, label, t)
+    empty = sizes == 0
+    for arr in (lmin, lmax, wmin, wmax):
+        arr[empty] = 0.0
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
 
 
@@ -542,7 +543,7 @@ def detect_segments(
     wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
     won = wins[nodes]
     kept = np.bincount(label, won, n_cand)
-    good = (kept >= 0.5 * rects.size) & (lnfa >= log_eps) & (kept >= min_size)
+    good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
     keep_node = won & good[label]
     if not np.any(keep_node):
         return _empty(W, H, k, timings)
@@ -662,9 +663,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fc_size = np.bincount(flab, minlength=nfc)
     diff = (fb - fa) % n_fine
     near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
     ca, cb = flab[pa[near]], flab[pb[near]]
-    key = np.unique(np.minimum(ca, cb).astype(np.int64) * nfc + np.maximum(ca, cb))
-    ca, cb = (key // nfc).astype(np.int32), (key % nfc).astype(np.int32)
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
