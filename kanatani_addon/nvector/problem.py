@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from . import fast3
+from . import fast3, line_test
 from .distortion import parse_lens_distortion, solve_with_lens_distortion
 from .errors import CalibrationError
 from .focal import (
@@ -1277,18 +1277,25 @@ def _solve_lines(problem, s):
     unknown = [k for k in lines if k not in SET_NAMES]
     if unknown:
         raise CalibrationError(f'Unknown line set "{unknown[0]}"; the sets are called "x", "y" and "z".')
+    # --- issue 11 (line_test.py): excluded lines are parsed with the others, then left out of the solve.
+    lines, excluded = line_test.split_exclusions(lines)
+    # --- end issue 11
     sets = []
     for name in SET_NAMES:
         if name in lines and lines[name] is not None:
             ls = _parse_set(name, lines[name], s)
             if ls is not None:
                 sets.append(ls)
+    # --- issue 11
+    if len(sets) >= 2:
+        _check_duplicates(sets)
+    sets, exclusions = line_test.drop_excluded(sets, excluded)
+    # --- end issue 11
     if len(sets) < 2:
         raise CalibrationError(
             "Mark at least two line sets (for example x and y) with at least two lines each; the focal "
             "length and the camera orientation need two perpendicular directions."
         )
-    _check_duplicates(sets)
     mapping = _parse_axes(problem, [ls.name for ls in sets])
     marks = _pose_marks(problem, s)
     warnings = []
@@ -1364,6 +1371,9 @@ def _solve_lines(problem, s):
         scale2 = 1.0
         if extra_dof:
             noise_dof = noise_model["dof"] - extra_dof
+        # --- issue 11 (line_test.py): a known noise level gives no tighter intervals than the lines' scatter.
+        scale2, noise_dof = line_test.known_noise_scale(core, extra_dof, noise_model, warnings, noise_dof)
+        # --- end issue 11
     elif core["dof"] > 0:
         scale2 = max(core["chi2"] / core["dof"], 1e-24)
         noise_source = "estimated"
@@ -1509,6 +1519,28 @@ def _solve_lines(problem, s):
     noise_model["endpoint_noise_px"] = noise_px
     noise_model["angular_noise_deg"] = angular_noise_deg(scale2 * ratio)
     result["noise_model"] = noise_model
+
+    # --- issue 11 (line_test.py): every line tested against its set's vanishing point; warnings count lines
+    # as the user does.
+    result["line_tests"] = line_test.line_tests(
+        exclusions,
+        sets,
+        core["vps"],
+        s.pp,
+        f,
+        {
+            "known": noise_known,
+            "given": s.noise,
+            "pooled": noise_px if noise_known and s.noise is None else None,
+            "prior_dof": edge_prior_dof,
+            "inflated": noise_model.get("line_noise_inflation", 1.0) > 1.0,
+            "extra_dof": extra_dof,
+        },
+        warnings,
+    )
+    for name, (sg, against) in list(core["against"].items()):
+        core["against"][name] = (sg, [exclusions.original_index(name, int(i)) for i in against])
+    # --- end issue 11
 
     # Only the drawn set's sign comes from the drawing direction; mixed directions there leave its axis to a
     # vote that the user may not have meant.

@@ -1,0 +1,506 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Wrong lines made visible and harmless: a test of every line against its set's vanishing point, excluded
+lines, and a known noise level that cannot give tighter intervals than the lines' own scatter.
+
+Beyond the paper (issue 11). Props. 1-2 give a set's vanishing point m as the minimiser of
+sum W_a (n_a, m)^2, W_a = 1 / (m, V[n_a] m), with V[m] = (sum W_a P n_a n_a^T P)^- at the noise scale
+of the line covariances (intersection.py). A line a of the set then has the residual r_a = (n_a, m) with,
+to first order,
+
+    Var[r_a] = (m, V[n_a] m) - (n_a, V[m] n_a)      (a line that entered m: the residual is smaller, m
+                                                     moved towards it; h_a = W_a (n_a, V[m] n_a) is its
+                                                     leverage, and the h_a of a set sum to 2)
+    Var[r_a] = (m, V[n_a] m) + (n_a, V[m] n_a)      (an excluded line: m is independent of it)
+
+so u_a = r_a^2 / Var[r_a] is ~ chi2(1) at the scale of the covariances (the studentised residual of
+regression). What that scale is follows the solver (problem.py):
+
+- Noise known (``line_noise_px`` given, or measured from edge points, noise.py): the covariances carry
+  the noise, u_a ~ chi2(1), and sigma_a = sqrt(u_a) is how far the line misses its vanishing point in
+  standard deviations.
+- Noise estimated from the residuals (endpoint lines without ``line_noise_px``): the covariances are at
+  unit noise and the noise scale eps^2 comes from all sets, eps^2 = C / D (C = sum of the sets' residuals
+  sum W_a r_a^2 about their own vanishing points, D = sum (lines - 2) over the sets, one less when the
+  angular noise term is adopted). A bad line inflates C and would hide itself, so each line is tested
+  against the scale estimated without it, eps_(a)^2 = (C - u_a) / (D - 1): then t_a^2 = u_a / eps_(a)^2
+  is F(1, D - 1) (Student's t with D - 1 degrees of freedom; exact for a linear model with Gaussian
+  noise). An excluded line is not in C: t_a^2 = u_a / (C / D) is F(1, D).
+
+A line is flagged when its two-sided p-value is below LEVEL = 0.001 (beyond the 99.9% point). With N
+good lines about N / 1000 are flagged by chance. The test needs redundancy: a set of two lines always
+meets in a point (no degrees of freedom: "cannot be tested", never "flagged"); with three lines the set
+has one degree of freedom, the studentised residuals of its three lines are then equal, and only the set
+as a whole can be tested (a wrong line shows, but not which one). Excluded lines are tested against the
+vanishing point of the included lines whenever that point exists.
+
+Vanishing points: a line is tested against its own set's vanishing point (the separate intersection of
+the included lines at the final focal length and principal point), also with three sets solved jointly
+under orthogonality: the question is whether a line is consistent with the other lines of its set, and
+errors common to a set (lens distortion, a scene not quite square) are the orthogonality misfit's
+business (problem.py, set_overdispersion).
+
+"One bad line cannot make the interval narrower". With the noise estimated, a bad line inflates the
+estimate and widens every interval. With a known noise level it would not: the interval is then set by
+the geometry alone, and a line off its vanishing point at a long lever arm narrows it while biasing f.
+The rule (``known_noise_scale``): when the lines' residual C about their vanishing points exceeds the 99%
+point of chi2(D) under the known noise, the known level is not believed, and every covariance is scaled
+by C / D > 1: the uncertainties use max(known, estimated) noise, with Student's t on D degrees of freedom
+(the same rule as fuse_results uses for Eq. 21). In 99% of problems with the right noise nothing changes.
+Excluding the flagged line then restores the known-noise intervals (tests/nvector/test_line_test.py:
+coverage 95% again).
+
+Exclusion (docs/problem-schema.md): a line object may carry ``"exclude": true``; an endpoint line can be
+written as an object ``{"endpoints": [x1, y1, x2, y2], "exclude": true}`` for that. Excluded lines are
+parsed and checked like the others (so every message counts lines as the user does), then left out of
+the solve, tested against the vanishing point and reported. The pose origin stays the crossing of the
+first marked lines of the first two sets, excluded or not, so that excluding a line does not move it.
+"""
+
+import math
+
+import numpy as np
+
+from .errors import CalibrationError
+from .lines import LineBundle
+from .noise import chi2_quantile
+
+# Two-sided p-value below which a line is flagged: beyond the 99.9% point.
+LEVEL = 0.001
+# The known noise level is replaced by the residuals' level when their chi2 exceeds this quantile.
+KNOWN_NOISE_LEVEL = 0.99
+# Leverages this close to 1 leave a line no residual (two lines in a set).
+_NO_DOF = 1e-9
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Distribution tails (stdlib only)
+
+
+def _betacf(a, b, x):
+    """Continued fraction of the regularised incomplete beta function (modified Lentz's method)."""
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c = 1.0
+    d = 1.0 - qab * x / qap
+    d = tiny if abs(d) < tiny else d
+    d = 1.0 / d
+    h = d
+    for m in range(1, 400):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = tiny if abs(d) < tiny else d
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = tiny if abs(d) < tiny else d
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        step = d * c
+        h *= step
+        if abs(step - 1.0) < 1e-15:
+            break
+    return h
+
+
+def betainc(a, b, x):
+    """Regularised incomplete beta function I_x(a, b) for a, b > 0 and 0 <= x <= 1."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    front = math.exp(log_front)
+    # The continued fraction converges fast for x < (a + 1) / (a + b + 2); use the symmetry otherwise.
+    if x < (a + 1.0) / (a + b + 2.0):
+        return front * _betacf(a, b, x) / a
+    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
+
+
+def chi2_1_sf(u):
+    """P(chi2(1) > u): the two-sided normal tail at sqrt(u)."""
+    return math.erfc(math.sqrt(max(u, 0.0) / 2.0))
+
+
+def t_two_sided_p(t2, dof):
+    """P(|T| > |t|) for Student's t with ``dof`` degrees of freedom, given t^2 (= P(F(1, dof) > t^2))."""
+    if dof is None or not math.isfinite(dof):
+        return chi2_1_sf(t2)
+    return betainc(0.5 * dof, 0.5, dof / (dof + max(t2, 0.0)))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Exclusion
+
+
+def _subject(name, i):
+    return f"Line {i + 1} of the {name} set"
+
+
+def split_exclusions(lines):
+    """The problem's ``lines`` object as the parser reads it, and the excluded lines.
+
+    lines: {set name: [LINE, ...]} (docs/problem-schema.md). Returns (lines, excluded) with excluded
+    {set name: sorted list of 0-based line indices}; the lines keep their places (so every message counts
+    them as the user does), an object {"endpoints": [x1, y1, x2, y2]} without edge points becomes the plain
+    endpoint line [x1, y1, x2, y2]. Returns the input itself when no line is an object (the usual case).
+    Raises CalibrationError for an ``exclude`` that is not true or false.
+    """
+    if not isinstance(lines, dict):
+        return lines, {}
+    excluded = {}
+    out = None
+    for name, entries in lines.items():
+        if not isinstance(entries, (list, tuple)):
+            continue
+        converted = None
+        for i, line in enumerate(entries):
+            if type(line) is not dict:
+                continue
+            flag = line.get("exclude", False)
+            if flag is None:
+                flag = False
+            if not isinstance(flag, (bool, np.bool_)):
+                raise CalibrationError(f"{_subject(name, i)}: exclude must be true or false.")
+            if flag:
+                excluded.setdefault(name, []).append(i)
+            if line.get("edge_points") is None and line.get("endpoints") is not None:
+                if converted is None:
+                    converted = list(entries)
+                converted[i] = line["endpoints"]
+        if converted is not None:
+            if out is None:
+                out = dict(lines)
+            out[name] = converted
+    return (lines if out is None else out), excluded
+
+
+class Exclusions:
+    """The parsed sets before and after leaving out the excluded lines: ``full`` (all parsed sets, in
+    order), ``keep`` {name: list of the original indices of the included lines}, ``excluded`` {name: list
+    of original indices}. Made by ``drop_excluded``."""
+
+    def __init__(self, full, keep, excluded):
+        self.full = full
+        self.keep = keep
+        self.excluded = excluded
+
+    def original_index(self, name, i):
+        """The user's (0-based) index of line i of the included lines of set ``name``."""
+        keep = self.keep.get(name)
+        return i if keep is None else keep[i]
+
+
+def drop_excluded(sets, excluded):
+    """The sets to solve: ``sets`` (parsed _LineSet objects, problem.py) without their excluded lines.
+
+    A set whose lines are all excluded is left out (as an empty set is); one included line is an error.
+    The included lines keep the first marked line's end for the default pose origin. Returns
+    (included sets, Exclusions).
+    """
+    if not excluded:
+        return sets, Exclusions(sets, {}, {})
+    out, keep = [], {}
+    for ls in sets:
+        drop = excluded.get(ls.name)
+        if not drop:
+            out.append(ls)
+            continue
+        idx = [i for i in range(len(ls)) if i not in set(drop)]
+        keep[ls.name] = idx
+        if not idx:
+            continue
+        if len(idx) == 1:
+            raise CalibrationError(
+                f"Only one line of the {ls.name} set is included; include another one, or exclude all of "
+                "them to leave the set out."
+            )
+        k = np.asarray(idx)
+        reduced = type(ls)(
+            ls.name,
+            ls.centroid[k],
+            ls.direction[k],
+            ls.count[k],
+            ls.second_moment[k],
+            ls.eps[k],
+            ls.ends[k],
+            ls.is_edge[k],
+        )
+        # The default pose origin is the crossing of the first marked lines, excluded or not: excluding a
+        # line must not move the scene origin.
+        reduced.first_end = ls.first_end
+        out.append(reduced)
+    if len(out) < 2 and len(sets) >= 2:
+        gone = next(ls.name for ls in sets if ls.name in keep and not keep[ls.name])
+        raise CalibrationError(
+            f"All lines of the {gone} set are excluded, which leaves fewer than two line sets to solve; "
+            "include at least two of its lines again."
+        )
+    return out, Exclusions(sets, keep, {k: sorted(v) for k, v in excluded.items()})
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The known noise level against the lines' scatter
+
+
+def known_noise_scale(core, extra_dof, noise_model, warnings, noise_dof):
+    """The variance scale of the uncertainties when the noise level is known (given, or measured from edge
+    points): 1, or the lines' own level C / D when their residual C about the sets' vanishing points
+    exceeds the 99% point of chi2(D) (module docstring). core: the solver's core result (chi2 and dof of
+    the separate vanishing points: "sep_chi2", "sep_dof" for three sets solved jointly, else "chi2",
+    "dof"); extra_dof: 1 when the angular noise term is adopted. Records noise_model["line_misfit"],
+    ["line_misfit_dof"], ["line_noise_inflation"] (the factor on the noise, 1: none) and appends a warning
+    when it inflates. Returns (scale2, noise_dof): noise_dof is then D, the degrees of freedom of the
+    level that sets the intervals.
+    """
+    C = float(core.get("sep_chi2", core["chi2"]))
+    D = int(core.get("sep_dof", core["dof"])) - int(extra_dof)
+    noise_model["line_misfit"] = C
+    noise_model["line_misfit_dof"] = D
+    noise_model["line_noise_inflation"] = 1.0
+    if D <= 0 or not C > chi2_quantile(KNOWN_NOISE_LEVEL, D):
+        return 1.0, noise_dof
+    scale2 = C / D
+    factor = math.sqrt(scale2)
+    noise_model["line_noise_inflation"] = factor
+    warnings.append(
+        f"The lines miss their vanishing points by more than the known noise allows (misfit {C:.1f} for {D} "
+        f"degrees of freedom), so the uncertainties use the lines' own scatter, {factor:.1f} times the "
+        "known noise; check the flagged lines, or give a larger line_noise_px."
+    )
+    return scale2, D
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The per-line test
+
+
+def _full_bundle(full, reduced, keep, excluded_eps, pp, ratio):
+    """LineBundle of all lines of a parsed set (excluded ones too) with the solver's per-line noise for
+    the included lines and ``excluded_eps`` (N,) for the excluded ones (NaN where included)."""
+    eps = np.array(excluded_eps, dtype=float)
+    angular = np.full(len(full), float(ratio))
+    if reduced is not None:
+        idx = np.arange(len(full)) if keep is None else np.asarray(keep)
+        eps[idx] = reduced.eps
+        angular[idx] = reduced.angular
+    return LineBundle(full.centroid, full.direction, full.count, full.second_moment, eps, pp, angular)
+
+
+def _excluded_eps(full, noise):
+    """The noise of each line of ``full`` had it been included (problem.py's rules): the given level;
+    else an edge-point line its own fit's noise moderated towards the pooled edge noise (with the prior
+    degrees of freedom of noise.moderated_variances, the pooled level standing in for its centre), an
+    endpoint line the pooled edge noise; else (noise estimated from the residuals) unit noise."""
+    given, pooled, prior_dof = noise["given"], noise["pooled"], noise["prior_dof"]
+    if given is not None:
+        return np.full(len(full), given)
+    if pooled is None:
+        return np.ones(len(full))
+    out = np.full(len(full), pooled)
+    edge = np.asarray(full.is_edge, dtype=bool)
+    if edge.any():
+        d = np.asarray(full.count, dtype=float)[edge] - 2.0
+        own2 = np.asarray(full.eps, dtype=float)[edge] ** 2
+        if prior_dof is None or math.isinf(prior_dof):
+            out[edge] = pooled
+        else:
+            out[edge] = np.sqrt((prior_dof * pooled**2 + d * own2) / (prior_dof + d))
+    return out
+
+
+def _set_statistics(bundle, vp, f, included):
+    """Per line of one set: (u, r2_over_q, dof_ok) with u = r^2 / Var[r] (module docstring) at the scale
+    of the covariances, r2_over_q = r^2 / (m, V[n] m) (the line's term of the set's residual), and dof_ok
+    False where the line has no residual of its own (leverage 1). included: (N,) bool."""
+    n, a, b = bundle.parts(f)
+    m = vp.m
+    r = n @ m
+    q = bundle.wa0 * (a @ m) ** 2 + bundle.wb0 * (b @ m) ** 2
+    q = np.maximum(q, 1e-300)
+    g = np.einsum("ai,ij,aj->a", n, vp.cov, n)
+    h = g / q
+    var = np.where(included, q - g, q + g)
+    ok = ~included | (1.0 - h > _NO_DOF)
+    u = np.where(ok, r * r / np.maximum(var, 1e-300), 0.0)
+    return u, r * r / q, ok
+
+
+def line_tests(ex, sets, vps, pp, f, noise, warnings):
+    """Test every line (excluded ones too) against its set's vanishing point (module docstring).
+
+    ex: Exclusions; sets: the solved (included) sets, vps: their vanishing points at focal length f and
+    principal point pp (2,) (the _VP objects of problem.py, covariances at the lines' noise scale);
+    noise: {"known": bool (given or measured from edge points), "given": px or None, "pooled": the pooled
+    edge-point noise px or None, "prior_dof": its moderation prior dof or None, "inflated": bool
+    (known_noise_scale replaced the known level), "extra_dof": 0 or 1}. Appends a sentence to
+    ``warnings`` for every flagged included line and for every three-line set that fails as a whole.
+    Returns {set name: {"dof": lines - 2 (included), "chi2", "p" (the set's residual and its p-value, None
+    without dof), "test": "chi2" | "t", "test_dof", "note" (a sentence or None), "lines": [{"excluded",
+    "tested", "sigma", "chi2", "p", "flagged", "message"}]}}, every line of the set in the user's order.
+    """
+    by_name = {ls.name: (ls, vp) for ls, vp in zip(sets, vps, strict=True)}
+    stats = {}
+    C, D = 0.0, 0
+    for full in ex.full:
+        reduced, vp = by_name.get(full.name, (None, None))
+        keep = ex.keep.get(full.name)
+        included = np.zeros(len(full), dtype=bool)
+        included[np.arange(len(full)) if keep is None else np.asarray(keep, dtype=int)] = True
+        if reduced is None:
+            stats[full.name] = (included, None)
+            continue
+        ratio = float(reduced.angular[0]) if len(reduced) else 0.0
+        bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
+        u, rq, ok = _set_statistics(bundle, vp, f, included)
+        chi2_set = float(np.sum(rq[included]))
+        dof_set = int(included.sum()) - 2
+        C += chi2_set
+        D += dof_set
+        stats[full.name] = (included, (u, ok, chi2_set, dof_set))
+    D -= int(noise.get("extra_dof", 0))
+    known, inflated = noise["known"], noise["inflated"]
+    exact = not known and not (D > 0 and C / D > 1e-18)
+
+    def scale_of(u_own, in_c):
+        """(scale2, test dof or None for chi2(1)) for a statistic u_own at unit covariance scale: the
+        level estimated without it (module docstring), or 1 for known noise."""
+        if known and not inflated:
+            return 1.0, None
+        rest, dof = (C - u_own, D - 1) if in_c else (C, D)
+        if dof < 1:
+            return None, None
+        s2 = max(rest, 0.0) / dof
+        if known:
+            return (s2, dof) if s2 > 1.0 else (1.0, None)
+        return (s2, dof) if s2 > 0 else (None, None)
+
+    out = {}
+    for full in ex.full:
+        name = full.name
+        included, st = stats[name]
+        rows = []
+        entry = {"dof": max(int(included.sum()) - 2, 0), "chi2": None, "p": None, "test": "chi2"}
+        entry["test_dof"] = None
+        note = None
+        if st is None:
+            note = (
+                f"All lines of the {name} set are excluded, so it has no vanishing point to test them "
+                "against."
+            )
+            for i in range(len(full)):
+                rows.append(_row(not included[i], None, None, False))
+            entry.update(note=note, lines=rows)
+            out[name] = entry
+            continue
+        u, ok, chi2_set, dof_set = st
+        if exact:
+            note = f"The {name} lines fit their vanishing point exactly, so there is nothing to test."
+        elif dof_set == 0:
+            note = (
+                f"Two lines always meet in a point, so the {name} lines cannot be tested against their "
+                f"vanishing point; mark a third {name} line (a fourth to find a wrong one)."
+            )
+        elif dof_set >= 1:
+            s2, tdof = scale_of(chi2_set, True) if dof_set == 1 else (None, None)
+            if dof_set == 1 and s2 is not None:
+                stat = chi2_set / s2
+                p = t_two_sided_p(stat, tdof)
+                entry.update(chi2=stat, p=p, test="t" if tdof else "chi2", test_dof=tdof)
+                note = (
+                    f"With three lines the {name} set can be tested only as a whole: a wrong line would "
+                    "show, but not which one; mark a fourth line."
+                )
+                if p < LEVEL:
+                    warnings.append(
+                        f"The three {name} lines do not meet in one point ({math.sqrt(stat):.1f} sigma), "
+                        f"but three lines cannot tell which one is off; check them, or mark a fourth {name} "
+                        "line."
+                    )
+            elif dof_set >= 2:
+                entry["chi2"] = chi2_set
+        localisable = dof_set >= 2 and not exact
+        for i in range(len(full)):
+            excluded = not included[i]
+            testable = not exact and (excluded or (localisable and ok[i]))
+            if not testable:
+                rows.append(_row(excluded, None, None, False))
+                continue
+            s2, tdof = scale_of(float(u[i]), not excluded)
+            if s2 is None:
+                rows.append(_row(excluded, None, None, False))
+                continue
+            stat = float(u[i]) / s2
+            p = t_two_sided_p(stat, tdof)
+            sigma = math.sqrt(stat)
+            flagged = p < LEVEL
+            message = None
+            if flagged:
+                message = (
+                    f"Line {i + 1} of the {name} set misses the {name} vanishing point by {sigma:.1f} sigma"
+                )
+                message += " (excluded)." if excluded else "; check it, or exclude it."
+                if not excluded:
+                    warnings.append(message)
+            rows.append(_row(excluded, stat, p, flagged, sigma, message))
+            if not excluded and tdof is not None:
+                entry.update(test="t", test_dof=tdof)
+        if dof_set >= 2 and not exact and known and not inflated:
+            # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one it is
+            # part of the estimate itself).
+            entry["p"] = _chi2_sf(chi2_set, dof_set)
+        entry.update(note=note, lines=rows)
+        out[name] = entry
+    return out
+
+
+def _row(excluded, chi2, p, flagged, sigma=None, message=None):
+    return {
+        "excluded": bool(excluded),
+        "tested": chi2 is not None,
+        "sigma": sigma,
+        "chi2": chi2,
+        "p": p,
+        "flagged": bool(flagged),
+        "message": message,
+    }
+
+
+def _chi2_sf(x, k):
+    """P(chi2(k) > x) through the regularised incomplete gamma function (series / continued fraction)."""
+    a, x = 0.5 * k, 0.5 * max(x, 0.0)
+    if x == 0.0:
+        return 1.0
+    log_front = a * math.log(x) - x - math.lgamma(a)
+    if x < a + 1.0:
+        term = total = 1.0 / a
+        ap = a
+        for _ in range(1000):
+            ap += 1.0
+            term *= x / ap
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        return max(0.0, 1.0 - total * math.exp(log_front))
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 1000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        step = d * c
+        h *= step
+        if abs(step - 1.0) < 1e-15:
+            break
+    return math.exp(log_front) * h
