@@ -121,6 +121,58 @@ def betainc(a, b, x):
     return 1.0 - front * _betacf(b, a, 1.0 - x) / b
 
 
+def _betacf_array(a, b, x):
+    """_betacf for an array x (N,) and scalars a, b: the same recurrence, element by element, until every
+    element has converged."""
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+
+    def guard(v):
+        return np.where(np.abs(v) < tiny, tiny, v)
+
+    c = np.ones_like(x)
+    d = 1.0 / guard(1.0 - qab * x / qap)
+    h = d.copy()
+    # Converged elements are frozen (further steps would only add rounding); the rest go on.
+    active = np.ones(x.shape, dtype=bool)
+    for m in range(1, 400):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 / guard(1.0 + aa * d)
+        c = guard(1.0 + aa / c)
+        h = np.where(active, h * d * c, h)
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 / guard(1.0 + aa * d)
+        c = guard(1.0 + aa / c)
+        step = d * c
+        h = np.where(active, h * step, h)
+        active &= ~(np.abs(step - 1.0) < 1e-15)
+        if not active.any():
+            break
+    return h
+
+
+def t_two_sided_p_array(t2, dof):
+    """t_two_sided_p for an array of t^2 (N,) with one number of degrees of freedom ``dof`` (vectorised:
+    the many lines of a large problem share it)."""
+    t2 = np.maximum(np.asarray(t2, dtype=float), 0.0)
+    a, b = 0.5 * dof, 0.5
+    x = dof / (dof + t2)
+    out = np.ones_like(x)
+    inner = x < 1.0
+    xi = x[inner]
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * np.log(xi) + b * np.log1p(-xi)
+    front = np.exp(log_front)
+    val = np.empty_like(xi)
+    lower = xi < (a + 1.0) / (a + b + 2.0)
+    if lower.any():
+        val[lower] = front[lower] * _betacf_array(a, b, xi[lower]) / a
+    if (~lower).any():
+        val[~lower] = 1.0 - front[~lower] * _betacf_array(b, a, 1.0 - xi[~lower]) / b
+    out[inner] = val
+    return out
+
+
 def chi2_1_sf(u):
     """P(chi2(1) > u): the two-sided normal tail at sqrt(u)."""
     return math.erfc(math.sqrt(max(u, 0.0) / 2.0))
@@ -313,10 +365,59 @@ def _excluded_eps(full, noise):
     return out
 
 
+# Sets of up to this many lines without excluded ones are tested in plain floats (the sidebar re-solves on
+# every mouse move, and numpy's per-call overhead is most of the time for a few lines).
+_SMALL = 40
+
+
+def _set_statistics_small(ls, vp, pp, f):
+    """_set_statistics for a set without excluded lines, in plain floats: the N-vector n and the factors
+    a, b of V[n] = a a^T + b b^T of each line (lines.LineBundle.parts with its weights folded in, the
+    algebra of problem._Batch.lines_at). Returns lists (u, r2_over_q, dof_ok)."""
+    cx0, cy0 = float(pp[0]), float(pp[1])
+    m1, m2, m3 = vp.mt
+    c11, c12, c13, c22, c23, c33 = vp.ct
+    ff = f * f
+    u, rq, ok = [], [], []
+    for (gx, gy), (tx, ty), k, s2, e, ang in zip(
+        ls.rows("centroid"),
+        ls.rows("direction"),
+        ls.rows("count"),
+        ls.rows("second_moment"),
+        ls.rows("eps"),
+        ls.rows("angular"),
+        strict=True,
+    ):
+        cx, cy = gx - cx0, gy - cy0
+        kap = cx * ty - cy * tx
+        inv = 1.0 / math.sqrt(ff + kap * kap)
+        bx, by, ct = -f * tx, -f * ty, cx * tx + cy * ty
+        n1, n2, n3 = by * inv, -bx * inv, kap * inv
+        sa = math.sqrt(0.5 * e * e / k) * inv
+        sb = math.sqrt(0.5 * e * e / s2 + ang) * inv
+        bn = bx * n1 + by * n2 + ct * n3
+        am = (n3 * n1 * m1 + n3 * n2 * m2 + (n3 * n3 - 1.0) * m3) * sa
+        bm = ((bx - bn * n1) * m1 + (by - bn * n2) * m2 + (ct - bn * n3) * m3) * sb
+        q = max(am * am + bm * bm, 1e-300)
+        r = n1 * m1 + n2 * m2 + n3 * m3
+        g = (
+            c11 * n1 * n1
+            + c22 * n2 * n2
+            + c33 * n3 * n3
+            + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
+        )
+        good = 1.0 - g / q > _NO_DOF
+        u.append(r * r / max(q - g, 1e-300) if good else 0.0)
+        rq.append(r * r / q)
+        ok.append(good)
+    return u, rq, ok
+
+
 def _set_statistics(bundle, vp, f, included):
     """Per line of one set: (u, r2_over_q, dof_ok) with u = r^2 / Var[r] (module docstring) at the scale
     of the covariances, r2_over_q = r^2 / (m, V[n] m) (the line's term of the set's residual), and dof_ok
     False where the line has no residual of its own (leverage 1). included: (N,) bool."""
+    included = np.asarray(included, dtype=bool)
     n, a, b = bundle.parts(f)
     m = vp.m
     r = n @ m
@@ -349,16 +450,24 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings):
     for full in ex.full:
         reduced, vp = by_name.get(full.name, (None, None))
         keep = ex.keep.get(full.name)
-        included = np.zeros(len(full), dtype=bool)
-        included[np.arange(len(full)) if keep is None else np.asarray(keep, dtype=int)] = True
+        if keep is None:
+            included = [True] * len(full)
+        else:
+            included = [False] * len(full)
+            for i in keep:
+                included[i] = True
         if reduced is None:
             stats[full.name] = (included, None)
             continue
-        ratio = float(reduced.angular[0]) if len(reduced) else 0.0
-        bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
-        u, rq, ok = _set_statistics(bundle, vp, f, included)
-        chi2_set = float(np.sum(rq[included]))
-        dof_set = int(included.sum()) - 2
+        if keep is None and len(full) <= _SMALL:
+            u, rq, ok = _set_statistics_small(reduced, vp, pp, f)
+            chi2_set = sum(rq)
+        else:
+            ratio = float(reduced.angular[0]) if len(reduced) else 0.0
+            bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
+            u, rq, ok = _set_statistics(bundle, vp, f, included)
+            chi2_set = float(np.sum(rq[included]))
+        dof_set = sum(included) - 2
         C += chi2_set
         D += dof_set
         stats[full.name] = (included, (u, ok, chi2_set, dof_set))
@@ -380,62 +489,78 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings):
         return (s2, dof) if s2 > 0 else (None, None)
 
     out = {}
+    pending = []
     for full in ex.full:
         name = full.name
         included, st = stats[name]
-        rows = []
-        entry = {"dof": max(int(included.sum()) - 2, 0), "chi2": None, "p": None, "test": "chi2"}
+        entry = {"dof": max(sum(included) - 2, 0), "chi2": None, "p": None, "test": "chi2"}
         entry["test_dof"] = None
+        set_warnings = []
+        tests = [None] * len(full)
         note = None
         if st is None:
             note = (
                 f"All lines of the {name} set are excluded, so it has no vanishing point to test them "
                 "against."
             )
-            for i in range(len(full)):
-                rows.append(_row(not included[i], None, None, False))
-            entry.update(note=note, lines=rows)
-            out[name] = entry
-            continue
-        u, ok, chi2_set, dof_set = st
-        if exact:
-            note = f"The {name} lines fit their vanishing point exactly, so there is nothing to test."
-        elif dof_set == 0:
-            note = (
-                f"Two lines always meet in a point, so the {name} lines cannot be tested against their "
-                f"vanishing point; mark a third {name} line (a fourth to find a wrong one)."
-            )
-        elif dof_set >= 1:
-            s2, tdof = scale_of(chi2_set, True) if dof_set == 1 else (None, None)
-            if dof_set == 1 and s2 is not None:
-                stat = chi2_set / s2
-                p = t_two_sided_p(stat, tdof)
-                entry.update(chi2=stat, p=p, test="t" if tdof else "chi2", test_dof=tdof)
+        else:
+            u, ok, chi2_set, dof_set = st
+            if exact:
+                note = f"The {name} lines fit their vanishing point exactly, so there is nothing to test."
+            elif dof_set == 0:
+                note = (
+                    f"Two lines always meet in a point, so the {name} lines cannot be tested against their "
+                    f"vanishing point; mark a third {name} line (a fourth to find a wrong one)."
+                )
+            elif dof_set == 1:
                 note = (
                     f"With three lines the {name} set can be tested only as a whole: a wrong line would "
                     "show, but not which one; mark a fourth line."
                 )
-                if p < LEVEL:
-                    warnings.append(
-                        f"The three {name} lines do not meet in one point ({math.sqrt(stat):.1f} sigma), "
-                        f"but three lines cannot tell which one is off; check them, or mark a fourth {name} "
-                        "line."
-                    )
-            elif dof_set >= 2:
+                s2, tdof = scale_of(chi2_set, True)
+                if s2 is not None:
+                    stat = chi2_set / s2
+                    p = t_two_sided_p(stat, tdof)
+                    entry.update(chi2=stat, p=p, test="t" if tdof else "chi2", test_dof=tdof)
+                    if p < LEVEL:
+                        set_warnings.append(
+                            f"The three {name} lines do not meet in one point ({math.sqrt(stat):.1f} sigma), "
+                            f"but three lines cannot tell which one is off; check them, or mark a fourth "
+                            f"{name} line."
+                        )
+            else:
                 entry["chi2"] = chi2_set
-        localisable = dof_set >= 2 and not exact
+                if known and not inflated and not exact:
+                    # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one
+                    # it is part of the estimate itself).
+                    entry["p"] = _chi2_sf(chi2_set, dof_set)
+            localisable = dof_set >= 2 and not exact
+            for i in range(len(full)):
+                excluded = not included[i]
+                if not exact and (excluded or (localisable and ok[i])):
+                    s2, tdof = scale_of(float(u[i]), not excluded)
+                    if s2 is not None:
+                        tests[i] = (float(u[i]) / s2, tdof)
+                        if not excluded and tdof is not None:
+                            entry.update(test="t", test_dof=tdof)
+        entry["note"] = note
+        out[name] = entry
+        pending.append((full, included, tests, set_warnings))
+    # All lines share at most three test distributions: their p-values are computed together.
+    p_values = _p_values([t for _, _, tests, _ in pending for t in tests])
+    k = 0
+    for full, included, tests, set_warnings in pending:
+        name = full.name
+        warnings.extend(set_warnings)
+        rows = []
         for i in range(len(full)):
             excluded = not included[i]
-            testable = not exact and (excluded or (localisable and ok[i]))
-            if not testable:
+            p = p_values[k]
+            k += 1
+            if tests[i] is None:
                 rows.append(_row(excluded, None, None, False))
                 continue
-            s2, tdof = scale_of(float(u[i]), not excluded)
-            if s2 is None:
-                rows.append(_row(excluded, None, None, False))
-                continue
-            stat = float(u[i]) / s2
-            p = t_two_sided_p(stat, tdof)
+            stat = tests[i][0]
             sigma = math.sqrt(stat)
             flagged = p < LEVEL
             message = None
@@ -447,14 +572,25 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings):
                 if not excluded:
                     warnings.append(message)
             rows.append(_row(excluded, stat, p, flagged, sigma, message))
-            if not excluded and tdof is not None:
-                entry.update(test="t", test_dof=tdof)
-        if dof_set >= 2 and not exact and known and not inflated:
-            # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one it is
-            # part of the estimate itself).
-            entry["p"] = _chi2_sf(chi2_set, dof_set)
-        entry.update(note=note, lines=rows)
-        out[name] = entry
+        out[name]["lines"] = rows
+    return out
+
+
+def _p_values(tests):
+    """Two-sided p-values of tests [(t^2, dof or None) or None]: one by one for a few, vectorised per
+    number of degrees of freedom for many (the incomplete beta function is most of the time there)."""
+    out = [None] * len(tests)
+    groups = {}
+    for i, t in enumerate(tests):
+        if t is not None:
+            groups.setdefault(t[1], []).append(i)
+    for dof, idx in groups.items():
+        if dof is None or len(idx) <= _SMALL:
+            for i in idx:
+                out[i] = t_two_sided_p(tests[i][0], dof)
+        else:
+            for i, p in zip(idx, t_two_sided_p_array([tests[i][0] for i in idx], dof).tolist(), strict=True):
+                out[i] = p
     return out
 
 

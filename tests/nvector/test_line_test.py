@@ -299,3 +299,26 @@ def test_known_noise_and_a_bad_line_give_no_falsely_tight_interval():
     assert width["bad"] > width["clean"], width
     assert rates["flagged"] >= 0.9, rates
     assert 0.92 <= rates["excluded"] <= 0.98, rates
+
+
+@pytest.mark.parametrize("noise", [0.7, None])
+def test_plain_float_and_numpy_paths_agree(noise, monkeypatch):
+    rng, R, f, pp, size = _scene(10, "xyz", 6)[:5]
+    segs = _scene(10, "xyz", 6)[5]
+    prob = _problem(size, pp, _noisy(rng, segs, 0.7), noise=noise)
+    small = solve_problem(prob)["line_tests"]
+    monkeypatch.setattr(line_test, "_SMALL", 0)
+    large = solve_problem(prob)["line_tests"]
+    for name in "xyz":
+        for a, b in zip(small[name]["lines"], large[name]["lines"], strict=True):
+            assert a["tested"] and b["tested"]
+            assert a["chi2"] == pytest.approx(b["chi2"], rel=1e-9)
+            assert a["p"] == pytest.approx(b["p"], rel=1e-9)
+        assert small[name]["chi2"] == pytest.approx(large[name]["chi2"], rel=1e-9)
+
+
+def test_vectorised_t_tail_matches_the_scalar_one():
+    t2 = np.array([0.0, 1e-6, 0.5, 4.0, 10.8, 40.0, 400.0, 1e4])
+    for dof in [1, 2, 3, 7, 30, 294, 1000]:
+        want = [line_test.t_two_sided_p(v, dof) for v in t2]
+        np.testing.assert_allclose(line_test.t_two_sided_p_array(t2, dof), want, rtol=1e-12, atol=1e-300)
