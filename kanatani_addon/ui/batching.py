@@ -1,0 +1,238 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The overlay's primitives packed into a few vertex arrays: one gpu batch per primitive kind per frame.
+
+The draw callback used to make one batch per run of same-coloured segments and one per dot: about 117
+batches per frame with 30 snapped lines, most of the callback's time. Here every primitive carries its own
+colour per vertex, so all segments of one width are one LINES batch (the polyline shader's width is a
+uniform), all filled discs one TRIS batch, all rings of one width one LINES batch. Positions are mapped to
+region pixels by one affine map for all of them at once (numpy), so the cost grows with the number of
+vertices, not of Python calls.
+
+Drawing order: segments, then filled discs, then rings, then labels (as ui.overlay.Overlay lists them).
+Among segments, the extension lines go first (under the marks); the others are drawn widest first, so that
+every halo and shadow (wider than its line) lies under its line. Segments of one width keep their order.
+
+Array primitives (``SegmentArray``, ``DiscArray``) hold many segments or discs of one colour as numpy
+arrays: the edge points of snapped lines are thousands of them, and a Python object each would cost more
+than drawing them.
+
+No bpy here: blender/overlay.py hands the arrays to gpu (batch_for_shader accepts them as they are).
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Segment kinds drawn before all others, under the marks.
+UNDER_KINDS = ("extension",)
+# Triangles per filled disc and segments per ring, by radius in screen pixels: dots need no round outline.
+SMALL_DISC_PX = 3.0
+SMALL_DISC_SIDES = 6
+DISC_SIDES = 16
+RING_SIDES = 24
+
+
+@dataclass(frozen=True)
+class SegmentArray:
+    """Many segments of one colour and width: p1, p2 (N, 2) image pixels."""
+
+    p1: np.ndarray
+    p2: np.ndarray
+    color: tuple
+    width: float
+    kind: str
+
+
+@dataclass(frozen=True)
+class DiscArray:
+    """Many filled discs (or rings) of one colour and radius: centers (N, 2) image pixels."""
+
+    centers: np.ndarray
+    radius: float
+    color: tuple
+    kind: str
+    filled: bool = True
+    ring_width: float = 1.5
+
+
+@dataclass
+class Batches:
+    """Vertex arrays in region pixels, float32, in drawing order.
+
+    lines, rings: [(width px, pos (2N, 2), color (2N, 4))]; tris: (pos (3M, 2), color (3M, 4)) or None;
+    labels: [(x, y, text, size px, color)].
+    """
+
+    lines: list = field(default_factory=list)
+    tris: tuple | None = None
+    rings: list = field(default_factory=list)
+    labels: list = field(default_factory=list)
+
+    @property
+    def batch_count(self):
+        """gpu batches needed to draw this (labels are blf text, not batches)."""
+        return len(self.lines) + (1 if self.tris is not None else 0) + len(self.rings)
+
+
+def _unit_circle(sides):
+    t = np.arange(sides) * (2.0 * math.pi / sides)
+    return np.column_stack([np.cos(t), np.sin(t)])
+
+
+_CIRCLES = {}
+
+
+def _circle(sides):
+    c = _CIRCLES.get(sides)
+    if c is None:
+        c = _CIRCLES[sides] = _unit_circle(sides)
+    return c
+
+
+class _Groups:
+    """Vertex and colour chunks keyed by a drawing key, concatenated once at the end."""
+
+    def __init__(self):
+        self.pos = {}
+        self.col = {}
+        self.order = []
+
+    def add(self, key, pos, color, count):
+        if key not in self.pos:
+            self.pos[key] = []
+            self.col[key] = []
+            self.order.append(key)
+        self.pos[key].append(pos)
+        self.col[key].append((color, count))
+
+    def arrays(self, key):
+        pos = np.concatenate(self.pos[key]).astype(np.float32, copy=False)
+        col = np.empty((len(pos), 4), dtype=np.float32)
+        start = 0
+        for color, count in self.col[key]:
+            col[start : start + count] = color
+            start += count
+        return pos, col
+
+
+def _map(points, affine):
+    """(N, 2) image pixels -> region pixels with affine (ax, bx, ay, by): (ax x + bx, ay y + by)."""
+    ax, bx, ay, by = affine
+    out = np.empty((len(points), 2))
+    out[:, 0] = points[:, 0] * ax + bx
+    out[:, 1] = points[:, 1] * ay + by
+    return out
+
+
+def _segment_points(segments):
+    """Interleaved endpoints (2N, 2) of Segment objects."""
+    flat = []
+    for s in segments:
+        flat.append(s.p1)
+        flat.append(s.p2)
+    return np.asarray(flat, dtype=float).reshape(-1, 2)
+
+
+def pack_overlay(overlay, affine, ui_scale=1.0):
+    """The Batches that draw ``overlay`` (ui.overlay.Overlay; its lists may also hold SegmentArray and
+    DiscArray) in a region where image pixel (x, y) lies at region pixel (ax x + bx, ay y + by), with
+    affine = (ax, bx, ay, by). Widths and radii (screen pixels) are multiplied by ui_scale."""
+    out = Batches()
+    lines = _Groups()
+    run_key, run = None, []
+
+    def flush():
+        if not run:
+            return
+        pos = _map(_segment_points(run), affine)
+        # one chunk per run of one colour keeps the colour fill cheap
+        start = 0
+        for color, n in _colour_runs(run):
+            lines.add(run_key, pos[start : start + 2 * n], color, 2 * n)
+            start += 2 * n
+        run.clear()
+
+    for seg in overlay.segments:
+        key = (0 if seg.kind in UNDER_KINDS else 1, -float(seg.width) * ui_scale)
+        if isinstance(seg, SegmentArray):
+            flush()
+            p1 = np.asarray(seg.p1, dtype=float).reshape(-1, 2)
+            p2 = np.asarray(seg.p2, dtype=float).reshape(-1, 2)
+            if len(p1):
+                pts = np.empty((2 * len(p1), 2))
+                pts[0::2] = p1
+                pts[1::2] = p2
+                lines.add(key, _map(pts, affine), seg.color, len(pts))
+            run_key = None
+            continue
+        if key != run_key:
+            flush()
+            run_key = key
+        run.append(seg)
+    flush()
+
+    tris = _Groups()
+    rings = _Groups()
+    for disc in overlay.discs:
+        if isinstance(disc, DiscArray):
+            centers = _map(np.asarray(disc.centers, dtype=float).reshape(-1, 2), affine)
+        else:
+            centers = _map(np.asarray([disc.center], dtype=float), affine)
+        if not len(centers):
+            continue
+        radius = float(disc.radius) * ui_scale
+        if disc.filled:
+            sides = SMALL_DISC_SIDES if disc.radius < SMALL_DISC_PX else DISC_SIDES
+            ring = radius * _circle(sides)
+            # a fan of `sides` triangles per disc: (centre, ring k, ring k + 1)
+            tri = np.empty((len(centers), sides, 3, 2))
+            tri[:, :, 0] = centers[:, None, :]
+            tri[:, :, 1] = centers[:, None, :] + ring[None, :, :]
+            tri[:, :, 2] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
+            pts = tri.reshape(-1, 2)
+            tris.add(0, pts, disc.color, len(pts))
+        else:
+            ring = radius * _circle(RING_SIDES)
+            seg = np.empty((len(centers), RING_SIDES, 2, 2))
+            seg[:, :, 0] = centers[:, None, :] + ring[None, :, :]
+            seg[:, :, 1] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
+            pts = seg.reshape(-1, 2)
+            rings.add(-float(disc.ring_width) * ui_scale, pts, disc.color, len(pts))
+
+    for key in sorted(lines.order):
+        pos, col = lines.arrays(key)
+        out.lines.append((-key[1], pos, col))
+    if tris.order:
+        out.tris = tris.arrays(0)
+    for key in sorted(rings.order):
+        pos, col = rings.arrays(key)
+        out.rings.append((-key, pos, col))
+    ax, bx, ay, by = affine
+    for label in overlay.labels:
+        x, y = label.position
+        out.labels.append(
+            (
+                ax * x + bx + label.offset[0] * ui_scale,
+                ay * y + by + label.offset[1] * ui_scale,
+                label.text,
+                label.size * ui_scale,
+                label.color,
+            )
+        )
+    return out
+
+
+def _colour_runs(segments):
+    """[(colour, count)] of consecutive segments of the same colour."""
+    runs = []
+    last, count = None, 0
+    for s in segments:
+        if s.color != last:
+            if count:
+                runs.append((last, count))
+            last, count = s.color, 0
+        count += 1
+    if count:
+        runs.append((last, count))
+    return runs
