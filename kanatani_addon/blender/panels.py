@@ -26,6 +26,7 @@ from . import preferences, snap_ops
 from .edge_marks import edge_point_residuals, line_edge_points
 from .problem import result_from_image, shown_result_is_current
 from .properties import next_grid_point
+from .text_rows import text_rows
 
 CATEGORY = "Calibrate"
 GRID_DIAGRAM = ("P1  P2  P3", "P8  P9  P4", "P7  P6  P5")
@@ -63,7 +64,7 @@ def result_advice(result):
                 f"The focal length is poorly determined (\u00b1{100.0 * 1.96 * rel:.0f}%): {reason}."
             )
     z = result.get("orthogonality_z")
-    if z is not None and float(z) > 3.0:
+    if z is not None and float(z) > 3.0 and orthogonality_is_checked(result):
         advice.append(
             f"The line sets are not perpendicular in the scene within the marking accuracy "
             f"({float(result.get('orthogonality_deg', 90.0)):.1f}\u00b0, {float(z):.1f} standard deviations "
@@ -75,13 +76,25 @@ def result_advice(result):
             f"The lines of a set do not meet well (noise {float(noise):.1f} px): zoom in to mark the edges "
             "precisely, and check the photo for lens distortion (straight lines that look bent)."
         )
-    if result.get("camera_position") is None:
+    # the core says it once already ("No scale is given, ..."); a second wording would only repeat it
+    said = any("scale" in str(w).lower() for w in result.get("warnings") or [])
+    if result.get("camera_position") is None and not said:
         advice.append(
             "The distance to the scene is unknown, so the camera is placed 10 units from the "
             "origin; "
             "set a reference distance to place it to scale."
         )
     return advice
+
+
+def orthogonality_is_checked(result):
+    """True when the result's angle between the X and Y directions is a check of the marks: in grid mode,
+    with three sets, or with a given focal length. Two sets with an estimated focal length are
+    perpendicular by construction (Eq. 17 chooses f so that they are): their 90 degrees prove nothing."""
+    if result.get("mode", "lines") == "grid":
+        return True  # the board's vanishing points are checked against each other (Appendix D)
+    sets = len(result.get("vanishing_points") or {})
+    return sets >= 3 or result.get("focal_source") == "given"
 
 
 def marks_incomplete(settings):
@@ -139,10 +152,45 @@ class KANATANI_UL_lines(UIList):
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0, flt_flag=0):
         row = layout.row(align=True)
-        row.label(text=f"{index + 1}")
+        test = line_test_row(data, index)
+        row.label(text=f"{index + 1}", icon="ERROR" if test and test.get("flagged") else "NONE")
         row.label(text=f"{item.p1[0]:.0f}, {item.p1[1]:.0f}  \u2192  {item.p2[0]:.0f}, {item.p2[1]:.0f}")
+        if test and test.get("sigma") is not None:
+            row.label(text=f"{float(test['sigma']):.1f}\u03c3")
         if len(item.edge_points):
-            row.label(text=f"{len(item.edge_points)} pts", icon="PARTICLE_POINT")
+            row.label(text=f"{len(item.edge_points)}", icon="PARTICLE_POINT")
+        # one click leaves the line out of the solve (undoable: a property of the image)
+        row.prop(item, "exclude", text="", icon="HIDE_ON" if item.exclude else "HIDE_OFF", emboss=False)
+
+
+_line_tests_cache = {"text": None, "tests": {}}
+
+
+def current_line_tests(image):
+    """The line tests of the image's result ({set key: entry}, nvector.line_test) when the result belongs to
+    the current marks, else {} (its line numbers may be old). Parsed once per result."""
+    settings = image.kanatani
+    text = settings.result_json
+    if not text or not shown_result_is_current(image):
+        return {}
+    if _line_tests_cache["text"] != text:
+        result = result_from_image(image) or {}
+        tests = result.get("line_tests")
+        _line_tests_cache.update(text=text, tests=tests if isinstance(tests, dict) else {})
+    return _line_tests_cache["tests"]
+
+
+def line_test_row(line_set, index):
+    """The line test of line ``index`` of ``line_set`` (a KANATANI_PG_line_set) in the current result:
+    {"flagged", "sigma", "message", "excluded", ...} or None."""
+    image = line_set.id_data
+    if not isinstance(image, bpy.types.Image):
+        return None
+    entry = current_line_tests(image).get(str(line_set.axis).lower())
+    rows = entry.get("lines") if isinstance(entry, dict) else None
+    if not isinstance(rows, list) or len(rows) != len(line_set.lines) or not 0 <= index < len(rows):
+        return None
+    return rows[index] if isinstance(rows[index], dict) else None
 
 
 def edge_line_summary(line):
@@ -267,7 +315,7 @@ class KANATANI_PT_image(Panel):
             box = layout.box()
             incomplete = marks_incomplete(settings)
             box.alert = not incomplete
-            for i, line in enumerate(_wrap(settings.error, 48)):
+            for i, line in enumerate(_wrap(settings.error)):
                 box.label(text=line, icon=("INFO" if incomplete else "ERROR") if i == 0 else "BLANK1")
 
 
@@ -279,17 +327,10 @@ def _tool_id():
     return tool_id if isinstance(tool_id, str) and tool_id else None
 
 
-def _wrap(text, width):
-    words, lines, line = text.split(), [], ""
-    for word in words:
-        if line and len(line) + 1 + len(word) > width:
-            lines.append(line)
-            line = word
-        else:
-            line = f"{line} {word}" if line else word
-    if line:
-        lines.append(line)
-    return lines
+def _wrap(text, context=None):
+    """``text`` as label rows (each with an icon or a blank one) that fit the sidebar's width as it is
+    drawn, measured with the UI font (text_rows.py; ui/text.py)."""
+    return text_rows(text, context or bpy.context, icon=True)
 
 
 class KANATANI_PT_line_sets(_ImagePanel, Panel):
@@ -334,8 +375,20 @@ class KANATANI_PT_line_sets(_ImagePanel, Panel):
             col = layout.column(align=True)
             col.prop(line, "p1")
             col.prop(line, "p2")
+            col.prop(line, "exclude")
+            test = line_test_row(line_set, line_set.active_line_index)
+            if test and test.get("message"):
+                box = layout.box()
+                box.alert = not line.exclude
+                for i, text in enumerate(_wrap(test["message"])):
+                    box.label(text=text, icon="ERROR" if i == 0 else "BLANK1")
+            entry = current_line_tests(image).get(str(line_set.axis).lower())
+            note = entry.get("note") if isinstance(entry, dict) else None
+            if note:
+                for i, text in enumerate(_wrap(note)):
+                    col.label(text=text, icon="INFO" if i == 0 else "BLANK1")
             summary = edge_line_summary(line)
-            for i, text in enumerate(_wrap(summary, 40)):  # the sidebar's default width
+            for i, text in enumerate(_wrap(summary)):
                 col.label(text=text, icon="PARTICLE_POINT" if i == 0 else "BLANK1")
 
 
@@ -562,7 +615,7 @@ class KANATANI_PT_lens(_ImagePanel, Panel):
         chosen = wm.kanatani_lens_clip
         op.clip_name = chosen if chosen in clips else (clips[0].name if len(clips) == 1 else chosen)
         col = layout.column(align=True)
-        for i, line in enumerate(_wrap(LENS_NOTE, 40)):
+        for i, line in enumerate(_wrap(LENS_NOTE)):
             col.label(text=line, icon="INFO" if i == 0 else "BLANK1")
 
 
@@ -616,7 +669,7 @@ def draw_result(layout, scene, image, result):
     col = layout.column(align=True)
     angle = result.get("orthogonality_deg")
     z = result.get("orthogonality_z")
-    if angle is not None:
+    if angle is not None and orthogonality_is_checked(result):
         ok = z is None or float(z) <= 3.0
         col.label(
             text=f"X\u2013Y angle  "
@@ -639,7 +692,7 @@ def draw_result(layout, scene, image, result):
     if messages:
         box = layout.box()
         for message in messages:
-            lines = _wrap(message, 48)
+            lines = _wrap(message)
             for i, line in enumerate(lines):
                 box.label(text=line, icon="ERROR" if i == 0 else "BLANK1")
 
@@ -780,7 +833,7 @@ def fusion_lines(fused, lo, hi):
         other = f", Eq. 21 gives \u00b1{Z95 * eq21:.1f} px" if eq21 is not None else ""
     lines.append((f"   {u['equation']}: from {why}{other}", "NONE"))
     for warning in fused.get("warnings", []):
-        for i, text in enumerate(_wrap(warning, 48)):
+        for i, text in enumerate(_wrap(warning)):
             lines.append((text, "ERROR" if i == 0 else "BLANK1"))
     return lines
 

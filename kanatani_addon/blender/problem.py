@@ -72,16 +72,22 @@ def stored_float(value):
 
 def problem_line(line, digest=False):
     """The LINE of the problem JSON for a line mark: {"edge_points", "endpoints"} for an edge-point line,
-    else [x1, y1, x2, y2]. With ``digest`` the edge points are given by a digest of their stored values
-    (for :func:`marks_digest`: thousands of snapped points are hashed much faster than they are written
-    out)."""
+    else [x1, y1, x2, y2]; an excluded line (``line.exclude``) is an object with "exclude": true (an
+    endpoint line then {"endpoints", "exclude"}). With ``digest`` the edge points are given by a digest of
+    their stored values (for :func:`marks_digest`: thousands of snapped points are hashed much faster than
+    they are written out)."""
     segment = stored_floats([line.p1[0], line.p1[1], line.p2[0], line.p2[1]])
     points = line_edge_points(line)
+    excluded = bool(getattr(line, "exclude", False))
     if points is None:
-        return segment
+        return {"endpoints": segment, "exclude": True} if excluded else segment
     if digest:
-        return {"edge_points_sha1": hashlib.sha1(points.tobytes()).hexdigest(), "endpoints": segment}
-    return {"edge_points": stored_floats(points), "endpoints": segment}
+        entry = {"edge_points_sha1": hashlib.sha1(points.tobytes()).hexdigest(), "endpoints": segment}
+    else:
+        entry = {"edge_points": stored_floats(points), "endpoints": segment}
+    if excluded:
+        entry["exclude"] = True
+    return entry
 
 
 def _set_label(line_set):
@@ -139,10 +145,15 @@ def problem_from_settings(settings, size, strict=True, digest=False):
             for index, line in enumerate(line_set.lines):
                 entry = problem_line(line, digest)
                 # an edge-point line is checked by the core: its endpoints are only for display
+                segment = entry if isinstance(entry, list) else entry.get("endpoints")
                 if (
                     strict
-                    and isinstance(entry, list)
-                    and math.hypot(entry[2] - entry[0], entry[3] - entry[1]) < 1e-6
+                    and (
+                        isinstance(entry, list)
+                        or "edge_points" not in entry
+                        and "edge_points_sha1" not in entry
+                    )
+                    and math.hypot(segment[2] - segment[0], segment[3] - segment[1]) < 1e-6
                 ):
                     raise CalibrationError(
                         f"Line {index + 1} of the set {_set_label(line_set)} has both endpoints at the same "
@@ -232,18 +243,23 @@ def solved_marks_digest(problem):
         return problem_digest(problem)
     hashed = {}
     for key, entries in lines.items():
-        hashed[key] = [
-            {
-                "edge_points_sha1": hashlib.sha1(
-                    np.asarray(entry["edge_points"], dtype=np.float32).tobytes()
-                ).hexdigest(),
-                "endpoints": entry["endpoints"],
-            }
-            if isinstance(entry, dict)
-            else entry
-            for entry in entries
-        ]
+        hashed[key] = [_digest_entry(entry) for entry in entries]
     return problem_digest(dict(problem, lines=hashed))
+
+
+def _digest_entry(entry):
+    """A LINE of a solved problem as :func:`problem_line` gives it with ``digest``."""
+    if not isinstance(entry, dict) or "edge_points" not in entry:
+        return entry
+    out = {
+        "edge_points_sha1": hashlib.sha1(
+            np.asarray(entry["edge_points"], dtype=np.float32).tobytes()
+        ).hexdigest(),
+        "endpoints": entry["endpoints"],
+    }
+    if entry.get("exclude"):
+        out["exclude"] = True
+    return out
 
 
 def cached_marks_digest(image):
@@ -471,12 +487,18 @@ def _parse_line_sets(problem, marks):
                 f'Two line sets are mapped to the {axis} axis in "axes"; give each its own.'
             )
         used.add(axis)
-        parsed = []
+        parsed, excluded = [], []
         for index, item in enumerate(items):
-            line = _parse_line(item, f'Line {index + 1} of set "{key}"')
+            where = f'Line {index + 1} of set "{key}"'
+            line = _parse_line(item, where)
             marks["two_point_edge_lines"] += int(line[0] == "two_points")
             parsed.append(line)
+            flag = item.get("exclude", False) if isinstance(item, dict) else False
+            if flag is not None and not isinstance(flag, bool):
+                raise CalibrationError(f'{where}: "exclude" must be true or false.')
+            excluded.append(bool(flag))
         marks["sets"].append((axis, negate, parsed))
+        marks.setdefault("excluded", []).append(excluded)
     unknown = sorted(set(lines) - {"x", "y", "z"})
     if unknown:
         raise CalibrationError(f'Unknown line set {unknown[0]!r} in "lines"; use "x", "y" and "z".')
@@ -515,13 +537,15 @@ def write_marks(settings, marks):
                 point.co = co
         # the schema default is 1 when the file gives no square size
         settings.square_size = marks["square_size"] if marks["square_size"] is not None else 1.0
-    for axis, negate, lines in marks["sets"]:
+    flags = marks.get("excluded") or [[] for _ in marks["sets"]]
+    for (axis, negate, lines), excluded in zip(marks["sets"], flags, strict=True):
         line_set = settings.line_sets.add()
         line_set.name = f"{axis} lines"
         line_set.axis = axis
         line_set.negate = negate
-        for parsed in lines:
+        for index, parsed in enumerate(lines):
             line = line_set.lines.add()
+            line.exclude = index < len(excluded) and excluded[index]
             if parsed[0] == "edges":
                 set_edge_points(line, parsed[1], parsed[2])
             else:

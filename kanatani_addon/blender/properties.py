@@ -29,6 +29,7 @@ from bpy.props import (
 )
 from bpy.types import PropertyGroup
 
+from ..ui.sets import name_for_axis
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import clear_edge_points, edge_points_current
 from .live import live_solve_suspended, marks_changed, suspend_live_solve
@@ -157,6 +158,13 @@ class KANATANI_PG_line(PropertyGroup):
         update=_endpoint_update,
         description="Second endpoint in image pixels (x right, y down from the top-left)",
     )
+    exclude: BoolProperty(
+        name="Exclude",
+        default=False,
+        update=_live_update,
+        description="Leave this line out of the solve; it is still drawn and tested against its set's "
+        "vanishing point",
+    )
     edge_points: CollectionProperty(
         type=KANATANI_PG_edge_point,
         name="Edge Points",
@@ -176,6 +184,14 @@ class KANATANI_PG_line(PropertyGroup):
     )
 
 
+def _axis_update(self, context):
+    """A set's name follows its axis until the user renames it (ui.sets.name_for_axis)."""
+    name = name_for_axis(self.name, self.axis)
+    if name != self.name:
+        self.name = name
+    _live_update(self, context)
+
+
 class KANATANI_PG_line_set(PropertyGroup):
     """Lines that are parallel in the scene, along one scene axis."""
 
@@ -184,8 +200,8 @@ class KANATANI_PG_line_set(PropertyGroup):
         name="Axis",
         items=AXIS_ITEMS,
         default="X",
-        update=_live_update,
-        description="The scene axis these lines are parallel to",
+        update=_axis_update,
+        description="The scene axis these lines are parallel to (a name the add-on gave follows it)",
     )
     negate: BoolProperty(
         name="Flip",

@@ -17,10 +17,12 @@ again on the snapped line.
 import math
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
+from ..ui.sets import AXIS_KEYS
 from ..ui.tool import (
     PRECISE_FACTOR,
+    ActivateSet,
     AddLine,
     ClearGridPoint,
     ClearReferencePoint,
@@ -55,6 +57,8 @@ _VIEW_EVENTS = {
     "MOUSEROTATE",
     "NDOF_MOTION",
 }
+# Keys that pick the set receiving lines (ui.sets.AXIS_KEYS; the numpad keeps zooming the view).
+_SET_KEYS = {key for key in AXIS_KEYS if key in ("ONE", "TWO", "THREE")}
 # The loupe hides when the last mouse position is this close to the region border (the cursor is leaving).
 _EDGE_PX = 6
 
@@ -179,13 +183,18 @@ def apply_action(image, action):
     elif isinstance(action, ClearReferencePoint):
         ops.set_reference_point(image_name=name, which=action.which, clear=True)
     elif isinstance(action, Select):
+        # the line becomes its set's active line; the set receiving new lines does not change (issue 11: a
+        # click on another set's line must not send the next lines there)
         if action.set_index is None or action.set_index >= len(settings.line_sets):
             return False
         line_set = settings.line_sets[action.set_index]
         if action.line_index < len(line_set.lines):
             line_set.active_line_index = action.line_index
-        settings.active_set_index = action.set_index
         return True
+    elif isinstance(action, ActivateSet):
+        if action.set_index >= len(settings.line_sets):
+            ops.add_line_set(image_name=name, axis=action.axis)
+        settings.active_set_index = min(action.set_index, len(settings.line_sets) - 1)
     else:
         return False
     return True
@@ -319,6 +328,12 @@ class KANATANI_OT_mark_tool(bpy.types.Operator):
         if event.type in {"ESC", "RIGHTMOUSE"} and event.value == "PRESS":
             tool.handle(Event("KEY", key=event.type), marks)
             return self._finish(context, {"CANCELLED"})
+        if event.type in _SET_KEYS and event.value == "PRESS":
+            # 1 / 2 / 3 while drawing: the line goes to the X / Y / Z set
+            _apply_all(self, image, tool.handle(Event("KEY", key=event.type), marks))
+            _set_status(context, tool.hint(image_marks(image)))
+            _redraw(context)
+            return {"RUNNING_MODAL"}
         if event.type == "LEFTMOUSE" and event.value == "RELEASE":
             from . import preferences
 
@@ -390,6 +405,35 @@ class KANATANI_OT_mark_delete(bpy.types.Operator):
         return {"FINISHED"} if changed else {"CANCELLED"}
 
 
+class KANATANI_OT_mark_set_key(bpy.types.Operator):
+    """Make the X, Y or Z line set (1, 2, 3) the one that receives new lines (made when missing)"""
+
+    bl_idname = "kanatani.mark_set_key"
+    bl_label = "Pick Line Set"
+    bl_options = {"UNDO", "INTERNAL"}
+
+    key: StringProperty(name="Key", default="ONE", options={"SKIP_SAVE"})
+
+    @classmethod
+    def poll(cls, context):
+        image = editor_image(context)
+        return image is not None and image.kanatani.mode == "LINES"
+
+    def invoke(self, context, event):
+        return self.execute(context)
+
+    def execute(self, context):
+        image = editor_image(context)
+        tool = session.bind(image, context.area)
+        actions = tool.handle(Event("KEY", key=self.key), image_marks(image))
+        if not actions:
+            return {"PASS_THROUGH"}
+        changed = _apply_all(self, image, actions)
+        self.report({"INFO"}, tool.hint(image_marks(image)))
+        _redraw(context)
+        return {"FINISHED"} if changed else {"CANCELLED"}
+
+
 class KANATANI_OT_mark_place_reference(bpy.types.Operator):
     """Place the scale reference origin or point with the next click of the marking tool"""
 
@@ -434,8 +478,8 @@ class KANATANI_TOOL_marks(bpy.types.WorkSpaceTool):
     bl_label = "Calibration Marks"
     bl_description = (
         "Mark lines along parallel scene edges, or the nine board points, for camera "
-        "calibration.\nDrag: add a line. Drag a handle: move it. Alt-drag: move a line. "
-        "Ctrl-click or X: delete. Shift: precise"
+        "calibration.\nDrag: add a line. 1 / 2 / 3: the X / Y / Z set. Drag a handle: move it. "
+        "Ctrl+Shift-drag: new line. Alt-drag: move a line. Ctrl-click or X: delete. Shift: precise"
     )
     bl_icon = "ops.gpencil.draw.line"
     bl_cursor = "CROSSHAIR"
@@ -445,6 +489,10 @@ class KANATANI_TOOL_marks(bpy.types.WorkSpaceTool):
         ("kanatani.mark_hover", {"type": "MOUSEMOVE", "value": "ANY", "any": True}, None),
         ("kanatani.mark_delete", {"type": "X", "value": "PRESS"}, None),
         ("kanatani.mark_delete", {"type": "DEL", "value": "PRESS"}, None),
+        *(
+            ("kanatani.mark_set_key", {"type": key, "value": "PRESS"}, {"properties": [("key", key)]})
+            for key in ("ONE", "TWO", "THREE")
+        ),
     )
 
     @staticmethod
@@ -463,6 +511,7 @@ classes = (
     KANATANI_OT_mark_tool,
     KANATANI_OT_mark_hover,
     KANATANI_OT_mark_delete,
+    KANATANI_OT_mark_set_key,
     KANATANI_OT_mark_place_reference,
 )
 

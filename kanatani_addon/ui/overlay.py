@@ -50,6 +50,9 @@ SHADOW = (0.0, 0.0, 0.0, 0.75)
 EDGE_POINT_COLOR = (1.0, 1.0, 1.0, 0.9)
 RESIDUAL_COLOR = (1.0, 0.6, 0.1, 0.95)
 RESIDUAL_MAGNIFICATION = 20.0
+# Lines that miss their vanishing point (nvector.line_test: beyond the 99.9% point), and excluded ones.
+FLAGGED_COLOR = (1.0, 0.2, 0.75, 1.0)
+EXCLUDED_ALPHA = 0.35
 
 # Fig. 8 of the paper: P1 P2 P3 / P8 P9 P4 / P7 P6 P5 as (column, row) of the 3x3 diagram, and the scene
 # coordinates of each point in squares (origin P9, X along P9->P4, Y along P9->P2).
@@ -136,7 +139,7 @@ class Style:
     hover_line_width: float = 4.0
     extension_width: float = 1.0
     extension_alpha: float = 0.55
-    handle_radius: float = 5.0
+    handle_radius: float = 4.0  # = ui.tool.HANDLE_RADIUS_PX: a press grabs what is drawn
     grid_radius: float = 5.0
     vanishing_radius: float = 7.0
     board_width: float = 1.5
@@ -529,12 +532,95 @@ def build_overlay(
         _add_grid(out, marks, preview, style)
     else:
         _add_lines(out, marks, result, preview, rect, style, res_alpha, lens)
+        _add_line_flags(out, marks, result if not result_stale else None, preview, style)
         if edge_points:
             _add_edge_points(
                 out, marks, edge_points, preview, residual_magnification, edge_point_spacing, style
             )
         _add_reference(out, marks, style)
+        _add_target_label(out, marks, preview, style)
     return out
+
+
+def flagged_lines(result, marks):
+    """{(set_index, line_index): (sigma, message)} of the lines the result's line tests flagged
+    (nvector.line_test), matched to the marks' sets by axis (the problem keys sets by axis)."""
+    tests = result.get("line_tests") if isinstance(result, dict) else None
+    if not isinstance(tests, dict):
+        return {}
+    out = {}
+    for s, line_set in enumerate(marks.line_sets):
+        entry = tests.get(str(line_set.axis).lower())
+        rows = entry.get("lines") if isinstance(entry, dict) else None
+        if not isinstance(rows, list) or len(rows) != len(line_set.lines):
+            continue  # another set of this axis, or marks that changed since
+        for j, row in enumerate(rows):
+            if isinstance(row, dict) and row.get("flagged"):
+                out[(s, j)] = (float(row.get("sigma") or 0.0), str(row.get("message") or ""))
+    return out
+
+
+def _add_line_flags(out, marks, result, preview, style):
+    """A flagged line gets a halo in FLAGGED_COLOR under it and its sigma at its middle."""
+    flags = flagged_lines(result, marks) if result is not None else {}
+    if not flags:
+        return
+    hidden = _dragged(preview)
+    halos = []
+    for (s, j), (sigma, _) in flags.items():
+        if hidden == (s, j):
+            continue
+        x1, y1, x2, y2 = marks.line(s, j)
+        halos.append(
+            Segment((x1, y1), (x2, y2), _fade(FLAGGED_COLOR, 0.75), style.line_width + 5.0, "flagged")
+        )
+        out.labels.append(
+            Label(
+                (0.5 * (x1 + x2), 0.5 * (y1 + y2)),
+                f"{sigma:.1f}\u03c3",
+                FLAGGED_COLOR,
+                "flagged_sigma",
+                offset=(6.0, 6.0),
+                size=style.label_size,
+            )
+        )
+    # under the marked lines: they stay readable in their axis colour
+    first = next((i for i, seg in enumerate(out.segments) if seg.kind in ("line", "preview", "selection")), 0)
+    out.segments[first:first] = halos
+
+
+def _add_target_label(out, marks, preview, style):
+    label = target_label(marks, preview, style)
+    if label is not None:
+        out.labels.append(label)
+
+
+def target_label(marks, preview, style=Style()):
+    """The :class:`Label` next to the cursor (lines mode, the marking tool active): the set the next line
+    goes to (its name in its axis colour), or, while a line of another set is being moved, which line that
+    is; None when there is nothing to say. The draw callback draws it apart from the cached overlay, since
+    it follows the cursor."""
+    if marks.mode != "LINES" or preview is None or preview.cursor is None or preview.place is not None:
+        return None
+    if preview.drag in ("GRID", "REFERENCE"):
+        return None
+    if preview.drag in ("ENDPOINT", "LINE") and preview.set_index is not None:
+        if preview.set_index == preview.target_set or preview.set_index >= len(marks.line_sets):
+            return None
+        line_set = marks.line_sets[preview.set_index]
+        text = f"line {preview.line_index + 1} of {line_set.name or line_set.axis + ' lines'}"
+        color = axis_color(line_set.axis)
+    else:
+        s = preview.target_set if preview.target_set is not None else 0
+        if s < len(marks.line_sets):
+            line_set = marks.line_sets[s]
+            text = f"{line_set.name or line_set.axis + ' lines'}"
+            color = axis_color(line_set.axis)
+        else:
+            axis = _first_free_axis(marks)
+            text = f"new {axis} set"
+            color = axis_color(axis)
+    return Label(preview.cursor, text, color, "target_set", offset=(14.0, -20.0), size=style.label_size)
 
 
 def residual_ticks(points, residuals, segment, magnification=RESIDUAL_MAGNIFICATION):
@@ -642,9 +728,11 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
     if lens is not None and entries:
         # all endpoints at once (None when one of them cannot be undistorted: then line by line)
         undistorted = lens.undistort([p for _, _, line, _ in entries for p in (line[:2], line[2:])])
-    for index, (_, _, (x1, y1, x2, y2), axis) in enumerate(entries):
+    for index, (s_, j_, (x1, y1, x2, y2), axis) in enumerate(entries):
         if math.hypot(x2 - x1, y2 - y1) < 1e-9:
             continue
+        if j_ is not None and s_ < len(marks.line_sets) and marks.line_sets[s_].is_excluded(j_):
+            continue  # an excluded line points nowhere
         key = axis.lower()
         if key not in vp_cache:
             vp_cache[key] = vanishing_point(result, key, marks.image_size) if result is not None else None
@@ -666,8 +754,15 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
             out.segments.append(Segment((x1, y1), (x2, y2), (1.0, 1.0, 1.0, 0.8), width + 3.0, "selection"))
         if hover is not None and hover.kind == "LINE" and (hover.set_index, hover.line_index) == (s, j):
             width = style.hover_line_width
+        excluded = j is not None and marks.line_sets[s].is_excluded(j)
         out.segments.append(
-            Segment((x1, y1), (x2, y2), axis_color(axis), width, "preview" if editing else "line")
+            Segment(
+                (x1, y1),
+                (x2, y2),
+                axis_color(axis, EXCLUDED_ALPHA if excluded else 1.0),
+                width,
+                "preview" if editing else ("excluded_line" if excluded else "line"),
+            )
         )
     for s, j, (x1, y1, x2, y2), axis in entries:
         for e, co in enumerate(((x1, y1), (x2, y2))):

@@ -16,8 +16,14 @@ Pixels follow the project convention: origin at the top-left corner of the image
 of the top-left pixel at (0.5, 0.5).
 
 Gestures (lines mode):
-    drag on empty image        add a line to the active set
-    drag an endpoint handle    move that endpoint (relative to where it was grabbed: no jump)
+    drag on empty image        add a line to the active set (the set is named next to the cursor)
+    drag an endpoint handle    move that endpoint (relative to where it was grabbed: no jump); a press
+                               grabs a handle only ON it (HANDLE_RADIUS_PX screen pixels, the drawn
+                               handle), so a line can start right next to another line's end
+    Ctrl+Shift-drag            always a new line, even on a handle (precise, as Shift is held)
+    1 / 2 / 3                  the X / Y / Z set receives the lines (also during a drag; a set of that
+                               axis is made when there is none); only these keys and the set list change
+                               the active set: selecting or editing another set's line does not
     Alt-drag a line            move the whole line
     Ctrl-click a line, or X / Delete over it   delete it
     click a line               select it (X / Delete then deletes it even when the cursor moved away)
@@ -30,12 +36,16 @@ X / Delete over a point to unset it, so it becomes the next one to place.
 import math
 from dataclasses import dataclass, field, replace
 
+from .sets import axis_for_key, default_set_name, set_for_axis
+
 GRID_POINT_COUNT = 9
 AXES = ("X", "Y", "Z")
 
 # Hit radii and thresholds are in screen pixels; the wrapper passes the size of one screen pixel in image
 # pixels, so hit testing feels the same at every zoom.
-HANDLE_RADIUS_PX = 9.0
+# A press grabs a handle only when it is on the drawn handle (ui.overlay.Style.handle_radius): users start
+# lines at corners, right next to other lines' ends (issue 11: 9 px grabbed lines 5 px away).
+HANDLE_RADIUS_PX = 4.0
 LINE_PICK_PX = 6.0
 GRID_PICK_PX = 10.0
 MIN_LINE_PX = 4.0
@@ -56,6 +66,10 @@ class LineSetMarks:
     lines: tuple = ()
     negate: bool = False
     name: str = ""
+    excluded: tuple = ()  # per line: True when the line is left out of the solve (empty: none)
+
+    def is_excluded(self, line_index):
+        return line_index < len(self.excluded) and bool(self.excluded[line_index])
 
 
 @dataclass(frozen=True)
@@ -178,6 +192,15 @@ class Select:
 
     set_index: int | None
     line_index: int | None
+
+
+@dataclass(frozen=True)
+class ActivateSet:
+    """Make set ``set_index`` the one that receives new lines; when set_index is the number of sets, a new
+    set of scene axis ``axis`` is made first."""
+
+    set_index: int
+    axis: str
 
 
 @dataclass(frozen=True)
@@ -304,6 +327,7 @@ class Preview:
     reference: str | None = None
     reference_co: tuple | None = None
     place: str | None = None
+    target_set: int | None = None
 
 
 @dataclass
@@ -395,6 +419,7 @@ class MarkingTool:
             selected=self._selected,
             next_grid_index=next_grid,
             place=place,
+            target_set=self._target_set(marks) if marks.mode == "LINES" else None,
         )
         drag = self._drag
         if drag is None:
@@ -407,6 +432,7 @@ class MarkingTool:
                 line=self._dragged_line(),
                 set_index=drag.set_index,
                 line_index=drag.line_index,
+                target_set=drag.set_index if drag.kind == "NEW_LINE" else base.target_set,
             )
         if drag.kind == "REFERENCE":
             return replace(
@@ -425,7 +451,12 @@ class MarkingTool:
             elif drag.kind == "REFERENCE":
                 what = f"place the reference {drag.which.lower()}"
             elif drag.kind == "NEW_LINE":
-                what = "release to add the line"
+                what = f"release to add the line to {_set_title(marks, drag.set_index)}; 1 / 2 / 3: X / Y / Z"
+            elif drag.set_index is not None and drag.set_index != self._target_set(marks):
+                what = (
+                    f"release to move line {drag.line_index + 1} of {_set_title(marks, drag.set_index)} "
+                    "(another set)"
+                )
             else:
                 what = "release to move"
             return f"{what}; Shift: precise; Esc or right-click: cancel"
@@ -454,8 +485,8 @@ class MarkingTool:
         else:
             target = "a new X set"
         return (
-            f"Drag: add a line to {target}; drag a handle: move it; Alt-drag: move a line; "
-            "Ctrl-click or X: delete; Shift: precise"
+            f"Drag: add a line to {target}; 1 / 2 / 3: X / Y / Z set; drag a handle: move it; "
+            "Ctrl+Shift-drag: new line; Alt-drag: move a line; Ctrl-click or X: delete; Shift: precise"
         )
 
     # -- internals ------------------------------------------------------------------------------------------
@@ -530,6 +561,10 @@ class MarkingTool:
 
         if self.place is not None:
             self._drag = _Drag("REFERENCE", (x, y), which=self.place, original=None)
+            return []
+        if event.ctrl and event.shift:
+            # always a new line, whatever is under the cursor
+            self._drag = _Drag("NEW_LINE", (x, y), self._target_set(marks), None, original=None)
             return []
         if hit is not None and hit.kind == "REFERENCE":
             if event.ctrl:
@@ -623,6 +658,14 @@ class MarkingTool:
                 self.place = None
                 return [Cancel()]
             return []
+        axis = axis_for_key(key)
+        if axis is not None:
+            if marks.mode != "LINES":
+                return []
+            index = set_for_axis([ls.axis for ls in marks.line_sets], axis)
+            if self._drag is not None and self._drag.kind == "NEW_LINE":
+                self._drag.set_index = index  # the line being drawn goes to that set
+            return [ActivateSet(index, axis)]
         if key not in ("X", "DEL", "DELETE"):
             return []
         if self._drag is not None:
@@ -685,6 +728,14 @@ class MarkingTool:
         return (drag.original[0] + x - drag.start[0], drag.original[1] + y - drag.start[1])
 
 
+def _set_title(marks, set_index):
+    """'Name' (axis) of a set for the hint, or "a new set" past the last one."""
+    if set_index is None or not 0 <= set_index < len(marks.line_sets):
+        return "a new set"
+    line_set = marks.line_sets[set_index]
+    return f"'{line_set.name or default_set_name(line_set.axis)}' ({line_set.axis})"
+
+
 _GRID_PLACE = (
     "top-left",
     "top-middle",
@@ -701,19 +752,30 @@ _GRID_PLACE = (
 def apply_actions(marks, actions):
     """The marks after ``actions`` (pure; what the wrapper's operators do to the image, for tests and hover).
 
-    An AddLine to a set index past the end creates X, Y, Z sets in turn until it exists.
+    An AddLine to a set index past the end creates X, Y, Z sets in turn until it exists; an ActivateSet
+    past the end creates a set of its axis.
     """
     sets = [list(s.lines) for s in marks.line_sets]
+    excluded = [[s.is_excluded(j) for j in range(len(s.lines))] for s in marks.line_sets]
     meta = [(s.axis, s.negate, s.name) for s in marks.line_sets]
     grid = list(marks.grid_points[:GRID_POINT_COUNT]) + [None] * (GRID_POINT_COUNT - len(marks.grid_points))
     reference = {"ORIGIN": marks.reference_origin, "POINT": marks.reference_point}
+    active = marks.active_set
     for action in actions:
-        if isinstance(action, AddLine):
+        if isinstance(action, ActivateSet):
+            if action.set_index >= len(sets):
+                sets.append([])
+                excluded.append([])
+                meta.append((action.axis, False, default_set_name(action.axis)))
+            active = min(action.set_index, len(sets) - 1)
+        elif isinstance(action, AddLine):
             while action.set_index >= len(sets):
                 axis = next((a for a in AXES if a not in {m[0] for m in meta}), "X")
                 sets.append([])
+                excluded.append([])
                 meta.append((axis, False, axis))
             sets[action.set_index].append((*action.p1, *action.p2))
+            excluded[action.set_index].append(False)
         elif isinstance(action, MoveEndpoint):
             x1, y1, x2, y2 = sets[action.set_index][action.line_index]
             if action.endpoint == 0:
@@ -724,6 +786,7 @@ def apply_actions(marks, actions):
             sets[action.set_index][action.line_index] = (*action.p1, *action.p2)
         elif isinstance(action, RemoveLine):
             del sets[action.set_index][action.line_index]
+            del excluded[action.set_index][action.line_index]
         elif isinstance(action, SetGridPoint):
             grid[action.index] = tuple(action.co)
         elif isinstance(action, ClearGridPoint):
@@ -733,12 +796,19 @@ def apply_actions(marks, actions):
         elif isinstance(action, ClearReferencePoint):
             reference[action.which] = None
     line_sets = tuple(
-        LineSetMarks(axis=a, lines=tuple(tuple(v) for v in lines), negate=n, name=nm)
-        for lines, (a, n, nm) in zip(sets, meta, strict=True)
+        LineSetMarks(
+            axis=a,
+            lines=tuple(tuple(v) for v in lines),
+            negate=n,
+            name=nm,
+            excluded=tuple(ex) if any(ex) else (),
+        )
+        for lines, ex, (a, n, nm) in zip(sets, excluded, meta, strict=True)
     )
     return replace(
         marks,
         line_sets=line_sets,
+        active_set=active,
         grid_points=tuple(grid),
         reference_origin=reference["ORIGIN"],
         reference_point=reference["POINT"],
@@ -842,6 +912,7 @@ def marks_from_settings(settings, image_size):
             lines=tuple(
                 (float(ln.p1[0]), float(ln.p1[1]), float(ln.p2[0]), float(ln.p2[1])) for ln in s.lines
             ),
+            excluded=_excluded_flags(s.lines),
         )
         for s in settings.line_sets
     )
@@ -864,6 +935,12 @@ def marks_from_settings(settings, image_size):
         reference_origin=origin,
         reference_point=point,
     )
+
+
+def _excluded_flags(lines):
+    """Per line True when it is excluded from the solve, or () when none is (the usual case)."""
+    flags = tuple(bool(getattr(ln, "exclude", False)) for ln in lines)
+    return flags if any(flags) else ()
 
 
 def region_to_image(view2d, region_x, region_y, image_size):

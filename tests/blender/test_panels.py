@@ -311,7 +311,11 @@ def test_advice_in_plain_words(panels):
         "orthogonality_z": 4.2,
         "noise_px": 3.1,
         "camera_position": None,
-        "vanishing_points": {"x": {"image_px": [25000.0, 300.0]}, "y": {"image_px": None}},
+        "vanishing_points": {
+            "x": {"image_px": [25000.0, 300.0]},
+            "y": {"image_px": None},
+            "z": {"image_px": None},
+        },
     }
     advice = panels.result_advice(result)
     assert advice[0] == (
@@ -328,6 +332,30 @@ def test_advice_in_plain_words(panels):
         result, vanishing_points={"x": {"image_px": [1500.0, 300.0]}, "y": {"image_px": [-800.0, 350.0]}}
     )
     assert "mark more lines" in panels.result_advice(near)[0]
+
+
+def test_two_sets_have_no_orthogonality_check_and_one_scale_warning(panels):
+    # issue 11: with two sets and an estimated f, Eq. 17 makes them perpendicular: 90 degrees proves nothing
+    two = {
+        "mode": "lines",
+        "focal_px": 1000.0,
+        "focal_std_px": 5.0,
+        "focal_source": "estimated",
+        "image_size": [1000, 800],
+        "orthogonality_deg": 90.0,
+        "orthogonality_z": 4.0,
+        "camera_position": None,
+        "vanishing_points": {"x": {"image_px": [2000.0, 300.0]}, "y": {"image_px": [-900.0, 350.0]}},
+        "warnings": [
+            "No scale is given, so the camera is placed at distance 10 from the origin; add a scale."
+        ],
+    }
+    assert not panels.orthogonality_is_checked(two)
+    assert panels.result_advice(two) == []  # neither the angle nor a second scale sentence
+    assert panels.orthogonality_is_checked(dict(two, focal_source="given"))
+    assert panels.orthogonality_is_checked(dict(two, vanishing_points={"x": {}, "y": {}, "z": {}}))
+    assert panels.orthogonality_is_checked({"mode": "grid"})
+    assert any("distance to the scene" in a for a in panels.result_advice(dict(two, warnings=[])))
 
 
 def test_several_images_fusion_and_motion(scene, panels):

@@ -41,6 +41,7 @@ def test_the_tool_is_in_the_image_editor_toolbar_with_its_keymap(tool):
     assert ("kanatani.mark_tool", "LEFTMOUSE", "PRESS") in keymap
     assert ("kanatani.mark_hover", "MOUSEMOVE", "ANY") in keymap
     assert {("kanatani.mark_delete", "X", "PRESS"), ("kanatani.mark_delete", "DEL", "PRESS")} <= keymap
+    assert {("kanatani.mark_set_key", key, "PRESS") for key in ("ONE", "TWO", "THREE")} <= keymap
     assert tool.KANATANI_TOOL_marks.bl_context_mode == "VIEW"
 
 
@@ -89,7 +90,8 @@ def test_actions_through_the_operators_match_the_pure_model(empty_scene, tool, u
     assert image.kanatani.line_sets[0].lines[0].p2[:] == pytest.approx((220.5, 131.25))
 
 
-def test_select_makes_the_line_and_its_set_active(empty_scene, tool, ui_tool):
+def test_select_makes_the_line_active_but_not_its_set(empty_scene, tool, ui_tool):
+    # issue 11: a click on another set's line must not send the next lines into that set
     image = flat_image()
     ops = bpy.ops.kanatani
     ops.add_line(image_name=image.name, p1=(10.0, 10.0), p2=(100.0, 12.0))
@@ -97,8 +99,60 @@ def test_select_makes_the_line_and_its_set_active(empty_scene, tool, ui_tool):
     ops.add_line_set(image_name=image.name, axis="Y")
     assert image.kanatani.active_set_index == 1
     assert tool.apply_action(image, ui_tool.Select(0, 0))
-    assert image.kanatani.active_set_index == 0 and image.kanatani.line_sets[0].active_line_index == 0
+    assert image.kanatani.active_set_index == 1 and image.kanatani.line_sets[0].active_line_index == 0
     assert not tool.apply_action(image, ui_tool.Select(None, None))
+
+
+def test_activate_set_picks_or_makes_the_axis_set(empty_scene, tool, ui_tool):
+    image = flat_image()
+    ops = bpy.ops.kanatani
+    ops.add_line(image_name=image.name, p1=(10.0, 10.0), p2=(100.0, 12.0))
+    ops.add_line_set(image_name=image.name, axis="Y")
+    assert tool.apply_action(image, ui_tool.ActivateSet(0, "X"))
+    assert image.kanatani.active_set_index == 0
+    assert tool.apply_action(image, ui_tool.ActivateSet(2, "Z"))
+    sets = image.kanatani.line_sets
+    assert [(s.axis, s.name) for s in sets] == [("X", "X lines"), ("Y", "Y lines"), ("Z", "Z lines")]
+    assert image.kanatani.active_set_index == 2
+
+
+def test_set_names_follow_the_axis_until_renamed(empty_scene):
+    image = flat_image()
+    bpy.ops.kanatani.add_line_set(image_name=image.name, axis="Y")
+    line_set = image.kanatani.line_sets[0]
+    line_set.axis = "Z"
+    assert line_set.name == "Z lines"
+    line_set.name = "Facade"
+    line_set.axis = "X"
+    assert line_set.name == "Facade"
+
+
+def test_excluded_lines_go_into_the_problem_and_back(empty_scene, extension):
+    bproblem = installed("kanatani_addon.blender.problem")
+    error = installed("kanatani_addon.nvector.errors").CalibrationError
+    image = flat_image()
+    ops = bpy.ops.kanatani
+    for y in (10.0, 50.0, 90.0):
+        ops.add_line(image_name=image.name, p1=(10.0, y), p2=(100.0, y + 3.0))
+    ops.add_line_set(image_name=image.name, axis="Y")
+    for x in (10.0, 60.0):
+        ops.add_line(image_name=image.name, p1=(x, 10.0), p2=(x + 4.0, 100.0))
+    before = bproblem.marks_digest(image)
+    image.kanatani.line_sets[0].lines[1].exclude = True
+    assert bproblem.marks_digest(image) != before  # the result of the old marks is stale now
+    prob = bproblem.problem_from_settings(image.kanatani, (200, 120))
+    assert prob["lines"]["x"][1] == {"endpoints": [10.0, 50.0, 100.0, 53.0], "exclude": True}
+    assert prob["lines"]["x"][0] == [10.0, 10.0, 100.0, 13.0]
+    marks = bproblem.parse_problem_marks(prob, (200, 120))
+    image.kanatani.line_sets[0].lines[1].exclude = False
+    bproblem.write_marks(image.kanatani, marks)
+    assert [ln.exclude for ln in image.kanatani.line_sets[0].lines] == [False, True, False]
+    bad = dict(
+        prob,
+        lines=dict(prob["lines"], x=[{"endpoints": [1, 2, 3, 4], "exclude": 1}, *prob["lines"]["x"][1:]]),
+    )
+    with pytest.raises(error, match="exclude"):
+        bproblem.parse_problem_marks(bad, (200, 120))
 
 
 def test_grid_and_reference_actions(empty_scene, tool, ui_tool):
