@@ -8,12 +8,15 @@ image pixels (top-left origin, y down) mapped to region pixels by :class:`ViewTr
 """
 
 import math
+import time
+from dataclasses import replace
 
 import bpy
 
-from ..ui.overlay import GRID_COLOR, build_overlay, default_extent, union_extent
+from ..ui.batching import pack_overlay
+from ..ui.overlay import GRID_COLOR, Overlay, build_overlay, default_extent, target_label, union_extent
 from ..ui.tool import MarkingTool
-from .live import once_per_change
+from .live import marks_revision, once_per_change
 
 _handle = None
 _shaders = {}
@@ -53,6 +56,16 @@ class ViewTransform:
     def pixel_size(self):
         """Image pixels per screen pixel."""
         return 1.0 / self.sx
+
+    @property
+    def affine(self):
+        """(ax, bx, ay, by) with region = (ax x + bx, ay y + by) for image pixel (x, y)."""
+        return (
+            self.sx,
+            -self.u0 * self.width * self.sx,
+            -self.sy,
+            (1.0 - self.v0) * self.height * self.sy,
+        )
 
 
 def _shader(name, *fallbacks):
@@ -136,8 +149,67 @@ def _draw_text(text, x, y, size, color, shadow=True):
         blf.disable(font, blf.SHADOW)
 
 
+class Frame:
+    """An overlay packed into gpu batches (ui.batching): one batch per primitive kind, made once per change
+    of what is drawn and drawn again as long as nothing changes (the cursor moving over the image, the
+    loupe). ``batches``: [(kind 'LINES' | 'TRIS', width px or None, GPUBatch)]; ``labels``: blf texts."""
+
+    def __init__(self, overlay, affine, ui_scale):
+        from gpu_extras.batch import batch_for_shader
+
+        packed = pack_overlay(overlay, affine, ui_scale)
+        self.overlay = overlay
+        self.labels = packed.labels
+        self.batch_count = packed.batch_count
+        self.batches = []
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
+        for width, pos, col in packed.lines:
+            self.batches.append(
+                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
+            )
+        if packed.tris is not None:
+            pos, col = packed.tris
+            self.batches.append(
+                ("TRIS", None, batch_for_shader(tri_shader, "TRIS", {"pos": pos, "color": col}))
+            )
+        for width, pos, col in packed.rings:
+            self.batches.append(
+                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
+            )
+
+    def draw(self, viewport):
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
+        for kind, width, batch in self.batches:
+            if kind == "LINES":
+                line_shader.bind()
+                line_shader.uniform_float("viewportSize", viewport)
+                line_shader.uniform_float("lineWidth", float(width))
+                batch.draw(line_shader)
+            else:
+                tri_shader.bind()
+                batch.draw(tri_shader)
+        for x, y, text, size, color in self.labels:
+            _draw_text(text, x, y, size, color)
+
+
+# The last frame drawn per Image Editor area: {area pointer: (key, Frame)}.
+_frames = {}
+# Python time of the last draw callbacks, seconds (bench/overlay_timing.md reads them in the real GUI).
+timings = []
+_TIMINGS_KEPT = 2000
+
+
 def draw_overlay(overlay, transform, viewport, ui_scale=1.0):
-    """Draw an :class:`Overlay` into the current region (called inside a POST_PIXEL draw handler)."""
+    """Draw an :class:`Overlay` into the current region (called inside a POST_PIXEL draw handler), with
+    one gpu batch per primitive kind (:class:`Frame`)."""
+    Frame(overlay, transform.affine, ui_scale).draw(viewport)
+
+
+def draw_overlay_per_run(overlay, transform, viewport, ui_scale=1.0):
+    """The former way: one batch per run of same-coloured segments (kept for the benchmark's comparison,
+    bench/overlay_timing.md)."""
     # consecutive segments with the same colour and width go into one batch; order is kept
     batch, key = [], None
     for seg in overlay.segments:
@@ -314,22 +386,22 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     gpu.state.scissor_test_set(True)
     gpu.state.scissor_set(int(region.x + x), int(region.y + y), int(size), int(size))
     try:
+        # the marks near the cursor, magnified: one batch per kind as in the main view
+        near = half * 1.5
+        radius = (2.0 * zoom if zoom < 4 else 6.0 * ui_scale) / ui_scale
+        inset = Overlay()
         for seg in overlay.segments:
-            if seg.kind in ("line", "preview", "grid_line", "reference_line", "selection"):
-                _draw_lines(
-                    [to_loupe(*seg.p1), to_loupe(*seg.p2)],
-                    seg.color,
-                    max(1.0, seg.width * 0.75) * ui_scale,
-                    viewport,
-                )
+            if seg.kind in _LOUPE_SEGMENTS and _near_segment(seg, cursor, near):
+                inset.segments.append(replace(seg, width=max(1.0, seg.width * 0.75)))
         for disc in overlay.discs:
-            if disc.kind in ("handle", "grid_point", "reference"):
-                _draw_lines(
-                    _ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
-                    disc.color,
-                    1.0 * ui_scale,
-                    viewport,
-                )
+            if (
+                disc.kind in _LOUPE_DISCS
+                and abs(disc.center[0] - cursor[0]) < near
+                and abs(disc.center[1] - cursor[1]) < near
+            ):
+                inset.discs.append(replace(disc, radius=radius, filled=False, ring_width=1.0))
+        affine = (zoom, cx - cursor[0] * zoom, -zoom, cy + cursor[1] * zoom)
+        Frame(inset, affine, ui_scale).draw(viewport)
     finally:
         gpu.state.scissor_test_set(False)
     arm, hole = 14.0 * ui_scale, 3.0 * ui_scale
@@ -366,6 +438,15 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
 
 
 _EDGE = 6
+_LOUPE_SEGMENTS = ("line", "preview", "grid_line", "reference_line", "selection", "excluded_line", "flagged")
+_LOUPE_DISCS = ("handle", "grid_point", "reference")
+
+
+def _near_segment(seg, cursor, reach):
+    """True when the segment's bounding box comes within ``reach`` image pixels of the cursor."""
+    (x1, y1), (x2, y2) = seg.p1, seg.p2
+    cx, cy = cursor
+    return min(x1, x2) - reach < cx < max(x1, x2) + reach and min(y1, y2) - reach < cy < max(y1, y2) + reach
 
 
 def _stored_result(image):
@@ -385,8 +466,12 @@ def _stored_result(image):
 def draw_callback():
     """The Image Editor's POST_PIXEL handler: marks, solution and tool feedback for the shown image."""
     context = bpy.context
+    started = time.perf_counter()
     try:
         _draw(context)
+        timings.append(time.perf_counter() - started)
+        if len(timings) > _TIMINGS_KEPT:
+            del timings[: len(timings) - _TIMINGS_KEPT]
     except Exception as err:  # noqa: BLE001 - a draw handler must never raise: it would spam every redraw
         if len(draw_errors) < 20:
             draw_errors.append(f"{type(err).__name__}: {err}")
@@ -412,7 +497,7 @@ def _draw(context):
     if width <= 0 or height <= 0:
         return
     active = tool_is_active(context) and space.mode == "VIEW"
-    marks = image_marks(image)
+    marks = _drawn_marks(image, image_marks)
     result, stale = _stored_result(image)
     preview = None
     if active and session.image_name == image.name and session.area == context.area.as_pointer():
@@ -425,20 +510,56 @@ def _draw(context):
     edge_points, magnification = shown_edge_points(image, context)
     ui_scale = context.preferences.system.ui_scale
     # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
-    overlay = build_overlay(
-        marks,
-        result,
-        preview,
-        extent=extent,
-        result_stale=stale,
-        edge_points=edge_points,
-        residual_magnification=magnification,
-        edge_point_spacing=3.0 * ui_scale * transform.pixel_size,
+    # Everything but the cursor decides what is drawn; the cursor's own marks (the cross, the set's name,
+    # the loupe) are drawn apart, so that moving the mouse redraws a cached frame.
+    still = replace(preview, cursor=None) if preview is not None else None
+    spacing = 3.0 * ui_scale * transform.pixel_size
+    key = (
+        id(marks),
+        image.kanatani.result_json,
+        stale,
+        still,
+        transform.affine,
+        extent,
+        ui_scale,
+        id(edge_points),
+        magnification,
+        spacing,
     )
+    slot = context.area.as_pointer()
+    cached = _frames.get(slot)
+    if cached is None or cached[0] != key:
+        overlay = build_overlay(
+            marks,
+            result,
+            still,
+            extent=extent,
+            result_stale=stale,
+            edge_points=edge_points,
+            residual_magnification=magnification,
+            edge_point_spacing=spacing,
+        )
+        if len(_frames) > 8:
+            _frames.clear()
+        # the entry holds the marks and edge points whose ids are in the key, so no other object gets them
+        cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), (marks, edge_points))
+    frame = cached[1]
+    overlay = frame.overlay
+    overlay.cursor = preview.cursor if preview is not None else None
     viewport = (region.width, region.height)
     gpu.state.blend_set("ALPHA")
     try:
-        draw_overlay(overlay, transform, viewport, ui_scale)
+        frame.draw(viewport)
+        label = target_label(marks, preview) if active else None
+        if label is not None:
+            x, y = transform.to_region(*label.position)
+            _draw_text(
+                label.text,
+                x + label.offset[0] * ui_scale,
+                y + label.offset[1] * ui_scale,
+                label.size * ui_scale,
+                label.color,
+            )
         if active:
             if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
                 cx, cy = transform.to_region(*preview.cursor)
@@ -456,6 +577,31 @@ def _draw(context):
                 _draw_loupe(context, image, overlay, transform, options, ui_scale)
     finally:
         gpu.state.blend_set("NONE")
+
+
+_marks_cache = {}
+
+
+def _drawn_marks(image, read):
+    """The image's marks as the overlay draws them (``read(image)``: tool.image_marks), read again only when
+    they may have changed (live.marks_revision, and what changes without an update callback: the active
+    set, the sets' names, axes and sizes)."""
+    settings = image.kanatani
+    key = (
+        marks_revision(),
+        image.name,
+        tuple(image.size),
+        settings.mode,
+        settings.active_set_index,
+        tuple((s.name, s.axis, s.negate, len(s.lines)) for s in settings.line_sets),
+    )
+    slot = image.as_pointer()
+    cached = _marks_cache.get(slot)
+    if cached is None or cached[0] != key:
+        if len(_marks_cache) > 16:
+            _marks_cache.clear()
+        cached = _marks_cache[slot] = (key, read(image))
+    return cached[1]
 
 
 def shown_edge_points(image, context=None):
@@ -492,4 +638,6 @@ def unregister():
         bpy.types.SpaceImageEditor.draw_handler_remove(_handle, "WINDOW")
         _handle = None
     _shaders.clear()
+    _frames.clear()
+    _marks_cache.clear()
     _result_cache.update(text=None, result=None)

@@ -158,7 +158,7 @@ class KANATANI_UL_lines(UIList):
         if test and test.get("sigma") is not None:
             row.label(text=f"{float(test['sigma']):.1f}\u03c3")
         if len(item.edge_points):
-            row.label(text=f"{len(item.edge_points)}", icon="PARTICLE_POINT")
+            row.label(text=f"{len(item.edge_points)} pts", icon="PARTICLE_POINT")
         # one click leaves the line out of the solve (undoable: a property of the image)
         row.prop(item, "exclude", text="", icon="HIDE_ON" if item.exclude else "HIDE_OFF", emboss=False)
 

@@ -202,11 +202,12 @@ def test_line_sets_with_a_result(scene, panels):
         "Field of view",
         "Camera  (",
         "Rotation",
-        "X\u2013Y angle",
         "Noise",
         "Principal point",
     ):
         assert fragment in text, fragment
+    # two sets with an estimated focal length are perpendicular by construction: no check shown (issue 11)
+    assert "X\u2013Y angle" not in text
     result = json.loads(image.kanatani.result_json)
     assert f"{result['focal_px']:.1f} px" in text
     assert "35.00 mm" in text  # 1244.44 px on the default 36 mm sensor
@@ -249,7 +250,11 @@ def test_edge_point_lines_say_so(scene, panels):
     )
     assert "9 pts" in layout.text()
     text = _shown(panels, _context(image))["KANATANI_PT_line_sets"].text()
-    assert "Fitted to 9 edge points (0.14 px RMS);\nmoving an endpoint makes it a two-point\nline." in text
+    # the sentence in rows that fit the sidebar (text_rows: the region's width, measured with blf)
+    assert "Fitted to 9 edge points (0.14 px RMS); moving an endpoint makes it a two-point line." in " ".join(
+        text.split("\n")
+    )
+    assert "Fitted to 9 edge points" in text.split("\n")[1]
     bpy.ops.kanatani.move_endpoint(
         image_name=image.name, set_index=0, line_index=0, endpoint=0, co=(417.0, 61.0)
     )
