@@ -265,7 +265,8 @@ class KANATANI_OT_move_endpoint(KanataniOperator, bpy.types.Operator):
             a, b = _check_segment(line.p1, self.co)
             line.p2 = b
         line_set.active_line_index = i
-        settings.active_set_index = s
+        # the set receiving new lines stays as it is: editing a line of another set must not send the next
+        # lines there (issue 11)
         keep_image(image)
         solve_if_live(image)
         return {"FINISHED"}

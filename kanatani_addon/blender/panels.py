@@ -154,7 +154,8 @@ class KANATANI_UL_lines(UIList):
         row = layout.row(align=True)
         test = line_test_row(data, index)
         row.label(text=f"{index + 1}", icon="ERROR" if test and test.get("flagged") else "NONE")
-        row.label(text=f"{item.p1[0]:.0f}, {item.p1[1]:.0f}  \u2192  {item.p2[0]:.0f}, {item.p2[1]:.0f}")
+        # the length: the endpoints are below the list, and a row has room for little (issue 11)
+        row.label(text=f"{math.hypot(item.p2[0] - item.p1[0], item.p2[1] - item.p1[1]):.0f} px")
         if test and test.get("sigma") is not None:
             row.label(text=f"{float(test['sigma']):.1f}\u03c3")
         if len(item.edge_points):

@@ -13,7 +13,7 @@ to first order,
     Var[r_a] = (m, V[n_a] m) + (n_a, V[m] n_a)      (an excluded line: m is independent of it)
 
 so u_a = r_a^2 / Var[r_a] is ~ chi2(1) at the scale of the covariances (the studentised residual of
-regression). What that scale is follows the solver (problem.py):
+regression). What that scale is follows the solver (problem/line_solve.py):
 
 - Noise known (``line_noise_px`` given, or measured from edge points, noise.py): the covariances carry
   the noise, u_a ~ chi2(1), and sigma_a = sqrt(u_a) is how far the line misses its vanishing point in
@@ -37,7 +37,7 @@ Vanishing points: a line is tested against its own set's vanishing point (the se
 the included lines at the final focal length and principal point), also with three sets solved jointly
 under orthogonality: the question is whether a line is consistent with the other lines of its set, and
 errors common to a set (lens distortion, a scene not quite square) are the orthogonality misfit's
-business (problem.py, set_overdispersion).
+business (problem/line_solve.py, set_overdispersion).
 
 "One bad line cannot make the interval narrower". With the noise estimated, a bad line inflates the
 estimate and widens every interval. With a known noise level it would not: the interval is then set by
@@ -62,7 +62,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .lines import LineBundle
-from .noise import chi2_quantile
+from .stats import chi2_quantile
 
 # Two-sided p-value below which a line is flagged: beyond the 99.9% point.
 LEVEL = 0.001
@@ -248,7 +248,7 @@ class Exclusions:
 
 
 def drop_excluded(sets, excluded):
-    """The sets to solve: ``sets`` (parsed _LineSet objects, problem.py) without their excluded lines.
+    """The sets to solve: ``sets`` (parsed _LineSet objects, problem/schema.py) without their excluded lines.
 
     A set whose lines are all excluded is left out (as an empty set is); one included line is an error.
     The included lines keep the first marked line's end for the default pose origin. Returns
@@ -344,10 +344,10 @@ def _full_bundle(full, reduced, keep, excluded_eps, pp, ratio):
 
 
 def _excluded_eps(full, noise):
-    """The noise of each line of ``full`` had it been included (problem.py's rules): the given level;
-    else an edge-point line its own fit's noise moderated towards the pooled edge noise (with the prior
-    degrees of freedom of noise.moderated_variances, the pooled level standing in for its centre), an
-    endpoint line the pooled edge noise; else (noise estimated from the residuals) unit noise."""
+    """The noise of each line of ``full`` had it been included (problem/line_solve._prior_noise): the
+    given level; else an edge-point line its own fit's noise moderated towards the pooled edge noise (with
+    the prior degrees of freedom of noise.moderated_variances, the pooled level standing in for its
+    centre), an endpoint line the pooled edge noise; else (noise estimated from the residuals) unit noise."""
     given, pooled, prior_dof = noise["given"], noise["pooled"], noise["prior_dof"]
     if given is not None:
         return np.full(len(full), given)
@@ -373,7 +373,7 @@ _SMALL = 40
 def _set_statistics_small(ls, vp, pp, f):
     """_set_statistics for a set without excluded lines, in plain floats: the N-vector n and the factors
     a, b of V[n] = a a^T + b b^T of each line (lines.LineBundle.parts with its weights folded in, the
-    algebra of problem._Batch.lines_at). Returns lists (u, r2_over_q, dof_ok)."""
+    algebra of problem/vanishing._Batch.lines_at). Returns lists (u, r2_over_q, dof_ok)."""
     cx0, cy0 = float(pp[0]), float(pp[1])
     m1, m2, m3 = vp.mt
     c11, c12, c13, c22, c23, c33 = vp.ct
@@ -435,27 +435,53 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings):
     """Test every line (excluded ones too) against its set's vanishing point (module docstring).
 
     ex: Exclusions; sets: the solved (included) sets, vps: their vanishing points at focal length f and
-    principal point pp (2,) (the _VP objects of problem.py, covariances at the lines' noise scale);
-    noise: {"known": bool (given or measured from edge points), "given": px or None, "pooled": the pooled
-    edge-point noise px or None, "prior_dof": its moderation prior dof or None, "inflated": bool
+    principal point pp (2,) (the _VP objects of problem/vanishing.py, covariances at the lines' noise
+    scale); noise: {"known": bool (given or measured from edge points), "given": px or None, "pooled": the
+    pooled edge-point noise px or None, "prior_dof": its moderation prior dof or None, "inflated": bool
     (known_noise_scale replaced the known level), "extra_dof": 0 or 1}. Appends a sentence to
     ``warnings`` for every flagged included line and for every three-line set that fails as a whole.
     Returns {set name: {"dof": lines - 2 (included), "chi2", "p" (the set's residual and its p-value, None
     without dof), "test": "chi2" | "t", "test_dof", "note" (a sentence or None), "lines": [{"excluded",
     "tested", "sigma", "chi2", "p", "flagged", "message"}]}}, every line of the set in the user's order.
     """
+    stats, C, D = _all_statistics(ex, sets, vps, pp, f, noise)
+    scale = _Scale(noise["known"], noise["inflated"], C, D - int(noise.get("extra_dof", 0)))
+    out, pending = {}, []
+    for full in ex.full:
+        included, st = stats[full.name]
+        entry, tests, set_warnings = _set_tests(full.name, included, st, scale)
+        out[full.name] = entry
+        pending.append((full, included, tests, set_warnings))
+    # All lines share at most three test distributions: their p-values are computed together.
+    p_values = iter(_p_values([t for _, _, tests, _ in pending for t in tests]))
+    for full, included, tests, set_warnings in pending:
+        warnings.extend(set_warnings)
+        rows = []
+        for i, test in enumerate(tests):
+            rows.append(_line_row(full.name, i, not included[i], test, next(p_values), warnings))
+        out[full.name]["lines"] = rows
+    return out
+
+
+def _included_flags(full, keep):
+    if keep is None:
+        return [True] * len(full)
+    included = [False] * len(full)
+    for i in keep:
+        included[i] = True
+    return included
+
+
+def _all_statistics(ex, sets, vps, pp, f, noise):
+    """Per set: (included flags, (u, ok, chi2, dof) or None without a vanishing point); and C, D, the
+    sets' residual sum and degrees of freedom (module docstring)."""
     by_name = {ls.name: (ls, vp) for ls, vp in zip(sets, vps, strict=True)}
     stats = {}
     C, D = 0.0, 0
     for full in ex.full:
         reduced, vp = by_name.get(full.name, (None, None))
         keep = ex.keep.get(full.name)
-        if keep is None:
-            included = [True] * len(full)
-        else:
-            included = [False] * len(full)
-            for i in keep:
-                included[i] = True
+        included = _included_flags(full, keep)
         if reduced is None:
             stats[full.name] = (included, None)
             continue
@@ -466,114 +492,108 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings):
             ratio = float(reduced.angular[0]) if len(reduced) else 0.0
             bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
             u, rq, ok = _set_statistics(bundle, vp, f, included)
-            chi2_set = float(np.sum(rq[included]))
+            chi2_set = float(np.sum(rq[np.asarray(included)]))
         dof_set = sum(included) - 2
         C += chi2_set
         D += dof_set
         stats[full.name] = (included, (u, ok, chi2_set, dof_set))
-    D -= int(noise.get("extra_dof", 0))
-    known, inflated = noise["known"], noise["inflated"]
-    exact = not known and not (D > 0 and C / D > 1e-18)
+    return stats, C, D
 
-    def scale_of(u_own, in_c):
-        """(scale2, test dof or None for chi2(1)) for a statistic u_own at unit covariance scale: the
-        level estimated without it (module docstring), or 1 for known noise."""
-        if known and not inflated:
+
+class _Scale:
+    """The noise scale a statistic is tested with (module docstring): known (1, chi2(1)) unless the known
+    level was replaced; else the level estimated without the tested line, with Student's t."""
+
+    def __init__(self, known, inflated, C, D):
+        self.known, self.inflated, self.C, self.D = known, inflated, C, D
+        # Exact marks with the noise estimated: the residuals are round-off, there is nothing to test.
+        self.exact = not known and not (D > 0 and C / D > 1e-18)
+
+    def of(self, u_own, in_c):
+        """(scale2, test dof or None for chi2(1)), or (None, None) when no level is left to test with."""
+        if self.known and not self.inflated:
             return 1.0, None
-        rest, dof = (C - u_own, D - 1) if in_c else (C, D)
+        rest, dof = (self.C - u_own, self.D - 1) if in_c else (self.C, self.D)
         if dof < 1:
             return None, None
         s2 = max(rest, 0.0) / dof
-        if known:
+        if self.known:
             return (s2, dof) if s2 > 1.0 else (1.0, None)
         return (s2, dof) if s2 > 0 else (None, None)
 
-    out = {}
-    pending = []
-    for full in ex.full:
-        name = full.name
-        included, st = stats[name]
-        entry = {"dof": max(sum(included) - 2, 0), "chi2": None, "p": None, "test": "chi2"}
-        entry["test_dof"] = None
-        set_warnings = []
-        tests = [None] * len(full)
-        note = None
-        if st is None:
-            note = (
-                f"All lines of the {name} set are excluded, so it has no vanishing point to test them "
-                "against."
-            )
-        else:
-            u, ok, chi2_set, dof_set = st
-            if exact:
-                note = f"The {name} lines fit their vanishing point exactly, so there is nothing to test."
-            elif dof_set == 0:
-                note = (
-                    f"Two lines always meet in a point, so the {name} lines cannot be tested against their "
-                    f"vanishing point; mark a third {name} line (a fourth to find a wrong one)."
+
+def _set_tests(name, included, st, scale):
+    """(entry without "lines", per line (t^2, dof) or None, set-level warnings) of one set."""
+    entry = {"dof": max(sum(included) - 2, 0), "chi2": None, "p": None, "test": "chi2", "test_dof": None}
+    tests = [None] * len(included)
+    set_warnings = []
+    if st is None:
+        entry["note"] = (
+            f"All lines of the {name} set are excluded, so it has no vanishing point to test them against."
+        )
+        return entry, tests, set_warnings
+    u, ok, chi2_set, dof_set = st
+    entry["note"] = _set_note(name, dof_set, scale.exact)
+    if dof_set == 1 and not scale.exact:
+        s2, tdof = scale.of(chi2_set, True)
+        if s2 is not None:
+            stat = chi2_set / s2
+            p = t_two_sided_p(stat, tdof)
+            entry.update(chi2=stat, p=p, test="t" if tdof else "chi2", test_dof=tdof)
+            if p < LEVEL:
+                set_warnings.append(
+                    f"The three {name} lines do not meet in one point ({math.sqrt(stat):.1f} sigma), but "
+                    f"three lines cannot tell which one is off; check them, or mark a fourth {name} line."
                 )
-            elif dof_set == 1:
-                note = (
-                    f"With three lines the {name} set can be tested only as a whole: a wrong line would "
-                    "show, but not which one; mark a fourth line."
-                )
-                s2, tdof = scale_of(chi2_set, True)
-                if s2 is not None:
-                    stat = chi2_set / s2
-                    p = t_two_sided_p(stat, tdof)
-                    entry.update(chi2=stat, p=p, test="t" if tdof else "chi2", test_dof=tdof)
-                    if p < LEVEL:
-                        set_warnings.append(
-                            f"The three {name} lines do not meet in one point ({math.sqrt(stat):.1f} sigma), "
-                            f"but three lines cannot tell which one is off; check them, or mark a fourth "
-                            f"{name} line."
-                        )
-            else:
-                entry["chi2"] = chi2_set
-                if known and not inflated and not exact:
-                    # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one
-                    # it is part of the estimate itself).
-                    entry["p"] = _chi2_sf(chi2_set, dof_set)
-            localisable = dof_set >= 2 and not exact
-            for i in range(len(full)):
-                excluded = not included[i]
-                if not exact and (excluded or (localisable and ok[i])):
-                    s2, tdof = scale_of(float(u[i]), not excluded)
-                    if s2 is not None:
-                        tests[i] = (float(u[i]) / s2, tdof)
-                        if not excluded and tdof is not None:
-                            entry.update(test="t", test_dof=tdof)
-        entry["note"] = note
-        out[name] = entry
-        pending.append((full, included, tests, set_warnings))
-    # All lines share at most three test distributions: their p-values are computed together.
-    p_values = _p_values([t for _, _, tests, _ in pending for t in tests])
-    k = 0
-    for full, included, tests, set_warnings in pending:
-        name = full.name
-        warnings.extend(set_warnings)
-        rows = []
-        for i in range(len(full)):
-            excluded = not included[i]
-            p = p_values[k]
-            k += 1
-            if tests[i] is None:
-                rows.append(_row(excluded, None, None, False))
-                continue
-            stat = tests[i][0]
-            sigma = math.sqrt(stat)
-            flagged = p < LEVEL
-            message = None
-            if flagged:
-                message = (
-                    f"Line {i + 1} of the {name} set misses the {name} vanishing point by {sigma:.1f} sigma"
-                )
-                message += " (excluded)." if excluded else "; check it, or exclude it."
-                if not excluded:
-                    warnings.append(message)
-            rows.append(_row(excluded, stat, p, flagged, sigma, message))
-        out[name]["lines"] = rows
-    return out
+    elif dof_set >= 2 and not scale.exact:
+        entry["chi2"] = chi2_set
+        if scale.known and not scale.inflated:
+            # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one it is
+            # part of the estimate itself).
+            entry["p"] = _chi2_sf(chi2_set, dof_set)
+    localisable = dof_set >= 2 and not scale.exact
+    for i, inc in enumerate(included):
+        if scale.exact or not (not inc or (localisable and ok[i])):
+            continue
+        s2, tdof = scale.of(float(u[i]), inc)
+        if s2 is not None:
+            tests[i] = (float(u[i]) / s2, tdof)
+            if inc and tdof is not None:
+                entry.update(test="t", test_dof=tdof)
+    return entry, tests, set_warnings
+
+
+def _set_note(name, dof_set, exact):
+    """Why the lines of a set are not tested one by one, or None."""
+    if exact:
+        return f"The {name} lines fit their vanishing point exactly, so there is nothing to test."
+    if dof_set == 0:
+        return (
+            f"Two lines always meet in a point, so the {name} lines cannot be tested against their vanishing "
+            f"point; mark a third {name} line (a fourth to find a wrong one)."
+        )
+    if dof_set == 1:
+        return (
+            f"With three lines the {name} set can be tested only as a whole: a wrong line would show, but "
+            "not which one; mark a fourth line."
+        )
+    return None
+
+
+def _line_row(name, i, excluded, test, p, warnings):
+    """The result row of line i of set ``name``; a flagged included line's sentence goes to warnings."""
+    if test is None:
+        return _row(excluded, None, None, False)
+    stat = test[0]
+    sigma = math.sqrt(stat)
+    flagged = p < LEVEL
+    message = None
+    if flagged:
+        message = f"Line {i + 1} of the {name} set misses the {name} vanishing point by {sigma:.1f} sigma"
+        message += " (excluded)." if excluded else "; check it, or exclude it."
+        if not excluded:
+            warnings.append(message)
+    return _row(excluded, stat, p, flagged, sigma, message)
 
 
 def _p_values(tests):

@@ -19,9 +19,11 @@ _EM = {"narrow": 0.27, "small": 0.36, "wide": 0.86, "upper": 0.70, "digit": 0.60
 
 # Blender's label font at a UI scale of 1, pixels (UI_style widget.points = 11 at 72 dpi).
 UI_FONT_PX = 11.0
-# Room a label row needs besides its text at a UI scale of 1, pixels: the panel's margins and the column's
-# padding on both sides, and one icon (or the blank icon that keeps the rows aligned).
-PANEL_MARGIN_PX = 2 * 12.0
+# Room a label row needs besides its text at a UI scale of 1, pixels: the panel's margins on both sides,
+# the sidebar's tab column (inside the region's width), a box's padding; and one icon (or the blank icon
+# that keeps the rows aligned). Measured on the real sidebar at its default width (291 px at a UI scale of
+# 1.04, Blender 4.3): the text of an icon row runs from x = 42 to 252.
+PANEL_MARGIN_PX = 60.0
 ICON_PX = 20.0
 
 

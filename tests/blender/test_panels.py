@@ -237,7 +237,11 @@ def test_ui_lists_draw_items(scene, panels):
     panels.KANATANI_UL_lines.draw_item(
         None, None, layout, line_set, line_set.lines[0], 0, line_set, "active_line_index", 0
     )
-    assert "\u2192" in layout.text()
+    line = line_set.lines[0]
+    length = ((line.p2[0] - line.p1[0]) ** 2 + (line.p2[1] - line.p1[1]) ** 2) ** 0.5
+    assert f"{length:.0f} px" in layout.text()
+    # the exclude toggle is on every row
+    assert ("prop", "KANATANI_PG_line", "exclude") in layout.log
 
 
 def test_edge_point_lines_say_so(scene, panels):

@@ -42,9 +42,9 @@ def test_approximate_width_and_label_width():
     # Wider glyphs weigh more; the width scales with the font size.
     assert approximate_width("mmmm") > approximate_width("nnnn") > approximate_width("iiii")
     assert approximate_width("abc", 22.0) == pytest.approx(2 * approximate_width("abc", 11.0))
-    assert label_width(300, 1.0, icon=True) == pytest.approx(300 - 24 - 20)
-    assert label_width(300, 2.0, icon=False) == pytest.approx(300 - 48)
+    assert label_width(300, 1.0, icon=True) == pytest.approx(300 - 60 - 20)
+    assert label_width(600, 2.0, icon=False) == pytest.approx(600 - 120)
     # Never less than a few characters, however narrow the region.
     assert label_width(10, 1.0) == pytest.approx(44.0)
     rows = wrap_text(SENTENCE, label_width(300), ui_scale=1.0)
-    assert 3 <= len(rows) <= 6
+    assert 4 <= len(rows) <= 7
