@@ -796,11 +796,19 @@ def _synthetic_marks(image, per_set, snapped, rng):
 
 
 def _timed_glide(editor, pointer, overlay, a, b, steps):
-    """Move the pointer from a to b in ``steps`` hops (the loupe follows); the draw callback's times."""
+    """Move the pointer from a to b in ``steps`` hops (the loupe follows); the draw callback's times and
+    how many frames were built and drawn from the cache."""
     del overlay.timings[:]
+    del overlay.gl_timings[:]
+    overlay.frame_counts.update(built=0, reused=0)
     yield from pointer.glide(a, b, steps=steps)
     yield 0.3
-    return list(overlay.timings)
+    counts = dict(overlay.frame_counts)
+    # the callback's time without its batch.draw calls (software GL rasterises inside them)
+    counts["without_batch_draw"] = _stats(
+        [t - g for t, g in zip(overlay.timings, overlay.gl_timings, strict=False)]
+    )
+    return list(overlay.timings), counts
 
 
 def _stats(times):
@@ -852,7 +860,8 @@ def gui_bench():
         yield 0.5
         (sa, _), (sb, _) = editor.screen_of(200.0, 200.0), editor.screen_of(1100.0, 800.0)
         yield from pointer.move(sa)
-        cached = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        cached, counts_moving = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        batches = [entry[1].batch_count for entry in overlay._frames.values()]
 
         # every frame built again: empty the frame cache before each redraw
         def clearing():
@@ -861,13 +870,19 @@ def gui_bench():
 
         clearing.on = True
         bpy.app.timers.register(clearing, first_interval=0.0)
-        rebuilt = yield from _timed_glide(editor, pointer, overlay, sb, sa, 60)
+        rebuilt, counts_rebuilt = yield from _timed_glide(editor, pointer, overlay, sb, sa, 60)
         clearing.on = False
         yield 0.2
-        batches = [entry[1].batch_count for entry in overlay._frames.values()]
+        # before issue 11: the overlay built at every redraw, one batch per run of one colour
+        overlay.legacy_drawing = True
+        legacy, _ = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        overlay.legacy_drawing = False
         REPORT["bench"][name] = {
             "moving": _stats(cached),
+            "moving_frames": counts_moving,
             "rebuilt": _stats(rebuilt),
+            "rebuilt_frames": counts_rebuilt,
+            "before": _stats(legacy),
             "batches": batches,
             "lines": sum(len(s.lines) for s in settings.line_sets),
             "edge_points": sum(len(ln.edge_points) for s in settings.line_sets for ln in s.lines),

@@ -14,7 +14,16 @@ from dataclasses import replace
 import bpy
 
 from ..ui.batching import pack_overlay
-from ..ui.overlay import GRID_COLOR, Overlay, build_overlay, default_extent, target_label, union_extent
+from ..ui.overlay import (
+    GRID_COLOR,
+    Overlay,
+    build_overlay,
+    default_extent,
+    expand,
+    hover_overlay,
+    target_label,
+    union_extent,
+)
 from ..ui.tool import MarkingTool
 from .live import marks_revision, once_per_change
 
@@ -181,6 +190,7 @@ class Frame:
     def draw(self, viewport):
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
+        started = time.perf_counter()
         for kind, width, batch in self.batches:
             if kind == "LINES":
                 line_shader.bind()
@@ -190,14 +200,22 @@ class Frame:
             else:
                 tri_shader.bind()
                 batch.draw(tri_shader)
+        # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
+        _gl_time[0] += time.perf_counter() - started
         for x, y, text, size, color in self.labels:
             _draw_text(text, x, y, size, color)
 
 
 # The last frame drawn per Image Editor area: {area pointer: (key, Frame)}.
 _frames = {}
-# Python time of the last draw callbacks, seconds (bench/overlay_timing.md reads them in the real GUI).
+# Python time of the last draw callbacks, seconds, and how many frames were built or drawn again from the
+# cache (bench/overlay_timing.md reads them in the real GUI).
 timings = []
+gl_timings = []  # of each callback, the part spent in Frame.draw's batch.draw calls
+_gl_time = [0.0]
+frame_counts = {"built": 0, "reused": 0}
+# The benchmark's "before": build the overlay at every redraw and draw it one batch per run of one colour.
+legacy_drawing = False
 _TIMINGS_KEPT = 2000
 
 
@@ -212,7 +230,7 @@ def draw_overlay_per_run(overlay, transform, viewport, ui_scale=1.0):
     bench/overlay_timing.md)."""
     # consecutive segments with the same colour and width go into one batch; order is kept
     batch, key = [], None
-    for seg in overlay.segments:
+    for seg in expand(overlay.segments):
         k = (seg.color, seg.width)
         if k != key and batch:
             _draw_lines(batch, key[0], key[1] * ui_scale, viewport)
@@ -223,7 +241,7 @@ def draw_overlay_per_run(overlay, transform, viewport, ui_scale=1.0):
         _draw_lines(batch, key[0], key[1] * ui_scale, viewport)
     # consecutive filled discs of one colour go into one batch too (hundreds of edge points)
     tris, key = [], None
-    for disc in overlay.discs:
+    for disc in expand(overlay.discs):
         c = transform.to_region(*disc.center)
         if disc.filled:
             if disc.color != key and tris:
@@ -467,11 +485,14 @@ def draw_callback():
     """The Image Editor's POST_PIXEL handler: marks, solution and tool feedback for the shown image."""
     context = bpy.context
     started = time.perf_counter()
+    _gl_time[0] = 0.0
     try:
         _draw(context)
         timings.append(time.perf_counter() - started)
+        gl_timings.append(_gl_time[0])
         if len(timings) > _TIMINGS_KEPT:
             del timings[: len(timings) - _TIMINGS_KEPT]
+            del gl_timings[: len(gl_timings) - _TIMINGS_KEPT]
     except Exception as err:  # noqa: BLE001 - a draw handler must never raise: it would spam every redraw
         if len(draw_errors) < 20:
             draw_errors.append(f"{type(err).__name__}: {err}")
@@ -512,7 +533,13 @@ def _draw(context):
     # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
     # Everything but the cursor decides what is drawn; the cursor's own marks (the cross, the set's name,
     # the loupe) are drawn apart, so that moving the mouse redraws a cached frame.
-    still = replace(preview, cursor=None) if preview is not None else None
+    # The hover highlight is drawn on top of the cached frame (hover_overlay): gliding over many lines
+    # changes the hovered line at every motion, and the rest of the frame with it would be built again.
+    still = (
+        replace(preview, cursor=None, hover=None) if preview is not None and preview.drag is None else None
+    )
+    if preview is not None and preview.drag is not None:
+        still = replace(preview, cursor=None)
     spacing = 3.0 * ui_scale * transform.pixel_size
     key = (
         id(marks),
@@ -528,6 +555,9 @@ def _draw(context):
     )
     slot = context.area.as_pointer()
     cached = _frames.get(slot)
+    if legacy_drawing:
+        _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
+        return
     if cached is None or cached[0] != key:
         overlay = build_overlay(
             marks,
@@ -543,6 +573,9 @@ def _draw(context):
             _frames.clear()
         # the entry holds the marks and edge points whose ids are in the key, so no other object gets them
         cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), (marks, edge_points))
+        frame_counts["built"] += 1
+    else:
+        frame_counts["reused"] += 1
     frame = cached[1]
     overlay = frame.overlay
     overlay.cursor = preview.cursor if preview is not None else None
@@ -550,6 +583,8 @@ def _draw(context):
     gpu.state.blend_set("ALPHA")
     try:
         frame.draw(viewport)
+        if preview is not None and preview.drag is None and preview.hover is not None:
+            Frame(hover_overlay(marks, preview.hover), transform.affine, ui_scale).draw(viewport)
         label = target_label(marks, preview) if active else None
         if label is not None:
             x, y = transform.to_region(*label.position)
@@ -580,6 +615,39 @@ def _draw(context):
 
 
 _marks_cache = {}
+
+
+def _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing):
+    """The draw before issue 11, for the benchmark: the whole overlay built at every redraw, one batch per
+    run of one colour (the tool's hint and loupe as in _draw)."""
+    import gpu
+
+    from .tool import session, tool_options
+
+    region = context.region
+    image = context.space_data.image
+    transform = ViewTransform(region.view2d, (int(image.size[0]), int(image.size[1])))
+    ui_scale = context.preferences.system.ui_scale
+    overlay = build_overlay(
+        marks,
+        result,
+        preview,
+        extent=extent,
+        result_stale=stale,
+        edge_points=edge_points,
+        residual_magnification=magnification,
+        edge_point_spacing=spacing,
+    )
+    viewport = (region.width, region.height)
+    gpu.state.blend_set("ALPHA")
+    try:
+        draw_overlay_per_run(overlay, transform, viewport, ui_scale)
+        _draw_hud(context, overlay, session.tool.hint(marks), ui_scale, session.tool.message)
+        options = tool_options(context)
+        if options is not None and options.show_loupe and preview is not None:
+            _draw_loupe(context, image, overlay, transform, options, ui_scale)
+    finally:
+        gpu.state.blend_set("NONE")
 
 
 def _drawn_marks(image, read):

@@ -29,8 +29,8 @@ UNDER_KINDS = ("extension",)
 # Triangles per filled disc and segments per ring, by radius in screen pixels: dots need no round outline.
 SMALL_DISC_PX = 3.0
 SMALL_DISC_SIDES = 6
-DISC_SIDES = 16
-RING_SIDES = 24
+DISC_SIDES = 12
+RING_SIDES = 12  # a 4-7 px handle or marker: 12 sides look round, and software GL draws half
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,8 @@ class _Groups:
         self.col[key].append((color, count))
 
     def arrays(self, key):
+        """(pos, colour) float32 arrays of a key; a chunk's colour is one RGBA for all of its vertices or
+        an array with one RGBA per vertex."""
         pos = np.concatenate(self.pos[key]).astype(np.float32, copy=False)
         col = np.empty((len(pos), 4), dtype=np.float32)
         start = 0
@@ -174,31 +176,28 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
 
     tris = _Groups()
     rings = _Groups()
-    for disc in overlay.discs:
-        if isinstance(disc, DiscArray):
-            centers = _map(np.asarray(disc.centers, dtype=float).reshape(-1, 2), affine)
-        else:
-            centers = _map(np.asarray([disc.center], dtype=float), affine)
-        if not len(centers):
-            continue
-        radius = float(disc.radius) * ui_scale
-        if disc.filled:
-            sides = SMALL_DISC_SIDES if disc.radius < SMALL_DISC_PX else DISC_SIDES
+    for shape, centers, colors in _disc_runs(overlay.discs):
+        filled, radius, ring_width = shape
+        centers = _map(centers, affine)
+        radius *= ui_scale
+        if filled:
+            sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
             ring = radius * _circle(sides)
             # a fan of `sides` triangles per disc: (centre, ring k, ring k + 1)
             tri = np.empty((len(centers), sides, 3, 2))
             tri[:, :, 0] = centers[:, None, :]
             tri[:, :, 1] = centers[:, None, :] + ring[None, :, :]
             tri[:, :, 2] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
-            pts = tri.reshape(-1, 2)
-            tris.add(0, pts, disc.color, len(pts))
+            per_disc, key, target = 3 * sides, 0, tris
         else:
             ring = radius * _circle(RING_SIDES)
-            seg = np.empty((len(centers), RING_SIDES, 2, 2))
-            seg[:, :, 0] = centers[:, None, :] + ring[None, :, :]
-            seg[:, :, 1] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
-            pts = seg.reshape(-1, 2)
-            rings.add(-float(disc.ring_width) * ui_scale, pts, disc.color, len(pts))
+            tri = np.empty((len(centers), RING_SIDES, 2, 2))
+            tri[:, :, 0] = centers[:, None, :] + ring[None, :, :]
+            tri[:, :, 1] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
+            per_disc, key, target = 2 * RING_SIDES, -ring_width * ui_scale, rings
+        pts = tri.reshape(-1, 2)
+        color = colors if not isinstance(colors, np.ndarray) else np.repeat(colors, per_disc, axis=0)
+        target.add(key, pts, color, len(pts))
 
     for key in sorted(lines.order):
         pos, col = lines.arrays(key)
@@ -221,6 +220,40 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
             )
         )
     return out
+
+
+def _disc_runs(discs):
+    """Consecutive discs of one shape (filled, radius, ring width) as ((shape), centers (N, 2), colour):
+    one RGBA for a DiscArray, an (N, 4) array for a run of single discs (handles of several colours)."""
+    run_shape, centers, colors = None, [], []
+
+    def done():
+        if not centers:
+            return None
+        uniform = all(c == colors[0] for c in colors)
+        return (run_shape, np.asarray(centers, dtype=float), colors[0] if uniform else np.asarray(colors))
+
+    for disc in discs:
+        shape = (bool(disc.filled), float(disc.radius), float(disc.ring_width))
+        if isinstance(disc, DiscArray):
+            out = done()
+            if out is not None:
+                yield out
+            run_shape, centers, colors = None, [], []
+            pts = np.asarray(disc.centers, dtype=float).reshape(-1, 2)
+            if len(pts):
+                yield shape, pts, disc.color
+            continue
+        if shape != run_shape:
+            out = done()
+            if out is not None:
+                yield out
+            run_shape, centers, colors = shape, [], []
+        centers.append(disc.center)
+        colors.append(tuple(disc.color))
+    out = done()
+    if out is not None:
+        yield out
 
 
 def _colour_runs(segments):

@@ -32,6 +32,7 @@ import numpy as np
 from ..nvector.distortion import distort_pixels, fold_radius, radial_profile, undistort_pixels
 from ..nvector.errors import CalibrationError
 from ..nvector.pose import camera_to_pixels, scene_to_camera
+from .batching import DiscArray, SegmentArray
 from .tool import GRID_POINT_COUNT, Marks, Preview
 
 # Blender's default theme axis colours (Preferences > Themes > User Interface > Axis X/Y/Z).
@@ -126,8 +127,24 @@ class Overlay:
     cursor: tuple | None = None
 
     def of_kind(self, kind):
-        """All primitives (segments, discs, labels) whose kind is ``kind``."""
-        return [p for p in (*self.segments, *self.discs, *self.labels) if p.kind == kind]
+        """All primitives (segments, discs, labels) whose kind is ``kind``, arrays of them (the edge points)
+        as single ones."""
+        return [p for p in expand(self.segments, self.discs, self.labels) if p.kind == kind]
+
+
+def expand(*lists):
+    """The primitives of the lists in order, each SegmentArray and DiscArray as its Segments and Discs (for
+    the raster export and tests; the draw callback packs the arrays as they are)."""
+    for items in lists:
+        for p in items:
+            if isinstance(p, SegmentArray):
+                for a, b in zip(np.asarray(p.p1).tolist(), np.asarray(p.p2).tolist(), strict=True):
+                    yield Segment(tuple(a), tuple(b), p.color, p.width, p.kind)
+            elif isinstance(p, DiscArray):
+                for c in np.asarray(p.centers).tolist():
+                    yield Disc(tuple(c), p.radius, p.color, p.kind, p.filled, p.ring_width)
+            else:
+                yield p
 
 
 @dataclass(frozen=True)
@@ -595,6 +612,29 @@ def _add_target_label(out, marks, preview, style):
         out.labels.append(label)
 
 
+def hover_overlay(marks, hover, style=Style()):
+    """The highlight of what the cursor is over, as an :class:`Overlay` to draw on top of the overlay built
+    without it: the hovered line wider, or the hovered handle filled white. The draw callback keeps the
+    rest of the frame cached while the hover moves from line to line."""
+    out = Overlay()
+    if hover is None or marks.mode != "LINES" or hover.set_index is None:
+        return out
+    if not (0 <= hover.set_index < len(marks.line_sets)):
+        return out
+    line_set = marks.line_sets[hover.set_index]
+    if hover.line_index is None or not 0 <= hover.line_index < len(line_set.lines):
+        return out
+    x1, y1, x2, y2 = line_set.lines[hover.line_index]
+    if hover.kind == "LINE":
+        out.segments.append(
+            Segment((x1, y1), (x2, y2), axis_color(line_set.axis), style.hover_line_width, "line")
+        )
+    elif hover.kind == "ENDPOINT":
+        co = (x2, y2) if hover.endpoint else (x1, y1)
+        out.discs.append(Disc(co, style.handle_radius + 1.5, WHITE, "handle", filled=True))
+    return out
+
+
 def target_label(marks, preview, style=Style()):
     """The :class:`Label` next to the cursor (lines mode, the marking tool active): the set the next line
     goes to (its name in its axis colour), or, while a line of another set is being moved, which line that
@@ -679,26 +719,17 @@ def _add_edge_points(out, marks, edge_points, preview, magnification, spacing, s
             continue
         pts, res = pts[keep], res[keep]
         feet, tips = residual_ticks(pts, res, marks.line(s, j), magnification)
-        for foot, tip in zip(feet, tips, strict=True):
-            if abs(tip[0] - foot[0]) + abs(tip[1] - foot[1]) > 1e-9:
-                out.segments.append(
-                    Segment(
-                        (float(foot[0]), float(foot[1])),
-                        (float(tip[0]), float(tip[1])),
-                        RESIDUAL_COLOR,
-                        style.residual_width,
-                        "edge_residual",
-                    )
-                )
-        for point in pts[spaced_along(pts, marks.line(s, j), spacing)]:
-            out.discs.append(
-                Disc(
-                    (float(point[0]), float(point[1])),
-                    style.edge_point_radius,
-                    EDGE_POINT_COLOR,
-                    "edge_point",
+        # thousands of them: one array primitive per line and kind (ui.batching), not an object each
+        ticked = np.abs(tips - feet).sum(axis=1) > 1e-9 if len(feet) else np.zeros(0, dtype=bool)
+        if ticked.any():
+            out.segments.append(
+                SegmentArray(
+                    feet[ticked], tips[ticked], RESIDUAL_COLOR, style.residual_width, "edge_residual"
                 )
             )
+        dots = pts[spaced_along(pts, marks.line(s, j), spacing)]
+        if len(dots):
+            out.discs.append(DiscArray(dots, style.edge_point_radius, EDGE_POINT_COLOR, "edge_point"))
 
 
 def _dragged(preview):

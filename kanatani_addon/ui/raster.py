@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .overlay import RESIDUAL_MAGNIFICATION, Style, build_overlay, clip_segment, default_extent
+from .overlay import RESIDUAL_MAGNIFICATION, Style, build_overlay, clip_segment, default_extent, expand
 
 # What the overlay draws from a result: with lens distortion these are curves, runs of short connected
 # segments, which are drawn as one stroke (no double blending where two pieces meet).
@@ -263,13 +263,13 @@ def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
     def at(p):
         return (p[0] + ox, p[1] + oy)
 
-    for run in _runs(overlay.segments):
+    for run in _runs(list(expand(overlay.segments))):
         width, color = max(run[0].width * scale, 0.75), run[0].color
         if len(run) == 1:
             draw_segment(canvas, at(run[0].p1), at(run[0].p2), width, color)
         else:
             draw_polyline(canvas, [at(run[0].p1)] + [at(seg.p2) for seg in run], width, color)
-    for disc in overlay.discs:
+    for disc in expand(overlay.discs):
         draw_disc(
             canvas, at(disc.center), disc.radius * scale, disc.color, disc.filled, disc.ring_width * scale
         )

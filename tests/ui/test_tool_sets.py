@@ -148,3 +148,19 @@ def test_flagged_and_excluded_lines_are_drawn_apart():
     assert ov.build_overlay(marks, result, result_stale=True).of_kind("flagged") == []
     # line tests of other marks (another count of lines) are ignored
     assert ov.flagged_lines({"line_tests": {"x": {"lines": [bad]}}}, marks) == {}
+
+
+def test_the_hover_highlight_is_drawn_apart_from_the_cached_frame():
+    from kanatani_addon.ui.tool import Hit
+
+    marks = two_sets()
+    line = ov.hover_overlay(marks, Hit("LINE", 0, 1))
+    assert [(s.p1, s.p2, s.width, s.color) for s in line.segments] == [
+        ((100.0, 200.0), (300.0, 230.0), ov.Style().hover_line_width, ov.axis_color("X"))
+    ]
+    handle = ov.hover_overlay(marks, Hit("ENDPOINT", 1, 0, 1))
+    assert [(d.center, d.filled, d.color) for d in handle.discs] == [((420.0, 300.0), True, ov.WHITE)]
+    assert (
+        ov.hover_overlay(marks, None).segments == []
+        and ov.hover_overlay(marks, Hit("LINE", 5, 0)).segments == []
+    )
