@@ -330,8 +330,13 @@ def _tool_id():
 
 def _wrap(text, context=None):
     """``text`` as label rows (each with an icon or a blank one) that fit the sidebar's width as it is
-    drawn, measured with the UI font (text_rows.py; ui/text.py)."""
-    return text_rows(text, context or bpy.context, icon=True)
+    drawn, measured with the UI font (text_rows.py; ui/text.py), with room for a box's padding (most of
+    these rows are in one)."""
+    return text_rows(text, context or bpy.context, icon=True, indent_px=BOX_PADDING_PX)
+
+
+# A box's padding on both sides, pixels at a UI scale of 1 (measured on the real sidebar, Blender 4.3).
+BOX_PADDING_PX = 18.0
 
 
 class KANATANI_PT_line_sets(_ImagePanel, Panel):
