@@ -154,7 +154,9 @@ def test_which_fused_uncertainty_is_shown(extension):
         ],
     )
     shown = panels.fusion_lines(warned, *operators.fused_interval(warned))
-    assert shown[3] == ("The focal lengths disagree more than their", "ERROR")
+    # the sentence in rows that fit the sidebar (text_rows), the first with the warning icon
+    assert shown[3][1] == "ERROR" and shown[3][0].startswith("The focal lengths disagree")
+    assert " ".join(text for text, _icon in shown[3:]) == warned["warnings"][0]
     assert all(icon == "BLANK1" for _text, icon in shown[4:]) and len(shown) > 4
 
 

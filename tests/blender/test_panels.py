@@ -289,7 +289,8 @@ def test_grid_mode_shows_the_numbering_and_the_next_point(scene, panels):
     assert "Next: click P3" in text
     assert "P9  not marked" in text
     main = shown["KANATANI_PT_image"]
-    assert "P3, P4, P5, P6, P7, P8, P9 are not" in main.text()  # what is missing, in plain words
+    # what is missing, in plain words (in rows that fit the sidebar)
+    assert "P3, P4, P5, P6, P7, P8, P9 are not" in " ".join(main.text().split("\n"))
     assert ("set", "alert", False) in main.log  # still marking: information, not an alarm
     assert "Not solved yet" in shown["KANATANI_PT_result"].text()
     image = load_sample("board")
