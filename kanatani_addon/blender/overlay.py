@@ -16,7 +16,6 @@ import bpy
 from ..ui.batching import pack_overlay
 from ..ui.overlay import (
     GRID_COLOR,
-    Overlay,
     build_overlay,
     default_extent,
     expand,
@@ -404,22 +403,28 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     gpu.state.scissor_test_set(True)
     gpu.state.scissor_set(int(region.x + x), int(region.y + y), int(size), int(size))
     try:
-        # the marks near the cursor, magnified: one batch per kind as in the main view
+        # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
         near = half * 1.5
-        radius = (2.0 * zoom if zoom < 4 else 6.0 * ui_scale) / ui_scale
-        inset = Overlay()
         for seg in overlay.segments:
             if seg.kind in _LOUPE_SEGMENTS and _near_segment(seg, cursor, near):
-                inset.segments.append(replace(seg, width=max(1.0, seg.width * 0.75)))
+                _draw_lines(
+                    [to_loupe(*seg.p1), to_loupe(*seg.p2)],
+                    seg.color,
+                    max(1.0, seg.width * 0.75) * ui_scale,
+                    viewport,
+                )
         for disc in overlay.discs:
             if (
                 disc.kind in _LOUPE_DISCS
                 and abs(disc.center[0] - cursor[0]) < near
                 and abs(disc.center[1] - cursor[1]) < near
             ):
-                inset.discs.append(replace(disc, radius=radius, filled=False, ring_width=1.0))
-        affine = (zoom, cx - cursor[0] * zoom, -zoom, cy + cursor[1] * zoom)
-        Frame(inset, affine, ui_scale).draw(viewport)
+                _draw_lines(
+                    _ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
+                    disc.color,
+                    1.0 * ui_scale,
+                    viewport,
+                )
     finally:
         gpu.state.scissor_test_set(False)
     arm, hole = 14.0 * ui_scale, 3.0 * ui_scale
