@@ -425,8 +425,8 @@ class KANATANI_OT_mark_set_key(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        image = editor_image(context)
-        return image is not None and image.kanatani.mode == "LINES"
+        # (in grid mode the tool ignores the keys: the event passes through)
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         return self.execute(context)

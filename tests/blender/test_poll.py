@@ -79,6 +79,7 @@ IMAGE_OPERATORS = (
     "mark_tool",
     "mark_hover",
     "mark_delete",
+    "mark_set_key",
     "mark_place_reference",
 )
 SCENE_OPERATORS = ("load_sample", "import_fspy", "fuse_focal", "relative_motion")
@@ -218,7 +219,7 @@ def test_outside_an_image_editor_scripts_name_the_image(scene):
         if name.startswith("mark_"):
             continue  # the marking tool's operators only work in the Image Editor
         assert getattr(bpy.ops.kanatani, name).poll(), name
-    for name in ("mark_tool", "mark_hover", "mark_delete", "mark_place_reference"):
+    for name in ("mark_tool", "mark_hover", "mark_delete", "mark_set_key", "mark_place_reference"):
         assert not getattr(bpy.ops.kanatani, name).poll(), name
     # and execute() still refuses with a sentence
     with pytest.raises(RuntimeError, match="No image: open the photo in the Image Editor first"):
