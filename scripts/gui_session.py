@@ -41,7 +41,7 @@ WATCHDOG_S = 200.0
 def parse_args():
     argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
     ap = argparse.ArgumentParser(prog="gui_session.py")
-    ap.add_argument("--mode", choices=("prepare", "test", "screenshots"), required=True)
+    ap.add_argument("--mode", choices=("prepare", "test", "screenshots", "sets", "bench"), required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--zip", default="")
     ap.add_argument("--sample", default="opencv_chessboard/left11")
@@ -633,6 +633,276 @@ def gui_screenshots():
     REPORT["done"] = True
 
 
+# --- drawing goes where it is meant (issue 11) ------------------------------------------------------------
+
+
+def gui_sets():
+    """A drag that starts 5 screen px from another set's line end draws a new line in the active set and
+    leaves that line alone; the keys 1 / 2 / 3 pick the X / Y / Z set, also in the middle of a drag; a
+    screenshot of the sidebar at its default width (the panel texts wrapped)."""
+    tool = installed("kanatani_addon.blender.tool")
+    overlay = installed("kanatani_addon.blender.overlay")
+    yield 1.0
+    path = os.path.join(ROOT, "samples", "board", "board.png")
+    image = bpy.data.images.load(path, check_existing=False)
+    image.name = "gui_sets"
+    editor = Editor(image)
+    yield 0.5
+    with editor.override():
+        bpy.ops.image.view_all(fit_view=True)
+        bpy.ops.wm.tool_set_by_id(name=tool.TOOL_ID, space_type="IMAGE_EDITOR")
+    yield 0.8
+    pointer = Pointer(editor)
+    REPORT["pixel_size"] = editor.transform().pixel_size
+    settings = image.kanatani
+
+    # an X line, then a Y set (active)
+    (sa, _), (sb, _) = editor.screen_of(300.0, 300.0), editor.screen_of(900.0, 260.0)
+    yield from pointer.drag(sa, sb)
+    with editor.override():
+        bpy.ops.kanatani.add_line_set(image_name=image.name, axis="Y")
+    yield 0.3
+    x_line = lines_of(image)[0][0] if lines_of(image) and lines_of(image)[0] else None
+    check("an X line and an active Y set", x_line is not None and settings.active_set_index == 1)
+    if x_line is None:
+        return
+    # start 5 screen px below the X line's end (the handle is drawn 4 px wide), drag down
+    end, _ = editor.screen_of(x_line[2], x_line[3])
+    start, stop = (end[0], end[1] + 5), (end[0] + 30, end[1] + 300)
+    yield from pointer.drag(start, stop)
+    stored = lines_of(image)
+    check(
+        "a drag 5 screen px from the X line's end draws a new Y line",
+        [len(ln) for ln in stored] == [1, 1] and settings.active_set_index == 1,
+        counts=[len(ln) for ln in stored],
+        active=settings.active_set_index,
+    )
+    check("the X line is untouched", stored[0][0] == x_line, stored=list(stored[0][0]), before=list(x_line))
+    # on the handle (2 px off its centre) the press still grabs it, and the Y set stays active
+    start, stop = (end[0] + 2, end[1] - 1), (end[0] + 22, end[1] + 14)
+    yield from pointer.drag(start, stop)
+    stored = lines_of(image)
+    check(
+        "a press on the handle moves the X line's end; Y stays the active set",
+        [len(ln) for ln in stored] == [1, 1] and stored[0][0] != x_line and settings.active_set_index == 1,
+        counts=[len(ln) for ln in stored],
+        active=settings.active_set_index,
+    )
+
+    # the keys: 1 picks X, 3 makes and picks a Z set, and 2 in the middle of a drag sends that line to Y
+    away, _ = editor.screen_of(640.0, 700.0)
+    yield from pointer.move(away)
+    yield from pointer.key("1", lambda: settings.active_set_index == 0)
+    check("key 1 picks the X set", settings.active_set_index == 0, active=settings.active_set_index)
+    yield from pointer.key("3", lambda: len(settings.line_sets) == 3 and settings.active_set_index == 2)
+    check(
+        "key 3 makes a Z set and picks it",
+        [s.axis for s in settings.line_sets] == ["X", "Y", "Z"] and settings.active_set_index == 2,
+        axes=[s.axis for s in settings.line_sets],
+        active=settings.active_set_index,
+    )
+    (sa, _), (sb, _) = editor.screen_of(200.0, 800.0), editor.screen_of(600.0, 900.0)
+    yield from pointer.move(sa)
+    yield from pointer.press()
+    yield from pointer.glide(sa, (sa[0] + 80, sa[1] + 20))
+    yield from pointer.key("2", lambda: tool.session.tool.preview(tool.image_marks(image)).set_index == 1)
+    yield from pointer.glide((sa[0] + 80, sa[1] + 20), sb)
+    yield from pointer.release()
+    counts = [len(ln) for ln in lines_of(image)]
+    check(
+        "key 2 during a drag sends the line to the Y set",
+        counts == [1, 2, 0] and settings.active_set_index == 1,
+        counts=counts,
+        active=settings.active_set_index,
+    )
+    # the receiving set is named next to the cursor: the hint names it too
+    with editor.override():
+        hint = tool.session.tool.hint(tool.image_marks(image))
+    check("the hint names the receiving set", "add a line to 'Y lines' (Y" in hint, hint=hint)
+    check("the overlay drew without errors", overlay.draw_errors == [], errors=list(overlay.draw_errors))
+
+    # the sidebar at its default width, with a solved three-set sample (long warnings)
+    editor.space.show_region_ui = True
+    before = set(bpy.data.images.keys())
+    with editor.override():
+        bpy.ops.kanatani.load_sample(sample=ARGS.sample)
+    new = [n for n in bpy.data.images.keys() if n not in before]
+    if new:
+        editor.image = bpy.data.images[new[0]]
+        editor.space.image = editor.image
+        with editor.override():
+            bpy.ops.kanatani.solve(image_name=editor.image.name)
+            bpy.ops.image.view_all(fit_view=True)
+    ui = editor.sidebar
+    ui.active_panel_category = "Calibrate"
+    yield 0.8
+    height = editor.window.height
+    crop = f"{ui.width}x{ui.height}+{ui.x}+{height - ui.y - ui.height}"
+    REPORT["sidebar"] = {"width": ui.width, "ui_scale": bpy.context.preferences.system.ui_scale}
+    inside = (ui.x + 10, height - ui.y - 40)
+    # (over the sidebar the tool sees no motion: no confirmation to wait for)
+    yield from xdotool(f"xdotool mousemove {inside[0]} {inside[1]}")
+    for name, scroll in (("sidebar_top", 0), ("sidebar_result", 4 * ARGS.panel_scroll)):
+        if scroll:
+            yield from xdotool(f"xdotool click --repeat {scroll} --delay 60 5")
+            yield 0.8
+        full = os.path.join(ARGS.out, f"{name}_screen.png")
+        yield from screenshot(full)
+        proc = subprocess.Popen(
+            ["convert", full, "-crop", crop, "+repage", os.path.join(ARGS.out, f"{name}.png")]
+        )
+        while proc.poll() is None:
+            yield 0.1
+    check("Blender confirmed every pointer step", not pointer.stalls, stalls=pointer.stalls)
+    REPORT["done"] = True
+
+
+# --- the overlay's draw time (bench/overlay_timing.md) ----------------------------------------------------
+
+
+def _synthetic_marks(image, per_set, snapped, rng):
+    """``per_set`` lines in each of X, Y, Z on the board image, as lines of a camera with known geometry
+    are not needed here: the draw callback's cost depends on what is drawn, not on where. With ``snapped``
+    every line carries 120 edge points with residuals, as the snap stores them."""
+    import numpy as np
+
+    edge_marks = installed("kanatani_addon.blender.edge_marks")
+    snap_ops = installed("kanatani_addon.blender.snap_ops")
+    settings = image.kanatani
+    settings.line_sets.clear()
+    width, height = image.size
+    vps = {
+        "X": (-2.0 * width, 0.45 * height),
+        "Y": (3.0 * width, 0.55 * height),
+        "Z": (0.5 * width, -4.0 * height),
+    }
+    for axis, vp in vps.items():
+        line_set = settings.line_sets.add()
+        line_set.axis = axis
+        line_set.name = f"{axis} lines"
+        for _ in range(per_set):
+            # a segment on a line through the vanishing point, inside the image
+            c = np.array([rng.uniform(0.15, 0.85) * width, rng.uniform(0.15, 0.85) * height])
+            d = c - np.array(vp)
+            d /= np.linalg.norm(d)
+            half = rng.uniform(0.1, 0.3) * min(width, height)
+            p1, p2 = c - half * d, c + half * d
+            line = line_set.lines.add()
+            line.p1, line.p2 = p1.tolist(), p2.tolist()
+            if snapped:
+                t = np.linspace(0.0, 1.0, 120)[:, None]
+                normal = np.array([-d[1], d[0]])
+                res = rng.normal(scale=0.3, size=120)
+                pts = p1 + t * (p2 - p1) + res[:, None] * normal
+                edge_marks.set_edge_points(line, pts, endpoints=[*p1, *p2], kind="step")
+                snap = line.edge_snap
+                snap.segment = snap_ops._line_segment(line)
+                snap.kind = "step"
+                snap.data = json.dumps(
+                    {"edge_points": pts.tolist(), "residuals": res.tolist(), "endpoints": [*p1, *p2]}
+                )
+                snap.is_snapped = True
+
+
+def _timed_glide(editor, pointer, overlay, a, b, steps):
+    """Move the pointer from a to b in ``steps`` hops (the loupe follows); the draw callback's times and
+    how many frames were built and drawn from the cache."""
+    del overlay.timings[:]
+    del overlay.gl_timings[:]
+    overlay.frame_counts.update(built=0, reused=0)
+    yield from pointer.glide(a, b, steps=steps)
+    yield 0.3
+    counts = dict(overlay.frame_counts)
+    # the callback's time without its batch.draw calls (software GL rasterises inside them)
+    counts["without_batch_draw"] = _stats(
+        [t - g for t, g in zip(overlay.timings, overlay.gl_timings, strict=False)]
+    )
+    return list(overlay.timings), counts
+
+
+def _stats(times):
+    import numpy as np
+
+    t = np.sort(np.asarray(times)) * 1e3
+    if not len(t):
+        return None
+    return {
+        "frames": int(len(t)),
+        "median_ms": float(np.median(t)),
+        "p90_ms": float(t[int(0.9 * (len(t) - 1))]),
+        "max_ms": float(t[-1]),
+    }
+
+
+def gui_bench():
+    """The draw callback's Python time in the real GUI: 30 snapped lines with edge points shown and a lens,
+    and 300 lines; while the pointer moves over the image with the tool and the loupe (cached frames),
+    and with every frame built again (the cache emptied before each redraw: what a drag or a zoom costs)."""
+    import numpy as np
+
+    tool = installed("kanatani_addon.blender.tool")
+    overlay = installed("kanatani_addon.blender.overlay")
+    yield 1.0
+    path = os.path.join(ROOT, "samples", "board", "board.png")
+    image = bpy.data.images.load(path, check_existing=False)
+    image.name = "gui_bench"
+    editor = Editor(image)
+    editor.space.show_region_ui = False
+    yield 0.5
+    with editor.override():
+        bpy.ops.image.view_all(fit_view=True)
+        bpy.ops.wm.tool_set_by_id(name=tool.TOOL_ID, space_type="IMAGE_EDITOR")
+    yield 0.8
+    pointer = Pointer(editor)
+    rng = np.random.default_rng(11)
+    REPORT["bench"] = {}
+    cases = (("30 snapped lines, edge points, lens", 10, True, -0.05), ("300 lines", 100, False, 0.0))
+    for name, per_set, snapped, k1 in cases:
+        settings = image.kanatani
+        settings.live_solve = False
+        _synthetic_marks(image, per_set, snapped, rng)
+        settings.lens_k1 = k1
+        image.kanatani_snap.show_edge_points = snapped
+        with editor.override():
+            bpy.ops.kanatani.solve(image_name=image.name)
+        editor.redraw()
+        yield 0.5
+        (sa, _), (sb, _) = editor.screen_of(200.0, 200.0), editor.screen_of(1100.0, 800.0)
+        yield from pointer.move(sa)
+        cached, counts_moving = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        batches = [entry[1].batch_count for entry in overlay._frames.values()]
+
+        # every frame built again: empty the frame cache before each redraw
+        def clearing():
+            overlay._frames.clear()
+            return 0.0 if clearing.on else None
+
+        clearing.on = True
+        bpy.app.timers.register(clearing, first_interval=0.0)
+        rebuilt, counts_rebuilt = yield from _timed_glide(editor, pointer, overlay, sb, sa, 60)
+        clearing.on = False
+        yield 0.2
+        # before issue 11: the overlay built at every redraw, one batch per run of one colour
+        overlay.legacy_drawing = True
+        legacy, _ = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        overlay.legacy_drawing = False
+        REPORT["bench"][name] = {
+            "moving": _stats(cached),
+            "moving_frames": counts_moving,
+            "rebuilt": _stats(rebuilt),
+            "rebuilt_frames": counts_rebuilt,
+            "before": _stats(legacy),
+            "batches": batches,
+            "lines": sum(len(s.lines) for s in settings.line_sets),
+            "edge_points": sum(len(ln.edge_points) for s in settings.line_sets for ln in s.lines),
+            "solved": bool(settings.result_json),
+            "error": settings.error,
+        }
+        check(f"bench: {name} measured", bool(cached) and bool(rebuilt), **REPORT["bench"][name])
+    check("the overlay drew without errors", overlay.draw_errors == [], errors=list(overlay.draw_errors))
+    REPORT["done"] = True
+
+
 # --- driver -----------------------------------------------------------------------------------------------
 
 
@@ -664,4 +934,4 @@ elif MODULE not in bpy.context.preferences.addons:
     REPORT["errors"].append("the extension is not enabled; run the prepare mode first")
     bpy.app.timers.register(lambda: quit_blender(), first_interval=0.5)
 else:
-    run_steps(gui_test() if ARGS.mode == "test" else gui_screenshots())
+    run_steps({"test": gui_test, "sets": gui_sets, "bench": gui_bench}.get(ARGS.mode, gui_screenshots)())

@@ -202,11 +202,12 @@ def test_line_sets_with_a_result(scene, panels):
         "Field of view",
         "Camera  (",
         "Rotation",
-        "X\u2013Y angle",
         "Noise",
         "Principal point",
     ):
         assert fragment in text, fragment
+    # two sets with an estimated focal length are perpendicular by construction: no check shown (issue 11)
+    assert "X\u2013Y angle" not in text
     result = json.loads(image.kanatani.result_json)
     assert f"{result['focal_px']:.1f} px" in text
     assert "35.00 mm" in text  # 1244.44 px on the default 36 mm sensor
@@ -236,7 +237,11 @@ def test_ui_lists_draw_items(scene, panels):
     panels.KANATANI_UL_lines.draw_item(
         None, None, layout, line_set, line_set.lines[0], 0, line_set, "active_line_index", 0
     )
-    assert "\u2192" in layout.text()
+    line = line_set.lines[0]
+    length = ((line.p2[0] - line.p1[0]) ** 2 + (line.p2[1] - line.p1[1]) ** 2) ** 0.5
+    assert f"{length:.0f} px" in layout.text()
+    # the exclude toggle is on every row
+    assert ("prop", "KANATANI_PG_line", "exclude") in layout.log
 
 
 def test_edge_point_lines_say_so(scene, panels):
@@ -249,7 +254,11 @@ def test_edge_point_lines_say_so(scene, panels):
     )
     assert "9 pts" in layout.text()
     text = _shown(panels, _context(image))["KANATANI_PT_line_sets"].text()
-    assert "Fitted to 9 edge points (0.14 px RMS);\nmoving an endpoint makes it a two-point\nline." in text
+    # the sentence in rows that fit the sidebar (text_rows: the region's width, measured with blf)
+    assert "Fitted to 9 edge points (0.14 px RMS); moving an endpoint makes it a two-point line." in " ".join(
+        text.split("\n")
+    )
+    assert "Fitted to 9 edge points" in text.split("\n")[1]
     bpy.ops.kanatani.move_endpoint(
         image_name=image.name, set_index=0, line_index=0, endpoint=0, co=(417.0, 61.0)
     )
@@ -280,7 +289,8 @@ def test_grid_mode_shows_the_numbering_and_the_next_point(scene, panels):
     assert "Next: click P3" in text
     assert "P9  not marked" in text
     main = shown["KANATANI_PT_image"]
-    assert "P3, P4, P5, P6, P7, P8, P9 are not" in main.text()  # what is missing, in plain words
+    # what is missing, in plain words (in rows that fit the sidebar)
+    assert "P3, P4, P5, P6, P7, P8, P9 are not" in " ".join(main.text().split("\n"))
     assert ("set", "alert", False) in main.log  # still marking: information, not an alarm
     assert "Not solved yet" in shown["KANATANI_PT_result"].text()
     image = load_sample("board")
@@ -311,7 +321,11 @@ def test_advice_in_plain_words(panels):
         "orthogonality_z": 4.2,
         "noise_px": 3.1,
         "camera_position": None,
-        "vanishing_points": {"x": {"image_px": [25000.0, 300.0]}, "y": {"image_px": None}},
+        "vanishing_points": {
+            "x": {"image_px": [25000.0, 300.0]},
+            "y": {"image_px": None},
+            "z": {"image_px": None},
+        },
     }
     advice = panels.result_advice(result)
     assert advice[0] == (
@@ -328,6 +342,30 @@ def test_advice_in_plain_words(panels):
         result, vanishing_points={"x": {"image_px": [1500.0, 300.0]}, "y": {"image_px": [-800.0, 350.0]}}
     )
     assert "mark more lines" in panels.result_advice(near)[0]
+
+
+def test_two_sets_have_no_orthogonality_check_and_one_scale_warning(panels):
+    # issue 11: with two sets and an estimated f, Eq. 17 makes them perpendicular: 90 degrees proves nothing
+    two = {
+        "mode": "lines",
+        "focal_px": 1000.0,
+        "focal_std_px": 5.0,
+        "focal_source": "estimated",
+        "image_size": [1000, 800],
+        "orthogonality_deg": 90.0,
+        "orthogonality_z": 4.0,
+        "camera_position": None,
+        "vanishing_points": {"x": {"image_px": [2000.0, 300.0]}, "y": {"image_px": [-900.0, 350.0]}},
+        "warnings": [
+            "No scale is given, so the camera is placed at distance 10 from the origin; add a scale."
+        ],
+    }
+    assert not panels.orthogonality_is_checked(two)
+    assert panels.result_advice(two) == []  # neither the angle nor a second scale sentence
+    assert panels.orthogonality_is_checked(dict(two, focal_source="given"))
+    assert panels.orthogonality_is_checked(dict(two, vanishing_points={"x": {}, "y": {}, "z": {}}))
+    assert panels.orthogonality_is_checked({"mode": "grid"})
+    assert any("distance to the scene" in a for a in panels.result_advice(dict(two, warnings=[])))
 
 
 def test_several_images_fusion_and_motion(scene, panels):

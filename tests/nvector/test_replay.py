@@ -84,6 +84,47 @@ ROUNDING = {
     ("sample_lens_lines", "orthogonality_z"): "noise-free lens sample: 1e-13 degrees over its 1e-13 sd",
 }
 ROUNDING_ABS = 5.0
+# Entries added after the recording (issue 11, nvector/line_test.py): every line tested against its set's
+# vanishing point, and the known noise level checked against the lines' scatter. They are new outputs, so
+# they are left out of the comparison; tests/nvector/test_line_test.py checks them.
+ADDED = {
+    "line_tests": "issue 11: the per-line tests",
+    "noise_model/line_misfit": "issue 11: the lines' residual under a known noise level",
+    "noise_model/line_misfit_dof": "issue 11: its degrees of freedom",
+    "noise_model/line_noise_inflation": "issue 11: 1 unless that residual is beyond its 99% point",
+}
+
+
+# Cases whose known noise level (given, or measured from edge points) is too small for the lines' scatter
+# about their vanishing points (beyond the 99% point): since issue 11 every uncertainty uses the lines' own
+# level there (line_test.known_noise_scale), so they are checked for that instead of against the recording.
+INFLATED = {
+    "two_yz_known_noise": "the given 0.5 px is too small for these marks",
+    "sample_opencv_left07": "the edge-point noise (snapped corners) is smaller than the lines' scatter",
+}
+
+
+def _check_inflated(want, got):
+    """The estimates as recorded, the uncertainties wider (never narrower), and the reason recorded."""
+    found = []
+    if not math.isclose(want["focal_px"], got["focal_px"], rel_tol=REL, abs_tol=ABS):
+        found.append(f"focal_px: {want['focal_px']!r} != {got['focal_px']!r}")
+    if not got["noise_model"].get("line_noise_inflation", 1.0) > 1.0:
+        found.append("the known noise level was not replaced")
+    (lo0, hi0), (lo1, hi1) = want["focal_ci95_px"], got["focal_ci95_px"]
+    if not (lo1 < lo0 and hi1 > hi0 and got["focal_std_px"] > want["focal_std_px"]):
+        found.append(f"focal_ci95_px {got['focal_ci95_px']} is not wider than {want['focal_ci95_px']}")
+    if not any("more than the known noise allows" in w for w in got["warnings"]):
+        found.append("no warning about the known noise level")
+    return found
+
+
+def _without_added(output):
+    out = dict(output)
+    out.pop("line_tests", None)
+    if isinstance(out.get("noise_model"), dict):
+        out["noise_model"] = {k: v for k, v in out["noise_model"].items() if f"noise_model/{k}" not in ADDED}
+    return out
 
 
 def _cases():
@@ -156,7 +197,10 @@ def test_replay_corpus_matches_the_recording():
             problems[name] = [f"expected the error {case['error']!r}"]
             continue
         found = []
-        _compare(name, "", case["output"], json.loads(json.dumps(got)), found)
+        if name in INFLATED:
+            found = _check_inflated(case["output"], json.loads(json.dumps(got)))
+        else:
+            _compare(name, "", case["output"], _without_added(json.loads(json.dumps(got))), found)
         if found:
             problems[name] = found[:8]
         # Later fuse/motion cases take the recorded outputs, so that one change is reported once.
