@@ -206,6 +206,14 @@ class KANATANI_OT_detect_lines(KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+def rejected_key(image):
+    """What decides the drawn rejected segments (for the overlay's frame cache): (shown, their JSON)."""
+    store = getattr(image, "kanatani_detection", None)
+    if store is None:
+        return None
+    return (bool(store.show_rejected), store.rejected_json if store.show_rejected else "")
+
+
 def rejected_segments(image):
     """(N, 4) rejected segments of the last detection when "Show Rejected Segments" is on, else None."""
     store = getattr(image, "kanatani_detection", None)
