@@ -61,6 +61,7 @@ import numpy as np
 from .errors import CalibrationError
 
 __all__ = [
+    "SnapRefused",
     "SnapResult",
     "luminance",
     "sample_bilinear",
@@ -127,6 +128,13 @@ class SnapResult:
         point_density: raw inlier points per pixel (= gamma * tau).
         rms_px: RMS perpendicular residual of the inliers, pixels.
         warnings: sentences about a doubtful measurement (curved or blurred edge, few inliers).
+        move_max_px: how far the snap moved the mark: the larger perpendicular distance of the two marked
+            endpoints from the snapped line, pixels.
+        move_mean_px: the mean of the two endpoint distances, pixels.
+        turn_deg: the angle between the marked and the snapped direction, degrees (0..90).
+        precision_px: the drawing precision the snap honoured (the band half-width at the mark's ends
+            and the least separation of two edges the user can tell apart), pixels.
+        band_px: the search band's half-width at the middle of the mark, pixels.
     """
 
     line: np.ndarray
@@ -149,6 +157,11 @@ class SnapResult:
     point_density: float
     rms_px: float
     warnings: list = field(default_factory=list)
+    move_max_px: float = 0.0
+    move_mean_px: float = 0.0
+    turn_deg: float = 0.0
+    precision_px: float = 0.0
+    band_px: float = 0.0
 
     @property
     def inlier_points(self) -> np.ndarray:
@@ -203,6 +216,28 @@ class SnapResult:
         """Signed distance (pixels) of (N, 2) points from the fitted line, positive on the side of (a, b)."""
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         return pts @ self.line[:2] + self.line[2]
+
+
+class SnapRefused(CalibrationError):
+    """The snap kept the drawn line: the edge it could mean is ambiguous, or farther than the precision.
+
+    A CalibrationError, so a caller that shows the sentence and keeps the line needs nothing else.
+
+    Attributes:
+        reason: 'ambiguous' (two edges of comparable contrast farther apart than the precision lie in the
+            band) or 'too_far' (the edge found lies farther from an end of the mark than the precision).
+        offsets_px: signed distances (pixels, along the mark's left-hand normal, at its middle) of the
+            edges concerned: the chosen one and its competitor, or the edge found.
+        kinds: their kinds ('step', 'valley', 'ridge').
+        precision_px: the precision the snap was asked to honour, pixels.
+    """
+
+    def __init__(self, message, reason, offsets_px=(), kinds=(), precision_px=0.0):
+        super().__init__(message)
+        self.reason = reason
+        self.offsets_px = tuple(float(v) for v in offsets_px)
+        self.kinds = tuple(kinds)
+        self.precision_px = float(precision_px)
 
 
 # ----------------------------------------------------------------------------------------------- image access
@@ -480,6 +515,26 @@ def _describe(segment) -> str:
     return f"the line from ({x1:.1f}, {y1:.1f}) to ({x2:.1f}, {y2:.1f})"
 
 
+_KIND_NAMES = {"step": "a step", "valley": "a dark line", "ridge": "a bright line"}
+
+
+def _ambiguous(choice, positions, what, precision) -> SnapRefused:
+    """The sentence for two competing readings of a mark (see _coarse_model)."""
+    mid = 0.5 * (positions[0] + positions[-1])
+    a, b = choice.reading, choice.competitor
+    ta, tb = float(a.offsets(mid)), float(b.offsets(mid))
+    return SnapRefused(
+        f"Two edges compete for {what}: {_KIND_NAMES[a.kind]} {abs(ta):.1f} px and {_KIND_NAMES[b.kind]} "
+        f"{abs(tb):.1f} px from it{' on opposite sides' if ta * tb < 0 else ''}, {abs(ta - tb):.1f} px "
+        f"apart, more than the {precision:.1f} px the line was drawn to; the line was kept as drawn. Zoom in "
+        "and draw it closer to the edge you mean.",
+        "ambiguous",
+        [ta, tb],
+        [a.kind, b.kind],
+        precision,
+    )
+
+
 def _no_edge(band_px, what) -> CalibrationError:
     return CalibrationError(
         f"No edge was found within {band_px:g} px of {what}; move the line onto the edge or widen the "
@@ -601,8 +656,56 @@ def _line_from_profile_frame(origin, direction, normal, slope, intercept):
     return np.array([n[0], n[1], -(n @ p0)])
 
 
-def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds, noise):
-    """Find the edge in the search wedge and decide what kind it is. Returns a _Model or None."""
+@dataclass
+class _Reading:
+    """One edge the mark may mean, found by the coarse pass, in the profile frame t = intercept + slope s.
+
+    kind is 'step', or 'valley' / 'ridge' for a thin line or a printed line between two steps (width > 0,
+    parts: the indices of those two steps among the step readings). strength is the contrast in image units
+    (the step's height, the line's shallower side), so readings of different kinds compare.
+    """
+
+    kind: str
+    slope: float
+    intercept: float
+    support: int
+    strength: float
+    polarity: int = 0
+    width: float = 0.0
+    parts: tuple = ()
+    chosen: np.ndarray | None = None  # (P,) offsets of the supporting candidates, NaN where none
+    model: _Model | None = None
+
+    def offsets(self, positions: np.ndarray) -> np.ndarray:
+        return self.intercept + self.slope * positions
+
+
+@dataclass
+class _Choice:
+    """The coarse pass's answer: the model for the fine passes, or why there is none."""
+
+    model: _Model | None
+    reading: _Reading | None = None
+    readings: list = field(default_factory=list)
+    competitor: _Reading | None = None  # set when two readings compete (the snap refuses)
+
+
+def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds, noise, precision):
+    """Find the edges the mark may mean in the search band and choose the one it means (a _Choice).
+
+    Every reading is listed first: the steps in the band (strongest first, each suppressing its
+    neighbourhood), thin printed lines (valley, ridge) and printed lines between a rising and a falling step
+    (also with edges beyond the band, for wide lines). Then the choice, in the user's terms:
+
+    - a printed line with both sides alike and flat is one reading when the mark lies in its middle
+      (within a quarter of its width plus half the precision of its centre); its edges are then not readings
+      of their own. Otherwise the line is no reading, its edges are: the user drew along one of them;
+    - the nearest reading to the mark wins (mean distance along the mark), except that a thin line or
+      printed line within `precision` of a step gives way to the step: the hand cannot tell them apart, and
+      a step is what a line in a photo usually follows;
+    - a second reading farther than `precision` from the chosen one, of comparable contrast (at least half),
+      makes the mark ambiguous: no model, the competitor is returned.
+    """
     step = COARSE_STEP_PX
     sig_step = 1.5 * STEP_SIGMA_PX
     radius = int(math.ceil(KERNEL_SIGMAS * max(max(LINE_SIGMAS_PX), sig_step) / step))
@@ -633,14 +736,19 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
     tol = 1.5
     keep = 3
     n_prof = len(positions)
+    rows = np.arange(n_prof)
+    min_support = max(4, 0.3 * n_prof)
+    mid = 0.5 * (positions[0] + positions[-1])
 
-    def fit(resp_k, mask, gain):
-        cols, vals = _candidates(resp_k, mask, keep)
+    def floor_of(resp_k, mask, gain):
         # Weak maxima are noise, quantisation or the ripple of a strong edge: only candidates of a fifth of
-        # the typical strongest response per profile take part.
-        # The ripple of a strong edge and quantisation steps are far weaker than any edge, and pixel noise
-        # gives responses of a few times its filtered level.
-        floor = max(0.2 * float(np.median(vals[:, 0])), 0.05 * float(vals.max()), 4.0 * noise * gain)
+        # the typical strongest response per profile take part, and pixel noise gives responses of a few
+        # times its filtered level.
+        _, vals = _candidates(resp_k, mask, keep)
+        return max(0.2 * float(np.median(vals[:, 0])), 0.05 * float(vals.max()), 4.0 * noise * gain)
+
+    def fit(resp_k, mask, floor):
+        cols, vals = _candidates(resp_k, mask, keep)
         return _consensus((cols - n_half) * step, vals, vals > floor, positions, tol)
 
     def profile_values(slope, intercept, offsets):
@@ -650,36 +758,65 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         cols = np.clip(cols, 0, len(t) - 1.001)
         c0 = cols.astype(int)
         f = cols - c0
-        rows = np.arange(n_prof)[:, None]
-        v = profiles[rows, c0] * (1 - f) + profiles[rows, c0 + 1] * f
+        v = profiles[rows[:, None], c0] * (1 - f) + profiles[rows[:, None], c0 + 1] * f
         return v, ok.all(axis=1)
 
     step_resp = resp[..., 0]
-    mid = 0.5 * (positions[0] + positions[-1])
-    limit = float(half_widths[np.argmin(np.abs(positions - mid))])
 
-    def polarity_of(found):
-        """+1 / -1 when the chosen step points rise / fall along the normal in 85% of the profiles, else 0."""
-        off = found[3]
-        good = np.isfinite(off)
-        cols = np.clip(np.round(off[good] / step + n_half).astype(int), 0, len(t) - 1)
-        signs = np.sign(step_resp[np.flatnonzero(good), cols])
-        positive = float(np.mean(signs > 0)) if len(signs) else 0.5
-        return 1 if positive > 0.85 else (-1 if positive < 0.15 else 0)
+    def response_signs(chosen):
+        """(P,) sign of the step response at the chosen candidates (0 where none)."""
+        good = np.isfinite(chosen)
+        cols = np.clip(np.round(np.where(good, chosen, 0.0) / step + n_half).astype(int), 0, len(t) - 1)
+        return np.where(good, np.sign(step_resp[rows, cols]), 0.0)
 
-    def thin_model(kind, sigma=None):
+    def steps_in(mask, limit, sign=0, known=()):
+        """Step readings in `mask`, strongest supported line first, each suppressing +-2.5 px around it.
+        sign: 0 for either polarity, +1 / -1 for rising / falling steps only; `known` readings are
+        suppressed from the start."""
+        abs_resp = np.abs(step_resp) if sign == 0 else sign * step_resp
+        floor = floor_of(abs_resp, mask, kernel_gain[0])
+        m = mask.copy()
+        for r in known:
+            m &= np.abs(t[None, :] - r.offsets(positions)[:, None]) > 2.5
+        out = []
+        for _ in range(limit):
+            found = fit(abs_resp, m, floor)
+            if found is None or found[2] < min_support:
+                break
+            slope, intercept, support, chosen = found[:4]
+            m &= np.abs(t[None, :] - (intercept + slope * positions)[:, None]) > 2.5
+            signs = response_signs(chosen)
+            positive = float(np.mean(signs[signs != 0] > 0)) if np.any(signs != 0) else 0.5
+            polarity = 1 if positive > 0.85 else (-1 if positive < 0.15 else 0)
+            # A step has different levels on its two sides, in the direction its response says; the flank
+            # of a thin line has the same level on both.
+            a = 2.0 * sig_step + 1.0
+            v, ok = profile_values(slope, intercept, [-a, a])
+            ok &= signs != 0
+            if np.count_nonzero(ok) < 3:
+                continue
+            height = float(np.median((v[ok, 1] - v[ok, 0]) * signs[ok]))
+            if height > 4.0 * noise:
+                out.append(_Reading("step", slope, intercept, support, height, polarity, chosen=chosen))
+        return out
+
+    def thin_reading(kind, sigma=None, slope=None, intercept=None):
         """A thin printed line: the scale-normalised second derivative, then the shape test."""
         sign = 1.0 if kind == "valley" else -1.0
         if sigma is None:
-            # Scale selection: the scale with the strongest median peak response.
-            scale = int(np.argmax(np.median(peak_by_kind[kind], axis=0)))
+            # Scale selection: the scale with the strongest median peak response in the band.
+            masked = np.where(within[..., None], sign * resp[..., 1:], 0.0)
+            scale = int(np.argmax(np.median(masked.max(axis=1), axis=0)))
         else:
             scale = int(np.argmin(np.abs(np.array(LINE_SIGMAS_PX) - sigma)))
         sigma = LINE_SIGMAS_PX[scale]
-        found = fit(sign * resp[..., 1 + scale], within, kernel_gain[1 + scale])
-        if found is None:
-            return None
-        slope, intercept, support = found[:3]
+        support = n_prof
+        if slope is None:
+            k = 1 + scale
+            found = fit(sign * resp[..., k], within, floor_of(sign * resp[..., k], within, kernel_gain[k]))
+            if found is None:
+                return None
+            slope, intercept, support = found[:3]
         a = 2.0 * sigma + 1.5
         v, ok = profile_values(slope, intercept, [-a, 0.0, a])
         if np.count_nonzero(ok) < 3:
@@ -689,111 +826,125 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         lo = float(np.median(np.minimum(dl, dr)))
         hi = float(np.median(np.maximum(dl, dr)))
         # Both sides brighter (valley) or darker (ridge) than the middle, by comparable amounts.
-        if lo > 0.5 * hi and lo > 4.0 * noise and support >= 0.4 * n_prof:
-            line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
-            return _Model(kind, line, support, sigma, width=0.0)
-        return None
+        if not (lo > 0.5 * hi and lo > 4.0 * noise and support >= 0.4 * n_prof):
+            return None
+        line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
+        return _Reading(kind, slope, intercept, support, lo, model=_Model(kind, line, support, sigma))
 
-    def printed_model(rising, falling):
-        """A printed line between a rising and a falling step found in the same profiles, or None."""
-        sp, ip, _, chosen_pos = rising[:4]
-        sn, in_, _, chosen_neg = falling[:4]
+    def printed_reading(steps, i, j):
+        """A printed line between step readings i (rising along the normal) and j (falling), or None."""
+        rising, falling = steps[i], steps[j]
+        sp, ip, sn, in_ = rising.slope, rising.intercept, falling.slope, falling.intercept
         tp, tn = ip + sp * mid, in_ + sn * mid
         width = abs(tp - tn)
-        w0, w1 = (ip - in_, sp - sn) if tn < tp else (in_ - ip, sn - sp)
-        # Both edges in the same profiles: a chessboard row has rising and falling edges too, but in
-        # alternate squares.
-        both = int(np.count_nonzero(np.isfinite(chosen_pos) & np.isfinite(chosen_neg)))
-        widths = (w0 + w1 * positions[0], w0 + w1 * positions[-1])
-        if not (
-            both >= 0.5 * n_prof
-            and abs(math.atan(sp) - math.atan(sn)) < math.radians(4.0)
-            and min(widths) >= 0.5
-            and max(widths) <= BAR_MAX_PX
-            and abs(0.5 * (tp + tn)) <= limit + 1.0
-        ):
-            return None
         kind = "valley" if tn < tp else "ridge"
         if kind not in kinds:
             return None
-        if width <= 4.0 * max(LINE_SIGMAS_PX):
-            thin = thin_model(kind)
-            if thin is not None:
-                return thin
-        if min(widths) < 2.5 * STEP_SIGMA_PX:
-            return None  # too narrow to locate by its two edges
-        # A wide line: the inside darker (valley) or brighter (ridge) than both sides.
+        w0, w1 = (ip - in_, sp - sn) if tn < tp else (in_ - ip, sn - sp)
+        widths = (w0 + w1 * positions[0], w0 + w1 * positions[-1])
+        # Both edges in the same profiles: a chessboard row has rising and falling edges too, but in
+        # alternate squares.
+        both = int(np.count_nonzero(np.isfinite(rising.chosen) & np.isfinite(falling.chosen)))
+        slope, intercept = 0.5 * (sp + sn), 0.5 * (ip + in_)
+        centre = intercept + slope * positions
+        if not (
+            both >= 0.5 * n_prof
+            and abs(math.atan(sp) - math.atan(sn)) < math.radians(4.0)
+            and min(widths) >= 1.0
+            and max(widths) <= BAR_MAX_PX
+            and np.all(np.abs(centre) <= half_widths + 1.0)
+        ):
+            return None
+        # A printed line: the inside darker (valley) or brighter (ridge) than both sides, which are alike
+        # and flat. The gap between a step and a thin line beside it is no printed line: beyond the thin
+        # line the level changes again.
         sign = 1.0 if kind == "valley" else -1.0
         a = 0.5 * width + 2.0 * STEP_SIGMA_PX + 1.5
-        slope, intercept = 0.5 * (sp + sn), 0.5 * (ip + in_)
-        v, ok = profile_values(slope, intercept, [-a, 0.0, a])
+        v, ok = profile_values(slope, intercept, [-a - 3.0, -a, 0.0, a, a + 3.0])
+        if np.count_nonzero(ok) < 3:
+            return None
         v = sign * v[ok]
-        lo = float(np.median(np.minimum(v[:, 0] - v[:, 1], v[:, 2] - v[:, 1]))) if len(v) else 0.0
-        if lo <= 4.0 * noise:
+        dl, dr = float(np.median(v[:, 1] - v[:, 2])), float(np.median(v[:, 3] - v[:, 2]))
+        lo, hi = min(dl, dr), max(dl, dr)
+        flat = max(float(np.median(np.abs(v[:, 0] - v[:, 1]))), float(np.median(np.abs(v[:, 4] - v[:, 3]))))
+        if not (lo > 4.0 * noise and lo > 0.5 * hi and flat < 0.35 * lo):
             return None
         line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
-        return _Model(
-            kind, line, both, STEP_SIGMA_PX, width=w0, width_slope=w1, origin=origin, direction=direction
-        )
+        if width <= 2.0 * max(LINE_SIGMAS_PX) + 2.0 or min(widths) < 2.5 * STEP_SIGMA_PX:
+            # Narrow enough for the thin-line filter (its response to a line of width b peaks at the middle
+            # for sigma = b / 2): the scale from the response there.
+            col = np.clip(np.round(centre / step + n_half).astype(int), 0, len(t) - 1)
+            scale = int(np.argmax(np.median(sign * resp[rows, col, 1:], axis=0)))
+            model = _Model(kind, line, both, LINE_SIGMAS_PX[scale])
+        else:
+            model = _Model(
+                kind, line, both, STEP_SIGMA_PX, width=w0, width_slope=w1, origin=origin, direction=direction
+            )
+        return _Reading(kind, slope, intercept, both, lo, width=width, parts=(i, j), model=model)
 
-    # 0. A thin line answers the second-derivative filters about twice as strongly as its edges answer the
-    # first-derivative one (0.48 against 0.27 times the contrast); a step answers both about equally. When
-    # the thin response dominates, the thin-line test comes first and usually settles the question.
-    step_peak = float(np.median(np.where(within, np.abs(step_resp), 0.0).max(axis=1)))
-    masked = np.where(within[..., None], resp[..., 1:], 0.0)
-    # Per profile and scale, the strongest dark-line and bright-line responses in the wedge: (P, scales).
-    peak_by_kind = {"valley": masked.max(axis=1), "ridge": -masked.min(axis=1)}
-    thin_peaks = {
-        k: float(np.median(peak_by_kind[k], axis=0).max()) for k in ("valley", "ridge") if k in kinds
-    }
-    if thin_peaks:
-        best_thin = max(thin_peaks, key=thin_peaks.get)
-        if thin_peaks[best_thin] > 1.3 * step_peak or "step" not in kinds:
-            early = thin_model(best_thin)
-            if early is not None and early.support >= 0.85 * n_prof:
-                return early
+    # ---- every reading
+    steps = steps_in(within, 4)
+    n_band = len(steps)
+    printed = []
+    if kinds != ("step",):
+        # The edges of wide printed lines may lie beyond the band.
+        known = list(steps)
+        steps += steps_in(wide, 2, 1, known) + steps_in(wide, 2, -1, known)
+        for i, si in enumerate(steps):
+            for j, sj in enumerate(steps):
+                if si.polarity == 1 and sj.polarity == -1:
+                    r = printed_reading(steps, i, j)
+                    if r is not None:
+                        printed.append(r)
+    thin = [r for r in (thin_reading(k) for k in ("valley", "ridge") if k in kinds) if r is not None]
+    precision = float(precision)
 
-    # 1. The strongest step-like edge in the wedge, whatever its polarity.
-    found_abs = fit(np.abs(step_resp), within, kernel_gain[0])
-    polarity = polarity_of(found_abs) if found_abs is not None else 0
-    step_found = None
-    if found_abs is not None and "step" in kinds:
-        slope, intercept, support = found_abs[:3]
-        a = 2.0 * sig_step + 1.0
-        v, ok = profile_values(slope, intercept, [-a, a])
-        if np.count_nonzero(ok) >= 3 and float(np.median(np.abs(v[ok, 1] - v[ok, 0]))) > 4.0 * noise:
-            line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
-            step_found = _Model("step", line, support, STEP_SIGMA_PX, polarity=polarity)
-    if kinds == ("step",):
-        return step_found
+    # ---- printed lines: one reading when the mark is in their middle, else their edges are the readings
+    dropped = set(range(n_band, len(steps)))  # steps beyond the band serve only as edges of printed lines
+    claimed = set()
+    readings = []
+    for r in sorted(printed, key=lambda r: abs(float(r.offsets(mid)))):
+        # A thin-line reading of the same line is the same reading.
+        gap = max(1.5, 0.25 * r.width)
+        thin = [q for q in thin if q.kind != r.kind or abs(float(q.offsets(mid) - r.offsets(mid))) > gap]
+        if abs(float(r.offsets(mid))) <= 0.25 * r.width + 0.5 * precision and not set(r.parts) & claimed:
+            readings.append(r)
+            claimed |= set(r.parts)
+    dropped |= claimed
+    readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
+    readings += thin
 
-    # 2. A printed line shows a second edge of the opposite sign close by: look for it. A step whose
-    # polarity alternates (chessboard rows) cannot be one edge of a printed line.
-    printed = None
-    strong_step = found_abs is not None and found_abs[2] >= 0.6 * n_prof
-    if strong_step and polarity != 0:
-        other = fit(-polarity * step_resp, wide, kernel_gain[0])
-        if other is not None:
-            pair = (found_abs, other) if polarity > 0 else (other, found_abs)
-            printed = printed_model(*pair)
-    elif not strong_step:
-        # Nothing in the wedge: a wide line whose edges both lie outside it, or a faint thin line.
-        rising, falling = fit(step_resp, wide, kernel_gain[0]), fit(-step_resp, wide, kernel_gain[0])
-        if rising is not None and falling is not None:
-            printed = printed_model(rising, falling)
-    if printed is None and (step_found is None or "step" not in kinds):
-        for kind in [k for k in ("valley", "ridge") if k in kinds]:
-            printed = thin_model(kind)
-            if printed is not None:
-                break
+    def in_band(r):
+        return r.support >= min_support and bool(np.all(np.abs(r.offsets(positions)) <= half_widths + 0.5))
 
-    # A printed line that is broken along much of the mark is believed only when no step explains the image
-    # better: the thin end squares of a chessboard column look like a dashed dark line next to the true edge.
-    if printed is None:
-        return step_found
-    if step_found is not None and step_found.support >= 1.25 * printed.support:
-        return step_found
-    return printed
+    readings = [r for r in readings if in_band(r)]
+    if not readings:
+        return _Choice(None)
+
+    def distance(r):
+        return float(np.mean(np.abs(r.offsets(positions))))
+
+    def separation(r, q):
+        return float(np.max(np.abs(r.offsets(positions) - q.offsets(positions))))
+
+    readings.sort(key=distance)
+    chosen = readings[0]
+    if chosen.kind != "step":
+        close_steps = [r for r in readings if r.kind == "step" and separation(r, chosen) <= precision]
+        if close_steps:
+            chosen = close_steps[0]
+    for r in readings:
+        if (
+            r is not chosen
+            and r.support >= max(4, 0.5 * n_prof)
+            and separation(r, chosen) > precision
+            and r.strength >= 0.5 * chosen.strength
+        ):
+            return _Choice(None, chosen, readings, competitor=r)
+    if chosen.model is None:
+        line = _line_from_profile_frame(origin, direction, normal, chosen.slope, chosen.intercept)
+        chosen.model = _Model("step", line, chosen.support, STEP_SIGMA_PX, polarity=chosen.polarity)
+    return _Choice(chosen.model, chosen, readings)
 
 
 def _pixel_noise(gray, base, normal, span):
@@ -1012,13 +1163,14 @@ def _equivalent_width(gray, line, points, sigma, sign) -> float:
 def snap_line(
     image,
     segment,
-    band_px: float = 6.0,
-    angle_tol_deg: float = 2.5,
+    band_px: float | None = None,
+    angle_tol_deg: float | None = None,
     kind: str = "auto",
     spacing_px: float = 1.0,
     end_margin_px: float | None = None,
     max_profiles: int = 600,
     min_support: float = 0.5,
+    precision_px: float | None = None,
 ) -> SnapResult:
     """Snap a marked segment to the straight edge or printed line it lies on (Sect. 7 steps 1-2, Appendix A).
 
@@ -1028,6 +1180,14 @@ def snap_line(
         segment: (4,) x1, y1, x2, y2 in pixels (top-left corner origin, pixel centres at +0.5).
         band_px: the edge is searched up to this distance from the middle of the mark ...
         angle_tol_deg: ... plus tan(angle_tol_deg) times the distance from the middle, for a turned mark.
+            Defaults: with precision_px, band_px = precision_px and angle_tol_deg = 0 (a band of constant
+            width: both ends of the mark are within the precision of the edge, so is every point between);
+            without, 6 px and 2.5 degrees.
+        precision_px: how precisely the user placed the mark, in image pixels: image pixels per screen pixel
+            at the zoom the line was drawn at, times the few screen pixels a hand is good to (at least about
+            1.5 px, for the edge's own blur). It bounds the move (an end moved farther raises SnapRefused)
+            and is the least distance between two edges the user can tell apart: two edges of comparable
+            contrast farther apart than it in the band raise SnapRefused. Default: band_px.
         kind: 'auto', 'step', 'valley' (printed line darker than the background) or 'ridge' (brighter).
         spacing_px: least distance between profiles along the line in the fine pass, pixels. Profiles are
             whole pixel rows or columns, so the spacing is a multiple of 1 / |cos| of the line's angle to
@@ -1038,10 +1198,16 @@ def snap_line(
             2 + band_px / 2, at most a quarter of the length.
         min_support: least fraction of the profiles that must find the edge.
 
+    Which edge: of the steps, thin lines and printed lines in the band, the one nearest the mark; a thin or
+    printed line within the precision of a step gives way to the step (see _coarse_model).
+
     Returns:
-        SnapResult with the fitted line, the edge points and Appendix A's eps, gamma and w.
+        SnapResult with the fitted line, the edge points, Appendix A's eps, gamma and w, and how far the
+        mark moved (move_max_px, move_mean_px, turn_deg).
 
     Raises:
+        SnapRefused (a CalibrationError): two edges compete for the mark, or the edge is beyond the
+            precision; the caller keeps the drawn line and shows the sentence.
         CalibrationError: when the segment is degenerate or outside the image, or there is no edge to snap to.
     """
     seg = np.asarray(segment, dtype=float).reshape(-1)
@@ -1049,6 +1215,13 @@ def snap_line(
         raise CalibrationError("A line to snap needs four finite numbers x1, y1, x2, y2 in pixels.")
     if kind not in ("auto", *KINDS):
         raise CalibrationError(f"Unknown edge kind {kind!r}; use 'auto', 'step', 'valley' or 'ridge'.")
+    if precision_px is not None and not (math.isfinite(precision_px) and precision_px > 0):
+        raise CalibrationError("The snap precision must be a positive number of pixels.")
+    if band_px is None:
+        band_px = float(precision_px) if precision_px is not None else 6.0
+    if angle_tol_deg is None:
+        angle_tol_deg = 0.0 if precision_px is not None else 2.5
+    precision = float(precision_px) if precision_px is not None else float(band_px)
     if not (math.isfinite(band_px) and band_px > 0) or not (0 <= angle_tol_deg < 45):
         raise CalibrationError(
             "The snap search band must be a positive number of pixels and its angle below 45 degrees."
@@ -1094,7 +1267,10 @@ def snap_line(
     base = p1[None, :] + positions[:, None] * direction[None, :]
     noise = _pixel_noise(gray, base, normal, band_px)
     kinds = KINDS if kind == "auto" else (kind,)
-    model = _coarse_model(gray, p1, direction, normal, positions, half_widths, kinds, noise)
+    choice = _coarse_model(gray, p1, direction, normal, positions, half_widths, kinds, noise, precision)
+    if choice.competitor is not None:
+        raise _ambiguous(choice, positions, what, precision)
+    model = choice.model
     if model is None or model.support < max(4, 0.3 * n_coarse):
         raise _no_edge(band_px, what)
     line = _orient(model.line, normal)
@@ -1223,6 +1399,19 @@ def snap_line(
         width_px = _equivalent_width(
             gray, line, pts[inl], model.sigma, 1.0 if model.kind == "valley" else -1.0
         )
+    # How far the mark moved: its two ends' distances from the snapped line, and the turn.
+    end_moves = np.abs(np.reshape(seg, (2, 2)) @ line[:2] + line[2])
+    turn = math.degrees(math.acos(min(1.0, abs(float(direction @ dvec)))))
+    if precision_px is not None and float(end_moves.max()) > precision + 1.0:
+        raise SnapRefused(
+            f"The edge found near {what} is {float(end_moves.max()):.1f} px from an end of it, more than the "
+            f"{precision:.1f} px the line was drawn to; the line was kept as drawn. Zoom in and draw it along "
+            "the edge you mean.",
+            "too_far",
+            [float(0.5 * (end_moves[0] + end_moves[1]))],
+            [model.kind],
+            precision,
+        )
     return SnapResult(
         line=line,
         endpoints=np.array(ends),
@@ -1244,6 +1433,11 @@ def snap_line(
         point_density=float(density),
         rms_px=rms,
         warnings=warnings,
+        move_max_px=float(end_moves.max()),
+        move_mean_px=float(end_moves.mean()),
+        turn_deg=turn,
+        precision_px=precision,
+        band_px=float(band_px),
     )
 
 

@@ -1,0 +1,565 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Does a snap keep the user's edge?  York Urban marks with endpoint noise, and renders with known edges.
+
+    python bench/snap.py                      # both checks, tables to stdout and bench/_work/snap/
+    python bench/snap.py --edges OLD.py       # the same with another edges.py (e.g. `git show REV:...`)
+    python bench/run.py --only snap           # as a section of bench/RESULTS.md
+
+1. York Urban, training half (the first half of the photos sorted by name, read in place from ../shared):
+   every labelled segment of the three Manhattan groups gets Gaussian endpoint noise of `n` px per
+   coordinate (n = 1, 2, 3; fixed seeds, several draws per level), is snapped with the precision a user of
+   that hand has (``precision_px = 2.5 n``), and the three sets are solved. A refused or failed snap keeps
+   the drawn (noisy) segment, as the add-on does. Reported: the median |f - f_true| pooled over images and
+   draws, for the labelled segments, the noisy ones and the snapped ones.
+2. Renders with known edges (numpy, anti-aliased by 8 x 8 supersampling, blurred, noisy, 8-bit): a step
+   edge with a thin bright or dark line 2-8 px beside it, and two parallel steps 4-8 px apart (a staircase or a
+   band), several contrasts and angles; the mark is drawn 2-3 px from the target step, on either side. Plus
+   the board renders of samples/ (their printed lines, marks 2-3 px off). Reported per scene family: how
+   many snaps land within 1 px of the target over the whole mark, how many land elsewhere, how many are
+   refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import importlib.util
+import json
+import math
+import os
+import sys
+import time
+import zlib
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for p in (HERE, ROOT):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+
+from kanatani_addon.nvector import CalibrationError, solve_problem  # noqa: E402
+
+DATASETS = os.path.join(os.path.dirname(ROOT), "shared", "datasets")
+YORK = os.path.join(DATASETS, "york_urban_train")
+SAMPLES = os.path.join(ROOT, "samples")
+YORK_GROUP_ORDER = (1, 3, 2)  # as bench/real.py: the two horizontal groups, then the vertical one
+NOISE_LEVELS = (1.0, 2.0, 3.0)
+# The user's precision for a hand of n px endpoint noise: the band that holds both ends of the true edge for
+# nearly every mark (the perpendicular error of an end is N(0, n^2)).
+PRECISION_PER_NOISE = 2.5
+# --fixed-band: every snap with this band_px instead of the precision (what the add-on did before).
+FIXED_BAND_PX = None
+
+
+def load_edges(path=None):
+    """The edges module: the project's, or another version of edges.py loaded from `path`."""
+    if path is None:
+        from kanatani_addon.nvector import edges
+
+        return edges
+    spec = importlib.util.spec_from_file_location("kanatani_addon.nvector._edges_other", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _snap(edges, gray, seg, options):
+    """(status, SnapResult or None, sentence): status 'snapped', 'refused' (the snap kept the drawn line
+    and said why) or 'failed' (CalibrationError)."""
+    opts = dict(options)
+    if FIXED_BAND_PX is not None:
+        opts = {"band_px": FIXED_BAND_PX}
+    if not hasattr(edges, "SnapRefused") and "precision_px" in opts:
+        # The old snap has no precision: its band is the precision.
+        opts["band_px"] = opts.pop("precision_px")
+    refused = getattr(edges, "SnapRefused", ())
+    try:
+        res = edges.snap_line(gray, seg, **opts)
+    except CalibrationError as err:
+        return ("refused" if refused and isinstance(err, refused) else "failed"), None, str(err)
+    return "snapped", res, ""
+
+
+# ------------------------------------------------------------------------------------------------ York Urban
+
+
+def york_paths():
+    paths = sorted(glob.glob(os.path.join(YORK, "*", "*.json")))
+    return paths[: (len(paths) + 1) // 2]
+
+
+def _york_case(path):
+    with open(path) as fh:
+        d = json.load(fh)
+    seg = np.asarray(d["segments"], float)
+    groups = [g for g in YORK_GROUP_ORDER if np.sum(seg[:, 4] == g) >= 2]
+    if len(groups) < 3:
+        return None
+    return {
+        "name": d["name"],
+        "image": os.path.join(os.path.dirname(path), d["image"]),
+        "size": [d["width"], d["height"]],
+        "pp": list(d["principal_point"]),
+        "f": float(d["focal_px"]),
+        "sets": [seg[seg[:, 4] == g, :4] for g in groups],
+    }
+
+
+def _solve(case, sets):
+    """|f - f_true| (px) of the three-set solve of `sets` (lists of LINEs), NaN when it fails."""
+    prob = {
+        "image_size": case["size"],
+        "principal_point": case["pp"],
+        "lines": {k: lines for k, lines in zip("xyz", sets, strict=True)},
+    }
+    try:
+        res = solve_problem(prob)
+    except CalibrationError:
+        return math.nan
+    return abs(float(res["focal_px"]) - case["f"])
+
+
+def _end_distance(res, seg):
+    """Largest distance (px) of the labelled segment's two ends from a snapped line."""
+    return float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2))))))
+
+
+def york_run(edges, draws=3, limit=None, log=print):
+    """Rows per (image, noise level, draw): |df| labelled / noisy / snapped, and per-line snap statistics."""
+    from PIL import Image
+
+    paths = york_paths()[:limit]
+    if not paths or not os.path.isdir(YORK):
+        return None
+    rows = []
+    for path in paths:
+        case = _york_case(path)
+        if case is None:
+            continue
+        gray = edges.luminance(np.asarray(Image.open(case["image"]).convert("L")))
+        labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
+        df_label = _solve(case, labelled)
+        for n in NOISE_LEVELS:
+            opts = {"precision_px": PRECISION_PER_NOISE * n}
+            for d in range(draws):
+                rng = np.random.default_rng([zlib.crc32(case["name"].encode()), int(10 * n), d])
+                noisy_sets, snapped_sets = [], []
+                status, dist_noisy, dist_snap, moved = [], [], [], []
+                for group in case["sets"]:
+                    noisy = group + rng.normal(0.0, n, group.shape)
+                    noisy_sets.append([[float(v) for v in s] for s in noisy])
+                    out = []
+                    for seg, true in zip(noisy, group, strict=True):
+                        st, res, _msg = _snap(edges, gray, seg, opts)
+                        status.append(st)
+                        # How far the drawn ends are from the labelled line (perpendicular).
+                        lab = np.asarray(true, float)
+                        dvec = (lab[2:] - lab[:2]) / np.hypot(*(lab[2:] - lab[:2]))
+                        nrm = np.array([-dvec[1], dvec[0]])
+                        dist_noisy.append(float(np.max(np.abs((np.reshape(seg, (2, 2)) - lab[:2]) @ nrm))))
+                        if st == "snapped":
+                            out.append(res.problem_line())
+                            dist_snap.append(_end_distance(res, true))
+                            moved.append(float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2)))))))
+                        else:
+                            out.append([float(v) for v in seg])
+                    snapped_sets.append(out)
+                rows.append(
+                    {
+                        "name": case["name"],
+                        "noise": n,
+                        "draw": d,
+                        "df_label": df_label,
+                        "df_noisy": _solve(case, noisy_sets),
+                        "df_snap": _solve(case, snapped_sets),
+                        "n_lines": len(status),
+                        "n_snapped": status.count("snapped"),
+                        "n_refused": status.count("refused"),
+                        "n_failed": status.count("failed"),
+                        "dist_noisy": dist_noisy,
+                        "dist_snap": dist_snap,
+                        "moved": moved,
+                    }
+                )
+        log(f"york snap: {case['name']} done")
+    return rows
+
+
+def york_table(rows):
+    """Per noise level: pooled medians and the line statistics. Returns a list of dicts."""
+    out = []
+    for n in NOISE_LEVELS:
+        sel = [r for r in rows if r["noise"] == n]
+        if not sel:
+            continue
+        lab = np.array([r["df_label"] for r in sel])
+        noisy = np.array([r["df_noisy"] for r in sel])
+        snap = np.array([r["df_snap"] for r in sel])
+        draws = sorted({r["draw"] for r in sel})
+        per_draw = [
+            (
+                float(np.nanmedian([r["df_noisy"] for r in sel if r["draw"] == d])),
+                float(np.nanmedian([r["df_snap"] for r in sel if r["draw"] == d])),
+            )
+            for d in draws
+        ]
+        lines = sum(r["n_lines"] for r in sel)
+        dist = np.concatenate([r["dist_snap"] for r in sel]) if lines else np.zeros(0)
+        out.append(
+            {
+                "noise": n,
+                "images": len({r["name"] for r in sel}),
+                "draws": len(draws),
+                "median_label": float(np.nanmedian(lab)),
+                "median_noisy": float(np.nanmedian(noisy)),
+                "median_snap": float(np.nanmedian(snap)),
+                "ratio": float(np.nanmedian(snap) / np.nanmedian(lab)),
+                "per_draw": per_draw,
+                "failed_solves": int(np.sum(~np.isfinite(snap))),
+                "lines": lines,
+                "snapped_pct": 100.0 * sum(r["n_snapped"] for r in sel) / lines,
+                "refused_pct": 100.0 * sum(r["n_refused"] for r in sel) / lines,
+                "failed_pct": 100.0 * sum(r["n_failed"] for r in sel) / lines,
+                "snap_end_p50": float(np.median(dist)) if len(dist) else math.nan,
+                "snap_end_p90": float(np.percentile(dist, 90)) if len(dist) else math.nan,
+                "snap_far_pct": 100.0 * float(np.mean(dist > 3.0)) if len(dist) else math.nan,
+            }
+        )
+    return out
+
+
+# -------------------------------------------------------------------------------------------- scene renders
+
+
+def _render_profile(size, angle_deg, centre, profile, ss=8, blur=0.7, noise=0.01, seed=0):
+    """(H, W) uint8 image of a straight-edge scene: intensity profile(d) of the signed distance d (px) from
+    the line through `centre` at angle_deg (direction (cos, sin), normal (-sin, cos)); box-filtered by
+    ss x ss supersampling, Gaussian blur `blur` px, Gaussian noise, 8-bit."""
+    w, h = size
+    a = math.radians(angle_deg)
+    nx, ny = -math.sin(a), math.cos(a)
+    sub = (np.arange(ss) + 0.5) / ss
+    xs = (np.arange(w)[:, None] + sub[None, :]).reshape(-1)
+    ys = (np.arange(h)[:, None] + sub[None, :]).reshape(-1)
+    d = (xs[None, :] - centre[0]) * nx + (ys[:, None] - centre[1]) * ny
+    img = profile(d).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    if blur > 0:
+        r = int(math.ceil(4 * blur))
+        t = np.arange(-r, r + 1)
+        k = np.exp(-0.5 * (t / blur) ** 2)
+        k /= k.sum()
+        pad = np.pad(img, r, mode="edge")
+        tmp = sum(k[i] * pad[:, i : i + w] for i in range(2 * r + 1))
+        img = sum(k[i] * tmp[i : i + h, :] for i in range(2 * r + 1))
+    img = img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    return np.clip(np.round(img * 255), 0, 255).astype(np.uint8), np.array([nx, ny])
+
+
+def scene_cases(count_per_family=48, seed=0):
+    """Scene parameters: dicts with family, profile function and the target edge at d = 0."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for i in range(count_per_family):
+        lo = rng.uniform(0.15, 0.35)
+        c = rng.uniform(0.15, 0.5)
+        sign = 1 if i % 2 == 0 else -1
+        angle = rng.uniform(0, 180)
+        blur = rng.uniform(0.5, 1.0)
+        noise = rng.uniform(0.005, 0.02)
+        # Step + thin line: the line's centre g px beside the step, on either side, bright or dark.
+        g = [2.0, 3.0, 4.0, 5.0, 6.0, 8.0][i % 6]
+        width = rng.uniform(1.0, 2.0)
+        side = 1 if (i // 2) % 2 == 0 else -1
+        dark = (i // 4) % 2 == 0
+        depth = c * rng.uniform(0.6, 1.4) * (-1 if dark else 1)
+
+        def step_thin(d, lo=lo, c=c, sign=sign, g=g, width=width, side=side, depth=depth):
+            base = lo + c * (sign * d > 0)
+            return base + depth * (np.abs(d - side * g) <= 0.5 * width)
+
+        cases.append(
+            {
+                "family": "step + thin line",
+                "profile": step_thin,
+                "angle": angle,
+                "blur": blur,
+                "noise": noise,
+                "distractor": side * g,
+                "label": f"gap {g:g} px, {'dark' if dark else 'bright'} {width:.1f} px line",
+            }
+        )
+        # Two parallel steps s px apart: a staircase (same polarity) or a band (opposite polarity).
+        s = [4.0, 5.0, 6.0, 7.0, 8.0][i % 5]
+        stair = (i // 2) % 2 == 0
+        c2 = c * rng.uniform(0.6, 1.4)
+        q = side * s
+        first, second = (c, c2) if q > 0 else (c2, c)  # the steps at the lower and the higher d
+        if sign < 0:
+            first, second = -first, -second
+        if not stair:
+            second = -second
+        low = 0.5 - 0.5 * (first + second)
+        levels = (low, low + first, low + first + second)
+
+        def two_steps(d, q=q, levels=levels):
+            a, b = min(0.0, q), max(0.0, q)
+            return np.where(d < a, levels[0], np.where(d < b, levels[1], levels[2]))
+
+        cases.append(
+            {
+                "family": "two parallel steps",
+                "profile": two_steps,
+                "angle": angle,
+                "blur": blur,
+                "noise": noise,
+                "distractor": q,
+                "label": f"{'staircase' if stair else 'band'} {s:g} px",
+            }
+        )
+    return cases
+
+
+def scenes_run(edges, cases=None, size=(160, 120), marks_per_side=2, seed=1, log=print):
+    """Snap marks drawn 2-3 px from the target step (both sides) in each scene. Returns per-mark rows."""
+    cases = cases if cases is not None else scene_cases()
+    rng = np.random.default_rng(seed)
+    rows = []
+    centre = np.array([0.5 * size[0], 0.5 * size[1]])
+    for k, case in enumerate(cases):
+        img, normal = _render_profile(
+            size, case["angle"], centre, case["profile"], blur=case["blur"], noise=case["noise"], seed=k
+        )
+        gray = edges.luminance(img)
+        direction = np.array([normal[1], -normal[0]])
+        half = 0.5 * min(size) - 12.0
+        for side in (1, -1):
+            for _ in range(marks_per_side):
+                off = side * rng.uniform(2.0, 3.0)
+                turn = rng.uniform(-1.0, 1.0)  # px of extra offset at the ends, opposite signs
+                along = rng.uniform(-5, 5)
+                p1 = centre + (along - half) * direction + (off - turn) * normal
+                p2 = centre + (along + half) * direction + (off + turn) * normal
+                seg = np.r_[p1, p2]
+                st, res, msg = _snap(edges, gray, seg, {"precision_px": 3.5})
+                row = {
+                    "family": case["family"],
+                    "label": case["label"],
+                    "towards": bool(np.sign(off) == np.sign(case["distractor"])),
+                    "status": st,
+                    "message": msg,
+                }
+                if st == "snapped":
+                    # Distance of the snapped line from the target edge (d = 0) at the two mark ends.
+                    ends = np.stack(
+                        [centre + (along - half) * direction, centre + (along + half) * direction]
+                    )
+                    err = np.abs(res.distance(ends))
+                    row["error"] = float(err.max())
+                    # Did it land on the distractor?
+                    dis = ends + case["distractor"] * normal
+                    row["on_distractor"] = bool(np.abs(res.distance(dis)).max() < 1.0)
+                    row["kind"] = res.kind
+                rows.append(row)
+    log(f"scenes: {len(rows)} marks in {len(cases)} scenes")
+    return rows
+
+
+def board_run(edges, marks_per_line=8, seed=2, log=print):
+    """The board renders of samples/: their printed lines, marks 2-3 px off either side."""
+    from PIL import Image
+
+    rows = []
+    rng = np.random.default_rng(seed)
+    for name in ("board", "board_portrait"):
+        folder = os.path.join(SAMPLES, name)
+        if not os.path.isdir(folder):
+            continue
+        gray = edges.luminance(np.asarray(Image.open(os.path.join(folder, "board.png")).convert("L")))
+        with open(os.path.join(folder, "board_lines.problem.json")) as fh:
+            prob = json.load(fh)
+        for key in ("x", "y"):
+            for seg in prob["lines"][key]:
+                seg = np.asarray(seg, float)
+                d = (seg[2:] - seg[:2]) / np.hypot(*(seg[2:] - seg[:2]))
+                nrm = np.array([-d[1], d[0]])
+                for j in range(marks_per_line):
+                    off = (1 if j % 2 == 0 else -1) * rng.uniform(2.0, 3.0)
+                    turn = rng.uniform(-1.0, 1.0)
+                    mark = np.r_[seg[:2] + (off - turn) * nrm, seg[2:] + (off + turn) * nrm]
+                    st, res, msg = _snap(edges, gray, mark, {"precision_px": 3.5})
+                    row = {"family": f"samples/{name}", "label": key, "status": st, "message": msg}
+                    if st == "snapped":
+                        row["error"] = float(np.abs(res.distance(np.reshape(seg, (2, 2)))).max())
+                        row["on_distractor"] = False
+                        row["kind"] = res.kind
+                    rows.append(row)
+    log(f"board renders: {len(rows)} marks")
+    return rows
+
+
+def scenes_table(rows):
+    out = []
+    families = []
+    for r in rows:
+        if r["family"] not in families:
+            families.append(r["family"])
+    for fam in families + ["all"]:
+        sel = [r for r in rows if fam == "all" or r["family"] == fam]
+        snapped = [r for r in sel if r["status"] == "snapped"]
+        off = [r for r in snapped if r["error"] > 1.0]
+        out.append(
+            {
+                "family": fam,
+                "marks": len(sel),
+                "snapped": len(snapped),
+                "within_1px": len(snapped) - len(off),
+                "off_1px": len(off),
+                "off_pct": 100.0 * len(off) / max(len(snapped), 1),
+                "on_distractor": sum(r.get("on_distractor", False) for r in snapped),
+                "refused": sum(r["status"] == "refused" for r in sel),
+                "failed": sum(r["status"] == "failed" for r in sel),
+                "median_error": float(np.median([r["error"] for r in snapped])) if snapped else math.nan,
+            }
+        )
+    return out
+
+
+# -------------------------------------------------------------------------------------------------- output
+
+
+def _md(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def york_markdown(table):
+    rows = []
+    for t in table:
+        draws = ", ".join(f"{a:.1f}/{b:.1f}" for a, b in t["per_draw"])
+        rows.append(
+            [
+                f"{t['noise']:g}",
+                f"{t['images']} x {t['draws']}",
+                f"{t['median_label']:.2f}",
+                f"{t['median_noisy']:.2f}",
+                f"{t['median_snap']:.2f}",
+                f"{t['ratio']:.2f}",
+                draws,
+                f"{t['snapped_pct']:.0f} / {t['refused_pct']:.0f} / {t['failed_pct']:.0f}",
+                f"{t['snap_end_p50']:.2f} / {t['snap_end_p90']:.2f} / {t['snap_far_pct']:.1f}%",
+            ]
+        )
+    return _md(
+        [
+            "endpoint noise (px)",
+            "images x draws",
+            "median abs df labelled",
+            "noisy",
+            "snapped",
+            "snapped / labelled",
+            "per draw: noisy/snapped",
+            "lines snapped / refused / failed (%)",
+            "snapped ends from label: p50 / p90 (px) / >3 px",
+        ],
+        rows,
+    )
+
+
+def scenes_markdown(table):
+    rows = [
+        [
+            t["family"],
+            t["marks"],
+            t["snapped"],
+            t["within_1px"],
+            f"{t['off_1px']} ({t['off_pct']:.1f}%)",
+            t["on_distractor"],
+            t["refused"],
+            t["failed"],
+            f"{t['median_error']:.2f}",
+        ]
+        for t in table
+    ]
+    return _md(
+        [
+            "scenes",
+            "marks",
+            "snapped",
+            "within 1 px of the edge",
+            "more than 1 px off (% of snapped)",
+            "on the distractor",
+            "refused",
+            "no edge",
+            "median error (px)",
+        ],
+        rows,
+    )
+
+
+def run(edges_path=None, draws=3, limit=None, quick=False, log=print):
+    edges = load_edges(edges_path)
+    t0 = time.time()
+    raw = {"edges": edges_path or "kanatani_addon/nvector/edges.py", "draws": draws}
+    raw["scenes"] = scenes_run(edges, scene_cases(12 if quick else 48), log=log)
+    raw["board"] = board_run(edges, marks_per_line=2 if quick else 8, log=log)
+    raw["york"] = york_run(edges, draws=1 if quick else draws, limit=2 if quick else limit, log=log)
+    raw["seconds"] = time.time() - t0
+    return raw
+
+
+def markdown(raw):
+    L = []
+    L.append(f"Snap of `{raw['edges']}` ({raw['seconds']:.0f} s).\n")
+    L.append("Renders with known edges (marks 2-3 px from the target, both sides; precision 3.5 px):\n")
+    L.append(scenes_markdown(scenes_table(raw["scenes"] + raw["board"])))
+    if raw.get("york"):
+        L.append("\nYork Urban train half, three sets (precision 2.5 x noise):\n")
+        L.append(york_markdown(york_table(raw["york"])))
+    else:
+        L.append("\nYork Urban: ../shared/datasets absent, skipped.")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--edges", default=None, help="another edges.py to benchmark (default: the project's)")
+    ap.add_argument("--draws", type=int, default=3)
+    ap.add_argument("--limit", type=int, default=None, help="York images (default: the whole train half)")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--tag", default="current")
+    ap.add_argument("--skip-york", action="store_true")
+    ap.add_argument("--fixed-band", type=float, default=None, help="snap with this band_px, no precision")
+    args = ap.parse_args(argv)
+    global FIXED_BAND_PX
+    FIXED_BAND_PX = args.fixed_band
+    out_dir = os.path.join(HERE, "_work", "snap")
+    os.makedirs(out_dir, exist_ok=True)
+    if args.skip_york:
+        edges = load_edges(args.edges)
+        t0 = time.time()
+        raw = {"edges": args.edges or "kanatani_addon/nvector/edges.py", "draws": 0}
+        raw["scenes"] = scenes_run(edges, scene_cases(12 if args.quick else 48))
+        raw["board"] = board_run(edges, marks_per_line=2 if args.quick else 8)
+        raw["york"] = None
+        raw["seconds"] = time.time() - t0
+    else:
+        raw = run(args.edges, args.draws, args.limit, args.quick)
+    text = markdown(raw)
+    print(text)
+    import pickle
+
+    with open(os.path.join(out_dir, f"snap-{args.tag}.pkl"), "wb") as fh:
+        pickle.dump(raw, fh)
+    with open(os.path.join(out_dir, f"snap-{args.tag}.md"), "w") as fh:
+        fh.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
