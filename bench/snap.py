@@ -276,7 +276,10 @@ def scene_cases(count_per_family=48, seed=0):
         width = rng.uniform(1.0, 2.0)
         side = 1 if (i // 2) % 2 == 0 else -1
         dark = (i // 4) % 2 == 0
-        depth = c * rng.uniform(0.6, 1.4) * (-1 if dark else 1)
+        depth = c * rng.uniform(0.6, 1.4)
+        # No clipping: the line stays inside [0.05, 0.95].
+        level = lo + c * (sign * side * g > 0)
+        depth = -min(depth, level - 0.05) if dark else min(depth, 0.95 - level)
 
         def step_thin(d, lo=lo, c=c, sign=sign, g=g, width=width, side=side, depth=depth):
             base = lo + c * (sign * d > 0)
@@ -296,9 +299,13 @@ def scene_cases(count_per_family=48, seed=0):
         # Two parallel steps s px apart: a staircase (same polarity) or a band (opposite polarity).
         s = [4.0, 5.0, 6.0, 7.0, 8.0][i % 5]
         stair = (i // 2) % 2 == 0
-        c2 = c * rng.uniform(0.6, 1.4)
+        # The second step's contrast differs from the first's by a factor 1.7-3.3 either way: a band with
+        # alike sides is a printed line, whose middle the snap takes when the mark is in it.
+        small = rng.uniform(0.08, 0.2)
+        big = small * rng.uniform(1.7, 3.3)
+        c1, c2 = (small, big) if i % 3 == 0 else (big, small)  # the target's contrast, the other's
         q = side * s
-        first, second = (c, c2) if q > 0 else (c2, c)  # the steps at the lower and the higher d
+        first, second = (c1, c2) if q > 0 else (c2, c1)  # the steps at the lower and the higher d
         if sign < 0:
             first, second = -first, -second
         if not stair:
@@ -339,17 +346,17 @@ def scenes_run(edges, cases=None, size=(160, 120), marks_per_side=2, seed=1, log
         half = 0.5 * min(size) - 12.0
         for side in (1, -1):
             for _ in range(marks_per_side):
-                off = side * rng.uniform(2.0, 3.0)
-                turn = rng.uniform(-1.0, 1.0)  # px of extra offset at the ends, opposite signs
+                # Each end 2-3 px from the target, on the same side.
+                off1, off2 = side * rng.uniform(2.0, 3.0, 2)
                 along = rng.uniform(-5, 5)
-                p1 = centre + (along - half) * direction + (off - turn) * normal
-                p2 = centre + (along + half) * direction + (off + turn) * normal
+                p1 = centre + (along - half) * direction + off1 * normal
+                p2 = centre + (along + half) * direction + off2 * normal
                 seg = np.r_[p1, p2]
                 st, res, msg = _snap(edges, gray, seg, {"precision_px": 3.5})
                 row = {
                     "family": case["family"],
                     "label": case["label"],
-                    "towards": bool(np.sign(off) == np.sign(case["distractor"])),
+                    "towards": bool(side * case["distractor"] > 0),
                     "status": st,
                     "message": msg,
                 }
@@ -388,9 +395,8 @@ def board_run(edges, marks_per_line=8, seed=2, log=print):
                 d = (seg[2:] - seg[:2]) / np.hypot(*(seg[2:] - seg[:2]))
                 nrm = np.array([-d[1], d[0]])
                 for j in range(marks_per_line):
-                    off = (1 if j % 2 == 0 else -1) * rng.uniform(2.0, 3.0)
-                    turn = rng.uniform(-1.0, 1.0)
-                    mark = np.r_[seg[:2] + (off - turn) * nrm, seg[2:] + (off + turn) * nrm]
+                    off1, off2 = (1 if j % 2 == 0 else -1) * rng.uniform(2.0, 3.0, 2)
+                    mark = np.r_[seg[:2] + off1 * nrm, seg[2:] + off2 * nrm]
                     st, res, msg = _snap(edges, gray, mark, {"precision_px": 3.5})
                     row = {"family": f"samples/{name}", "label": key, "status": st, "message": msg}
                     if st == "snapped":

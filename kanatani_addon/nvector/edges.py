@@ -92,6 +92,11 @@ KERNEL_SIGMAS = 3.5
 LINE_FLOOR_PX = 0.003
 # Least signal-to-noise ratio of the median edge response against the pixel noise.
 MIN_SNR = 5.0
+# A thin or printed line has both sides brighter (valley) or darker (ridge) than its middle, the shallower
+# side at least this fraction of the deeper; a step beside a band of another level is no line.
+SIDES_ALIKE = 0.65
+# Two edges compete for a mark when the weaker has at least this fraction of the other's contrast.
+COMPARABLE = 1.0 / 3.0
 # Rec. 709 luma weights.
 _LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 
@@ -790,7 +795,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             polarity = 1 if positive > 0.85 else (-1 if positive < 0.15 else 0)
             # A step has different levels on its two sides, in the direction its response says; the flank
             # of a thin line has the same level on both.
-            a = 2.0 * sig_step + 1.0
+            a = 3.0
             v, ok = profile_values(slope, intercept, [-a, a])
             ok &= signs != 0
             if np.count_nonzero(ok) < 3:
@@ -826,7 +831,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         lo = float(np.median(np.minimum(dl, dr)))
         hi = float(np.median(np.maximum(dl, dr)))
         # Both sides brighter (valley) or darker (ridge) than the middle, by comparable amounts.
-        if not (lo > 0.5 * hi and lo > 4.0 * noise and support >= 0.4 * n_prof):
+        if not (lo > SIDES_ALIKE * hi and lo > 4.0 * noise and support >= 0.4 * n_prof):
             return None
         line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
         return _Reading(kind, slope, intercept, support, lo, model=_Model(kind, line, support, sigma))
@@ -867,7 +872,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         dl, dr = float(np.median(v[:, 1] - v[:, 2])), float(np.median(v[:, 3] - v[:, 2]))
         lo, hi = min(dl, dr), max(dl, dr)
         flat = max(float(np.median(np.abs(v[:, 0] - v[:, 1]))), float(np.median(np.abs(v[:, 4] - v[:, 3]))))
-        if not (lo > 4.0 * noise and lo > 0.5 * hi and flat < 0.35 * lo):
+        if not (lo > 4.0 * noise and lo > SIDES_ALIKE * hi and flat < 0.35 * lo):
             return None
         line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
         if width <= 2.0 * max(LINE_SIGMAS_PX) + 2.0 or min(widths) < 2.5 * STEP_SIGMA_PX:
@@ -911,6 +916,15 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             readings.append(r)
             claimed |= set(r.parts)
     dropped |= claimed
+    # The two flanks of a thin line answer the step filter too: they are the line, not steps beside it.
+    for q in thin:
+        sign = 1 if q.kind == "valley" else -1
+        tq = float(q.offsets(mid))
+        for k, st in enumerate(steps[:n_band]):
+            d = float(st.offsets(mid)) - tq
+            # (Polarity 0: profiles that picked either flank.)
+            if abs(d) <= q.model.sigma + 1.5 and st.polarity in (0, sign if d > 0 else -sign):
+                dropped.add(k)
     readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
     readings += thin
 
@@ -930,7 +944,13 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
     readings.sort(key=distance)
     chosen = readings[0]
     if chosen.kind != "step":
-        close_steps = [r for r in readings if r.kind == "step" and separation(r, chosen) <= precision]
+        close_steps = [
+            r
+            for r in readings
+            if r.kind == "step"
+            and separation(r, chosen) <= precision
+            and r.strength >= COMPARABLE * chosen.strength
+        ]
         if close_steps:
             chosen = close_steps[0]
     for r in readings:
@@ -938,7 +958,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             r is not chosen
             and r.support >= max(4, 0.5 * n_prof)
             and separation(r, chosen) > precision
-            and r.strength >= 0.5 * chosen.strength
+            and r.strength >= COMPARABLE * chosen.strength
         ):
             return _Choice(None, chosen, readings, competitor=r)
     if chosen.model is None:
