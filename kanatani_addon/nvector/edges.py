@@ -795,12 +795,14 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             polarity = 1 if positive > 0.85 else (-1 if positive < 0.15 else 0)
             # A step has different levels on its two sides, in the direction its response says; the flank
             # of a thin line has the same level on both.
-            a = 3.0
-            v, ok = profile_values(slope, intercept, [-a, a])
+            # Read 2, 3 and 4 px either side and take the middle value: another edge close by spoils one
+            # reading, and the flank of a thin line is high only in the innermost one.
+            v, ok = profile_values(slope, intercept, [-4.0, -3.0, -2.0, 2.0, 3.0, 4.0])
             ok &= signs != 0
             if np.count_nonzero(ok) < 3:
                 continue
-            height = float(np.median((v[ok, 1] - v[ok, 0]) * signs[ok]))
+            diffs = (v[ok, 3:] - v[ok, 2::-1]) * signs[ok, None]
+            height = float(np.median(np.median(diffs, axis=0)))
             if height > 4.0 * noise:
                 out.append(_Reading("step", slope, intercept, support, height, polarity, chosen=chosen))
         return out
@@ -822,16 +824,21 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             if found is None:
                 return None
             slope, intercept, support = found[:3]
-        a = 2.0 * sigma + 1.5
-        v, ok = profile_values(slope, intercept, [-a, 0.0, a])
-        if np.count_nonzero(ok) < 3:
+        # Both sides brighter (valley) or darker (ridge) than the middle, by comparable amounts: read
+        # 2 sigma + 1.5 px either side, or 1 px closer (a step beside the line spoils the outer reading).
+        for a in (2.0 * sigma + 1.5, 2.0 * sigma + 0.5):
+            v, ok = profile_values(slope, intercept, [-a, 0.0, a])
+            if np.count_nonzero(ok) < 3:
+                return None
+            v = sign * v[ok]
+            dl, dr = v[:, 0] - v[:, 1], v[:, 2] - v[:, 1]
+            lo = float(np.median(np.minimum(dl, dr)))
+            hi = float(np.median(np.maximum(dl, dr)))
+            if lo > SIDES_ALIKE * hi and lo > 4.0 * noise:
+                break
+        else:
             return None
-        v = sign * v[ok]
-        dl, dr = v[:, 0] - v[:, 1], v[:, 2] - v[:, 1]
-        lo = float(np.median(np.minimum(dl, dr)))
-        hi = float(np.median(np.maximum(dl, dr)))
-        # Both sides brighter (valley) or darker (ridge) than the middle, by comparable amounts.
-        if not (lo > SIDES_ALIKE * hi and lo > 4.0 * noise and support >= 0.4 * n_prof):
+        if support < 0.4 * n_prof:
             return None
         line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
         return _Reading(kind, slope, intercept, support, lo, model=_Model(kind, line, support, sigma))
@@ -922,8 +929,10 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         tq = float(q.offsets(mid))
         for k, st in enumerate(steps[:n_band]):
             d = float(st.offsets(mid)) - tq
-            # (Polarity 0: profiles that picked either flank.)
-            if abs(d) <= q.model.sigma + 1.5 and st.polarity in (0, sign if d > 0 else -sign):
+            # (Polarity 0: profiles that picked either flank.) A flank has nearly the same level on both
+            # sides; a step as high as the line is deep is a step beside it.
+            flank = st.polarity in (0, sign if d > 0 else -sign) and st.strength < 0.5 * q.strength
+            if abs(d) <= q.model.sigma + 1.5 and flank:
                 dropped.add(k)
     readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
     readings += thin
