@@ -712,7 +712,8 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
       makes the mark ambiguous: no model, the competitor is returned.
     """
     step = COARSE_STEP_PX
-    sig_step = 1.5 * STEP_SIGMA_PX
+    # The step channel at the fine scale: at 1.5 px a weak step 4 px from a strong one is only a shoulder.
+    sig_step = STEP_SIGMA_PX
     radius = int(math.ceil(KERNEL_SIGMAS * max(max(LINE_SIGMAS_PX), sig_step) / step))
     h_max = float(half_widths.max())
     reach = h_max + (0.5 * BAR_MAX_PX if "step" not in kinds or len(kinds) > 1 else 0.0)
@@ -927,13 +928,21 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
     for q in thin:
         sign = 1 if q.kind == "valley" else -1
         tq = float(q.offsets(mid))
+        reach = q.model.sigma + 1.5
+        sides = {1: [], -1: []}
         for k, st in enumerate(steps[:n_band]):
             d = float(st.offsets(mid)) - tq
+            side = 1 if d > 0 else -1
             # (Polarity 0: profiles that picked either flank.) A flank has nearly the same level on both
-            # sides; a step as high as the line is deep is a step beside it.
-            flank = st.polarity in (0, sign if d > 0 else -sign) and st.strength < 0.5 * q.strength
-            if abs(d) <= q.model.sigma + 1.5 and flank:
-                dropped.add(k)
+            # sides; a step as high as the line is deep is a step beside it, unless the other flank is
+            # there too (a blurred line).
+            if abs(d) <= reach and st.polarity in (0, sign * side):
+                if st.strength < 0.5 * q.strength:
+                    dropped.add(k)
+                else:
+                    sides[side].append(k)
+        if sides[1] and sides[-1]:
+            dropped |= set(sides[1]) | set(sides[-1])
     readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
     readings += thin
 
