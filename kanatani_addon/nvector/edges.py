@@ -937,12 +937,15 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             # sides; a step as high as the line is deep is a step beside it, unless the other flank is
             # there too (a blurred line).
             if abs(d) <= reach and st.polarity in (0, sign * side):
-                if st.strength < 0.5 * q.strength:
+                if st.strength < 0.3 * q.strength:
                     dropped.add(k)
                 else:
-                    sides[side].append(k)
-        if sides[1] and sides[-1]:
-            dropped |= set(sides[1]) | set(sides[-1])
+                    sides[side].append((k, abs(d), st.strength))
+        # Two flanks as far from the middle and as high as each other: the edges of a blurred line.
+        for k1, d1, h1 in sides[1]:
+            for k2, d2, h2 in sides[-1]:
+                if abs(d1 - d2) <= 1.0 and min(h1, h2) >= 0.6 * max(h1, h2):
+                    dropped |= {k1, k2}
     readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
     readings += thin
 
@@ -988,7 +991,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
 def _pixel_noise(gray, base, normal, span):
     """Robust standard deviation of the pixel noise near the segment (MAD of a discrete Laplacian)."""
     h, w = gray.shape
-    offs = np.linspace(-span, span, 9)
+    offs = np.linspace(-span, span, 17)
     xs = (base[:, 0:1] + offs[None, :] * normal[0]).ravel()
     ys = (base[:, 1:2] + offs[None, :] * normal[1]).ravel()
     cols = np.clip(np.round(xs - 0.5).astype(int), 1, w - 2)
@@ -1303,7 +1306,9 @@ def snap_line(
     positions = np.linspace(a_lo, a_hi, n_coarse)
     half_widths = band_px + tan_tol * np.abs(positions - 0.5 * length)
     base = p1[None, :] + positions[:, None] * direction[None, :]
-    noise = _pixel_noise(gray, base, normal, band_px)
+    # Sampled beyond a narrow band as well: the Laplacian of the edges themselves is no noise (MAD of 17
+    # offsets, robust while most of them miss the edges).
+    noise = _pixel_noise(gray, base, normal, band_px + 8.0)
     kinds = KINDS if kind == "auto" else (kind,)
     choice = _coarse_model(gray, p1, direction, normal, positions, half_widths, kinds, noise, precision)
     if choice.competitor is not None:
