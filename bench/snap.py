@@ -271,19 +271,20 @@ def scene_cases(count_per_family=48, seed=0):
         angle = rng.uniform(0, 180)
         blur = rng.uniform(0.5, 1.0)
         noise = rng.uniform(0.005, 0.02)
-        # Step + thin line: the line's centre g px beside the step, on either side, bright or dark.
+        # Step + thin line: a gap of g px between the step and the line's near edge, on either side, bright
+        # or dark.
         g = [2.0, 3.0, 4.0, 5.0, 6.0, 8.0][i % 6]
         width = rng.uniform(1.0, 2.0)
         side = 1 if (i // 2) % 2 == 0 else -1
         dark = (i // 4) % 2 == 0
         depth = c * rng.uniform(0.6, 1.4)
         # No clipping: the line stays inside [0.05, 0.95].
-        level = lo + c * (sign * side * g > 0)
+        level = lo + c * (sign * side > 0)
         depth = -min(depth, level - 0.05) if dark else min(depth, 0.95 - level)
 
         def step_thin(d, lo=lo, c=c, sign=sign, g=g, width=width, side=side, depth=depth):
             base = lo + c * (sign * d > 0)
-            return base + depth * (np.abs(d - side * g) <= 0.5 * width)
+            return base + depth * (np.abs(d - side * (g + 0.5 * width)) <= 0.5 * width)
 
         cases.append(
             {
@@ -292,7 +293,7 @@ def scene_cases(count_per_family=48, seed=0):
                 "angle": angle,
                 "blur": blur,
                 "noise": noise,
-                "distractor": side * g,
+                "distractor": side * (g + 0.5 * width),
                 "label": f"gap {g:g} px, {'dark' if dark else 'bright'} {width:.1f} px line",
             }
         )
