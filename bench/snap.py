@@ -11,12 +11,14 @@
    that hand has (``precision_px = 2.5 n``), and the three sets are solved. A refused or failed snap keeps
    the drawn (noisy) segment, as the add-on does. Reported: the median |f - f_true| pooled over images and
    draws, for the labelled segments, the noisy ones and the snapped ones.
-2. Renders with known edges (numpy, anti-aliased by 8 x 8 supersampling, blurred, noisy, 8-bit): a step
-   edge with a thin bright or dark line 2-8 px beside it, and two parallel steps 4-8 px apart (a staircase or a
-   band), several contrasts and angles; the mark is drawn 2-3 px from the target step, on either side. Plus
-   the board renders of samples/ (their printed lines, marks 2-3 px off). Reported per scene family: how
-   many snaps land within 1 px of the target over the whole mark, how many land elsewhere, how many are
-   refused.
+2. Renders with known edges (numpy, anti-aliased by 8 x 8 supersampling, blur 0.5-1 px, noise, 8-bit): a
+   step edge with a thin bright or dark line beside it (a gap of 2-8 px to its near edge), and two parallel
+   steps 4-8 px apart (a staircase, or a band whose two sides differ by a factor 1.7-3.3: a band with alike
+   sides is a printed line), several contrasts and angles. The mark's ends are each 2-3 px from the target
+   step, on either side (towards the other edge or away from it), snapped with precision_px = 3.5. Plus the
+   board renders of samples/ (their printed lines, marks 2-3 px off). Reported per scene family: how many
+   snaps land within 1 px of the target over the whole mark, how many land elsewhere (on the other edge),
+   how many are refused (SnapRefused) and how many found no edge.
 """
 
 from __future__ import annotations

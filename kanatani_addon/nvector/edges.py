@@ -1448,8 +1448,8 @@ def snap_line(
     if precision_px is not None and float(end_moves.max()) > precision + 1.0:
         raise SnapRefused(
             f"The edge found near {what} is {float(end_moves.max()):.1f} px from an end of it, more than the "
-            f"{precision:.1f} px the line was drawn to; the line was kept as drawn. Zoom in and draw it along "
-            "the edge you mean.",
+            f"{precision:.1f} px the line was drawn to; the line was kept as drawn. Zoom in and draw it "
+            "along the edge you mean.",
             "too_far",
             [float(0.5 * (end_moves[0] + end_moves[1]))],
             [model.kind],
