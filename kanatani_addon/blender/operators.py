@@ -16,110 +16,37 @@ touches the marks.
 import json
 import math
 import os
-import traceback
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatVectorProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..nvector.errors import CalibrationError
+from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
+from .live import suspend_live_solve
 from .problem import (
     image_size,
-    marks_digest,
     parse_problem_marks,
     problem_from_image,
     result_from_image,
-    result_is_current,
+    solved_marks_digest,
     write_marks,
 )
-from .properties import GRID_POINT_COUNT, ensure_grid_points, keep_image, next_grid_point, suspend_live_solve
+from .properties import ensure_grid_points, keep_image, next_grid_point
+from .solving import (
+    calibration_core,
+    current_result,
+    solve_if_live,
+    solve_image,
+    solve_problem_dict,
+    unexpected_message,
+)
 
 ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SAMPLES_DIR = os.path.join(ADDON_ROOT, "samples")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".webp", ".bmp")
 USABLE_IMAGE_TYPES = {"IMAGE", "UV_TEST"}
-
-
-# --- solving ------------------------------------------------------------------------------------------------
-
-
-def _core():
-    try:
-        from .. import nvector
-
-        nvector.solve_problem  # noqa: B018 - fail here, with a message, when the core is incomplete
-    except (ImportError, AttributeError):
-        raise CalibrationError(
-            "The calibration core is missing from this installation; reinstall the extension."
-        ) from None
-    return nvector
-
-
-def _unexpected(err, doing):
-    """A readable message for an exception that should not happen; the traceback goes to the console."""
-    traceback.print_exc()
-    return (
-        f"Unexpected problem while {doing} ({type(err).__name__}: {err}). Your marks are unchanged; "
-        "please report this with the exported marks (Export Marks)."
-    )
-
-
-def solve_problem_dict(problem):
-    """The core's result for a problem dict, checked to hold finite numbers only; raises CalibrationError."""
-    try:
-        result = _core().solve_problem(problem)
-        json.dumps(result, allow_nan=False)
-    except CalibrationError:
-        raise
-    except ValueError as err:
-        if "JSON compliant" in str(err) or "Out of range float" in str(err):
-            raise CalibrationError(
-                "The solver produced a non-finite number; the marks are probably degenerate (lines of a set "
-                "that are nearly the same line, or sets that are nearly parallel). Check them."
-            ) from None
-        raise CalibrationError(_unexpected(err, "solving")) from None
-    except Exception as err:  # never a traceback in the UI
-        raise CalibrationError(_unexpected(err, "solving")) from None
-    return result
-
-
-def solve_image(image):
-    """Solve an image's marks and store the result (or the error) on the image. Never raises.
-
-    Returns (result dict or None, error message or ""). Marks are never changed.
-    """
-    settings = image.kanatani
-    try:
-        problem = problem_from_image(image)
-        result = solve_problem_dict(problem)
-    except CalibrationError as err:
-        settings.result_json = ""
-        settings.result_digest = ""
-        settings.error = str(err)
-        return None, settings.error
-    settings.result_json = json.dumps(result, allow_nan=False)
-    settings.result_digest = marks_digest(image)
-    settings.error = ""
-    return result, ""
-
-
-def current_result(image):
-    """The image's result for its current marks: the stored one when current, else a fresh solve.
-
-    Raises CalibrationError when the marks cannot be solved. Stores a fresh result on the image.
-    """
-    if result_is_current(image):
-        return result_from_image(image)
-    result, error = solve_image(image)
-    if result is None:
-        raise CalibrationError(error)
-    return result
-
-
-def _live(image):
-    if image.kanatani.live_solve:
-        solve_image(image)
 
 
 # --- finding the image --------------------------------------------------------------------------------------
@@ -242,8 +169,9 @@ AXIS_SET_NAMES = {"X": "X lines", "Y": "Y lines", "Z": "Z lines"}
 # --- operator base ------------------------------------------------------------------------------------------
 
 
-class _KanataniOperator:
-    """Shared execute(): resolve the image, run, turn every failure into one readable sentence."""
+class KanataniOperator:
+    """The base of the add-on's operators: resolve the image, run with the live solve suspended (run()
+    solves once itself), and turn every failure into one readable sentence (the marks stay unchanged)."""
 
     need_pixels = True
     doing = "running the operator"
@@ -256,7 +184,7 @@ class _KanataniOperator:
         except CalibrationError as err:
             self.report({"ERROR"}, str(err))
         except Exception as err:  # never a traceback in the UI
-            self.report({"ERROR"}, _unexpected(err, self.doing))
+            self.report({"ERROR"}, unexpected_message(err, self.doing))
         return {"CANCELLED"}
 
     uses_image = True
@@ -270,7 +198,7 @@ _IMAGE_NAME = StringProperty(
 )
 
 
-class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_add_line(KanataniOperator, bpy.types.Operator):
     """Add a line to a line set"""
 
     bl_idname = "kanatani.add_line"
@@ -302,11 +230,11 @@ class KANATANI_OT_add_line(_KanataniOperator, bpy.types.Operator):
         line_set.active_line_index = len(line_set.lines) - 1
         settings.active_set_index = index
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_move_endpoint(KanataniOperator, bpy.types.Operator):
     """Move one endpoint of a line (a line fitted to edge points becomes a two-point line)"""
 
     bl_idname = "kanatani.move_endpoint"
@@ -339,11 +267,11 @@ class KANATANI_OT_move_endpoint(_KanataniOperator, bpy.types.Operator):
         line_set.active_line_index = i
         settings.active_set_index = s
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_remove_line(KanataniOperator, bpy.types.Operator):
     """Delete a line"""
 
     bl_idname = "kanatani.remove_line"
@@ -365,11 +293,11 @@ class KANATANI_OT_remove_line(_KanataniOperator, bpy.types.Operator):
         i = _line_index(line_set, self.line_index)
         line_set.lines.remove(i)
         line_set.active_line_index = max(0, min(line_set.active_line_index, len(line_set.lines) - 1))
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_add_line_set(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_add_line_set(KanataniOperator, bpy.types.Operator):
     """Add a set of lines parallel to one scene axis"""
 
     bl_idname = "kanatani.add_line_set"
@@ -411,7 +339,7 @@ class KANATANI_OT_add_line_set(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_remove_line_set(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_remove_line_set(KanataniOperator, bpy.types.Operator):
     """Delete a line set with all its lines"""
 
     bl_idname = "kanatani.remove_line_set"
@@ -428,11 +356,11 @@ class KANATANI_OT_remove_line_set(_KanataniOperator, bpy.types.Operator):
         s = _set_index(settings, self.set_index)
         settings.line_sets.remove(s)
         settings.active_set_index = max(0, min(settings.active_set_index, len(settings.line_sets) - 1))
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_set_grid_point(KanataniOperator, bpy.types.Operator):
     """Mark one of the nine board points P1..P9"""
 
     bl_idname = "kanatani.set_grid_point"
@@ -474,11 +402,11 @@ class KANATANI_OT_set_grid_point(_KanataniOperator, bpy.types.Operator):
             points[index].co = (x, y)
             points[index].is_set = True
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_set_reference_point(KanataniOperator, bpy.types.Operator):
     """Mark the scene origin or the scale point of the reference distance"""
 
     bl_idname = "kanatani.set_reference_point"
@@ -517,11 +445,11 @@ class KANATANI_OT_set_reference_point(_KanataniOperator, bpy.types.Operator):
             if not self.clear:
                 settings.reference = "SCALE"
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_clear_marks(KanataniOperator, bpy.types.Operator):
     """Delete marks of the image (the settings stay)"""
 
     bl_idname = "kanatani.clear_marks"
@@ -564,11 +492,11 @@ class KANATANI_OT_clear_marks(_KanataniOperator, bpy.types.Operator):
             settings.fused_result_json = ""
             settings.error = ""
         else:
-            _live(image)
+            solve_if_live(image)
         return {"FINISHED"}
 
 
-class KANATANI_OT_solve(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_solve(KanataniOperator, bpy.types.Operator):
     """Compute the focal length and camera pose from the marks"""
 
     bl_idname = "kanatani.solve"
@@ -591,7 +519,7 @@ class KANATANI_OT_solve(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_apply_camera(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
     """Set the camera from the result: lens, shift, resolution, background image and pose"""
 
     bl_idname = "kanatani.apply_camera"
@@ -708,7 +636,7 @@ def clip_principal_point_px(clip, image_size):
     return ((float(normalised[0]) + 1.0) * width / 2.0, (1.0 - float(normalised[1])) * height / 2.0)
 
 
-class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_lens_from_movie_clip(KanataniOperator, bpy.types.Operator):
     """Copy the radial lens distortion k1, k2, k3 of a Movie Clip's tracking camera (Polynomial model)"""
 
     bl_idname = "kanatani.lens_from_movie_clip"
@@ -731,7 +659,7 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
         settings = image.kanatani
         settings.lens_k1, settings.lens_k2, settings.lens_k3 = k1, k2, k3
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         if any((k1, k2, k3)):
             self.report({"INFO"}, f"Lens distortion of '{clip.name}': k1 {k1:.5f}, k2 {k2:.5f}, k3 {k3:.5f}")
         else:
@@ -755,7 +683,7 @@ class KANATANI_OT_lens_from_movie_clip(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelper):
+class KANATANI_OT_import_marks(KanataniOperator, bpy.types.Operator, ImportHelper):
     """Load marks and settings from a problem JSON file (docs/problem-schema.md)"""
 
     bl_idname = "kanatani.import_marks"
@@ -772,7 +700,7 @@ class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelp
         marks = parse_problem_marks(problem, image_size(image))
         write_marks(image.kanatani, marks)
         keep_image(image)
-        _live(image)
+        solve_if_live(image)
         if marks["two_point_edge_lines"]:
             self.report(
                 {"INFO"},
@@ -782,7 +710,7 @@ class KANATANI_OT_import_marks(_KanataniOperator, bpy.types.Operator, ImportHelp
         return {"FINISHED"}
 
 
-class KANATANI_OT_export_marks(_KanataniOperator, bpy.types.Operator, ExportHelper):
+class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelper):
     """Save the marks and settings as a problem JSON file (docs/problem-schema.md)"""
 
     bl_idname = "kanatani.export_marks"
@@ -899,7 +827,7 @@ def _sample_image(path, problem_name, stem, folder, images):
     return None
 
 
-class KANATANI_OT_load_sample(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_load_sample(KanataniOperator, bpy.types.Operator):
     """Load a bundled sample photo with its marks"""
 
     bl_idname = "kanatani.load_sample"
@@ -964,7 +892,29 @@ def calibrated_images():
     return sorted(out, key=lambda pair: pair[0].name)
 
 
-class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
+def _fusion_problems():
+    """[(image, problem dict), ...] sorted by name: the calibrated images with 'Use in Fusion' on whose focal
+    length was measured (not given). Raises CalibrationError when one of them can no longer be solved."""
+    chosen = []
+    for img in bpy.data.images:
+        settings = img.kanatani
+        if img.library is not None or img.type not in USABLE_IMAGE_TYPES:
+            continue
+        if not settings.include_in_fusion:
+            continue
+        if not settings.result_json or settings.use_known_focal:
+            continue  # not calibrated, or its focal length was given rather than measured
+        try:
+            chosen.append((img, problem_from_image(img)))
+        except CalibrationError as err:
+            raise CalibrationError(
+                f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for it)"
+            ) from None
+    chosen.sort(key=lambda pair: pair[0].name)
+    return chosen
+
+
+class KANATANI_OT_fuse_focal(KanataniOperator, bpy.types.Operator):
     """Fuse the focal length over every calibrated image of the same camera (Prop. 4, Eqs. 19-21)"""
 
     bl_idname = "kanatani.fuse_focal"
@@ -984,23 +934,8 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
     )
 
     def run(self, context, image):
-        nvector = _core()
-        chosen = []
-        for img in bpy.data.images:
-            settings = img.kanatani
-            if img.library is not None or img.type not in USABLE_IMAGE_TYPES:
-                continue
-            if not settings.include_in_fusion:
-                continue
-            if not settings.result_json or settings.use_known_focal:
-                continue  # not calibrated, or its focal length was given rather than measured
-            try:
-                chosen.append((img, problem_from_image(img)))
-            except CalibrationError as err:
-                raise CalibrationError(
-                    f"Image '{img.name}': {err} (or turn off 'Use in Fusion' for it)"
-                ) from None
-        chosen.sort(key=lambda pair: pair[0].name)
+        nvector = calibration_core()
+        chosen = _fusion_problems()
         if len(chosen) < 2:
             raise CalibrationError(
                 f"Fusing needs at least two images with solved focal lengths; {len(chosen)} found. Mark and "
@@ -1023,7 +958,7 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
         except CalibrationError:
             raise
         except Exception as err:
-            raise CalibrationError(_unexpected(err, "fusing")) from None
+            raise CalibrationError(unexpected_message(err, "fusing")) from None
         poses = []
         if self.resolve_poses or self.place_cameras:
             for img, problem in chosen:
@@ -1036,9 +971,9 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
             for img, _problem in chosen:
                 camera_apply._check_target(context.scene, img, "NEW")
         # everything is computed: now write
-        for (img, _problem), result in zip(chosen, results, strict=True):
+        for (img, problem), result in zip(chosen, results, strict=True):
             img.kanatani.result_json = json.dumps(result)
-            img.kanatani.result_digest = marks_digest(img)
+            img.kanatani.result_digest = solved_marks_digest(problem)
             img.kanatani.error = ""
         posed = [(img, pose) for (img, _problem), pose in zip(chosen, poses, strict=False)]
         for img, pose in posed:
@@ -1053,11 +988,7 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
                     sensor_width=img.kanatani.sensor_width if img.kanatani.use_sensor_width else None,
                     square_size=img.kanatani.square_size,
                 )
-        record = dict(
-            fused,
-            images=[img.name for img, _ in chosen],
-            noise_known=all(p.get("line_noise_px") for _, p in chosen),
-        )
+        record = dict(fused, images=[img.name for img, _ in chosen])
         context.window_manager.kanatani_fused_json = json.dumps(record)
         lo, hi = fused_interval(record)
         equation = fused_uncertainty(record)["equation"]
@@ -1071,52 +1002,36 @@ class KANATANI_OT_fuse_focal(_KanataniOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-def _equation_of(source):
-    """The paper's equation named by a fusion "std_source" ("Eq. 20" or "Eq. 21"), else the text itself."""
-    text = str(source).lower().replace(" ", "").replace("_", "").replace("-", "")
-    if "21" in text or "posteriori" in text:
-        return "Eq. 21"
-    if "20" in text or "priori" in text:
-        return "Eq. 20"
-    return str(source)
+# The core's names of the two fused uncertainties (fuse_results' "std_source") and the paper's equations.
+_EQUATIONS = {"eq20": "Eq. 20", "eq21": "Eq. 21"}
 
 
 def fused_uncertainty(record):
-    """The standard deviation of a fused focal length and where it comes from.
+    """The standard deviation of a fused focal length as the core chose it (nvector.fuse_results).
 
-    Returns {"std": s (pixels), "equation": "Eq. 20" | "Eq. 21", "eq20": s20 or None, "eq21": s21 or None}.
-    Eq. (20) propagates the images' own variances; Eq. (21) measures the spread of their focal lengths.
-    When the core says which one it reports ("std_source"), that one. Otherwise: Eq. (20) when every noise
-    level was given (then the variances are known), else the larger of the two: estimated variances can be
-    too small, and a spread larger than they allow shows it.
+    Returns {"std": s (pixels), "equation": "Eq. 20" | "Eq. 21", "eq20": s20 or None, "eq21": s21 or None}:
+    Eq. (20) propagates the images' own variances, Eq. (21) measures the spread of their focal lengths;
+    ``std`` is the one the core reports ("focal_std_px", named by "std_source"). Raises KeyError for a record
+    that does not say which (not one of fuse_results).
     """
-    eq21 = record.get("focal_std_aposteriori_px")
-    eq21 = float(eq21) if eq21 is not None else None
-    std = float(record["focal_std_px"])
-    source = record.get("std_source")
-    if source is not None:
-        equation = _equation_of(source)
-        eq20 = record.get("focal_std_apriori_px")
-        if eq20 is None and equation == "Eq. 20":
-            eq20 = std
-        return {"std": std, "equation": equation, "eq20": None if eq20 is None else float(eq20), "eq21": eq21}
-    if record.get("noise_known") or eq21 is None or eq21 <= std:
-        return {"std": std, "equation": "Eq. 20", "eq20": std, "eq21": eq21}
-    return {"std": eq21, "equation": "Eq. 21", "eq20": std, "eq21": eq21}
+    equation = _EQUATIONS[record["std_source"]]
+    eq20, eq21 = record.get("focal_std_apriori_px"), record.get("focal_std_aposteriori_px")
+    return {
+        "std": float(record["focal_std_px"]),
+        "equation": equation,
+        "eq20": None if eq20 is None else float(eq20),
+        "eq21": None if eq21 is None else float(eq21),
+    }
 
 
 def fused_interval(record):
-    """95% interval (lo, hi) of a fused focal length, f +- 1.96 s with s from :func:`fused_uncertainty`
-    (the core's own "focal_ci95_px" when it reports which standard deviation it used)."""
-    f = float(record["focal_px"])
-    ci = record.get("focal_ci95_px")
-    if record.get("std_source") is not None and isinstance(ci, (list, tuple)) and len(ci) == 2:
-        return float(ci[0]), float(ci[1])
-    std = fused_uncertainty(record)["std"]
-    return f - 1.96 * std, f + 1.96 * std
+    """The 95% interval (lo, hi) of a fused focal length: the core's "focal_ci95_px" (normal for Eq. 20,
+    Student's t for Eq. 21). Raises KeyError / ValueError for a record without one."""
+    lo, hi = record["focal_ci95_px"]
+    return float(lo), float(hi)
 
 
-class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
+class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
     """Camera motion between two calibrated images of the same scene (Eq. 8)"""
 
     bl_idname = "kanatani.relative_motion"
@@ -1153,11 +1068,11 @@ class KANATANI_OT_relative_motion(_KanataniOperator, bpy.types.Operator):
             except CalibrationError as err:
                 raise CalibrationError(f"Image '{img.name}': {err}") from None
         try:
-            motion = _core().relative_motion_results(results[0], results[1])
+            motion = calibration_core().relative_motion_results(results[0], results[1])
         except CalibrationError:
             raise
         except Exception as err:
-            raise CalibrationError(_unexpected(err, "computing the motion")) from None
+            raise CalibrationError(unexpected_message(err, "computing the motion")) from None
         if self.place_cameras:
             for img in images:
                 camera_apply._check_target(context.scene, img, "NEW")
