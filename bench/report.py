@@ -484,6 +484,7 @@ def write(raw, out_dir):
     L.extend(_synthetic_section(raw, plots))
     L.extend(_york_section(raw, plots))
     L.extend(_chess_section(raw, plots))
+    L.extend(_snap_section(raw, out_dir))
     L.extend(_speed_section(raw, plots))
     L.extend(_methods_section(raw))
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
@@ -677,6 +678,18 @@ def _york_section(raw, plots):
             )
             + "\n"
         )
+    return L
+
+
+def _snap_section(raw, out_dir):
+    """Section 3b: does a snap keep the user's edge (bench/snap.py)."""
+    if not raw.get("snap"):
+        return []
+    import snap
+
+    L = ["## 3b. Snapping: the user's edge, kept\n"]
+    L.append(snap.markdown(raw["snap"]))
+    L.append(f"![snap]({snap.make_plot(raw['snap'], out_dir)})\n")
     return L
 
 

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=None, help="trials per Monte Carlo cell (default 500)")
     ap.add_argument("--workers", type=int, default=None, help="processes for the Monte Carlo (default 2)")
     ap.add_argument(
-        "--only", default="synthetic,york,chess,speed,blender", help="comma-separated sections to run"
+        "--only", default="synthetic,york,chess,snap,speed,blender", help="comma-separated sections to run"
     )
     ap.add_argument(
         "--out",
@@ -97,6 +97,11 @@ def main(argv=None) -> int:
             raw["chess"] = real.chess_run(log=log)
             if raw["chess"] is None:
                 log(f"chessboard: {real.CHESS} absent, skipped")
+    if "snap" in sections:
+        import snap
+
+        raw["snap"] = snap.run(quick=args.quick, log=log)
+        log(f"snap done ({raw['snap']['seconds']:.0f} s)")
     if "speed" in sections:
         import speed
 

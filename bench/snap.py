@@ -49,10 +49,10 @@ DATASETS = os.path.join(os.path.dirname(ROOT), "shared", "datasets")
 YORK = os.path.join(DATASETS, "york_urban_train")
 SAMPLES = os.path.join(ROOT, "samples")
 YORK_GROUP_ORDER = (1, 3, 2)  # as bench/real.py: the two horizontal groups, then the vertical one
-NOISE_LEVELS = (1.0, 2.0, 3.0)
+NOISE_LEVELS = tuple(float(v) for v in os.environ.get("SNAP_NOISE_LEVELS", "1,2,3").split(","))
 # The user's precision for a hand of n px endpoint noise: the band that holds both ends of the true edge for
 # nearly every mark (the perpendicular error of an end is N(0, n^2)).
-PRECISION_PER_NOISE = 2.5
+PRECISION_PER_NOISE = float(os.environ.get("SNAP_PRECISION_PER_NOISE", "2.5"))
 # --fixed-band: every snap with this band_px instead of the precision (what the add-on did before).
 FIXED_BAND_PX = None
 
@@ -147,15 +147,16 @@ def york_run(edges, draws=3, limit=None, log=print):
         labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
         df_label = _solve(case, labelled)
         for n in NOISE_LEVELS:
-            opts = {"precision_px": PRECISION_PER_NOISE * n}
+            # n = 0 (diagnosis: the labelled segments themselves, snapped) with the precision of n = 1.
+            opts = {"precision_px": PRECISION_PER_NOISE * max(n, 1.0)}
             for d in range(draws):
                 rng = np.random.default_rng([zlib.crc32(case["name"].encode()), int(10 * n), d])
-                noisy_sets, snapped_sets = [], []
+                noisy_sets, snapped_sets, snapped_ends = [], [], []
                 status, dist_noisy, dist_snap, moved = [], [], [], []
                 for group in case["sets"]:
                     noisy = group + rng.normal(0.0, n, group.shape)
                     noisy_sets.append([[float(v) for v in s] for s in noisy])
-                    out = []
+                    out, ends = [], []
                     for seg, true in zip(noisy, group, strict=True):
                         st, res, _msg = _snap(edges, gray, seg, opts)
                         status.append(st)
@@ -166,11 +167,14 @@ def york_run(edges, draws=3, limit=None, log=print):
                         dist_noisy.append(float(np.max(np.abs((np.reshape(seg, (2, 2)) - lab[:2]) @ nrm))))
                         if st == "snapped":
                             out.append(res.problem_line())
+                            ends.append([float(v) for v in res.endpoints])
                             dist_snap.append(_end_distance(res, true))
                             moved.append(float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2)))))))
                         else:
                             out.append([float(v) for v in seg])
+                            ends.append([float(v) for v in seg])
                     snapped_sets.append(out)
+                    snapped_ends.append(ends)
                 rows.append(
                     {
                         "name": case["name"],
@@ -179,6 +183,9 @@ def york_run(edges, draws=3, limit=None, log=print):
                         "df_label": df_label,
                         "df_noisy": _solve(case, noisy_sets),
                         "df_snap": _solve(case, snapped_sets),
+                        # The same snaps given to the solver as their two endpoints (one noise level for
+                        # every line), without the measured edge-point covariances.
+                        "df_snap_ends": _solve(case, snapped_ends),
                         "n_lines": len(status),
                         "n_snapped": status.count("snapped"),
                         "n_refused": status.count("refused"),
@@ -220,6 +227,7 @@ def york_table(rows):
                 "median_label": float(np.nanmedian(lab)),
                 "median_noisy": float(np.nanmedian(noisy)),
                 "median_snap": float(np.nanmedian(snap)),
+                "median_snap_ends": float(np.nanmedian([r.get("df_snap_ends", math.nan) for r in sel])),
                 "ratio": float(np.nanmedian(snap) / np.nanmedian(lab)),
                 "per_draw": per_draw,
                 "failed_solves": int(np.sum(~np.isfinite(snap))),
@@ -459,6 +467,7 @@ def york_markdown(table):
                 f"{t['median_noisy']:.2f}",
                 f"{t['median_snap']:.2f}",
                 f"{t['ratio']:.2f}",
+                f"{t['median_snap_ends']:.2f}",
                 draws,
                 f"{t['snapped_pct']:.0f} / {t['refused_pct']:.0f} / {t['failed_pct']:.0f}",
                 f"{t['snap_end_p50']:.2f} / {t['snap_end_p90']:.2f} / {t['snap_far_pct']:.1f}%",
@@ -472,6 +481,7 @@ def york_markdown(table):
             "noisy",
             "snapped",
             "snapped / labelled",
+            "snapped, as endpoints",
             "per draw: noisy/snapped",
             "lines snapped / refused / failed (%)",
             "snapped ends from label: p50 / p90 (px) / >3 px",
@@ -535,6 +545,52 @@ def markdown(raw):
     return "\n".join(L) + "\n"
 
 
+def make_plot(raw, out_dir, name="plot_snap.png"):
+    """York medians per noise level (labelled / drawn / snapped) and the scene outcomes: a PNG, its name."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
+    table = york_table(raw["york"]) if raw.get("york") else []
+    if table:
+        x = np.array([t["noise"] for t in table])
+        for key, label, off in (
+            ("median_label", "labelled segments", -0.2),
+            ("median_noisy", "drawn (endpoint noise)", 0.0),
+            ("median_snap", "drawn, then snapped", 0.2),
+        ):
+            axs[0].bar(x + off, [t[key] for t in table], width=0.2, label=label)
+        axs[0].set_xticks(x, [f"{v:g}" for v in x])
+        axs[0].set_xlabel("endpoint noise per coordinate (px)")
+        axs[0].set_ylabel("median |f - f_true| (px), three sets")
+        axs[0].set_title("York Urban train half")
+        axs[0].legend(fontsize=8)
+    else:
+        axs[0].set_axis_off()
+    st = scenes_table(raw["scenes"] + raw["board"])
+    names = [t["family"] for t in st]
+    good = np.array([t["within_1px"] for t in st])
+    off = np.array([t["off_1px"] for t in st])
+    refused = np.array([t["refused"] for t in st])
+    failed = np.array([t["failed"] for t in st])
+    y = np.arange(len(names))
+    axs[1].barh(y, good, label="within 1 px")
+    axs[1].barh(y, off, left=good, label="more than 1 px off", color="tab:red")
+    axs[1].barh(y, refused, left=good + off, label="refused (ambiguous)", color="tab:gray")
+    axs[1].barh(y, failed, left=good + off + refused, label="no edge", color="lightgray")
+    axs[1].set_yticks(y, names, fontsize=8)
+    axs[1].invert_yaxis()
+    axs[1].set_xlabel("marks")
+    axs[1].set_title("Renders with known edges (marks 2-3 px off)")
+    axs[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, name), dpi=110)
+    plt.close(fig)
+    return name
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--edges", default=None, help="another edges.py to benchmark (default: the project's)")
@@ -567,6 +623,7 @@ def main(argv=None):
         pickle.dump(raw, fh)
     with open(os.path.join(out_dir, f"snap-{args.tag}.md"), "w") as fh:
         fh.write(text)
+    make_plot(raw, out_dir, f"plot_snap-{args.tag}.png")
     return 0
 
 
