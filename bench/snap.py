@@ -8,7 +8,8 @@
 1. York Urban, training half (the first half of the photos sorted by name, read in place from ../shared):
    every labelled segment of the three Manhattan groups gets Gaussian endpoint noise of `n` px per
    coordinate (n = 1, 2, 3; fixed seeds, several draws per level), is snapped with the precision a user of
-   that hand has (``precision_px = 2.5 n``), and the three sets are solved. A refused or failed snap keeps
+   that hand has (``precision_px = 1.5 sqrt(n^2 + 1)``: the labels themselves are off their edges by about
+   1 px), and the three sets are solved. A refused or failed snap keeps
    the drawn (noisy) segment, as the add-on does. Reported: the median |f - f_true| pooled over images and
    draws, for the labelled segments, the noisy ones and the snapped ones.
 2. Renders with known edges (numpy, anti-aliased by 8 x 8 supersampling, blur 0.5-1 px, noise, 8-bit): a
@@ -51,8 +52,13 @@ SAMPLES = os.path.join(ROOT, "samples")
 YORK_GROUP_ORDER = (1, 3, 2)  # as bench/real.py: the two horizontal groups, then the vertical one
 NOISE_LEVELS = tuple(float(v) for v in os.environ.get("SNAP_NOISE_LEVELS", "1,2,3").split(","))
 # The user's precision for a hand of n px endpoint noise: the band that holds both ends of the true edge for
-# nearly every mark (the perpendicular error of an end is N(0, n^2)).
-PRECISION_PER_NOISE = float(os.environ.get("SNAP_PRECISION_PER_NOISE", "2.5"))
+# nearly every mark. The perpendicular error of an end is N(0, n^2) plus the labels' own offset from the
+# edges they follow (about 1 px RMS: at n = 1 a band of 2.5 px missed the edge of one labelled line in seven),
+# so precision = PRECISION_PER_NOISE * sqrt(n^2 + 1). 1.5 holds both ends of the edge for most marks; on 6
+# images at n = 2, 2.5 snapped 84% of the lines but 14% of those landed > 3 px from the label (neighbouring
+# edges), 1.5 snapped 75% and 7% landed > 3 px off.
+PRECISION_PER_NOISE = float(os.environ.get("SNAP_PRECISION_PER_NOISE", "1.5"))
+LABEL_ERROR_PX = 1.0
 # --fixed-band: every snap with this band_px instead of the precision (what the add-on did before).
 FIXED_BAND_PX = None
 
@@ -147,8 +153,7 @@ def york_run(edges, draws=3, limit=None, log=print):
         labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
         df_label = _solve(case, labelled)
         for n in NOISE_LEVELS:
-            # n = 0 (diagnosis: the labelled segments themselves, snapped) with the precision of n = 1.
-            opts = {"precision_px": PRECISION_PER_NOISE * max(n, 1.0)}
+            opts = {"precision_px": PRECISION_PER_NOISE * math.hypot(n, LABEL_ERROR_PX)}
             for d in range(draws):
                 rng = np.random.default_rng([zlib.crc32(case["name"].encode()), int(10 * n), d])
                 noisy_sets, snapped_sets, snapped_ends = [], [], []
@@ -538,7 +543,7 @@ def markdown(raw):
     L.append("Renders with known edges (marks 2-3 px from the target, both sides; precision 3.5 px):\n")
     L.append(scenes_markdown(scenes_table(raw["scenes"] + raw["board"])))
     if raw.get("york"):
-        L.append("\nYork Urban train half, three sets (precision 2.5 x noise):\n")
+        L.append("\nYork Urban train half, three sets (precision 1.5 sqrt(noise^2 + 1) px):\n")
         L.append(york_markdown(york_table(raw["york"])))
     else:
         L.append("\nYork Urban: ../shared/datasets absent, skipped.")

@@ -61,6 +61,8 @@ MIN_SNR = 5.0
 SIDES_ALIKE = 0.65
 # Two edges compete for a mark when the weaker has at least this fraction of the other's contrast.
 COMPARABLE = 1.0 / 3.0
+# ... and lie farther apart than this fraction of the precision.
+SEPARABLE = 1.0
 # Rec. 709 luma weights.
 _LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 
@@ -942,7 +944,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         if (
             r is not chosen
             and r.support >= max(4, 0.5 * n_prof)
-            and separation(r, chosen) > precision
+            and separation(r, chosen) > SEPARABLE * precision
             and r.strength >= COMPARABLE * chosen.strength
         ):
             return _Choice(None, chosen, readings, competitor=r)
