@@ -118,13 +118,17 @@ def _york_case(path):
     }
 
 
-def _solve(case, sets):
-    """|f - f_true| (px) of the three-set solve of `sets` (lists of LINEs), NaN when it fails."""
+def _solve(case, sets, lens=None):
+    """|f - f_true| (px) of the three-set solve of `sets` (lists of LINEs), NaN when it fails. lens: (k1, cx,
+    cy) of bench/real.py's cross-validated York lens, or None for a pinhole."""
     prob = {
         "image_size": case["size"],
         "principal_point": case["pp"],
         "lines": {k: lines for k, lines in zip("xyz", sets, strict=True)},
     }
+    if lens is not None:
+        prob["lens_distortion"] = {"k1": lens[0]}
+        prob["principal_point"] = [lens[1], lens[2]]
     try:
         res = solve_problem(prob)
     except CalibrationError:
@@ -144,6 +148,12 @@ def york_run(edges, draws=3, limit=None, log=print):
     paths = york_paths()[:limit]
     if not paths or not os.path.isdir(YORK):
         return None
+    # The photos' barrel distortion bends long edges: a line fitted to a bent edge's points is not the
+    # chord a labeller draws between its ends. bench/real.py's lens, calibrated by cross-validation on the
+    # labelled segments (no ground truth), undistorts every mark in a second set of solves.
+    import real
+
+    lenses = real.york_lens_cross_validated([real.york_case(p) for p in paths], log=lambda m: None)
     rows = []
     for path in paths:
         case = _york_case(path)
@@ -151,7 +161,9 @@ def york_run(edges, draws=3, limit=None, log=print):
             continue
         gray = edges.luminance(np.asarray(Image.open(case["image"]).convert("L")))
         labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
+        lens = lenses.get(case["name"])
         df_label = _solve(case, labelled)
+        df_label_lens = _solve(case, labelled, lens) if lens is not None else math.nan
         for n in NOISE_LEVELS:
             opts = {"precision_px": PRECISION_PER_NOISE * math.hypot(n, LABEL_ERROR_PX)}
             for d in range(draws):
@@ -191,6 +203,9 @@ def york_run(edges, draws=3, limit=None, log=print):
                         # The same snaps given to the solver as their two endpoints (one noise level for
                         # every line), without the measured edge-point covariances.
                         "df_snap_ends": _solve(case, snapped_ends),
+                        "df_label_lens": df_label_lens,
+                        "df_noisy_lens": _solve(case, noisy_sets, lens) if lens is not None else math.nan,
+                        "df_snap_lens": _solve(case, snapped_sets, lens) if lens is not None else math.nan,
                         "n_lines": len(status),
                         "n_snapped": status.count("snapped"),
                         "n_refused": status.count("refused"),
@@ -233,6 +248,10 @@ def york_table(rows):
                 "median_noisy": float(np.nanmedian(noisy)),
                 "median_snap": float(np.nanmedian(snap)),
                 "median_snap_ends": float(np.nanmedian([r.get("df_snap_ends", math.nan) for r in sel])),
+                "lens": {
+                    k: float(np.nanmedian([r.get(f"df_{k}_lens", math.nan) for r in sel]))
+                    for k in ("label", "noisy", "snap")
+                },
                 "ratio": float(np.nanmedian(snap) / np.nanmedian(lab)),
                 "per_draw": per_draw,
                 "failed_solves": int(np.sum(~np.isfinite(snap))),
@@ -473,6 +492,8 @@ def york_markdown(table):
                 f"{t['median_snap']:.2f}",
                 f"{t['ratio']:.2f}",
                 f"{t['median_snap_ends']:.2f}",
+                f"{t['lens']['label']:.2f} / {t['lens']['noisy']:.2f} / {t['lens']['snap']:.2f}"
+                f" ({t['lens']['snap'] / t['lens']['label']:.2f})",
                 draws,
                 f"{t['snapped_pct']:.0f} / {t['refused_pct']:.0f} / {t['failed_pct']:.0f}",
                 f"{t['snap_end_p50']:.2f} / {t['snap_end_p90']:.2f} / {t['snap_far_pct']:.1f}%",
@@ -487,6 +508,7 @@ def york_markdown(table):
             "snapped",
             "snapped / labelled",
             "snapped, as endpoints",
+            "with the lens: labelled / noisy / snapped (snapped / labelled)",
             "per draw: noisy/snapped",
             "lines snapped / refused / failed (%)",
             "snapped ends from label: p50 / p90 (px) / >3 px",
