@@ -583,16 +583,30 @@ def make_plot(raw, out_dir, name="plot_snap.png"):
     table = york_table(raw["york"]) if raw.get("york") else []
     if table:
         x = np.array([t["noise"] for t in table])
-        for key, label, off in (
-            ("median_label", "labelled segments", -0.2),
-            ("median_noisy", "drawn (endpoint noise)", 0.0),
-            ("median_snap", "drawn, then snapped", 0.2),
+        colours = ("tab:blue", "tab:orange", "tab:green")
+        for j, (key, label) in enumerate(
+            (
+                ("label", "labelled segments"),
+                ("noisy", "drawn (endpoint noise)"),
+                ("snap", "drawn, then snapped"),
+            )
         ):
-            axs[0].bar(x + off, [t[key] for t in table], width=0.2, label=label)
+            axs[0].bar(
+                x - 0.4 + 0.13 * j, [t[f"median_{key}"] for t in table], 0.12, color=colours[j], label=label
+            )
+            axs[0].bar(
+                x + 0.03 + 0.13 * j,
+                [t["lens"][key] for t in table],
+                0.12,
+                color=colours[j],
+                hatch="//",
+                edgecolor="white",
+                label=f"{label}, with the lens" if j == 0 else None,
+            )
         axs[0].set_xticks(x, [f"{v:g}" for v in x])
         axs[0].set_xlabel("endpoint noise per coordinate (px)")
         axs[0].set_ylabel("median |f - f_true| (px), three sets")
-        axs[0].set_title("York Urban train half")
+        axs[0].set_title("York Urban train half (hatched: solved with the cross-validated lens)", fontsize=9)
         axs[0].legend(fontsize=8)
     else:
         axs[0].set_axis_off()
