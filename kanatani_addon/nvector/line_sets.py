@@ -151,9 +151,16 @@ def robust_angular_noise_deg(parts, quantile=0.5):
     c0 = np.concatenate([p[1] for p in parts])
     c1 = np.concatenate([p[2] for p in parts])
     target = chi2_quantile(quantile, 1)
+    # np.quantile's linear interpolation between the order statistics j and j + 1, by a partial sort
+    # (the bisection below calls it 60 times; np.quantile's overhead dominated the detection's time)
+    pos = quantile * (len(num) - 1)
+    j = min(int(math.floor(pos)), len(num) - 1)
+    j1 = min(j + 1, len(num) - 1)
+    frac = pos - j
 
     def stat(k2):
-        return float(np.quantile(num / np.maximum(c0 + k2 * c1, 1e-300), quantile))
+        x = np.partition(num / np.maximum(c0 + k2 * c1, 1e-300), (j, j1))
+        return float(x[j] + frac * (x[j1] - x[j]))
 
     if stat(0.0) <= target:
         return 0.0
@@ -175,10 +182,10 @@ def _undistort(P, pp, lam):
 
 
 def _straightness(lines, pp, lam):
-    """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2)."""
-    und = [_undistort(P, pp, lam) for P in lines]
-    counts = np.array([len(p) for p in und])
-    Q = np.concatenate(und)
+    """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2).
+    lines: a list of (K_i, 2) arrays, or the (points (K, 2), counts (N,)) pair of _stack_lines."""
+    P, counts = lines if isinstance(lines, tuple) else _stack_lines(lines)
+    Q = _undistort(P, pp, lam)
     starts = np.r_[0, np.cumsum(counts)[:-1]]
     cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
     q = Q - np.repeat(cen, counts, axis=0)
@@ -187,6 +194,13 @@ def _straightness(lines, pp, lam):
     sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
     minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
     return float(np.sum(np.maximum(minor, 0.0)))
+
+
+def _stack_lines(lines):
+    """All points of the lines in one (K, 2) array, and the lines' point counts (N,): the undistortion of
+    the golden-section search then runs once per trial on one array (the lines are many and small)."""
+    counts = np.array([len(p) for p in lines])
+    return np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines]), counts
 
 
 def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gain=0.002):
@@ -202,6 +216,7 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
     if len(long_lines) < 4:
         return 0.0
     unit = 1.0 / (0.5 * scale) ** 2
+    long_lines = _stack_lines(long_lines)
     a, b = -limit, limit
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
@@ -217,8 +232,8 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
             fd = _straightness(long_lines, pp, d * unit)
     mu = 0.5 * (a + b)
     f0, f1 = _straightness(long_lines, pp, 0.0), _straightness(long_lines, pp, mu * unit)
-    n_points = sum(len(P) for P in long_lines)
-    dof = n_points - 2 * len(long_lines) - 1
+    n_points = int(long_lines[1].sum())
+    dof = n_points - 2 * len(long_lines[1]) - 1
     # significant (an F-like test at 99.9% on one parameter), worth it (min_gain of the residual sum) and
     # visible (the RMS residual falls by at least 0.002 px)
     significant = dof > 0 and (f0 - f1) > chi2_quantile(0.999, 1) * f1 / dof

@@ -291,7 +291,79 @@ def _parse_set(name, lines, s):
             arr = None
     if arr is not None:
         return _endpoint_array_set(name, arr, s, label)
+    ls = _edge_point_array_set(name, lines, s)
+    if ls is not None:
+        return ls
     return _mixed_line_set(name, lines, s, label)
+
+
+def _edge_point_array_set(name, lines, s):
+    """A _LineSet of well-formed edge-point lines fitted all at once (the same fits as _edge_point_line
+    line by line, which took most of the time of a detected problem's solve); None when any line is not a
+    plain, valid edge-point object (the line-by-line path then says what is wrong)."""
+    pts, ends = [], []
+    for line in lines:
+        if not isinstance(line, dict):
+            return None
+        P = line.get("edge_points")
+        e = line.get("endpoints")
+        if not isinstance(P, (list, tuple)) or (
+            e is not None and not (isinstance(e, (list, tuple)) and len(e) == 4)
+        ):
+            return None
+        # plain numbers only (numpy would read a string or a bool as a number)
+        if not all(
+            type(p) in _SEQ and len(p) == 2 and type(p[0]) in _PLAIN and type(p[1]) in _PLAIN for p in P
+        ):
+            return None
+        if e is not None and not all(type(v) in _PLAIN for v in e):
+            return None
+        P = np.array(P, dtype=float)
+        e = None if e is None else np.array(e, dtype=float)
+        if len(P) < (2 if s.noise is not None else 3):
+            return None
+        pts.append(P)
+        ends.append(e)
+    counts = np.array([len(P) for P in pts])
+    Q = np.concatenate(pts)
+    if Q.dtype.kind != "f" or not np.all(np.isfinite(Q)) or np.any(np.abs(Q) > _FAR * s.size):
+        return None
+    if any(e is not None and not np.all(np.isfinite(e)) for e in ends):
+        return None
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
+    q = Q - np.repeat(cen, counts, axis=0)
+    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
+    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
+    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    # the major axis of each 2 x 2 scatter matrix (lines.fit_line takes it from eigh), pointing from the
+    # first towards the last point as fit_line does
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    t = np.c_[np.cos(ang), np.sin(ang)]
+    last = np.array([P[-1] - P[0] for P in pts])
+    t[np.sum(last * t, axis=1) < 0] *= -1.0
+    tq = np.repeat(t, counts, axis=0)
+    along = np.sum(q * tq, axis=1)
+    perp = q[:, 1] * tq[:, 0] - q[:, 0] * tq[:, 1]
+    smin = np.minimum.reduceat(along, starts)
+    smax = np.maximum.reduceat(along, starts)
+    scale = np.maximum(1.0, np.maximum.reduceat(np.abs(Q).max(axis=1), starts))
+    if not np.all(smax - smin > 1e-9 * scale):
+        return None
+    s2 = np.add.reduceat(along * along, starts)
+    if s.noise is None:
+        eps = np.maximum(np.sqrt(2.0 * np.add.reduceat(perp * perp, starts) / (counts - 2)), 1e-9)
+    else:
+        eps = np.full(len(pts), float(s.noise))
+    fe = np.c_[cen + smin[:, None] * t, cen + smax[:, None] * t]
+    direction = t.copy()
+    for i, e in enumerate(ends):
+        if e is not None and np.dot(e[2:] - e[:2], direction[i]) < 0:
+            direction[i] = -direction[i]
+    # the fitted endpoints drawn the way the direction points
+    flip = np.sum((fe[:, 2:] - fe[:, :2]) * direction, axis=1) < 0
+    fe[flip] = np.c_[fe[flip, 2:], fe[flip, :2]]
+    return _LineSet(name, cen, direction, counts.astype(float), s2, eps, fe, np.ones(len(pts), dtype=bool))
 
 
 def _endpoint_array_set(name, arr, s, label):
@@ -435,6 +507,7 @@ def _parse_endpoint_lines_small(name, lines, s, label):
 
 
 _PLAIN = (int, float)
+_SEQ = (list, tuple)
 
 
 def _check_duplicates(sets):
