@@ -24,11 +24,16 @@ Method (f unknown unless given; the principal point is given or the image centre
    when the line from its midpoint to P turns it by a small angle theta: the residual r = h sin(theta) is
    how far its endpoints lie from that line, in pixels. Each segment counts for its best vanishing point
    with weight length * max(0, 1 - (r / tau)^2) (a truncated quadratic, as in MSAC), tau = ``inlier_px``.
-   The best-scoring frame wins.
-4. Local refinement (a few rounds): segments are assigned to their best vanishing point (r < tau); each
-   set's direction is the least-squares common point of its segments' planes (smallest eigenvector of
-   sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to the pairwise orthogonality
-   conditions; the three directions are replaced by the nearest rotation.
+   With f unknown the score is multiplied by a weak log-normal prior on phi (``focal_prior``, sigma = ln 3,
+   centred on f = s): near-affine frames (large f) fit many nearly parallel segments about as well as the
+   true frame, and the prior breaks such near-ties towards ordinary fields of view.
+4. Local refinement (a few rounds) of the ``local_refine`` best-scoring samples; the refined frame with
+   the best score (step 3) wins (local optimisation as in LO-RANSAC: a minimal sample is a noisy frame,
+   and the refined best sample is often not the best refined one). A refinement: segments are assigned
+   to their best vanishing point (r < tau); each set's direction is the least-squares common point of
+   its segments' planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is
+   re-fitted to the pairwise orthogonality conditions; the three directions are replaced by the nearest
+   rotation.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
    dropped (so a floor, one facade or a board gives two sets); fewer
@@ -96,6 +101,7 @@ DEFAULTS = {
     "inlier_px": 1.0,  # tau of step 3, pixels
     "hypotheses": 1500,  # minimal samples (half 2 + 2, half 2 + 1 when f is unknown)
     "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
+    "focal_prior": math.log(3.0),  # sigma of the log-normal prior on f / max(W, H) (step 3), or None
     "min_set_lines": 3,
     "min_set_support": 0.05,  # a set's total segment length, as a fraction of the strongest set's
     "weak_set_support": 0.15,  # ... below which a third set needs the check of step 7
@@ -103,6 +109,7 @@ DEFAULTS = {
     "merge_px": 1.0,
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
+    "local_refine": 10,  # the best samples refined, the best refined frame wins (step 4)
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
@@ -338,6 +345,17 @@ def _score(D, phi, mid, t, half, length, tau, chunk=256):
         best = r.min(axis=1)
         out[a : a + chunk] = np.sum(length * np.clip(1.0 - (best / tau) ** 2, 0.0, None), axis=1)
     return out
+
+
+def _focal_prior(phi_given, sigma):
+    """The plausibility of phi = f / max(W, H) as a factor of the score (step 3): a log-normal prior
+    exp(-(ln phi)^2 / (2 sigma^2)), centred on f = the long side (a 53 degree field of view; photos and
+    renders lie within a factor of two or so of it). It ranks frames only where their scores are close:
+    near-affine frames (large f) fit many nearly parallel segments about as well as the true one. 1 when
+    f is given or sigma is None."""
+    if phi_given is not None or sigma is None:
+        return lambda phi: np.ones_like(phi)
+    return lambda phi: np.exp(-0.5 * (np.log(phi) / float(sigma)) ** 2)
 
 
 def _nearest_rotation(D, weights):
@@ -582,18 +600,29 @@ class _Work:
                 "hand."
             )
         ns = int(opt["score_segments"])  # the segments are sorted longest first
-        score = _score(D, phi, self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
-        best = int(np.argmax(score))
+        scoring = (self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
+        prior = _focal_prior(phi_given, opt["focal_prior"])
+        score = _score(D, phi, *scoring) * prior(phi)
         geometry = (self.lines, self.mid, self.t, self.half, L, tau)
-        D, phi, self.labels = _refine(
-            D[best],
-            float(phi[best]),
-            *geometry,
-            int(opt["refine_rounds"]),
-            phi_given is None,
-            fr,
-            int(opt["min_set_lines"]),
-        )
+        # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
+        # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
+        # drawn or fitted from four segments); the best refined frame is often not the refined best one.
+        best_score, chosen = -np.inf, None
+        for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
+            Db, phib, labels = _refine(
+                D[b],
+                float(phi[b]),
+                *geometry,
+                int(opt["refine_rounds"]),
+                phi_given is None,
+                fr,
+                int(opt["min_set_lines"]),
+            )
+            sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
+            if sb > best_score:
+                best_score, chosen = sb, (Db, phib, labels)
+        D, phi, self.labels = chosen
+        self.cluster_score = best_score
         self.phi = phi if phi_given is None else phi_given
 
     def make_sets(self):

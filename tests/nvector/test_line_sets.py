@@ -349,3 +349,33 @@ def test_plumb_line_lens_estimate():
     got = estimate_radial_distortion(lines, pp, 640.0)
     assert got == pytest.approx(lam, rel=1e-5)
     assert estimate_radial_distortion(straight, pp, 640.0) == 0.0
+
+
+def test_focal_prior_exact():
+    from kanatani_addon.nvector.line_sets import _focal_prior
+
+    phi = np.array([0.5, 1.0, 3.0])
+    sigma = math.log(3.0)
+    np.testing.assert_allclose(
+        _focal_prior(None, sigma)(phi), np.exp(-0.5 * (np.log(phi) / sigma) ** 2), rtol=1e-12
+    )
+    assert _focal_prior(None, sigma)(np.array([1.0]))[0] == 1.0
+    assert np.all(_focal_prior(0.8, sigma)(phi) == 1.0)  # f given: no prior
+    assert np.all(_focal_prior(None, None)(phi) == 1.0)
+
+
+def test_local_refinement_never_scores_lower():
+    """The frame chosen among the refined best samples scores at least as high (with the prior) as the
+    refined best sample alone, which is what local_refine = 1 keeps; the sets stay pure."""
+    from kanatani_addon.nvector import line_sets as LS
+
+    for seed in range(3):
+        segs, labels, R, f, pp, size = _scene(np.random.default_rng(40 + seed), clutter=40)
+        scores = []
+        for k in (1, 10):
+            w = LS._Work(segs, size, pp, None, LS._options({"local_refine": k, "hypotheses": 200}))
+            w.cluster()
+            scores.append(w.cluster_score)
+        assert scores[1] >= scores[0]
+        prob = line_sets_from_segments(segs, size, pp, local_refine=10, hypotheses=200)
+        _assert_pure(prob["detection"], labels, 3)
