@@ -229,6 +229,8 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
     c, d = b - g * (b - a), a + g * (b - a)
     fc, fd = _straightness(long_lines, pp, c * unit), _straightness(long_lines, pp, d * unit)
     for _ in range(40):
+        if b - a < 1e-5 * limit:  # lam known to far below a thousandth of a pixel at the corners
+            break
         if fc < fd:
             b, d, fd = d, c, fc
             c = b - g * (b - a)
@@ -341,9 +343,13 @@ def _score(D, phi, mid, t, half, length, tau, chunk=256):
     out = np.empty(len(D))
     for a in range(0, len(D), chunk):
         P = _vp_images(D[a : a + chunk], phi[a : a + chunk])  # (m, 3, 3)
-        r = _residual_px(P, mid, t, half)  # (m, 3, N)
-        best = r.min(axis=1)
-        out[a : a + chunk] = np.sum(length * np.clip(1.0 - (best / tau) ** 2, 0.0, None), axis=1)
+        # (r / tau)^2 of _residual_px without its square root and absolute value (the hot loop)
+        Px, Py, Pz = P[..., 0, None], P[..., 1, None], P[..., 2, None]
+        wx = Px - mid[:, 0] * Pz
+        wy = Py - mid[:, 1] * Pz
+        cross = t[:, 0] * wy - t[:, 1] * wx
+        r2 = (half * half / (tau * tau)) * (cross * cross) / np.maximum(wx * wx + wy * wy, 1e-300)
+        out[a : a + chunk] = np.sum(length * np.clip(1.0 - r2.min(axis=1), 0.0, None), axis=1)
     return out
 
 
@@ -607,22 +613,17 @@ class _Work:
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
         # drawn or fitted from four segments); the best refined frame is often not the refined best one.
+        # The candidates get two rounds each (most of the gain), the winner the rest.
         best_score, chosen = -np.inf, None
+        rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
+        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
-            Db, phib, labels = _refine(
-                D[b],
-                float(phi[b]),
-                *geometry,
-                int(opt["refine_rounds"]),
-                phi_given is None,
-                fr,
-                int(opt["min_set_lines"]),
-            )
+            Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
             sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
             if sb > best_score:
-                best_score, chosen = sb, (Db, phib, labels)
-        D, phi, self.labels = chosen
-        self.cluster_score = best_score
+                best_score, chosen = sb, (Db, phib)
+        D, phi, self.labels = _refine(*chosen, *geometry, rounds, *refine_args)
+        self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
 
     def make_sets(self):
@@ -668,7 +669,7 @@ class _Work:
         self.dirs_by, self.len_by, self.support_by = {}, {}, {}
         for j_pos in range(len(kept)):
             name = names[j_pos]
-            self.sets[name] = [self._line_of(g, name) for g in groups_per_set[j_pos]]
+            self.sets[name] = self._lines_of(groups_per_set[j_pos], name)
             self.members_of[name] = list(groups_per_set[j_pos])
             self.dirs_by[name], self.len_by[name] = set_dirs[j_pos], set_len[j_pos]
             self.support_by[name] = float(set_len[j_pos].sum())
@@ -683,26 +684,28 @@ class _Work:
             problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
         self.problem = problem
 
-    def _line_of(self, group, name):
-        """One edge-point line from a group of collinear segments, drawn by the rule of step 6."""
-        P = np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in group])
-        e = self.E[group].reshape(-1, 2)
-        c = P.mean(axis=0)
-        q = P - c
-        w, vecs = np.linalg.eigh(q.T @ q)
-        u = vecs[:, 1]
+    def _lines_of(self, groups, name):
+        """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
+        (points (K, 2), endpoints (4,)). The total-least-squares fits of all groups at once (_fit_many)."""
+        pts = [
+            np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in g]) for g in groups
+        ]
+        cen, dirs, _, _ = _fit_many(pts)
+        # the rule of step 6 for the sign of each line's direction u
         if name == "z":
-            u = u if u[1] < 0 else -u  # bottom to top
-        elif abs(u[0]) > 1e-12:
-            u = u if u[0] > 0 else -u  # left to right
+            flip = dirs[:, 1] >= 0  # bottom to top
         else:
-            u = u if u[1] < 0 else -u
-        P = P[np.argsort(q @ u, kind="stable")]
+            flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
+        dirs[flip] *= -1.0
         k = int(self.opt["max_points_per_line"])
-        if len(P) > k:
-            P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
-        sproj = (e - c) @ u
-        return P, np.r_[c + sproj.min() * u, c + sproj.max() * u]
+        out = []
+        for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
+            P = P[np.argsort((P - c) @ u, kind="stable")]
+            if len(P) > k:
+                P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
+            sproj = (self.E[g].reshape(-1, 2) - c) @ u
+            out.append((P, np.r_[c + sproj.min() * u, c + sproj.max() * u]))
+        return out
 
     def estimate_lens(self):
         """Step 6b (beyond the paper). Barrel distortion bows long lines, and a straight line fitted to a
@@ -726,10 +729,11 @@ class _Work:
         self.lam = lam
         for k in self.sets:
             if lam != 0.0:
-                self.sets[k] = [
-                    (_undistort(P, pp, lam), _undistort(e.reshape(2, 2), pp, lam).ravel(), P, e)
-                    for P, e in self.sets[k]
-                ]
+                # all points and endpoints of the set undistorted at once, then split by line
+                Q, counts = _stack_lines([P for P, e in self.sets[k]])
+                Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
+                Eu = _undistort(np.array([e for P, e in self.sets[k]]).reshape(-1, 2, 2), pp, lam)
+                self.sets[k] = [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(self.sets[k])]
             else:
                 self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
 
