@@ -365,8 +365,9 @@ def test_focal_prior_exact():
 
 
 def test_local_refinement_never_scores_lower():
-    """The frame chosen among the refined best samples scores at least as high (with the prior) as the
-    refined best sample alone, which is what local_refine = 1 keeps; the sets stay pure."""
+    """Refining the ten best samples (local_refine = 10) ends, on these cluttered scenes with few samples,
+    at a frame that scores (with the prior) at least as high as refining the best sample alone
+    (local_refine = 1), and its sets are pure."""
     from kanatani_addon.nvector import line_sets as LS
 
     for seed in range(3):
