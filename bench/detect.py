@@ -89,7 +89,13 @@ def york_run(quick=False, log=print):
         name, f_true, pp = case["name"], case["f"], list(case["pp"])
         gray = _read_jpg_gray(os.path.join(os.path.dirname(path), name + ".jpg"))
         rec = {"name": name, "f": f_true}
-        prob, r, err = _detect(gray, pp)
+        cpu0 = time.process_time()  # CPU seconds of the detection: wall time on a shared machine is noisy
+        try:
+            prob, err = detect_line_sets(gray, principal_point=pp), None
+        except CalibrationError as e:
+            prob, err = None, str(e)
+        cpu = time.process_time() - cpu0
+        r, err = _solve(prob) if prob is not None else (None, err)
         if r is not None:
             d = prob["detection"]
             rec["ours"] = {
@@ -100,6 +106,7 @@ def york_run(quick=False, log=print):
                 "rejected": d["rejected"],
                 "outliers": d["outliers"],
                 "time_s": d["time_s"],
+                "cpu_s": cpu,
             }
         else:
             rec["ours"] = {"error": err}
@@ -262,6 +269,7 @@ def summary(res):
         t = [r["ours"]["time_s"] for r in york if "time_s" in r["ours"]]
         if t:
             out["york_time"] = {k: _med([x[k] for x in t]) for k in ("segments", "sets", "solve", "total")}
+            out["york_time"]["cpu"] = _med([r["ours"]["cpu_s"] for r in york if "cpu_s" in r["ours"]])
     city = res.get("city") or []
     if city:
         ok = [abs(r["rel"]) for r in city if "rel" in r]
@@ -315,7 +323,7 @@ def markdown(res, picture=None):
         L.append(
             f"Speed per 640 x 480 York photo (median, this machine, shared with other jobs): segments "
             f"{t['segments']:.3f} s, line sets {t['sets']:.3f} s, solve and outlier test {t['solve']:.3f} s, "
-            f"total {t['total']:.3f} s.\n"
+            f"total {t['total']:.3f} s; CPU time of the detection {t['cpu']:.3f} s (median).\n"
         )
     if "city" in s:
         c = s["city"]
