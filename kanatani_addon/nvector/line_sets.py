@@ -24,11 +24,16 @@ Method (f unknown unless given; the principal point is given or the image centre
    when the line from its midpoint to P turns it by a small angle theta: the residual r = h sin(theta) is
    how far its endpoints lie from that line, in pixels. Each segment counts for its best vanishing point
    with weight length * max(0, 1 - (r / tau)^2) (a truncated quadratic, as in MSAC), tau = ``inlier_px``.
-   The best-scoring frame wins.
-4. Local refinement (a few rounds): segments are assigned to their best vanishing point (r < tau); each
-   set's direction is the least-squares common point of its segments' planes (smallest eigenvector of
-   sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to the pairwise orthogonality
-   conditions; the three directions are replaced by the nearest rotation.
+   With f unknown the score is multiplied by a weak log-normal prior on phi (``focal_prior``, sigma = ln 3,
+   centred on f = s): near-affine frames (large f) fit many nearly parallel segments about as well as the
+   true frame, and the prior breaks such near-ties towards ordinary fields of view.
+4. Local refinement (a few rounds) of the ``local_refine`` best-scoring samples; the refined frame with
+   the best score (step 3) wins (local optimisation as in LO-RANSAC: a minimal sample is a noisy frame,
+   and the refined best sample is often not the best refined one). A refinement: segments are assigned
+   to their best vanishing point (r < tau); each set's direction is the least-squares common point of
+   its segments' planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is
+   re-fitted to the pairwise orthogonality conditions; the three directions are replaced by the nearest
+   rotation.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
    dropped (so a floor, one facade or a board gives two sets); fewer
@@ -96,6 +101,7 @@ DEFAULTS = {
     "inlier_px": 1.0,  # tau of step 3, pixels
     "hypotheses": 1500,  # minimal samples (half 2 + 2, half 2 + 1 when f is unknown)
     "focal_range": (0.25, 5.0),  # plausible f / max(W, H)
+    "focal_prior": math.log(3.0),  # sigma of the log-normal prior on f / max(W, H) (step 3), or None
     "min_set_lines": 3,
     "min_set_support": 0.05,  # a set's total segment length, as a fraction of the strongest set's
     "weak_set_support": 0.15,  # ... below which a third set needs the check of step 7
@@ -103,6 +109,7 @@ DEFAULTS = {
     "merge_px": 1.0,
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
+    "local_refine": 10,  # the best samples refined, the best refined frame wins (step 4)
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
@@ -151,9 +158,16 @@ def robust_angular_noise_deg(parts, quantile=0.5):
     c0 = np.concatenate([p[1] for p in parts])
     c1 = np.concatenate([p[2] for p in parts])
     target = chi2_quantile(quantile, 1)
+    # np.quantile's linear interpolation between the order statistics j and j + 1, by a partial sort
+    # (the bisection below calls it 60 times; np.quantile's overhead dominated the detection's time)
+    pos = quantile * (len(num) - 1)
+    j = min(int(math.floor(pos)), len(num) - 1)
+    j1 = min(j + 1, len(num) - 1)
+    frac = pos - j
 
     def stat(k2):
-        return float(np.quantile(num / np.maximum(c0 + k2 * c1, 1e-300), quantile))
+        x = np.partition(num / np.maximum(c0 + k2 * c1, 1e-300), (j, j1))
+        return float(x[j] + frac * (x[j1] - x[j]))
 
     if stat(0.0) <= target:
         return 0.0
@@ -175,10 +189,10 @@ def _undistort(P, pp, lam):
 
 
 def _straightness(lines, pp, lam):
-    """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2)."""
-    und = [_undistort(P, pp, lam) for P in lines]
-    counts = np.array([len(p) for p in und])
-    Q = np.concatenate(und)
+    """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2).
+    lines: a list of (K_i, 2) arrays, or the (points (K, 2), counts (N,)) pair of _stack_lines."""
+    P, counts = lines if isinstance(lines, tuple) else _stack_lines(lines)
+    Q = _undistort(P, pp, lam)
     starts = np.r_[0, np.cumsum(counts)[:-1]]
     cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
     q = Q - np.repeat(cen, counts, axis=0)
@@ -187,6 +201,13 @@ def _straightness(lines, pp, lam):
     sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
     minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
     return float(np.sum(np.maximum(minor, 0.0)))
+
+
+def _stack_lines(lines):
+    """All points of the lines in one (K, 2) array, and the lines' point counts (N,): the undistortion of
+    the golden-section search then runs once per trial on one array (the lines are many and small)."""
+    counts = np.array([len(p) for p in lines])
+    return np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines]), counts
 
 
 def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gain=0.002):
@@ -202,11 +223,14 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
     if len(long_lines) < 4:
         return 0.0
     unit = 1.0 / (0.5 * scale) ** 2
+    long_lines = _stack_lines(long_lines)
     a, b = -limit, limit
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
     fc, fd = _straightness(long_lines, pp, c * unit), _straightness(long_lines, pp, d * unit)
     for _ in range(40):
+        if b - a < 1e-5 * limit:  # lam known to far below a thousandth of a pixel at the corners
+            break
         if fc < fd:
             b, d, fd = d, c, fc
             c = b - g * (b - a)
@@ -217,8 +241,8 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
             fd = _straightness(long_lines, pp, d * unit)
     mu = 0.5 * (a + b)
     f0, f1 = _straightness(long_lines, pp, 0.0), _straightness(long_lines, pp, mu * unit)
-    n_points = sum(len(P) for P in long_lines)
-    dof = n_points - 2 * len(long_lines) - 1
+    n_points = int(long_lines[1].sum())
+    dof = n_points - 2 * len(long_lines[1]) - 1
     # significant (an F-like test at 99.9% on one parameter), worth it (min_gain of the residual sum) and
     # visible (the RMS residual falls by at least 0.002 px)
     significant = dof > 0 and (f0 - f1) > chi2_quantile(0.999, 1) * f1 / dof
@@ -319,10 +343,25 @@ def _score(D, phi, mid, t, half, length, tau, chunk=256):
     out = np.empty(len(D))
     for a in range(0, len(D), chunk):
         P = _vp_images(D[a : a + chunk], phi[a : a + chunk])  # (m, 3, 3)
-        r = _residual_px(P, mid, t, half)  # (m, 3, N)
-        best = r.min(axis=1)
-        out[a : a + chunk] = np.sum(length * np.clip(1.0 - (best / tau) ** 2, 0.0, None), axis=1)
+        # (r / tau)^2 of _residual_px without its square root and absolute value (the hot loop)
+        Px, Py, Pz = P[..., 0, None], P[..., 1, None], P[..., 2, None]
+        wx = Px - mid[:, 0] * Pz
+        wy = Py - mid[:, 1] * Pz
+        cross = t[:, 0] * wy - t[:, 1] * wx
+        r2 = (half * half / (tau * tau)) * (cross * cross) / np.maximum(wx * wx + wy * wy, 1e-300)
+        out[a : a + chunk] = np.sum(length * np.clip(1.0 - r2.min(axis=1), 0.0, None), axis=1)
     return out
+
+
+def _focal_prior(phi_given, sigma):
+    """The plausibility of phi = f / max(W, H) as a factor of the score (step 3): a log-normal prior
+    exp(-(ln phi)^2 / (2 sigma^2)), centred on f = the long side (a 53 degree field of view; photos and
+    renders lie within a factor of two or so of it). It ranks frames only where their scores are close:
+    near-affine frames (large f) fit many nearly parallel segments about as well as the true one. 1 when
+    f is given or sigma is None."""
+    if phi_given is not None or sigma is None:
+        return lambda phi: np.ones_like(phi)
+    return lambda phi: np.exp(-0.5 * (np.log(phi) / float(sigma)) ** 2)
 
 
 def _nearest_rotation(D, weights):
@@ -567,18 +606,24 @@ class _Work:
                 "hand."
             )
         ns = int(opt["score_segments"])  # the segments are sorted longest first
-        score = _score(D, phi, self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
-        best = int(np.argmax(score))
+        scoring = (self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
+        prior = _focal_prior(phi_given, opt["focal_prior"])
+        score = _score(D, phi, *scoring) * prior(phi)
         geometry = (self.lines, self.mid, self.t, self.half, L, tau)
-        D, phi, self.labels = _refine(
-            D[best],
-            float(phi[best]),
-            *geometry,
-            int(opt["refine_rounds"]),
-            phi_given is None,
-            fr,
-            int(opt["min_set_lines"]),
-        )
+        # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
+        # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
+        # drawn or fitted from four segments); the best refined frame is often not the refined best one.
+        # The candidates get two rounds each (most of the gain), the winner the rest.
+        best_score, chosen = -np.inf, None
+        rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
+        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
+        for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
+            Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
+            sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
+            if sb > best_score:
+                best_score, chosen = sb, (Db, phib)
+        D, phi, self.labels = _refine(*chosen, *geometry, rounds, *refine_args)
+        self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
 
     def make_sets(self):
@@ -624,7 +669,7 @@ class _Work:
         self.dirs_by, self.len_by, self.support_by = {}, {}, {}
         for j_pos in range(len(kept)):
             name = names[j_pos]
-            self.sets[name] = [self._line_of(g, name) for g in groups_per_set[j_pos]]
+            self.sets[name] = self._lines_of(groups_per_set[j_pos], name)
             self.members_of[name] = list(groups_per_set[j_pos])
             self.dirs_by[name], self.len_by[name] = set_dirs[j_pos], set_len[j_pos]
             self.support_by[name] = float(set_len[j_pos].sum())
@@ -639,26 +684,28 @@ class _Work:
             problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
         self.problem = problem
 
-    def _line_of(self, group, name):
-        """One edge-point line from a group of collinear segments, drawn by the rule of step 6."""
-        P = np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in group])
-        e = self.E[group].reshape(-1, 2)
-        c = P.mean(axis=0)
-        q = P - c
-        w, vecs = np.linalg.eigh(q.T @ q)
-        u = vecs[:, 1]
+    def _lines_of(self, groups, name):
+        """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
+        (points (K, 2), endpoints (4,)). The total-least-squares fits of all groups at once (_fit_many)."""
+        pts = [
+            np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in g]) for g in groups
+        ]
+        cen, dirs, _, _ = _fit_many(pts)
+        # the rule of step 6 for the sign of each line's direction u
         if name == "z":
-            u = u if u[1] < 0 else -u  # bottom to top
-        elif abs(u[0]) > 1e-12:
-            u = u if u[0] > 0 else -u  # left to right
+            flip = dirs[:, 1] >= 0  # bottom to top
         else:
-            u = u if u[1] < 0 else -u
-        P = P[np.argsort(q @ u, kind="stable")]
+            flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
+        dirs[flip] *= -1.0
         k = int(self.opt["max_points_per_line"])
-        if len(P) > k:
-            P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
-        sproj = (e - c) @ u
-        return P, np.r_[c + sproj.min() * u, c + sproj.max() * u]
+        out = []
+        for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
+            P = P[np.argsort((P - c) @ u, kind="stable")]
+            if len(P) > k:
+                P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
+            sproj = (self.E[g].reshape(-1, 2) - c) @ u
+            out.append((P, np.r_[c + sproj.min() * u, c + sproj.max() * u]))
+        return out
 
     def estimate_lens(self):
         """Step 6b (beyond the paper). Barrel distortion bows long lines, and a straight line fitted to a
@@ -682,10 +729,11 @@ class _Work:
         self.lam = lam
         for k in self.sets:
             if lam != 0.0:
-                self.sets[k] = [
-                    (_undistort(P, pp, lam), _undistort(e.reshape(2, 2), pp, lam).ravel(), P, e)
-                    for P, e in self.sets[k]
-                ]
+                # all points and endpoints of the set undistorted at once, then split by line
+                Q, counts = _stack_lines([P for P, e in self.sets[k]])
+                Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
+                Eu = _undistort(np.array([e for P, e in self.sets[k]]).reshape(-1, 2, 2), pp, lam)
+                self.sets[k] = [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(self.sets[k])]
             else:
                 self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
 
