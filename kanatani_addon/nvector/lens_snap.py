@@ -217,8 +217,12 @@ def snap_line_lens(gray, segment, principal_point, focal_px, coefficients, **opt
         )
     h = 1.0 / float(np.median(np.sqrt(det)))
     length_s = length_u / h
-    band = float(options.get("band_px", 6.0))
-    tol = float(options.get("angle_tol_deg", 2.5))
+    # the band edges.snap_line will search (its defaults: from precision_px when given), for the strip's width
+    precision = options.get("precision_px")
+    band = options.get("band_px")
+    band = float(band if band is not None else (precision if precision is not None else 6.0))
+    tol = options.get("angle_tol_deg")
+    tol = float(tol if tol is not None else (0.0 if precision is not None else 2.5))
     if not (math.isfinite(band) and band > 0 and 0 <= tol < 45):
         raise CalibrationError(
             "The snap search band must be a positive number of pixels and its angle below 45 degrees."

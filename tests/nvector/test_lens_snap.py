@@ -142,6 +142,12 @@ def test_a_pinhole_lens_gives_the_plain_snap_on_a_straight_edge():
     assert lens.rms_px == pytest.approx(plain.rms_px, rel=0.3)
 
 
+def test_the_strip_follows_the_snaps_precision_option(photo):
+    seg, _ = marked_segment()
+    r = snap_line_lens(photo, seg, PP, F, K, precision_px=4.0)
+    assert np.sqrt(np.mean(curve_distance(r.inlier_points, LINE) ** 2)) < 0.1
+
+
 def test_bad_input_gets_a_sentence(photo):
     seg, _ = marked_segment()
     with pytest.raises(CalibrationError, match="positive focal length"):
