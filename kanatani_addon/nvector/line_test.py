@@ -596,6 +596,9 @@ def _line_row(name, i, excluded, test, p, warnings):
     return _row(excluded, stat, p, flagged, sigma, message)
 
 
+_ERFC = np.frompyfunc(math.erfc, 1, 1)
+
+
 def _p_values(tests):
     """Two-sided p-values of tests [(t^2, dof or None) or None]: one by one for a few, vectorised per
     number of degrees of freedom for many (the incomplete beta function is most of the time there)."""
@@ -605,9 +608,14 @@ def _p_values(tests):
         if t is not None:
             groups.setdefault(t[1], []).append(i)
     for dof, idx in groups.items():
-        if dof is None or len(idx) <= _SMALL:
+        if len(idx) <= _SMALL:
             for i in idx:
                 out[i] = t_two_sided_p(tests[i][0], dof)
+        elif dof is None or not math.isfinite(dof):
+            # The same math.erfc as chi2_1_sf, applied by numpy's loop instead of one call chain per line.
+            u = np.maximum(np.array([tests[i][0] for i in idx], dtype=float), 0.0)
+            for i, p in zip(idx, _ERFC(np.sqrt(u / 2.0)).tolist(), strict=True):
+                out[i] = p
         else:
             for i, p in zip(idx, t_two_sided_p_array([tests[i][0] for i in idx], dof).tolist(), strict=True):
                 out[i] = p
