@@ -11,13 +11,33 @@ import numpy as np
 from ..errors import CalibrationError
 from ..nvectors import point_nvectors
 from ..pose import blender_matrix_world, camera_position, project_scene_points
-from .schema import PLACEHOLDER_DISTANCE, Z95, _check_extent, _number, _point
+from .schema import PLACEHOLDER_DISTANCE, Z95, _check_extent, _point, _positive_scale
 
 # ----------------------------------------------------------------------------------------------------------
 # Grid mode
 
 
 def _solve_grid(problem, s):
+    P, sq = _parse_grid(problem, s)
+    try:
+        from .. import grid as grid_module
+    except ImportError as err:
+        raise CalibrationError(
+            "Grid mode is not available in this version; mark the board as line sets instead."
+        ) from err
+    solve_grid = getattr(grid_module, "solve_grid", None)
+    if solve_grid is None:
+        raise CalibrationError(
+            "Grid mode is not available in this version; mark the board as line sets instead."
+        )
+    out = solve_grid(
+        P, s.pp.copy(), (s.W, s.H), sq, s.noise, s.focal, correction=s.grid_correction, weighting=s.weighting
+    )
+    return _complete_grid_result(out, s, sq)
+
+
+def _parse_grid(problem, s):
+    """The nine grid points (9, 2) in pixels and the square size in scene units, validated."""
     grid = problem.get("grid")
     if not isinstance(grid, dict):
         raise CalibrationError('The grid must be an object {"points": [[x, y] x 9], "square_size": size}.')
@@ -37,22 +57,8 @@ def _solve_grid(problem, s):
             "the nine points on its own board corner."
         )
     sq = grid.get("square_size", 1.0)
-    sq = 1.0 if sq is None else _number(sq, "grid.square_size", positive=True)
-    try:
-        from .. import grid as grid_module
-    except ImportError as err:
-        raise CalibrationError(
-            "Grid mode is not available in this version; mark the board as line sets instead."
-        ) from err
-    solve_grid = getattr(grid_module, "solve_grid", None)
-    if solve_grid is None:
-        raise CalibrationError(
-            "Grid mode is not available in this version; mark the board as line sets instead."
-        )
-    out = solve_grid(
-        P, s.pp.copy(), (s.W, s.H), sq, s.noise, s.focal, correction=s.grid_correction, weighting=s.weighting
-    )
-    return _complete_grid_result(out, s, sq)
+    sq = 1.0 if sq is None else _positive_scale(sq, "grid.square_size")
+    return P, sq
 
 
 def _complete_grid_result(out, s, square_size):

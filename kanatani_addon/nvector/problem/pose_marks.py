@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import CalibrationError
 from ..frame import axis_angle_std_deg_py
 from ..pose import blender_matrix_world_py, camera_position_py, origin_distance_py, project_scene_points_py
-from .schema import PLACEHOLDER_DISTANCE, _check_extent, _number, _point
+from .schema import PLACEHOLDER_DISTANCE, _check_extent, _point, _positive_scale
 
 
 def _ray(px, pp, f):
@@ -107,7 +107,7 @@ def _pose_marks(problem, s):
         if scale.get("point") is None or scale.get("distance") is None:
             raise CalibrationError("The scale needs a point and its distance from the origin in scene units.")
         q_px = _point(scale["point"], "scale.point")
-        distance = _number(scale["distance"], "scale.distance", positive=True)
+        distance = _positive_scale(scale["distance"], "scale.distance")
         _check_extent(q_px, s, "scale.point")
     if origin_px is None and problem.get("origin") is not None:
         origin_px = _point(problem["origin"], "origin")

@@ -34,22 +34,77 @@ def _is_number(v):
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
+# The largest magnitude any number of a problem or result may have: far beyond every real pixel coordinate,
+# focal length or distance, and far enough from the float range (1.8e308) that the solver's products and
+# squares cannot overflow. Huge integers (JSON allows hundreds of digits) are refused before float().
+MAX_MAGNITUDE = 1e15
+
+
 def _subject(what):
     return what if what[:1].isupper() else f"The value of {what}"
 
 
 def _number(v, what, positive=False, nonnegative=False):
+    """The one strict number parser of the schema: ``v`` as a finite float, or a CalibrationError sentence
+    naming ``what``. Refuses bools (JSON true/false), strings (also "1.5"), None and containers, NaN and
+    infinity, and magnitudes beyond MAX_MAGNITUDE (without converting a huge int to float first)."""
     t = type(v)
     if t is not float and t is not int and not _is_number(v):
+        if isinstance(v, (bool, np.bool_)):
+            raise CalibrationError(f"{_subject(what)} must be a number, not true or false.")
+        if isinstance(v, str):
+            raise CalibrationError(f"{_subject(what)} must be a number, not text (write it without quotes).")
         raise CalibrationError(f"{_subject(what)} must be a number.")
+    if isinstance(v, (int, np.integer)) and abs(int(v)) > MAX_MAGNITUDE:
+        raise CalibrationError(f"{_subject(what)} is too large (beyond {MAX_MAGNITUDE:.0e}); check it.")
     x = float(v)
     if x - x != 0.0:
         raise CalibrationError(f"{_subject(what)} must be a finite number.")
+    if abs(x) > MAX_MAGNITUDE:
+        raise CalibrationError(f"{_subject(what)} is too large (beyond {MAX_MAGNITUDE:.0e}); check it.")
     if positive and not x > 0:
         raise CalibrationError(f"{_subject(what)} must be a positive number.")
     if nonnegative and not x >= 0:
         raise CalibrationError(f"{_subject(what)} must not be negative.")
     return x
+
+
+# Scene distances (scale.distance, grid.square_size) in scene units: beyond this range the camera position
+# and its covariance (distance squared times pixel variances) leave the float range or underflow to 0.
+_SCALE_RANGE = (1e-9, 1e9)
+# A given marking noise below this (px) is no noise level a mark can have; its squares and products in the
+# covariances underflow, which would then be blamed on the geometry.
+_MIN_NOISE_PX = 1e-9
+# The plausible focal lengths, as multiples of the image's larger side: a given focal_px outside is refused,
+# an estimated one gets a warning (no real lens, so the marks are degenerate or wrongly assigned).
+_FOCAL_RANGE = (1e-3, 1e4)
+
+
+def _positive_scale(v, what):
+    """A scene distance (scene units) within _SCALE_RANGE, or a CalibrationError sentence naming it."""
+    x = _number(v, what, positive=True)
+    lo, hi = _SCALE_RANGE
+    if not lo <= x <= hi:
+        raise CalibrationError(
+            f"{_subject(what)} ({x:g}) is outside {lo:g} to {hi:g} scene units; give the distance in the "
+            "scene's units (metres, say)."
+        )
+    return x
+
+
+def _focal_plausible(f, size):
+    """True when a focal length f (px) is plausible for an image whose larger side is ``size`` px."""
+    return _FOCAL_RANGE[0] * size < f < _FOCAL_RANGE[1] * size
+
+
+def _implausible_focal_warning(f, W, H):
+    """The warning for an estimated focal length outside the plausible range (the rule for focal_px)."""
+    lo, hi = (k * max(W, H) for k in _FOCAL_RANGE)
+    return (
+        f"The estimated focal length ({f:.3g} px) is implausible for a {W}x{H} image (a real lens gives "
+        f"{lo:.3g} to {hi:.3g} px); the marks are probably degenerate: check that each set's lines are "
+        "parallel in the scene and that the sets are perpendicular, and spread the lines across the image."
+    )
 
 
 def _point(v, what):
@@ -108,6 +163,11 @@ def _parse_settings(problem):
     s.noise = None
     if noise is not None:
         x = _number(noise, "line_noise_px", nonnegative=True)
+        if 0 < x < _MIN_NOISE_PX:
+            raise CalibrationError(
+                f"The line_noise_px ({x:g}) is too small to be a marking noise (below {_MIN_NOISE_PX:g} px); "
+                "give the RMS marking error in pixels, or 0 to estimate it from the marks."
+            )
         # 0 means "estimate" (the Blender sidebar's convention).
         s.noise = x if x > 0 else None
         if s.noise is not None and s.noise > s.size:
@@ -118,7 +178,7 @@ def _parse_settings(problem):
     s.focal = None
     if focal is not None:
         s.focal = _number(focal, "focal_px", positive=True)
-        if not 1e-3 * s.size < s.focal < 1e4 * s.size:
+        if not _focal_plausible(s.focal, s.size):
             raise CalibrationError(
                 "The focal_px is implausible for this image size; give the focal length in pixels "
                 "(focal length in mm times image width in pixels divided by sensor width in mm)."
@@ -277,10 +337,17 @@ def _parse_set(name, lines, s):
             ls = _parse_endpoint_lines_small(name, lines, s, label)
             if ls is not None:
                 return ls
+        # A coordinate that is not a plain int or float: the line-by-line path says what is wrong (numpy
+        # would silently take true as 1.0).
+        fast = False
     else:
-        # numpy checks the shape and the element types (an object or bool array falls through to the
-        # line-by-line path, which says what is wrong).
-        fast = True
+        # numpy checks the shape and the element types (an object or string array falls through to the
+        # line-by-line path, which says what is wrong); a bool among floats would become 1.0 there, so the
+        # element types are checked first (one pass over the types, not per-value calls).
+        fast = (
+            all(isinstance(line, (list, tuple)) for line in lines)
+            and set(map(type, itertools.chain.from_iterable(lines))) <= _ARRAY_NUMBER_TYPES
+        )
     arr = None
     if fast:
         try:
@@ -435,6 +502,8 @@ def _parse_endpoint_lines_small(name, lines, s, label):
 
 
 _PLAIN = (int, float)
+# Element types of a coordinate list that np.array turns into the same numbers the strict parser reads.
+_ARRAY_NUMBER_TYPES = {int, float, np.float64, np.float32, np.int64, np.int32}
 
 
 def _check_duplicates(sets):

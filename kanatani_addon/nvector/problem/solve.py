@@ -10,10 +10,18 @@ import numpy as np
 
 from ..distortion import parse_lens_distortion, solve_with_lens_distortion
 from ..errors import CalibrationError
-from .grid_mode import _solve_grid
-from .line_solve import _solve_lines
+from .grid_mode import _parse_grid, _solve_grid
+from .line_solve import _parse_line_sets, _solve_lines
 from .output import _finalize, _NonFinite, _plain_finite
-from .schema import _lists_from_arrays, _parse_settings
+from .pose_marks import _pose_marks
+from .schema import (
+    _focal_plausible,
+    _implausible_focal_warning,
+    _lists_from_arrays,
+    _number,
+    _parse_axes,
+    _parse_settings,
+)
 
 _DEGENERATE = (
     "The marks give a degenerate geometry that cannot be solved; move the lines so that each set "
@@ -31,10 +39,52 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
-    coefficients = parse_lens_distortion(problem.get("lens_distortion"))
+    coefficients = _lens_coefficients(problem.get("lens_distortion"))
     if coefficients is not None:
-        return solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
-    return _solve_pinhole(problem)
+        # The lens path undistorts the marks before the pinhole parser sees them: validate them first with
+        # that parser, so that the same input gets the same sentence with a lens as without one.
+        _validate_marks(problem)
+        with np.errstate(all="ignore"):
+            result = solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
+        return _focal_warning(result)
+    return _focal_warning(_solve_pinhole(problem))
+
+
+def _lens_coefficients(value):
+    """(k1, k2, k3) of the problem's lens_distortion or None: distortion.py's checks (its sentences), then
+    the strict number parser's magnitude limit on each coefficient (a huge integer overflows float())."""
+    try:
+        coefficients = parse_lens_distortion(value)
+    except OverflowError:
+        coefficients = None
+    if isinstance(value, dict):
+        for name in ("k1", "k2", "k3"):
+            if name in value:
+                _number(value[name], f"lens_distortion.{name}")
+    return coefficients
+
+
+def _validate_marks(problem):
+    """Every check of the pinhole parsers on the problem as given (settings, line sets, axes, duplicates,
+    pose marks, grid points); raises the CalibrationError sentence of the first failure."""
+    with np.errstate(all="ignore"):
+        s = _parse_settings(problem)
+        if problem.get("lines") is not None and problem.get("grid") is None:
+            _parse_axes(problem, [ls.name for ls in _parse_line_sets(problem, s)])
+            _pose_marks(problem, s)
+        elif problem.get("grid") is not None and problem.get("lines") is None:
+            _parse_grid(problem, s)
+
+
+def _focal_warning(result):
+    """The result with a warning when its estimated focal length is implausible for the image: the rule that
+    refuses such a focal_px (schema._focal_plausible)."""
+    f = result.get("focal_px")
+    if result.get("focal_source") == "estimated" and isinstance(f, float):
+        W, H = result["image_size"]
+        if not _focal_plausible(f, max(W, H)):
+            result["warnings"] = [*result.get("warnings", []), _implausible_focal_warning(f, W, H)]
+    return result
 
 
 def _solve_pinhole(problem):
