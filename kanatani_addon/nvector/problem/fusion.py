@@ -15,7 +15,10 @@ from ..errors import CalibrationError
 from ..focal import fuse_focal_lengths
 from ..pose import relative_motion
 from ..stats import chi2_quantile, t_quantile
-from .schema import Z95, _is_number
+from .schema import Z95, _number
+
+# The smallest focal_std_px / focal_px a result may have (about the float resolution of f).
+_MIN_REL_STD = 1e-15
 
 # ----------------------------------------------------------------------------------------------------------
 # Fusion over images and relative motion
@@ -26,9 +29,28 @@ def _result_focal(r, i):
         raise CalibrationError(f"Result {i + 1} is not a calibration result object.")
     f = r.get("focal_px")
     sd = r.get("focal_std_px")
-    if not (_is_number(f) and _is_number(sd)):
+    if f is None or sd is None:
         raise CalibrationError(f"Result {i + 1} has no focal_px and focal_std_px.")
-    return float(f), float(sd)
+    return _number(f, f"The focal_px of result {i + 1}"), _number(sd, f"The focal_std_px of result {i + 1}")
+
+
+def _result_size(r, i):
+    """(W, H) of result i, by the problem schema's rule for image_size (two positive whole numbers of
+    pixels, at most 1e6), or a sentence naming the result."""
+    size = r.get("image_size")
+    what = f"The image_size of result {i + 1}"
+    if not isinstance(size, (list, tuple)) or len(size) != 2:
+        raise CalibrationError(
+            f"{what} is missing or not [width, height]; fuse only results that say which image size their "
+            "focal lengths in pixels belong to."
+        )
+    wh = []
+    for v in size:
+        x = _number(v, what, positive=True)
+        if x != round(x) or x > 1e6:
+            raise CalibrationError(f"{what} must be two positive whole numbers of pixels (at most 1e6).")
+        wh.append(int(x))
+    return tuple(wh)
 
 
 def fuse_results(results):
@@ -55,11 +77,10 @@ def fuse_results(results):
         if r.get("focal_source") == "given":
             warnings.append(f"Result {i + 1} has a given focal length, not a measured one; it was skipped.")
             continue
-        if not (math.isfinite(f) and f > 0 and math.isfinite(sd) and sd > 0):
+        # An uncertainty below the float resolution of f would make 1 / V[f] (Eq. 19) and chi2 overflow.
+        if not (f > 0 and sd >= _MIN_REL_STD * f):
             raise CalibrationError(f"Result {i + 1} has no usable focal length and uncertainty.")
-        size = r.get("image_size")
-        if isinstance(size, (list, tuple)) and len(size) == 2:
-            sizes.add((float(size[0]), float(size[1])))
+        sizes.add(_result_size(r, i))
         estimated = estimated or r.get("noise_source") != "given"
         fs.append(f)
         vs.append(sd * sd)
@@ -100,17 +121,23 @@ def fuse_results(results):
     }
 
 
+def _numbers(v, n, what):
+    """A list of n numbers read by the strict parser (no bools, text or huge values), as floats."""
+    if not isinstance(v, (list, tuple, np.ndarray)) or len(v) != n:
+        raise CalibrationError(f"{what} must be {n} numbers.")
+    return [_number(x, what) for x in v]
+
+
 def _rotation_of(r, which):
     if not isinstance(r, dict) or r.get("rotation") is None:
         raise CalibrationError(f"Result {which} has no rotation.")
-    try:
-        R = np.array(r["rotation"], dtype=float)
-    except (TypeError, ValueError) as err:
-        raise CalibrationError(f"The rotation of result {which} must be a 3x3 matrix of numbers.") from err
+    rows = r["rotation"]
+    what = f"The rotation of result {which}"
+    if not isinstance(rows, (list, tuple, np.ndarray)) or len(rows) != 3:
+        raise CalibrationError(f"{what} must be a 3x3 matrix of numbers.")
+    R = np.array([_numbers(row, 3, f"{what} (a row)") for row in rows])
     if (
-        R.shape != (3, 3)
-        or not np.all(np.isfinite(R))
-        or np.abs(R @ R.T - np.eye(3)).max() > 1e-6
+        np.abs(R @ R.T - np.eye(3)).max() > 1e-6
         or np.linalg.det(R) < 0
     ):
         raise CalibrationError(f"The rotation of result {which} is not a 3x3 rotation matrix.")
@@ -129,13 +156,9 @@ def relative_motion_results(a, b):
     ha, hb = a.get("camera_position"), b.get("camera_position")
     warnings = []
     if ha is not None and hb is not None:
-        try:
-            ha = np.array(ha, dtype=float)
-            hb = np.array(hb, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise CalibrationError("A camera_position must be three numbers.") from err
-        if ha.shape != (3,) or hb.shape != (3,) or not (np.all(np.isfinite(ha)) and np.all(np.isfinite(hb))):
-            raise CalibrationError("A camera_position must be three finite numbers.")
+        # Each coordinate is at most MAX_MAGNITUDE, so the difference and its norm stay finite.
+        ha = np.array(_numbers(ha, 3, "The camera_position of result A"))
+        hb = np.array(_numbers(hb, 3, "The camera_position of result B"))
         Rt, ht = relative_motion(Ra, ha, Rb, hb)
         translation = ht.tolist()
         distance = float(np.linalg.norm(hb - ha))
