@@ -36,6 +36,8 @@ def _focal_pair(a, b, f, scale2_hint):
     if abs(a.mt[2]) < 1e-12 or abs(b.mt[2]) < 1e-12:
         name = a.set.name if abs(a.mt[2]) <= abs(b.mt[2]) else b.set.name
         raise CalibrationError(_undetermined_message(name))
+    if math.hypot(a.mt[0], a.mt[1]) < 1e-12 or math.hypot(b.mt[0], b.mt[1]) < 1e-12:
+        raise CalibrationError(_at_centre_message(_nearer_centre(a, b)))
     try:
         return focal_py(a.mt, b.mt, f)
     except CalibrationError as err:
@@ -43,6 +45,22 @@ def _focal_pair(a, b, f, scale2_hint):
         if min(za, zb) < 2.0:
             raise CalibrationError(_undetermined_message(a.set.name if za <= zb else b.set.name)) from err
         raise CalibrationError(_not_orthogonal_message(a.set.name, b.set.name)) from err
+
+
+def _nearer_centre(a, b):
+    """The name of the set whose vanishing point lies nearer the principal point (in angle: the larger
+    |m3| / |(m1, m2)|)."""
+    ra = math.hypot(a.mt[0], a.mt[1]) / max(abs(a.mt[2]), 1e-300)
+    rb = math.hypot(b.mt[0], b.mt[1]) / max(abs(b.mt[2]), 1e-300)
+    return a.set.name if ra <= rb else b.set.name
+
+
+def _at_centre_message(name):
+    return (
+        f"The focal length is undetermined because the {name} lines meet at (or very near) the principal "
+        f"point, the image centre: Eq. (17) needs both vanishing points away from it; give the focal length "
+        f"(focal_px), or take the photo with the camera turned so that the {name} lines converge elsewhere."
+    )
 
 
 def _scale_hint(vps, s, noise_known):
@@ -108,8 +126,18 @@ def _solve_pair_focal(sa, sb, s, noise_known, f_start, initial=None):
     pair = [sa, sb]
     dof = len(sa) + len(sb) - 4
     tol2 = FOCAL_TOL * FOCAL_TOL
+    last = None
     for _ in range(60):
-        a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=1, near=True)
+        try:
+            a, b = _vanishing_points(pair, s.pp, f, s.weighting, init, iterations=1, near=True)
+        except CalibrationError as err:
+            # Eq. (17) drove f towards 0 (a vanishing point near the principal point), and at such an f
+            # every line's N-vector is nearly (0, 0, 1): the lines then look collinear, which is not the
+            # cause. Say what is.
+            if last is not None and f < 1e-3 * s.size:
+                raise CalibrationError(_at_centre_message(_nearer_centre(*last))) from err
+            raise
+        last = (a, b)
         # _scale_hint for the pair, inline (chi2 is summed only when it is needed).
         hint = 1.0
         if not noise_known and dof > 0:

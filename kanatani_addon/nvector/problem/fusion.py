@@ -136,10 +136,7 @@ def _rotation_of(r, which):
     if not isinstance(rows, (list, tuple, np.ndarray)) or len(rows) != 3:
         raise CalibrationError(f"{what} must be a 3x3 matrix of numbers.")
     R = np.array([_numbers(row, 3, f"{what} (a row)") for row in rows])
-    if (
-        np.abs(R @ R.T - np.eye(3)).max() > 1e-6
-        or np.linalg.det(R) < 0
-    ):
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
         raise CalibrationError(f"The rotation of result {which} is not a 3x3 rotation matrix.")
     return R
 
