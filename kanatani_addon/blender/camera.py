@@ -53,6 +53,32 @@ def lens_mm_from_focal_px(focal_px, width, height, sensor_width, sensor_height, 
     )
 
 
+# Blender's hard minimum of Camera.lens (mm): a smaller value is clamped to it without a word.
+LENS_MIN_MM = 1.0
+
+
+def lens_clamp_note(lens_mm, sensor_fit, sensor_width, sensor_height):
+    """The sentence for a solved lens below Blender's LENS_MIN_MM (the camera gets the minimum and shows a
+    narrower view than the photo), with the sensor size that would fit it; "" when the lens fits."""
+    if lens_mm >= LENS_MIN_MM:
+        return ""
+    sensor = sensor_size_mm(sensor_fit, sensor_width, sensor_height)
+    need = sensor * LENS_MIN_MM / lens_mm
+    return (
+        f"The solved lens is {lens_mm:.3g} mm, below Blender's {LENS_MIN_MM:g} mm minimum, so the camera "
+        f"gets {LENS_MIN_MM:g} mm and a narrower view than the photo; set a sensor of at least {need:.3g} mm "
+        "(Camera: Sensor Width) and apply again."
+    )
+
+
+def applied_lens_note(obj, result):
+    """:func:`lens_clamp_note` for a camera object that :func:`apply_result` has just set from ``result``."""
+    focal, width, height, _ = _result_numbers(result)
+    cam = obj.data
+    mm = lens_mm_from_focal_px(focal, width, height, cam.sensor_width, cam.sensor_height, cam.sensor_fit)
+    return lens_clamp_note(mm, cam.sensor_fit, cam.sensor_width, cam.sensor_height)
+
+
 def focal_px_from_lens_mm(lens_mm, width, height, sensor_width, sensor_height, sensor_fit):
     """Focal length in pixels of a camera with ``lens_mm``; the inverse of :func:`lens_mm_from_focal_px`."""
     return (

@@ -26,6 +26,7 @@ from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
 from .live import suspend_live_solve
 from .problem import (
+    check_exportable,
     image_size,
     parse_problem_marks,
     problem_from_image,
@@ -569,6 +570,9 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
         self.report(
             {"INFO"}, f"'{obj.name}': {obj.data.lens:.2f} mm lens, {obj.data.sensor_width:.1f} mm sensor"
         )
+        clamped = camera_apply.applied_lens_note(obj, result)
+        if clamped:
+            self.report({"WARNING"}, clamped)
         if isinstance(result.get("lens_distortion"), dict):
             self.report({"INFO"}, LENS_APPLY_NOTE)
         if len(obj.constraints):
@@ -726,10 +730,12 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
         if not self.filepath:
             raise CalibrationError("Give a file path to export the marks to.")
         problem = problem_from_image(image)
+        check_exportable(problem)
+        text = json.dumps(problem, indent=1, allow_nan=False)
         path = bpy.path.abspath(self.filepath)
         try:
             with open(path, "w", encoding="utf-8") as fh:
-                json.dump(problem, fh, indent=1)
+                fh.write(text)
                 fh.write("\n")
         except OSError as err:
             raise CalibrationError(f"Could not write '{path}': {err.strerror or err}.") from None
@@ -741,15 +747,38 @@ def _read_json(filepath):
     path = bpy.path.abspath(filepath)
     if not filepath:
         raise CalibrationError("Give the path of a marks file (.json) to import.")
+    name = os.path.basename(path)
     try:
         with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+            return json.load(fh, parse_float=_json_float, parse_constant=_json_constant)
     except FileNotFoundError:
         raise CalibrationError(f"The file '{path}' does not exist.") from None
     except OSError as err:
         raise CalibrationError(f"Could not read '{path}': {err.strerror or err}.") from None
+    except RecursionError:
+        raise CalibrationError(
+            f"'{name}' is nested too deeply to be a marks file; check that it is the JSON of a problem."
+        ) from None
+    except _JSONNumberError as err:
+        raise CalibrationError(f"'{name}' has {err}; the file was not imported.") from None
     except (ValueError, UnicodeDecodeError) as err:
-        raise CalibrationError(f"'{os.path.basename(path)}' is not valid JSON ({err}).") from None
+        raise CalibrationError(f"'{name}' is not valid JSON ({err}).") from None
+
+
+class _JSONNumberError(ValueError):
+    pass
+
+
+def _json_float(text):
+    """A JSON number as a float; one beyond the float range (json would make it infinity) is refused."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise _JSONNumberError(f"the number {text[:40]} beyond the range of numbers")
+    return value
+
+
+def _json_constant(text):
+    raise _JSONNumberError(f"{text}, which is not a number in JSON")
 
 
 # --- samples ------------------------------------------------------------------------------------------------

@@ -603,6 +603,10 @@ def draw_result(layout, scene, image, result):
     col.label(text=f"   = {mm:.2f} mm" + ("" if given else f"  (95%  {lo_mm:.2f} \u2013 {hi_mm:.2f} mm)"))
     sensor_text = f"{sh if fit == 'VERTICAL' else sw:.1f} mm sensor, fit {fit.lower()}"
     col.label(text=f"   on a {sensor_text}" + (f" ({cam_name})" if cam_name else ""))
+    clamped = camera_apply.lens_clamp_note(mm, fit, sw, sh)
+    if clamped:
+        for i, line in enumerate(_wrap(clamped, 48)):
+            col.label(text=line, icon="ERROR" if i == 0 else "BLANK1")
     fov_h, fov_v, _ = camera_apply.field_of_view_deg(f, width, height)
     col.label(text=f"Field of view  {fov_h:.1f}\u00b0 \u00d7 {fov_v:.1f}\u00b0")
     col = layout.column(align=True)

@@ -20,8 +20,14 @@ import math
 
 import numpy as np
 
-from ..nvector.distortion import parse_lens_distortion
 from ..nvector.errors import CalibrationError
+from ..nvector.problem.validate import lens_coefficients as core_lens_coefficients
+from ..nvector.problem.validate import (
+    strict_number,
+    strict_scale,
+    validate_problem,
+    validate_settings,
+)
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
 from .live import once_per_change
@@ -40,23 +46,41 @@ def image_size(image):
     return width, height
 
 
+# Blender keeps the marks in 32-bit float properties: a value outside their normal range would be stored
+# as infinity, 0 or a denormal, not as the value the file says.
+_F32_MAX = float(np.finfo(np.float32).max)
+_F32_TINY = float(np.finfo(np.float32).tiny)
+
+
+def _storable(number, what):
+    """``number`` (a float from strict_number) if a 32-bit float property holds it to float precision."""
+    if number != 0.0 and not _F32_TINY <= abs(number) <= _F32_MAX:
+        raise CalibrationError(
+            f"{_subject(what)} ({number:g}) cannot be stored in Blender's 32-bit float properties; give a "
+            "value between 1e-38 and 1e38 in magnitude (or 0)."
+        )
+    return number
+
+
+def _subject(what):
+    return what if what[:1].isupper() else f"The value of {what}"
+
+
+def _number(value, what):
+    """A finite number by the core's strict parser (no true/false, no text), storable in a property."""
+    return _storable(strict_number(value, what), what)
+
+
 def _finite_pair(value, what):
-    try:
-        pair = [float(value[0]), float(value[1])]
-    except (TypeError, ValueError, IndexError, KeyError):
-        raise CalibrationError(f"{what} must be a pair of numbers [x, y].") from None
-    if len(value) != 2 or not all(math.isfinite(v) for v in pair):
-        raise CalibrationError(f"{what} must be a pair of finite numbers [x, y].")
-    return pair
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise CalibrationError(f"{_subject(what)} must be a pair of numbers [x, y].")
+    return [_number(value[0], what), _number(value[1], what)]
 
 
 def _positive(value, what):
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise CalibrationError(f"{what} must be a number.") from None
-    if not math.isfinite(number) or number <= 0.0:
-        raise CalibrationError(f"{what} must be a positive number, not {value!r}.")
+    number = _number(value, what)
+    if number <= 0.0:
+        raise CalibrationError(f"{_subject(what)} must be a positive number, not {value!r}.")
     return number
 
 
@@ -189,6 +213,48 @@ def problem_from_settings(settings, size, strict=True, digest=False):
     if lens is not None:
         problem["lens_distortion"] = dict(zip(("k1", "k2", "k3"), lens, strict=True))
     return problem
+
+
+def check_exportable(problem):
+    """Raise a CalibrationError sentence naming the first mark or setting of a problem (from
+    :func:`problem_from_settings`) that holds NaN or infinity: the file would not be JSON the core reads."""
+
+    def bad(values):
+        return any(v is not None and not math.isfinite(v) for v in values)
+
+    def refuse(what):
+        raise CalibrationError(
+            f"{what} is not a finite number (NaN or infinity); fix or delete it before exporting the marks."
+        )
+
+    if bad(problem.get("principal_point") or ()):
+        refuse("The principal point")
+    for key, entries in (problem.get("lines") or {}).items():
+        for index, entry in enumerate(entries):
+            points = entry.get("edge_points", []) if isinstance(entry, dict) else []
+            segment = entry.get("endpoints") if isinstance(entry, dict) else entry
+            if bad(segment) or any(bad(p) for p in points):
+                refuse(f"A coordinate of line {index + 1} of the {key.upper()} set")
+    grid = problem.get("grid") or {}
+    for index, point in enumerate(grid.get("points") or ()):
+        if point is not None and bad(point):
+            refuse(f"Grid point P{index + 1}")
+    if bad([grid.get("square_size")]):
+        refuse("The square size")
+    scale = problem.get("scale") or {}
+    for key, what in (("origin", "The reference origin"), ("point", "The reference point")):
+        if bad(scale.get(key) or ()):
+            refuse(what)
+    if bad([scale.get("distance")]):
+        refuse("The reference distance")
+    if bad(problem.get("origin") or ()):
+        refuse("The reference origin")
+    for key, what in (("line_noise_px", "The line noise"), ("focal_px", "The known focal length")):
+        if bad([problem.get(key)]):
+            refuse(what)
+    for key, value in (problem.get("lens_distortion") or {}).items():
+        if bad([value]):
+            refuse(f"The lens distortion coefficient {key}")
 
 
 def lens_coefficients(settings):
@@ -359,7 +425,7 @@ def _parse_problem_marks(problem, size):
     """
     if not isinstance(problem, dict):
         raise CalibrationError("The marks file must hold a JSON object (docs/problem-schema.md).")
-    _check_image_size(problem, size)
+    core = _check_image_size(problem, size)
     marks = {
         "mode": None,
         "sets": [],
@@ -388,39 +454,54 @@ def _parse_problem_marks(problem, size):
     else:
         _parse_line_sets(problem, marks)
         _parse_reference(problem, marks)
+    if _complete(marks):
+        # Marks complete enough to solve: every check of the core's parser too (extent, zero lengths,
+        # duplicates, axes, scale), so that what is stored is what the solver accepts.
+        validate_problem(core)
     return marks
 
 
+def _complete(marks):
+    """True when the parsed marks are what a solve needs and the file says them in the solver's own form
+    (no null grid point, no set of one line, no edge-point line of two points)."""
+    if marks["mode"] == "GRID":
+        return all(p is not None for p in marks["grid_points"])
+    sizes = [len(lines) for _, _, lines in marks["sets"] if lines]
+    return len(sizes) >= 2 and min(sizes) >= 2 and not marks["two_point_edge_lines"]
+
+
 def _check_image_size(problem, size):
+    """The file's settings by the core's parser (image_size, principal point, noise, focal length, options,
+    lens distortion; the image's own size when the file gives none), and its image_size against the
+    image's."""
     width, height = size
-    if "image_size" in problem:
-        try:
-            w, h = (int(v) for v in problem["image_size"])
-        except (TypeError, ValueError):
-            raise CalibrationError('"image_size" must be [width, height] in pixels.') from None
-        if (w, h) != (int(width), int(height)):
-            raise CalibrationError(
-                f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
-                "open the image the marks belong to."
-            )
+    core = problem if "image_size" in problem else {**problem, "image_size": [int(width), int(height)]}
+    w, h = validate_settings(core)
+    if (w, h) != (int(width), int(height)):
+        raise CalibrationError(
+            f"The marks were made on a {w}x{h} image but this image is {width}x{height} pixels; "
+            "open the image the marks belong to."
+        )
+    return core
 
 
 def _parse_settings(problem, marks):
-    """The principal point, noise level, known focal length and lens distortion of a marks file."""
+    """The principal point, noise level, known focal length and lens distortion of a marks file (already
+    checked by the core's parser: here they are made storable)."""
     if "principal_point" in problem and problem["principal_point"] is not None:
         marks["principal_point"] = _finite_pair(problem["principal_point"], '"principal_point"')
     if problem.get("line_noise_px") is not None:
-        marks["line_noise_px"] = _positive(problem["line_noise_px"], '"line_noise_px"')
+        marks["line_noise_px"] = _number(problem["line_noise_px"], '"line_noise_px"')
     if problem.get("focal_px") is not None:
         marks["focal_px"] = _positive(problem["focal_px"], '"focal_px"')
-    try:
-        marks["lens_distortion"] = parse_lens_distortion(problem.get("lens_distortion"))
-    except CalibrationError as err:
-        message = str(err)  # the core's own sentence; some start with the field's name
-        if message[:1].islower():
-            message = f"In the marks file, {message}"
-        raise CalibrationError(message) from None
-    marks["estimate_principal_point"] = bool(problem.get("estimate_principal_point", False))
+    lens = problem.get("lens_distortion")
+    marks["lens_distortion"] = core_lens_coefficients(lens)
+    if marks["lens_distortion"] is not None:
+        marks["lens_distortion"] = tuple(
+            _number(k, f"lens_distortion.{name}")
+            for name, k in zip(("k1", "k2", "k3"), marks["lens_distortion"], strict=True)
+        )
+    marks["estimate_principal_point"] = problem.get("estimate_principal_point") is True
 
 
 def _parse_grid(grid, marks):
@@ -435,12 +516,16 @@ def _parse_grid(grid, marks):
         None if p is None else _finite_pair(p, f"Grid point P{i + 1}") for i, p in enumerate(grid["points"])
     ]
     if grid.get("square_size") is not None:
-        marks["square_size"] = _positive(grid["square_size"], '"square_size"')
+        square = strict_scale(grid["square_size"], "grid.square_size")
+        marks["square_size"] = _storable(square, "grid.square_size")
 
 
 def _set_axis(axes, key):
     """(axis, negate) of the line set under ``key`` ("x", "y", "z") from the file's "axes"."""
-    spec = str(axes.get(key, "+" + key.upper())).strip().upper()
+    spec = axes.get(key, "+" + key.upper())
+    if not isinstance(spec, str):
+        raise CalibrationError(f'"axes"."{key}" is {spec!r}; use one of "+X", "-X", "+Y", "-Y", "+Z", "-Z".')
+    spec = spec.strip().upper()
     if spec in AXES:
         spec = "+" + spec
     if len(spec) != 2 or spec[0] not in "+-" or spec[1] not in AXES:
@@ -490,10 +575,34 @@ def _parse_reference(problem, marks):
         marks["reference"] = "SCALE"
         marks["origin"] = _finite_pair(scale.get("origin"), '"scale"."origin"')
         marks["point"] = _finite_pair(scale.get("point"), '"scale"."point"')
-        marks["distance"] = _positive(scale.get("distance"), '"scale"."distance"')
+        marks["distance"] = _storable(strict_scale(scale.get("distance"), "scale.distance"), "scale.distance")
     elif problem.get("origin") is not None:
         marks["reference"] = "ORIGIN"
         marks["origin"] = _finite_pair(problem["origin"], '"origin"')
+
+
+# The marks' scalar settings and the properties that store them, with the file's names for the messages.
+_LIMITED = (
+    ("square_size", "square_size", "grid.square_size"),
+    ("distance", "reference_distance", "scale.distance"),
+    ("focal_px", "focal_px", "focal_px"),
+    ("line_noise_px", "line_noise_px", "line_noise_px"),
+)
+
+
+def _check_property_limits(settings, marks):
+    """Refuse, before anything is written, a value that a property's hard limits would clamp (Blender
+    stores a clamped value without a word, so the imported marks would not be the file's)."""
+    for key, prop_name, what in _LIMITED:
+        value = marks.get(key)
+        if value is None:
+            continue
+        prop = settings.bl_rna.properties[prop_name]
+        if not prop.hard_min <= value <= prop.hard_max:
+            raise CalibrationError(
+                f"The {what} {value:g} is outside what this add-on can store ({prop.hard_min:g} to "
+                f"{prop.hard_max:g}); the file was not imported."
+            )
 
 
 def write_marks(settings, marks):
@@ -503,6 +612,7 @@ def write_marks(settings, marks):
     image centre as principal point, no lens distortion). The caller suspends live solving and solves once
     afterwards.
     """
+    _check_property_limits(settings, marks)
     settings.line_sets.clear()
     settings.grid_points.clear()
     for _ in range(GRID_POINT_COUNT):

@@ -134,7 +134,7 @@ def test_import_of_edge_point_lines_and_origin(scene, tmp_path):
     [
         ({"edge_points": [[10, 10]]}, 'Line 1 of set "x" has 1 edge point(s); an edge-point line needs at'),
         ({"edge_points": [[5, 5], [5, 5], [5, 5]]}, "the edge points all coincide"),
-        ({"edge_points": [[1, 2], [3, "a"], [5, 6]]}, "an edge point must be a pair of numbers"),
+        ({"edge_points": [[1, 2], [3, "a"], [5, 6]]}, "an edge point must be a number, not text"),
         ({"edge_points": [[1, 2], [3, 4], [5, 7]], "endpoints": [1, 2, 3]}, '"endpoints" must be [x1, y1'),
     ],
 )

@@ -8,20 +8,13 @@ values (output.py); degenerate input gets a CalibrationError sentence, never a t
 
 import numpy as np
 
-from ..distortion import parse_lens_distortion, solve_with_lens_distortion
+from ..distortion import solve_with_lens_distortion
 from ..errors import CalibrationError
-from .grid_mode import _parse_grid, _solve_grid
-from .line_solve import _parse_line_sets, _solve_lines
+from .grid_mode import _solve_grid
+from .line_solve import _solve_lines
 from .output import _finalize, _NonFinite, _plain_finite
-from .pose_marks import _pose_marks
-from .schema import (
-    _focal_plausible,
-    _implausible_focal_warning,
-    _lists_from_arrays,
-    _number,
-    _parse_axes,
-    _parse_settings,
-)
+from .schema import _focal_plausible, _implausible_focal_warning, _lists_from_arrays, _parse_settings
+from .validate import lens_coefficients, validate_problem
 
 _DEGENERATE = (
     "The marks give a degenerate geometry that cannot be solved; move the lines so that each set "
@@ -39,41 +32,15 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
-    coefficients = _lens_coefficients(problem.get("lens_distortion"))
+    coefficients = lens_coefficients(problem.get("lens_distortion"))
     if coefficients is not None:
         # The lens path undistorts the marks before the pinhole parser sees them: validate them first with
         # that parser, so that the same input gets the same sentence with a lens as without one.
-        _validate_marks(problem)
+        validate_problem(problem)
         with np.errstate(all="ignore"):
             result = solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
         return _focal_warning(result)
     return _focal_warning(_solve_pinhole(problem))
-
-
-def _lens_coefficients(value):
-    """(k1, k2, k3) of the problem's lens_distortion or None: distortion.py's checks (its sentences), then
-    the strict number parser's magnitude limit on each coefficient (a huge integer overflows float())."""
-    try:
-        coefficients = parse_lens_distortion(value)
-    except OverflowError:
-        coefficients = None
-    if isinstance(value, dict):
-        for name in ("k1", "k2", "k3"):
-            if name in value:
-                _number(value[name], f"lens_distortion.{name}")
-    return coefficients
-
-
-def _validate_marks(problem):
-    """Every check of the pinhole parsers on the problem as given (settings, line sets, axes, duplicates,
-    pose marks, grid points); raises the CalibrationError sentence of the first failure."""
-    with np.errstate(all="ignore"):
-        s = _parse_settings(problem)
-        if problem.get("lines") is not None and problem.get("grid") is None:
-            _parse_axes(problem, [ls.name for ls in _parse_line_sets(problem, s)])
-            _pose_marks(problem, s)
-        elif problem.get("grid") is not None and problem.get("lines") is None:
-            _parse_grid(problem, s)
 
 
 def _focal_warning(result):
