@@ -21,13 +21,14 @@ import math
 import numpy as np
 
 from ..nvector.errors import CalibrationError
-from ..nvector.problem.validate import lens_coefficients as core_lens_coefficients
 from ..nvector.problem.validate import (
+    MAX_MAGNITUDE,
     strict_number,
     strict_scale,
     validate_problem,
     validate_settings,
 )
+from ..nvector.problem.validate import lens_coefficients as core_lens_coefficients
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import MIN_EDGE_POINTS, line_edge_points, set_edge_points
 from .live import once_per_change
@@ -220,11 +221,14 @@ def check_exportable(problem):
     :func:`problem_from_settings`) that holds NaN or infinity: the file would not be JSON the core reads."""
 
     def bad(values):
-        return any(v is not None and not math.isfinite(v) for v in values)
+        # Blender clamps an infinity assigned to a property to the 32-bit maximum (3.4e38): as far from
+        # usable as infinity, and refused by the core's parser too (MAX_MAGNITUDE).
+        return any(v is not None and not abs(v) <= MAX_MAGNITUDE for v in values)
 
     def refuse(what):
         raise CalibrationError(
-            f"{what} is not a finite number (NaN or infinity); fix or delete it before exporting the marks."
+            f"{what} is not a finite number (NaN, infinity or beyond {MAX_MAGNITUDE:.0e}); fix or delete it "
+            "before exporting the marks."
         )
 
     if bad(problem.get("principal_point") or ()):
