@@ -32,6 +32,7 @@ from .problem import (
     problem_from_image,
     result_from_image,
     solved_marks_digest,
+    stored_result,
     write_marks,
 )
 from .properties import ensure_grid_points, keep_image, next_grid_point
@@ -553,7 +554,11 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
         if self.use_fused:
             if not settings.fused_result_json:
                 raise CalibrationError("This image has no fused pose yet; run Fuse Focal Length first.")
-            result = json.loads(settings.fused_result_json)
+            result = stored_result(settings.fused_result_json)
+            if result is None:
+                raise CalibrationError(
+                    "This image's stored fused pose is damaged; run Fuse Focal Length again."
+                )
         else:
             result = current_result(image)
         sensor = settings.sensor_width if settings.use_sensor_width else None
@@ -778,7 +783,7 @@ def _json_float(text):
 
 
 def _json_constant(text):
-    raise _JSONNumberError(f"{text}, which is not a number in JSON")
+    raise _JSONNumberError(f"{text}, which is not a finite number (JSON has no NaN or infinity)")
 
 
 # --- samples ------------------------------------------------------------------------------------------------
@@ -1090,7 +1095,12 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
         results = []
         for img in images:
             if self.use_fused and img.kanatani.fused_result_json:
-                results.append(json.loads(img.kanatani.fused_result_json))
+                fused = stored_result(img.kanatani.fused_result_json)
+                if fused is None:
+                    raise CalibrationError(
+                        f"Image '{img.name}': its stored fused pose is damaged; run Fuse Focal Length again."
+                    )
+                results.append(fused)
                 continue
             try:
                 results.append(current_result(img))

@@ -576,7 +576,10 @@ class KANATANI_PT_result(_ImagePanel, Panel):
         image = _image(context)
         result = result_from_image(image)
         if result is None:
-            layout.label(text="Not solved yet", icon="INFO")
+            if image.kanatani.result_json:
+                layout.label(text="The stored result is damaged: Solve", icon="ERROR")
+            else:
+                layout.label(text="Not solved yet", icon="INFO")
             return
         if not shown_result_is_current(image):
             box = layout.box()
@@ -732,9 +735,10 @@ def draw_several_images(layout, context):
         try:
             fused = json.loads(wm.kanatani_fused_json)
             lo, hi = fused_interval(fused)
-        except (ValueError, KeyError, TypeError):
-            fused = None
-        if fused is not None:
+            lines = fusion_lines(fused, lo, hi)
+        except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError):
+            fused = None  # a damaged stored fusion is not drawn
+        if fused is not None and lines:
             draw_fused(layout, fused, lo, hi)
     layout.separator()
     layout.label(text="Relative motion (Eq. 8):")
@@ -745,21 +749,33 @@ def draw_several_images(layout, context):
     op.image_a = wm.kanatani_motion_a
     op.image_b = wm.kanatani_motion_b
     op.place_cameras = True
-    if wm.kanatani_motion_json:
-        try:
-            motion = json.loads(wm.kanatani_motion_json)
-        except ValueError:
-            motion = None
-        if motion is not None:
-            box = layout.box()
-            box.label(text=f"{motion.get('image_a')} \u2192 {motion.get('image_b')}")
-            box.label(text=f"Rotation  {float(motion['angle_deg']):.2f}\u00b0")
-            t = motion.get("translation")
-            if t is not None:
-                box.label(text="Translation  ({:.3f}, {:.3f}, {:.3f})".format(*t))
-                box.label(text=f"Distance  {float(motion['distance']):.4g}")
-            else:
-                box.label(text="Translation unknown: set a scale reference")
+    texts = motion_lines(wm.kanatani_motion_json)
+    if texts:
+        box = layout.box()
+        for text in texts:
+            box.label(text=text)
+
+
+def motion_lines(text):
+    """What the motion box says for the stored motion JSON, or [] when there is none or it is malformed
+    (stored data is read defensively: a damaged entry is not drawn)."""
+    if not text:
+        return []
+    try:
+        motion = json.loads(text)
+        lines = [
+            f"{motion.get('image_a')} \u2192 {motion.get('image_b')}",
+            f"Rotation  {float(motion['angle_deg']):.2f}\u00b0",
+        ]
+        t = motion.get("translation")
+        if t is not None:
+            lines.append("Translation  ({:.3f}, {:.3f}, {:.3f})".format(*(float(v) for v in t)))
+            lines.append(f"Distance  {float(motion['distance']):.4g}")
+        else:
+            lines.append("Translation unknown: set a scale reference")
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError):
+        return []
+    return lines
 
 
 def fusion_lines(fused, lo, hi):

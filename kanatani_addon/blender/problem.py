@@ -23,6 +23,7 @@ import numpy as np
 from ..nvector.errors import CalibrationError
 from ..nvector.problem.validate import (
     MAX_MAGNITUDE,
+    result_problem,
     strict_number,
     strict_scale,
     validate_problem,
@@ -322,16 +323,23 @@ def cached_marks_digest(image):
     return once_per_change(image, "marks_digest", lambda: marks_digest(image))
 
 
-def result_from_image(image):
-    """The last result stored on the image (a dict of docs/problem-schema.md), or None."""
-    text = image.kanatani.result_json
+def stored_result(text):
+    """A result dict from stored JSON text (result_json, fused_result_json), or None when the text is empty,
+    not JSON, or not a well-formed result (nvector.problem.validate.result_problem): corrupted stored data is
+    treated as absent, never drawn or applied."""
     if not text:
         return None
     try:
         result = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
-    return result if isinstance(result, dict) else None
+    return result if result_problem(result) is None else None
+
+
+def result_from_image(image):
+    """The last result stored on the image (a dict of docs/problem-schema.md), or None (also when the
+    stored text is malformed)."""
+    return stored_result(image.kanatani.result_json)
 
 
 def result_is_current(image):

@@ -117,6 +117,12 @@ class KANATANI_OT_export_overlay_image(bpy.types.Operator):
             )
             return {"CANCELLED"}
         result, stale = _stored_result(image)
+        if result is None and settings.result_json:
+            self.report(
+                {"WARNING"},
+                "The stored result of this image is damaged, so the picture shows the marks only; "
+                "solve the image again.",
+            )
         marks = marks_from_settings(settings, (width, height))
         edge_points, magnification = shown_edge_points(image, context)
         picture = compose(

@@ -79,7 +79,10 @@ def current_result(image):
     Raises CalibrationError when the marks cannot be solved. Stores a fresh result on the image.
     """
     if result_is_current(image):
-        return result_from_image(image)
+        stored = result_from_image(image)
+        if stored is not None:
+            return stored
+        # a malformed stored result (a corrupted file) counts as none: solve again
     result, error = solve_image(image)
     if result is None:
         raise CalibrationError(error)

@@ -252,6 +252,18 @@ def draw_text(canvas, corner, text, color, pixel=2, outline=(0.0, 0.0, 0.0, 0.8)
         _blend(canvas, ci0, cj0, cov, col)
 
 
+# Coordinates beyond this (pixels) are no position on any canvas; they would overflow the integer boxes.
+_DRAWABLE_LIMIT = 1e12
+
+
+def _drawable(*pairs):
+    """True when every number of the given pairs is finite and within _DRAWABLE_LIMIT."""
+    try:
+        return all(abs(float(v)) <= _DRAWABLE_LIMIT for pair in pairs for v in pair)
+    except (TypeError, ValueError):
+        return False
+
+
 def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
     """Draw ``overlay`` into ``canvas`` (H, W, 3 or 4 float, 0..1) in place and return it.
 
@@ -263,17 +275,24 @@ def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
     def at(p):
         return (p[0] + ox, p[1] + oy)
 
-    for run in _runs(overlay.segments):
+    # A primitive built from corrupted stored data (a NaN mark, a malformed result) is left out rather than
+    # drawn: a non-finite or absurd coordinate has no pixel.
+    segments = [seg for seg in overlay.segments if _drawable(seg.p1, seg.p2)]
+    for run in _runs(segments):
         width, color = max(run[0].width * scale, 0.75), run[0].color
         if len(run) == 1:
             draw_segment(canvas, at(run[0].p1), at(run[0].p2), width, color)
         else:
             draw_polyline(canvas, [at(run[0].p1)] + [at(seg.p2) for seg in run], width, color)
     for disc in overlay.discs:
+        if not _drawable(disc.center, (disc.radius, disc.ring_width)):
+            continue
         draw_disc(
             canvas, at(disc.center), disc.radius * scale, disc.color, disc.filled, disc.ring_width * scale
         )
     for label in overlay.labels:
+        if not _drawable(label.position, label.offset, (label.size, 0.0)):
+            continue
         pixel = max(1, int(round(label.size * scale / 7.0)))
         x, y = at(label.position)
         # the label's offset is in screen pixels with +y up; the text sits above-right of its anchor

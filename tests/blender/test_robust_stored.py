@@ -88,8 +88,8 @@ def test_a_bad_marks_file_is_refused_with_a_sentence_and_changes_nothing(
     [
         ("[" * 100000 + "]" * 100000, "nested too deeply"),
         ('{"image_size": [1280, 960], "focal_px": 1e400}', "beyond the range of numbers"),
-        ('{"image_size": [1280, 960], "focal_px": NaN}', "NaN, which is not a number in JSON"),
-        ('{"image_size": [1280, 960], "line_noise_px": -Infinity}', "not a number in JSON"),
+        ('{"image_size": [1280, 960], "focal_px": NaN}', "NaN, which is not a finite number"),
+        ('{"image_size": [1280, 960], "line_noise_px": -Infinity}', "-Infinity, which is not a finite"),
     ],
     ids=["nested", "overflow", "nan", "infinity"],
 )
@@ -128,3 +128,74 @@ def test_export_marks_refuses_an_infinite_k1(scene, tmp_path):
     # Blender stores the infinity as the 32-bit maximum, which the core would refuse just the same
     assert "coefficient k1" in message, message
     assert not path.exists()
+
+
+# --- corrupted stored data --------------------------------------------------------------------------------
+
+
+def _damage(image, edit):
+    result = json.loads(image.kanatani.result_json)
+    edit(result)
+    image.kanatani.result_json = json.dumps(result)
+
+
+DAMAGE = [
+    ("focal text", lambda r: r.update(focal_px="abc")),
+    ("vp text", lambda r: r["vanishing_points"]["x"].update(image_px=["a", None])),
+    ("vp nvector short", lambda r: r["vanishing_points"]["x"].update(nvector=[0.0, 1.0])),
+    ("vp not an object", lambda r: r["vanishing_points"].update(x=5)),
+    ("rotation short", lambda r: r.update(rotation=[[1.0, 0.0, 0.0]])),
+    ("size fractional", lambda r: r.update(image_size=[1280.5, 960])),
+    ("warnings number", lambda r: r.update(warnings=7)),
+    ("position nan", lambda r: r.update(camera_position=[float("nan"), 0.0, 1.0])),
+    ("horizon list", lambda r: r.update(horizon=[1, 2, 3])),
+]
+
+
+@pytest.mark.parametrize("name,edit", DAMAGE, ids=[d[0] for d in DAMAGE])
+def test_a_damaged_stored_result_is_treated_as_absent(scene, tmp_path, name, edit):
+    from test_panels import _context, _shown
+
+    panels = installed("kanatani_addon.blender.panels")
+    image = load_sample("board_lines")
+    _damage(image, edit)
+    assert problem_module().result_from_image(image) is None
+    text = _shown(panels, _context(image))["KANATANI_PT_result"].text()
+    assert "The stored result is damaged" in text
+    path = tmp_path / "overlay.png"
+    assert OPS.export_overlay_image(image_name=image.name, filepath=str(path)) == {"FINISHED"}
+    assert path.exists()
+    # Apply to Camera solves again rather than apply the damaged result
+    assert OPS.apply_camera(image_name=image.name) == {"FINISHED"}
+    assert problem_module().result_from_image(image) is not None
+
+
+def test_a_nan_grid_point_does_not_break_the_overlay_export(scene, tmp_path):
+    image = load_sample("board")
+    image.kanatani.grid_points[3].co = (math.nan, 10.0)
+    image.kanatani.grid_points[4].co = (1e30, -1e30)
+    path = tmp_path / "overlay.png"
+    assert OPS.export_overlay_image(image_name=image.name, filepath=str(path)) == {"FINISHED"}
+    assert path.exists()
+
+
+def test_apply_reports_a_lens_clamped_to_one_millimetre(scene, capfd):
+    """A 20 px focal length on a 1280 px wide image with a 36 mm sensor is a 0.56 mm lens: Blender keeps
+    1 mm; the operator says so and the Result panel too."""
+    from test_panels import _context, _shown
+
+    camera = installed("kanatani_addon.blender.camera")
+    image = load_sample("board_lines")
+    image.kanatani.use_known_focal = True
+    image.kanatani.focal_px = 20.0
+    assert OPS.solve(image_name=image.name) == {"FINISHED"}
+    capfd.readouterr()
+    assert OPS.apply_camera(image_name=image.name) == {"FINISHED"}
+    out = capfd.readouterr()
+    assert scene.camera.data.lens == pytest.approx(1.0)
+    assert "below Blender's 1 mm minimum" in out.out + out.err
+    note = camera.lens_clamp_note(20.0 * 36.0 / 1280.0, "AUTO", 36.0, 24.0)
+    assert "at least 64 mm" in note  # 36 mm / 0.5625
+    panels = installed("kanatani_addon.blender.panels")
+    assert "The solved lens is 0.562 mm" in _shown(panels, _context(image))["KANATANI_PT_result"].text()
+    assert camera.lens_clamp_note(35.0, "AUTO", 36.0, 24.0) == ""

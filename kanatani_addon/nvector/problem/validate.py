@@ -7,7 +7,8 @@ the settings of a problem (image size, principal point, noise, focal length, opt
 ``validate_problem`` runs every check of the pinhole parsers (settings, line sets, axes, duplicates, pose
 marks, grid points) without solving. solve.py runs it before the lens path, which undistorts the marks
 before the pinhole parser sees them; the Blender marks import runs it before it stores anything. Each
-raises the CalibrationError sentence of the first failure.
+raises the CalibrationError sentence of the first failure. ``result_problem`` says what is wrong with a
+stored result dict (None when it is well-formed), so that readers of stored data can treat it as absent.
 """
 
 import numpy as np
@@ -21,6 +22,7 @@ from .schema import MAX_MAGNITUDE, _number, _parse_axes, _parse_settings, _posit
 __all__ = [
     "MAX_MAGNITUDE",
     "lens_coefficients",
+    "result_problem",
     "strict_number",
     "strict_scale",
     "validate_problem",
@@ -73,3 +75,104 @@ def validate_problem(problem):
             _pose_marks(problem, s)
         elif problem.get("grid") is not None and problem.get("lines") is None:
             _parse_grid(problem, s)
+
+
+# --- stored results ---------------------------------------------------------------------------------------
+
+# The result entries (docs/problem-schema.md "Result") that readers of a stored result use, by shape: a
+# number, or a list of numbers of that shape (None where an entry may be null). Unlisted entries are not
+# read by the add-on's views and are not checked.
+_RESULT_REQUIRED = {"focal_px": (), "image_size": (2,), "rotation": (3, 3), "camera_matrix_world": (4, 4)}
+_RESULT_OPTIONAL = {
+    "focal_std_px": (),
+    "focal_ci95_px": (2,),
+    "principal_point": (2,),
+    "camera_position": (3,),
+    "camera_distance": (),
+    "rotation_std_deg": (3,),
+    "orthogonality_deg": (),
+    "orthogonality_z": (),
+    "noise_px": (),
+    "board_axis_length": (),
+    "origin_px": (2,),
+}
+_RESULT_STRINGS = ("mode", "focal_source", "focal_method", "noise_source", "principal_point_source")
+
+
+def _finite_shape(value, shape):
+    """True when value is a finite number (shape ()) or nested lists of them of ``shape`` (None: any
+    length). No bools; no magnitude limit (a vanishing point may lie far out)."""
+    if not shape:
+        return (
+            isinstance(value, (int, float))
+            and not isinstance(value, bool)
+            and (isinstance(value, int) or value - value == 0.0)
+        )
+    if not isinstance(value, (list, tuple)) or (shape[0] is not None and len(value) != shape[0]):
+        return False
+    return all(_finite_shape(v, shape[1:]) for v in value)
+
+
+def result_problem(result):
+    """None when ``result`` is a well-formed result dict of solve_problem (the entries the add-on's views
+    read, with their shapes, all finite), else a short phrase saying what is wrong with it: a stored result
+    that a file or a crash corrupted is then treated as absent rather than drawn."""
+    if not isinstance(result, dict):
+        return "it is not an object"
+    for key, shape in _RESULT_REQUIRED.items():
+        if not _finite_shape(result.get(key), shape):
+            return f"its {key} is missing or malformed"
+    for key, shape in _RESULT_OPTIONAL.items():
+        if result.get(key) is not None and not _finite_shape(result[key], shape):
+            return f"its {key} is malformed"
+    if not result["focal_px"] > 0 or not all(isinstance(v, int) and v > 0 for v in result["image_size"]):
+        return "its focal_px or image_size is not positive"
+    board = result.get("board_points_px")
+    # a board point behind the camera has no pixel: null
+    if board is not None and not (
+        isinstance(board, list) and all(p is None or _finite_shape(p, (2,)) for p in board)
+    ):
+        return "its board_points_px is malformed"
+    for key in _RESULT_STRINGS:
+        if result.get(key) is not None and not isinstance(result[key], str):
+            return f"its {key} is malformed"
+    warnings = result.get("warnings")
+    if warnings is not None and not (
+        isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)
+    ):
+        return "its warnings are malformed"
+    return _nested_result_problem(result)
+
+
+def _nested_result_problem(result):
+    """result_problem for the nested entries: vanishing points, horizon, lens distortion, grid."""
+    vps = result.get("vanishing_points")
+    if vps is not None:
+        if not isinstance(vps, dict):
+            return "its vanishing_points are malformed"
+        for name, vp in vps.items():
+            if not (
+                isinstance(vp, dict)
+                and _finite_shape(vp.get("nvector"), (3,))
+                and (vp.get("image_px") is None or _finite_shape(vp["image_px"], (2,)))
+                and (vp.get("covariance") is None or _finite_shape(vp["covariance"], (3, 3)))
+            ):
+                return f"its vanishing point {name} is malformed"
+    horizon = result.get("horizon")
+    if horizon is not None and not (
+        isinstance(horizon, dict) and _finite_shape(horizon.get("nvector"), (3,))
+    ):
+        return "its horizon is malformed"
+    lens = result.get("lens_distortion")
+    if lens is not None and not (
+        isinstance(lens, dict) and all(_finite_shape(lens.get(k, 0.0), ()) for k in ("k1", "k2", "k3"))
+    ):
+        return "its lens_distortion is malformed"
+    grid = result.get("grid")
+    if grid is not None:
+        if not isinstance(grid, dict):
+            return "its grid is malformed"
+        for key in ("points_corrected", "points_model"):
+            if grid.get(key) is not None and not _finite_shape(grid[key], (9, 2)):
+                return f"its grid.{key} is malformed"
+    return None
