@@ -454,7 +454,10 @@ def _parse_endpoint_lines_small(name, lines, s, label):
         x1, y1, x2, y2 = line
         if not (type(x1) in plain and type(y1) in plain and type(x2) in plain and type(y2) in plain):
             return None
-        x1, y1, x2, y2 = float(x1), float(y1), float(x2), float(y2)
+        try:
+            x1, y1, x2, y2 = float(x1), float(y1), float(x2), float(y2)
+        except OverflowError:
+            return None  # an integer beyond the float range: the general path names it
         rows.append([x1, y1, x2, y2])
         if x1 - x1 != 0.0 or y1 - y1 != 0.0 or x2 - x2 != 0.0 or y2 - y2 != 0.0:
             if nonfinite is None:
