@@ -157,7 +157,11 @@ def built(draw):
     optional settings, with numbers that are sometimes hostile."""
     number = st.one_of(st.floats(-2000, 3000), st.floats(-2000, 3000), HOSTILE)
     coordinate = st.one_of(st.floats(-100, 1400), st.floats(-100, 1400), st.floats(-100, 1400), number)
-    size = draw(st.one_of(st.just([1280, 960]), st.lists(st.one_of(st.integers(1, 5000), number), min_size=2, max_size=2)))
+    size = draw(
+        st.one_of(
+            st.just([1280, 960]), st.lists(st.one_of(st.integers(1, 5000), number), min_size=2, max_size=2)
+        )
+    )
     problem = {"image_size": size}
     if draw(st.booleans()):
         problem["lines"] = {
@@ -165,7 +169,9 @@ def built(draw):
             for name in draw(st.sampled_from([("x", "y"), ("x", "y", "z"), ("x", "z"), ("y",)]))
         }
     else:
-        problem["grid"] = {"points": draw(st.lists(st.lists(coordinate, min_size=2, max_size=2), min_size=0, max_size=10))}
+        problem["grid"] = {
+            "points": draw(st.lists(st.lists(coordinate, min_size=2, max_size=2), min_size=0, max_size=10))
+        }
     for key in (
         "principal_point",
         "line_noise_px",
