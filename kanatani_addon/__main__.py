@@ -33,6 +33,10 @@ The problem format is described in docs/problem-schema.md. Exit status: 0 on suc
 """
 
 
+# A larger indent only makes the output huge (a billion spaces per line exhausts the memory).
+_MAX_INDENT = 16
+
+
 class _UsageError(Exception):
     pass
 
@@ -87,8 +91,8 @@ def _run(argv):
                 indent = int(next(it))
             except (StopIteration, ValueError) as err:
                 raise _UsageError("--indent needs a whole number of spaces.") from err
-            if indent < 0:
-                raise _UsageError("--indent needs a whole number of spaces.")
+            if not 0 <= indent <= _MAX_INDENT:
+                raise _UsageError(f"--indent needs a whole number of spaces from 0 to {_MAX_INDENT}.")
         else:
             args.append(a)
     if not args:

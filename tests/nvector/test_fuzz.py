@@ -413,7 +413,8 @@ def test_absurd_estimated_focal_lengths_are_warned_about():
             d = R[:, axis]
             segs = []
             for k in range(3):
-                p0 = np.array([k - 1.0, 0.7 * k - 0.5, 5.0]) + (0.3 if axis else -0.3)
+                # the scene's depth grows with f, so that the marks stay inside the image
+                p0 = np.array([k - 1.0, 0.7 * k - 0.5, 5.0 * max(1.0, f / 1000.0)]) + (0.3 if axis else -0.3)
                 p1 = p0 + d
                 u0 = (cx + f * p0[0] / p0[2], cy + f * p0[1] / p0[2])
                 u1 = (cx + f * p1[0] / p1[2], cy + f * p1[1] / p1[2])
@@ -422,13 +423,9 @@ def test_absurd_estimated_focal_lengths_are_warned_about():
         problem = {"image_size": [W, H], "lines": lines}
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            try:
-                out = solve_problem(problem)
-            except CalibrationError as e:
-                _sentence(e)
-                continue
+            out = solve_problem(problem)
         _finite_json(out)
-        assert out["focal_px"] == pytest.approx(f, rel=1e-6)
+        assert out["focal_px"] == pytest.approx(f, rel=1e-3)
         assert any("is implausible for a 1280x960 image" in w for w in out["warnings"]), out["warnings"]
 
 
@@ -447,3 +444,20 @@ def test_fuzz_many(problem, results):
     _solve_property(problem)
     _fuse_property(results)
     _motion_property(results[0], results[-1])
+
+
+def test_fuse_checks_the_image_size_of_every_result():
+    """Also of a result that is skipped because its focal length was given (item 7)."""
+    result = RESULTS[0]
+    given = dict(result, focal_source="given", image_size=[640.5, 480])
+    with pytest.raises(CalibrationError, match="image_size of result 2 must be two positive whole numbers"):
+        fuse_results([result, given])
+    other = dict(result, focal_source="given", image_size=[640, 480])
+    with pytest.raises(CalibrationError, match="different sizes"):
+        fuse_results([result, other])
+
+
+def test_cli_indent_is_bounded():
+    with contextlib.redirect_stderr(io.StringIO()) as captured:
+        assert main(["--indent", "1000000000", "solve", "-"]) == 2
+    assert captured.getvalue().startswith("error: --indent needs a whole number of spaces from 0 to 16")

@@ -74,13 +74,14 @@ def fuse_results(results):
     estimated = False
     for i, r in enumerate(results):
         f, sd = _result_focal(r, i)
+        # every result's image size, the skipped ones too: a fused focal length in pixels belongs to one
+        sizes.add(_result_size(r, i))
         if r.get("focal_source") == "given":
             warnings.append(f"Result {i + 1} has a given focal length, not a measured one; it was skipped.")
             continue
         # An uncertainty below the float resolution of f would make 1 / V[f] (Eq. 19) and chi2 overflow.
         if not (f > 0 and sd >= _MIN_REL_STD * f):
             raise CalibrationError(f"Result {i + 1} has no usable focal length and uncertainty.")
-        sizes.add(_result_size(r, i))
         estimated = estimated or r.get("noise_source") != "given"
         fs.append(f)
         vs.append(sd * sd)
