@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """A large random fuzz of the entry points (issue 13), beyond the fast hypothesis profile of
-tests/nvector/test_fuzz.py: the samples' problems and results with one to three values replaced by hostile
-ones, deleted or scaled, through solve_problem, fuse_results and relative_motion_results.
+tests/nvector/test_fuzz.py: the problems of the samples and of the replay corpus, and their results, with one
+to three values replaced by hostile ones, deleted or scaled, through solve_problem, fuse_results and
+relative_motion_results.
 
 Every call must give a finite result or raise CalibrationError; any other exception, any warning
 (numpy's RuntimeWarning included) or a non-finite number in a result is a failure, printed with its seed.
@@ -104,6 +105,13 @@ def main():
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     problems = [json.loads(p.read_text()) for p in sorted((ROOT / "samples").glob("*/*.problem.json"))]
+    # the replay corpus adds edge-point lines, three sets, estimated principal points and large problems
+    corpus = json.loads((ROOT / "tests/nvector/replay/corpus.json").read_text())
+    problems += [
+        c["input"]
+        for c in corpus
+        if c["call"] == "solve" and isinstance(c.get("output"), dict) and len(str(c)) < 60000
+    ]
     results = [solve_problem(copy.deepcopy(p)) for p in problems]
     counts = {"ok": 0, "error": 0}
     failures = 0
