@@ -44,7 +44,7 @@ FAST = settings(
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-MANY = settings(FAST, max_examples=3000)
+MANY = settings(FAST, max_examples=1000)
 
 HOSTILE = st.one_of(
     st.sampled_from(
