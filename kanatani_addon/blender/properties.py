@@ -14,7 +14,6 @@ A line mark is two endpoints, or edge points along an image edge with the endpoi
 re-solves on change through solving.py when the image's Live Solve is on (docs/design-blender.md).
 """
 
-import json
 
 import bpy
 from bpy.props import (
@@ -32,6 +31,7 @@ from bpy.types import PropertyGroup
 from ..ui.tool import GRID_POINT_COUNT
 from .edge_marks import clear_edge_points, edge_points_current
 from .live import live_solve_suspended, marks_changed, suspend_live_solve
+from .problem import stored_result
 from .solving import solve_image
 
 AXIS_ITEMS = (
@@ -95,11 +95,10 @@ def _principal_point_update(self, context):
 def _known_focal_update(self, context):
     """Switching a known focal length on starts from the last estimate, if there is one."""
     if self.use_known_focal and self.result_json:
-        try:
-            result = json.loads(self.result_json)
-            focal = float(result["focal_px"]) if result.get("focal_source") == "estimated" else None
-        except (ValueError, KeyError, TypeError):
-            focal = None
+        result = stored_result(self.result_json)  # None when malformed
+        focal = None
+        if result is not None and result.get("focal_source") == "estimated":
+            focal = float(result["focal_px"])
         if focal is not None and focal > 0.0:
             with suspend_live_solve():
                 self.focal_px = focal
