@@ -421,7 +421,7 @@ def parse_problem_marks(problem, size):
         return _parse_problem_marks(problem, size)
     except CalibrationError as err:
         message = str(err)
-        if message[:1] in "\"'[":
+        if message[:1] in "\"'[" or message[:1].islower():
             raise CalibrationError(f"In the marks file, {message}") from None
         raise
 
