@@ -78,7 +78,13 @@ def mutate(rng, base):
         elif action < 0.9 and isinstance(target, float):
             parent[path[-1]] = target * rng.choice([0.0, -1.0, 1e-12, 1e12, 1e200, 1.0 + 1e-15])
         elif isinstance(x, dict) and "lines" in x:
-            x["lens_distortion"] = {"k1": rng.choice([_hostile(rng), rng.uniform(-1, 1)])}
+            x["lens_distortion"] = rng.choice(
+                [
+                    {"k1": rng.choice([_hostile(rng), rng.uniform(-1, 1)])},
+                    {"estimate": ["k1"]},
+                    {"estimate": rng.choice([["k1", "k2"], _hostile(rng)]), "k3": _hostile(rng)},
+                ]
+            )
     return x
 
 

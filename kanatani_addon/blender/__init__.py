@@ -11,6 +11,7 @@ import importlib
 # without bpy (the CLI, and the pure ui/ and nvector/ packages).
 MODULES = (
     "preferences",
+    "i18n",
     "properties",
     "operators",
     "snap_ops",

@@ -14,7 +14,6 @@ A line mark is two endpoints, or edge points along an image edge with the endpoi
 re-solves on change through solving.py when the image's Live Solve is on (docs/design-blender.md).
 """
 
-
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -233,6 +232,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-6,
         soft_max=100.0,
         precision=4,
+        subtype="DISTANCE",
+        unit="LENGTH",
         update=_live_update,
         description="Side of one board square in scene units; sets the camera distance",
     )
@@ -243,8 +244,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=0.0,
         soft_max=10.0,
         precision=2,
+        subtype="PIXEL",
         update=_live_update,
-        unit="NONE",
         description="RMS displacement of a marked endpoint in pixels "
         "(0: estimate it from how well the lines meet)",
     )
@@ -260,6 +261,7 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-3,
         soft_max=1e5,
         precision=2,
+        subtype="PIXEL",
         update=_live_update,
         description="The known focal length in pixels",
     )
@@ -349,6 +351,8 @@ class KANATANI_PG_image(PropertyGroup):
         min=1e-6,
         soft_max=1000.0,
         precision=4,
+        subtype="DISTANCE",
+        unit="LENGTH",
         update=_live_update,
         description="Scene distance between the origin and the point",
     )

@@ -39,6 +39,7 @@ from ..ui.tool import (
     region_to_image,
     screen_pixel_size,
 )
+from .i18n import tip_
 from .solving import solve_image
 
 TOOL_ID = "kanatani.marking"
@@ -92,6 +93,14 @@ def editor_image(context):
     if image.size[0] <= 0 or image.size[1] <= 0:
         return None
     return image
+
+
+def editor_poll(cls, context):
+    """poll() of the tool's operators: an image with pixels in the Image Editor (else the tooltip says so)."""
+    if editor_image(context) is not None:
+        return True
+    cls.poll_message_set(tip_("Open the photo in the Image Editor first (Image > Open)."))
+    return False
 
 
 def image_marks(image):
@@ -288,7 +297,7 @@ class KANATANI_OT_mark_tool(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -350,7 +359,7 @@ class KANATANI_OT_mark_hover(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -374,7 +383,7 @@ class KANATANI_OT_mark_delete(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return editor_image(context) is not None
+        return editor_poll(cls, context)
 
     def invoke(self, context, event):
         image = editor_image(context)
@@ -400,6 +409,7 @@ class KANATANI_OT_mark_place_reference(bpy.types.Operator):
     which: EnumProperty(
         name="Which",
         default="ORIGIN",
+        description="Which reference point the next click places",
         items=(
             ("ORIGIN", "Origin", "The image of the scene origin (on the X-Y plane)"),
             (
@@ -409,6 +419,15 @@ class KANATANI_OT_mark_place_reference(bpy.types.Operator):
             ),
         ),
     )
+
+    @classmethod
+    def poll(cls, context):
+        if not editor_poll(cls, context):
+            return False
+        if editor_image(context).kanatani.mode != "LINES":
+            cls.poll_message_set(tip_("Reference points belong to Line Sets mode; switch the mode first."))
+            return False
+        return True
 
     def execute(self, context):
         image = editor_image(context)

@@ -147,7 +147,17 @@ def mutated(draw, bases):
                 x, path, target * draw(st.sampled_from([0.0, -1.0, 1e-12, 1e12, 1e200, 1.0 + 1e-15]))
             )
         elif action == "lens" and isinstance(x, dict) and "lines" in x:
-            x["lens_distortion"] = {"k1": draw(st.one_of(HOSTILE, st.floats(-1, 1)))}
+            x["lens_distortion"] = copy.deepcopy(
+                draw(
+                    st.one_of(
+                        st.fixed_dictionaries({"k1": st.one_of(HOSTILE, st.floats(-1, 1))}),
+                        st.just({"estimate": ["k1"]}),
+                        st.fixed_dictionaries(
+                            {"estimate": st.one_of(st.just(["k1", "k2"]), HOSTILE), "k3": HOSTILE}
+                        ),
+                    )
+                )
+            )
     return x
 
 
@@ -352,8 +362,9 @@ def test_the_issue_examples():
         f(x)
         return x
 
-    assert "lens_distortion.k1 is too large" in err(
-        solve_problem, edit(lens, lambda p: p["lens_distortion"].update(k1=10**400))
+    assert re.search(
+        r"k1 (is too large|must be a finite number)",
+        err(solve_problem, edit(lens, lambda p: p["lens_distortion"].update(k1=10**400))),
     )
     assert "image_size is too large" in err(
         solve_problem, edit(lens, lambda p: p.update(image_size=[10**400, 9]))

@@ -2,7 +2,8 @@
 """``solve_problem``: the front door for a JSON problem (docs/problem-schema.md).
 
 Parses the settings, dispatches to line mode (line_solve.py) or grid mode (grid_mode.py), wraps both in the
-lens-distortion solve when the problem has ``lens_distortion`` (distortion.py), and returns plain finite
+lens-distortion solve when the problem has ``lens_distortion`` (distortion.py) or in the lens estimate when
+it asks for one (lens_estimate.py), and returns plain finite
 values (output.py); degenerate input gets a CalibrationError sentence, never a traceback or a NaN.
 """
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from ..distortion import solve_with_lens_distortion
 from ..errors import CalibrationError
+from ..lens_estimate import estimate_lens_distortion, estimation_request
 from .grid_mode import _solve_grid
 from .line_solve import _solve_lines
 from .output import _finalize, _NonFinite, _plain_finite
@@ -32,6 +34,13 @@ def solve_problem(problem):
     if not isinstance(problem, dict):
         raise CalibrationError("The problem must be a JSON object with image_size and lines or grid.")
     problem = _lists_from_arrays(problem)
+    # --- lens estimate hook (lens_estimate.py): "lens_distortion": {"estimate": [...]} ---
+    if _estimate_requested(problem.get("lens_distortion")):
+        # the estimate undistorts the marks too: validate them first, as for a known lens
+        validate_problem(problem)
+        with np.errstate(all="ignore"):
+            return _focal_warning(estimate_lens_distortion(problem, _solve_pinhole))
+    # --- end of the lens estimate hook ---
     coefficients = lens_coefficients(problem.get("lens_distortion"))
     if coefficients is not None:
         # The lens path undistorts the marks before the pinhole parser sees them: validate them first with
@@ -41,6 +50,20 @@ def solve_problem(problem):
             result = solve_with_lens_distortion(problem, coefficients, _solve_pinhole)
         return _focal_warning(result)
     return _focal_warning(_solve_pinhole(problem))
+
+
+def _estimate_requested(lens):
+    """True when lens_distortion asks for an estimate (lens_estimate.estimation_request, its sentences),
+    with the given coefficients beside it read by the strict number parser (a huge integer overflows
+    float())."""
+    try:
+        request = estimation_request(lens)
+    except OverflowError:
+        request = True
+    if request is None:
+        return False
+    lens_coefficients({k: v for k, v in lens.items() if k != "estimate"})
+    return True
 
 
 def _focal_warning(result):

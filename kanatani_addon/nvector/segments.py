@@ -1,0 +1,948 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Straight line segments in a photo, with sub-pixel edge points (the automatic mode's first step).
+
+This is a line segment detector in the spirit of LSD (Grompone von Gioi, Jakubowicz, Morel and Randall,
+"LSD: a Line Segment Detector", IPOL 2012): line-support regions of pixels whose gradient directions agree,
+approximated by rectangles and kept only when they are meaningful in the a-contrario sense (the expected
+number of such rectangles in a noise image, the NFA, is at most ``10 ** -log_eps``). Every step is
+vectorised numpy; where LSD is sequential (region growing from seeds) this module uses an equivalent that
+runs on whole arrays. Method (one call of :func:`detect_segments`):
+
+1. **Work image.** Photos larger than ``max_work_pixels`` are reduced by an integer factor k (k x k block
+   means: exact anti-aliasing, and a work pixel's centre maps to full-resolution pixels by x_full =
+   k x_work in the project's pixel convention). A Gaussian of ``smooth_sigma`` work pixels follows, the
+   role of LSD's 0.8 scaling: it removes the staircase of pixel-aligned edges.
+2. **Gradient** by LSD's 2 x 2 differences, located at pixel corners. Pixels whose gradient is below
+   ``quant / sin(tau)`` (LSD's bound on the direction error from grey-level quantisation; tau =
+   ``angle_tol_deg``) have no reliable direction and take no part.
+3. **Line-support regions.** LSD grows a region from a seed while neighbours stay within tau of the
+   region's direction. Here the gradient direction (0..2 pi: the polarity is kept) is quantised into bins of
+   2 rho (rho = ``region_tol_deg``), in ``n_grids`` grids offset by 2 rho / n_grids, so that an edge whose
+   directions stay within +-rho (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The
+   8-connected components of each bin, in each grid, are the candidate regions (union-find by vectorised
+   hooking and pointer jumping; the bins of width 2 rho / n_grids first, then their unions).
+4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
+   region; length and width from the extreme projections of its pixels.
+5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
+   is aligned when its pixel's gradient lies within tau of the rectangle's normal, probability p = tau / pi
+   under the noise model. With n samples of which k are aligned, NFA = (W H)^(5/2) * 2 * B(n, k, p), B the
+   binomial tail (the factor 2: both p and p / 2 are tried, LSD's precision refinement). log_nfa = -log10
+   NFA.
+6. **One region per pixel.** A pixel lies in one candidate of every grid; it goes to the most meaningful
+   one (by the first-pass NFA, which counts only the region's own pixels as aligned: a lower bound).
+   Candidates that keep less than ``KEEP_FRACTION`` of their pixels are dropped, the rest are measured
+   again (steps 4 and 5, the exact NFA now) on the pixels they keep.
+7. **Sub-pixel edge points at full resolution.** Along each rectangle's axis, one profile per pixel row (for
+   segments closer to vertical) or column, on the full-resolution image without interpolation, as in the
+   fine pass of edges.py: correlated with a Gaussian first derivative, the peak of the polarity-signed
+   response within the search window is located with edges.py's Gaussian peak fit. Weak peaks (junctions,
+   gaps) are dropped, a Tukey-biweight total-least-squares line is fitted to the rest, and the segment's
+   endpoints are the extreme inlier points projected on that line (reaching half a row beyond them).
+8. **Collinear pieces** of one edge (split by a junction, a gap or step 6) are joined: same brighter side,
+   directions within ``MERGE_ANGLE_DEG``, each one's ends within ``MERGE_OFFSET_PX`` of the other's line,
+   a gap of at most ``MERGE_GAP_PX`` + ``MERGE_GAP_FRACTION`` of their lengths, and a joint line fit whose
+   RMS residual stays within 1.5 times the worse of the two (+ 0.05 px).
+
+Pixel convention: the origin is the top-left corner, x right, y down, the centre of pixel (row i, column j)
+is at (j + 0.5, i + 0.5). Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .edges import _kernel, _peak_offset
+from .errors import CalibrationError
+
+__all__ = ["Segments", "detect_segments"]
+
+# Default limits; see detect_segments.
+MAX_WORK_PIXELS = 1_600_000
+ANGLE_TOL_DEG = 22.5
+N_GRIDS = 3
+SMOOTH_SIGMA = 0.6
+# Gradient threshold quant / sin(tau): LSD's q = 2 grey levels would drop edges of 0.04 contrast after
+# a mild blur (a 2 x 2 gradient of about 0.02); 1.3 levels keep them and the NFA test still rejects noise
+# (tests/nvector/test_segments.py). Chosen on York Urban and the city renders (bench/segments_bench.py).
+QUANT = 1.3 / 255.0
+# Half-width of the orientation bins that make the regions: wider than tau, so that the directions of a
+# noisy edge rarely straddle two bins (tau itself, the NFA's tolerance, stays LSD's 22.5 deg).
+REGION_TOL_DEG = 36.0
+FINE_SIGMA_PX = 1.0
+MAX_POINTS = 512
+# Least robust scale of the edge-point residuals, pixels: on clean images the peak fit's own pixel-phase
+# error (a few hundredths) would otherwise make the inlier band reject sound points; points bent by a
+# corner or a junction (0.2 px and more) still fall outside 3.5 times this.
+SCALE_FLOOR_PX = 0.05
+_LN10 = math.log(10.0)
+
+
+@dataclass
+class Segments:
+    """Line segments found in an image, N of them, most meaningful first.
+
+    Attributes:
+        endpoints: (N, 2, 2) float64: endpoints[i, 0] and endpoints[i, 1], (x, y) pixels of the full image,
+            ordered so that the direction endpoints[i, 1] - endpoints[i, 0] has a positive component along
+            its dominant image axis (x for segments closer to horizontal, y for the others).
+        points: N arrays (M_i, 2) float64: the sub-pixel edge points of segment i (inliers of its line fit),
+            pixels of the full image, ordered from endpoints[i, 0] to endpoints[i, 1].
+        log_nfa: (N,) float64: -log10(NFA) of the segment's rectangle (larger = more meaningful; >= -log_eps).
+        polarity: (N,) int8: +1 when the image is brighter on the side of the normal (-dy, dx) of the
+            direction (dx, dy) = endpoints[i, 1] - endpoints[i, 0], -1 when darker.
+        lines: (N, 3) float64: the fitted line a x + b y + c = 0 of each segment, a^2 + b^2 = 1, (a, b) the
+            normal (-dy, dx) above.
+        rms_px: (N,) float64: RMS perpendicular distance of the inlier points from the line, pixels.
+        scale: the reduction factor k of the work image (1: detection at full resolution).
+        image_size: (W, H) of the full image, pixels.
+        timings: seconds spent per stage.
+        stats: how many regions each stage kept: "candidates" (components of every grid big enough to
+            pass), "regions" (after one region per pixel), "validated" (NFA test), "refined" (enough edge
+            points at full resolution), "merged" (after joining collinear pieces).
+    """
+
+    endpoints: np.ndarray
+    points: list
+    log_nfa: np.ndarray
+    polarity: np.ndarray
+    lines: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    rms_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scale: int = 1
+    image_size: tuple = (0, 0)
+    timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.endpoints)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """(N,) segment lengths, pixels."""
+        return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
+
+
+# Step 6: a candidate survives when it keeps this fraction of its pixels, and when its first-pass NFA
+# (a lower bound on the meaningfulness) is within this many decades of the threshold.
+KEEP_FRACTION = 0.3
+FIRST_PASS_SLACK = 3.0
+MERGE_ANGLE_DEG = 2.0
+MERGE_OFFSET_PX = 1.0
+MERGE_GAP_PX = 3.0
+MERGE_GAP_FRACTION = 0.25
+
+
+# --------------------------------------------------------------------------------------------- utilities
+
+
+def _lgamma(x: np.ndarray) -> np.ndarray:
+    """log Gamma(x) for x >= 1 (float64 array): Stirling's series after shifting the argument by 8."""
+    x = np.asarray(x, dtype=np.float64)
+    z = x + 8.0
+    shift = np.log(x * (x + 1) * (x + 2) * (x + 3) * (x + 4) * (x + 5) * (x + 6) * (x + 7))
+    zi = 1.0 / z
+    zi2 = zi * zi
+    series = zi * (1.0 / 12.0 - zi2 * (1.0 / 360.0 - zi2 * (1.0 / 1260.0 - zi2 / 1680.0)))
+    return (z - 0.5) * np.log(z) - z + 0.5 * math.log(2.0 * math.pi) + series - shift
+
+
+def _log10_binomial_tail(n: np.ndarray, k: np.ndarray, p: float) -> np.ndarray:
+    """log10 of P[X >= k] for X ~ Binomial(n, p), elementwise; an upper bound within log10(1 / (1 - r)).
+
+    The first term T_k = C(n, k) p^k (1 - p)^(n - k) and the ratio r = T_{k+1} / T_k = (n - k) p /
+    ((k + 1)(1 - p)), which only falls with k, bound the tail: T_k <= tail <= T_k / (1 - r) (LSD bounds it
+    the same way). Where k <= n p the tail is taken as 1 (log 0): such rectangles are never meaningful.
+    """
+    n = np.asarray(n, dtype=np.float64)
+    k = np.asarray(k, dtype=np.float64)
+    out = np.zeros(np.broadcast(n, k).shape)
+    k = np.minimum(k, n)
+    sel = (k > n * p) & (n > 0)
+    if not np.any(sel):
+        return out
+    nn, kk = n[sel], k[sel]
+    log_term = (
+        _lgamma(nn + 1.0)
+        - _lgamma(kk + 1.0)
+        - _lgamma(nn - kk + 1.0)
+        + kk * math.log(p)
+        + (nn - kk) * math.log1p(-p)
+    )
+    r = (nn - kk) * p / ((kk + 1.0) * (1.0 - p))
+    log_tail = log_term - np.log1p(-np.minimum(r, 1.0 - 1e-12))
+    out[sel] = np.minimum(log_tail / _LN10, 0.0)
+    return out
+
+
+def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur (edge-replicated borders), float32."""
+    if sigma <= 0:
+        return img
+    r = max(1, int(math.ceil(3.0 * sigma)))
+    t = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (t / sigma) ** 2)
+    k = (k / k.sum()).astype(np.float32)
+    h, w = img.shape
+    pad = np.pad(img, ((r, r), (0, 0)), mode="edge")
+    out = k[0] * pad[0:h]
+    for i in range(1, 2 * r + 1):
+        out += k[i] * pad[i : i + h]
+    pad = np.pad(out, ((0, 0), (r, r)), mode="edge")
+    out = k[0] * pad[:, 0:w]
+    for i in range(1, 2 * r + 1):
+        out += k[i] * pad[:, i : i + w]
+    return out
+
+
+def _reduce(gray: np.ndarray, k: int) -> np.ndarray:
+    """k x k block means (the last rows / columns that do not fill a block are dropped)."""
+    if k == 1:
+        return gray
+    h, w = gray.shape
+    hk, wk = h // k, w // k
+    blocks = gray[: hk * k, : wk * k].reshape(hk, k, wk, k)
+    return blocks.mean(axis=(1, 3), dtype=np.float32)
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the graph with nodes 0..n-1 and edges (a[i], b[i]): root label per node.
+
+    Vectorised union-find: every round hooks the larger root of each unsatisfied edge onto the smaller one
+    (so no cycle can form) and then compresses all paths by pointer jumping. Edges whose ends share a root
+    stay satisfied and are dropped.
+    """
+    parent = np.arange(n, dtype=np.int32)
+    while len(a):
+        ra = parent[a]
+        rb = parent[b]
+        open_ = ra != rb
+        if not np.any(open_):
+            break
+        a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
+        hi = np.maximum(ra, rb)
+        parent[hi] = np.minimum(ra, rb)
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    return parent
+
+
+# ------------------------------------------------------------------------------------------- rectangles
+
+
+@dataclass
+class _Rects:
+    """Rectangles of candidate regions (work-image pixels), R of them."""
+
+    cx: np.ndarray  # (R,) centre
+    cy: np.ndarray
+    dx: np.ndarray  # (R,) unit axis (along the segment)
+    dy: np.ndarray
+    nx: np.ndarray  # (R,) unit normal, towards the brighter side (the mean gradient)
+    ny: np.ndarray
+    lmin: np.ndarray  # (R,) extent along the axis from the centre
+    lmax: np.ndarray
+    wmin: np.ndarray  # (R,) extent across
+    wmax: np.ndarray
+    size: np.ndarray  # (R,) pixels in the region
+
+
+def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
+    """LSD's rectangle of every region: label (M,) region of each pixel, x, y (M,) its position, mag its
+    gradient magnitude, gx, gy its unit gradient."""
+    w = mag.astype(np.float64)
+    sw = np.bincount(label, w, count)
+    safe = np.maximum(sw, 1e-30)
+    cx = np.bincount(label, w * x, count) / safe
+    cy = np.bincount(label, w * y, count) / safe
+    ddx = x - cx[label]
+    ddy = y - cy[label]
+    sxx = np.bincount(label, w * ddx * ddx, count)
+    sxy = np.bincount(label, w * ddx * ddy, count)
+    syy = np.bincount(label, w * ddy * ddy, count)
+    # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    dxv, dyv = np.cos(theta), np.sin(theta)
+    # Normal towards the mean gradient (the brighter side).
+    mgx = np.bincount(label, gx, count)
+    mgy = np.bincount(label, gy, count)
+    nx, ny = -dyv, dxv
+    flip = nx * mgx + ny * mgy < 0
+    nx = np.where(flip, -nx, nx)
+    ny = np.where(flip, -ny, ny)
+    s = ddx * dxv[label] + ddy * dyv[label]
+    t = ddx * nx[label] + ddy * ny[label]
+    sizes = np.bincount(label, minlength=count)
+    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
+    lmin = np.full(count, np.inf)
+    lmax = np.full(count, -np.inf)
+    wmin = np.full(count, np.inf)
+    wmax = np.full(count, -np.inf)
+    np.minimum.at(lmin, label, s)
+    np.maximum.at(lmax, label, s)
+    np.minimum.at(wmin, label, t)
+    np.maximum.at(wmax, label, t)
+    empty = sizes == 0
+    for arr in (lmin, lmax, wmin, wmax):
+        arr[empty] = 0.0
+    return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
+
+
+def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float, count: int):
+    """-log10 NFA of every rectangle with only its region's pixels counted as aligned (a lower bound)."""
+    ns = np.floor(rects.lmax - rects.lmin) + 1.0
+    nt = np.floor(rects.wmax - rects.wmin) + 1.0
+    cosang = ugx * rects.nx[label] + ugy * rects.ny[label]
+    k1 = np.bincount(label, cosang >= math.cos(tau), count)
+    k2 = np.bincount(label, cosang >= math.cos(0.5 * tau), count)
+    p = tau / math.pi
+    b1 = _log10_binomial_tail(ns * nt, k1, p)
+    b2 = _log10_binomial_tail(ns * nt, k2, 0.5 * p)
+    return -(log_tests + np.minimum(b1, b2))
+
+
+def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
+    """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
+
+    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1);
+    valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
+    """
+    h, w = valid.shape
+    ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
+    nt = np.floor(rects.wmax - rects.wmin).astype(np.int64) + 1
+    total = ns * nt
+    out = np.full(len(ns), -np.inf)
+    todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
+    if len(todo) == 0:
+        return out
+    nsu, ntu = ns[todo], nt[todo]
+    tot = nsu * ntu
+    owner = np.repeat(np.arange(len(todo)), tot)
+    starts = np.concatenate([[0], np.cumsum(tot)[:-1]])
+    q = np.arange(int(tot.sum())) - starts[owner]
+    ntq = ntu[owner]
+    si = q // ntq
+    ti = q - si * ntq
+    r = todo[owner]
+    s = rects.lmin[r] + si
+    t = rects.wmin[r] + ti
+    px = rects.cx[r] + s * rects.dx[r] + t * rects.nx[r]
+    py = rects.cy[r] + s * rects.dy[r] + t * rects.ny[r]
+    col = np.rint(px - 1.0).astype(np.int64)
+    row = np.rint(py - 1.0).astype(np.int64)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = np.where(inside, row * w + col, 0)
+    ok = inside & valid.ravel()[flat]
+    cosang = gxu.ravel()[flat] * rects.nx[r] + gyu.ravel()[flat] * rects.ny[r]
+    n = np.bincount(owner, inside, len(todo))
+    k1 = np.bincount(owner, ok & (cosang >= math.cos(tau)), len(todo))
+    k2 = np.bincount(owner, ok & (cosang >= math.cos(0.5 * tau)), len(todo))
+    p = tau / math.pi
+    b1 = _log10_binomial_tail(n, k1, p)
+    b2 = _log10_binomial_tail(n, k2, 0.5 * p)
+    out[todo] = -(log_tests + np.minimum(b1, b2))
+    return out
+
+
+# ---------------------------------------------------------------------------------------- fine pass
+
+
+def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points):
+    """Sub-pixel edge points along near-vertical lines of `img` (one profile per pixel row).
+
+    Line i passes (cx, cy) with unit direction (dx, dy), |dy| >= |dx|, and runs over y in [lo, hi]. sign:
+    (S,) +1 where the image rises with x across the edge, -1 where it falls. Returns (owner (P,), x (P,),
+    y (P,), strength (P,)) of the found peaks (owner = index of the line).
+    """
+    h, w = img.shape
+    kern = _kernel(sigma, 1, 1.0)
+    kr = (len(kern) - 1) // 2
+    y0 = np.maximum(np.floor(lo - 0.5), 0).astype(np.int64)
+    y1 = np.minimum(np.floor(hi - 0.5), h - 1).astype(np.int64)
+    nrows = np.maximum(y1 - y0 + 1, 0)
+    stride = np.maximum(1, np.ceil(nrows / max_points)).astype(np.int64)
+    counts = np.where(nrows > 0, (nrows + stride - 1) // stride, 0)
+    owner = np.repeat(np.arange(len(cx)), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    step = np.arange(int(counts.sum())) - starts[owner]
+    rows = y0[owner] + step * stride[owner]
+    yc = rows + 0.5
+    xline = cx[owner] + (yc - cy[owner]) * (dx[owner] / dy[owner])
+    hw = half_window
+    base = np.floor(xline).astype(np.int64)  # column whose centre is nearest x - 0.5 .. x + 0.5
+    offs = np.arange(-hw - kr, hw + kr + 1)
+    cols = base[:, None] + offs[None, :]
+    inside = (cols[:, 0] >= 0) & (cols[:, -1] < w)
+    cols = np.clip(cols, 0, w - 1)
+    prof = img[rows[:, None], cols]
+    win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
+    resp = (win @ kern) * sign[owner][:, None].astype(np.float32)  # (P, 2 hw + 1)
+    idx = np.argmax(resp, axis=1)
+    ar = np.arange(len(idx))
+    peak = resp[ar, idx]
+    interior = (idx > 0) & (idx < resp.shape[1] - 1)
+    left = resp[ar, np.maximum(idx - 1, 0)]
+    right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
+    off = _peak_offset(left, peak, right)
+    x = base + (idx - hw) + 0.5 + off
+    good = inside & interior & (peak > 0)
+    return owner[good], x[good], yc[good], peak[good]
+
+
+def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """Lower median of values per group (count groups); 0 for empty groups."""
+    order = np.lexsort((values, group))
+    sizes = np.bincount(group, minlength=count)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    mid = starts + np.maximum(sizes - 1, 0) // 2
+    out = np.zeros(count)
+    ne = sizes > 0
+    out[ne] = values[order][mid[ne]]
+    return out
+
+
+def _fit_lines(owner, x, y, weights, count):
+    """Weighted total-least-squares line per group: centre (S, 2), unit direction (S, 2)."""
+    sw = np.maximum(np.bincount(owner, weights, count), 1e-30)
+    mx = np.bincount(owner, weights * x, count) / sw
+    my = np.bincount(owner, weights * y, count) / sw
+    ex = x - mx[owner]
+    ey = y - my[owner]
+    sxx = np.bincount(owner, weights * ex * ex, count)
+    sxy = np.bincount(owner, weights * ex * ey, count)
+    syy = np.bincount(owner, weights * ey * ey, count)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return mx, my, np.cos(theta), np.sin(theta)
+
+
+# -------------------------------------------------------------------------------------------- the detector
+
+
+def _validate(gray) -> np.ndarray:
+    arr = np.asarray(gray)
+    if arr.ndim != 2:
+        raise CalibrationError(
+            f"The image array has shape {arr.shape}; give a 2-D (H, W) grey image to detect lines in."
+        )
+    if (
+        not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer))
+        or arr.dtype == bool
+    ):
+        raise CalibrationError(
+            f"The image has pixel type {arr.dtype}; give a float grey image with values in 0..1."
+        )
+    if arr.shape[0] < 16 or arr.shape[1] < 16:
+        raise CalibrationError(
+            f"The image is only {arr.shape[1]} x {arr.shape[0]} pixels; give an image of at least 16 x 16 "
+            "pixels to detect lines in."
+        )
+    img = np.ascontiguousarray(arr, dtype=np.float32)
+    if np.issubdtype(arr.dtype, np.integer):
+        # 8- or 16-bit grey levels: to 0..1, the scale of the gradient threshold.
+        img = img * np.float32(1.0 / np.iinfo(arr.dtype).max)
+    if not np.all(np.isfinite(img)):
+        raise CalibrationError(
+            "The image contains NaN or infinite pixel values; give an image with finite grey levels in 0..1."
+        )
+    if float(img.max()) - float(img.min()) < 1e-6:
+        raise CalibrationError("The image is flat (one grey level everywhere); it has no edges to detect.")
+    return img
+
+
+def detect_segments(
+    gray: np.ndarray,
+    *,
+    min_length_px: float | None = None,
+    max_work_pixels: int = MAX_WORK_PIXELS,
+    angle_tol_deg: float = ANGLE_TOL_DEG,
+    log_eps: float = 0.0,
+    n_grids: int = N_GRIDS,
+    region_tol_deg: float = REGION_TOL_DEG,
+    smooth_sigma: float = SMOOTH_SIGMA,
+    quant: float = QUANT,
+    fine_sigma_px: float = FINE_SIGMA_PX,
+    max_points: int = MAX_POINTS,
+    merge: bool = True,
+) -> Segments:
+    """Find the straight line segments of a grey image (see the module docstring for the method).
+
+    Args:
+        gray: (H, W) float32 grey image, values in 0..1, row 0 at the top (other float types are converted,
+            integer images are scaled by their type's maximum).
+        min_length_px: shortest segment returned (full-resolution pixels); None keeps every segment the
+            false-alarm test accepts.
+        max_work_pixels: larger images are reduced by an integer factor for detection (the edge points are
+            still measured at full resolution).
+        angle_tol_deg: LSD's angle tolerance tau (p = tau / 180 deg).
+        log_eps: segments need NFA <= 10 ** -log_eps, i.e. log_nfa >= log_eps (0: at most one false
+            detection per image of noise, on average).
+        n_grids: offset orientation quantisations of the region step.
+        region_tol_deg: half-width of the orientation bins of the region step (bins of 2 region_tol_deg).
+        smooth_sigma: Gaussian blur of the work image, work pixels.
+        quant: gradient threshold quant / sin(tau), in grey levels 0..1 (LSD's q; see QUANT).
+        fine_sigma_px: scale of the full-resolution edge filter, pixels.
+        max_points: most edge points per segment (longer segments use every n-th row or column).
+        merge: join collinear pieces of one edge (step 8 of the module docstring).
+    Returns:
+        Segments, most meaningful first.
+    Raises:
+        CalibrationError: for an array that is not 2-D, smaller than 16 x 16, not finite, or flat.
+    """
+    t_start = time.perf_counter()
+    timings = {}
+    img = _validate(gray)
+    H, W = img.shape
+    tau = math.radians(angle_tol_deg)
+
+    # ---- 1. work image
+    k = max(1, int(math.ceil(math.sqrt(H * W / float(max_work_pixels)))))
+    work = _smooth(_reduce(img, k), smooth_sigma)
+
+    # ---- 2. gradient at pixel corners (LSD's 2 x 2 differences)
+    gx, gy, mag, valid, gxu, gyu = _gradient(work, quant / math.sin(tau))
+    gh, gw = valid.shape
+    timings["gradient"] = time.perf_counter() - t_start
+
+    # ---- 3. regions: components of each orientation bin, in n_grids offset quantisations
+    # A fully aligned rectangle of n pixels has log10 NFA = log_tests + n log10(p): smaller ones never pass.
+    log_tests = 2.5 * math.log10(float(gw) * gh) + math.log10(2.0)
+    min_size = max(4, int(math.floor((log_tests + log_eps) / -math.log10(tau / math.pi))))
+    t0 = time.perf_counter()
+    regions = _candidate_regions(valid, gx, gy, n_grids, math.radians(region_tol_deg), min_size)
+    timings["regions"] = time.perf_counter() - t0
+    if regions is None:
+        return _empty(W, H, k, timings)
+    pix, pr, pc, node_g, node_pix, label, n_cand = regions
+    npix = len(pix)
+
+    t0 = time.perf_counter()
+    nodes = node_g.astype(np.int64) * npix + node_pix
+    xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
+    ys = pr[node_pix] + 1.0
+    mg = mag.ravel()[pix][node_pix]
+    ugx = gxu.ravel()[pix][node_pix].astype(np.float64)
+    ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
+    max_samples = 40 * int(math.hypot(gw, gh))
+    rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
+    # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
+    # in the rectangle are few; leaving them out can only understate the meaningfulness).
+    lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
+
+    # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
+    score = np.full(n_grids * npix, -np.inf)
+    score[nodes] = lnfa[label]
+    grid_score = score.reshape(n_grids, npix)
+    best_grid = np.argmax(grid_score, axis=0)
+    winner_node = best_grid * npix + np.arange(npix)
+    wins = np.zeros(n_grids * npix, dtype=bool)
+    wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
+    won = wins[nodes]
+    kept = np.bincount(label, won, n_cand)
+    good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
+    keep_node = won & good[label]
+    if not np.any(keep_node):
+        return _empty(W, H, k, timings)
+    kept_comp = np.zeros(n_cand, dtype=bool)
+    kept_comp[label[keep_node]] = True
+    lab2 = (np.cumsum(kept_comp) - 1)[label[keep_node]]
+    n2 = int(np.count_nonzero(kept_comp))
+    sel = keep_node
+    rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
+    lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
+    ok = lnfa >= log_eps
+    timings["validation"] = time.perf_counter() - t0
+    stats = {"candidates": n_cand, "regions": n2, "validated": int(np.count_nonzero(ok))}
+
+    # ---- 7. full-resolution edge points
+    t0 = time.perf_counter()
+    idx = np.flatnonzero(ok)
+    seg = _refine(img, rects, idx, k, fine_sigma_px, max_points)
+    timings["refine"] = time.perf_counter() - t0
+    if seg is None:
+        return _empty(W, H, k, timings)
+    keep_idx, endpoints, points, polarity, lines, rms = seg
+    stats["refined"] = len(keep_idx)
+    log_nfa = lnfa[idx][keep_idx]
+    if merge:
+        t0 = time.perf_counter()
+        endpoints, points, polarity, lines, rms, log_nfa = _merge_collinear(
+            endpoints, points, polarity, lines, rms, log_nfa
+        )
+        timings["merge"] = time.perf_counter() - t0
+    stats["merged"] = len(log_nfa)
+    lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
+    final = np.ones(len(log_nfa), dtype=bool)
+    if min_length_px is not None:
+        final &= lengths >= float(min_length_px)
+    order = np.flatnonzero(final)[np.argsort(-log_nfa[final], kind="stable")]
+    timings["total"] = time.perf_counter() - t_start
+    return Segments(
+        endpoints=endpoints[order],
+        points=[points[i] for i in order],
+        log_nfa=log_nfa[order],
+        polarity=polarity[order],
+        lines=lines[order],
+        rms_px=rms[order],
+        scale=k,
+        image_size=(W, H),
+        timings=timings,
+        stats=stats,
+    )
+
+
+def _gradient(work: np.ndarray, threshold: float):
+    """LSD's 2 x 2 gradient of the (h, w) work image at the (h - 1, w - 1) inner pixel corners.
+
+    Returns gx, gy, magnitude, valid (magnitude above threshold, border excluded), unit gx, unit gy
+    (0 where not valid); float32 arrays.
+    """
+    a = work[:-1, :-1]
+    b = work[:-1, 1:]
+    c = work[1:, :-1]
+    d = work[1:, 1:]
+    gx = 0.5 * ((b - a) + (d - c))
+    gy = 0.5 * ((c - a) + (d - b))
+    mag = np.sqrt(gx * gx + gy * gy)
+    valid = mag > threshold
+    # Directions near the border are biased by the replicated edge of the blur.
+    valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+    return gx, gy, mag, valid, gx * inv, gy * inv
+
+
+def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
+    """Step 3: the 8-connected components of every orientation bin in every grid, of min_size pixels or more.
+
+    Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
+    gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
+    """
+    gh, gw = valid.shape
+    pix = np.flatnonzero(valid.ravel())
+    npix = len(pix)
+    if npix == 0:
+        return None
+    compact = np.full((gh, gw), -1, dtype=np.int32)
+    compact.ravel()[pix] = np.arange(npix, dtype=np.int32)
+    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
+    n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
+    pr, pc = np.divmod(pix, gw)
+    pairs_a, pairs_b = [], []
+    for src_sl, dst_sl in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+        ((slice(0, -1), slice(0, -1)), (slice(1, None), slice(1, None))),
+    ):
+        both = valid[src_sl] & valid[dst_sl]
+        pairs_a.append(compact[src_sl][both])
+        pairs_b.append(compact[dst_sl][both])
+    pa = np.concatenate(pairs_a)
+    pb = np.concatenate(pairs_b)
+    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
+    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
+    # graph of touching fine components whose fine bins share a coarse bin of that grid.
+    n_fine = n_bins * n_grids
+    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
+    fa, fb = fbin[pa], fbin[pb]
+    same = fa == fb
+    froot = _components(npix, pa[same], pb[same])
+    is_root = froot == np.arange(npix, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[froot]  # fine component of each pixel
+    nfc = int(np.count_nonzero(is_root))
+    fc_bin = fbin[is_root]
+    fc_size = np.bincount(flab, minlength=nfc)
+    diff = (fb - fa) % n_fine
+    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
+    ca, cb = flab[pa[near]], flab[pb[near]]
+    node_grid, node_pixel, node_comp = [], [], []
+    n_cand = 0
+    for g in range(n_grids):
+        coarse = ((fc_bin + g) // n_grids) % n_bins
+        sel = coarse[ca] == coarse[cb]
+        groot = _components(nfc, ca[sel], cb[sel])
+        gsize = np.bincount(groot, fc_size, nfc)
+        big_root = gsize >= min_size
+        new_id = np.cumsum(big_root) - 1 + n_cand
+        n_cand += int(np.count_nonzero(big_root))
+        comp_of_pixel = groot[flab]
+        px_idx = np.flatnonzero(big_root[comp_of_pixel])
+        node_grid.append(np.full(len(px_idx), g, dtype=np.int8))
+        node_pixel.append(px_idx)
+        node_comp.append(new_id[comp_of_pixel[px_idx]])
+    if n_cand == 0:
+        return None
+    return (
+        pix,
+        pr,
+        pc,
+        np.concatenate(node_grid),
+        np.concatenate(node_pixel),
+        np.concatenate(node_comp),
+        n_cand,
+    )
+
+
+def _empty(W, H, k, timings) -> Segments:
+    return Segments(
+        endpoints=np.zeros((0, 2, 2)),
+        points=[],
+        log_nfa=np.zeros(0),
+        polarity=np.zeros(0, dtype=np.int8),
+        lines=np.zeros((0, 3)),
+        rms_px=np.zeros(0),
+        scale=k,
+        image_size=(W, H),
+        timings=timings,
+    )
+
+
+def _refine(img, rects: _Rects, idx, k, sigma, max_points):
+    """Edge points, lines and endpoints of the rectangles idx at full resolution (step 7), or None."""
+    if len(idx) == 0:
+        return None
+    H, W = img.shape
+    # Rectangle axis and extent in full-resolution pixels (x_full = k x_work).
+    cx, cy = k * rects.cx[idx], k * rects.cy[idx]
+    dx, dy = rects.dx[idx], rects.dy[idx]
+    nx, ny = rects.nx[idx], rects.ny[idx]
+    ext = 0.5 * k
+    lo_s = k * rects.lmin[idx] - ext
+    hi_s = k * rects.lmax[idx] + ext
+    n_seg = len(idx)
+    vertical = np.abs(dy) >= np.abs(dx)
+    out_owner, out_x, out_y, out_s = [], [], [], []
+    for vert in (True, False):
+        sub = np.flatnonzero(vertical == vert)
+        if len(sub) == 0:
+            continue
+        if vert:
+            image, pcx, pcy, pdx, pdy, pnx = img, cx[sub], cy[sub], dx[sub], dy[sub], nx[sub]
+        else:
+            # Columns of the image are the rows of its transpose: swap x and y.
+            image, pcx, pcy, pdx, pdy, pnx = img.T, cy[sub], cx[sub], dy[sub], dx[sub], ny[sub]
+        e1 = pcy + lo_s[sub] * pdy
+        e2 = pcy + hi_s[sub] * pdy
+        lo, hi = np.minimum(e1, e2), np.maximum(e1, e2)
+        sign = np.where(pnx >= 0, 1.0, -1.0)
+        # Search window: the rectangle's line is good to about a work pixel.
+        hw = 2 + k
+        o, px, py, st = _fine_pass(image, pcx, pcy, pdx, pdy, lo, hi, sign, hw, sigma, max_points)
+        if not vert:
+            px, py = py, px
+        out_owner.append(sub[o])
+        out_x.append(px)
+        out_y.append(py)
+        out_s.append(st)
+    owner = np.concatenate(out_owner)
+    x = np.concatenate(out_x)
+    y = np.concatenate(out_y)
+    strength = np.concatenate(out_s).astype(np.float64)
+    if len(owner) == 0:
+        return None
+    # Sort by segment (stable: keeps the profile order along each segment).
+    order = np.argsort(owner, kind="stable")
+    owner, x, y, strength = owner[order], x[order], y[order], strength[order]
+    n_prof = np.bincount(owner, minlength=n_seg)
+    # Weak peaks: junctions, gaps, the segment's ends.
+    med = _group_median(owner, strength, n_seg)
+    strong = strength >= 0.35 * med[owner]
+    owner, x, y = owner[strong], x[strong], y[strong]
+    # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
+    lx, ly, ldx, ldy = cx, cy, dx, dy
+    res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
+    for _ in range(4):
+        u = res / (4.685 * scale[owner])
+        wts = np.maximum(1.0 - u * u, 0.0) ** 2
+        lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
+        res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
+    inl = np.abs(res) <= 3.5 * scale[owner]
+    owner, x, y = owner[inl], x[inl], y[inl]
+    lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
+    n_in = np.bincount(owner, minlength=n_seg)
+    ok = (n_in >= 5) & (n_in >= 0.5 * n_prof)
+    # Orientation: positive along the dominant axis.
+    flip = np.where(np.abs(ldy) >= np.abs(ldx), ldy < 0, ldx < 0)
+    ldx = np.where(flip, -ldx, ldx)
+    ldy = np.where(flip, -ldy, ldy)
+    s = (x - lx[owner]) * ldx[owner] + (y - ly[owner]) * ldy[owner]
+    res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
+    starts = np.concatenate([[0], np.cumsum(n_in)[:-1]])
+    ne = n_in > 0
+    smin = np.zeros(n_seg)
+    smax = np.zeros(n_seg)
+    smin[ne] = np.minimum.reduceat(s, starts[ne])
+    smax[ne] = np.maximum.reduceat(s, starts[ne])
+    # Each point stands for one pixel row (or column) of the edge: the segment covered by the extreme
+    # points' rows reaches half a row beyond their centres.
+    half_row = 0.5 / np.maximum(np.abs(np.where(np.abs(ldy) >= np.abs(ldx), ldy, ldx)), 0.7)
+    smin[ne] -= half_row[ne]
+    smax[ne] += half_row[ne]
+    rms = np.sqrt(np.bincount(owner, res * res, n_seg) / np.maximum(n_in - 2, 1))
+    ok &= smax - smin > 0
+    endpoints = np.stack(
+        [
+            np.stack([lx + smin * ldx, ly + smin * ldy], axis=1),
+            np.stack([lx + smax * ldx, ly + smax * ldy], axis=1),
+        ],
+        axis=1,
+    )
+    # Normal (-dy, dx) and the side of the brighter region (the rectangle's normal points there).
+    na, nb = -ldy, ldx
+    polarity = np.where(na * nx + nb * ny >= 0, 1, -1).astype(np.int8)
+    lines = np.stack([na, nb, -(na * lx + nb * ly)], axis=1)
+    # Points ordered along the segment.
+    order = np.lexsort((s, owner))
+    pts = np.stack([x, y], axis=1)[order]
+    points = np.split(pts, np.cumsum(n_in)[:-1])
+    keep = np.flatnonzero(ok)
+    return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
+
+
+def _point_moments(points: list):
+    """Per segment: count n (N,), mean (N, 2) and central scatter sxx, sxy, syy (N,) of its points."""
+    n = np.array([len(p) for p in points], dtype=np.float64)
+    allp = np.concatenate(points)
+    owner = np.repeat(np.arange(len(points)), n.astype(np.int64))
+    mean = np.stack([np.bincount(owner, allp[:, 0]), np.bincount(owner, allp[:, 1])], axis=1) / n[:, None]
+    e = allp - mean[owner]
+    sxx = np.bincount(owner, e[:, 0] * e[:, 0], len(points))
+    sxy = np.bincount(owner, e[:, 0] * e[:, 1], len(points))
+    syy = np.bincount(owner, e[:, 1] * e[:, 1], len(points))
+    return n, mean, sxx, sxy, syy
+
+
+def _smallest_eig(sxx, sxy, syy):
+    """Smaller eigenvalue of [[sxx, sxy], [sxy, syy]], elementwise."""
+    half_tr = 0.5 * (sxx + syy)
+    return half_tr - np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+
+
+def _candidate_pairs(angle: np.ndarray, width: float):
+    """Index pairs (i < j) of items whose angles (0..2 pi) lie in the same or neighbouring bins of `width`."""
+    n_bins = max(1, int(2 * math.pi / width))
+    key = np.floor(angle / (2 * math.pi) * n_bins).astype(np.int64) % n_bins
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key, minlength=n_bins)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pos = np.empty(len(key), dtype=np.int64)
+    pos[order] = np.arange(len(key))
+    out_i, out_j = [], []
+    # Same bin, later in the order.
+    same_n = starts[key] + counts[key] - pos - 1
+    i = np.repeat(np.arange(len(key)), same_n)
+    first = np.repeat(pos + 1 - np.cumsum(np.concatenate([[0], same_n[:-1]])), same_n)
+    out_i.append(i)
+    out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    # The next bin (cyclic), unless there is only one.
+    if n_bins > 1:
+        nxt = (key + 1) % n_bins
+        nn = counts[nxt]
+        i = np.repeat(np.arange(len(key)), nn)
+        first = np.repeat(starts[nxt] - np.cumsum(np.concatenate([[0], nn[:-1]])), nn)
+        out_i.append(i)
+        out_j.append(order[first + np.arange(len(i))] if len(i) else i)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
+    """Join collinear pieces of one edge (step 8). Returns the arrays of the merged segments."""
+    n_seg = len(endpoints)
+    if n_seg < 2:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Normal towards the brighter side: pieces of one edge agree on it.
+    m = lines[:, :2] * polarity[:, None]
+    angle = np.arctan2(m[:, 1], m[:, 0]) % (2 * math.pi)
+    i, j = _candidate_pairs(angle, math.radians(MERGE_ANGLE_DEG))
+    ok = np.sum(m[i] * m[j], axis=1) >= math.cos(math.radians(MERGE_ANGLE_DEG))
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # Each piece's ends close to the other's line.
+    off_j = np.abs(np.einsum("pek,pk->pe", endpoints[j], lines[i, :2]) + lines[i, 2:3])
+    off_i = np.abs(np.einsum("pek,pk->pe", endpoints[i], lines[j, :2]) + lines[j, 2:3])
+    ok = (off_j.max(axis=1) <= MERGE_OFFSET_PX) & (off_i.max(axis=1) <= MERGE_OFFSET_PX)
+    i, j = i[ok], j[ok]
+    # Gap along the line.
+    d = endpoints[:, 1] - endpoints[:, 0]
+    length = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(length, 1e-12)[:, None]
+    a_i = np.einsum("pk,pk->p", endpoints[i, 0], u[i])
+    b_i = np.einsum("pk,pk->p", endpoints[i, 1], u[i])
+    pj = np.einsum("pek,pk->pe", endpoints[j], u[i])
+    a_j, b_j = pj.min(axis=1), pj.max(axis=1)
+    gap = np.maximum(a_j - b_i, a_i - b_j)
+    ok = gap <= MERGE_GAP_PX + MERGE_GAP_FRACTION * (length[i] + length[j])
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    # The joint fit must stay as straight as the pieces.
+    n, mean, sxx, sxy, syy = _point_moments(points)
+    nt = n[i] + n[j]
+    dm = mean[i] - mean[j]
+    f = n[i] * n[j] / nt
+    jxx = sxx[i] + sxx[j] + f * dm[:, 0] ** 2
+    jxy = sxy[i] + sxy[j] + f * dm[:, 0] * dm[:, 1]
+    jyy = syy[i] + syy[j] + f * dm[:, 1] ** 2
+    joint_rms = np.sqrt(np.maximum(_smallest_eig(jxx, jxy, jyy), 0.0) / np.maximum(nt - 2, 1))
+    ok = joint_rms <= 1.5 * np.maximum(rms[i], rms[j]) + 0.05
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return endpoints, points, polarity, lines, rms, log_nfa
+    root = _components(n_seg, i.astype(np.int32), j.astype(np.int32))
+    is_root = root == np.arange(n_seg)
+    sizes = np.bincount(root, minlength=n_seg)
+    single = is_root & (sizes == 1)
+    out_e, out_p, out_pol, out_l, out_r, out_n = [], [], [], [], [], []
+    keep = np.flatnonzero(single)
+    out_e.append(endpoints[keep])
+    out_p.extend(points[q] for q in keep)
+    out_pol.append(polarity[keep])
+    out_l.append(lines[keep])
+    out_r.append(rms[keep])
+    out_n.append(log_nfa[keep])
+    groups = np.flatnonzero(is_root & (sizes > 1))
+    members_sorted = np.argsort(root, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    for g in groups:
+        mem = members_sorted[starts[g] : starts[g] + sizes[g]]
+        pts = np.concatenate([points[q] for q in mem])
+        c = pts.mean(axis=0)
+        e = pts - c
+        theta = 0.5 * math.atan2(2.0 * float(e[:, 0] @ e[:, 1]), float(e[:, 0] @ e[:, 0] - e[:, 1] @ e[:, 1]))
+        dx, dy = math.cos(theta), math.sin(theta)
+        if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
+            dx, dy = -dx, -dy
+        sv = e @ np.array([dx, dy])
+        rv = e @ np.array([-dy, dx])
+        order = np.argsort(sv, kind="stable")
+        half_row = 0.5 / max(abs(dy) if abs(dy) >= abs(dx) else abs(dx), 0.7)
+        s0, s1 = float(sv[order[0]]) - half_row, float(sv[order[-1]]) + half_row
+        out_e.append(np.array([[[c[0] + s0 * dx, c[1] + s0 * dy], [c[0] + s1 * dx, c[1] + s1 * dy]]]))
+        out_p.append(pts[order])
+        na, nb = -dy, dx
+        bright = m[mem[0]]
+        out_pol.append(np.array([1 if na * bright[0] + nb * bright[1] >= 0 else -1], dtype=np.int8))
+        out_l.append(np.array([[na, nb, -(na * c[0] + nb * c[1])]]))
+        out_r.append(np.array([math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))]))
+        out_n.append(np.array([float(np.max(log_nfa[mem]))]))
+    return (
+        np.concatenate(out_e),
+        out_p,
+        np.concatenate(out_pol),
+        np.concatenate(out_l),
+        np.concatenate(out_r),
+        np.concatenate(out_n),
+    )
