@@ -68,7 +68,7 @@ CASES = [
     ("tiny coordinate", lambda p: p["lines"]["x"][0].__setitem__(0, 1e-300), "cannot be stored"),
     ("bool coordinate", lambda p: p["lines"]["x"][0].__setitem__(0, True), "not true or false"),
     ("string coordinate", lambda p: p["lines"]["x"][0].__setitem__(0, "12.5"), "not text"),
-    ("huge int k1", lambda p: p.update(lens_distortion={"k1": 10**400}), "lens_distortion.k1 is too large"),
+    ("huge int k1", lambda p: p.update(lens_distortion={"k1": 10**400}), "coefficient k1 must be a finite"),
     ("string k1", lambda p: p.update(lens_distortion={"k1": "0.1"}), "k1 must be a finite number"),
     ("huge int distance", lambda p: p["scale"].update(distance=10**30), "scale.distance is too large"),
     ("numeric axis", lambda p: p.update(axes={"x": 1, "y": "+Y"}), '"axes"."x" is 1'),
