@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .overlay import RESIDUAL_MAGNIFICATION, Style, build_overlay, clip_segment, default_extent
+from .overlay import RESIDUAL_MAGNIFICATION, Style, build_overlay, clip_segment, default_extent, expand
 
 # What the overlay draws from a result: with lens distortion these are curves, runs of short connected
 # segments, which are drawn as one stroke (no double blending where two pieces meet).
@@ -277,14 +277,14 @@ def rasterize(overlay, canvas, scale=1.0, offset=(0.0, 0.0)):
 
     # A primitive built from corrupted stored data (a NaN mark, a malformed result) is left out rather than
     # drawn: a non-finite or absurd coordinate has no pixel.
-    segments = [seg for seg in overlay.segments if _drawable(seg.p1, seg.p2)]
+    segments = [seg for seg in expand(overlay.segments) if _drawable(seg.p1, seg.p2)]
     for run in _runs(segments):
         width, color = max(run[0].width * scale, 0.75), run[0].color
         if len(run) == 1:
             draw_segment(canvas, at(run[0].p1), at(run[0].p2), width, color)
         else:
             draw_polyline(canvas, [at(run[0].p1)] + [at(seg.p2) for seg in run], width, color)
-    for disc in overlay.discs:
+    for disc in expand(overlay.discs):
         if not _drawable(disc.center, (disc.radius, disc.ring_width)):
             continue
         draw_disc(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import vec3
+from .. import line_test, vec3
 from ..errors import CalibrationError
 from ..intersection import batched_intersections
 from ..noise import (
@@ -114,26 +114,31 @@ class _Noise:
 
 
 def _parse_line_sets(problem, s):
-    """The non-empty line sets of the problem (at least two), validated and checked for duplicates."""
+    """The non-empty line sets of the problem to solve (at least two), validated and checked for
+    duplicates, and the line_test.Exclusions: excluded lines are parsed and checked with the others (so
+    every message counts lines as the user does), then left out of the sets to solve."""
     lines = problem.get("lines")
     if not isinstance(lines, dict):
         raise CalibrationError('The lines must be an object with line sets "x", "y" and optionally "z".')
     unknown = [k for k in lines if k not in SET_NAMES]
     if unknown:
         raise CalibrationError(f'Unknown line set "{unknown[0]}"; the sets are called "x", "y" and "z".')
+    lines, excluded = line_test.split_exclusions(lines)
     sets = []
     for name in SET_NAMES:
         if name in lines and lines[name] is not None:
             ls = _parse_set(name, lines[name], s)
             if ls is not None:
                 sets.append(ls)
+    if len(sets) >= 2:
+        _check_duplicates(sets)
+    sets, exclusions = line_test.drop_excluded(sets, excluded)
     if len(sets) < 2:
         raise CalibrationError(
             "Mark at least two line sets (for example x and y) with at least two lines each; the focal "
             "length and the camera orientation need two perpendicular directions."
         )
-    _check_duplicates(sets)
-    return sets
+    return sets, exclusions
 
 
 def _prior_noise(sets, s):
@@ -185,7 +190,9 @@ def _posterior_noise(core, noise, ratio, noise_model, warnings):
     if noise.known:
         if extra_dof:
             noise.dof = noise_model["dof"] - extra_dof
-        return 1.0
+        # A known noise level gives no tighter intervals than the lines' own scatter (line_test.py).
+        scale2, noise.dof = line_test.known_noise_scale(core, extra_dof, noise_model, warnings, noise.dof)
+        return scale2
     if core["dof"] > 0:
         scale2 = max(core["chi2"] / core["dof"], 1e-24)
         noise.source = "estimated"
@@ -357,6 +364,30 @@ def _drawn_against_warnings(core, warnings):
             )
 
 
+def _line_tests(exclusions, sets, core, s, noise, ratio, noise_model, warnings):
+    """Every line, excluded ones too, tested against its set's vanishing point (line_test.py); the drawn
+    set's lines drawn the other way renumbered as the user counts them (with the excluded lines)."""
+    tests = line_test.line_tests(
+        exclusions,
+        sets,
+        core["vps"],
+        s.pp,
+        core["f"],
+        {
+            "known": noise.known,
+            "given": s.noise,
+            "pooled": noise.px if noise.known and s.noise is None else None,
+            "prior_dof": noise.edge_prior_dof,
+            "inflated": noise_model.get("line_noise_inflation", 1.0) > 1.0,
+            "extra_dof": 1 if ratio > 0 else 0,
+        },
+        warnings,
+    )
+    for name, (sign, against) in list(core["against"].items()):
+        core["against"][name] = (sign, [exclusions.original_index(name, int(i)) for i in against])
+    return tests
+
+
 def _solve_lines(problem, s):
     """Line mode: the result dict (before _finalize) of a problem with two or three line sets.
 
@@ -365,7 +396,7 @@ def _solve_lines(problem, s):
     overdispersion; check that f is determined; write the camera, vanishing points, orthogonality and noise
     entries; place the camera from the marks (Eq. 9).
     """
-    sets = _parse_line_sets(problem, s)
+    sets, exclusions = _parse_line_sets(problem, s)
     mapping = _parse_axes(problem, [ls.name for ls in sets])
     marks = _pose_marks(problem, s)
     warnings = []
@@ -410,6 +441,7 @@ def _solve_lines(problem, s):
     noise_model["endpoint_noise_px"] = noise.px
     noise_model["angular_noise_deg"] = angular_noise_deg(scale2 * ratio)
     result["noise_model"] = noise_model
+    result["line_tests"] = _line_tests(exclusions, sets, core, s, noise, ratio, noise_model, warnings)
     _drawn_against_warnings(core, warnings)
 
     def cov_params():
