@@ -71,7 +71,8 @@ def validate_problem(problem):
     with np.errstate(all="ignore"):
         s = _parse_settings(problem)
         if problem.get("lines") is not None and problem.get("grid") is None:
-            _parse_axes(problem, [ls.name for ls in _parse_line_sets(problem, s)])
+            sets, _ = _parse_line_sets(problem, s)
+            _parse_axes(problem, [ls.name for ls in sets])
             _pose_marks(problem, s)
         elif problem.get("grid") is not None and problem.get("lines") is None:
             _parse_grid(problem, s)
