@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 # Segment kinds drawn before all others, under the marks.
-UNDER_KINDS = ("extension",)
+UNDER_KINDS = ("extension", "rejected_segment")  # rejected_segment: the line detection's (detect_ops)
 # Triangles per filled disc and segments per ring, by radius in screen pixels: dots need no round outline.
 SMALL_DISC_PX = 3.0
 SMALL_DISC_SIDES = 6
