@@ -27,11 +27,13 @@ from . import camera as camera_apply
 from .i18n import rpt_, tip_
 from .live import suspend_live_solve
 from .problem import (
+    check_exportable,
     image_size,
     parse_problem_marks,
     problem_from_image,
     result_from_image,
     solved_marks_digest,
+    stored_result,
     write_marks,
 )
 from .properties import ensure_grid_points, keep_image, next_grid_point
@@ -714,7 +716,11 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
         if self.use_fused:
             if not settings.fused_result_json:
                 raise CalibrationError("This image has no fused pose yet; run Fuse Focal Length first.")
-            result = json.loads(settings.fused_result_json)
+            result = stored_result(settings.fused_result_json)
+            if result is None:
+                raise CalibrationError(
+                    "This image's stored fused pose is damaged; run Fuse Focal Length again."
+                )
         else:
             result = current_result(image)
         sensor = settings.sensor_width if settings.use_sensor_width else None
@@ -735,6 +741,9 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
                 obj.name, obj.data.lens, obj.data.sensor_width
             ),
         )
+        clamped = camera_apply.applied_lens_note(obj, result)
+        if clamped:
+            self.report({"WARNING"}, clamped)
         if isinstance(result.get("lens_distortion"), dict):
             # the camera sees the undistorted photo: it becomes the background (undistorted.py)
             from .undistorted import apply_undistorted_background
@@ -915,10 +924,12 @@ class KANATANI_OT_export_marks(KanataniOperator, bpy.types.Operator, ExportHelpe
         if not self.filepath:
             raise CalibrationError("Give a file path to export the marks to.")
         problem = problem_from_image(image)
+        check_exportable(problem)
+        text = json.dumps(problem, indent=1, allow_nan=False)
         path = bpy.path.abspath(self.filepath)
         try:
             with open(path, "w", encoding="utf-8") as fh:
-                json.dump(problem, fh, indent=1)
+                fh.write(text)
                 fh.write("\n")
         except OSError as err:
             raise CalibrationError(f"Could not write '{path}': {err.strerror or err}.") from None
@@ -930,15 +941,38 @@ def _read_json(filepath):
     path = bpy.path.abspath(filepath)
     if not filepath:
         raise CalibrationError("Give the path of a marks file (.json) to import.")
+    name = os.path.basename(path)
     try:
         with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+            return json.load(fh, parse_float=_json_float, parse_constant=_json_constant)
     except FileNotFoundError:
         raise CalibrationError(f"The file '{path}' does not exist.") from None
     except OSError as err:
         raise CalibrationError(f"Could not read '{path}': {err.strerror or err}.") from None
+    except RecursionError:
+        raise CalibrationError(
+            f"'{name}' is nested too deeply to be a marks file; check that it is the JSON of a problem."
+        ) from None
+    except _JSONNumberError as err:
+        raise CalibrationError(f"'{name}' has {err}; the file was not imported.") from None
     except (ValueError, UnicodeDecodeError) as err:
-        raise CalibrationError(f"'{os.path.basename(path)}' is not valid JSON ({err}).") from None
+        raise CalibrationError(f"'{name}' is not valid JSON ({err}).") from None
+
+
+class _JSONNumberError(ValueError):
+    pass
+
+
+def _json_float(text):
+    """A JSON number as a float; one beyond the float range (json would make it infinity) is refused."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise _JSONNumberError(f"the number {text[:40]} beyond the range of numbers")
+    return value
+
+
+def _json_constant(text):
+    raise _JSONNumberError(f"{text}, which is not a finite number (JSON has no NaN or infinity)")
 
 
 # --- samples ------------------------------------------------------------------------------------------------
@@ -1271,7 +1305,12 @@ class KANATANI_OT_relative_motion(KanataniOperator, bpy.types.Operator):
         results = []
         for img in images:
             if self.use_fused and img.kanatani.fused_result_json:
-                results.append(json.loads(img.kanatani.fused_result_json))
+                fused = stored_result(img.kanatani.fused_result_json)
+                if fused is None:
+                    raise CalibrationError(
+                        f"Image '{img.name}': its stored fused pose is damaged; run Fuse Focal Length again."
+                    )
+                results.append(fused)
                 continue
             try:
                 results.append(current_result(img))

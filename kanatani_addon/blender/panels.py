@@ -666,7 +666,10 @@ class KANATANI_PT_result(_ImagePanel, Panel):
         image = _image(context)
         result = result_from_image(image)
         if result is None:
-            layout.label(text="Not solved yet", icon="INFO")
+            if image.kanatani.result_json:
+                layout.label(text="The stored result is damaged: Solve", icon="ERROR")
+            else:
+                layout.label(text="Not solved yet", icon="INFO")
             return
         if not shown_result_is_current(image):
             box = layout.box()
@@ -700,6 +703,10 @@ def draw_result(layout, scene, image, result):
         _label(col, "   on a {:.1f} mm sensor, fit {} ({})", size, fit_name, cam_name)
     else:
         _label(col, "   on a {:.1f} mm sensor, fit {}", size, fit_name)
+    clamped = camera_apply.lens_clamp_note(mm, fit, sw, sh)
+    if clamped:
+        for i, line in enumerate(_wrap(clamped, 48)):
+            col.label(text=line, icon="ERROR" if i == 0 else "BLANK1")
     fov_h, fov_v, _ = camera_apply.field_of_view_deg(f, width, height)
     _label(col, "Field of view  {:.1f}\u00b0 \u00d7 {:.1f}\u00b0", fov_h, fov_v)
     col = layout.column(align=True)
@@ -832,9 +839,10 @@ def draw_several_images(layout, context):
         try:
             fused = json.loads(wm.kanatani_fused_json)
             lo, hi = fused_interval(fused)
-        except (ValueError, KeyError, TypeError):
-            fused = None
-        if fused is not None:
+            lines = fusion_lines(fused, lo, hi)
+        except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError):
+            fused = None  # a damaged stored fusion is not drawn
+        if fused is not None and lines:
             draw_fused(layout, fused, lo, hi)
     layout.separator()
     layout.label(text="Relative motion (Eq. 8):")
@@ -845,21 +853,34 @@ def draw_several_images(layout, context):
     op.image_a = wm.kanatani_motion_a
     op.image_b = wm.kanatani_motion_b
     op.place_cameras = True
-    if wm.kanatani_motion_json:
-        try:
-            motion = json.loads(wm.kanatani_motion_json)
-        except ValueError:
-            motion = None
-        if motion is not None:
-            box = layout.box()
-            box.label(text=f"{motion.get('image_a')} \u2192 {motion.get('image_b')}")
-            _label(box, "Rotation  {:.2f}\u00b0", float(motion["angle_deg"]))
-            t = motion.get("translation")
-            if t is not None:
-                _label(box, "Translation  ({:.3f}, {:.3f}, {:.3f})", *t)
-                _label(box, "Distance  {:.4g}", float(motion["distance"]))
-            else:
-                box.label(text="Translation unknown: set a scale reference")
+    entries = motion_lines(wm.kanatani_motion_json)
+    if entries:
+        box = layout.box()
+        for template, values in entries:
+            _label(box, template, *values)
+
+
+def motion_lines(text):
+    """What the motion box says for the stored motion JSON, as (template, values) pairs for _label, or []
+    when there is none or it is malformed (stored data is read defensively: a damaged entry is not drawn)."""
+    if not text:
+        return []
+    try:
+        motion = json.loads(text)
+        lines = [
+            ("{} \u2192 {}", (str(motion.get("image_a")), str(motion.get("image_b")))),
+            ("Rotation  {:.2f}\u00b0", (float(motion["angle_deg"]),)),
+        ]
+        t = motion.get("translation")
+        if t is not None:
+            x, y, z = (float(v) for v in t)
+            lines.append(("Translation  ({:.3f}, {:.3f}, {:.3f})", (x, y, z)))
+            lines.append(("Distance  {:.4g}", (float(motion["distance"]),)))
+        else:
+            lines.append(("Translation unknown: set a scale reference", ()))
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError):
+        return []
+    return lines
 
 
 def fusion_lines(fused, lo, hi):
