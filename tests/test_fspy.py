@@ -551,3 +551,41 @@ def test_the_third_axis_follows_fspy():
     assert fspy._third_axis(("X", -1), ("Z", -1)) == ("Y", -1)
     assert fspy._third_axis(("Z", 1), ("X", -1)) == ("Y", -1)
     assert fspy._third_axis(("Y", 1), ("Z", -1)) == ("X", -1)
+
+
+def _leaf_paths(node, prefix=()):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaf_paths(value, (*prefix, key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _leaf_paths(value, (*prefix, i))
+    else:
+        yield prefix
+
+
+def test_mutated_states_give_a_sentence_or_a_problem():
+    """Huge integers, infinities, bools, text and empty containers anywhere in a real fSpy state: the
+    importer returns a problem or raises CalibrationError, never OverflowError, TypeError or a warning."""
+    import random
+    import warnings
+
+    names = ("shifted_landscape", "shifted_portrait", "fspy_github_bug_5")
+    bases = [json.loads((DATA / f"{n}.state.json").read_text(encoding="utf-8")) for n in names]
+    bad = [10**400, -(10**400), 1e308, -1e308, math.inf, True, "1", None, [], {}, 0, -1, 1e-320, 10**20]
+    rng = random.Random(3)
+    for _ in range(300):
+        state = copy.deepcopy(rng.choice(bases))
+        leaves = list(_leaf_paths(state))
+        for _ in range(rng.randint(1, 3)):
+            path = rng.choice(leaves)
+            node = state
+            for key in path[:-1]:
+                node = node[key]
+            node[path[-1]] = rng.choice(bad)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                fspy.problem_from_fspy(state, (1280, 720))
+            except CalibrationError as err:
+                assert str(err).endswith((".", ")")), str(err)

@@ -291,7 +291,7 @@ class _State:
         if node is None and optional:
             return None
         if kind is float:
-            if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
+            if not _is_number(node):
                 raise self.damaged(path, "is not a number")
             return float(node)
         if not isinstance(node, kind):
@@ -305,7 +305,7 @@ class _State:
         out = []
         for key in ("x", "y"):
             v = node.get(key)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not _is_number(v):
                 raise self.damaged(f"{path}.{key}", "is not a number")
             if abs(v) > 1e6:
                 raise self.damaged(f"{path}.{key}", "is far outside the image")
@@ -464,7 +464,7 @@ def problem_from_fspy(state, image_size, name="the project", solve=None):
 def _checked_size(image_size):
     try:
         W, H = (int(v) for v in image_size)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError("The image size must be two whole numbers of pixels.") from None
     if W <= 0 or H <= 0 or W > 1_000_000 or H > 1_000_000:
         raise CalibrationError(f"The image of the fSpy project is {W} x {H} pixels, which cannot be right.")
@@ -472,7 +472,13 @@ def _checked_size(image_size):
 
 
 def _is_number(v):
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    """A JSON number (not a bool) that is finite as a float; an integer too large for a float is not."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 def _number(v):
@@ -724,7 +730,7 @@ def _stored_camera(s, W, H, notes):
         ]
         axes = [_AXES[a] for a in cp["vanishingPointAxes"]]
         size = [int(cp["imageWidth"]), int(cp["imageHeight"])]
-    except (CalibrationError, KeyError, TypeError, ValueError):
+    except (CalibrationError, KeyError, TypeError, ValueError, OverflowError):
         notes.append("fSpy's stored camera in this project is incomplete and was not read.")
         return None
     if size != [W, H]:
