@@ -15,6 +15,8 @@ MODULES = (
     "properties",
     "operators",
     "snap_ops",
+    "lens_ops",
+    "detect_ops",
     "tool",
     "overlay",
     "raster",

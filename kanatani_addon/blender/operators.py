@@ -736,7 +736,13 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
             ),
         )
         if isinstance(result.get("lens_distortion"), dict):
-            self.report({"INFO"}, rpt_(LENS_APPLY_NOTE))
+            # the camera sees the undistorted photo: it becomes the background (undistorted.py)
+            from .undistorted import apply_undistorted_background
+
+            options = image.kanatani_lens
+            clip = movie_clip(options.clip_name) if options.copy_to_clip else None
+            for note in apply_undistorted_background(image, result, obj, clip):
+                self.report({"INFO"}, note)
         if len(obj.constraints):
             self.report(
                 {"WARNING"},
@@ -746,12 +752,6 @@ class KANATANI_OT_apply_camera(KanataniOperator, bpy.types.Operator):
                 ).format(obj.name),
             )
         return {"FINISHED"}
-
-
-LENS_APPLY_NOTE = (
-    "The camera matches the undistorted photo (Blender cameras have no lens distortion): for a pixel-exact "
-    "background, undistort the photo, for example with the compositor's Movie Distortion node."
-)
 
 
 def movie_clip(clip_name):

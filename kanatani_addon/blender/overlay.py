@@ -23,6 +23,7 @@ from ..ui.overlay import (
     target_label,
     union_extent,
 )
+from ..ui.overlay import rejected_segments as ui_rejected_segments
 from ..ui.tool import MarkingTool
 from .live import marks_revision, once_per_change
 
@@ -507,6 +508,7 @@ def draw_callback():
 def _draw(context):
     import gpu
 
+    from .detect_ops import rejected_key, rejected_segments
     from .tool import image_marks, session, tool_is_active, tool_options
 
     space = context.space_data
@@ -557,6 +559,7 @@ def _draw(context):
         id(edge_points),
         magnification,
         spacing,
+        rejected_key(image),
     )
     slot = context.area.as_pointer()
     cached = _frames.get(slot)
@@ -574,6 +577,9 @@ def _draw(context):
             residual_magnification=magnification,
             edge_point_spacing=spacing,
         )
+        rejected = rejected_segments(image)  # the line detection's, on request: beneath the marks
+        if rejected is not None:
+            overlay.segments[:0] = ui_rejected_segments(rejected, extent)
         if len(_frames) > 8:
             _frames.clear()
         # the entry holds the marks and edge points whose ids are in the key, so no other object gets them

@@ -325,6 +325,10 @@ class KANATANI_PT_image(Panel):
         tool = _tool_id()
         if tool is not None:
             layout.operator("wm.tool_set_by_id", text="Marking Tool", icon="GREASEPENCIL").name = tool
+        if hasattr(image, "kanatani_detection"):
+            from .detect_ops import draw_detect
+
+            draw_detect(layout, image)
         row = layout.row(align=True)
         row.prop(settings, "live_solve", toggle=True, icon="FILE_REFRESH")
         row.operator("kanatani.solve", text="Solve", icon="PLAY").image_name = image.name
@@ -596,8 +600,8 @@ class KANATANI_PT_settings(_ImagePanel, Panel):
 
 
 LENS_NOTE = (
-    "The camera matches the undistorted photo. Blender's camera has no lens distortion: for a "
-    "pixel-exact background, undistort the photo (e.g. the compositor's Movie Distortion node)."
+    "The camera matches the undistorted photo. Blender's camera has no lens distortion: Apply to Camera "
+    "uses an undistorted copy of the photo as its background, so the view matches it pixel for pixel."
 )
 
 
@@ -610,6 +614,12 @@ def lens_summary(result):
         k = [float(lens.get(name, 0.0)) for name in ("k1", "k2", "k3")]
     except (TypeError, ValueError):
         return ""
+    if lens.get("source") == "estimated":
+        from .lens_ops import estimate_summary
+
+        estimated = estimate_summary(lens)
+        if estimated:
+            return f"Lens  {'; '.join(estimated)}, estimated"
     terms = [f"k1 {k[0]:.4f}"] + [f"{name} {v:.4f}" for name, v in (("k2", k[1]), ("k3", k[2])) if v != 0.0]
     return f"Lens  {', '.join(terms)} (marks undistorted)"
 
@@ -637,6 +647,10 @@ class KANATANI_PT_lens(_ImagePanel, Panel):
         op.image_name = image.name
         chosen = wm.kanatani_lens_clip
         op.clip_name = chosen if chosen in clips else (clips[0].name if len(clips) == 1 else chosen)
+        if hasattr(image, "kanatani_lens"):
+            from .lens_ops import draw_lens_estimate
+
+            draw_lens_estimate(layout, image)
         col = layout.column(align=True)
         for i, line in enumerate(_wrap(LENS_NOTE)):
             col.label(text=line, icon="INFO" if i == 0 else "BLANK1")
@@ -744,6 +758,10 @@ class KANATANI_PT_camera(_ImagePanel, Panel):
         sub.active = settings.use_sensor_width
         sub.prop(settings, "sensor_width")
         layout.prop(settings, "add_board")
+        if hasattr(image, "kanatani_lens"):
+            from .lens_ops import draw_background_options
+
+            draw_background_options(layout, image)
         draw_apply_button(layout, image, settings.camera_target, settings.add_board)
 
 
