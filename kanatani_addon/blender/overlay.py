@@ -25,6 +25,7 @@ from ..ui.overlay import (
 )
 from ..ui.overlay import rejected_segments as ui_rejected_segments
 from ..ui.tool import MarkingTool
+from ..ui.snap_precision import loupe_magnification
 from .live import marks_revision, once_per_change
 
 _handle = None
@@ -357,7 +358,9 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     if not (_EDGE < mouse[0] < region.width - _EDGE and _EDGE < mouse[1] < region.height - _EDGE):
         return
     size = 150.0 * ui_scale
-    zoom = float(options.loupe_zoom) * transform.sx  # loupe pixels per image pixel
+    # loupe pixels per image pixel: the view's zoom times the loupe's, but an image pixel at least 8 px wide,
+    # so that an end can be placed to half a pixel on a big photo at its Home zoom
+    zoom = loupe_magnification(transform.sx, options.loupe_zoom, ui_scale)
     gap = 28.0 * ui_scale
     left, right = _side_regions(context.area, region)
     x = mouse[0] + gap

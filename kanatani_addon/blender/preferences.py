@@ -2,7 +2,8 @@
 """The extension's preferences (Edit > Preferences > Add-ons > Kanatani Camera Calibration).
 
 Only what belongs to the user rather than to a photo lives here: whether the marking tool snaps a line to
-the image edge as soon as it is drawn or an endpoint is released, and how much the overlay magnifies the
+the image edge as soon as it is drawn or an endpoint is released, how precisely the user draws (screen
+pixels: the snap's precision follows the editor's zoom, ui/snap_precision.py), and how much the overlay magnifies the
 residuals of snapped edge points. Everything that depends on the photo (the search band, the edge kind,
 showing the edge points) stays on the image (``image.kanatani_snap``, snap_ops.py).
 
@@ -36,6 +37,7 @@ ADDON_ID = root_package(__package__)
 # The defaults, for callers when the preferences are not available (the layer imported on its own).
 SNAP_ON_RELEASE_DEFAULT = False
 RESIDUAL_MAGNIFICATION_DEFAULT = 20.0
+SNAP_PRECISION_DEFAULT = 3.0  # screen pixels (ui/snap_precision.SCREEN_PRECISION_DEFAULT)
 
 
 class KANATANI_AP_preferences(AddonPreferences):
@@ -59,10 +61,24 @@ class KANATANI_AP_preferences(AddonPreferences):
         "line's normal, this many times longer than the distance",
     )
 
+    snap_precision: FloatProperty(
+        name="Snap Precision (screen px)",
+        default=SNAP_PRECISION_DEFAULT,
+        min=0.5,
+        soft_max=10.0,
+        max=50.0,
+        precision=1,
+        subtype="PIXEL",
+        description="How precisely you draw a line, in screen pixels. A snap from the Image Editor searches "
+        "this far (in image pixels at the editor's zoom, at least 1.5) from the drawn line, moves it no "
+        "farther and keeps the drawn line when two edges compete within it",
+    )
+
     def draw(self, context):
         layout = self.layout
         col = layout.column()
         col.prop(self, "snap_on_release")
+        col.prop(self, "snap_precision")
         col.prop(self, "residual_magnification")
 
 
@@ -80,6 +96,13 @@ def snap_on_release(context=None):
     """True when the user asked the marking tool to snap lines on release."""
     prefs = addon_preferences(context)
     return bool(prefs.snap_on_release) if prefs is not None else SNAP_ON_RELEASE_DEFAULT
+
+
+def snap_precision(context=None):
+    """The "Snap Precision" preference: screen pixels a user places a line end to (> 0)."""
+    prefs = addon_preferences(context)
+    value = float(prefs.snap_precision) if prefs is not None else SNAP_PRECISION_DEFAULT
+    return value if value > 0 else SNAP_PRECISION_DEFAULT
 
 
 def residual_magnification(context=None):

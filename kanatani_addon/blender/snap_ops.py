@@ -18,7 +18,16 @@ snap measured is kept in ``line.edge_snap`` (:class:`KANATANI_PG_line_snap`), wh
 returns while the line's edge points are current (docs/design-blender.md).
 
 Per-image settings live in ``image.kanatani_snap`` (:class:`KANATANI_PG_snap_settings`): the search band,
-the edge kind and showing the edge points. Snap on release is a preference (preferences.py); the marking
+the edge kind and showing the edge points.
+
+The band follows the zoom (issue 11 item 2): a snap from the Image Editor (the marking tool's snap on
+release, Snap Line, Snap All) passes edges.snap_line the user's drawing precision, the preference "Snap
+Precision (screen px)" times the image pixels one screen pixel covers at the editor's zoom, at least 1.5 px
+(ui/snap_precision.py). It is the search band and bounds the move; a snap that would move a line farther,
+or that finds two competing edges, raises SnapRefused and the drawn line is kept, with the sentence why. A
+per-image Search Band the user changed from its default (6 px) still wins: that image is snapped with its
+band and angle tolerance at any zoom, as before (no move bound). Without an editor (a script, the command
+line) the band setting is used as well. Snap on release is a preference (preferences.py); the marking
 tool then snaps through :func:`snap_after_edit`.
 """
 
@@ -37,7 +46,9 @@ from bpy.props import (
 )
 from bpy.types import PropertyGroup
 
+from ..nvector.edges import SnapRefused
 from ..nvector.errors import CalibrationError
+from ..ui.snap_precision import image_px_per_screen_px, move_words, snap_all_summary, snap_precision_px
 from . import pixels
 from .edge_marks import line_edge_points, set_edge_points
 from .i18n import rpt_, tip_
@@ -114,6 +125,26 @@ class KANATANI_PG_line_snap(PropertyGroup):
         description="Width of the printed line the edge points were measured on, pixels",
     )
     point_count: IntProperty(name="Edge Points", default=0)
+    move_max_px: FloatProperty(
+        name="Moved",
+        default=0.0,
+        precision=2,
+        subtype="PIXEL",
+        description="How far the snap moved the drawn line: the farther endpoint's distance, pixels",
+    )
+    turn_deg: FloatProperty(
+        name="Turned",
+        default=0.0,
+        precision=2,
+        description="The angle between the drawn and the snapped line, degrees",
+    )
+    precision_px: FloatProperty(
+        name="Precision",
+        default=0.0,
+        precision=2,
+        subtype="PIXEL",
+        description="The drawing precision the snap honoured (its band and largest move), image pixels",
+    )
     data: StringProperty(
         name="Edge Data",
         default="",
@@ -132,7 +163,9 @@ class KANATANI_PG_snap_settings(PropertyGroup):
         soft_max=50.0,
         precision=1,
         subtype="PIXEL",
-        description="How far from the middle of the marked line the edge is searched, pixels",
+        description="How far from the middle of the marked line the edge is searched, pixels. Left at 6 px, "
+        "a snap from the Image Editor follows its zoom instead (the preference Snap Precision); changed, "
+        "this band is used at any zoom",
     )
     # An ANGLE property stores radians (the UI shows degrees in the user's rotation unit); nvector/edges.py
     # takes degrees (_options). Files saved before 0.1.0's Blender conventions stored degrees in
@@ -229,6 +262,9 @@ def _store(line, result, endpoints=None):
     snap.length_px = result.length
     snap.width_px = result.width_px
     snap.point_count = int(np.count_nonzero(result.inliers))
+    snap.move_max_px = float(getattr(result, "move_max_px", 0.0))
+    snap.turn_deg = float(getattr(result, "turn_deg", 0.0))
+    snap.precision_px = float(getattr(result, "precision_px", 0.0))
     snap.data = json.dumps(
         {
             "edge_points": np.round(points, 4).tolist(),
@@ -252,9 +288,58 @@ def clear_snap(line):
 # --- measuring ----------------------------------------------------------------------------------------------
 
 
-def _options(image):
+BAND_DEFAULT_PX = 6.0
+
+
+def band_is_custom(snap_settings):
+    """True when the user changed the image's Search Band from its default: it then wins over the zoom."""
+    return abs(float(snap_settings.band_px) - BAND_DEFAULT_PX) > 1e-4
+
+
+def _options(image, precision_px=None):
+    """edges.snap_line's options for an image: with a precision (image pixels, from the editor's zoom) and
+    the default band, the precision sets the band and bounds the move; else the band setting as before."""
     s = image.kanatani_snap
-    return {"band_px": float(s.band_px), "angle_tol_deg": angle_tolerance_deg(s), "kind": _EDGES_KIND[s.kind]}
+    kind = _EDGES_KIND[s.kind]
+    if precision_px is None or band_is_custom(s):
+        return {"band_px": float(s.band_px), "angle_tol_deg": angle_tolerance_deg(s), "kind": kind}
+    p = float(precision_px)
+    # band_px = precision and no angle widening are edges.snap_line's defaults with a precision; they are
+    # given too because the lens snap (nvector/lens_snap.py) sizes its strip from them.
+    return {"precision_px": p, "band_px": p, "angle_tol_deg": 0.0, "kind": kind}
+
+
+def editor_precision_px(context, image, screen_px=None):
+    """The snap precision (image pixels) at the zoom of the Image Editor showing ``image`` in ``context``,
+    or None when there is none (then the band setting is used).
+
+    screen_px: the user's precision in screen pixels (default: the preference "Snap Precision").
+    """
+    area = getattr(context, "area", None)
+    if area is None or area.type != "IMAGE_EDITOR":
+        return None
+    space = area.spaces.active
+    if getattr(space, "image", None) != image:
+        return None
+    region = context.region if getattr(context.region, "type", "") == "WINDOW" else None
+    if region is None:  # invoked from the sidebar: the zoom is the main region's
+        region = next((r for r in area.regions if r.type == "WINDOW"), None)
+    if region is None:
+        return None
+    size = (int(image.size[0]), int(image.size[1]))
+    if min(size) <= 0:
+        return None
+    if screen_px is None:
+        from . import preferences
+
+        screen_px = preferences.snap_precision(context)
+    try:
+        zoom = image_px_per_screen_px(
+            lambda u, v: region.view2d.view_to_region(u, v, clip=False), size, 0.5 * size[0], 0.5 * size[1]
+        )
+        return snap_precision_px(zoom, screen_px)
+    except ValueError:
+        return None
 
 
 def angle_tolerance_deg(snap_settings):
@@ -316,10 +401,11 @@ def _set_and_line(settings, set_index, line_index):
     return s, i
 
 
-def snap_mark(image, set_index=-1, line_index=-1):
+def snap_mark(image, set_index=-1, line_index=-1, precision_px=None):
     """Snap one line mark of an image to its edge and store the result. Returns the SnapResult.
 
-    Raises CalibrationError (the mark is then unchanged).
+    precision_px: the drawing precision at the editor's zoom (:func:`editor_precision_px`; None: the band
+    setting). Raises CalibrationError, SnapRefused among them (the mark is then unchanged).
     """
     from .lens_ops import snap_through_lens
 
@@ -327,21 +413,24 @@ def snap_mark(image, set_index=-1, line_index=-1):
     s, i = _set_and_line(settings, set_index, line_index)
     line = settings.line_sets[s].lines[i]
     grey = pixels.grey_pixels(image)
-    result = snap_through_lens(image, grey, _line_segment(line), _options(image))
+    result = snap_through_lens(image, grey, _line_segment(line), _options(image, precision_px))
     with suspend_live_solve():
         _store(line, result)
     keep_image(image)
     return result
 
 
-def snap_after_edit(image, set_index, line_index):
+def snap_after_edit(image, set_index, line_index, precision_px=None):
     """For the marking tool after a line is drawn or an endpoint released, when the "Snap on Release"
-    preference is on (the tool checks it): snap the line. Never raises; returns the message to show.
+    preference is on (the tool checks it): snap the line. Never raises; returns the message to show (a
+    refused snap's sentence: the line is kept as drawn).
+
+    precision_px: the drawing precision at the zoom the line was drawn at, image pixels (None: the band).
 
     The caller re-solves afterwards (with live solve on) as after any edit.
     """
     try:
-        result = snap_mark(image, set_index, line_index)
+        result = snap_mark(image, set_index, line_index, precision_px)
     except CalibrationError as err:
         return str(err)
     except Exception as err:  # the tool must keep running whatever happens here
@@ -350,9 +439,25 @@ def snap_after_edit(image, set_index, line_index):
 
 
 def _summary(result):
-    return rpt_("Snapped to a {}: {:.2f} px RMS over {} edge points.").format(
-        rpt_(_KIND_WORDS.get(result.kind, result.kind)), result.rms_px, int(np.count_nonzero(result.inliers))
+    """ "Snapped to a step edge: moved 2.4 px, turned 0.3 deg; 0.12 px RMS over 180 edge points." """
+    return rpt_("Snapped to a {}: {}; {:.2f} px RMS over {} edge points.").format(
+        rpt_(_KIND_WORDS.get(result.kind, result.kind)),
+        move_words(getattr(result, "move_max_px", 0.0), getattr(result, "turn_deg", 0.0)),
+        result.rms_px,
+        int(np.count_nonzero(result.inliers)),
     )
+
+
+def _show_on_hint(image, message):
+    """Put a sentence on the marking tool's hint line (when the tool works on ``image``), as after a
+    gesture."""
+    try:
+        from .tool import session
+
+        if session.image_name == image.name:
+            session.tool.message = message
+    except (ImportError, AttributeError):
+        pass
 
 
 def _live(image):
@@ -402,7 +507,12 @@ class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
             raise CalibrationError(
                 "This image is in Grid Board mode; use Snap All to refine the grid points."
             )
-        result = snap_mark(image, self.set_index, self.line_index)
+        try:
+            result = snap_mark(image, self.set_index, self.line_index, editor_precision_px(context, image))
+        except SnapRefused as err:  # the line is kept as drawn; say why
+            self.report({"WARNING"}, str(err))
+            _show_on_hint(image, str(err))
+            return {"CANCELLED"}
         _live(image)
         self.report({"INFO"}, _summary(result))
         for warning in result.warnings:
@@ -440,14 +550,17 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         if not todo:
             raise CalibrationError("There are no lines to snap; mark some lines first.")
         grey = pixels.grey_pixels(image)
-        options = _options(image)
-        done, failed = [], []
+        options = _options(image, editor_precision_px(context, image))
+        done, refused, failed = [], [], []
         for s, i in todo:
             line_set = settings.line_sets[s]
             try:
                 result = snap_through_lens(image, grey, _line_segment(line_set.lines[i]), options)
+            except SnapRefused as err:
+                refused.append((err.reason, line_set.name, i + 1))
+                continue
             except CalibrationError as err:
-                failed.append(f"line {i + 1} of '{line_set.name}': {err}")
+                failed.append((line_set.name, i + 1, str(err)))
                 continue
             done.append((s, i, result))
         with suspend_live_solve():
@@ -457,19 +570,19 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
             keep_image(image)
             _live(image)
         rms = math.sqrt(sum(r.rms_px**2 for _s, _i, r in done) / len(done)) if done else 0.0
-        if failed:
-            self.report(
-                {"WARNING"},
-                rpt_("Snapped {} of {} lines; not snapped (unchanged): {}").format(
-                    len(done), len(todo), "; ".join(failed[:3]) + (" ..." if len(failed) > 3 else "")
-                ),
-            )
+        if refused or failed:
+            text = snap_all_summary(len(done), len(todo), refused, failed)
+            self.report({"WARNING"}, text)
+            _show_on_hint(image, text)
             if not done:
                 return {"CANCELLED"}
         else:
+            moved = max(r.move_max_px for _s, _i, r in done)
             self.report(
                 {"INFO"},
-                rpt_("Snapped all {} lines ({:.2f} px RMS of the edge points).").format(len(done), rms),
+                rpt_("Snapped all {} lines ({:.2f} px RMS of the edge points; moved up to {:.1f} px).").format(
+                    len(done), rms, moved
+                ),
             )
         return {"FINISHED"}
 

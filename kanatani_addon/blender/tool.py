@@ -9,9 +9,9 @@ actions through the ``kanatani.*`` operators, so a finished edit is one undo ste
 other.
 
 Snap on release (a preference, preferences.py): after a gesture that drew or moved a line, the wrapper snaps
-that line to the image edge (snap_ops.snap_after_edit) inside the same gesture, so drawing and snapping are
-one undo step; the snap's sentence goes to the status bar and the tool's hint line, and the live solve runs
-again on the snapped line.
+that line to the image edge (snap_ops.snap_after_edit, with the drawing precision at the editor's zoom)
+inside the same gesture, so drawing and snapping are one undo step; the snap's sentence goes to the status bar
+and the tool's hint line, and the live solve runs again on the snapped line.
 """
 
 import math
@@ -221,14 +221,15 @@ def _apply_all(operator, image, actions):
     return changed
 
 
-def line_snapper(image):
+def line_snapper(image, precision_px=None):
     """The snap for :func:`carry_out` on a Blender image: snap_ops.snap_after_edit(image, set_index,
-    line_index), which never raises and returns its sentence. The caller asks for it only when the
-    preference is on."""
+    line_index, precision_px), which never raises and returns its sentence. The caller asks for it only when
+    the preference is on. precision_px: the drawing precision at the editor's zoom when the line was
+    released (snap_ops.editor_precision_px; None: the image's band setting)."""
     from . import snap_ops
 
     def snap(set_index, line_index):
-        return snap_ops.snap_after_edit(image, set_index, line_index)
+        return snap_ops.snap_after_edit(image, set_index, line_index, precision_px)
 
     return snap
 
@@ -349,7 +350,12 @@ class KANATANI_OT_mark_tool(bpy.types.Operator):
             ev, pixel = _event("RELEASE", context, event)
             actions = tool.handle(ev, marks, pixel)
             # snapping inside the gesture keeps drawing and snapping one undo step
-            snap = line_snapper(image) if preferences.snap_on_release(context) else None
+            snap = None
+            if preferences.snap_on_release(context):
+                from .snap_ops import editor_precision_px
+
+                # the band follows the zoom the line was drawn at
+                snap = line_snapper(image, editor_precision_px(context, image))
             changed, tool.message = finish_gesture(self, image, actions, marks, snap)
             return self._finish(context, {"FINISHED"} if changed else {"CANCELLED"})
         if event.type in {"MOUSEMOVE", "INBETWEEN_MOUSEMOVE", "LEFT_SHIFT", "RIGHT_SHIFT"}:

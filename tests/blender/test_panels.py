@@ -449,6 +449,7 @@ def test_the_snap_panel_shows_what_the_snap_measured_until_the_line_moves(scene,
     name = settings.line_sets[0].name
     assert (
         f"Line 2 of '{name}'\n   Snapped to a dark line\n"
+        f"   Moved {snap.move_max_px:.1f} px, turned {snap.turn_deg:.1f}\u00b0\n"
         f"   Residual RMS  {snap.rms_px:.3f} px\n"
         f"   Edge noise \u03b5  {snap.eps_px:.3f} px\n"
         f"   Edge points  {snap.point_count}"

@@ -251,7 +251,8 @@ def test_a_line_drawn_with_snap_on_release_lands_on_the_edge_and_is_solved_again
     snap = snap_ops.line_snap(line)
     assert snap is not None and snap["kind"] == "valley"
     assert message == (
-        f"Snapped to a dark line: {line.edge_snap.rms_px:.2f} px RMS over "
+        f"Snapped to a dark line: moved {line.edge_snap.move_max_px:.1f} px, turned "
+        f"{line.edge_snap.turn_deg:.1f} deg; {line.edge_snap.rms_px:.2f} px RMS over "
         f"{line.edge_snap.point_count} edge points."
     )
     assert reports.reports == [({"INFO"}, message)]
