@@ -24,8 +24,8 @@ from ..ui.overlay import (
     union_extent,
 )
 from ..ui.overlay import rejected_segments as ui_rejected_segments
-from ..ui.tool import MarkingTool
 from ..ui.snap_precision import loupe_magnification
+from ..ui.tool import MarkingTool
 from .live import marks_revision, once_per_change
 
 _handle = None

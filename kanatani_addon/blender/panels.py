@@ -218,7 +218,8 @@ def edge_line_summary(line):
 def snap_lines(line, line_index, set_name):
     """What the Snap panel says about the active line: (text, icon) pairs.
 
-    A current snap gives its edge kind, how far it moved and turned the drawn line, the residual RMS, Appendix A's epsilon and the number of edge points
+    A current snap gives its edge kind, how far it moved and turned the drawn line, the residual RMS,
+    Appendix A's epsilon and the number of edge points
     (``line.edge_snap``, snap_ops.py); a snap whose endpoints were moved since, or no snap, says so. The
     first line names the line; the rest fit the sidebar's default width.
     """

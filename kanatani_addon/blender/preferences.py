@@ -3,9 +3,9 @@
 
 Only what belongs to the user rather than to a photo lives here: whether the marking tool snaps a line to
 the image edge as soon as it is drawn or an endpoint is released, how precisely the user draws (screen
-pixels: the snap's precision follows the editor's zoom, ui/snap_precision.py), and how much the overlay magnifies the
-residuals of snapped edge points. Everything that depends on the photo (the search band, the edge kind,
-showing the edge points) stays on the image (``image.kanatani_snap``, snap_ops.py).
+pixels: the snap's precision follows the editor's zoom, ui/snap_precision.py), and how much the overlay
+magnifies the residuals of snapped edge points. Everything that depends on the photo (the search band, the
+edge kind, showing the edge points) stays on the image (``image.kanatani_snap``, snap_ops.py).
 
 Blender finds an add-on's preferences by the add-on's module name, so ``bl_idname`` is the extension's root
 package: ``bl_ext.<repository>.kanatani_calibration`` when installed, derived from ``__package__`` by

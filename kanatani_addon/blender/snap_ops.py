@@ -578,12 +578,8 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
                 return {"CANCELLED"}
         else:
             moved = max(r.move_max_px for _s, _i, r in done)
-            self.report(
-                {"INFO"},
-                rpt_("Snapped all {} lines ({:.2f} px RMS of the edge points; moved up to {:.1f} px).").format(
-                    len(done), rms, moved
-                ),
-            )
+            template = rpt_("Snapped all {} lines ({:.2f} px RMS of the edge points; moved up to {:.1f} px).")
+            self.report({"INFO"}, template.format(len(done), rms, moved))
         return {"FINISHED"}
 
     def _grid(self, image):
