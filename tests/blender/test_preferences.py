@@ -67,18 +67,22 @@ def test_the_accessors_read_the_preferences(preferences):
     try:
         prefs.snap_on_release = True
         prefs.residual_magnification = 35.0
+        prefs.snap_precision = 4.5
+        assert preferences.snap_precision() == 4.5
         assert preferences.snap_on_release() is True
         assert preferences.snap_on_release(bpy.context) is True
         assert preferences.residual_magnification() == 35.0
     finally:
         prefs.snap_on_release = False
         prefs.residual_magnification = 20.0
+        prefs.snap_precision = 3.0
     assert preferences.snap_on_release() is False
     # a context without the extension's entry (the layer imported on its own) gives the defaults
     nothing = SimpleNamespace(preferences=SimpleNamespace(addons={}))
     assert preferences.addon_preferences(nothing) is None
     assert preferences.snap_on_release(nothing) is False
     assert preferences.residual_magnification(nothing) == 20.0
+    assert preferences.snap_precision(nothing) == 3.0
 
 
 def test_the_preferences_draw_their_own_properties(preferences):
@@ -86,7 +90,7 @@ def test_the_preferences_draw_their_own_properties(preferences):
     prefs = preferences.addon_preferences()
     preferences.KANATANI_AP_preferences.draw(SimpleNamespace(layout=layout, bl_rna=prefs.bl_rna), bpy.context)
     drawn = [entry[2] for entry in layout.log if entry[0] == "prop"]
-    assert drawn == ["snap_on_release", "residual_magnification"]
+    assert drawn == ["snap_on_release", "snap_precision", "residual_magnification"]
 
 
 def test_disable_removes_the_preferences_and_enable_brings_them_back_once(preferences):
