@@ -156,3 +156,20 @@ def test_a_snap_reports_and_stores_its_move(empty_scene):
     assert message.startswith(
         f"Snapped to a step edge: moved {snap.move_max_px:.1f} px, turned {snap.turn_deg:.1f} deg; "
     )
+
+
+def test_snap_on_release_refused_keeps_the_drawn_line_and_warns(empty_scene):
+    tool = installed("kanatani_addon.blender.tool")
+    ui_tool = installed("kanatani_addon.ui.tool")
+    image = _staircase("prec_release")
+    assert bpy.ops.kanatani.add_line_set(image_name=image.name, axis="X") == {"FINISHED"}
+    image.kanatani.live_solve = False
+    actions = [ui_tool.AddLine(0, (103.0, 40.0), (103.0, 200.0))]
+    reports = _Reports()
+    changed, message = tool.finish_gesture(
+        reports, image, actions, tool.image_marks(image), tool.line_snapper(image, 3.5)
+    )
+    line = image.kanatani.line_sets[0].lines[0]
+    assert changed and [*line.p1, *line.p2] == [103.0, 40.0, 103.0, 200.0]
+    assert message.startswith("Two edges compete") and "kept as drawn" in message
+    assert reports.reports == [({"WARNING"}, message)]
