@@ -448,16 +448,16 @@ def _summary(result):
     )
 
 
+# The marking tool's hint line: tool.py sets this to a callable(image, message) when it registers (snap_ops
+# does not import tool.py: tool.py imports this module).
+hint_sink = None
+
+
 def _show_on_hint(image, message):
     """Put a sentence on the marking tool's hint line (when the tool works on ``image``), as after a
     gesture."""
-    try:
-        from .tool import session
-
-        if session.image_name == image.name:
-            session.tool.message = message
-    except (ImportError, AttributeError):
-        pass
+    if hint_sink is not None:
+        hint_sink(image, message)
 
 
 def _live(image):

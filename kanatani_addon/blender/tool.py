@@ -541,13 +541,25 @@ classes = (
 )
 
 
+def _show_on_hint(image, message):
+    """snap_ops.hint_sink: a Snap Line / Snap All sentence on the hint line of the tool on ``image``."""
+    if session.image_name == image.name:
+        session.tool.message = message
+
+
 def register():
+    from . import snap_ops
+
     for cls in classes:
         bpy.utils.register_class(cls)
     bpy.utils.register_tool(KANATANI_TOOL_marks, separator=True)
+    snap_ops.hint_sink = _show_on_hint
 
 
 def unregister():
+    from . import snap_ops
+
+    snap_ops.hint_sink = None
     bpy.utils.unregister_tool(KANATANI_TOOL_marks)
     session.tool.reset()
     session.image_name = None

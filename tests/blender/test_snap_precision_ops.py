@@ -117,6 +117,15 @@ def test_a_refused_snap_keeps_the_line_and_says_why(empty_scene):
     assert op.run(fake, _editor_context(image, 1.0 / 1.2), image) == {"CANCELLED"}  # precision 3.6 px
     assert len(reports.reports) == 1 and reports.reports[0][0] == {"WARNING"}
     assert reports.reports[0][1].startswith("Two edges compete") and "3.6 px" in reports.reports[0][1]
+    # and on the marking tool's hint line, when the tool works on this image
+    session = installed("kanatani_addon.blender.tool").session
+    session.image_name = image.name
+    try:
+        assert op.run(fake, _editor_context(image, 1.0 / 1.2), image) == {"CANCELLED"}
+        assert session.tool.message == reports.reports[-1][1]
+    finally:
+        session.image_name = None
+        session.tool.message = ""
 
 
 def test_snap_all_counts_the_refused_lines(empty_scene):
