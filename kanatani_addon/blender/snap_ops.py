@@ -303,10 +303,9 @@ def _options(image, precision_px=None):
     kind = _EDGES_KIND[s.kind]
     if precision_px is None or band_is_custom(s):
         return {"band_px": float(s.band_px), "angle_tol_deg": angle_tolerance_deg(s), "kind": kind}
-    p = float(precision_px)
-    # band_px = precision and no angle widening are edges.snap_line's defaults with a precision; they are
-    # given too because the lens snap (nvector/lens_snap.py) sizes its strip from them.
-    return {"precision_px": p, "band_px": p, "angle_tol_deg": 0.0, "kind": kind}
+    # band_px and angle_tol_deg unset: with a precision, edges.snap_line (and lens_snap's strip) take
+    # band = precision and no angle widening
+    return {"precision_px": float(precision_px), "kind": kind}
 
 
 def editor_precision_px(context, image, screen_px=None):

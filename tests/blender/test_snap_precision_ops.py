@@ -88,12 +88,7 @@ def test_no_editor_no_precision(empty_scene):
 def test_the_options_follow_the_precision_unless_the_band_was_changed(empty_scene):
     snap_ops = installed("kanatani_addon.blender.snap_ops")
     image = _staircase("prec_options")
-    assert snap_ops._options(image, 12.0) == {
-        "precision_px": 12.0,
-        "band_px": 12.0,
-        "angle_tol_deg": 0.0,
-        "kind": "auto",
-    }
+    assert snap_ops._options(image, 12.0) == {"precision_px": 12.0, "kind": "auto"}
     assert snap_ops._options(image, None) == {"band_px": 6.0, "angle_tol_deg": 2.5, "kind": "auto"}
     image.kanatani_snap.band_px = 9.0  # the user's band wins at any zoom
     assert snap_ops._options(image, 12.0) == {"band_px": 9.0, "angle_tol_deg": 2.5, "kind": "auto"}
