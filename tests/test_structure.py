@@ -25,12 +25,8 @@ MAX_FUNCTION_LINES = 150
 KNOWN_CIRCLES = set()
 # Functions over MAX_FUNCTION_LINES in the Blender layer, as "module:function" (none).
 KNOWN_LONG_BLENDER_FUNCTIONS = set()
-# Not yet split (the edge snap, being reworked for issue 11): listed so that the limit holds for everything
-# else; split them and empty this.
-KNOWN_LONG_FUNCTIONS_NOT_YET_SPLIT = {
-    "kanatani_addon.nvector.edges:_coarse_model",
-    "kanatani_addon.nvector.edges:snap_line",
-}
+# Other functions over MAX_FUNCTION_LINES not yet split into steps (none: keep it that way).
+KNOWN_LONG_FUNCTIONS_NOT_YET_SPLIT = set()
 # Files that cite something outside the repository (none).
 KNOWN_OUTSIDE_CITATIONS = set()
 

@@ -661,110 +661,120 @@ class _Choice:
     competitor: _Reading | None = None  # set when two readings compete (the snap refuses)
 
 
-def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds, noise, precision):
-    """Find the edges the mark may mean in the search band and choose the one it means (a _Choice).
+class _CoarseBand:
+    """Step 1 of the coarse pass: the profiles across the mark and their filter responses.
 
-    Every reading is listed first: the steps in the band (strongest first, each suppressing its
-    neighbourhood), thin printed lines (valley, ridge) and printed lines between a rising and a falling step
-    (also with edges beyond the band, for wide lines). Then the choice, in the user's terms:
-
-    - a printed line with both sides alike and flat is one reading when the mark lies in its middle
-      (within a quarter of its width plus half the precision of its centre); its edges are then not readings
-      of their own. Otherwise the line is no reading, its edges are: the user drew along one of them;
-    - the nearest reading to the mark wins (mean distance along the mark), except that a thin line or
-      printed line within `precision` of a step gives way to the step: the hand cannot tell them apart, and
-      a step is what a line in a photo usually follows;
-    - a second reading farther than `precision` from the chosen one, of comparable contrast (at least half),
-      makes the mark ambiguous: no model, the competitor is returned.
+    Profiles are sampled COARSE_STEP_PX apart along the mark's normal at the coarse positions, far enough
+    out for the edges of wide printed lines. Attributes (P = len(positions), T = len(t), pixels throughout):
+    t (T,) offsets along the normal; profiles (P, T) grey values; resp (P, T, 1 + len(LINE_SIGMAS_PX)) the
+    step response, then the thin-line responses (zero where a kernel leaves the image); step_resp (P, T);
+    kernel_gain (1 + len(LINE_SIGMAS_PX),) response to unit white pixel noise; within / wide (P, T) bool,
+    usable samples in the band and in the band widened by half of BAR_MAX_PX. The methods read readings
+    (_Reading) from these responses.
     """
-    step = COARSE_STEP_PX
-    # The step channel at the fine scale: at 1.5 px a weak step 4 px from a strong one is only a shoulder.
-    sig_step = STEP_SIGMA_PX
-    radius = int(math.ceil(KERNEL_SIGMAS * max(max(LINE_SIGMAS_PX), sig_step) / step))
-    h_max = float(half_widths.max())
-    reach = h_max + (0.5 * BAR_MAX_PX if "step" not in kinds or len(kinds) > 1 else 0.0)
-    n_half = int(math.ceil(reach / step)) + radius
-    t = np.arange(-n_half, n_half + 1) * step
-    base = origin[None, :] + positions[:, None] * direction[None, :]
-    xs = base[:, 0:1] + t[None, :] * normal[0]
-    ys = base[:, 1:2] + t[None, :] * normal[1]
-    profiles = sample_bilinear(gray, xs, ys)
-    h, w = gray.shape
-    inside = (xs >= 0.5) & (xs <= w - 0.5) & (ys >= 0.5) & (ys <= h - 0.5)
-    kernels = _coarse_kernels(sig_step, step, radius)
-    # Response of each filter to white pixel noise of unit variance (bilinear samples a pixel apart are
-    # nearly independent).
-    kernel_gain = np.sqrt((kernels.astype(np.float64) ** 2).sum(axis=0))
-    resp = np.zeros((*profiles.shape, kernels.shape[1]), dtype=np.float32)
-    resp[:, radius:-radius] = _correlate_rows(profiles, kernels)
-    # A response counts only where its whole kernel lies inside the image.
-    usable = np.zeros(profiles.shape, dtype=bool)
-    count = np.concatenate(
-        [np.zeros((len(positions), 1), dtype=np.int32), np.cumsum(inside, axis=1, dtype=np.int32)], axis=1
-    )
-    usable[:, radius:-radius] = (count[:, 2 * radius + 1 :] - count[:, : -(2 * radius + 1)]) == 2 * radius + 1
-    within = usable & (np.abs(t)[None, :] <= half_widths[:, None])
-    wide = usable & (np.abs(t)[None, :] <= half_widths[:, None] + 0.5 * BAR_MAX_PX)
-    tol = 1.5
-    keep = 3
-    n_prof = len(positions)
-    rows = np.arange(n_prof)
-    min_support = max(4, 0.3 * n_prof)
-    mid = 0.5 * (positions[0] + positions[-1])
 
-    def floor_of(resp_k, mask, gain):
+    def __init__(self, gray, origin, direction, normal, positions, half_widths, kinds, noise):
+        self.origin, self.direction, self.normal = origin, direction, normal
+        self.positions, self.half_widths, self.kinds, self.noise = positions, half_widths, kinds, noise
+        step = self.step = COARSE_STEP_PX
+        # The step channel at the fine scale: at 1.5 px a weak step 4 px from a strong one is only a shoulder.
+        sig_step = STEP_SIGMA_PX
+        radius = int(math.ceil(KERNEL_SIGMAS * max(max(LINE_SIGMAS_PX), sig_step) / step))
+        h_max = float(half_widths.max())
+        reach = h_max + (0.5 * BAR_MAX_PX if "step" not in kinds or len(kinds) > 1 else 0.0)
+        n_half = self.n_half = int(math.ceil(reach / step)) + radius
+        t = self.t = np.arange(-n_half, n_half + 1) * step
+        base = origin[None, :] + positions[:, None] * direction[None, :]
+        xs = base[:, 0:1] + t[None, :] * normal[0]
+        ys = base[:, 1:2] + t[None, :] * normal[1]
+        profiles = self.profiles = sample_bilinear(gray, xs, ys)
+        h, w = gray.shape
+        inside = (xs >= 0.5) & (xs <= w - 0.5) & (ys >= 0.5) & (ys <= h - 0.5)
+        kernels = _coarse_kernels(sig_step, step, radius)
+        # Response of each filter to white pixel noise of unit variance (bilinear samples a pixel apart are
+        # nearly independent).
+        self.kernel_gain = np.sqrt((kernels.astype(np.float64) ** 2).sum(axis=0))
+        resp = self.resp = np.zeros((*profiles.shape, kernels.shape[1]), dtype=np.float32)
+        resp[:, radius:-radius] = _correlate_rows(profiles, kernels)
+        # A response counts only where its whole kernel lies inside the image.
+        usable = np.zeros(profiles.shape, dtype=bool)
+        count = np.concatenate(
+            [np.zeros((len(positions), 1), dtype=np.int32), np.cumsum(inside, axis=1, dtype=np.int32)], axis=1
+        )
+        usable[:, radius:-radius] = (
+            count[:, 2 * radius + 1 :] - count[:, : -(2 * radius + 1)]
+        ) == 2 * radius + 1
+        self.within = usable & (np.abs(t)[None, :] <= half_widths[:, None])
+        self.wide = usable & (np.abs(t)[None, :] <= half_widths[:, None] + 0.5 * BAR_MAX_PX)
+        self.tol = 1.5
+        self.keep = 3
+        self.n_prof = len(positions)
+        self.rows = np.arange(self.n_prof)
+        self.min_support = max(4, 0.3 * self.n_prof)
+        self.mid = 0.5 * (positions[0] + positions[-1])
+        self.step_resp = resp[..., 0]
+
+    def floor_of(self, resp_k, mask, gain):
+        """The least response (image units) a candidate of response resp_k (P, T) in mask (P, T) needs."""
         # Weak maxima are noise, quantisation or the ripple of a strong edge: only candidates of a fifth of
         # the typical strongest response per profile take part, and pixel noise gives responses of a few
         # times its filtered level.
-        _, vals = _candidates(resp_k, mask, keep)
-        return max(0.2 * float(np.median(vals[:, 0])), 0.05 * float(vals.max()), 4.0 * noise * gain)
+        _, vals = _candidates(resp_k, mask, self.keep)
+        return max(0.2 * float(np.median(vals[:, 0])), 0.05 * float(vals.max()), 4.0 * self.noise * gain)
 
-    def fit(resp_k, mask, floor):
-        cols, vals = _candidates(resp_k, mask, keep)
-        return _consensus((cols - n_half) * step, vals, vals > floor, positions, tol)
+    def fit(self, resp_k, mask, floor):
+        """The consensus line of the candidates above floor (see _consensus), or None."""
+        cols, vals = _candidates(resp_k, mask, self.keep)
+        return _consensus((cols - self.n_half) * self.step, vals, vals > floor, self.positions, self.tol)
 
-    def profile_values(slope, intercept, offsets):
+    def profile_values(self, slope, intercept, offsets):
         """Profiles read at offsets (pixels) from the line t = intercept + slope s: (P, len(offsets))."""
-        cols = (intercept + slope * positions)[:, None] / step + n_half + np.asarray(offsets)[None, :] / step
+        step, t = self.step, self.t
+        cols = (
+            (intercept + slope * self.positions)[:, None] / step
+            + self.n_half
+            + np.asarray(offsets)[None, :] / step
+        )
         ok = (cols >= 0) & (cols <= len(t) - 1.001)
         cols = np.clip(cols, 0, len(t) - 1.001)
         c0 = cols.astype(int)
         f = cols - c0
-        v = profiles[rows[:, None], c0] * (1 - f) + profiles[rows[:, None], c0 + 1] * f
+        v = self.profiles[self.rows[:, None], c0] * (1 - f) + self.profiles[self.rows[:, None], c0 + 1] * f
         return v, ok.all(axis=1)
 
-    step_resp = resp[..., 0]
-
-    def response_signs(chosen):
+    def response_signs(self, chosen):
         """(P,) sign of the step response at the chosen candidates (0 where none)."""
         good = np.isfinite(chosen)
-        cols = np.clip(np.round(np.where(good, chosen, 0.0) / step + n_half).astype(int), 0, len(t) - 1)
-        return np.where(good, np.sign(step_resp[rows, cols]), 0.0)
+        cols = np.clip(
+            np.round(np.where(good, chosen, 0.0) / self.step + self.n_half).astype(int), 0, len(self.t) - 1
+        )
+        return np.where(good, np.sign(self.step_resp[self.rows, cols]), 0.0)
 
-    def steps_in(mask, limit, sign=0, known=()):
+    def steps_in(self, mask, limit, sign=0, known=()):
         """Step readings in `mask`, strongest supported line first, each suppressing +-2.5 px around it.
         sign: 0 for either polarity, +1 / -1 for rising / falling steps only; `known` readings are
         suppressed from the start."""
-        abs_resp = np.abs(step_resp) if sign == 0 else sign * step_resp
-        floor = floor_of(abs_resp, mask, kernel_gain[0])
+        t, positions, noise = self.t, self.positions, self.noise
+        abs_resp = np.abs(self.step_resp) if sign == 0 else sign * self.step_resp
+        floor = self.floor_of(abs_resp, mask, self.kernel_gain[0])
         m = mask.copy()
         for r in known:
             m &= np.abs(t[None, :] - r.offsets(positions)[:, None]) > 2.5
         out = []
         for _ in range(limit):
-            found = fit(abs_resp, m, floor)
-            if found is None or found[2] < min_support:
+            found = self.fit(abs_resp, m, floor)
+            if found is None or found[2] < self.min_support:
                 break
             slope, intercept, support, chosen = found[:4]
             m &= np.abs(t[None, :] - (intercept + slope * positions)[:, None]) > 2.5
-            signs = response_signs(chosen)
+            signs = self.response_signs(chosen)
             positive = float(np.mean(signs[signs != 0] > 0)) if np.any(signs != 0) else 0.5
             polarity = 1 if positive > 0.85 else (-1 if positive < 0.15 else 0)
             # A step has different levels on its two sides, in the direction its response says; the flank
             # of a thin line has the same level on both.
             # Read 2, 3 and 4 px either side and take the middle value: another edge close by spoils one
             # reading, and the flank of a thin line is high only in the innermost one.
-            v, ok = profile_values(slope, intercept, [-4.0, -3.0, -2.0, 2.0, 3.0, 4.0])
+            v, ok = self.profile_values(slope, intercept, [-4.0, -3.0, -2.0, 2.0, 3.0, 4.0])
             ok &= signs != 0
             if np.count_nonzero(ok) < 3:
                 continue
@@ -774,8 +784,9 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
                 out.append(_Reading("step", slope, intercept, support, height, polarity, chosen=chosen))
         return out
 
-    def thin_reading(kind, sigma=None, slope=None, intercept=None):
+    def thin_reading(self, kind, sigma=None, slope=None, intercept=None):
         """A thin printed line: the scale-normalised second derivative, then the shape test."""
+        resp, within, noise, n_prof = self.resp, self.within, self.noise, self.n_prof
         sign = 1.0 if kind == "valley" else -1.0
         if sigma is None:
             # Scale selection: the scale with the strongest median peak response in the band.
@@ -787,14 +798,16 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         support = n_prof
         if slope is None:
             k = 1 + scale
-            found = fit(sign * resp[..., k], within, floor_of(sign * resp[..., k], within, kernel_gain[k]))
+            found = self.fit(
+                sign * resp[..., k], within, self.floor_of(sign * resp[..., k], within, self.kernel_gain[k])
+            )
             if found is None:
                 return None
             slope, intercept, support = found[:3]
         # Both sides brighter (valley) or darker (ridge) than the middle, by comparable amounts: read
         # 2 sigma + 1.5 px either side, or 1 px closer (a step beside the line spoils the outer reading).
         for a in (2.0 * sigma + 1.5, 2.0 * sigma + 0.5):
-            v, ok = profile_values(slope, intercept, [-a, 0.0, a])
+            v, ok = self.profile_values(slope, intercept, [-a, 0.0, a])
             if np.count_nonzero(ok) < 3:
                 return None
             v = sign * v[ok]
@@ -807,17 +820,18 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             return None
         if support < 0.4 * n_prof:
             return None
-        line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
+        line = _line_from_profile_frame(self.origin, self.direction, self.normal, slope, intercept)
         return _Reading(kind, slope, intercept, support, lo, model=_Model(kind, line, support, sigma))
 
-    def printed_reading(steps, i, j):
+    def printed_reading(self, steps, i, j):
         """A printed line between step readings i (rising along the normal) and j (falling), or None."""
+        positions, n_prof = self.positions, self.n_prof
         rising, falling = steps[i], steps[j]
         sp, ip, sn, in_ = rising.slope, rising.intercept, falling.slope, falling.intercept
-        tp, tn = ip + sp * mid, in_ + sn * mid
+        tp, tn = ip + sp * self.mid, in_ + sn * self.mid
         width = abs(tp - tn)
         kind = "valley" if tn < tp else "ridge"
-        if kind not in kinds:
+        if kind not in self.kinds:
             return None
         w0, w1 = (ip - in_, sp - sn) if tn < tp else (in_ - ip, sn - sp)
         widths = (w0 + w1 * positions[0], w0 + w1 * positions[-1])
@@ -831,7 +845,7 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             and abs(math.atan(sp) - math.atan(sn)) < math.radians(4.0)
             and min(widths) >= 1.0
             and max(widths) <= BAR_MAX_PX
-            and np.all(np.abs(centre) <= half_widths + 1.0)
+            and np.all(np.abs(centre) <= self.half_widths + 1.0)
         ):
             return None
         # A printed line: the inside darker (valley) or brighter (ridge) than both sides, which are alike
@@ -839,21 +853,22 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         # line the level changes again.
         sign = 1.0 if kind == "valley" else -1.0
         a = 0.5 * width + 2.0 * STEP_SIGMA_PX + 1.5
-        v, ok = profile_values(slope, intercept, [-a - 3.0, -a, 0.0, a, a + 3.0])
+        v, ok = self.profile_values(slope, intercept, [-a - 3.0, -a, 0.0, a, a + 3.0])
         if np.count_nonzero(ok) < 3:
             return None
         v = sign * v[ok]
         dl, dr = float(np.median(v[:, 1] - v[:, 2])), float(np.median(v[:, 3] - v[:, 2]))
         lo, hi = min(dl, dr), max(dl, dr)
         flat = max(float(np.median(np.abs(v[:, 0] - v[:, 1]))), float(np.median(np.abs(v[:, 4] - v[:, 3]))))
-        if not (lo > 4.0 * noise and lo > SIDES_ALIKE * hi and flat < 0.35 * lo):
+        if not (lo > 4.0 * self.noise and lo > SIDES_ALIKE * hi and flat < 0.35 * lo):
             return None
-        line = _line_from_profile_frame(origin, direction, normal, slope, intercept)
+        origin, direction = self.origin, self.direction
+        line = _line_from_profile_frame(origin, direction, self.normal, slope, intercept)
         if width <= 2.0 * max(LINE_SIGMAS_PX) + 2.0 or min(widths) < 2.5 * STEP_SIGMA_PX:
             # Narrow enough for the thin-line filter (its response to a line of width b peaks at the middle
             # for sigma = b / 2): the scale from the response there.
-            col = np.clip(np.round(centre / step + n_half).astype(int), 0, len(t) - 1)
-            scale = int(np.argmax(np.median(sign * resp[rows, col, 1:], axis=0)))
+            col = np.clip(np.round(centre / self.step + self.n_half).astype(int), 0, len(self.t) - 1)
+            scale = int(np.argmax(np.median(sign * self.resp[self.rows, col, 1:], axis=0)))
             model = _Model(kind, line, both, LINE_SIGMAS_PX[scale])
         else:
             model = _Model(
@@ -861,25 +876,53 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
             )
         return _Reading(kind, slope, intercept, both, lo, width=width, parts=(i, j), model=model)
 
-    # ---- every reading
-    steps = steps_in(within, 4)
+    def in_band(self, r):
+        """Whether reading r is supported and lies in the band (half a pixel of slack) all along the mark."""
+        return r.support >= self.min_support and bool(
+            np.all(np.abs(r.offsets(self.positions)) <= self.half_widths + 0.5)
+        )
+
+    def distance(self, r):
+        """Mean distance (pixels) of reading r from the mark."""
+        return float(np.mean(np.abs(r.offsets(self.positions))))
+
+    def separation(self, r, q):
+        """Largest distance (pixels) between readings r and q along the mark."""
+        return float(np.max(np.abs(r.offsets(self.positions) - q.offsets(self.positions))))
+
+
+def _all_readings(band: _CoarseBand):
+    """Step 2: every reading: the steps in the band (strongest first), printed lines, thin lines.
+
+    Returns (steps, n_band, printed, thin): lists of _Reading; steps[:n_band] lie in the band, the rest
+    (rising and falling steps in the widened band) serve only as the edges of printed lines.
+    """
+    kinds = band.kinds
+    steps = band.steps_in(band.within, 4)
     n_band = len(steps)
     printed = []
     if kinds != ("step",):
         # The edges of wide printed lines may lie beyond the band.
         known = list(steps)
-        steps += steps_in(wide, 2, 1, known) + steps_in(wide, 2, -1, known)
+        steps += band.steps_in(band.wide, 2, 1, known) + band.steps_in(band.wide, 2, -1, known)
         for i, si in enumerate(steps):
             for j, sj in enumerate(steps):
                 if si.polarity == 1 and sj.polarity == -1:
-                    r = printed_reading(steps, i, j)
+                    r = band.printed_reading(steps, i, j)
                     if r is not None:
                         printed.append(r)
-    thin = [r for r in (thin_reading(k) for k in ("valley", "ridge") if k in kinds) if r is not None]
-    precision = float(precision)
+    thin = [r for r in (band.thin_reading(k) for k in ("valley", "ridge") if k in kinds) if r is not None]
+    return steps, n_band, printed, thin
 
-    # ---- printed lines: one reading when the mark is in their middle, else their edges are the readings
-    dropped = set(range(n_band, len(steps)))  # steps beyond the band serve only as edges of printed lines
+
+def _printed_in_the_middle(band, printed, thin, precision):
+    """Step 3: the printed lines the mark lies in the middle of (readings), and the step indices they claim.
+
+    A printed line is one reading when the mark is within a quarter of its width plus half the precision
+    (pixels) of its centre; its edges are then not readings of their own. Thin-line readings of the same
+    line are dropped. Returns (readings, claimed, thin).
+    """
+    mid = band.mid
     claimed = set()
     readings = []
     for r in sorted(printed, key=lambda r: abs(float(r.offsets(mid)))):
@@ -889,53 +932,47 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
         if abs(float(r.offsets(mid))) <= 0.25 * r.width + 0.5 * precision and not set(r.parts) & claimed:
             readings.append(r)
             claimed |= set(r.parts)
-    dropped |= claimed
-    # The two flanks of a thin line answer the step filter too: they are the line, not steps beside it.
-    for q in thin:
-        sign = 1 if q.kind == "valley" else -1
-        tq = float(q.offsets(mid))
-        reach = q.model.sigma + 1.5
-        sides = {1: [], -1: []}
-        for k, st in enumerate(steps[:n_band]):
-            d = float(st.offsets(mid)) - tq
-            side = 1 if d > 0 else -1
-            # (Polarity 0: profiles that picked either flank.) A flank has nearly the same level on both
-            # sides; a step as high as the line is deep is a step beside it, unless the other flank is
-            # there too (a blurred line).
-            if abs(d) <= reach and st.polarity in (0, sign * side):
-                if st.strength < 0.3 * q.strength:
-                    dropped.add(k)
-                else:
-                    sides[side].append((k, abs(d), st.strength))
-        # Two flanks as far from the middle and as high as each other: the edges of a blurred line.
-        for k1, d1, h1 in sides[1]:
-            for k2, d2, h2 in sides[-1]:
-                if abs(d1 - d2) <= 1.0 and min(h1, h2) >= 0.6 * max(h1, h2):
-                    dropped |= {k1, k2}
-    readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
-    readings += thin
+    return readings, claimed, thin
 
-    def in_band(r):
-        return r.support >= min_support and bool(np.all(np.abs(r.offsets(positions)) <= half_widths + 0.5))
 
-    readings = [r for r in readings if in_band(r)]
-    if not readings:
-        return _Choice(None)
+def _flanks_of(band, q, steps, n_band) -> set:
+    """Step 4: the indices of the band's steps that are the two flanks of thin line q, not steps beside it."""
+    mid = band.mid
+    dropped = set()
+    sign = 1 if q.kind == "valley" else -1
+    tq = float(q.offsets(mid))
+    reach = q.model.sigma + 1.5
+    sides = {1: [], -1: []}
+    for k, st in enumerate(steps[:n_band]):
+        d = float(st.offsets(mid)) - tq
+        side = 1 if d > 0 else -1
+        # (Polarity 0: profiles that picked either flank.) A flank has nearly the same level on both
+        # sides; a step as high as the line is deep is a step beside it, unless the other flank is
+        # there too (a blurred line).
+        if abs(d) <= reach and st.polarity in (0, sign * side):
+            if st.strength < 0.3 * q.strength:
+                dropped.add(k)
+            else:
+                sides[side].append((k, abs(d), st.strength))
+    # Two flanks as far from the middle and as high as each other: the edges of a blurred line.
+    for k1, d1, h1 in sides[1]:
+        for k2, d2, h2 in sides[-1]:
+            if abs(d1 - d2) <= 1.0 and min(h1, h2) >= 0.6 * max(h1, h2):
+                dropped |= {k1, k2}
+    return dropped
 
-    def distance(r):
-        return float(np.mean(np.abs(r.offsets(positions))))
 
-    def separation(r, q):
-        return float(np.max(np.abs(r.offsets(positions) - q.offsets(positions))))
-
-    readings.sort(key=distance)
+def _choose(band, readings, precision) -> _Choice:
+    """Step 5: the nearest reading wins; a thin or printed line gives way to a step within the precision;
+    a comparable reading farther than the precision makes the mark ambiguous (the competitor is returned)."""
+    readings.sort(key=band.distance)
     chosen = readings[0]
     if chosen.kind != "step":
         close_steps = [
             r
             for r in readings
             if r.kind == "step"
-            and separation(r, chosen) <= precision
+            and band.separation(r, chosen) <= precision
             and r.strength >= COMPARABLE * chosen.strength
         ]
         if close_steps:
@@ -943,15 +980,55 @@ def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds
     for r in readings:
         if (
             r is not chosen
-            and r.support >= max(4, 0.5 * n_prof)
-            and separation(r, chosen) > SEPARABLE * precision
+            and r.support >= max(4, 0.5 * band.n_prof)
+            and band.separation(r, chosen) > SEPARABLE * precision
             and r.strength >= COMPARABLE * chosen.strength
         ):
             return _Choice(None, chosen, readings, competitor=r)
     if chosen.model is None:
-        line = _line_from_profile_frame(origin, direction, normal, chosen.slope, chosen.intercept)
+        line = _line_from_profile_frame(
+            band.origin, band.direction, band.normal, chosen.slope, chosen.intercept
+        )
         chosen.model = _Model("step", line, chosen.support, STEP_SIGMA_PX, polarity=chosen.polarity)
     return _Choice(chosen.model, chosen, readings)
+
+
+def _coarse_model(gray, origin, direction, normal, positions, half_widths, kinds, noise, precision):
+    """Find the edges the mark may mean in the search band and choose the one it means (a _Choice).
+
+    gray: (H, W) float32 image; origin, direction, normal: (2,) the mark's p1, unit direction and left-hand
+    normal; positions: (P,) distances along the mark of the coarse profiles, pixels; half_widths: (P,) the
+    band's half-width there, pixels; kinds: the kinds allowed; noise: pixel noise, image units; precision:
+    pixels.
+
+    Every reading is listed first: the steps in the band (strongest first, each suppressing its
+    neighbourhood), thin printed lines (valley, ridge) and printed lines between a rising and a falling step
+    (also with edges beyond the band, for wide lines). Then the choice, in the user's terms:
+
+    - a printed line with both sides alike and flat is one reading when the mark lies in its middle
+      (within a quarter of its width plus half the precision of its centre); its edges are then not readings
+      of their own. Otherwise the line is no reading, its edges are: the user drew along one of them;
+    - the nearest reading to the mark wins (mean distance along the mark), except that a thin line or
+      printed line within `precision` of a step gives way to the step: the hand cannot tell them apart, and
+      a step is what a line in a photo usually follows;
+    - a second reading farther than `precision` from the chosen one, of comparable contrast (at least
+      COMPARABLE), makes the mark ambiguous: no model, the competitor is returned.
+    """
+    band = _CoarseBand(gray, origin, direction, normal, positions, half_widths, kinds, noise)
+    steps, n_band, printed, thin = _all_readings(band)
+    precision = float(precision)
+    readings, claimed, thin = _printed_in_the_middle(band, printed, thin, precision)
+    # Steps beyond the band serve only as edges of printed lines; the edges of a chosen printed line and
+    # the two flanks of a thin line (which answer the step filter too) are the line, not steps beside it.
+    dropped = set(range(n_band, len(steps))) | claimed
+    for q in thin:
+        dropped |= _flanks_of(band, q, steps, n_band)
+    readings += [s for k, s in enumerate(steps) if k not in dropped and "step" in kinds]
+    readings += thin
+    readings = [r for r in readings if band.in_band(r)]
+    if not readings:
+        return _Choice(None)
+    return _choose(band, readings, precision)
 
 
 def _pixel_noise(gray, base, normal, span):
@@ -1167,6 +1244,223 @@ def _equivalent_width(gray, line, points, sigma, sign) -> float:
     return float(np.sum(np.maximum(dip, 0.0)) * PROFILE_STEP_PX / depth)
 
 
+def _snap_options(seg, kind, band_px, angle_tol_deg, precision_px, spacing_px, max_profiles, min_support):
+    """Step 1 of snap_line: check the options and fill in the defaults.
+
+    Returns (band_px, angle_tol_deg, precision): pixels, degrees, pixels. Raises CalibrationError with a
+    sentence for a bad segment or option.
+    """
+    if seg.shape != (4,) or not np.all(np.isfinite(seg)):
+        raise CalibrationError("A line to snap needs four finite numbers x1, y1, x2, y2 in pixels.")
+    if kind not in ("auto", *KINDS):
+        raise CalibrationError(f"Unknown edge kind {kind!r}; use 'auto', 'step', 'valley' or 'ridge'.")
+    if precision_px is not None and not (math.isfinite(precision_px) and precision_px > 0):
+        raise CalibrationError("The snap precision must be a positive number of pixels.")
+    if band_px is None:
+        band_px = float(precision_px) if precision_px is not None else 6.0
+    if angle_tol_deg is None:
+        angle_tol_deg = 0.0 if precision_px is not None else 2.5
+    precision = float(precision_px) if precision_px is not None else float(band_px)
+    if not (math.isfinite(band_px) and band_px > 0) or not (0 <= angle_tol_deg < 45):
+        raise CalibrationError(
+            "The snap search band must be a positive number of pixels and its angle below 45 degrees."
+        )
+    if not (spacing_px > 0 and max_profiles >= 8 and 0 < min_support <= 1):
+        raise CalibrationError(
+            "Give a positive profile spacing, at least 8 profiles and a support between 0 and 1."
+        )
+    return band_px, angle_tol_deg, precision
+
+
+@dataclass
+class _Mark:
+    """The marked segment in pixels: p1, p2 (2,), length, unit direction p1 -> p2 and left-hand normal (2,),
+    the measured extent a_lo..a_hi (distances from p1, inside the image, end margins left out), the band's
+    widening tan_tol per pixel from the middle, and `what`, its description for sentences."""
+
+    p1: np.ndarray
+    p2: np.ndarray
+    length: float
+    what: str
+    direction: np.ndarray
+    normal: np.ndarray
+    a_lo: float
+    a_hi: float
+    tan_tol: float
+
+
+def _mark_frame(seg, gray, band_px, angle_tol_deg, end_margin_px) -> _Mark:
+    """Step 2 of snap_line: the mark's frame and measured extent; refuses marks too short or off the image."""
+    h, w = gray.shape
+    p1, p2 = seg[:2], seg[2:]
+    length = float(math.hypot(*(p2 - p1)))
+    what = _describe(seg)
+    if length < 8.0:
+        raise CalibrationError(
+            f"{what[0].upper()}{what[1:]} is only {length:.1f} px long; mark a longer line to snap."
+        )
+    clip = _clip_segment(p1, p2, w, h, 1.0)
+    if clip is None or (clip[1] - clip[0]) * length < 8.0:
+        raise CalibrationError(
+            f"{what[0].upper()}{what[1:]} lies (almost) outside the {w} x {h} image; move it onto the image."
+        )
+    direction = (p2 - p1) / length
+    normal = np.array([-direction[1], direction[0]])
+    s_lo, s_hi = clip[0] * length, clip[1] * length
+    margin = end_margin_px if end_margin_px is not None else min(2.0 + 0.5 * band_px, 0.25 * length)
+    margin = min(max(margin, 0.0), 0.25 * (s_hi - s_lo))
+    tan_tol = math.tan(math.radians(angle_tol_deg))
+    return _Mark(p1, p2, length, what, direction, normal, s_lo + margin, s_hi - margin, tan_tol)
+
+
+def _coarse_pass(gray, mark: _Mark, band_px, kind, precision):
+    """Step 3 of snap_line: where is the edge, and what kind is it?
+
+    Returns (model, line, noise): the _Model for the fine passes, its (3,) line oriented along the mark's
+    normal, and the pixel noise (image units). Raises SnapRefused when two edges compete, CalibrationError
+    when there is no edge in the band.
+    """
+    n_coarse = int(np.clip((mark.a_hi - mark.a_lo) / 8.0, 12, 24))
+    positions = np.linspace(mark.a_lo, mark.a_hi, n_coarse)
+    half_widths = band_px + mark.tan_tol * np.abs(positions - 0.5 * mark.length)
+    base = mark.p1[None, :] + positions[:, None] * mark.direction[None, :]
+    # Sampled beyond a narrow band as well: the Laplacian of the edges themselves is no noise (MAD of 17
+    # offsets, robust while most of them miss the edges).
+    noise = _pixel_noise(gray, base, mark.normal, band_px + 8.0)
+    kinds = KINDS if kind == "auto" else (kind,)
+    choice = _coarse_model(
+        gray, mark.p1, mark.direction, mark.normal, positions, half_widths, kinds, noise, precision
+    )
+    if choice.competitor is not None:
+        raise _ambiguous(choice, positions, mark.what, precision)
+    model = choice.model
+    if model is None or model.support < max(4, 0.3 * n_coarse):
+        raise _no_edge(band_px, mark.what)
+    line = _orient(model.line, mark.normal)
+    # The model's polarity was read along the mark's normal, which (a, b) now agrees with.
+    for s_end in (mark.a_lo, mark.a_hi):
+        pt = mark.p1 + s_end * mark.direction
+        if abs(pt @ line[:2] + line[2]) > band_px + mark.tan_tol * abs(s_end - 0.5 * mark.length) + 1.5:
+            raise _no_edge(band_px, mark.what)
+    return model, line, noise
+
+
+def _fine_profiles(mark: _Mark, line, spacing_px, max_profiles):
+    """Step 4 of snap_line: the pixel rows (lines closer to vertical) or columns the fine passes read.
+
+    Returns (u_values, vertical, spacing): (N,) pixel-centre coordinates along the profile axis, whether
+    the profiles are rows, and their spacing along the line, pixels.
+    """
+    vertical = abs(line[0]) >= abs(line[1])
+    axis = 1 if vertical else 0
+    e1, e2 = mark.p1 + mark.a_lo * mark.direction, mark.p1 + mark.a_hi * mark.direction
+    u_a, u_b = sorted((float(e1[axis]), float(e2[axis])))
+    u_all = np.arange(math.ceil(u_a - 0.5), math.floor(u_b - 0.5) + 1, dtype=float) + 0.5
+    n_axis = abs(line[0] if vertical else line[1])
+    stride = max(1, math.ceil(spacing_px * n_axis - 1e-9), math.ceil(len(u_all) / max_profiles))
+    u_values = u_all[::stride]
+    if len(u_values) < 8:
+        what = mark.what
+        raise CalibrationError(f"{what[0].upper()}{what[1:]} is too short inside the image to be snapped.")
+    return u_values, vertical, stride / n_axis
+
+
+def _fine_fit(gray, line, u_values, vertical, model, min_support, what):
+    """Step 5 of snap_line: the fine passes and the robust fit of their edge points.
+
+    One pass normally suffices: the coarse line is good to a few tenths of a pixel. A second, narrower
+    pass follows when the fit moved the line by more than a pixel somewhere or rejected many points.
+    Returns (line, pts, strength, s_pos, inl): the fitted (3,) line, the (K, 2) edge points (pixels), their
+    (K,) filter responses and positions along the line, and the (K,) inlier mask. Updates a wide printed
+    line's width in `model`.
+    """
+    n_used = len(u_values)
+    ends_u = np.array([u_values[0], u_values[-1]])
+    for attempt, half_window in enumerate((2.0, 1.5)):
+        pts, strength, s_pos, widths = _fine_pass(gray, line, u_values, vertical, half_window, model)
+        if len(pts) < max(5, min_support * n_used):
+            raise CalibrationError(
+                f"The edge near {what} is interrupted or too weak along most of the line; "
+                "mark a line that follows the edge, or place it by hand."
+            )
+        # Weak peaks are junctions, corners of chessboard squares or gaps in the edge.
+        strong = strength >= 0.35 * np.median(strength)
+        new_line, inl_sub, _ = _robust_fit(pts[strong], line)
+        inl = np.zeros(len(pts), dtype=bool)
+        inl[np.flatnonzero(strong)[inl_sub]] = True
+        if np.count_nonzero(inl) < max(5, min_support * n_used):
+            raise CalibrationError(
+                f"The edge near {what} is not straight or is broken along most of the line; "
+                "mark a straight edge, or place the line by hand."
+            )
+        new_line = _orient(new_line, line)
+        if abs(new_line[0] if vertical else new_line[1]) < 0.5:
+            raise CalibrationError(
+                f"The edge near {what} turns away from the marked line; mark the edge again."
+            )
+        if model.width > 0:
+            # The width changes linearly along the line in perspective.
+            uu = (pts[inl] - model.origin) @ model.direction
+            if np.ptp(uu) > 0:
+                model.width_slope, model.width = (float(v) for v in np.polyfit(uu, widths[inl], 1))
+            else:
+                model.width, model.width_slope = float(np.median(widths[inl])), 0.0
+        moved = _moved_along_profiles(line, new_line, ends_u, vertical)
+        line = new_line
+        if attempt == 0 and float(moved.max()) < 1.0 and np.count_nonzero(inl) >= 0.8 * n_used:
+            break
+    return line, pts, strength, s_pos, inl
+
+
+def _moved_along_profiles(line, new_line, ends_u, vertical):
+    """(2,) how far (pixels, along the profiles) the line moved at the ends ends_u (2,) of the extent."""
+    if vertical:
+        return np.abs(
+            (new_line[1] * ends_u + new_line[2]) / new_line[0] - (line[1] * ends_u + line[2]) / line[0]
+        )
+    return np.abs((new_line[0] * ends_u + new_line[2]) / new_line[1] - (line[0] * ends_u + line[2]) / line[1])
+
+
+def _noise_response(model, line, vertical, noise) -> float:
+    """Step 6 of snap_line: the response of the fine filter to the pixel noise (image units).
+
+    Bilinear sampling correlates the samples; this is a conservative, larger estimate.
+    """
+    scale = abs(line[0] if vertical else line[1])
+    if model.kind == "step" or model.width > 0:
+        k = _fine_kernel(round(model.sigma / scale, 2), 1)
+        return noise * float(np.sqrt(np.sum(k.astype(np.float64) ** 2)))
+    # Bilinear samples closer than a pixel are correlated: about (1 px / step) times the
+    # independent-sample estimate.
+    step = _thin_step(model.sigma)
+    k = _bilinear_kernel(model.sigma, step, 2)
+    return noise * float(np.sqrt(np.sum(k.astype(np.float64) ** 2) / min(step, 1.0)))
+
+
+def _snap_warnings(rms, k_in, n_prof) -> list:
+    """Sentences about a doubtful measurement: rms (pixels) scatter, k_in inliers of n_prof profiles."""
+    warnings = []
+    if rms > 0.5:
+        warnings.append(
+            f"The edge points scatter {rms:.2f} px about the snapped line; the edge may be curved or blurred."
+        )
+    if k_in < 0.7 * n_prof:
+        warnings.append(
+            f"Only {100.0 * k_in / n_prof:.0f}% of the line found the edge; check that the snapped line is "
+            "the one you meant."
+        )
+    return warnings
+
+
+def _printed_width(gray, model, line, points) -> float:
+    """The width (pixels) of a printed line measured at (K, 2) inlier points; 0 for a step."""
+    if model.width > 0:
+        return float(np.median(model.width_at(points)))
+    if model.kind == "step":
+        return 0.0
+    return _equivalent_width(gray, line, points, model.sigma, 1.0 if model.kind == "valley" else -1.0)
+
+
 def snap_line(
     image,
     segment,
@@ -1218,25 +1512,9 @@ def snap_line(
         CalibrationError: when the segment is degenerate or outside the image, or there is no edge to snap to.
     """
     seg = np.asarray(segment, dtype=float).reshape(-1)
-    if seg.shape != (4,) or not np.all(np.isfinite(seg)):
-        raise CalibrationError("A line to snap needs four finite numbers x1, y1, x2, y2 in pixels.")
-    if kind not in ("auto", *KINDS):
-        raise CalibrationError(f"Unknown edge kind {kind!r}; use 'auto', 'step', 'valley' or 'ridge'.")
-    if precision_px is not None and not (math.isfinite(precision_px) and precision_px > 0):
-        raise CalibrationError("The snap precision must be a positive number of pixels.")
-    if band_px is None:
-        band_px = float(precision_px) if precision_px is not None else 6.0
-    if angle_tol_deg is None:
-        angle_tol_deg = 0.0 if precision_px is not None else 2.5
-    precision = float(precision_px) if precision_px is not None else float(band_px)
-    if not (math.isfinite(band_px) and band_px > 0) or not (0 <= angle_tol_deg < 45):
-        raise CalibrationError(
-            "The snap search band must be a positive number of pixels and its angle below 45 degrees."
-        )
-    if not (spacing_px > 0 and max_profiles >= 8 and 0 < min_support <= 1):
-        raise CalibrationError(
-            "Give a positive profile spacing, at least 8 profiles and a support between 0 and 1."
-        )
+    band_px, angle_tol_deg, precision = _snap_options(
+        seg, kind, band_px, angle_tol_deg, precision_px, spacing_px, max_profiles, min_support
+    )
     if (
         isinstance(image, np.ndarray)
         and image.ndim == 2
@@ -1246,109 +1524,14 @@ def snap_line(
         gray = image
     else:
         gray = luminance(image)
-    h, w = gray.shape
-    p1, p2 = seg[:2], seg[2:]
-    length = float(math.hypot(*(p2 - p1)))
-    what = _describe(seg)
-    if length < 8.0:
-        raise CalibrationError(
-            f"{what[0].upper()}{what[1:]} is only {length:.1f} px long; mark a longer line to snap."
-        )
-    clip = _clip_segment(p1, p2, w, h, 1.0)
-    if clip is None or (clip[1] - clip[0]) * length < 8.0:
-        raise CalibrationError(
-            f"{what[0].upper()}{what[1:]} lies (almost) outside the {w} x {h} image; move it onto the image."
-        )
-    direction = (p2 - p1) / length
-    normal = np.array([-direction[1], direction[0]])
-    s_lo, s_hi = clip[0] * length, clip[1] * length
-    margin = end_margin_px if end_margin_px is not None else min(2.0 + 0.5 * band_px, 0.25 * length)
-    margin = min(max(margin, 0.0), 0.25 * (s_hi - s_lo))
-    a_lo, a_hi = s_lo + margin, s_hi - margin
-    tan_tol = math.tan(math.radians(angle_tol_deg))
-
-    # ---- coarse pass: where is the edge, and what kind is it?
-    n_coarse = int(np.clip((a_hi - a_lo) / 8.0, 12, 24))
-    positions = np.linspace(a_lo, a_hi, n_coarse)
-    half_widths = band_px + tan_tol * np.abs(positions - 0.5 * length)
-    base = p1[None, :] + positions[:, None] * direction[None, :]
-    # Sampled beyond a narrow band as well: the Laplacian of the edges themselves is no noise (MAD of 17
-    # offsets, robust while most of them miss the edges).
-    noise = _pixel_noise(gray, base, normal, band_px + 8.0)
-    kinds = KINDS if kind == "auto" else (kind,)
-    choice = _coarse_model(gray, p1, direction, normal, positions, half_widths, kinds, noise, precision)
-    if choice.competitor is not None:
-        raise _ambiguous(choice, positions, what, precision)
-    model = choice.model
-    if model is None or model.support < max(4, 0.3 * n_coarse):
-        raise _no_edge(band_px, what)
-    line = _orient(model.line, normal)
-    # The model's polarity was read along the mark's normal, which (a, b) now agrees with.
-    for s_end in (a_lo, a_hi):
-        pt = p1 + s_end * direction
-        if abs(pt @ line[:2] + line[2]) > band_px + tan_tol * abs(s_end - 0.5 * length) + 1.5:
-            raise _no_edge(band_px, what)
-
-    # ---- fine passes along the found line, over the part of the mark inside the image. Profiles are pixel
+    mark = _mark_frame(seg, gray, band_px, angle_tol_deg, end_margin_px)
+    what, direction = mark.what, mark.direction
+    model, line, noise = _coarse_pass(gray, mark, band_px, kind, precision)
+    # Fine passes along the found line, over the part of the mark inside the image. Profiles are pixel
     # rows (lines closer to vertical) or columns: no interpolation, and no pixel shared by two profiles.
-    vertical = abs(line[0]) >= abs(line[1])
-    axis = 1 if vertical else 0
-    e1, e2 = p1 + a_lo * direction, p1 + a_hi * direction
-    u_a, u_b = sorted((float(e1[axis]), float(e2[axis])))
-    u_all = np.arange(math.ceil(u_a - 0.5), math.floor(u_b - 0.5) + 1, dtype=float) + 0.5
-    n_axis = abs(line[0] if vertical else line[1])
-    stride = max(1, math.ceil(spacing_px * n_axis - 1e-9), math.ceil(len(u_all) / max_profiles))
-    u_values = u_all[::stride]
-    if len(u_values) < 8:
-        raise CalibrationError(f"{what[0].upper()}{what[1:]} is too short inside the image to be snapped.")
-    spacing = stride / n_axis  # along the line, pixels
+    u_values, vertical, spacing = _fine_profiles(mark, line, spacing_px, max_profiles)
     n_prof = len(u_values)
-    # One pass normally suffices: the coarse line is good to a few tenths of a pixel. A second, narrower
-    # pass follows when the fit moved the line by more than a pixel somewhere or rejected many points.
-    u_used = u_values
-    n_used = len(u_used)
-    ends_u = np.array([u_values[0], u_values[-1]])
-    for attempt, half_window in enumerate((2.0, 1.5)):
-        pts, strength, s_pos, widths = _fine_pass(gray, line, u_used, vertical, half_window, model)
-        if len(pts) < max(5, min_support * n_used):
-            raise CalibrationError(
-                f"The edge near {what} is interrupted or too weak along most of the line; "
-                "mark a line that follows the edge, or place it by hand."
-            )
-        # Weak peaks are junctions, corners of chessboard squares or gaps in the edge.
-        strong = strength >= 0.35 * np.median(strength)
-        new_line, inl_sub, _ = _robust_fit(pts[strong], line)
-        inl = np.zeros(len(pts), dtype=bool)
-        inl[np.flatnonzero(strong)[inl_sub]] = True
-        if np.count_nonzero(inl) < max(5, min_support * n_used):
-            raise CalibrationError(
-                f"The edge near {what} is not straight or is broken along most of the line; "
-                "mark a straight edge, or place the line by hand."
-            )
-        new_line = _orient(new_line, line)
-        if abs(new_line[0] if vertical else new_line[1]) < 0.5:
-            raise CalibrationError(
-                f"The edge near {what} turns away from the marked line; mark the edge again."
-            )
-        if model.width > 0:
-            # The width changes linearly along the line in perspective.
-            uu = (pts[inl] - model.origin) @ model.direction
-            if np.ptp(uu) > 0:
-                model.width_slope, model.width = (float(v) for v in np.polyfit(uu, widths[inl], 1))
-            else:
-                model.width, model.width_slope = float(np.median(widths[inl])), 0.0
-        # How far the line moved at the two ends of the measured extent (along the profiles).
-        if vertical:
-            moved = np.abs(
-                (new_line[1] * ends_u + new_line[2]) / new_line[0] - (line[1] * ends_u + line[2]) / line[0]
-            )
-        else:
-            moved = np.abs(
-                (new_line[0] * ends_u + new_line[2]) / new_line[1] - (line[0] * ends_u + line[2]) / line[1]
-            )
-        line = new_line
-        if attempt == 0 and float(moved.max()) < 1.0 and np.count_nonzero(inl) >= 0.8 * n_used:
-            break
+    line, pts, strength, s_pos, inl = _fine_fit(gray, line, u_values, vertical, model, min_support, what)
     dvec = np.array([-line[1], line[0]])
 
     residuals = pts @ line[:2] + line[2]
@@ -1366,48 +1549,21 @@ def snap_line(
     proj = pts[inl] @ dvec
     span = float(proj.max() - proj.min()) + spacing
     contrast = float(np.median(strength[inl]))
-    # The response of the fine filter to white pixel noise (bilinear sampling correlates the samples; this is
-    # a conservative, larger estimate).
-    scale = abs(line[0] if vertical else line[1])
-    if model.kind == "step" or model.width > 0:
-        k = _fine_kernel(round(model.sigma / scale, 2), 1)
-        noise_resp = noise * float(np.sqrt(np.sum(k.astype(np.float64) ** 2)))
-    else:
-        # Bilinear samples closer than a pixel are correlated: about (1 px / step) times the
-        # independent-sample estimate.
-        step = _thin_step(model.sigma)
-        k = _bilinear_kernel(model.sigma, step, 2)
-        noise_resp = noise * float(np.sqrt(np.sum(k.astype(np.float64) ** 2) / min(step, 1.0)))
+    noise_resp = _noise_response(model, line, vertical, noise)
     snr = contrast / noise_resp if noise_resp > 0 else math.inf
     if not (contrast > 1e-4 and snr >= MIN_SNR):
         raise CalibrationError(
             f"The edge near {what} is too faint against the image noise to measure; snap a stronger edge."
         )
-    warnings = []
-    if rms > 0.5:
-        warnings.append(
-            f"The edge points scatter {rms:.2f} px about the snapped line; the edge may be curved or blurred."
-        )
-    if k_in < 0.7 * n_prof:
-        warnings.append(
-            f"Only {100.0 * k_in / n_prof:.0f}% of the line found the edge; check that the snapped line is "
-            "the one you meant."
-        )
+    warnings = _snap_warnings(rms, k_in, n_prof)
     ends = []
-    for pt in (p1, p2):
+    for pt in (mark.p1, mark.p2):
         dist = pt @ line[:2] + line[2]
         ends.extend(pt - dist * line[:2])
     # Edge points in the order p1 -> p2.
     along = np.argsort(pts @ direction)
     density = k_in / span
-    if model.width > 0:
-        width_px = float(np.median(model.width_at(pts[inl])))
-    elif model.kind == "step":
-        width_px = 0.0
-    else:
-        width_px = _equivalent_width(
-            gray, line, pts[inl], model.sigma, 1.0 if model.kind == "valley" else -1.0
-        )
+    width_px = _printed_width(gray, model, line, pts[inl])
     # How far the mark moved: its two ends' distances from the snapped line, and the turn.
     end_moves = np.abs(np.reshape(seg, (2, 2)) @ line[:2] + line[2])
     turn = math.degrees(math.acos(min(1.0, abs(float(direction @ dvec)))))
