@@ -7,6 +7,12 @@ the RMS 2-D displacement of an edge point (docs/paper-notes.md "Conventions"), a
 independent points. The method (coarse consensus pass, fine pass, autocorrelation of the residuals) and why:
 docs/design.md "Edge snapping".
 
+Which edge: the coarse pass lists every candidate in the search band (steps, thin lines, printed lines) and
+the one nearest the mark wins; a thin or printed line gives way to a step of comparable contrast within the
+precision. Two comparable candidates farther apart than the precision, or (with precision_px) an end of the
+mark moved farther than it, raise SnapRefused; the caller keeps the drawn line. precision_px sets the band's
+half-width (default band_px).
+
 Pixel convention: the origin is the top-left corner, x points right and y down, and the centre of pixel
 (row i, column j) is at (j + 0.5, i + 0.5). Images are (H, W) or (H, W, C) arrays, uint8, uint16 or float.
 Colour is reduced to the Rec. 709 luminance of the first three channels. Values are used as stored (no
