@@ -1427,6 +1427,30 @@ def _moved_along_profiles(line, new_line, ends_u, vertical):
     return np.abs((new_line[0] * ends_u + new_line[2]) / new_line[1] - (line[0] * ends_u + line[2]) / line[1])
 
 
+def _residual_statistics(pts, line, inl, s_pos):
+    """Step 7 of snap_line: the scatter of the edge points about the fitted line and its correlation.
+
+    pts: (K, 2) edge points, pixels; line: (3,) the fitted line; inl: (K,) inlier mask; s_pos: (K,)
+    positions along the line. Returns (residuals, k_in, rms, tau_measured, tau): the (K,) signed residuals
+    (pixels), the number of inliers, their RMS with two degrees of freedom removed (pixels), the
+    integrated autocorrelation time of the inlier residuals in line order (points), and tau raised to the
+    accuracy floor.
+    """
+    residuals = pts @ line[:2] + line[2]
+    r_in = residuals[inl]
+    k_in = len(r_in)
+    rms = float(math.sqrt(float(r_in @ r_in) / max(k_in - 2, 1)))
+    order = np.argsort(s_pos[inl])
+    tau_measured = _autocorrelation_time(r_in[order])
+    tau = tau_measured
+    # Accuracy floor: the offset of the fitted line, (eps^2 / 2) tau / K, is not allowed below
+    # LINE_FLOOR_PX^2. Pixel sampling, anti-aliasing and the peak fit leave errors of that size that are
+    # smooth along the line, so they do not average out over the points of a clean image.
+    if rms > 0:
+        tau = max(tau, min(LINE_FLOOR_PX**2 * k_in / rms**2, k_in / 3.0))
+    return residuals, k_in, rms, tau_measured, tau
+
+
 def _noise_response(model, line, vertical, noise) -> float:
     """Step 6 of snap_line: the response of the fine filter to the pixel noise (image units).
 
@@ -1540,18 +1564,7 @@ def snap_line(
     line, pts, strength, s_pos, inl = _fine_fit(gray, line, u_values, vertical, model, min_support, what)
     dvec = np.array([-line[1], line[0]])
 
-    residuals = pts @ line[:2] + line[2]
-    r_in = residuals[inl]
-    k_in = len(r_in)
-    rms = float(math.sqrt(float(r_in @ r_in) / max(k_in - 2, 1)))
-    order = np.argsort(s_pos[inl])
-    tau_measured = _autocorrelation_time(r_in[order])
-    tau = tau_measured
-    # Accuracy floor: the offset of the fitted line, (eps^2 / 2) tau / K, is not allowed below
-    # LINE_FLOOR_PX^2. Pixel sampling, anti-aliasing and the peak fit leave errors of that size that are
-    # smooth along the line, so they do not average out over the points of a clean image.
-    if rms > 0:
-        tau = max(tau, min(LINE_FLOOR_PX**2 * k_in / rms**2, k_in / 3.0))
+    residuals, k_in, rms, tau_measured, tau = _residual_statistics(pts, line, inl, s_pos)
     proj = pts[inl] @ dvec
     span = float(proj.max() - proj.min()) + spacing
     contrast = float(np.median(strength[inl]))
