@@ -13,9 +13,14 @@ import json
 import math
 
 import bpy
+import pytest
 from blender_test_support import installed, load_sample, marks_snapshot
-from hypothesis import HealthCheck, event, given, settings
-from hypothesis import strategies as st
+
+# A real Blender's own Python has no hypothesis (scripts/run_real_blender_tests.py copies pytest only); the
+# fuzz runs in the bpy module's venv, and in the 4.2 one.
+pytest.importorskip("hypothesis", reason="hypothesis is not installed in this Python")
+from hypothesis import HealthCheck, event, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 
 OPS = bpy.ops.kanatani
 
