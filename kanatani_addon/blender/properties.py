@@ -68,6 +68,20 @@ _LENS_DESCRIPTION = (
 )
 
 
+def _lens_coefficient(name, term):
+    """One radial coefficient of the image's lens (no hard limits: an imported value is never clamped)."""
+    return FloatProperty(
+        name=name,
+        default=0.0,
+        soft_min=-1.0,
+        soft_max=1.0,
+        precision=5,
+        step=0.1,
+        update=_live_update,
+        description=_LENS_DESCRIPTION.format(term=term),
+    )
+
+
 def _live_update(self, context):
     """Update callback of every mark and setting: re-solve when the image asks for it."""
     marks_changed()
@@ -305,36 +319,9 @@ class KANATANI_PG_image(PropertyGroup):
 
     # Known radial lens distortion: the polynomial of OpenCV and of Blender's tracking camera
     # (nvector/distortion.py). No hard limits, so that an imported value is never clamped silently.
-    lens_k1: FloatProperty(
-        name="K1",
-        default=0.0,
-        soft_min=-1.0,
-        soft_max=1.0,
-        precision=5,
-        step=0.1,
-        update=_live_update,
-        description=_LENS_DESCRIPTION.format(term="r\u00b2"),
-    )
-    lens_k2: FloatProperty(
-        name="K2",
-        default=0.0,
-        soft_min=-1.0,
-        soft_max=1.0,
-        precision=5,
-        step=0.1,
-        update=_live_update,
-        description=_LENS_DESCRIPTION.format(term="r\u2074"),
-    )
-    lens_k3: FloatProperty(
-        name="K3",
-        default=0.0,
-        soft_min=-1.0,
-        soft_max=1.0,
-        precision=5,
-        step=0.1,
-        update=_live_update,
-        description=_LENS_DESCRIPTION.format(term="r\u2076"),
-    )
+    lens_k1: _lens_coefficient("K1", "r\u00b2")
+    lens_k2: _lens_coefficient("K2", "r\u2074")
+    lens_k3: _lens_coefficient("K3", "r\u2076")
 
     reference: EnumProperty(
         name="Reference",
