@@ -1,8 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The overlay packed into one gpu batch per primitive kind (kanatani_addon/ui/batching.py)."""
 
-from dataclasses import dataclass, field
-
 import numpy as np
 import pytest
 
@@ -14,65 +12,29 @@ from kanatani_addon.ui.batching import (
     SegmentArray,
     pack_overlay,
 )
-
-
-@dataclass(frozen=True)
-class Seg:
-    p1: tuple
-    p2: tuple
-    color: tuple
-    width: float
-    kind: str
-
-
-@dataclass(frozen=True)
-class Dot:
-    center: tuple
-    radius: float
-    color: tuple
-    kind: str
-    filled: bool = True
-    ring_width: float = 1.5
-
-
-@dataclass(frozen=True)
-class Text:
-    position: tuple
-    text: str
-    color: tuple
-    kind: str
-    offset: tuple = (0.0, 0.0)
-    size: float = 13.0
-
-
-@dataclass
-class Scene:
-    segments: list = field(default_factory=list)
-    discs: list = field(default_factory=list)
-    labels: list = field(default_factory=list)
-
+from kanatani_addon.ui.overlay import Disc, Label, Overlay, Segment
 
 RED, GREEN, BLUE, WHITE = (1, 0, 0, 1.0), (0, 1, 0, 1.0), (0, 0, 1, 1.0), (1, 1, 1, 0.8)
 AFFINE = (2.0, 10.0, -2.0, 500.0)  # region = (2 x + 10, 500 - 2 y)
 
 
 def _scene(lines=30):
-    sc = Scene()
+    sc = Overlay()
     rng = np.random.default_rng(0)
     for _ in range(lines):
         p, q = tuple(rng.uniform(0, 200, 2)), tuple(rng.uniform(0, 200, 2))
-        sc.segments.append(Seg(p, q, (0.5, 0.5, 0.5, 0.55), 1.0, "extension"))
+        sc.segments.append(Segment(p, q, (0.5, 0.5, 0.5, 0.55), 1.0, "extension"))
     for j in range(lines):
         p, q = tuple(rng.uniform(0, 200, 2)), tuple(rng.uniform(0, 200, 2))
         if j == 3:
-            sc.segments.append(Seg(p, q, WHITE, 5.0, "selection"))
-        sc.segments.append(Seg(p, q, (RED, GREEN, BLUE)[j % 3], 2.0, "line"))
-        sc.discs += [Dot(p, 5.0, RED, "handle", filled=False), Dot(q, 5.0, RED, "handle", filled=False)]
+            sc.segments.append(Segment(p, q, WHITE, 5.0, "selection"))
+        sc.segments.append(Segment(p, q, (RED, GREEN, BLUE)[j % 3], 2.0, "line"))
+        sc.discs += [Disc(p, 5.0, RED, "handle", filled=False), Disc(q, 5.0, RED, "handle", filled=False)]
     pts = rng.uniform(0, 200, (500, 2))
     sc.segments.append(SegmentArray(pts, pts + 1.0, (1, 0.6, 0.1, 0.95), 1.0, "edge_residual"))
     sc.discs.append(DiscArray(pts, 1.5, (1, 1, 1, 0.9), "edge_point"))
-    sc.discs.append(Dot((50.0, 60.0), 7.0, BLUE, "vanishing_point"))
-    sc.labels.append(Text((50.0, 60.0), "X", RED, "axis_label", offset=(4.0, -3.0)))
+    sc.discs.append(Disc((50.0, 60.0), 7.0, BLUE, "vanishing_point"))
+    sc.labels.append(Label((50.0, 60.0), "X", RED, "axis_label", offset=(4.0, -3.0)))
     return sc
 
 
@@ -115,10 +77,10 @@ def test_positions_colours_and_order():
 
 
 def test_empty_overlay_needs_no_batch():
-    b = pack_overlay(Scene(), AFFINE)
+    b = pack_overlay(Overlay(), AFFINE)
     assert b.batch_count == 0 and b.labels == []
     b = pack_overlay(
-        Scene(
+        Overlay(
             segments=[SegmentArray(np.zeros((0, 2)), np.zeros((0, 2)), RED, 1.0, "x")],
             discs=[DiscArray(np.zeros((0, 2)), 1.5, RED, "edge_point")],
         ),
