@@ -286,19 +286,28 @@ def near(a, b, tol):
 # --- the GUI test -----------------------------------------------------------------------------------------
 
 
-def gui_test():
+def open_board(name, show_sidebar=True):
+    """Timer steps (``yield from``) that load the board sample as image ``name`` into the Image Editor, fit
+    it to the view and pick the marking tool. Returns (tool module, overlay module, image, editor)."""
     tool = installed("kanatani_addon.blender.tool")
     overlay = installed("kanatani_addon.blender.overlay")
     yield 1.0
     path = os.path.join(ROOT, "samples", "board", "board.png")
     image = bpy.data.images.load(path, check_existing=False)
-    image.name = "gui_board"
+    image.name = name
     editor = Editor(image)
+    if not show_sidebar:
+        editor.space.show_region_ui = False
     yield 0.5
     with editor.override():
         bpy.ops.image.view_all(fit_view=True)
         bpy.ops.wm.tool_set_by_id(name=tool.TOOL_ID, space_type="IMAGE_EDITOR")
     yield 0.8
+    return tool, overlay, image, editor
+
+
+def gui_test():
+    tool, overlay, image, editor = yield from open_board("gui_board")
     with editor.override():
         check("the marking tool is active", tool.tool_is_active(bpy.context))
     pointer = Pointer(editor)
@@ -640,18 +649,7 @@ def gui_sets():
     """A drag that starts 5 screen px from another set's line end draws a new line in the active set and
     leaves that line alone; the keys 1 / 2 / 3 pick the X / Y / Z set, also in the middle of a drag; a
     screenshot of the sidebar at its default width (the panel texts wrapped)."""
-    tool = installed("kanatani_addon.blender.tool")
-    overlay = installed("kanatani_addon.blender.overlay")
-    yield 1.0
-    path = os.path.join(ROOT, "samples", "board", "board.png")
-    image = bpy.data.images.load(path, check_existing=False)
-    image.name = "gui_sets"
-    editor = Editor(image)
-    yield 0.5
-    with editor.override():
-        bpy.ops.image.view_all(fit_view=True)
-        bpy.ops.wm.tool_set_by_id(name=tool.TOOL_ID, space_type="IMAGE_EDITOR")
-    yield 0.8
+    tool, overlay, image, editor = yield from open_board("gui_sets")
     pointer = Pointer(editor)
     REPORT["pixel_size"] = editor.transform().pixel_size
     settings = image.kanatani
@@ -840,19 +838,7 @@ def gui_bench():
     and with every frame built again (the cache emptied before each redraw: what a drag or a zoom costs)."""
     import numpy as np
 
-    tool = installed("kanatani_addon.blender.tool")
-    overlay = installed("kanatani_addon.blender.overlay")
-    yield 1.0
-    path = os.path.join(ROOT, "samples", "board", "board.png")
-    image = bpy.data.images.load(path, check_existing=False)
-    image.name = "gui_bench"
-    editor = Editor(image)
-    editor.space.show_region_ui = False
-    yield 0.5
-    with editor.override():
-        bpy.ops.image.view_all(fit_view=True)
-        bpy.ops.wm.tool_set_by_id(name=tool.TOOL_ID, space_type="IMAGE_EDITOR")
-    yield 0.8
+    tool, overlay, image, editor = yield from open_board("gui_bench", show_sidebar=False)
     pointer = Pointer(editor)
     rng = np.random.default_rng(11)
     REPORT["bench"] = {}
