@@ -455,59 +455,131 @@ def result_lens(result, image_size, rect):
     return LensMap(f, (cx, cy), coefficients, radius * f)
 
 
-def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
-    """The photo of the straight undistorted segment p -> q as short segments [(a, b), ...] in photo pixels.
+def lens_curves(starts, ends, lens, rect, segments=LENS_SEGMENTS):
+    """The photos of N straight undistorted segments starts[i] -> ends[i] ((N, 2) pixels each), all at once.
 
-    The segment is first cut to the disc the lens map draws (:attr:`LensMap.radius`); that part is sampled at
-    ``segments`` + 1 evenly spaced points, each mapped by the distortion, so every returned endpoint is
-    exactly the photo of a point of p -> q. Pieces with both ends outside ``rect`` are left out.
+    Returns a list of N (a (M_i, 2), b (M_i, 2)) arrays: the short segments a[k] -> b[k] of each curve, in
+    photo pixels. Each segment is first cut to the disc the lens map draws (:attr:`LensMap.radius`); that
+    part is sampled at ``segments`` + 1 evenly spaced points, all of them mapped by one distortion call, so
+    every returned endpoint is exactly the photo of a point of its segment. Pieces with both ends outside
+    ``rect`` are left out (M_i = 0 for a curve that misses rect or the disc).
     """
-    p = np.asarray(p, dtype=float)
-    d = np.asarray(q, dtype=float) - p
+    p = np.asarray(starts, dtype=float).reshape(-1, 2)
+    d = np.asarray(ends, dtype=float).reshape(-1, 2) - p
+    n = len(p)
+    empty = (np.zeros((0, 2)), np.zeros((0, 2)))
+    if n == 0:
+        return []
     c = np.asarray(lens.principal_point, dtype=float)
-    # |p + t d - c|^2 = radius^2
-    a = float(d @ d)
-    if a < 1e-24:
-        return []
+    # |p + t d - c|^2 = radius^2, per segment
+    a = np.einsum("ij,ij->i", d, d)
     w = p - c
-    b = float(w @ d)
-    disc = b * b - a * (float(w @ w) - lens.radius**2)
-    if disc <= 0.0:
-        return []
-    root = math.sqrt(disc)
-    t0, t1 = max(0.0, (-b - root) / a), min(1.0, (-b + root) / a)
-    if not t1 > t0:
-        return []
-    t = np.linspace(t0, t1, segments + 1)
-    photo = lens.distort(p + t[:, None] * d)
+    b = np.einsum("ij,ij->i", w, d)
+    with np.errstate(all="ignore"):
+        disc = b * b - a * (np.einsum("ij,ij->i", w, w) - lens.radius**2)
+        root = np.sqrt(np.where(disc > 0.0, disc, 0.0))
+        safe = np.where(a >= 1e-24, a, 1.0)
+        t0 = np.maximum(0.0, (-b - root) / safe)
+        t1 = np.minimum(1.0, (-b + root) / safe)
+    ok = (a >= 1e-24) & (disc > 0.0) & (t1 > t0)
+    out = [empty] * n
+    rows = np.flatnonzero(ok)
+    if not len(rows):
+        return out
+    # np.linspace(t0, t1, segments + 1) of every kept segment: t0 + k (t1 - t0) / segments, the last one t1
+    k = np.arange(segments + 1, dtype=float)
+    t = t0[rows, None] + ((t1[rows] - t0[rows]) / segments)[:, None] * k[None, :]
+    t[:, -1] = t1[rows]
+    photo = lens.distort((p[rows, None, :] + t[:, :, None] * d[rows, None, :]).reshape(-1, 2))
+    photo = photo.reshape(len(rows), segments + 1, 2)
     shown = (
-        (photo[:, 0] >= rect[0])
-        & (photo[:, 0] <= rect[2])
-        & (photo[:, 1] >= rect[1])
-        & (photo[:, 1] <= rect[3])
+        (photo[..., 0] >= rect[0])
+        & (photo[..., 0] <= rect[2])
+        & (photo[..., 1] >= rect[1])
+        & (photo[..., 1] <= rect[3])
     )
-    points = [tuple(v) for v in photo.tolist()]
-    return [(points[k], points[k + 1]) for k in np.flatnonzero(shown[:-1] | shown[1:]).tolist()]
+    piece = shown[:, :-1] | shown[:, 1:]
+    for r, row in enumerate(rows.tolist()):
+        keep = piece[r]
+        out[row] = (photo[r, :-1][keep], photo[r, 1:][keep])
+    return out
+
+
+def lens_curve(p, q, lens, rect, segments=LENS_SEGMENTS):
+    """The photo of the straight undistorted segment p -> q as short segments [(a, b), ...] in photo pixels
+    (:func:`lens_curves` of one segment, as tuples)."""
+    a, b = lens_curves([p], [q], lens, rect, segments)[0]
+    return list(zip(map(tuple, a.tolist()), map(tuple, b.tolist()), strict=True))
+
+
+def _curve_primitive(curve, color, width, kind):
+    """A lens curve (a (M, 2), b (M, 2)) as one SegmentArray (None when empty): tens of short segments
+    that the draw callback packs without a Python object each."""
+    a, b = curve
+    return SegmentArray(a, b, color, width, kind) if len(a) else None
 
 
 def _pieces(part, lens, rect):
     """What to draw of a straight result segment ``part`` ((x, y), (x, y)) or None: the segment clipped to
-    rect without a lens map (exactly as a pinhole result), else its curve in the photo."""
+    rect without a lens map (exactly as a pinhole result: a list of one (p, q) or none), else its curve in
+    the photo as arrays (a (M, 2), b (M, 2)) (:func:`lens_curves`)."""
     if part is None:
         return []
     if lens is None:
         clipped = clip_segment(part[0], part[1], rect)
         return [] if clipped is None else [clipped]
-    return lens_curve(part[0], part[1], lens, rect)
+    curve = lens_curves([part[0]], [part[1]], lens, rect)[0]
+    return curve if len(curve[0]) else []
+
+
+def _emit(out, pieces, color, width, kind):
+    """Append what :func:`_pieces` gave: Segments of a pinhole result, one SegmentArray of a curve."""
+    if isinstance(pieces, tuple):
+        out.segments.append(SegmentArray(pieces[0], pieces[1], color, width, kind))
+    else:
+        out.segments.extend(Segment(seg[0], seg[1], color, width, kind) for seg in pieces)
 
 
 def _curve_end(pieces):
-    """(tip, direction) of a curve drawn as pieces: the last point and the chord from the first point."""
-    first, tip = pieces[0][0], pieces[-1][1]
+    """(tip, direction) of a curve drawn as pieces (either form of :func:`_pieces`): the last point and the
+    chord from the first point."""
+    if isinstance(pieces, tuple):
+        first, tip = tuple(pieces[0][0].tolist()), tuple(pieces[1][-1].tolist())
+    else:
+        first, tip = pieces[0][0], pieces[-1][1]
     return tip, (tip[0] - first[0], tip[1] - first[1])
 
 
 # --- the overlay ------------------------------------------------------------------------------------------
+
+
+class OverlayCache:
+    """What :func:`build_overlay` may keep from one call to the next, for a caller that builds the overlay
+    of the same marks again and again (the draw callback: a drag of one line end, a zoom).
+
+    Each line's extension (its lens curve), its marked line and handles, and its edge points' ticks and
+    dots are kept keyed by the values they are made of, so that a drag of one line computes only that
+    line's; what is drawn from the result (vanishing points, horizon, reprojected board and axes, its lens
+    curves) is kept keyed by the result's identity. The caller promises that a result dict, an edge-point
+    list or array it passes is never changed in place afterwards (blender/overlay.py parses a new one per
+    change). ``limit``: entries per table; a full table starts again empty.
+    """
+
+    def __init__(self, limit=8192):
+        self.limit = limit
+        self.extensions = {}
+        self.marked = {}
+        self.edges = {}
+        self.solution = {}
+
+    def put(self, table, key, value):
+        if len(table) >= self.limit:
+            table.clear()
+        table[key] = value
+
+    def clear(self):
+        for table in (self.extensions, self.marked, self.edges, self.solution):
+            table.clear()
 
 
 def build_overlay(
@@ -520,6 +592,7 @@ def build_overlay(
     edge_points=None,
     residual_magnification=RESIDUAL_MAGNIFICATION,
     edge_point_spacing=0.0,
+    cache: OverlayCache | None = None,
 ):
     """Everything to draw for ``marks`` with the last ``result`` (dict or None) and the tool ``preview``.
 
@@ -530,7 +603,8 @@ def build_overlay(
     snap_ops.edge_points_for_overlay gives them (None: draw none); residual_magnification: how many times
     longer than the residual its tick is drawn; edge_point_spacing: the least distance along the line, in
     pixels, between two drawn dots (edge points are often a pixel apart, so at a low zoom only every k-th
-    gets a dot; every point keeps its tick).
+    gets a dot; every point keeps its tick). cache: an :class:`OverlayCache` to reuse what earlier calls
+    built (the same primitives as without it).
     """
     size = marks.image_size
     rect = extent if extent is not None else default_extent(size)
@@ -538,21 +612,32 @@ def build_overlay(
     res_alpha = 0.4 if result_stale else 1.0
     if not isinstance(result, dict):
         result = None
-    # a result solved with lens distortion lives in the undistorted image: map it into the photo
-    lens = result_lens(result, size, rect) if result is not None else None
-
-    if result is not None and marks.mode == "GRID":
-        _add_grid_extensions(out, marks, result, rect, style, res_alpha, lens)
+    lens = None
     if result is not None:
-        _add_solution(out, marks, result, rect, style, res_alpha, lens)
+        key = (id(result), rect, res_alpha, style, marks.mode, size, marks.square_size, marks.grid_points)
+        hit = cache.solution.get(key) if cache is not None else None
+        if hit is None or hit[0] is not result:
+            # a result solved with lens distortion lives in the undistorted image: map it into the photo
+            lens = result_lens(result, size, rect)
+            part = Overlay()
+            if marks.mode == "GRID":
+                _add_grid_extensions(part, marks, result, rect, style, res_alpha, lens)
+            _add_solution(part, marks, result, rect, style, res_alpha, lens)
+            hit = (result, lens, part)
+            if cache is not None:
+                cache.put(cache.solution, key, hit)
+        lens, part = hit[1], hit[2]
+        out.segments.extend(part.segments)
+        out.discs.extend(part.discs)
+        out.labels.extend(part.labels)
     if marks.mode == "GRID":
         _add_grid(out, marks, preview, style)
     else:
-        _add_lines(out, marks, result, preview, rect, style, res_alpha, lens)
+        _add_lines(out, marks, result, preview, rect, style, res_alpha, lens, cache)
         _add_line_flags(out, marks, result if not result_stale else None, preview, style)
         if edge_points:
             _add_edge_points(
-                out, marks, edge_points, preview, residual_magnification, edge_point_spacing, style
+                out, marks, edge_points, preview, residual_magnification, edge_point_spacing, style, cache
             )
         _add_reference(out, marks, style)
         _add_target_label(out, marks, preview, style)
@@ -710,7 +795,13 @@ def residual_ticks(points, residuals, segment, magnification=RESIDUAL_MAGNIFICAT
 
 def spaced_along(points, segment, spacing):
     """Indices of ``points`` (K, 2) to draw as dots: in order along ``segment``'s direction, each at least
-    ``spacing`` pixels beyond the previous one kept (all of them for spacing <= 0)."""
+    ``spacing`` pixels beyond the previous one kept (all of them for spacing <= 0).
+
+    The greedy choice (the first point, then the first one at least ``spacing`` beyond it, and so on) is
+    made with arrays: with next[i] the first point at least ``spacing`` beyond point i (sorted along the
+    line), the kept points are 0, next[0], next[next[0]], ...; that chain is collected by pointer doubling
+    (log2 of its length steps of array indexing), not a Python loop over the points.
+    """
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     if spacing <= 0.0 or len(p) == 0:
         return np.arange(len(p))
@@ -719,37 +810,84 @@ def spaced_along(points, segment, spacing):
     if length < 1e-9:
         return np.arange(len(p))
     t = (p - (x1, y1)) @ (np.array([x2 - x1, y2 - y1]) / length)
-    keep, last = [], -np.inf
-    for k in np.argsort(t, kind="stable"):
-        if t[k] - last >= spacing * (1.0 - 1e-9):  # points exactly `spacing` apart are all kept
-            keep.append(k)
-            last = t[k]
-    return np.array(sorted(keep), dtype=int)
+    order = np.argsort(t, kind="stable")
+    ts = t[order]
+    n = len(ts)
+    # points exactly `spacing` apart are all kept
+    jump = np.append(np.searchsorted(ts, ts + spacing * (1.0 - 1e-9), side="left"), n)
+    jump = np.maximum(jump, np.arange(n + 1) + 1).clip(max=n)  # always forward (spacing > 0)
+    kept = np.zeros(n + 1, dtype=bool)
+    kept[0] = True
+    chain = np.array([0])
+    while True:
+        ahead = jump[chain]
+        if np.all(ahead == n):
+            break
+        kept[ahead] = True
+        chain = np.flatnonzero(kept[:n])
+        jump = jump[jump]
+    return np.sort(order[np.flatnonzero(kept[:n])])
 
 
-def _add_edge_points(out, marks, edge_points, preview, magnification, spacing, style):
+def edge_point_overlay(
+    marks,
+    edge_points,
+    preview=None,
+    magnification=RESIDUAL_MAGNIFICATION,
+    spacing=0.0,
+    style=Style(),
+    cache=None,
+):
+    """The snapped lines' edge points as an :class:`Overlay` of their own: per line one SegmentArray of
+    residual ticks (kind "edge_residual") and one DiscArray of dots ("edge_point"); see
+    :func:`build_overlay` for the arguments. ``cache`` (an :class:`OverlayCache`) keeps each line's arrays,
+    keyed by the line, its points' identity, the magnification and the spacing."""
+    out = Overlay()
+    if edge_points:
+        _add_edge_points(out, marks, edge_points, preview, magnification, spacing, style, cache)
+    return out
+
+
+def _add_edge_points(out, marks, edge_points, preview, magnification, spacing, style, cache=None):
     hidden = _dragged(preview)
     for s, j, points, residuals in edge_points:
         if not (0 <= s < len(marks.line_sets) and 0 <= j < len(marks.line_sets[s].lines)) or hidden == (s, j):
             continue  # a line being dragged no longer has these points
-        pts = np.asarray(points, dtype=float).reshape(-1, 2)
-        res = np.asarray(residuals, dtype=float).reshape(-1)
-        keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(res) if len(pts) == len(res) else None
-        if keep is None:
+        segment = marks.line(s, j)
+        key = (id(points), id(residuals), tuple(segment), magnification, spacing, style)
+        hit = cache.edges.get(key) if cache is not None else None
+        # the entry holds the points themselves, so that their id cannot be reused while it is kept
+        if hit is not None and hit[0] is points and hit[1] is residuals:
+            out.segments.extend(hit[2])
+            out.discs.extend(hit[3])
             continue
-        pts, res = pts[keep], res[keep]
-        feet, tips = residual_ticks(pts, res, marks.line(s, j), magnification)
-        # thousands of them: one array primitive per line and kind (ui.batching), not an object each
-        ticked = np.abs(tips - feet).sum(axis=1) > 1e-9 if len(feet) else np.zeros(0, dtype=bool)
-        if ticked.any():
-            out.segments.append(
-                SegmentArray(
-                    feet[ticked], tips[ticked], RESIDUAL_COLOR, style.residual_width, "edge_residual"
-                )
-            )
-        dots = pts[spaced_along(pts, marks.line(s, j), spacing)]
-        if len(dots):
-            out.discs.append(DiscArray(dots, style.edge_point_radius, EDGE_POINT_COLOR, "edge_point"))
+        ticks, dots = _line_edge_points(points, residuals, segment, magnification, spacing, style)
+        if cache is not None:
+            cache.put(cache.edges, key, (points, residuals, ticks, dots))
+        out.segments.extend(ticks)
+        out.discs.extend(dots)
+
+
+def _line_edge_points(points, residuals, segment, magnification, spacing, style):
+    """([tick SegmentArray], [dot DiscArray]) of one snapped line (empty lists where there is nothing)."""
+    ticks, discs = [], []
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    res = np.asarray(residuals, dtype=float).reshape(-1)
+    keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(res) if len(pts) == len(res) else None
+    if keep is None:
+        return ticks, discs
+    pts, res = pts[keep], res[keep]
+    feet, tips = residual_ticks(pts, res, segment, magnification)
+    # thousands of them: one array primitive per line and kind (ui.batching), not an object each
+    ticked = np.abs(tips - feet).sum(axis=1) > 1e-9 if len(feet) else np.zeros(0, dtype=bool)
+    if ticked.any():
+        ticks.append(
+            SegmentArray(feet[ticked], tips[ticked], RESIDUAL_COLOR, style.residual_width, "edge_residual")
+        )
+    dots = pts[spaced_along(pts, segment, spacing)]
+    if len(dots):
+        discs.append(DiscArray(dots, style.edge_point_radius, EDGE_POINT_COLOR, "edge_point"))
+    return ticks, discs
 
 
 def _dragged(preview):
@@ -758,7 +896,7 @@ def _dragged(preview):
     return preview.set_index, preview.line_index
 
 
-def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
+def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, cache=None):
     hidden = _dragged(preview)
     hover = preview.hover if preview is not None else None
     selected = preview.selected if preview is not None else None
@@ -774,64 +912,136 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None):
         entries.append((s, None, tuple(preview.line), axis))
 
     # extension lines first, so that they run under the marks
+    out.segments.extend(_line_extensions(entries, marks, result, rect, style, res_alpha, lens, cache))
+
+    marked = cache.marked if cache is not None else None
+    handles = []
+    for s, j, line, axis in entries:
+        is_active = s == marks.active_set
+        editing = j is None or hidden == (s, j)
+        excluded = j is not None and marks.line_sets[s].is_excluded(j)
+        hot_line = (
+            hover is not None and hover.kind == "LINE" and (hover.set_index, hover.line_index) == (s, j)
+        )
+        hot_end = None
+        if hover is not None and hover.kind == "ENDPOINT" and (hover.set_index, hover.line_index) == (s, j):
+            hot_end = hover.endpoint
+        key = (line, axis, is_active, editing, excluded, selected == (s, j), hot_line, hot_end)
+        prims = marked.get(key) if marked is not None else None
+        if prims is None:
+            prims = _marked_line(
+                line, axis, is_active, editing, excluded, selected == (s, j), hot_line, hot_end, style
+            )
+            if marked is not None:
+                cache.put(marked, key, prims)
+        out.segments.extend(prims[0])
+        handles.extend(prims[1])
+    out.discs.extend(handles)
+
+
+def _marked_line(line, axis, is_active, editing, excluded, selected, hot_line, hot_end, style):
+    """([selection halo,] the line) and its two handles: what one marked line draws of itself."""
+    x1, y1, x2, y2 = line
+    width = style.active_line_width if is_active else style.line_width
+    segments = []
+    if selected or editing:
+        segments.append(Segment((x1, y1), (x2, y2), (1.0, 1.0, 1.0, 0.8), width + 3.0, "selection"))
+    if hot_line:
+        width = style.hover_line_width
+    segments.append(
+        Segment(
+            (x1, y1),
+            (x2, y2),
+            axis_color(axis, EXCLUDED_ALPHA if excluded else 1.0),
+            width,
+            "preview" if editing else ("excluded_line" if excluded else "line"),
+        )
+    )
+    discs = []
+    for e, co in enumerate(((x1, y1), (x2, y2))):
+        hot = hot_end == e
+        discs.append(
+            Disc(
+                co,
+                style.handle_radius + (1.5 if hot else 0.0),
+                WHITE if hot else axis_color(axis),
+                "handle",
+                filled=hot,
+                ring_width=1.5,
+            )
+        )
+    return segments, discs
+
+
+def _line_extensions(entries, marks, result, rect, style, res_alpha, lens, cache):
+    """The extension primitives of the marked lines, in the order of ``entries``: Segments (pinhole), one
+    SegmentArray per line (its curve in a distorted photo). Each line's own are kept in ``cache`` keyed by
+    what they depend on, so that dragging one line computes only that line's; the lens curves of all the
+    lines not cached are computed at once (:func:`lens_curves`)."""
     vp_cache = {}
-    undistorted = None
-    if lens is not None and entries:
-        # all endpoints at once (None when one of them cannot be undistorted: then line by line)
-        undistorted = lens.undistort([p for _, _, line, _ in entries for p in (line[:2], line[2:])])
-    for index, (s_, j_, (x1, y1, x2, y2), axis) in enumerate(entries):
+    store = cache.extensions if cache is not None else None
+    per_line = []  # (key, primitives or None)
+    todo = []  # indices into per_line of lines to compute
+    for s_, j_, (x1, y1, x2, y2), axis in entries:
         if math.hypot(x2 - x1, y2 - y1) < 1e-9:
             continue
         if j_ is not None and s_ < len(marks.line_sets) and marks.line_sets[s_].is_excluded(j_):
             continue  # an excluded line points nowhere
-        key = axis.lower()
-        if key not in vp_cache:
-            vp_cache[key] = vanishing_point(result, key, marks.image_size) if result is not None else None
-        vp = vp_cache[key]
+        k = axis.lower()
+        if k not in vp_cache:
+            vp_cache[k] = vanishing_point(result, k, marks.image_size) if result is not None else None
+        vp = vp_cache[k]
         color = axis_color(axis, style.extension_alpha * (res_alpha if vp is not None else 1.0))
-        if lens is None:
-            seg = _extension(((x1, y1), (x2, y2)), vp, rect)
-        else:
-            ends = undistorted[2 * index : 2 * index + 2] if undistorted is not None else None
-            seg = _lens_extension(((x1, y1), (x2, y2)), vp, lens, rect, ends)
-        for part in seg:
-            out.segments.append(Segment(part[0], part[1], color, style.extension_width, "extension"))
-
-    for s, j, (x1, y1, x2, y2), axis in entries:
-        is_active = s == marks.active_set
-        width = style.active_line_width if is_active else style.line_width
-        editing = j is None or hidden == (s, j)
-        if selected == (s, j) or editing:
-            out.segments.append(Segment((x1, y1), (x2, y2), (1.0, 1.0, 1.0, 0.8), width + 3.0, "selection"))
-        if hover is not None and hover.kind == "LINE" and (hover.set_index, hover.line_index) == (s, j):
-            width = style.hover_line_width
-        excluded = j is not None and marks.line_sets[s].is_excluded(j)
-        out.segments.append(
-            Segment(
-                (x1, y1),
-                (x2, y2),
-                axis_color(axis, EXCLUDED_ALPHA if excluded else 1.0),
-                width,
-                "preview" if editing else ("excluded_line" if excluded else "line"),
+        key = ((x1, y1, x2, y2), vp, lens, rect, color, style.extension_width)
+        prims = store.get(key) if store is not None else None
+        if prims is None:
+            todo.append(len(per_line))
+        per_line.append((key, prims))
+    if todo and lens is None:
+        for i in todo:
+            (x1, y1, x2, y2), vp, _, _, color, width = per_line[i][0]
+            parts = _extension(((x1, y1), (x2, y2)), vp, rect)
+            per_line[i] = (per_line[i][0], [Segment(q[0], q[1], color, width, "extension") for q in parts])
+    elif todo:
+        # all endpoints at once (None when one of them cannot be undistorted: then line by line)
+        ends = [per_line[i][0][0] for i in todo]
+        undistorted = lens.undistort([p for line in ends for p in (line[:2], line[2:])])
+        starts, stops, owner = [], [], []
+        for n, i in enumerate(todo):
+            (x1, y1, x2, y2), vp = per_line[i][0][0], per_line[i][0][1]
+            u = (
+                undistorted[2 * n : 2 * n + 2]
+                if undistorted is not None
+                else lens.undistort([(x1, y1), (x2, y2)])
             )
-        )
-    for s, j, (x1, y1, x2, y2), axis in entries:
-        for e, co in enumerate(((x1, y1), (x2, y2))):
-            hot = (
-                hover is not None
-                and hover.kind == "ENDPOINT"
-                and (hover.set_index, hover.line_index, hover.endpoint) == (s, j, e)
+            if u is None:
+                continue
+            p, q = (float(u[0, 0]), float(u[0, 1])), (float(u[1, 0]), float(u[1, 1]))
+            if math.hypot(q[0] - p[0], q[1] - p[1]) < 1e-9:
+                continue
+            for part in _extension((p, q), vp, lens.bounds()):
+                starts.append(part[0])
+                stops.append(part[1])
+                owner.append(i)
+        curves = lens_curves(starts, stops, lens, rect) if starts else []
+        pieces = {i: [] for i in todo}
+        for i, curve in zip(owner, curves, strict=True):
+            pieces[i].append(curve)
+        for i in todo:
+            key = per_line[i][0]
+            a = [c[0] for c in pieces[i] if len(c[0])]
+            b = [c[1] for c in pieces[i] if len(c[1])]
+            prims = (
+                [SegmentArray(np.concatenate(a), np.concatenate(b), key[4], key[5], "extension")] if a else []
             )
-            out.discs.append(
-                Disc(
-                    co,
-                    style.handle_radius + (1.5 if hot else 0.0),
-                    WHITE if hot else axis_color(axis),
-                    "handle",
-                    filled=hot,
-                    ring_width=1.5,
-                )
-            )
+            per_line[i] = (key, prims)
+    out = []
+    computed = set(todo)
+    for i, (key, prims) in enumerate(per_line):
+        if store is not None and i in computed:
+            cache.put(store, key, prims)
+        out.extend(prims)
+    return out
 
 
 def _extension(segment, vp, rect):
@@ -1046,14 +1256,19 @@ def _add_solution(out, marks, result, rect, style, alpha, lens=None):
 def _add_lens_horizon(out, horizon, lens, rect, size, style, alpha):
     """The horizon's curve in a distorted photo, labelled at its leftmost point on the image."""
     part = clip_line(horizon[0], horizon[1], lens.bounds())
-    pieces = [] if part is None else lens_curve(part[0], part[1], lens, rect)
-    if not pieces:
+    pieces = [] if part is None else _pieces(part, lens, rect)
+    if not len(pieces):
         return
-    for a, b in pieces:
-        out.segments.append(Segment(a, b, _fade(HORIZON_COLOR, 0.8 * alpha), style.board_width, "horizon"))
+    _emit(out, pieces, _fade(HORIZON_COLOR, 0.8 * alpha), style.board_width, "horizon")
+    pts = np.concatenate(pieces)
     img = (0.0, 0.0, float(size[0]), float(size[1]))
-    on_image = [p for piece in pieces for p in piece if inside(p, img)]
-    anchor = min(on_image, key=lambda p: p[0]) if on_image else pieces[0][0]
+    on = (pts[:, 0] >= img[0]) & (pts[:, 0] <= img[2]) & (pts[:, 1] >= img[1]) & (pts[:, 1] <= img[3])
+    if on.any():
+        # the leftmost point on the image (the first of equals, in the order a0 .. aM, b0 .. bM)
+        candidates = pts[on]
+        anchor = tuple(candidates[int(np.argmin(candidates[:, 0]))].tolist())
+    else:
+        anchor = tuple(pieces[0][0].tolist())
     out.labels.append(
         Label(anchor, "horizon", _fade(HORIZON_COLOR, alpha), "horizon_label", (6.0, 6.0), style.label_size)
     )
@@ -1076,8 +1291,8 @@ def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
         pts = np.array([[gx * s, gy * s, 0.0] for gx, gy in GRID_SCENE])
         for triples in (GRID_ROWS, GRID_COLUMNS):
             for a, _, b in triples:
-                for seg in _pieces(project_segment(pts[a], pts[b], rot, h, f, pp, near), lens, rect):
-                    out.segments.append(Segment(seg[0], seg[1], board, style.board_width, "board"))
+                pieces = _pieces(project_segment(pts[a], pts[b], rot, h, f, pp, near), lens, rect)
+                _emit(out, pieces, board, style.board_width, "board")
         length = s
     else:
         # the core's axis length (scene units), else a round length that projects to about a quarter of the
@@ -1091,19 +1306,14 @@ def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
             t = k * length / 2.0
             for a, b in (((t, 0.0, 0.0), (t, length, 0.0)), ((0.0, t, 0.0), (length, t, 0.0))):
                 square = project_segment(np.array(a), np.array(b), rot, h, f, pp, near)
-                for seg in _pieces(square, lens, rect):
-                    out.segments.append(Segment(seg[0], seg[1], _fade(board, 0.7), 1.0, "board"))
+                _emit(out, _pieces(square, lens, rect), _fade(board, 0.7), 1.0, "board")
     origin = np.zeros(3)
     for axis, tip in (("X", (length, 0, 0)), ("Y", (0, length, 0)), ("Z", (0, 0, length))):
         pieces = _pieces(project_segment(origin, np.array(tip, float), rot, h, f, pp, near), lens, rect)
-        if not pieces:
+        if not len(pieces):
             continue
-        for seg in pieces:
-            out.segments.append(
-                Segment(seg[0], seg[1], _fade(SHADOW, alpha), style.axis_width + 2.0, "axis_shadow")
-            )
-        for seg in pieces:
-            out.segments.append(Segment(seg[0], seg[1], axis_color(axis, alpha), style.axis_width, "axis"))
+        _emit(out, pieces, _fade(SHADOW, alpha), style.axis_width + 2.0, "axis_shadow")
+        _emit(out, pieces, axis_color(axis, alpha), style.axis_width, "axis")
         if marks.mode == "GRID" and axis != "Z":
             continue  # X and Y end on P4 and P2, which are labelled already
         # the label continues the axis beyond its tip (screen offset: +y is up, image y runs down)
@@ -1119,3 +1329,34 @@ def _add_reprojection(out, marks, result, rect, style, alpha, lens=None):
             out.discs.append(
                 Disc((float(arr[0]), float(arr[1])), 3.5, board, "board_point", filled=False, ring_width=1.5)
             )
+
+
+# --- what the draw callback rebuilds when the view changes -----------------------------------------------
+
+DOT_SPACING_PX = 3.0  # the least screen distance between two drawn edge-point dots
+
+
+def view_extent(image_size, visible):
+    """The clip rectangle of the overlay for the visible part ``visible`` (xmin, ymin, xmax, ymax) of the
+    image, in pixels: :func:`default_extent` (the image grown by its size) while that covers the view, else
+    the image grown by 3, 7, 15, ... times its size, the first that does. In steps, so that a pan or zoom
+    within one step keeps every clipped line as it was (the draw callback keeps them)."""
+    margin = 1.0
+    while margin < 1e6:
+        rect = default_extent(image_size, margin)
+        if rect[0] <= visible[0] and rect[1] <= visible[1] and rect[2] >= visible[2] and rect[3] >= visible[3]:
+            return rect
+        margin = 2.0 * margin + 1.0
+    return union_extent(default_extent(image_size, margin), visible)
+
+
+def dot_spacing(pixel_size, ui_scale=1.0, least_px=DOT_SPACING_PX):
+    """The edge-point dot spacing in image pixels at ``pixel_size`` image pixels per screen pixel: at least
+    ``least_px`` screen pixels (a dot per edge point would be a solid line at a low zoom), rounded up to a
+    power of sqrt(2) image pixels, so that the dots (and the draw callback's cache of them) change only at
+    every 1.41 x step of a zoom; between 3 and 4.3 screen pixels."""
+    need = float(least_px) * float(ui_scale) * float(pixel_size)
+    if not need > 0 or not math.isfinite(need):
+        return 0.0
+    step = math.ceil(2.0 * math.log2(need) - 1e-9)
+    return 2.0 ** (step / 2.0)
