@@ -89,20 +89,30 @@ def view(scale, pan=(0.0, 0.0)):
 
 
 CACHE = ov.OverlayCache()
+EDGE_LAYER = {}
 
 
 def build_and_pack(marks, result, preview, affine, extent, spacing, edge_points):
-    """What the draw callback does for a frame built again: the overlay without the edge points, the edge
-    points' own overlay (blender/overlay.py draws them as a layer of their own), both packed."""
+    """What the draw callback does for a frame built again: the overlay without the edge points, packed;
+    the edge points' own layer (blender/overlay.py draws them apart) built and packed only when they,
+    the dragged line, the other snapped lines, the view or the dot spacing changed."""
     overlay = ov.build_overlay(marks, result, preview, extent=extent, cache=CACHE)
-    edges = ov.edge_point_overlay(
-        marks, edge_points, preview, ov.RESIDUAL_MAGNIFICATION, spacing, cache=CACHE
-    )
-    return overlay, pack_overlay(overlay, affine), pack_overlay(edges, affine)
+    packed = pack_overlay(overlay, affine)
+    hidden = (preview.set_index, preview.line_index) if preview is not None and preview.drag else None
+    # the dragged line's own points are hidden: its moving end does not change the layer
+    snapped = tuple(marks.line(s, j) for s, j, _, _ in edge_points or () if (s, j) != hidden)
+    key = (id(edge_points), hidden, snapped, affine, spacing)
+    if EDGE_LAYER.get("key") != key:
+        edges = ov.edge_point_overlay(
+            marks, edge_points, preview, ov.RESIDUAL_MAGNIFICATION, spacing, cache=CACHE
+        )
+        EDGE_LAYER.update(key=key, packed=pack_overlay(edges, affine), points=edge_points)
+    return overlay, packed, EDGE_LAYER["packed"]
 
 
 def _clear_caches():
     CACHE.clear()
+    EDGE_LAYER.clear()
 
 
 def time_case(marks, result, edge_points, repeat):

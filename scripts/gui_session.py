@@ -46,6 +46,7 @@ def parse_args():
     ap.add_argument("--zip", default="")
     ap.add_argument("--sample", default="opencv_chessboard/left11")
     ap.add_argument("--images", default="", help="screenshots mode: write overlay.png and panel.png here")
+    ap.add_argument("--bench-json", default="", help="bench mode: also write the timings to this JSON file")
     ap.add_argument(
         "--panel-scroll",
         type=int,
@@ -802,20 +803,56 @@ def _synthetic_marks(image, per_set, snapped, rng):
                 snap.is_snapped = True
 
 
-def _timed_glide(editor, pointer, overlay, a, b, steps):
-    """Move the pointer from a to b in ``steps`` hops (the loupe follows); the draw callback's times and
-    how many frames were built and drawn from the cache."""
+def _timed(overlay):
+    """Empty the draw callback's timing lists and counters (before a timed stretch)."""
     del overlay.timings[:]
     del overlay.gl_timings[:]
+    del overlay.build_timings[:]
     overlay.frame_counts.update(built=0, reused=0)
-    yield from pointer.glide(a, b, steps=steps)
-    yield 0.3
+
+
+def _timed_result(overlay):
+    """(callback times, counts) of the frames drawn since _timed: how many were built and drawn from the
+    cache, the callback's time without its batch.draw calls (software GL rasterises inside them), and the
+    parts of the frames built (build_overlay, pack, gpu batches) by layer."""
     counts = dict(overlay.frame_counts)
-    # the callback's time without its batch.draw calls (software GL rasterises inside them)
     counts["without_batch_draw"] = _stats(
         [t - g for t, g in zip(overlay.timings, overlay.gl_timings, strict=False)]
     )
+    parts = {}
+    for layer, built, packed, batched in overlay.build_timings:
+        entry = parts.setdefault(layer, {"build": [], "pack": [], "gpu_batches": []})
+        entry["build"].append(built)
+        entry["pack"].append(packed)
+        entry["gpu_batches"].append(batched)
+    counts["built_parts"] = {
+        layer: {name: _stats(values) for name, values in entry.items()} for layer, entry in parts.items()
+    }
     return list(overlay.timings), counts
+
+
+def _timed_glide(editor, pointer, overlay, a, b, steps):
+    """Move the pointer from a to b in ``steps`` hops (the loupe follows); the draw callback's times and
+    how many frames were built and drawn from the cache."""
+    _timed(overlay)
+    yield from pointer.glide(a, b, steps=steps)
+    yield 0.3
+    return _timed_result(overlay)
+
+
+def _timed_view_steps(editor, overlay, steps):
+    """Pan and zoom the view a little at every step, the pointer still: every frame has a new view."""
+    _timed(overlay)
+    for k in range(steps):
+        with editor.override():
+            if k % 2:
+                bpy.ops.image.view_pan(offset=(3.0, 2.0))
+            else:
+                bpy.ops.image.view_zoom(factor=1.02 if k % 4 == 0 else 1.0 / 1.02)
+        editor.redraw()
+        yield 0.05
+    yield 0.3
+    return _timed_result(overlay)
 
 
 def _stats(times):
@@ -835,7 +872,10 @@ def _stats(times):
 def gui_bench():
     """The draw callback's Python time in the real GUI: 30 snapped lines with edge points shown and a lens,
     and 300 lines; while the pointer moves over the image with the tool and the loupe (cached frames),
-    and with every frame built again (the cache emptied before each redraw: what a drag or a zoom costs)."""
+    while it drags a line's end (the marks change at every frame), while the view pans and zooms, and
+    with every frame built from nothing (all caches emptied before each redraw: a new result)."""
+    import subprocess as sp
+
     import numpy as np
 
     tool, overlay, image, editor = yield from open_board("gui_bench", show_sidebar=False)
@@ -843,6 +883,12 @@ def gui_bench():
     rng = np.random.default_rng(11)
     REPORT["bench"] = {}
     cases = (("30 snapped lines, edge points, lens", 10, True, -0.05), ("300 lines", 100, False, 0.0))
+    commit = sp.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    REPORT["bench_meta"] = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "commit": commit.stdout.strip(),
+        "load_average": list(os.getloadavg()),
+    }
     for name, per_set, snapped, k1 in cases:
         settings = image.kanatani
         settings.live_solve = False
@@ -851,16 +897,38 @@ def gui_bench():
         image.kanatani_snap.show_edge_points = snapped
         with editor.override():
             bpy.ops.kanatani.solve(image_name=image.name)
+            bpy.ops.image.view_all(fit_view=True)
         editor.redraw()
         yield 0.5
         (sa, _), (sb, _) = editor.screen_of(200.0, 200.0), editor.screen_of(1100.0, 800.0)
         yield from pointer.move(sa)
         cached, counts_moving = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
         batches = [entry[1].batch_count for entry in overlay._frames.values()]
+        batches += [entry[1].batch_count for entry in overlay._edge_frames.values()]
 
-        # every frame built again: empty the frame cache before each redraw
+        # a drag of a line's end: press on the handle, glide, then Esc (the line stays as it was)
+        line = settings.line_sets[1].lines[0]
+        (ha, _) = editor.screen_of(*line.p2)
+        hb = (ha[0] + 90, ha[1] - 60)
+        yield from pointer.move(ha)
+        yield from pointer.press()
+        dragged, counts_drag = yield from _timed_glide(editor, pointer, overlay, ha, hb, 60)
+        yield from pointer.key("Escape", lambda: not tool.session.tool.dragging)
+        yield from xdotool("xdotool mouseup 1")
+        yield 0.3
+        yield from pointer.move(sa)
+
+        viewed, counts_view = yield from _timed_view_steps(editor, overlay, 40)
+        with editor.override():
+            bpy.ops.image.view_all(fit_view=True)
+        editor.redraw()
+        yield 0.3
+
+        # every frame built from nothing: empty the frame caches and the overlay's cache before each redraw
         def clearing():
             overlay._frames.clear()
+            overlay._edge_frames.clear()
+            overlay._cache.clear()
             return 0.0 if clearing.on else None
 
         clearing.on = True
@@ -875,6 +943,10 @@ def gui_bench():
         REPORT["bench"][name] = {
             "moving": _stats(cached),
             "moving_frames": counts_moving,
+            "drag": _stats(dragged),
+            "drag_frames": counts_drag,
+            "view": _stats(viewed),
+            "view_frames": counts_view,
             "rebuilt": _stats(rebuilt),
             "rebuilt_frames": counts_rebuilt,
             "before": _stats(legacy),
@@ -884,8 +956,16 @@ def gui_bench():
             "solved": bool(settings.result_json),
             "error": settings.error,
         }
-        check(f"bench: {name} measured", bool(cached) and bool(rebuilt), **REPORT["bench"][name])
+        check(
+            f"bench: {name} measured",
+            bool(cached) and bool(rebuilt) and bool(dragged) and bool(viewed),
+            **REPORT["bench"][name],
+        )
+    check("the pointer steps were confirmed", not pointer.stalls, stalls=pointer.stalls)
     check("the overlay drew without errors", overlay.draw_errors == [], errors=list(overlay.draw_errors))
+    if ARGS.bench_json:
+        with open(ARGS.bench_json, "w", encoding="utf-8") as fh:
+            json.dump({"meta": REPORT["bench_meta"], "scenes": REPORT["bench"]}, fh, indent=1)
     REPORT["done"] = True
 
 

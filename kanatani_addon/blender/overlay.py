@@ -16,12 +16,14 @@ import bpy
 from ..ui.batching import pack_overlay
 from ..ui.overlay import (
     GRID_COLOR,
+    OverlayCache,
     build_overlay,
-    default_extent,
+    dot_spacing,
+    edge_point_overlay,
     expand,
     hover_overlay,
     target_label,
-    union_extent,
+    view_extent,
 )
 from ..ui.overlay import rejected_segments as ui_rejected_segments
 from ..ui.snap_precision import loupe_magnification
@@ -167,11 +169,14 @@ class Frame:
     def __init__(self, overlay, affine, ui_scale):
         from gpu_extras.batch import batch_for_shader
 
+        started = time.perf_counter()
         packed = pack_overlay(overlay, affine, ui_scale)
+        packed_at = time.perf_counter()
         self.overlay = overlay
         self.labels = packed.labels
         self.batch_count = packed.batch_count
         self.batches = []
+        self.line_count = len(packed.lines)
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
         for width, pos, col in packed.lines:
@@ -187,12 +192,18 @@ class Frame:
             self.batches.append(
                 ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
             )
+        self.times = (packed_at - started, time.perf_counter() - packed_at)  # pack, gpu batches (s)
 
-    def draw(self, viewport):
+    def draw(self, viewport, lines=True, discs=True, labels=True):
+        """Draw the segments (``lines``), then the discs and rings (``discs``), then the ``labels``: the
+        draw callback puts the edge points' layer between the marks' segments and their handles."""
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
         started = time.perf_counter()
-        for kind, width, batch in self.batches:
+        chosen = self.batches[: self.line_count] if lines else []
+        if discs:
+            chosen = chosen + self.batches[self.line_count :]
+        for kind, width, batch in chosen:
             if kind == "LINES":
                 line_shader.bind()
                 line_shader.uniform_float("viewportSize", viewport)
@@ -203,12 +214,18 @@ class Frame:
                 batch.draw(tri_shader)
         # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
         _gl_time[0] += time.perf_counter() - started
-        for x, y, text, size, color in self.labels:
+        for x, y, text, size, color in self.labels if labels else ():
             _draw_text(text, x, y, size, color)
 
 
-# The last frame drawn per Image Editor area: {area pointer: (key, Frame)}.
+# The last frame drawn per Image Editor area: {area pointer: (key, Frame, what the key's ids refer to)}, and
+# the last layer of edge points: {area pointer: (key, Frame, edge points)}.
 _frames = {}
+_edge_frames = {}
+# What build_overlay keeps between frames (each line's geometry, the result's): a drag rebuilds one line.
+_cache = OverlayCache()
+# Of each frame built: (build_overlay s, pack s, gpu batches s) of the marks and of the edge points' layer.
+build_timings = []
 # Python time of the last draw callbacks, seconds, and how many frames were built or drawn again from the
 # cache (bench/overlay_timing.md reads them in the real GUI).
 timings = []
@@ -343,11 +360,69 @@ def _draw_hud(context, overlay, hint, ui_scale, message=""):
         _draw_text(text, cx - 7 * ui_scale, cy - 4 * ui_scale, 10 * ui_scale, color, shadow=False)
 
 
+# The loupe's image pixels: texelFetch of the pixel under each fragment (nearest, not interpolated: the user
+# places an end on a pixel's edge or centre), then scene linear to sRGB as the Image Editor shows it.
+_LOUPE_VERTEX = """
+void main()
+{
+  uv = texCoord;
+  gl_Position = ModelViewProjectionMatrix * vec4(pos, 0.0, 1.0);
+}
+"""
+_LOUPE_FRAGMENT = """
+void main()
+{
+  ivec2 size = textureSize(image, 0);
+  ivec2 texel = clamp(ivec2(floor(uv * vec2(size))), ivec2(0), size - ivec2(1));
+  vec3 c = max(texelFetch(image, texel, 0).rgb, vec3(0.0));
+  vec3 low = vec3(lessThanEqual(c, vec3(0.0031308)));
+  vec3 srgb = mix(1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, 12.92 * c, low);
+  fragColor = vec4(srgb, 1.0);
+}
+"""
+
+
+def _pixel_shader():
+    """The loupe's nearest-pixel image shader (None where it cannot be made: then the builtin IMAGE shader,
+    which interpolates)."""
+    if "kanatani_loupe" in _shaders:
+        return _shaders["kanatani_loupe"]
+    shader = None
+    try:
+        import gpu
+
+        iface = gpu.types.GPUStageInterfaceInfo("kanatani_loupe_iface")
+        iface.smooth("VEC2", "uv")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("MAT4", "ModelViewProjectionMatrix")
+        info.sampler(0, "FLOAT_2D", "image")
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_in(1, "VEC2", "texCoord")
+        info.vertex_out(iface)
+        info.fragment_out(0, "VEC4", "fragColor")
+        info.vertex_source(_LOUPE_VERTEX)
+        info.fragment_source(_LOUPE_FRAGMENT)
+        shader = gpu.shader.create_from_info(info)
+    except Exception as err:  # noqa: BLE001 - any failure of a custom shader: fall back to the builtin one
+        if len(draw_errors) < 20:
+            draw_errors.append(f"the loupe's pixel shader: {type(err).__name__}: {err}")
+        shader = None
+    _shaders["kanatani_loupe"] = shader
+    return shader
+
+
 def _draw_loupe(context, image, overlay, transform, options, ui_scale):
-    """A magnified view of the image around the tool's cursor, with the marks and a crosshair."""
+    """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
+
+    Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), the marks near the
+    cursor in as many batches as they have line widths (ui.loupe), all of it clipped to the loupe's square
+    by the scissor test, whose rectangle is in the region's own pixels (the Image Editor's main region draws
+    into its own framebuffer).
+    """
     import gpu
     from gpu_extras.batch import batch_for_shader
 
+    from ..ui.loupe import loupe_lines
     from .tool import session
 
     cursor = overlay.cursor
@@ -383,52 +458,47 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     # the part of the image inside the loupe, drawn as one textured quad
     ix0, ix1 = max(cursor[0] - half, 0.0), min(cursor[0] + half, float(width))
     iy0, iy1 = max(cursor[1] - half, 0.0), min(cursor[1] + half, float(height))
-    if ix0 < ix1 and iy0 < iy1:
-        try:
-            texture = gpu.texture.from_image(image)
-        except (RuntimeError, ValueError):
-            texture = None
-        if texture is not None:
-            shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
-            (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
-            u0, u1 = ix0 / width, ix1 / width
-            v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
-            batch = batch_for_shader(
-                shader,
-                "TRIS",
-                {
-                    "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
-                    "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)],
-                },
-            )
-            shader.bind()
-            shader.uniform_sampler("image", texture)
-            batch.draw(shader)
     gpu.state.scissor_test_set(True)
-    gpu.state.scissor_set(int(region.x + x), int(region.y + y), int(size), int(size))
+    gpu.state.scissor_set(int(x), int(y), int(math.ceil(size)), int(math.ceil(size)))
     try:
+        if ix0 < ix1 and iy0 < iy1:
+            try:
+                texture = gpu.texture.from_image(image)
+            except (RuntimeError, ValueError):
+                texture = None
+            shader = _pixel_shader() if texture is not None else None
+            if shader is None and texture is not None:
+                shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
+            if texture is not None:
+                (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
+                u0, u1 = ix0 / width, ix1 / width
+                v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
+                batch = batch_for_shader(
+                    shader,
+                    "TRIS",
+                    {
+                        "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
+                        "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)],
+                    },
+                )
+                shader.bind()
+                shader.uniform_sampler("image", texture)
+                batch.draw(shader)
         # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
-        near = half * 1.5
-        for seg in overlay.segments:
-            if seg.kind in _LOUPE_SEGMENTS and _near_segment(seg, cursor, near):
-                _draw_lines(
-                    [to_loupe(*seg.p1), to_loupe(*seg.p2)],
-                    seg.color,
-                    max(1.0, seg.width * 0.75) * ui_scale,
-                    viewport,
-                )
-        for disc in overlay.discs:
-            if (
-                disc.kind in _LOUPE_DISCS
-                and abs(disc.center[0] - cursor[0]) < near
-                and abs(disc.center[1] - cursor[1]) < near
-            ):
-                _draw_lines(
-                    _ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
-                    disc.color,
-                    1.0 * ui_scale,
-                    viewport,
-                )
+        lines, handles = loupe_lines(overlay, cursor, (cx, cy), zoom, half * 1.5)
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        for line_width, pos, col in lines:
+            batch = batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col})
+            line_shader.bind()
+            line_shader.uniform_float("viewportSize", viewport)
+            line_shader.uniform_float("lineWidth", float(line_width) * ui_scale)
+            batch.draw(line_shader)
+        radius = 2.0 * zoom if zoom < 4 else 6.0 * ui_scale
+        for centers, color in handles:
+            rings = []
+            for c in centers.tolist():
+                rings += _ring_lines(c, radius)
+            _draw_lines(rings, color, 1.0 * ui_scale, viewport)
     finally:
         gpu.state.scissor_test_set(False)
     arm, hole = 14.0 * ui_scale, 3.0 * ui_scale
@@ -465,15 +535,6 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
 
 
 _EDGE = 6
-_LOUPE_SEGMENTS = ("line", "preview", "grid_line", "reference_line", "selection", "excluded_line", "flagged")
-_LOUPE_DISCS = ("handle", "grid_point", "reference")
-
-
-def _near_segment(seg, cursor, reach):
-    """True when the segment's bounding box comes within ``reach`` image pixels of the cursor."""
-    (x1, y1), (x2, y2) = seg.p1, seg.p2
-    cx, cy = cursor
-    return min(x1, x2) - reach < cx < max(x1, x2) + reach and min(y1, y2) - reach < cy < max(y1, y2) + reach
 
 
 def _stored_result(image):
@@ -537,10 +598,10 @@ def _draw(context):
         return
     transform = ViewTransform(region.view2d, (width, height))
     visible = (*transform.to_image(0.0, region.height), *transform.to_image(region.width, 0.0))
-    extent = union_extent(default_extent((width, height)), visible)
+    # in steps of the view: a pan or zoom within one keeps the clipped lines and the dots (OverlayCache)
+    extent = view_extent((width, height), visible)
     edge_points, magnification = shown_edge_points(image, context)
     ui_scale = context.preferences.system.ui_scale
-    # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
     # Everything but the cursor decides what is drawn; the cursor's own marks (the cross, the set's name,
     # the loupe) are drawn apart, so that moving the mouse redraws a cached frame.
     # The hover highlight is drawn on top of the cached frame (hover_overlay): gliding over many lines
@@ -550,7 +611,11 @@ def _draw(context):
     )
     if preview is not None and preview.drag is not None:
         still = replace(preview, cursor=None)
-    spacing = 3.0 * ui_scale * transform.pixel_size
+    # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
+    spacing = dot_spacing(transform.pixel_size, ui_scale)
+    if legacy_drawing:
+        _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
+        return
     key = (
         id(marks),
         image.kanatani.result_json,
@@ -559,44 +624,37 @@ def _draw(context):
         transform.affine,
         extent,
         ui_scale,
-        id(edge_points),
-        magnification,
-        spacing,
         rejected_key(image),
     )
     slot = context.area.as_pointer()
     cached = _frames.get(slot)
-    if legacy_drawing:
-        _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
-        return
     if cached is None or cached[0] != key:
-        overlay = build_overlay(
-            marks,
-            result,
-            still,
-            extent=extent,
-            result_stale=stale,
-            edge_points=edge_points,
-            residual_magnification=magnification,
-            edge_point_spacing=spacing,
-        )
+        started = time.perf_counter()
+        overlay = build_overlay(marks, result, still, extent=extent, result_stale=stale, cache=_cache)
         rejected = rejected_segments(image)  # the line detection's, on request: beneath the marks
         if rejected is not None:
             overlay.segments[:0] = ui_rejected_segments(rejected, extent)
+        built = time.perf_counter() - started
         if len(_frames) > 8:
             _frames.clear()
-        # the entry holds the marks and edge points whose ids are in the key, so no other object gets them
-        cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), (marks, edge_points))
+        # the entry holds the marks whose id is in the key, so that no other object gets it
+        cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), marks)
         frame_counts["built"] += 1
+        _record_build("marks", built, cached[1])
     else:
         frame_counts["reused"] += 1
     frame = cached[1]
+    edges = _edge_layer(slot, marks, edge_points, still, magnification, spacing, transform, ui_scale)
     overlay = frame.overlay
     overlay.cursor = preview.cursor if preview is not None else None
     viewport = (region.width, region.height)
     gpu.state.blend_set("ALPHA")
     try:
-        frame.draw(viewport)
+        # the marks' segments, the edge points' ticks and dots over them, the handles and labels on top
+        frame.draw(viewport, discs=False, labels=False)
+        if edges is not None:
+            edges.draw(viewport)
+        frame.draw(viewport, lines=False)
         if preview is not None and preview.drag is None and preview.hover is not None:
             Frame(hover_overlay(marks, preview.hover), transform.affine, ui_scale).draw(viewport)
         label = target_label(marks, preview) if active else None
@@ -626,6 +684,40 @@ def _draw(context):
                 _draw_loupe(context, image, overlay, transform, options, ui_scale)
     finally:
         gpu.state.blend_set("NONE")
+
+
+def _record_build(layer, built, frame):
+    build_timings.append((layer, built, *frame.times))
+    if len(build_timings) > _TIMINGS_KEPT:
+        del build_timings[: len(build_timings) - _TIMINGS_KEPT]
+
+
+def _edge_layer(slot, marks, edge_points, preview, magnification, spacing, transform, ui_scale):
+    """The Frame of the snapped lines' edge points (ticks and dots), or None when none are shown: kept
+    while the points, the view and the other snapped lines stay as they are, so that a drag of a line end
+    (whose own points are hidden) does not pack thousands of dots again."""
+    if not edge_points:
+        _edge_frames.pop(slot, None)
+        return None
+    dragging = preview is not None and preview.drag in ("ENDPOINT", "LINE")
+    hidden = (preview.set_index, preview.line_index) if dragging else None
+    snapped = tuple(
+        marks.line(s, j)
+        for s, j, _, _ in edge_points
+        if (s, j) != hidden and s < len(marks.line_sets) and j < len(marks.line_sets[s].lines)
+    )
+    key = (id(edge_points), hidden, snapped, transform.affine, magnification, spacing, ui_scale)
+    cached = _edge_frames.get(slot)
+    if cached is None or cached[0] != key:
+        started = time.perf_counter()
+        overlay = edge_point_overlay(marks, edge_points, preview, magnification, spacing, cache=_cache)
+        built = time.perf_counter() - started
+        if len(_edge_frames) > 8:
+            _edge_frames.clear()
+        # the entry holds the edge points whose id is in the key
+        cached = _edge_frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), edge_points)
+        _record_build("edge points", built, cached[1])
+    return cached[1]
 
 
 _marks_cache = {}
@@ -721,5 +813,7 @@ def unregister():
         _handle = None
     _shaders.clear()
     _frames.clear()
+    _edge_frames.clear()
+    _cache.clear()
     _marks_cache.clear()
     _result_cache.update(text=None, result=None)

@@ -84,9 +84,11 @@ _CIRCLES = {}
 
 
 def _circle(sides):
+    """(unit circle (sides, 2), the same rolled by one) of a polygon of ``sides``, made once."""
     c = _CIRCLES.get(sides)
     if c is None:
-        c = _CIRCLES[sides] = _unit_circle(sides)
+        ring = _unit_circle(sides)
+        c = _CIRCLES[sides] = (ring, np.roll(ring, -1, axis=0))
     return c
 
 
@@ -106,10 +108,15 @@ class _Groups:
         self.pos[key].append(pos)
         self.col[key].append((color, count))
 
-    def arrays(self, key):
+    def arrays(self, key, affine=None):
         """(pos, colour) float32 arrays of a key; a chunk's colour is one RGBA for all of its vertices or
-        an array with one RGBA per vertex."""
-        pos = np.concatenate(self.pos[key]).astype(np.float32, copy=False)
+        an array with one RGBA per vertex. With ``affine`` the chunks hold image pixels, mapped here all at
+        once."""
+        chunks = self.pos[key]
+        pos = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        if affine is not None:
+            pos = _map(pos, affine)
+        pos = pos.astype(np.float32, copy=False)
         col = np.empty((len(pos), 4), dtype=np.float32)
         start = 0
         for color, count in self.col[key]:
@@ -129,11 +136,7 @@ def _map(points, affine):
 
 def _segment_points(segments):
     """Interleaved endpoints (2N, 2) of Segment objects."""
-    flat = []
-    for s in segments:
-        flat.append(s.p1)
-        flat.append(s.p2)
-    return np.asarray(flat, dtype=float).reshape(-1, 2)
+    return np.array([(*s.p1, *s.p2) for s in segments], dtype=float).reshape(-1, 2)
 
 
 def pack_overlay(overlay, affine, ui_scale=1.0):
@@ -144,10 +147,11 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
     lines = _Groups()
     run_key, run = None, []
 
+    # segment chunks hold image pixels; each key's are mapped by the affine map at once (arrays())
     def flush():
         if not run:
             return
-        pos = _map(_segment_points(run), affine)
+        pos = _segment_points(run)
         # one chunk per run of one colour keeps the colour fill cheap
         start = 0
         for color, n in _colour_runs(run):
@@ -165,7 +169,7 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
                 pts = np.empty((2 * len(p1), 2))
                 pts[0::2] = p1
                 pts[1::2] = p2
-                lines.add(key, _map(pts, affine), seg.color, len(pts))
+                lines.add(key, pts, seg.color, len(pts))
             run_key = None
             continue
         if key != run_key:
@@ -182,25 +186,25 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
         radius *= ui_scale
         if filled:
             sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
-            ring = radius * _circle(sides)
+            ring, rolled = _circle(sides)
             # a fan of `sides` triangles per disc: (centre, ring k, ring k + 1)
             tri = np.empty((len(centers), sides, 3, 2))
             tri[:, :, 0] = centers[:, None, :]
-            tri[:, :, 1] = centers[:, None, :] + ring[None, :, :]
-            tri[:, :, 2] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
+            tri[:, :, 1] = centers[:, None, :] + radius * ring[None, :, :]
+            tri[:, :, 2] = centers[:, None, :] + radius * rolled[None, :, :]
             per_disc, key, target = 3 * sides, 0, tris
         else:
-            ring = radius * _circle(RING_SIDES)
+            ring, rolled = _circle(RING_SIDES)
             tri = np.empty((len(centers), RING_SIDES, 2, 2))
-            tri[:, :, 0] = centers[:, None, :] + ring[None, :, :]
-            tri[:, :, 1] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
+            tri[:, :, 0] = centers[:, None, :] + radius * ring[None, :, :]
+            tri[:, :, 1] = centers[:, None, :] + radius * rolled[None, :, :]
             per_disc, key, target = 2 * RING_SIDES, -ring_width * ui_scale, rings
         pts = tri.reshape(-1, 2)
         color = colors if not isinstance(colors, np.ndarray) else np.repeat(colors, per_disc, axis=0)
         target.add(key, pts, color, len(pts))
 
     for key in sorted(lines.order):
-        pos, col = lines.arrays(key)
+        pos, col = lines.arrays(key, affine)
         out.lines.append((-key[1], pos, col))
     if tris.order:
         out.tris = tris.arrays(0)

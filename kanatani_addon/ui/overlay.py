@@ -897,46 +897,86 @@ def _dragged(preview):
 
 
 def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, cache=None):
+    """The marked lines (extensions first, under them; then each line and its handles), set by set.
+
+    With a cache, each set's primitives are kept keyed by its lines and their state (active set, excluded,
+    dragged, selected or hovered line), so that a frame in which one line moves rebuilds only its set, and
+    in that set (the extensions) only that line.
+    """
     hidden = _dragged(preview)
     hover = preview.hover if preview is not None else None
     selected = preview.selected if preview is not None else None
-    entries = []  # (set index, line index or None, line, axis)
+    groups = []  # (set index, axis, lines (tuple of (x1, y1, x2, y2)), line indices or None for a new line)
     for s, line_set in enumerate(marks.line_sets):
-        for j, line in enumerate(line_set.lines):
-            if hidden == (s, j):
-                line = preview.line
-            entries.append((s, j, tuple(line), line_set.axis))
+        lines = tuple(tuple(line) for line in line_set.lines)
+        if hidden is not None and hidden[0] == s and 0 <= hidden[1] < len(lines):
+            lines = lines[: hidden[1]] + (tuple(preview.line),) + lines[hidden[1] + 1 :]
+        groups.append((s, line_set.axis, lines, True))
     if preview is not None and preview.drag == "NEW_LINE" and preview.line is not None:
         s = preview.set_index if preview.set_index is not None else 0
         axis = marks.line_sets[s].axis if s < len(marks.line_sets) else _first_free_axis(marks)
-        entries.append((s, None, tuple(preview.line), axis))
+        groups.append((s, axis, (tuple(preview.line),), False))
 
     # extension lines first, so that they run under the marks
-    out.segments.extend(_line_extensions(entries, marks, result, rect, style, res_alpha, lens, cache))
-
-    marked = cache.marked if cache is not None else None
-    handles = []
-    for s, j, line, axis in entries:
-        is_active = s == marks.active_set
-        editing = j is None or hidden == (s, j)
-        excluded = j is not None and marks.line_sets[s].is_excluded(j)
-        hot_line = (
-            hover is not None and hover.kind == "LINE" and (hover.set_index, hover.line_index) == (s, j)
-        )
-        hot_end = None
-        if hover is not None and hover.kind == "ENDPOINT" and (hover.set_index, hover.line_index) == (s, j):
-            hot_end = hover.endpoint
-        key = (line, axis, is_active, editing, excluded, selected == (s, j), hot_line, hot_end)
-        prims = marked.get(key) if marked is not None else None
+    vps = {}
+    for s, axis, lines, stored in groups:
+        k = axis.lower()
+        if k not in vps:
+            vps[k] = vanishing_point(result, k, marks.image_size) if result is not None else None
+        excluded = marks.line_sets[s].excluded if stored and s < len(marks.line_sets) else ()
+        key = (lines, axis, vps[k], lens, rect, res_alpha, tuple(excluded), stored, style)
+        prims = cache.extensions.get(key) if cache is not None else None
         if prims is None:
-            prims = _marked_line(
-                line, axis, is_active, editing, excluded, selected == (s, j), hot_line, hot_end, style
-            )
-            if marked is not None:
-                cache.put(marked, key, prims)
+            entries = [(s, j if stored else None, line, axis) for j, line in enumerate(lines)]
+            prims = _line_extensions(entries, marks, result, rect, style, res_alpha, lens, cache)
+            if cache is not None:
+                cache.put(cache.extensions, key, prims)
+        out.segments.extend(prims)
+
+    handles = []
+    for s, axis, lines, stored in groups:
+        excluded = tuple(marks.line_sets[s].excluded) if stored and s < len(marks.line_sets) else ()
+        special = (
+            hidden[1] if stored and hidden is not None and hidden[0] == s else None,
+            selected[1] if stored and selected is not None and selected[0] == s else None,
+            (hover.kind, hover.line_index, hover.endpoint)
+            if stored and hover is not None and hover.set_index == s
+            else None,
+        )
+        key = (lines, axis, s == marks.active_set, excluded, stored, special, style)
+        prims = cache.marked.get(key) if cache is not None else None
+        if prims is None:
+            prims = _marked_set(marks, s, axis, lines, stored, special, style)
+            if cache is not None:
+                cache.put(cache.marked, key, prims)
         out.segments.extend(prims[0])
         handles.extend(prims[1])
     out.discs.extend(handles)
+
+
+def _marked_set(marks, s, axis, lines, stored, special, style):
+    """(segments, discs) of the marked lines of one set: each line (after its selection halo, if any) and
+    the handles, the plain ones as one DiscArray of rings in the axis colour."""
+    hid, sel, hov = special
+    is_active = s == marks.active_set
+    segments, discs, plain = [], [], []
+    for j, line in enumerate(lines):
+        editing = not stored or hid == j
+        excluded = stored and marks.line_sets[s].is_excluded(j)
+        hot_line = hov is not None and hov[0] == "LINE" and hov[1] == j
+        hot_end = hov[2] if hov is not None and hov[0] == "ENDPOINT" and hov[1] == j else None
+        seg, disc = _marked_line(line, axis, is_active, editing, excluded, sel == j, hot_line, hot_end, style)
+        segments.extend(seg)
+        if hot_end is None:
+            plain.append(line)
+        else:
+            discs.extend(disc)
+    if plain:
+        centers = np.asarray(plain, dtype=float).reshape(-1, 2)  # (x1, y1), (x2, y2) of each line
+        discs.append(
+            DiscArray(centers, style.handle_radius, axis_color(axis), "handle", filled=False, ring_width=1.5)
+        )
+    return segments, discs
 
 
 def _marked_line(line, axis, is_active, editing, excluded, selected, hot_line, hot_end, style):
@@ -1344,7 +1384,12 @@ def view_extent(image_size, visible):
     margin = 1.0
     while margin < 1e6:
         rect = default_extent(image_size, margin)
-        if rect[0] <= visible[0] and rect[1] <= visible[1] and rect[2] >= visible[2] and rect[3] >= visible[3]:
+        if (
+            rect[0] <= visible[0]
+            and rect[1] <= visible[1]
+            and rect[2] >= visible[2]
+            and rect[3] >= visible[3]
+        ):
             return rect
         margin = 2.0 * margin + 1.0
     return union_extent(default_extent(image_size, margin), visible)
