@@ -47,6 +47,7 @@ def parse_args():
     ap.add_argument("--sample", default="opencv_chessboard/left11")
     ap.add_argument("--images", default="", help="screenshots mode: write overlay.png and panel.png here")
     ap.add_argument("--bench-json", default="", help="bench mode: also write the timings to this JSON file")
+    ap.add_argument("--commit", default="", help="bench mode: the commit measured, for the JSON")
     ap.add_argument(
         "--panel-scroll",
         type=int,
@@ -874,8 +875,6 @@ def gui_bench():
     and 300 lines; while the pointer moves over the image with the tool and the loupe (cached frames),
     while it drags a line's end (the marks change at every frame), while the view pans and zooms, and
     with every frame built from nothing (all caches emptied before each redraw: a new result)."""
-    import subprocess as sp
-
     import numpy as np
 
     tool, overlay, image, editor = yield from open_board("gui_bench", show_sidebar=False)
@@ -883,10 +882,9 @@ def gui_bench():
     rng = np.random.default_rng(11)
     REPORT["bench"] = {}
     cases = (("30 snapped lines, edge points, lens", 10, True, -0.05), ("300 lines", 100, False, 0.0))
-    commit = sp.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     REPORT["bench_meta"] = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "commit": commit.stdout.strip(),
+        "commit": ARGS.commit,  # no git inside the real Blender's chroot: the caller says
         "load_average": list(os.getloadavg()),
     }
     for name, per_set, snapped, k1 in cases:
@@ -903,6 +901,7 @@ def gui_bench():
         (sa, _), (sb, _) = editor.screen_of(200.0, 200.0), editor.screen_of(1100.0, 800.0)
         yield from pointer.move(sa)
         cached, counts_moving = yield from _timed_glide(editor, pointer, overlay, sa, sb, 60)
+        yield from screenshot(os.path.join(ARGS.out, f"bench_{per_set * 3}_lines.png"))
         batches = [entry[1].batch_count for entry in overlay._frames.values()]
         batches += [entry[1].batch_count for entry in overlay._edge_frames.values()]
 

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import bpy
 
-from ..ui.batching import pack_overlay
+from ..ui.batching import image_space_packable, pack_image_space, pack_overlay
 from ..ui.overlay import (
     GRID_COLOR,
     OverlayCache,
@@ -193,6 +193,15 @@ class Frame:
                 ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
             )
         self.times = (packed_at - started, time.perf_counter() - packed_at)  # pack, gpu batches (s)
+        self._loupe = None
+
+    def loupe_marks(self):
+        """The marks the loupe shows, as arrays (ui.loupe.LoupeMarks), made at the first loupe drawn."""
+        if self._loupe is None:
+            from ..ui.loupe import LoupeMarks
+
+            self._loupe = LoupeMarks(self.overlay)
+        return self._loupe
 
     def draw(self, viewport, lines=True, discs=True, labels=True):
         """Draw the segments (``lines``), then the discs and rings (``discs``), then the ``labels``: the
@@ -216,6 +225,103 @@ class Frame:
         _gl_time[0] += time.perf_counter() - started
         for x, y, text, size, color in self.labels if labels else ():
             _draw_text(text, x, y, size, color)
+
+
+# The edge points' dots drawn through the view's affine map on the gpu: each vertex is its disc's centre in
+# image pixels plus an offset in screen pixels, so that a pan or a zoom changes two uniforms, not 60 000
+# vertices. The projection is the region's own (gpu.matrix), as the builtin shaders use.
+_DOT_VERTEX = """
+void main()
+{
+  vec2 region = vec2(pos.x * affine.x + affine.y, pos.y * affine.z + affine.w) + offset;
+  gl_Position = projection * vec4(region, 0.0, 1.0);
+  finalColor = color;
+}
+"""
+_DOT_FRAGMENT = """
+void main()
+{
+  fragColor = finalColor;
+}
+"""
+
+
+def _dot_shader():
+    """The image-space dot shader, or None where it cannot be made (then the edge points are packed in
+    region pixels like the rest, and packed again at every change of the view)."""
+    if "kanatani_dots" in _shaders:
+        return _shaders["kanatani_dots"]
+    shader = None
+    try:
+        import gpu
+
+        iface = gpu.types.GPUStageInterfaceInfo("kanatani_dots_iface")
+        iface.smooth("VEC4", "finalColor")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("MAT4", "projection")
+        info.push_constant("VEC4", "affine")
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_in(1, "VEC2", "offset")
+        info.vertex_in(2, "VEC4", "color")
+        info.vertex_out(iface)
+        info.fragment_out(0, "VEC4", "fragColor")
+        info.vertex_source(_DOT_VERTEX)
+        info.fragment_source(_DOT_FRAGMENT)
+        shader = gpu.shader.create_from_info(info)
+    except Exception as err:  # noqa: BLE001 - any failure of a custom shader: fall back to region pixels
+        if len(draw_errors) < 20:
+            draw_errors.append(f"the dot shader: {type(err).__name__}: {err}")
+        shader = None
+    _shaders["kanatani_dots"] = shader
+    return shader
+
+
+class ImageFrame:
+    """A layer of segments and filled discs packed once in image pixels (ui.batching.pack_image_space) and
+    drawn through the view's affine map: the segments under a gpu.matrix translate and scale (the polyline
+    shader keeps its width in screen pixels), the discs with the dot shader."""
+
+    def __init__(self, overlay, ui_scale, dot_shader):
+        from gpu_extras.batch import batch_for_shader
+
+        started = time.perf_counter()
+        packed = pack_image_space(overlay, ui_scale)
+        packed_at = time.perf_counter()
+        self.overlay = overlay
+        self.batch_count = packed.batch_count
+        self.dot_shader = dot_shader
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        self.lines = [
+            (width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
+            for width, pos, col in packed.lines
+        ]
+        self.tris = None
+        if packed.tris is not None:
+            pos, offset, col = packed.tris
+            self.tris = batch_for_shader(dot_shader, "TRIS", {"pos": pos, "offset": offset, "color": col})
+        self.times = (packed_at - started, time.perf_counter() - packed_at)
+
+    def draw(self, viewport, affine):
+        import gpu
+
+        started = time.perf_counter()
+        ax, bx, ay, by = affine
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        with gpu.matrix.push_pop():
+            gpu.matrix.translate((bx, by))
+            gpu.matrix.scale((ax, ay))
+            for width, batch in self.lines:
+                line_shader.bind()
+                line_shader.uniform_float("viewportSize", viewport)
+                line_shader.uniform_float("lineWidth", float(width))
+                batch.draw(line_shader)
+        if self.tris is not None:
+            shader = self.dot_shader
+            shader.bind()
+            shader.uniform_float("projection", gpu.matrix.get_projection_matrix())
+            shader.uniform_float("affine", (ax, bx, ay, by))
+            self.tris.draw(shader)
+        _gl_time[0] += time.perf_counter() - started
 
 
 # The last frame drawn per Image Editor area: {area pointer: (key, Frame, what the key's ids refer to)}, and
@@ -411,7 +517,7 @@ def _pixel_shader():
     return shader
 
 
-def _draw_loupe(context, image, overlay, transform, options, ui_scale):
+def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_marks=None):
     """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
 
     Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), the marks near the
@@ -422,9 +528,11 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     import gpu
     from gpu_extras.batch import batch_for_shader
 
-    from ..ui.loupe import loupe_lines
+    from ..ui.loupe import LoupeMarks, loupe_lines
     from .tool import session
 
+    if loupe_marks is None:
+        loupe_marks = LoupeMarks(overlay)
     cursor = overlay.cursor
     mouse = session.mouse_region
     region = context.region
@@ -485,7 +593,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
                 shader.uniform_sampler("image", texture)
                 batch.draw(shader)
         # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
-        lines, handles = loupe_lines(overlay, cursor, (cx, cy), zoom, half * 1.5)
+        lines, handles = loupe_lines(loupe_marks, cursor, (cx, cy), zoom, half * 1.5)
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         for line_width, pos, col in lines:
             batch = batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col})
@@ -652,7 +760,9 @@ def _draw(context):
     try:
         # the marks' segments, the edge points' ticks and dots over them, the handles and labels on top
         frame.draw(viewport, discs=False, labels=False)
-        if edges is not None:
+        if isinstance(edges, ImageFrame):
+            edges.draw(viewport, transform.affine)
+        elif edges is not None:
             edges.draw(viewport)
         frame.draw(viewport, lines=False)
         if preview is not None and preview.drag is None and preview.hover is not None:
@@ -681,7 +791,7 @@ def _draw(context):
             _draw_hud(context, overlay, tool.hint(marks), ui_scale, tool.message)
             options = tool_options(context)
             if options is not None and options.show_loupe and preview is not None:
-                _draw_loupe(context, image, overlay, transform, options, ui_scale)
+                _draw_loupe(context, image, overlay, transform, options, ui_scale, frame.loupe_marks())
     finally:
         gpu.state.blend_set("NONE")
 
@@ -693,12 +803,23 @@ def _record_build(layer, built, frame):
 
 
 def _edge_layer(slot, marks, edge_points, preview, magnification, spacing, transform, ui_scale):
-    """The Frame of the snapped lines' edge points (ticks and dots), or None when none are shown: kept
-    while the points, the view and the other snapped lines stay as they are, so that a drag of a line end
-    (whose own points are hidden) does not pack thousands of dots again."""
+    """The layer of the snapped lines' edge points (ticks and dots): an ImageFrame (drawn through the view's
+    affine map), else a Frame; None when none are shown. Kept while the points, the other snapped lines
+    and the dot spacing stay as they are, so that neither a drag of a line end (whose own points are
+    hidden) nor a pan or a zoom within one spacing step packs thousands of dots again."""
     if not edge_points:
         _edge_frames.pop(slot, None)
         return None
+    cached = _edge_frames.get(slot)
+    if cached is not None and cached[2] is not edge_points:
+        # the same points read again (the marks' counter moved, not the snaps): keep the objects the
+        # caches know, so that their ids in the keys stay valid
+        try:
+            same = cached[2] == edge_points
+        except (ValueError, TypeError):  # arrays compare elementwise
+            same = False
+        if same:
+            edge_points = cached[2]
     dragging = preview is not None and preview.drag in ("ENDPOINT", "LINE")
     hidden = (preview.set_index, preview.line_index) if dragging else None
     snapped = tuple(
@@ -706,17 +827,22 @@ def _edge_layer(slot, marks, edge_points, preview, magnification, spacing, trans
         for s, j, _, _ in edge_points
         if (s, j) != hidden and s < len(marks.line_sets) and j < len(marks.line_sets[s].lines)
     )
-    key = (id(edge_points), hidden, snapped, transform.affine, magnification, spacing, ui_scale)
-    cached = _edge_frames.get(slot)
+    dots = _dot_shader()
+    view = None if dots is not None else transform.affine
+    key = (id(edge_points), hidden, snapped, view, magnification, spacing, ui_scale)
     if cached is None or cached[0] != key:
         started = time.perf_counter()
         overlay = edge_point_overlay(marks, edge_points, preview, magnification, spacing, cache=_cache)
         built = time.perf_counter() - started
         if len(_edge_frames) > 8:
             _edge_frames.clear()
+        if dots is not None and image_space_packable(overlay):
+            frame = ImageFrame(overlay, ui_scale, dots)
+        else:
+            frame = Frame(overlay, transform.affine, ui_scale)
         # the entry holds the edge points whose id is in the key
-        cached = _edge_frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), edge_points)
-        _record_build("edge points", built, cached[1])
+        cached = _edge_frames[slot] = (key, frame, edge_points)
+        _record_build("edge points", built, frame)
     return cached[1]
 
 

@@ -273,3 +273,66 @@ def _colour_runs(segments):
     if count:
         runs.append((last, count))
     return runs
+
+
+@dataclass
+class ImageBatches:
+    """Vertex arrays in IMAGE pixels, for a layer drawn through the view's affine map on the gpu (a pan or
+    zoom then changes a uniform, not the vertices).
+
+    lines: [(width px, pos (2N, 2) image px, colour (2N, 4))]; tris: (pos (3M, 2) image px, offset (3M, 2)
+    screen px from the disc's centre, colour (3M, 4)) or None. float32.
+    """
+
+    lines: list = field(default_factory=list)
+    tris: tuple | None = None
+
+    @property
+    def batch_count(self):
+        return len(self.lines) + (1 if self.tris is not None else 0)
+
+
+def image_space_packable(overlay):
+    """True when every primitive of ``overlay`` can be drawn from :func:`pack_image_space`: segments and
+    filled discs, no rings and no labels (the snapped lines' edge points)."""
+    return not overlay.labels and all(d.filled for d in overlay.discs)
+
+
+def pack_image_space(overlay, ui_scale=1.0):
+    """The :class:`ImageBatches` of an overlay of segments and filled discs (:func:`image_space_packable`):
+    the same batches as :func:`pack_overlay` before its affine map, each disc's fan as its centre (image
+    pixels) plus offsets of its radius (screen pixels, times ui_scale)."""
+    out = ImageBatches()
+    identity = (1.0, 0.0, 1.0, 0.0)
+    packed = pack_overlay(_Segments(overlay.segments), identity, ui_scale)
+    out.lines = packed.lines
+    centres, offsets, colours = [], [], []
+    for shape, centers, colors in _disc_runs(overlay.discs):
+        filled, radius, _ = shape
+        if not filled:
+            raise ValueError("pack_image_space draws filled discs only")
+        radius *= ui_scale
+        sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
+        ring, rolled = _circle(sides)
+        fan = np.zeros((sides, 3, 2))
+        fan[:, 1] = radius * ring
+        fan[:, 2] = radius * rolled
+        n = len(centers)
+        centres.append(np.repeat(centers, 3 * sides, axis=0))
+        offsets.append(np.tile(fan.reshape(-1, 2), (n, 1)))
+        if isinstance(colors, np.ndarray):
+            colours.append(np.repeat(colors, 3 * sides, axis=0))
+        else:
+            colours.append(np.tile(np.asarray(colors, dtype=float), (3 * sides * n, 1)))
+    if centres:
+        out.tris = tuple(np.concatenate(a).astype(np.float32) for a in (centres, offsets, colours))
+    return out
+
+
+@dataclass
+class _Segments:
+    """The segments of an overlay alone, for pack_overlay."""
+
+    segments: list
+    discs: list = field(default_factory=list)
+    labels: list = field(default_factory=list)

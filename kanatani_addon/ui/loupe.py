@@ -27,61 +27,80 @@ def loupe_position(cursor, centre, zoom):
     return (zoom, centre[0] - cursor[0] * zoom, -zoom, centre[1] + cursor[1] * zoom)
 
 
-def _near(p1, p2, cursor, reach):
-    """Mask of the segments p1 -> p2 ((N, 2) each) whose bounding box comes within ``reach`` of cursor."""
-    lo = np.minimum(p1, p2) - reach
-    hi = np.maximum(p1, p2) + reach
-    c = np.asarray(cursor, dtype=float)
-    return np.all((lo < c) & (c < hi), axis=1)
+class LoupeMarks:
+    """The marks of an overlay the loupe shows, as arrays (made once per frame built, used at every
+    redraw of the loupe): segments p1, p2 (N, 2) image pixels, colours (N, 4), widths (N,) screen pixels;
+    handle centres (M, 2) image pixels and colours (M, 4)."""
+
+    def __init__(self, overlay):
+        p1, p2, colors, widths = [], [], [], []
+        for seg in overlay.segments:
+            if seg.kind not in LOUPE_SEGMENTS:
+                continue
+            if isinstance(seg, SegmentArray):
+                a = np.asarray(seg.p1, dtype=float).reshape(-1, 2)
+                p1.extend(a.tolist())
+                p2.extend(np.asarray(seg.p2, dtype=float).reshape(-1, 2).tolist())
+                colors.extend([tuple(seg.color)] * len(a))
+                widths.extend([float(seg.width)] * len(a))
+            else:
+                p1.append(seg.p1)
+                p2.append(seg.p2)
+                colors.append(tuple(seg.color))
+                widths.append(float(seg.width))
+        self.p1 = np.asarray(p1, dtype=float).reshape(-1, 2)
+        self.p2 = np.asarray(p2, dtype=float).reshape(-1, 2)
+        self.colors = np.asarray(colors, dtype=np.float32).reshape(-1, 4)
+        self.widths = np.asarray(widths, dtype=float)
+        lo, hi = np.minimum(self.p1, self.p2), np.maximum(self.p1, self.p2)
+        self.lo, self.hi = lo, hi
+        centers, disc_colors = [], []
+        for disc in overlay.discs:
+            if disc.kind not in LOUPE_DISCS:
+                continue
+            if isinstance(disc, DiscArray):
+                c = np.asarray(disc.centers, dtype=float).reshape(-1, 2).tolist()
+                centers.extend(c)
+                disc_colors.extend([tuple(disc.color)] * len(c))
+            else:
+                centers.append(disc.center)
+                disc_colors.append(tuple(disc.color))
+        self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
+        self.disc_colors = np.asarray(disc_colors, dtype=np.float32).reshape(-1, 4)
 
 
-def loupe_lines(overlay, cursor, centre, zoom, reach, width_scale=0.75, least_width=1.0):
+def loupe_lines(marks, cursor, centre, zoom, reach, width_scale=0.75, least_width=1.0):
     """The marks near the cursor in loupe coordinates.
 
-    overlay: an ui.overlay.Overlay; cursor (x, y) image pixels; centre: the loupe's centre (region pixels);
-    zoom: loupe pixels per image pixel; reach: image pixels from the cursor within which a segment's
-    bounding box or a disc's centre must lie. Returns (lines, handles): lines [(width px, pos (2N, 2),
-    colour (2N, 4))] float32, widest first (halos under their lines), each line's width ``width_scale`` x
-    its width in the editor, at least ``least_width``; handles [(centres (M, 2), colour (4,))] in region
-    pixels.
+    marks: a :class:`LoupeMarks` (or an ui.overlay.Overlay, made into one); cursor (x, y) image pixels;
+    centre: the loupe's centre (region pixels); zoom: loupe pixels per image pixel; reach: image pixels
+    from the cursor within which a segment's bounding box or a disc's centre must lie. Returns (lines,
+    handles): lines [(width px, pos (2N, 2), colour (2N, 4))] float32, widest first (halos under their
+    lines), each line's width ``width_scale`` x its width in the editor, at least ``least_width``; handles
+    [(centres (M, 2) region pixels, colour (4,))], one entry per colour.
     """
-    affine = loupe_position(cursor, centre, zoom)
-    ax, bx, ay, by = affine
-    groups = {}
-    for seg in overlay.segments:
-        if seg.kind not in LOUPE_SEGMENTS:
-            continue
-        if isinstance(seg, SegmentArray):
-            p1 = np.asarray(seg.p1, dtype=float).reshape(-1, 2)
-            p2 = np.asarray(seg.p2, dtype=float).reshape(-1, 2)
-        else:
-            p1 = np.asarray([seg.p1], dtype=float)
-            p2 = np.asarray([seg.p2], dtype=float)
-        keep = _near(p1, p2, cursor, reach)
-        if not keep.any():
-            continue
-        pts = np.empty((2 * int(keep.sum()), 2))
-        pts[0::2], pts[1::2] = p1[keep], p2[keep]
-        width = max(least_width, float(seg.width) * width_scale)
-        groups.setdefault(width, []).append((pts, seg.color))
+    if not isinstance(marks, LoupeMarks):
+        marks = LoupeMarks(marks)
+    ax, bx, ay, by = loupe_position(cursor, centre, zoom)
+    c = np.asarray(cursor, dtype=float)
+    near = np.all((marks.lo - reach < c) & (c < marks.hi + reach), axis=1)
     lines = []
-    for width in sorted(groups, reverse=True):
-        pts = np.concatenate([p for p, _ in groups[width]])
-        col = np.concatenate(
-            [np.tile(np.asarray(c, dtype=np.float32), (len(p), 1)) for p, c in groups[width]]
-        )
-        pos = np.column_stack([pts[:, 0] * ax + bx, pts[:, 1] * ay + by]).astype(np.float32)
-        lines.append((width, pos, col))
+    if near.any():
+        idx = np.flatnonzero(near)
+        widths = np.maximum(least_width, marks.widths[idx] * width_scale)
+        for width in sorted(set(widths.tolist()), reverse=True):
+            rows = idx[widths == width]
+            pts = np.empty((2 * len(rows), 2))
+            pts[0::2], pts[1::2] = marks.p1[rows], marks.p2[rows]
+            pos = np.column_stack([pts[:, 0] * ax + bx, pts[:, 1] * ay + by]).astype(np.float32)
+            lines.append((width, pos, np.repeat(marks.colors[rows], 2, axis=0)))
     handles = []
-    for disc in overlay.discs:
-        if disc.kind not in LOUPE_DISCS:
-            continue
-        if isinstance(disc, DiscArray):
-            centers = np.asarray(disc.centers, dtype=float).reshape(-1, 2)
-        else:
-            centers = np.asarray([disc.center], dtype=float)
-        keep = np.all(np.abs(centers - np.asarray(cursor, dtype=float)) < reach, axis=1)
-        if keep.any():
-            c = centers[keep]
-            handles.append((np.column_stack([c[:, 0] * ax + bx, c[:, 1] * ay + by]), tuple(disc.color)))
+    close = np.all(np.abs(marks.centers - c) < reach, axis=1)
+    if close.any():
+        pts = marks.centers[close]
+        cols = marks.disc_colors[close]
+        region = np.column_stack([pts[:, 0] * ax + bx, pts[:, 1] * ay + by])
+        for color in dict.fromkeys(map(tuple, cols.tolist())):
+            same = np.all(cols == np.asarray(color, dtype=np.float32), axis=1)
+            handles.append((region[same], color))
     return lines, handles
