@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import numpy as np
+import overlay_report
 from methods import METHOD_LABELS
 from montecarlo import NOISE_LEVELS, SCENE_LABELS, SEED_BASE, TILT_LABEL
 from synth import FOCAL_PX
@@ -345,6 +346,8 @@ def targets(raw):
         ):
             if n in sp:
                 out.append(_speed_target(sp[n], limit, label))
+    # measured in the real Blender GUI, not by this run: the committed bench/overlay_timing.json
+    out.extend(overlay_report.targets(overlay_report.load()))
     return out
 
 
@@ -485,6 +488,7 @@ def write(raw, out_dir):
     L.extend(_york_section(raw, plots))
     L.extend(_chess_section(raw, plots))
     L.extend(_snap_section(raw, out_dir))
+    L.extend(overlay_report.markdown(overlay_report.load()))  # the real GUI's, committed (issue 11)
     L.extend(_speed_section(raw, plots))
     if raw.get("detect"):
         import detect

@@ -48,6 +48,7 @@ def parse_args():
     ap.add_argument("--images", default="", help="screenshots mode: write overlay.png and panel.png here")
     ap.add_argument("--bench-json", default="", help="bench mode: also write the timings to this JSON file")
     ap.add_argument("--commit", default="", help="bench mode: the commit measured, for the JSON")
+    ap.add_argument("--profile", action="store_true", help="bench mode: cProfile the drag (drag_N.txt)")
     ap.add_argument(
         "--panel-scroll",
         type=int,
@@ -911,7 +912,19 @@ def gui_bench():
         hb = (ha[0] + 90, ha[1] - 60)
         yield from pointer.move(ha)
         yield from pointer.press()
+        profile = None
+        if ARGS.profile:
+            import cProfile
+
+            profile = cProfile.Profile()
+            profile.enable()
         dragged, counts_drag = yield from _timed_glide(editor, pointer, overlay, ha, hb, 60)
+        if profile is not None:
+            import pstats
+
+            profile.disable()
+            with open(os.path.join(ARGS.out, f"drag_{per_set * 3}.txt"), "w", encoding="utf-8") as fh:
+                pstats.Stats(profile, stream=fh).sort_stats("tottime").print_stats(40)
         yield from pointer.key("Escape", lambda: not tool.session.tool.dragging)
         yield from xdotool("xdotool mouseup 1")
         yield 0.3

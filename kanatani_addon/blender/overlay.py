@@ -94,6 +94,14 @@ def _shader(name, *fallbacks):
     raise ValueError(f"none of the shaders {name}, {fallbacks} exists")
 
 
+def _draw_batch(batch, shader):
+    """batch.draw(shader), its time added to the callback's draw time (with software GL, the rasterising
+    happens inside the draw calls: that is not the callback's Python time, bench/overlay_timing.md)."""
+    started = time.perf_counter()
+    batch.draw(shader)
+    _gl_time[0] += time.perf_counter() - started
+
+
 def _draw_lines(coords, color, width, viewport):
     """Region-space segments (a flat list of point pairs) with the polyline shader (wide, smooth lines)."""
     if not coords:
@@ -106,7 +114,7 @@ def _draw_lines(coords, color, width, viewport):
     shader.uniform_float("viewportSize", viewport)
     shader.uniform_float("lineWidth", float(width))
     shader.uniform_float("color", tuple(color))
-    batch.draw(shader)
+    _draw_batch(batch, shader)
 
 
 def _draw_tris(coords, color):
@@ -118,7 +126,7 @@ def _draw_tris(coords, color):
     batch = batch_for_shader(shader, "TRIS", {"pos": coords})
     shader.bind()
     shader.uniform_float("color", tuple(color))
-    batch.draw(shader)
+    _draw_batch(batch, shader)
 
 
 def _circle(center, radius, count=24):
@@ -156,7 +164,9 @@ def _draw_text(text, x, y, size, color, shadow=True):
         blf.shadow(font, 3, 0.0, 0.0, 0.0, 0.9)
         blf.shadow_offset(font, 1, -1)
     blf.position(font, x, y, 0)
+    started = time.perf_counter()
     blf.draw(font, text)
+    _gl_time[0] += time.perf_counter() - started
     if shadow:
         blf.disable(font, blf.SHADOW)
 
@@ -212,14 +222,19 @@ class Frame:
         chosen = self.batches[: self.line_count] if lines else []
         if discs:
             chosen = chosen + self.batches[self.line_count :]
+        bound = None
         for kind, width, batch in chosen:
             if kind == "LINES":
-                line_shader.bind()
-                line_shader.uniform_float("viewportSize", viewport)
+                if bound != "LINES":
+                    line_shader.bind()
+                    line_shader.uniform_float("viewportSize", viewport)
+                    bound = "LINES"
                 line_shader.uniform_float("lineWidth", float(width))
                 batch.draw(line_shader)
             else:
-                tri_shader.bind()
+                if bound != "TRIS":
+                    tri_shader.bind()
+                    bound = "TRIS"
                 batch.draw(tri_shader)
         # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
         _gl_time[0] += time.perf_counter() - started
@@ -335,7 +350,7 @@ build_timings = []
 # Python time of the last draw callbacks, seconds, and how many frames were built or drawn again from the
 # cache (bench/overlay_timing.md reads them in the real GUI).
 timings = []
-gl_timings = []  # of each callback, the part spent in Frame.draw's batch.draw calls
+gl_timings = []  # of each callback, the part spent in the gpu draw calls (batch.draw, blf.draw)
 _gl_time = [0.0]
 frame_counts = {"built": 0, "reused": 0}
 # The benchmark's "before": build the overlay at every redraw and draw it one batch per run of one colour.
@@ -591,7 +606,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
                 )
                 shader.bind()
                 shader.uniform_sampler("image", texture)
-                batch.draw(shader)
+                _draw_batch(batch, shader)
         # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
         lines, handles = loupe_lines(loupe_marks, cursor, (cx, cy), zoom, half * 1.5)
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
@@ -600,7 +615,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
             line_shader.bind()
             line_shader.uniform_float("viewportSize", viewport)
             line_shader.uniform_float("lineWidth", float(line_width) * ui_scale)
-            batch.draw(line_shader)
+            _draw_batch(batch, line_shader)
         radius = 2.0 * zoom if zoom < 4 else 6.0 * ui_scale
         for centers, color in handles:
             rings = []

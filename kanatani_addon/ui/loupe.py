@@ -33,40 +33,38 @@ class LoupeMarks:
     handle centres (M, 2) image pixels and colours (M, 4)."""
 
     def __init__(self, overlay):
-        p1, p2, colors, widths = [], [], [], []
-        for seg in overlay.segments:
-            if seg.kind not in LOUPE_SEGMENTS:
-                continue
-            if isinstance(seg, SegmentArray):
-                a = np.asarray(seg.p1, dtype=float).reshape(-1, 2)
-                p1.extend(a.tolist())
-                p2.extend(np.asarray(seg.p2, dtype=float).reshape(-1, 2).tolist())
-                colors.extend([tuple(seg.color)] * len(a))
-                widths.extend([float(seg.width)] * len(a))
-            else:
-                p1.append(seg.p1)
-                p2.append(seg.p2)
-                colors.append(tuple(seg.color))
-                widths.append(float(seg.width))
-        self.p1 = np.asarray(p1, dtype=float).reshape(-1, 2)
-        self.p2 = np.asarray(p2, dtype=float).reshape(-1, 2)
-        self.colors = np.asarray(colors, dtype=np.float32).reshape(-1, 4)
-        self.widths = np.asarray(widths, dtype=float)
-        lo, hi = np.minimum(self.p1, self.p2), np.maximum(self.p1, self.p2)
-        self.lo, self.hi = lo, hi
-        centers, disc_colors = [], []
-        for disc in overlay.discs:
-            if disc.kind not in LOUPE_DISCS:
-                continue
-            if isinstance(disc, DiscArray):
-                c = np.asarray(disc.centers, dtype=float).reshape(-1, 2).tolist()
-                centers.extend(c)
-                disc_colors.extend([tuple(disc.color)] * len(c))
-            else:
-                centers.append(disc.center)
-                disc_colors.append(tuple(disc.color))
-        self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
-        self.disc_colors = np.asarray(disc_colors, dtype=np.float32).reshape(-1, 4)
+        singles = [seg for seg in overlay.segments if seg.kind in LOUPE_SEGMENTS]
+        arrays = [seg for seg in singles if isinstance(seg, SegmentArray)]
+        singles = [seg for seg in singles if not isinstance(seg, SegmentArray)]
+        ends = [np.array([(*seg.p1, *seg.p2) for seg in singles], dtype=float).reshape(-1, 4)]
+        colors = [np.array([seg.color for seg in singles], dtype=np.float32).reshape(-1, 4)]
+        widths = [np.array([seg.width for seg in singles], dtype=float)]
+        for seg in arrays:
+            a = np.asarray(seg.p1, dtype=float).reshape(-1, 2)
+            ends.append(np.hstack([a, np.asarray(seg.p2, dtype=float).reshape(-1, 2)]))
+            colors.append(np.tile(np.asarray(seg.color, dtype=np.float32), (len(a), 1)))
+            widths.append(np.full(len(a), float(seg.width)))
+        ends = np.concatenate(ends)
+        self.p1, self.p2 = ends[:, :2], ends[:, 2:]
+        self.colors = np.concatenate(colors)
+        self.widths = np.concatenate(widths)
+        self.lo, self.hi = np.minimum(self.p1, self.p2), np.maximum(self.p1, self.p2)
+        discs = [d for d in overlay.discs if d.kind in LOUPE_DISCS]
+        centers = [
+            np.array([d.center for d in discs if not isinstance(d, DiscArray)], dtype=float).reshape(-1, 2)
+        ]
+        disc_colors = [
+            np.array([d.color for d in discs if not isinstance(d, DiscArray)], dtype=np.float32).reshape(
+                -1, 4
+            )
+        ]
+        for d in discs:
+            if isinstance(d, DiscArray):
+                c = np.asarray(d.centers, dtype=float).reshape(-1, 2)
+                centers.append(c)
+                disc_colors.append(np.tile(np.asarray(d.color, dtype=np.float32), (len(c), 1)))
+        self.centers = np.concatenate(centers)
+        self.disc_colors = np.concatenate(disc_colors)
 
 
 def loupe_lines(marks, cursor, centre, zoom, reach, width_scale=0.75, least_width=1.0):

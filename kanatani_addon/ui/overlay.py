@@ -798,35 +798,61 @@ def spaced_along(points, segment, spacing):
     ``spacing`` pixels beyond the previous one kept (all of them for spacing <= 0).
 
     The greedy choice (the first point, then the first one at least ``spacing`` beyond it, and so on) is
-    made with arrays: with next[i] the first point at least ``spacing`` beyond point i (sorted along the
-    line), the kept points are 0, next[0], next[next[0]], ...; that chain is collected by pointer doubling
-    (log2 of its length steps of array indexing), not a Python loop over the points.
+    made with arrays (:func:`_spaced_many`), not a Python loop over the points.
     """
     p = np.asarray(points, dtype=float).reshape(-1, 2)
-    if spacing <= 0.0 or len(p) == 0:
-        return np.arange(len(p))
-    x1, y1, x2, y2 = (float(v) for v in segment)
-    length = math.hypot(x2 - x1, y2 - y1)
-    if length < 1e-9:
-        return np.arange(len(p))
-    t = (p - (x1, y1)) @ (np.array([x2 - x1, y2 - y1]) / length)
-    order = np.argsort(t, kind="stable")
-    ts = t[order]
-    n = len(ts)
-    # points exactly `spacing` apart are all kept
-    jump = np.append(np.searchsorted(ts, ts + spacing * (1.0 - 1e-9), side="left"), n)
-    jump = np.maximum(jump, np.arange(n + 1) + 1).clip(max=n)  # always forward (spacing > 0)
-    kept = np.zeros(n + 1, dtype=bool)
-    kept[0] = True
-    chain = np.array([0])
-    while True:
+    keep = _spaced_many(p, np.zeros(len(p), dtype=int), np.asarray([segment], dtype=float), spacing)
+    return np.flatnonzero(keep)
+
+
+def _spaced_many(points, owner, segments, spacing):
+    """Mask (K,) of the points to draw as dots, for the points of many lines at once.
+
+    points (K, 2); owner (K,) the index of each point's line in ``segments`` (L, 4), the points of a line
+    contiguous; spacing in pixels. Per line, sorted along it, next[i] is the first point at least
+    ``spacing`` beyond point i; the kept points are its first, next of it, next of that, ...: the chain is
+    collected by pointer doubling (log2 of its length steps of array indexing, all lines together). A line
+    of zero length, or spacing <= 0, keeps all of its points.
+    """
+    k = len(points)
+    keep = np.ones(k, dtype=bool)
+    if spacing <= 0.0 or k == 0:
+        return keep
+    seg = np.asarray(segments, dtype=float).reshape(-1, 4)
+    d = seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    live = length >= 1e-9
+    u = d / np.where(live, length, 1.0)[:, None]
+    t = np.einsum("ij,ij->i", points - seg[owner, :2], u[owner])
+    order = np.lexsort((t, owner))  # by line, then along it (stable: ties keep their order)
+    ts, ow = t[order], owner[order]
+    bounds = np.flatnonzero(np.diff(ow)) + 1
+    starts = np.concatenate([[0], bounds])
+    stops = np.concatenate([bounds, [k]])
+    jump = np.full(k + 1, k)
+    threshold = spacing * (1.0 - 1e-9)  # points exactly `spacing` apart are all kept
+    for lo, hi in zip(starts.tolist(), stops.tolist(), strict=True):
+        if not live[ow[lo]]:
+            continue
+        part = ts[lo:hi]
+        nxt = lo + np.searchsorted(part, part + threshold, side="left")
+        nxt = np.maximum(nxt, np.arange(lo + 1, hi + 1))  # always forward
+        jump[lo:hi] = np.where(nxt >= hi, k, nxt)
+    lines = ow[starts]
+    doubling = live[lines]
+    kept = np.zeros(k + 1, dtype=bool)
+    kept[starts[doubling]] = True
+    chain = starts[doubling]
+    while len(chain):
         ahead = jump[chain]
-        if np.all(ahead == n):
+        if np.all(ahead == k):
             break
         kept[ahead] = True
-        chain = np.flatnonzero(kept[:n])
+        chain = np.flatnonzero(kept[:k])
         jump = jump[jump]
-    return np.sort(order[np.flatnonzero(kept[:n])])
+    sorted_keep = kept[:k] | ~live[ow]
+    keep[order] = sorted_keep
+    return keep
 
 
 def edge_point_overlay(
@@ -850,44 +876,92 @@ def edge_point_overlay(
 
 def _add_edge_points(out, marks, edge_points, preview, magnification, spacing, style, cache=None):
     hidden = _dragged(preview)
+    slots = []  # per shown line: its primitives, or the key and data to compute them with
+    todo = []
     for s, j, points, residuals in edge_points:
         if not (0 <= s < len(marks.line_sets) and 0 <= j < len(marks.line_sets[s].lines)) or hidden == (s, j):
             continue  # a line being dragged no longer has these points
-        segment = marks.line(s, j)
-        key = (id(points), id(residuals), tuple(segment), magnification, spacing, style)
+        segment = tuple(marks.line(s, j))
+        key = (id(points), id(residuals), segment, magnification, spacing, style)
         hit = cache.edges.get(key) if cache is not None else None
         # the entry holds the points themselves, so that their id cannot be reused while it is kept
         if hit is not None and hit[0] is points and hit[1] is residuals:
-            out.segments.extend(hit[2])
-            out.discs.extend(hit[3])
+            slots.append((hit[2], hit[3]))
             continue
-        ticks, dots = _line_edge_points(points, residuals, segment, magnification, spacing, style)
-        if cache is not None:
-            cache.put(cache.edges, key, (points, residuals, ticks, dots))
+        todo.append(len(slots))
+        slots.append((key, points, residuals, segment))
+    if todo:
+        made = _lines_edge_points([slots[i][1:] for i in todo], magnification, spacing, style)
+        for i, (ticks, dots) in zip(todo, made, strict=True):
+            key, points, residuals, _ = slots[i]
+            if cache is not None:
+                cache.put(cache.edges, key, (points, residuals, ticks, dots))
+            slots[i] = (ticks, dots)
+    for ticks, dots in slots:
         out.segments.extend(ticks)
         out.discs.extend(dots)
 
 
-def _line_edge_points(points, residuals, segment, magnification, spacing, style):
-    """([tick SegmentArray], [dot DiscArray]) of one snapped line (empty lists where there is nothing)."""
-    ticks, discs = [], []
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    res = np.asarray(residuals, dtype=float).reshape(-1)
-    keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(res) if len(pts) == len(res) else None
-    if keep is None:
-        return ticks, discs
-    pts, res = pts[keep], res[keep]
-    feet, tips = residual_ticks(pts, res, segment, magnification)
-    # thousands of them: one array primitive per line and kind (ui.batching), not an object each
-    ticked = np.abs(tips - feet).sum(axis=1) > 1e-9 if len(feet) else np.zeros(0, dtype=bool)
-    if ticked.any():
-        ticks.append(
-            SegmentArray(feet[ticked], tips[ticked], RESIDUAL_COLOR, style.residual_width, "edge_residual")
+def _lines_edge_points(items, magnification, spacing, style):
+    """Per item (points (K, 2), residuals (K,), segment (x1, y1, x2, y2)) of snapped lines: ([tick
+    SegmentArray], [dot DiscArray]), empty lists where there is nothing. All lines at once: the ticks
+    (:func:`residual_ticks` of each line) and the dot spacing (:func:`_spaced_many`) as array operations
+    over the points of all of them."""
+    pts, res, owner, segs, rows = [], [], [], [], []
+    for n, (points, residuals, segment) in enumerate(items):
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        r = np.asarray(residuals, dtype=float).reshape(-1)
+        if len(p) != len(r):
+            continue
+        keep = np.all(np.isfinite(p), axis=1) & np.isfinite(r)
+        p, r = p[keep], r[keep]
+        if not len(p):
+            continue
+        owner.append(np.full(len(p), len(rows)))
+        pts.append(p)
+        res.append(r)
+        segs.append([float(v) for v in segment])
+        rows.append(n)
+    made = [([], []) for _ in items]
+    if not rows:
+        return made
+    p, r, owner = np.concatenate(pts), np.concatenate(res), np.concatenate(owner)
+    seg = np.asarray(segs)
+    d = seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    live = length >= 1e-9
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.where(live, length, 1.0)[:, None]
+    # the side of each point from the drawn line says which way the fit's normal points (residual_ticks)
+    side = np.bincount(owner, weights=r * np.einsum("ij,ij->i", p - seg[owner, :2], normal[owner]))
+    normal[side < 0.0] *= -1.0
+    n_of = normal[owner]
+    feet = p - r[:, None] * n_of
+    tips = feet + float(magnification) * r[:, None] * n_of
+    ticked = (np.abs(tips - feet).sum(axis=1) > 1e-9) & live[owner]
+    dotted = _spaced_many(p, owner, seg, spacing)
+    bounds = np.concatenate([[0], np.cumsum([len(a) for a in pts])])
+    for line, n in enumerate(rows):
+        lo, hi = bounds[line], bounds[line + 1]
+        tick = ticked[lo:hi]
+        ticks = (
+            [
+                SegmentArray(
+                    feet[lo:hi][tick],
+                    tips[lo:hi][tick],
+                    RESIDUAL_COLOR,
+                    style.residual_width,
+                    "edge_residual",
+                )
+            ]
+            if tick.any()
+            else []
         )
-    dots = pts[spaced_along(pts, segment, spacing)]
-    if len(dots):
-        discs.append(DiscArray(dots, style.edge_point_radius, EDGE_POINT_COLOR, "edge_point"))
-    return ticks, discs
+        dots = p[lo:hi][dotted[lo:hi]]
+        discs = (
+            [DiscArray(dots, style.edge_point_radius, EDGE_POINT_COLOR, "edge_point")] if len(dots) else []
+        )
+        made[n] = (ticks, discs)
+    return made
 
 
 def _dragged(preview):
