@@ -558,6 +558,7 @@ def gui_screenshots():
             # not in the zip (Apache-2.0, samples/README.md): the repository's photo and marks
             photo = bpy.data.images.load(repository_only, check_existing=True)
             photo.pack()
+            editor.space.image = photo  # import_marks works on the photo the editor shows
             problem = os.path.join(ROOT, "samples", folder, stem + ".problem.json")
             res = bpy.ops.kanatani.import_marks(image_name=photo.name, filepath=problem)
         else:

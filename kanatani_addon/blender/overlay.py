@@ -343,6 +343,7 @@ class ImageFrame:
 # the last layer of edge points: {area pointer: (key, Frame, edge points)}.
 _frames = {}
 _edge_frames = {}
+_spacings = {}  # the edge-point dot spacing last drawn per area (image pixels)
 # What build_overlay keeps between frames (each line's geometry, the result's): a drag rebuilds one line.
 _cache = OverlayCache()
 # Of each frame built: (build_overlay s, pack s, gpu batches s) of the marks and of the edge points' layer.
@@ -533,6 +534,7 @@ def _pixel_shader():
 
 
 def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_marks=None):
+    """loupe_marks: [ui.loupe.LoupeMarks] of the layers drawn (default: of ``overlay``)."""
     """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
 
     Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), the marks near the
@@ -547,7 +549,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
     from .tool import session
 
     if loupe_marks is None:
-        loupe_marks = LoupeMarks(overlay)
+        loupe_marks = [LoupeMarks(overlay)]
     cursor = overlay.cursor
     mouse = session.mouse_region
     region = context.region
@@ -608,7 +610,11 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
                 shader.uniform_sampler("image", texture)
                 _draw_batch(batch, shader)
         # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
-        lines, handles = loupe_lines(loupe_marks, cursor, (cx, cy), zoom, half * 1.5)
+        lines, handles = [], []
+        for shown in loupe_marks:
+            more_lines, more_handles = loupe_lines(shown, cursor, (cx, cy), zoom, half * 1.5)
+            lines += more_lines
+            handles += more_handles
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         for line_width, pos, col in lines:
             batch = batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col})
@@ -696,7 +702,7 @@ def _draw(context):
     import gpu
 
     from .detect_ops import rejected_key, rejected_segments
-    from .tool import image_marks, session, tool_is_active, tool_options
+    from .tool import image_marks, session, tool_is_active
 
     space = context.space_data
     region = context.region
@@ -734,26 +740,35 @@ def _draw(context):
     )
     if preview is not None and preview.drag is not None:
         still = replace(preview, cursor=None)
-    # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
-    spacing = dot_spacing(transform.pixel_size, ui_scale)
+    slot = context.area.as_pointer()
+    # dots 3 to 6 screen pixels apart (a dot per edge point would be a solid line at low zoom); the
+    # spacing stays while the zoom keeps it in that range, so that a zoom redraws the same dots
+    spacing = dot_spacing(transform.pixel_size, ui_scale, previous=_spacings.get(slot))
+    _spacings[slot] = spacing
     if legacy_drawing:
         _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
         return
+    # while a line (or its end) is dragged, or a new one drawn, the frame without it is kept and the line
+    # alone is built at every motion
+    dragging = marks.mode == "LINES" and still is not None and still.drag in ("ENDPOINT", "LINE", "NEW_LINE")
+    base = replace(still, line=None) if dragging else still
     key = (
         id(marks),
         image.kanatani.result_json,
         stale,
-        still,
+        base,
         transform.affine,
         extent,
         ui_scale,
         rejected_key(image),
     )
-    slot = context.area.as_pointer()
     cached = _frames.get(slot)
     if cached is None or cached[0] != key:
         started = time.perf_counter()
-        overlay = build_overlay(marks, result, still, extent=extent, result_stale=stale, cache=_cache)
+        layer = "still" if dragging else None
+        overlay = build_overlay(
+            marks, result, base, extent=extent, result_stale=stale, cache=_cache, layer=layer
+        )
         rejected = rejected_segments(image)  # the line detection's, on request: beneath the marks
         if rejected is not None:
             overlay.segments[:0] = ui_rejected_segments(rejected, extent)
@@ -767,6 +782,15 @@ def _draw(context):
     else:
         frame_counts["reused"] += 1
     frame = cached[1]
+    top = None
+    if dragging:
+        started = time.perf_counter()
+        moving = build_overlay(
+            marks, result, still, extent=extent, result_stale=stale, cache=_cache, layer="dragged"
+        )
+        built = time.perf_counter() - started
+        top = Frame(moving, transform.affine, ui_scale)
+        _record_build("dragged line", built, top)
     edges = _edge_layer(slot, marks, edge_points, still, magnification, spacing, transform, ui_scale)
     overlay = frame.overlay
     overlay.cursor = preview.cursor if preview is not None else None
@@ -775,40 +799,56 @@ def _draw(context):
     try:
         # the marks' segments, the edge points' ticks and dots over them, the handles and labels on top
         frame.draw(viewport, discs=False, labels=False)
+        if top is not None:
+            top.draw(viewport, discs=False, labels=False)
         if isinstance(edges, ImageFrame):
             edges.draw(viewport, transform.affine)
         elif edges is not None:
             edges.draw(viewport)
-        frame.draw(viewport, lines=False)
+        frame.draw(viewport, lines=False, labels=False)
+        if top is not None:
+            top.draw(viewport, lines=False)
+        frame.draw(viewport, lines=False, discs=False)
         if preview is not None and preview.drag is None and preview.hover is not None:
             Frame(hover_overlay(marks, preview.hover), transform.affine, ui_scale).draw(viewport)
-        label = target_label(marks, preview) if active else None
-        if label is not None:
-            x, y = transform.to_region(*label.position)
-            _draw_text(
-                label.text,
-                x + label.offset[0] * ui_scale,
-                y + label.offset[1] * ui_scale,
-                label.size * ui_scale,
-                label.color,
-            )
-        if active:
-            if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
-                cx, cy = transform.to_region(*preview.cursor)
-                arm = 6 * ui_scale
-                _draw_lines(
-                    [(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
-                    (1.0, 1.0, 1.0, 1.0),
-                    1.0 * ui_scale,
-                    viewport,
-                )
-            tool = session.tool if session.image_name == image.name else MarkingTool()
-            _draw_hud(context, overlay, tool.hint(marks), ui_scale, tool.message)
-            options = tool_options(context)
-            if options is not None and options.show_loupe and preview is not None:
-                _draw_loupe(context, image, overlay, transform, options, ui_scale, frame.loupe_marks())
+        _draw_tool_feedback(context, image, marks, preview, frame, top, transform, ui_scale, active)
     finally:
         gpu.state.blend_set("NONE")
+
+
+def _draw_tool_feedback(context, image, marks, preview, frame, top, transform, ui_scale, active):
+    """What follows the cursor: the target set's name, the precise-mode cross, the hint line and the loupe
+    (drawn over the cached frame ``frame`` and the dragged line's ``top``, which may be None)."""
+    from .tool import session, tool_options
+
+    overlay = frame.overlay
+    viewport = (context.region.width, context.region.height)
+    label = target_label(marks, preview) if active else None
+    if label is not None:
+        x, y = transform.to_region(*label.position)
+        _draw_text(
+            label.text,
+            x + label.offset[0] * ui_scale,
+            y + label.offset[1] * ui_scale,
+            label.size * ui_scale,
+            label.color,
+        )
+    if active:
+        if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
+            cx, cy = transform.to_region(*preview.cursor)
+            arm = 6 * ui_scale
+            _draw_lines(
+                [(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
+                (1.0, 1.0, 1.0, 1.0),
+                1.0 * ui_scale,
+                viewport,
+            )
+        tool = session.tool if session.image_name == image.name else MarkingTool()
+        _draw_hud(context, overlay, tool.hint(marks), ui_scale, tool.message)
+        options = tool_options(context)
+        if options is not None and options.show_loupe and preview is not None:
+            shown = [frame.loupe_marks()] + ([top.loupe_marks()] if top is not None else [])
+            _draw_loupe(context, image, overlay, transform, options, ui_scale, shown)
 
 
 def _record_build(layer, built, frame):
@@ -955,6 +995,7 @@ def unregister():
     _shaders.clear()
     _frames.clear()
     _edge_frames.clear()
+    _spacings.clear()
     _cache.clear()
     _marks_cache.clear()
     _result_cache.update(text=None, result=None)

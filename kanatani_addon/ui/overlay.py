@@ -593,6 +593,7 @@ def build_overlay(
     residual_magnification=RESIDUAL_MAGNIFICATION,
     edge_point_spacing=0.0,
     cache: OverlayCache | None = None,
+    layer: str | None = None,
 ):
     """Everything to draw for ``marks`` with the last ``result`` (dict or None) and the tool ``preview``.
 
@@ -604,7 +605,10 @@ def build_overlay(
     longer than the residual its tick is drawn; edge_point_spacing: the least distance along the line, in
     pixels, between two drawn dots (edge points are often a pixel apart, so at a low zoom only every k-th
     gets a dot; every point keeps its tick). cache: an :class:`OverlayCache` to reuse what earlier calls
-    built (the same primitives as without it).
+    built (the same primitives as without it). layer: None for everything; while a line or its end is
+    dragged (or a new line drawn), "still" for everything but that line and "dragged" for that line alone
+    (its extension, halo, line and handles): the draw callback keeps the first and builds the second at
+    every frame of the drag.
     """
     size = marks.image_size
     rect = extent if extent is not None else default_extent(size)
@@ -616,7 +620,10 @@ def build_overlay(
     if result is not None:
         key = (id(result), rect, res_alpha, style, marks.mode, size, marks.square_size, marks.grid_points)
         hit = cache.solution.get(key) if cache is not None else None
-        if hit is None or hit[0] is not result:
+        if layer == "dragged":
+            # the dragged line alone: the lens map of the result, nothing drawn from it
+            lens = hit[1] if hit is not None and hit[0] is result else result_lens(result, size, rect)
+        elif hit is None or hit[0] is not result:
             # a result solved with lens distortion lives in the undistorted image: map it into the photo
             lens = result_lens(result, size, rect)
             part = Overlay()
@@ -626,14 +633,19 @@ def build_overlay(
             hit = (result, lens, part)
             if cache is not None:
                 cache.put(cache.solution, key, hit)
-        lens, part = hit[1], hit[2]
-        out.segments.extend(part.segments)
-        out.discs.extend(part.discs)
-        out.labels.extend(part.labels)
+        if layer != "dragged":
+            lens, part = hit[1], hit[2]
+            out.segments.extend(part.segments)
+            out.discs.extend(part.discs)
+            out.labels.extend(part.labels)
+    if layer == "dragged":
+        if marks.mode == "LINES":
+            _add_lines(out, marks, result, preview, rect, style, res_alpha, lens, cache, layer)
+        return out
     if marks.mode == "GRID":
         _add_grid(out, marks, preview, style)
     else:
-        _add_lines(out, marks, result, preview, rect, style, res_alpha, lens, cache)
+        _add_lines(out, marks, result, preview, rect, style, res_alpha, lens, cache, layer)
         _add_line_flags(out, marks, result if not result_stale else None, preview, style)
         if edge_points:
             _add_edge_points(
@@ -970,26 +982,36 @@ def _dragged(preview):
     return preview.set_index, preview.line_index
 
 
-def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, cache=None):
+def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, cache=None, layer=None):
     """The marked lines (extensions first, under them; then each line and its handles), set by set.
 
     With a cache, each set's primitives are kept keyed by its lines and their state (active set, excluded,
     dragged, selected or hovered line), so that a frame in which one line moves rebuilds only its set, and
-    in that set (the extensions) only that line.
+    in that set (the extensions) only that line. layer (see :func:`build_overlay`): "still" leaves the
+    line being dragged out, "dragged" draws it alone.
     """
     hidden = _dragged(preview)
     hover = preview.hover if preview is not None else None
     selected = preview.selected if preview is not None else None
-    groups = []  # (set index, axis, lines (tuple of (x1, y1, x2, y2)), line indices or None for a new line)
+    new_line = preview is not None and preview.drag == "NEW_LINE" and preview.line is not None
+    groups = []  # (set index, axis, ((line index, (x1, y1, x2, y2)), ...), stored: False for a new line)
     for s, line_set in enumerate(marks.line_sets):
-        lines = tuple(tuple(line) for line in line_set.lines)
-        if hidden is not None and hidden[0] == s and 0 <= hidden[1] < len(lines):
-            lines = lines[: hidden[1]] + (tuple(preview.line),) + lines[hidden[1] + 1 :]
-        groups.append((s, line_set.axis, lines, True))
-    if preview is not None and preview.drag == "NEW_LINE" and preview.line is not None:
+        if layer == "dragged":
+            break
+        items = tuple((j, tuple(line)) for j, line in enumerate(line_set.lines))
+        if hidden is not None and hidden[0] == s and 0 <= hidden[1] < len(items):
+            j = hidden[1]
+            rest = items[j + 1 :]
+            items = items[:j] + (() if layer == "still" else ((j, tuple(preview.line)),)) + rest
+        groups.append((s, line_set.axis, items, True))
+    if layer == "dragged" and hidden is not None and hidden[0] < len(marks.line_sets):
+        if 0 <= hidden[1] < len(marks.line_sets[hidden[0]].lines) and preview.line is not None:
+            axis = marks.line_sets[hidden[0]].axis
+            groups.append((hidden[0], axis, ((hidden[1], tuple(preview.line)),), True))
+    if new_line and layer != "still":
         s = preview.set_index if preview.set_index is not None else 0
         axis = marks.line_sets[s].axis if s < len(marks.line_sets) else _first_free_axis(marks)
-        groups.append((s, axis, (tuple(preview.line),), False))
+        groups.append((s, axis, ((None, tuple(preview.line)),), False))
 
     # extension lines first, so that they run under the marks
     vps = {}
@@ -1001,7 +1023,7 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, c
         key = (lines, axis, vps[k], lens, rect, res_alpha, tuple(excluded), stored, style)
         prims = cache.extensions.get(key) if cache is not None else None
         if prims is None:
-            entries = [(s, j if stored else None, line, axis) for j, line in enumerate(lines)]
+            entries = [(s, j, line, axis) for j, line in lines]
             prims = _line_extensions(entries, marks, result, rect, style, res_alpha, lens, cache)
             if cache is not None:
                 cache.put(cache.extensions, key, prims)
@@ -1029,12 +1051,12 @@ def _add_lines(out, marks, result, preview, rect, style, res_alpha, lens=None, c
 
 
 def _marked_set(marks, s, axis, lines, stored, special, style):
-    """(segments, discs) of the marked lines of one set: each line (after its selection halo, if any) and
-    the handles, the plain ones as one DiscArray of rings in the axis colour."""
+    """(segments, discs) of the marked lines ((line index, line), ...) of one set: each line (after its
+    selection halo, if any) and the handles, the plain ones as one DiscArray of rings in the axis colour."""
     hid, sel, hov = special
     is_active = s == marks.active_set
     segments, discs, plain = [], [], []
-    for j, line in enumerate(lines):
+    for j, line in lines:
         editing = not stored or hid == j
         excluded = stored and marks.line_sets[s].is_excluded(j)
         hot_line = hov is not None and hov[0] == "LINE" and hov[1] == j
@@ -1469,13 +1491,16 @@ def view_extent(image_size, visible):
     return union_extent(default_extent(image_size, margin), visible)
 
 
-def dot_spacing(pixel_size, ui_scale=1.0, least_px=DOT_SPACING_PX):
+def dot_spacing(pixel_size, ui_scale=1.0, least_px=DOT_SPACING_PX, previous=None):
     """The edge-point dot spacing in image pixels at ``pixel_size`` image pixels per screen pixel: at least
     ``least_px`` screen pixels (a dot per edge point would be a solid line at a low zoom), rounded up to a
     power of sqrt(2) image pixels, so that the dots (and the draw callback's cache of them) change only at
-    every 1.41 x step of a zoom; between 3 and 4.3 screen pixels."""
+    steps of a zoom; between 3 and 4.3 screen pixels. With the ``previous`` spacing: that one while it
+    stays between 1 and 2 times the least spacing (a zoom to and fro across a step keeps the dots)."""
     need = float(least_px) * float(ui_scale) * float(pixel_size)
     if not need > 0 or not math.isfinite(need):
         return 0.0
+    if previous is not None and need * (1.0 - 1e-9) <= previous < 2.0 * need:
+        return float(previous)
     step = math.ceil(2.0 * math.log2(need) - 1e-9)
     return 2.0 ** (step / 2.0)

@@ -208,6 +208,11 @@ def test_the_view_steps_of_the_extent_and_the_dot_spacing():
         assert 2.0 * math.log2(spacing) == pytest.approx(round(2.0 * math.log2(spacing)), abs=1e-9)
     assert ov.dot_spacing(1.0, ui_scale=2.0) == 8.0
     assert ov.dot_spacing(0.0) == 0.0
+    # a zoom to and fro across a step keeps the spacing while it is 3 to 6 screen pixels
+    first = ov.dot_spacing(1.0)
+    assert first == 4.0
+    assert ov.dot_spacing(0.7, previous=first) == 4.0 and ov.dot_spacing(0.7) == 2.0**1.5
+    assert ov.dot_spacing(0.6, previous=first) == 2.0 and ov.dot_spacing(1.4, previous=first) == 2.0**2.5
 
 
 def test_the_loupe_maps_the_marks_near_the_cursor():
@@ -255,3 +260,25 @@ def test_the_image_space_layer_is_the_region_layer_before_its_affine_map():
     np.testing.assert_allclose(mapped, region.tris[0], atol=1e-3)
     np.testing.assert_array_equal(col, region.tris[1])
     assert not image_space_packable(ov.build_overlay(marks))  # rings (handles) and labels: region pixels
+
+
+@pytest.mark.parametrize("drag", ["ENDPOINT", "NEW_LINE"])
+def test_a_drag_is_the_still_layer_and_the_dragged_line(drag):
+    marks, result, edge_points = _scene(5, True, -0.05)
+    x1, y1, x2, y2 = marks.line(2, 1)
+    line = (x1, y1, x2 + 9.0, y2 - 4.0)
+    if drag == "ENDPOINT":
+        preview = Preview(drag=drag, line=line, set_index=2, line_index=1, selected=(0, 2))
+        moved = _moved(marks, 2, 1, line)
+    else:
+        preview = Preview(drag=drag, line=(300.0, 200.0, 420.0, 260.0), set_index=1)
+        moved = marks
+    args = dict(edge_points=edge_points, edge_point_spacing=4.0)
+    whole = ov.build_overlay(moved, result, preview, **args)
+    cache = ov.OverlayCache()
+    still = ov.build_overlay(moved, result, replace(preview, line=None), layer="still", cache=cache, **args)
+    dragged = ov.build_overlay(moved, result, preview, layer="dragged", cache=cache)
+    assert sorted(map(repr, _flat(still) + _flat(dragged))) == sorted(map(repr, _flat(whole)))
+    kinds = {p[1] for p in _flat(dragged)}
+    assert kinds == {"extension", "selection", "preview", "handle"}
+    assert len([p for p in _flat(dragged) if p[1] == "handle"]) == 2
