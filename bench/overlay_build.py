@@ -11,8 +11,8 @@ ui.overlay.build_overlay and ui.batching.pack_overlay on
 
 on the 1280 x 960 board sample, the lines drawn through the vanishing points of a turned camera as in
 scripts/gui_session.py (_synthetic_marks, the same seed), the image fitted to a 1600 x 830 region. Timed
-rows: a frame built from nothing (an edit, a new result: every cache cold), a zoom or pan (same marks, a
-new view), and a drag of one line's end (the marks change in that one line at every frame). The real-GUI
+rows: a frame built from nothing (a new result: every cache cold), a zoom or pan (same marks, a new view
+at every frame), and a drag of one line's end (the tool's preview line moves at every frame). The real-GUI
 numbers are in bench/overlay_timing.md; these isolate the pure geometry so that it can be profiled.
 """
 
@@ -32,7 +32,7 @@ sys.path.insert(0, ROOT)
 
 from kanatani_addon.nvector import solve_problem  # noqa: E402
 from kanatani_addon.ui import overlay as ov  # noqa: E402
-from kanatani_addon.ui.batching import pack_overlay  # noqa: E402
+from kanatani_addon.ui.batching import pack_image_space, pack_overlay  # noqa: E402
 from kanatani_addon.ui.tool import LineSetMarks, Marks, Preview  # noqa: E402
 
 SIZE = (1280, 960)
@@ -89,35 +89,46 @@ def view(scale, pan=(0.0, 0.0)):
 
 
 CACHE = ov.OverlayCache()
-EDGE_LAYER = {}
+LAYERS = {}
 
 
 def build_and_pack(marks, result, preview, affine, extent, spacing, edge_points):
-    """What the draw callback does for a frame built again: the overlay without the edge points, packed;
-    the edge points' own layer (blender/overlay.py draws them apart) built and packed only when they,
-    the dragged line, the other snapped lines, the view or the dot spacing changed."""
-    overlay = ov.build_overlay(marks, result, preview, extent=extent, cache=CACHE)
-    packed = pack_overlay(overlay, affine)
-    hidden = (preview.set_index, preview.line_index) if preview is not None and preview.drag else None
+    """What the draw callback (blender/overlay.py) does for a frame: the overlay without the edge points
+    packed, kept while the marks, the preview (without a dragged line) and the view stay; while a line is
+    dragged, that line alone built and packed at every frame; the edge points' own layer built again only
+    when they, the dragged line, the other snapped lines or the dot spacing change (the GUI draws it through
+    the view's affine map; here it is packed in image pixels, as there)."""
+    dragging = preview is not None and preview.drag in ("ENDPOINT", "LINE", "NEW_LINE")
+    base = replace(preview, line=None) if dragging else preview
+    key = (id(marks), base, affine, extent)
+    if LAYERS.get("key") != key:
+        layer = "still" if dragging else None
+        overlay = ov.build_overlay(marks, result, base, extent=extent, cache=CACHE, layer=layer)
+        LAYERS.update(key=key, packed=pack_overlay(overlay, affine), marks=marks)
+    top = None
+    if dragging:
+        moving = ov.build_overlay(marks, result, preview, extent=extent, cache=CACHE, layer="dragged")
+        top = pack_overlay(moving, affine)
+    hidden = (preview.set_index, preview.line_index) if dragging else None
     # the dragged line's own points are hidden: its moving end does not change the layer
     snapped = tuple(marks.line(s, j) for s, j, _, _ in edge_points or () if (s, j) != hidden)
-    key = (id(edge_points), hidden, snapped, affine, spacing)
-    if EDGE_LAYER.get("key") != key:
+    edge_key = (id(edge_points), hidden, snapped, spacing)
+    if LAYERS.get("edge_key") != edge_key:
         edges = ov.edge_point_overlay(
             marks, edge_points, preview, ov.RESIDUAL_MAGNIFICATION, spacing, cache=CACHE
         )
-        EDGE_LAYER.update(key=key, packed=pack_overlay(edges, affine), points=edge_points)
-    return overlay, packed, EDGE_LAYER["packed"]
+        LAYERS.update(edge_key=edge_key, edges=pack_image_space(edges), points=edge_points)
+    return LAYERS["packed"], top, LAYERS["edges"]
 
 
 def _clear_caches():
     CACHE.clear()
-    EDGE_LAYER.clear()
+    LAYERS.clear()
 
 
 def time_case(marks, result, edge_points, repeat):
-    """Median ms of: cold builds, zoom/pan frames (the view changes every frame), drag frames (one line's
-    end moves every frame)."""
+    """(median, least) ms of: cold builds, zoom/pan frames (the view changes every frame), drag frames (one
+    line's end moves every frame)."""
     out = {}
     affine, extent, spacing = view(0.62)
     rows = {"built from nothing": [], "zoom / pan": [], "drag of one end": []}
@@ -135,18 +146,14 @@ def time_case(marks, result, edge_points, repeat):
     s, j = 1, 0
     x1, y1, x2, y2 = marks.line(s, j)
     for k in range(repeat):
+        # the stored marks stay as they are during a drag: the tool's preview carries the moving line
         line = (x1, y1, x2 + 0.7 * (k + 1), y2 - 0.4 * (k + 1))
-        sets = list(marks.line_sets)
-        lines = list(sets[s].lines)
-        lines[j] = line
-        sets[s] = replace(sets[s], lines=tuple(lines))
-        moved = replace(marks, line_sets=tuple(sets))
         preview = Preview(drag="ENDPOINT", line=line, set_index=s, line_index=j)
         t0 = time.perf_counter()
-        build_and_pack(moved, result, preview, affine, extent, spacing, edge_points)
+        build_and_pack(marks, result, preview, affine, extent, spacing, edge_points)
         rows["drag of one end"].append(time.perf_counter() - t0)
     for name, times in rows.items():
-        out[name] = 1e3 * statistics.median(times)
+        out[name] = (1e3 * statistics.median(times), 1e3 * min(times))
     return out
 
 
@@ -181,7 +188,7 @@ def main():
             print(f"--- {name}: 5 cold builds")
             pstats.Stats(prof).sort_stats("cumulative").print_stats(18)
         times = time_case(marks, result, edge_points, args.repeat)
-        cells = ", ".join(f"{k} {v:.2f} ms" for k, v in times.items())
+        cells = ", ".join(f"{k} {med:.2f} ms (least {least:.2f})" for k, (med, least) in times.items())
         print(f"{name}: {cells}")
 
 

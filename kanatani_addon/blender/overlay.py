@@ -94,6 +94,39 @@ def _shader(name, *fallbacks):
     raise ValueError(f"none of the shaders {name}, {fallbacks} exists")
 
 
+_formats = {}  # (id of a shader in _shaders, attribute sizes) -> GPUVertFormat
+
+
+def _batch(shader, kind, content):
+    """A GPUBatch of ``kind`` ('LINES', 'TRIS') for ``shader`` with the vertex attributes ``content``
+    ({name: (N, k) array or list of k-tuples}): gpu_extras' batch_for_shader, with the vertex format made
+    once per shader and attribute sizes (asking the shader for its attributes at every batch cost more than
+    filling them)."""
+    import gpu
+
+    sizes = []
+    count = None
+    for name, data in content.items():
+        shape = getattr(data, "shape", None)
+        size = (shape[1] if len(shape) > 1 else 1) if shape is not None else len(data[0])
+        sizes.append((name, size))
+        count = len(data) if count is None else count
+    key = (id(shader), tuple(sizes))  # the shaders are kept in _shaders: their ids stay theirs
+    fmt = _formats.get(key)
+    if fmt is None:
+        types = dict(shader.attrs_info_get())
+        fmt = gpu.types.GPUVertFormat()
+        for name, attr_type in types.items():
+            size = dict(sizes).get(name, 1)
+            comp = "F32" if attr_type in {"FLOAT", "VEC2", "VEC3", "VEC4", "MAT3", "MAT4"} else "I32"
+            fmt.attr_add(id=name, comp_type=comp, len=size, fetch_mode="FLOAT" if comp == "F32" else "INT")
+        _formats[key] = fmt
+    vbo = gpu.types.GPUVertBuf(fmt, count)
+    for name, data in content.items():
+        vbo.attr_fill(name, data)
+    return gpu.types.GPUBatch(type=kind, buf=vbo)
+
+
 def _draw_batch(batch, shader):
     """batch.draw(shader), its time added to the callback's draw time (with software GL, the rasterising
     happens inside the draw calls: that is not the callback's Python time, bench/overlay_timing.md)."""
@@ -106,10 +139,9 @@ def _draw_lines(coords, color, width, viewport):
     """Region-space segments (a flat list of point pairs) with the polyline shader (wide, smooth lines)."""
     if not coords:
         return
-    from gpu_extras.batch import batch_for_shader
 
     shader = _shader("POLYLINE_UNIFORM_COLOR")
-    batch = batch_for_shader(shader, "LINES", {"pos": coords})
+    batch = _batch(shader, "LINES", {"pos": coords})
     shader.bind()
     shader.uniform_float("viewportSize", viewport)
     shader.uniform_float("lineWidth", float(width))
@@ -120,10 +152,9 @@ def _draw_lines(coords, color, width, viewport):
 def _draw_tris(coords, color):
     if not coords:
         return
-    from gpu_extras.batch import batch_for_shader
 
     shader = _shader("UNIFORM_COLOR")
-    batch = batch_for_shader(shader, "TRIS", {"pos": coords})
+    batch = _batch(shader, "TRIS", {"pos": coords})
     shader.bind()
     shader.uniform_float("color", tuple(color))
     _draw_batch(batch, shader)
@@ -177,7 +208,6 @@ class Frame:
     loupe). ``batches``: [(kind 'LINES' | 'TRIS', width px or None, GPUBatch)]; ``labels``: blf texts."""
 
     def __init__(self, overlay, affine, ui_scale):
-        from gpu_extras.batch import batch_for_shader
 
         started = time.perf_counter()
         packed = pack_overlay(overlay, affine, ui_scale)
@@ -190,18 +220,12 @@ class Frame:
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
         for width, pos, col in packed.lines:
-            self.batches.append(
-                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("LINES", width, _batch(line_shader, "LINES", {"pos": pos, "color": col})))
         if packed.tris is not None:
             pos, col = packed.tris
-            self.batches.append(
-                ("TRIS", None, batch_for_shader(tri_shader, "TRIS", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("TRIS", None, _batch(tri_shader, "TRIS", {"pos": pos, "color": col})))
         for width, pos, col in packed.rings:
-            self.batches.append(
-                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("LINES", width, _batch(line_shader, "LINES", {"pos": pos, "color": col})))
         self.times = (packed_at - started, time.perf_counter() - packed_at)  # pack, gpu batches (s)
         self._loupe = None
 
@@ -297,7 +321,6 @@ class ImageFrame:
     shader keeps its width in screen pixels), the discs with the dot shader."""
 
     def __init__(self, overlay, ui_scale, dot_shader):
-        from gpu_extras.batch import batch_for_shader
 
         started = time.perf_counter()
         packed = pack_image_space(overlay, ui_scale)
@@ -307,13 +330,13 @@ class ImageFrame:
         self.dot_shader = dot_shader
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         self.lines = [
-            (width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
+            (width, _batch(line_shader, "LINES", {"pos": pos, "color": col}))
             for width, pos, col in packed.lines
         ]
         self.tris = None
         if packed.tris is not None:
             pos, offset, col = packed.tris
-            self.tris = batch_for_shader(dot_shader, "TRIS", {"pos": pos, "offset": offset, "color": col})
+            self.tris = _batch(dot_shader, "TRIS", {"pos": pos, "offset": offset, "color": col})
         self.times = (packed_at - started, time.perf_counter() - packed_at)
 
     def draw(self, viewport, affine):
@@ -543,7 +566,6 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
     into its own framebuffer).
     """
     import gpu
-    from gpu_extras.batch import batch_for_shader
 
     from ..ui.loupe import LoupeMarks, loupe_lines
     from .tool import session
@@ -598,7 +620,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
                 (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
                 u0, u1 = ix0 / width, ix1 / width
                 v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
-                batch = batch_for_shader(
+                batch = _batch(
                     shader,
                     "TRIS",
                     {
@@ -617,7 +639,7 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
             handles += more_handles
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         for line_width, pos, col in lines:
-            batch = batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col})
+            batch = _batch(line_shader, "LINES", {"pos": pos, "color": col})
             line_shader.bind()
             line_shader.uniform_float("viewportSize", viewport)
             line_shader.uniform_float("lineWidth", float(line_width) * ui_scale)
@@ -993,6 +1015,7 @@ def unregister():
         bpy.types.SpaceImageEditor.draw_handler_remove(_handle, "WINDOW")
         _handle = None
     _shaders.clear()
+    _formats.clear()
     _frames.clear()
     _edge_frames.clear()
     _spacings.clear()
