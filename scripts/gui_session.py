@@ -808,8 +808,8 @@ def _synthetic_marks(image, per_set, snapped, rng):
 
 def _timed(overlay):
     """Empty the draw callback's timing lists and counters (before a timed stretch)."""
-    del overlay.timings[:]
-    del overlay.gl_timings[:]
+    for kept in (overlay.timings, overlay.gl_timings, overlay.cpu_timings, overlay.gl_cpu_timings):
+        del kept[:]
     del overlay.build_timings[:]
     overlay.frame_counts.update(built=0, reused=0)
 
@@ -821,6 +821,10 @@ def _timed_result(overlay):
     counts = dict(overlay.frame_counts)
     counts["without_batch_draw"] = _stats(
         [t - g for t, g in zip(overlay.timings, overlay.gl_timings, strict=False)]
+    )
+    # the same in CPU time of Blender's main thread: without the moments it waited for a core
+    counts["cpu_without_batch_draw"] = _stats(
+        [t - g for t, g in zip(overlay.cpu_timings, overlay.gl_cpu_timings, strict=False)]
     )
     parts = {}
     for layer, built, packed, batched in overlay.build_timings:
@@ -919,7 +923,7 @@ def gui_bench():
 
             profile = cProfile.Profile()
             profile.enable()
-        dragged, counts_drag = yield from _timed_glide(editor, pointer, overlay, ha, hb, 60)
+        dragged, counts_drag = yield from _timed_glide(editor, pointer, overlay, ha, hb, 100)
         if profile is not None:
             import pstats
 

@@ -130,9 +130,9 @@ def _batch(shader, kind, content):
 def _draw_batch(batch, shader):
     """batch.draw(shader), its time added to the callback's draw time (with software GL, the rasterising
     happens inside the draw calls: that is not the callback's Python time, bench/overlay_timing.md)."""
-    started = time.perf_counter()
+    started = _gpu_clock()
     batch.draw(shader)
-    _gl_time[0] += time.perf_counter() - started
+    _gpu_time(started)
 
 
 def _draw_lines(coords, color, width, viewport):
@@ -195,9 +195,9 @@ def _draw_text(text, x, y, size, color, shadow=True):
         blf.shadow(font, 3, 0.0, 0.0, 0.0, 0.9)
         blf.shadow_offset(font, 1, -1)
     blf.position(font, x, y, 0)
-    started = time.perf_counter()
+    started = _gpu_clock()
     blf.draw(font, text)
-    _gl_time[0] += time.perf_counter() - started
+    _gpu_time(started)
     if shadow:
         blf.disable(font, blf.SHADOW)
 
@@ -242,7 +242,7 @@ class Frame:
         draw callback puts the edge points' layer between the marks' segments and their handles."""
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
-        started = time.perf_counter()
+        started = _gpu_clock()
         chosen = self.batches[: self.line_count] if lines else []
         if discs:
             chosen = chosen + self.batches[self.line_count :]
@@ -261,7 +261,7 @@ class Frame:
                     bound = "TRIS"
                 batch.draw(tri_shader)
         # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
-        _gl_time[0] += time.perf_counter() - started
+        _gpu_time(started)
         for x, y, text, size, color in self.labels if labels else ():
             _draw_text(text, x, y, size, color)
 
@@ -342,7 +342,7 @@ class ImageFrame:
     def draw(self, viewport, affine):
         import gpu
 
-        started = time.perf_counter()
+        started = _gpu_clock()
         ax, bx, ay, by = affine
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         with gpu.matrix.push_pop():
@@ -359,7 +359,7 @@ class ImageFrame:
             shader.uniform_float("projection", gpu.matrix.get_projection_matrix())
             shader.uniform_float("affine", (ax, bx, ay, by))
             self.tris.draw(shader)
-        _gl_time[0] += time.perf_counter() - started
+        _gpu_time(started)
 
 
 # The last frame drawn per Image Editor area: {area pointer: (key, Frame, what the key's ids refer to)}, and
@@ -375,7 +375,23 @@ build_timings = []
 # cache (bench/overlay_timing.md reads them in the real GUI).
 timings = []
 gl_timings = []  # of each callback, the part spent in the gpu draw calls (batch.draw, blf.draw)
-_gl_time = [0.0]
+# The same as CPU time of Blender's main thread (time.thread_time): on a machine shared with other work the
+# wall time also counts the moments the thread waited for a core.
+cpu_timings = []
+gl_cpu_timings = []
+_gl_time = [0.0, 0.0]
+
+
+def _gpu_clock():
+    return time.perf_counter(), time.thread_time()
+
+
+def _gpu_time(started):
+    """Add the wall and CPU time since ``started`` (_gpu_clock) to the callback's draw-call time."""
+    _gl_time[0] += time.perf_counter() - started[0]
+    _gl_time[1] += time.thread_time() - started[1]
+
+
 frame_counts = {"built": 0, "reused": 0}
 # The benchmark's "before": build the overlay at every redraw and draw it one batch per run of one colour.
 legacy_drawing = False
@@ -705,15 +721,17 @@ def _stored_result(image):
 def draw_callback():
     """The Image Editor's POST_PIXEL handler: marks, solution and tool feedback for the shown image."""
     context = bpy.context
-    started = time.perf_counter()
-    _gl_time[0] = 0.0
+    started, cpu = time.perf_counter(), time.thread_time()
+    _gl_time[0] = _gl_time[1] = 0.0
     try:
         _draw(context)
         timings.append(time.perf_counter() - started)
+        cpu_timings.append(time.thread_time() - cpu)
         gl_timings.append(_gl_time[0])
+        gl_cpu_timings.append(_gl_time[1])
         if len(timings) > _TIMINGS_KEPT:
-            del timings[: len(timings) - _TIMINGS_KEPT]
-            del gl_timings[: len(gl_timings) - _TIMINGS_KEPT]
+            for kept in (timings, cpu_timings, gl_timings, gl_cpu_timings):
+                del kept[: len(kept) - _TIMINGS_KEPT]
     except Exception as err:  # noqa: BLE001 - a draw handler must never raise: it would spam every redraw
         if len(draw_errors) < 20:
             draw_errors.append(f"{type(err).__name__}: {err}")

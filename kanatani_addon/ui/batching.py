@@ -306,24 +306,27 @@ def pack_image_space(overlay, ui_scale=1.0):
     identity = (1.0, 0.0, 1.0, 0.0)
     packed = pack_overlay(_Segments(overlay.segments), identity, ui_scale)
     out.lines = packed.lines
-    centres, offsets, colours = [], [], []
+    # the runs of one shape together: one repeat and one tile for all their discs
+    runs = {}
     for shape, centers, colors in _disc_runs(overlay.discs):
-        filled, radius, _ = shape
-        if not filled:
+        if not shape[0]:
             raise ValueError("pack_image_space draws filled discs only")
+        if not isinstance(colors, np.ndarray):
+            colors = np.asarray(colors, dtype=float).reshape(1, 4).repeat(len(centers), axis=0)
+        runs.setdefault(shape, []).append((centers, colors))
+    centres, offsets, colours = [], [], []
+    for (_, radius, _), parts in runs.items():
         radius *= ui_scale
         sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
         ring, rolled = _circle(sides)
         fan = np.zeros((sides, 3, 2))
         fan[:, 1] = radius * ring
         fan[:, 2] = radius * rolled
-        n = len(centers)
+        centers = np.concatenate([c for c, _ in parts])
+        colors = np.concatenate([c for _, c in parts])
         centres.append(np.repeat(centers, 3 * sides, axis=0))
-        offsets.append(np.tile(fan.reshape(-1, 2), (n, 1)))
-        if isinstance(colors, np.ndarray):
-            colours.append(np.repeat(colors, 3 * sides, axis=0))
-        else:
-            colours.append(np.tile(np.asarray(colors, dtype=float), (3 * sides * n, 1)))
+        offsets.append(np.tile(fan.reshape(-1, 2), (len(centers), 1)))
+        colours.append(np.repeat(colors, 3 * sides, axis=0))
     if centres:
         out.tris = tuple(np.concatenate(a).astype(np.float32) for a in (centres, offsets, colours))
     return out
