@@ -34,9 +34,11 @@ def load(path=TIMING_JSON):
         return json.load(fh)
 
 
-def python_ms(entry, row):
-    """(median, p90) ms of the callback's time outside the gpu draw calls, for one row of a scene."""
-    stats = (entry.get(f"{row}_frames") or {}).get("without_batch_draw")
+def python_ms(entry, row, clock="cpu"):
+    """(median, p90) ms of the callback's time outside the gpu draw calls, for one row of a scene: CPU
+    time of Blender's main thread (clock "cpu") or wall time ("wall")."""
+    name = "cpu_without_batch_draw" if clock == "cpu" else "without_batch_draw"
+    stats = (entry.get(f"{row}_frames") or {}).get(name)
     if not stats:
         return None
     return stats["median_ms"], stats["p90_ms"]
@@ -56,13 +58,17 @@ def targets(data):
             continue
         worst = max(v[0] for v in cells.values())
         meas = ", ".join(f"{row} {v[0]:.1f} ms" for row, v in cells.items())
+        walls = {row: python_ms(entry, row, "wall") for row, _ in ROWS[:3]}
+        wall = ", ".join(f"{row} {v[0]:.1f} ms" for row, v in walls.items() if v is not None)
         out.append(
             (
                 f"Overlay draw, {label}: <= {limit:g} ms of Python per frame (real GUI)",
                 meas,
                 "met" if worst <= limit else "NOT met",
-                f"medians, measured in the real Blender GUI on {data['meta']['date']} "
-                f"(commit {data['meta']['commit']}); bench/overlay_timing.md",
+                f"medians of the main thread's CPU time outside the gpu draw calls, measured in the real "
+                f"Blender GUI on {data['meta']['date']} (commit {data['meta']['commit']}); wall time on the "
+                f"shared machine (load {data['meta'].get('load_average', [0])[0]:.1f} on 2 cores): {wall}; "
+                "bench/overlay_timing.md",
             )
         )
     return out
@@ -80,19 +86,29 @@ def markdown(data):
         f"{meta.get('blender', '4.3')} GUI (Xvfb 1600x900, software OpenGL) on {meta['date']}, commit "
         f"{meta['commit']}, load average {load_avg} on 2 shared cores; committed as "
         "bench/overlay_timing.json (bench/overlay_timing.md). The time is the draw callback's Python time "
-        "outside the gpu draw calls (under software OpenGL the rasteriser runs inside them); the target of "
-        "issue 11 is <= 4 ms with 30 snapped lines, edge points and a lens, <= 10 ms with 300 lines.\n"
+        "outside the gpu draw calls (batch.draw, blf.draw: under software OpenGL the rasteriser runs inside "
+        "them): as CPU time of Blender's main thread, and as wall time, which on this shared machine also "
+        "counts the moments the thread waited for a core. The target of issue 11 is <= 4 ms with 30 "
+        "snapped lines, edge points and a lens, <= 10 ms with 300 lines.\n"
     )
-    header = ["scene", "situation", "frames", "Python, median (p90)", "callback total, median", "target"]
+    header = [
+        "scene",
+        "situation",
+        "frames",
+        "Python CPU, median (p90)",
+        "Python wall, median (p90)",
+        "callback total, median",
+        "target",
+    ]
     rows = []
     for name, (label, limit) in SCENES.items():
         entry = data["scenes"].get(name)
         if not entry:
             continue
         for row, words in ROWS:
-            py = python_ms(entry, row)
+            py, wall = python_ms(entry, row), python_ms(entry, row, "wall")
             total = entry.get(row)
-            if py is None or not total:
+            if py is None or wall is None or not total:
                 continue
             target = f"<= {limit:g} ms" if row != "rebuilt" else "(once per solve)"
             rows.append(
@@ -101,14 +117,15 @@ def markdown(data):
                     words,
                     str(total["frames"]),
                     f"{py[0]:.1f} ms ({py[1]:.1f})",
+                    f"{wall[0]:.1f} ms ({wall[1]:.1f})",
                     f"{total['median_ms']:.1f} ms",
                     target,
                 ]
             )
         before = entry.get("before")
         if before:
-            rows.append([label, "before issue 11 (built at every frame)", str(before["frames"]), "", "", ""])
-            rows[-1][4] = f"{before['median_ms']:.1f} ms"
+            words = "before issue 11 (built at every frame, a batch per colour run)"
+            rows.append([label, words, str(before["frames"]), "", "", f"{before['median_ms']:.1f} ms", ""])
     L.append("| " + " | ".join(header) + " |")
     L.append("|" + "---|" * len(header))
     L.extend("| " + " | ".join(r) + " |" for r in rows)

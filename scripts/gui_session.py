@@ -892,6 +892,9 @@ def gui_bench():
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "commit": ARGS.commit,  # no git inside the real Blender's chroot: the caller says
         "load_average": list(os.getloadavg()),
+        "blender": bpy.app.version_string,
+        # 0: llvmpipe rasterises inside the draw calls instead of in threads competing for the cores
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
     }
     for name, per_set, snapped, k1 in cases:
         settings = image.kanatani
