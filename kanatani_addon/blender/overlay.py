@@ -521,69 +521,18 @@ def _draw_hud(context, overlay, hint, ui_scale, message=""):
         _draw_text(text, cx - 7 * ui_scale, cy - 4 * ui_scale, 10 * ui_scale, color, shadow=False)
 
 
-# The loupe's image pixels: texelFetch of the pixel under each fragment (nearest, not interpolated: the user
-# places an end on a pixel's edge or centre), then scene linear to sRGB as the Image Editor shows it.
-_LOUPE_VERTEX = """
-void main()
-{
-  uv = texCoord;
-  gl_Position = ModelViewProjectionMatrix * vec4(pos, 0.0, 1.0);
-}
-"""
-_LOUPE_FRAGMENT = """
-void main()
-{
-  ivec2 size = textureSize(image, 0);
-  ivec2 texel = clamp(ivec2(floor(uv * vec2(size))), ivec2(0), size - ivec2(1));
-  vec3 c = max(texelFetch(image, texel, 0).rgb, vec3(0.0));
-  vec3 low = vec3(lessThanEqual(c, vec3(0.0031308)));
-  vec3 srgb = mix(1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, 12.92 * c, low);
-  fragColor = vec4(srgb, 1.0);
-}
-"""
-
-
-def _pixel_shader():
-    """The loupe's nearest-pixel image shader (None where it cannot be made: then the builtin IMAGE shader,
-    which interpolates)."""
-    if "kanatani_loupe" in _shaders:
-        return _shaders["kanatani_loupe"]
-    shader = None
-    try:
-        import gpu
-
-        iface = gpu.types.GPUStageInterfaceInfo("kanatani_loupe_iface")
-        iface.smooth("VEC2", "uv")
-        info = gpu.types.GPUShaderCreateInfo()
-        info.push_constant("MAT4", "ModelViewProjectionMatrix")
-        info.sampler(0, "FLOAT_2D", "image")
-        info.vertex_in(0, "VEC2", "pos")
-        info.vertex_in(1, "VEC2", "texCoord")
-        info.vertex_out(iface)
-        info.fragment_out(0, "VEC4", "fragColor")
-        info.vertex_source(_LOUPE_VERTEX)
-        info.fragment_source(_LOUPE_FRAGMENT)
-        shader = gpu.shader.create_from_info(info)
-    except Exception as err:  # noqa: BLE001 - any failure of a custom shader: fall back to the builtin one
-        if len(draw_errors) < 20:
-            draw_errors.append(f"the loupe's pixel shader: {type(err).__name__}: {err}")
-        shader = None
-    _shaders["kanatani_loupe"] = shader
-    return shader
-
-
 def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_marks=None):
     """loupe_marks: [ui.loupe.LoupeMarks] of the layers drawn (default: of ``overlay``)."""
     """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
 
-    Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), the marks near the
-    cursor in as many batches as they have line widths (ui.loupe), all of it clipped to the loupe's square
-    by the scissor test, whose rectangle is in the region's own pixels (the Image Editor's main region draws
-    into its own framebuffer).
+    Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), each of its own
+    colour (ui.loupe.pixel_quads), the marks near the cursor in as many batches as they have line widths
+    (ui.loupe), all of it clipped to the loupe's square by the scissor test, whose rectangle is in the
+    region's own pixels (the Image Editor's main region draws into its own framebuffer).
     """
     import gpu
 
-    from ..ui.loupe import LoupeMarks, loupe_lines
+    from ..ui.loupe import LoupeMarks, loupe_lines, pixel_quads
     from .tool import session
 
     if loupe_marks is None:
@@ -618,32 +567,20 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
     quad = [(x, y), (x + size, y), (x + size, y + size), (x, y), (x + size, y + size), (x, y + size)]
     _draw_tris(quad, (0.05, 0.05, 0.05, 1.0))
     width, height = int(image.size[0]), int(image.size[1])
-    # the part of the image inside the loupe, drawn as one textured quad
-    ix0, ix1 = max(cursor[0] - half, 0.0), min(cursor[0] + half, float(width))
-    iy0, iy1 = max(cursor[1] - half, 0.0), min(cursor[1] + half, float(height))
     gpu.state.scissor_test_set(True)
     gpu.state.scissor_set(int(x), int(y), int(math.ceil(size)), int(math.ceil(size)))
     try:
-        if ix0 < ix1 and iy0 < iy1:
+        # the image pixels inside the loupe, each a square of its own colour (ui.loupe.pixel_quads)
+        pos, texcoord = pixel_quads(cursor, half, (width, height), (cx, cy), zoom)
+        if len(pos):
             try:
                 texture = gpu.texture.from_image(image)
             except (RuntimeError, ValueError):
                 texture = None
-            shader = _pixel_shader() if texture is not None else None
-            if shader is None and texture is not None:
-                shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
             if texture is not None:
-                (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
-                u0, u1 = ix0 / width, ix1 / width
-                v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
-                batch = _batch(
-                    shader,
-                    "TRIS",
-                    {
-                        "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
-                        "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)],
-                    },
-                )
+                # colour-managed like the editor's own image
+                shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
+                batch = _batch(shader, "TRIS", {"pos": pos, "texCoord": texcoord})
                 shader.bind()
                 shader.uniform_sampler("image", texture)
                 _draw_batch(batch, shader)

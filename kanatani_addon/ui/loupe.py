@@ -102,3 +102,38 @@ def loupe_lines(marks, cursor, centre, zoom, reach, width_scale=0.75, least_widt
             same = np.all(cols == np.asarray(color, dtype=np.float32), axis=1)
             handles.append((region[same], color))
     return lines, handles
+
+
+def pixel_quads(cursor, half, image_size, centre, zoom):
+    """The image pixels the loupe shows, each a square: (pos (6M, 2) region pixels, texcoord (6M, 2)).
+
+    cursor (x, y) image pixels; half: image pixels from the loupe's centre to its edge; image_size (W, H);
+    centre, zoom as :func:`loupe_position`. Pixel (i, j) covers image [i, i + 1] x [j, j + 1]; all six
+    vertices of its two triangles carry the texture coordinate of the pixel's centre ((i + 0.5) / W,
+    1 - (j + 0.5) / H; v runs up), so that the texture (sampled there with any filter) gives that pixel's
+    own colour over the whole square: the pixels are seen as they are, not interpolated, and an end can be
+    placed on a pixel's edge or centre. Empty arrays when the loupe is off the image.
+    """
+    width, height = int(image_size[0]), int(image_size[1])
+    i = np.arange(max(int(np.floor(cursor[0] - half)), 0), min(int(np.ceil(cursor[0] + half)), width))
+    j = np.arange(max(int(np.floor(cursor[1] - half)), 0), min(int(np.ceil(cursor[1] + half)), height))
+    if not len(i) or not len(j):
+        return np.zeros((0, 2), dtype=np.float32), np.zeros((0, 2), dtype=np.float32)
+    ii, jj = (a.ravel().astype(float) for a in np.meshgrid(i, j))
+    ax, bx, ay, by = loupe_position(cursor, centre, zoom)
+    x0, x1 = ii * ax + bx, (ii + 1.0) * ax + bx
+    y0, y1 = jj * ay + by, (jj + 1.0) * ay + by  # image y down: y1 is the square's lower edge on screen
+    corners = np.stack(
+        [
+            np.column_stack([x0, y1]),
+            np.column_stack([x1, y1]),
+            np.column_stack([x1, y0]),
+            np.column_stack([x0, y1]),
+            np.column_stack([x1, y0]),
+            np.column_stack([x0, y0]),
+        ],
+        axis=1,
+    )
+    uv = np.column_stack([(ii + 0.5) / width, 1.0 - (jj + 0.5) / height])
+    texcoord = np.repeat(uv[:, None, :], 6, axis=1)
+    return corners.reshape(-1, 2).astype(np.float32), texcoord.reshape(-1, 2).astype(np.float32)

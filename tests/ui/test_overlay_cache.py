@@ -282,3 +282,26 @@ def test_a_drag_is_the_still_layer_and_the_dragged_line(drag):
     kinds = {p[1] for p in _flat(dragged)}
     assert kinds == {"extension", "selection", "preview", "handle"}
     assert len([p for p in _flat(dragged) if p[1] == "handle"]) == 2
+
+
+def test_the_loupe_shows_each_pixel_as_a_square_of_its_own_colour():
+    from kanatani_addon.ui.loupe import pixel_quads
+
+    cursor, centre, zoom, half = (10.25, 5.5), (200.0, 300.0), 8.0, 2.0
+    pos, uv = pixel_quads(cursor, half, (640, 480), centre, zoom)
+    # pixels 8..12 across (10.25 +- 2 touches 8.25 .. 12.25) and 3..7 down (5.5 +- 2)
+    assert len(pos) == len(uv) == 6 * 5 * 5
+    quads, coords = pos.reshape(-1, 6, 2), uv.reshape(-1, 6, 2)
+    assert np.all(coords == coords[:, :1])  # one texture coordinate per square: its pixel's centre
+    i = np.round(coords[:, 0, 0] * 640 - 0.5)
+    j = np.round((1.0 - coords[:, 0, 1]) * 480 - 0.5)
+    assert sorted(set(i.tolist())) == [8, 9, 10, 11, 12] and sorted(set(j.tolist())) == [3, 4, 5, 6, 7]
+    # each square spans its pixel, mapped by the loupe's map (image y down, region y up)
+    for q, a, b in zip(quads, i, j, strict=True):
+        xs, ys = sorted(set(q[:, 0].tolist())), sorted(set(q[:, 1].tolist()))
+        assert xs == pytest.approx([200.0 + (a - 10.25) * 8, 200.0 + (a + 1 - 10.25) * 8])
+        assert ys == pytest.approx([300.0 - (b + 1 - 5.5) * 8, 300.0 - (b - 5.5) * 8])
+    # at the image's corner only the pixels inside it; off the image none
+    pos, _ = pixel_quads((0.5, 0.5), half, (640, 480), centre, zoom)
+    assert len(pos) == 6 * 3 * 3
+    assert len(pixel_quads((-10.0, 5.0), half, (640, 480), centre, zoom)[0]) == 0
