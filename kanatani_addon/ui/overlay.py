@@ -573,7 +573,9 @@ class OverlayCache:
         self.solution = {}
 
     def put(self, table, key, value):
-        if len(table) >= self.limit:
+        # a few results at most: each entry holds its result dict and everything drawn from it
+        limit = 16 if table is self.solution else self.limit
+        if len(table) >= limit:
             table.clear()
         table[key] = value
 
