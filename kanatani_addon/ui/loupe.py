@@ -19,6 +19,7 @@ from .batching import DiscArray, SegmentArray
 # What of the overlay the loupe shows: the marks themselves, not what was drawn from the result.
 LOUPE_SEGMENTS = ("line", "preview", "grid_line", "reference_line", "selection", "excluded_line", "flagged")
 LOUPE_DISCS = ("handle", "grid_point", "reference")
+PIXEL_SPREAD = 1e-2  # image pixels from a pixel's centre to the texture coordinates of its square's corners
 
 
 def loupe_position(cursor, centre, zoom):
@@ -109,10 +110,10 @@ def pixel_quads(cursor, half, image_size, centre, zoom):
 
     cursor (x, y) image pixels; half: image pixels from the loupe's centre to its edge; image_size (W, H);
     centre, zoom as :func:`loupe_position`. Pixel (i, j) covers image [i, i + 1] x [j, j + 1]; all six
-    vertices of its two triangles carry the texture coordinate of the pixel's centre ((i + 0.5) / W,
-    1 - (j + 0.5) / H; v runs up), so that the texture (sampled there with any filter) gives that pixel's
-    own colour over the whole square: the pixels are seen as they are, not interpolated, and an end can be
-    placed on a pixel's edge or centre. Empty arrays when the loupe is off the image.
+    vertices of its two triangles carry texture coordinates within PIXEL_SPREAD pixels of the pixel's centre
+    ((i + 0.5) / W, 1 - (j + 0.5) / H; v runs up), so that the texture (sampled with any filter) gives that
+    pixel's own colour over the whole square: the pixels are seen as they are, not interpolated, and an end
+    can be placed on a pixel's edge or centre. Empty arrays when the loupe is off the image.
     """
     width, height = int(image_size[0]), int(image_size[1])
     i = np.arange(max(int(np.floor(cursor[0] - half)), 0), min(int(np.ceil(cursor[0] + half)), width))
@@ -135,5 +136,9 @@ def pixel_quads(cursor, half, image_size, centre, zoom):
         axis=1,
     )
     uv = np.column_stack([(ii + 0.5) / width, 1.0 - (jj + 0.5) / height])
-    texcoord = np.repeat(uv[:, None, :], 6, axis=1)
+    # the square's corners a hundredth of a pixel from the centre: the pixel's colour within 1% of its
+    # neighbours', and texture coordinates that change across the square (with none, the texture's level
+    # of detail is 0 / 0, which a software renderer samples as black)
+    corner = np.array([[-1, -1], [1, -1], [1, 1], [-1, -1], [1, 1], [-1, 1]], dtype=float)  # (+x, +v)
+    texcoord = uv[:, None, :] + corner[None, :, :] * (PIXEL_SPREAD / np.array([width, height]))
     return corners.reshape(-1, 2).astype(np.float32), texcoord.reshape(-1, 2).astype(np.float32)

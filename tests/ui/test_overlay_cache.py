@@ -292,9 +292,13 @@ def test_the_loupe_shows_each_pixel_as_a_square_of_its_own_colour():
     # pixels 8..12 across (10.25 +- 2 touches 8.25 .. 12.25) and 3..7 down (5.5 +- 2)
     assert len(pos) == len(uv) == 6 * 5 * 5
     quads, coords = pos.reshape(-1, 6, 2), uv.reshape(-1, 6, 2)
-    assert np.all(coords == coords[:, :1])  # one texture coordinate per square: its pixel's centre
-    i = np.round(coords[:, 0, 0] * 640 - 0.5)
-    j = np.round((1.0 - coords[:, 0, 1]) * 480 - 0.5)
+    # the texture coordinates of a square: its pixel's centre, give or take a hundredth of a pixel
+    texel = coords * (640, 480)
+    centre_of = texel.mean(axis=1, keepdims=True)
+    assert np.abs(texel - centre_of).max() == pytest.approx(1e-2, rel=0.01)  # float32 coordinates
+    assert np.allclose(centre_of - 0.5, np.round(centre_of - 0.5), atol=1e-4)
+    i = np.round(centre_of[:, 0, 0] - 0.5)
+    j = np.round(480 - centre_of[:, 0, 1] - 0.5)
     assert sorted(set(i.tolist())) == [8, 9, 10, 11, 12] and sorted(set(j.tolist())) == [3, 4, 5, 6, 7]
     # each square spans its pixel, mapped by the loupe's map (image y down, region y up)
     for q, a, b in zip(quads, i, j, strict=True):
