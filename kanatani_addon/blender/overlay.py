@@ -522,13 +522,13 @@ def _draw_hud(context, overlay, hint, ui_scale, message=""):
 
 
 def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_marks=None):
-    """loupe_marks: [ui.loupe.LoupeMarks] of the layers drawn (default: of ``overlay``)."""
     """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
 
     Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), each of its own
     colour (ui.loupe.pixel_quads), the marks near the cursor in as many batches as they have line widths
     (ui.loupe), all of it clipped to the loupe's square by the scissor test, whose rectangle is in the
-    region's own pixels (the Image Editor's main region draws into its own framebuffer).
+    region's own pixels (the Image Editor's main region draws into its own framebuffer). loupe_marks:
+    [ui.loupe.LoupeMarks] of the layers drawn (default: of ``overlay``).
     """
     import gpu
 
@@ -560,9 +560,6 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_mar
     cx, cy = x + size / 2.0, y + size / 2.0
     half = size / 2.0 / zoom  # image pixels from the loupe centre to its edge
     viewport = (region.width, region.height)
-
-    def to_loupe(px, py):
-        return (cx + (px - cursor[0]) * zoom, cy - (py - cursor[1]) * zoom)
 
     quad = [(x, y), (x + size, y), (x + size, y + size), (x, y), (x + size, y + size), (x, y + size)]
     _draw_tris(quad, (0.05, 0.05, 0.05, 1.0))
