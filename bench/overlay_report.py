@@ -64,7 +64,7 @@ def targets(data):
             (
                 f"Overlay draw, {label}: <= {limit:g} ms of Python per frame (real GUI)",
                 meas,
-                "met" if worst <= limit else "NOT met",
+                _verdict(worst, max((v[0] for v in walls.values() if v is not None), default=None), limit),
                 f"medians of the main thread's CPU time outside the gpu draw calls, measured in the real "
                 f"Blender GUI on {data['meta']['date']} (commit {data['meta']['commit']}); wall time on the "
                 f"shared machine (load {data['meta'].get('load_average', [0])[0]:.1f} on 2 cores): {wall}; "
@@ -72,6 +72,14 @@ def targets(data):
             )
         )
     return out
+
+
+def _verdict(cpu, wall, limit):
+    if cpu > limit:
+        return "NOT met"
+    if wall is not None and wall > limit:
+        return "met in CPU time; in wall time not on the loaded machine"
+    return "met"
 
 
 def markdown(data):
