@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import bpy
 
-from ..ui.batching import image_space_packable, pack_image_space, pack_overlay
+from ..ui.batching import image_space_packable, map_prepared, pack_image_space, prepare_overlay
 from ..ui.overlay import (
     GRID_COLOR,
     OverlayCache,
@@ -207,10 +207,12 @@ class Frame:
     of what is drawn and drawn again as long as nothing changes (the cursor moving over the image, the
     loupe). ``batches``: [(kind 'LINES' | 'TRIS', width px or None, GPUBatch)]; ``labels``: blf texts."""
 
-    def __init__(self, overlay, affine, ui_scale):
-
+    def __init__(self, overlay, affine, ui_scale, prepared=None, loupe=None):
+        """prepared, loupe: the ui.batching.Prepared arrays and the ui.loupe.LoupeMarks of this overlay
+        from a frame drawn in another view (a pan or zoom maps them again; nothing else is redone)."""
         started = time.perf_counter()
-        packed = pack_overlay(overlay, affine, ui_scale)
+        self.prepared = prepared if prepared is not None else prepare_overlay(overlay, ui_scale)
+        packed = map_prepared(self.prepared, affine)
         packed_at = time.perf_counter()
         self.overlay = overlay
         self.labels = packed.labels
@@ -227,7 +229,7 @@ class Frame:
         for width, pos, col in packed.rings:
             self.batches.append(("LINES", width, _batch(line_shader, "LINES", {"pos": pos, "color": col})))
         self.times = (packed_at - started, time.perf_counter() - packed_at)  # pack, gpu batches (s)
-        self._loupe = None
+        self._loupe = loupe
 
     def loupe_marks(self):
         """The marks the loupe shows, as arrays (ui.loupe.LoupeMarks), made at the first loupe drawn."""
@@ -737,6 +739,13 @@ def _draw(context):
         rejected_key(image),
     )
     cached = _frames.get(slot)
+    if cached is not None and cached[0] != key and _same_but_view(cached[0], key):
+        # a pan or a zoom: the same overlay in image pixels, mapped again
+        old = cached[1]
+        frame = Frame(old.overlay, transform.affine, ui_scale, prepared=old.prepared, loupe=old._loupe)
+        cached = _frames[slot] = (key, frame, marks)
+        frame_counts["built"] += 1
+        _record_build("marks", 0.0, frame)
     if cached is None or cached[0] != key:
         started = time.perf_counter()
         layer = "still" if dragging else None
@@ -823,6 +832,14 @@ def _draw_tool_feedback(context, image, marks, preview, frame, top, transform, u
         if options is not None and options.show_loupe and preview is not None:
             shown = [frame.loupe_marks()] + ([top.loupe_marks()] if top is not None else [])
             _draw_loupe(context, image, overlay, transform, options, ui_scale, shown)
+
+
+_VIEW_KEY = 4  # the place of the view's affine map in the frame's key (_draw)
+
+
+def _same_but_view(a, b):
+    """True when two frame keys differ at most in the view's affine map."""
+    return a[:_VIEW_KEY] == b[:_VIEW_KEY] and a[_VIEW_KEY + 1 :] == b[_VIEW_KEY + 1 :]
 
 
 def _record_build(layer, built, frame):

@@ -108,15 +108,16 @@ class _Groups:
         self.pos[key].append(pos)
         self.col[key].append((color, count))
 
-    def arrays(self, key, affine=None):
-        """(pos, colour) float32 arrays of a key; a chunk's colour is one RGBA for all of its vertices or
-        an array with one RGBA per vertex. With ``affine`` the chunks hold image pixels, mapped here all at
-        once."""
+    def arrays(self, key, affine=None, keep=False):
+        """(pos, colour) arrays of a key, float32 (pos in float64 with ``keep``: image pixels to be mapped
+        later); a chunk's colour is one RGBA for all of its vertices or an array with one RGBA per vertex.
+        With ``affine`` the chunks hold image pixels, mapped here all at once."""
         chunks = self.pos[key]
         pos = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
         if affine is not None:
             pos = _map(pos, affine)
-        pos = pos.astype(np.float32, copy=False)
+        if not keep:
+            pos = pos.astype(np.float32, copy=False)
         col = np.empty((len(pos), 4), dtype=np.float32)
         start = 0
         for color, count in self.col[key]:
@@ -139,15 +140,52 @@ def _segment_points(segments):
     return np.array([(*s.p1, *s.p2) for s in segments], dtype=float).reshape(-1, 2)
 
 
+@dataclass
+class Prepared:
+    """An overlay packed before the view's affine map (:func:`prepare_overlay`): what a pan or a zoom keeps.
+
+    lines: [(width px, pos (2N, 2) image px, colour (2N, 4))]; tris: (centres (M, 2) image px, offsets
+    (M, 2) screen px, colour (M, 4)) or None; rings: [(width px, centres, offsets, colour)]; labels: [(x, y
+    image px, dx, dy screen px, text, size px, colour)].
+    """
+
+    lines: list = field(default_factory=list)
+    tris: tuple | None = None
+    rings: list = field(default_factory=list)
+    labels: list = field(default_factory=list)
+
+
 def pack_overlay(overlay, affine, ui_scale=1.0):
     """The Batches that draw ``overlay`` (ui.overlay.Overlay; its lists may also hold SegmentArray and
     DiscArray) in a region where image pixel (x, y) lies at region pixel (ax x + bx, ay y + by), with
     affine = (ax, bx, ay, by). Widths and radii (screen pixels) are multiplied by ui_scale."""
+    return map_prepared(prepare_overlay(overlay, ui_scale), affine)
+
+
+def map_prepared(prepared, affine):
+    """The Batches of a :class:`Prepared` overlay in the view ``affine`` (see :func:`pack_overlay`): one
+    affine map of all positions and the discs' screen offsets added, in numpy."""
     out = Batches()
+    for width, pos, col in prepared.lines:
+        out.lines.append((width, _map(pos, affine).astype(np.float32), col))
+    if prepared.tris is not None:
+        centres, offsets, col = prepared.tris
+        out.tris = ((_map(centres, affine) + offsets).astype(np.float32), col)
+    for width, centres, offsets, col in prepared.rings:
+        out.rings.append((width, (_map(centres, affine) + offsets).astype(np.float32), col))
+    ax, bx, ay, by = affine
+    for x, y, dx, dy, text, size, color in prepared.labels:
+        out.labels.append((ax * x + bx + dx, ay * y + by + dy, text, size, color))
+    return out
+
+
+def prepare_overlay(overlay, ui_scale=1.0):
+    """The :class:`Prepared` batches of ``overlay``: the segments grouped by drawing key (extension lines
+    first, then widest first), each disc's fan or ring as its centre repeated plus screen offsets."""
+    out = Prepared()
     lines = _Groups()
     run_key, run = None, []
 
-    # segment chunks hold image pixels; each key's are mapped by the affine map at once (arrays())
     def flush():
         if not run:
             return
@@ -178,46 +216,48 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
         run.append(seg)
     flush()
 
-    tris = _Groups()
-    rings = _Groups()
+    tris, rings = _Groups(), _Groups()
+    tri_offsets, ring_offsets = {}, {}
     for shape, centers, colors in _disc_runs(overlay.discs):
         filled, radius, ring_width = shape
-        centers = _map(centers, affine)
         radius *= ui_scale
         if filled:
             sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
             ring, rolled = _circle(sides)
             # a fan of `sides` triangles per disc: (centre, ring k, ring k + 1)
-            tri = np.empty((len(centers), sides, 3, 2))
-            tri[:, :, 0] = centers[:, None, :]
-            tri[:, :, 1] = centers[:, None, :] + radius * ring[None, :, :]
-            tri[:, :, 2] = centers[:, None, :] + radius * rolled[None, :, :]
-            per_disc, key, target = 3 * sides, 0, tris
+            shape_offsets = np.zeros((sides, 3, 2))
+            shape_offsets[:, 1] = radius * ring
+            shape_offsets[:, 2] = radius * rolled
+            key, target, offsets = 0, tris, tri_offsets
         else:
             ring, rolled = _circle(RING_SIDES)
-            tri = np.empty((len(centers), RING_SIDES, 2, 2))
-            tri[:, :, 0] = centers[:, None, :] + radius * ring[None, :, :]
-            tri[:, :, 1] = centers[:, None, :] + radius * rolled[None, :, :]
-            per_disc, key, target = 2 * RING_SIDES, -ring_width * ui_scale, rings
-        pts = tri.reshape(-1, 2)
+            shape_offsets = np.empty((RING_SIDES, 2, 2))
+            shape_offsets[:, 0] = radius * ring
+            shape_offsets[:, 1] = radius * rolled
+            key, target, offsets = -ring_width * ui_scale, rings, ring_offsets
+        per_disc = shape_offsets.shape[0] * shape_offsets.shape[1]
+        n = len(centers)
         color = colors if not isinstance(colors, np.ndarray) else np.repeat(colors, per_disc, axis=0)
-        target.add(key, pts, color, len(pts))
+        target.add(key, np.repeat(centers, per_disc, axis=0), color, n * per_disc)
+        offsets.setdefault(key, []).append(np.tile(shape_offsets.reshape(-1, 2), (n, 1)))
 
     for key in sorted(lines.order):
-        pos, col = lines.arrays(key, affine)
+        pos, col = lines.arrays(key, keep=True)
         out.lines.append((-key[1], pos, col))
     if tris.order:
-        out.tris = tris.arrays(0)
+        centres, col = tris.arrays(0, keep=True)
+        out.tris = (centres, np.concatenate(tri_offsets[0]), col)
     for key in sorted(rings.order):
-        pos, col = rings.arrays(key)
-        out.rings.append((-key, pos, col))
-    ax, bx, ay, by = affine
+        centres, col = rings.arrays(key, keep=True)
+        out.rings.append((-key, centres, np.concatenate(ring_offsets[key]), col))
     for label in overlay.labels:
         x, y = label.position
         out.labels.append(
             (
-                ax * x + bx + label.offset[0] * ui_scale,
-                ay * y + by + label.offset[1] * ui_scale,
+                float(x),
+                float(y),
+                label.offset[0] * ui_scale,
+                label.offset[1] * ui_scale,
                 label.text,
                 label.size * ui_scale,
                 label.color,
