@@ -32,7 +32,7 @@ sys.path.insert(0, ROOT)
 
 from kanatani_addon.nvector import solve_problem  # noqa: E402
 from kanatani_addon.ui import overlay as ov  # noqa: E402
-from kanatani_addon.ui.batching import pack_image_space, pack_overlay  # noqa: E402
+from kanatani_addon.ui.batching import map_prepared, pack_image_space, pack_overlay, prepare_overlay  # noqa: E402
 from kanatani_addon.ui.tool import LineSetMarks, Marks, Preview  # noqa: E402
 
 SIZE = (1280, 960)
@@ -94,17 +94,20 @@ LAYERS = {}
 
 def build_and_pack(marks, result, preview, affine, extent, spacing, edge_points):
     """What the draw callback (blender/overlay.py) does for a frame: the overlay without the edge points
-    packed, kept while the marks, the preview (without a dragged line) and the view stay; while a line is
+    prepared in image pixels, kept while the marks and the preview (without a dragged line) stay, and mapped
+    again when the view changes; while a line is
     dragged, that line alone built and packed at every frame; the edge points' own layer built again only
     when they, the dragged line, the other snapped lines or the dot spacing change (the GUI draws it through
     the view's affine map; here it is packed in image pixels, as there)."""
     dragging = preview is not None and preview.drag in ("ENDPOINT", "LINE", "NEW_LINE")
     base = replace(preview, line=None) if dragging else preview
-    key = (id(marks), base, affine, extent)
+    key = (id(marks), base, extent)
     if LAYERS.get("key") != key:
         layer = "still" if dragging else None
         overlay = ov.build_overlay(marks, result, base, extent=extent, cache=CACHE, layer=layer)
-        LAYERS.update(key=key, packed=pack_overlay(overlay, affine), marks=marks)
+        LAYERS.update(key=key, prepared=prepare_overlay(overlay), marks=marks, affine=None)
+    if LAYERS.get("affine") != affine:  # a pan or zoom maps the same arrays again
+        LAYERS.update(affine=affine, packed=map_prepared(LAYERS["prepared"], affine))
     top = None
     if dragging:
         moving = ov.build_overlay(marks, result, preview, extent=extent, cache=CACHE, layer="dragged")
