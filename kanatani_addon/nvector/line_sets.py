@@ -70,6 +70,7 @@ their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for di
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -113,6 +114,8 @@ DEFAULTS = {
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
+    "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
+    "lens_hypotheses": 750,  # ... with this many fresh minimal samples, and the first pass's frame
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
     "seed": 0,
@@ -543,17 +546,44 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     work.make_sets()
     t_cluster = time.perf_counter()
     work.estimate_lens()
-    prob, result, members_of, outliers, final_sets = work.choose()
-    lens_k1 = None
-    if work.lam != 0.0:
-        # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
-        # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
-        lens_k1 = -work.lam * float(result["focal_px"]) ** 2
-        prob = work.build(final_sets, photo=True)
-        prob["lens_distortion"] = {"k1": lens_k1}
-    prob["detection"] = work.detection(prob, result, members_of, outliers, lens_k1)
+    relensed = None
+    if work.lam != 0.0 and work.opt["lens_recluster"]:
+        try:
+            second = work.relens()
+            relensed = second.choose()
+            # The returned problem has the photo's points and the first-order lens k1, whose model differs
+            # from the undistortion the sets were found with by about lam^2 r^5 at the farthest corner r;
+            # beyond a pixel the photo problem may not solve (three sets no longer orthogonal), so it is
+            # solved as a check, and the first pass stands when it fails.
+            corner = np.abs(np.array([[0.0, 0.0], [work.W, work.H]]) - work.pp).max(axis=0)
+            if work.lam**2 * float(np.hypot(*corner)) ** 5 > 1.0:
+                _photo_problem(second, relensed, check=True)
+            work = second
+        except CalibrationError:
+            relensed = None  # the first pass stands (its sets passed make_sets)
+    chosen = relensed or work.choose()
+    prob, lens_k1 = _photo_problem(work, chosen)
+    prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
     prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
     return prob
+
+
+def _photo_problem(work, chosen, check=False):
+    """The problem of the chosen sets as marked on the photo (choose()'s tuple) and its lens k1 (or None);
+    check: solve it (CalibrationError when it does not solve)."""
+    prob, result, _, _, final_sets = chosen
+    if work.lam == 0.0:
+        return prob, None
+    # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
+    # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
+    lens_k1 = -work.lam * float(result["focal_px"]) ** 2
+    prob = work.build(final_sets, photo=True)
+    prob["lens_distortion"] = {"k1": lens_k1}
+    if check:
+        from .problem import solve_problem
+
+        solve_problem(prob)
+    return prob, lens_k1
 
 
 class _Work:
@@ -580,25 +610,57 @@ class _Work:
                 "px); use a photo with more straight lines (buildings, a room, a board) or mark the lines by "
                 "hand."
             )
-        self.E = E = self.E_all[self.usable]
-        self.L = L = L_all[self.usable]
-        ends_s = (E - pp) / self.s
+        self._geometry(self.E_all[self.usable])
+        # the photo's points and endpoints: the same as the working ones until relens() undistorts them
+        self.pts_photo, self.E_photo = self.pts_all, self.E
+        self.lam = 0.0
+
+    def _geometry(self, E):
+        """The usable segments' endpoints E (n, 2, 2), pixels, and what the clustering reads from them."""
+        self.E = E
+        self.L = L = np.linalg.norm(E[:, 1] - E[:, 0], axis=1)
+        ends_s = (E - self.pp) / self.s
         self.mid = ends_s.mean(axis=1)
         self.t = (E[:, 1] - E[:, 0]) / L[:, None]
         self.half = 0.5 * L
         hom = np.concatenate([ends_s, np.ones((len(E), 2, 1))], axis=2)
         self.lines = _normalise(np.cross(hom[:, 0], hom[:, 1]))
-        self.lam = 0.0
 
-    def cluster(self):
-        """Steps 2-4: the best orthogonal frame and the segments' labels."""
+    def relens(self):
+        """Step 6c: the clustering again, on the segments undistorted with the lens of step 6b.
+
+        Barrel distortion bows long edges, so at the 1 px tolerance of step 3 the true frame explains the
+        photo's segments worse than it would explain straight ones, and a frame at a larger f that fits
+        clutter (kerbs, paths, reflections) can outscore it. On the undistorted segments the frame and
+        the sets are found again; the sets' lines keep their photo points for the returned problem.
+        Returns a new _Work (this one is left as it is, the fallback when the second pass fails)."""
+        w = copy.copy(self)
+        w.pts_all = list(self.pts_all)
+        for i in self.usable:
+            w.pts_all[i] = _undistort(self.pts_all[i], self.pp, self.lam)
+        w._geometry(_undistort(self.E, self.pp, self.lam))
+        # fewer fresh samples: the first pass's frame competes too (the lens moves it only a little)
+        D, phi = self.frame
+        w.cluster(count=self.opt["lens_hypotheses"], extra=(D[None], np.array([phi])))
+        w.make_sets()
+        for k in w.sets:
+            photo = w._lines_of(w.members_of[k], k, photo=True)
+            w.sets[k] = [(P, e, Pp, ep) for (P, e), (Pp, ep) in zip(w.sets[k], photo, strict=True)]
+        return w
+
+    def cluster(self, count=None, extra=None):
+        """Steps 2-4: the best orthogonal frame and the segments' labels. count: the minimal samples
+        (default ``hypotheses``); extra: (D (m, 3, 3), phi (m,)) more frames to compete (relens())."""
         opt = self.opt
         phi_given = None if self.focal_px is None else float(self.focal_px) / self.s
         fr = tuple(float(v) for v in opt["focal_range"])
         rng = np.random.default_rng(int(opt["seed"]))
         tau = float(opt["inlier_px"])
         L = self.L
-        D, phi = _hypotheses(self.lines, L / L.sum(), phi_given, fr, int(opt["hypotheses"]), rng)
+        count = int(opt["hypotheses"]) if count is None else int(count)
+        D, phi = _hypotheses(self.lines, L / L.sum(), phi_given, fr, count, rng)
+        if extra is not None:
+            D, phi = np.concatenate([D, extra[0]]), np.concatenate([phi, extra[1]])
         if len(D) == 0:
             raise CalibrationError(
                 "The straight edges of the photo do not meet at perpendicular vanishing points for any "
@@ -625,6 +687,7 @@ class _Work:
         D, phi, self.labels = _refine(*chosen, *geometry, rounds, *refine_args)
         self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
+        self.frame = (D, phi)
 
     def make_sets(self):
         """Steps 5-6: the surviving sets, collinear fragments merged, the longest lines, named."""
@@ -684,12 +747,12 @@ class _Work:
             problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
         self.problem = problem
 
-    def _lines_of(self, groups, name):
+    def _lines_of(self, groups, name, photo=False):
         """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
-        (points (K, 2), endpoints (4,)). The total-least-squares fits of all groups at once (_fit_many)."""
-        pts = [
-            np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in g]) for g in groups
-        ]
+        (points (K, 2), endpoints (4,)), of the working points (undistorted after relens()) or, photo
+        True, of the photo's. The total-least-squares fits of all groups at once (_fit_many)."""
+        src, E = (self.pts_photo, self.E_photo) if photo else (self.pts_all, self.E)
+        pts = [np.concatenate([np.asarray(src[self.usable[i]], dtype=float) for i in g]) for g in groups]
         cen, dirs, _, _ = _fit_many(pts)
         # the rule of step 6 for the sign of each line's direction u
         if name == "z":
@@ -703,7 +766,7 @@ class _Work:
             P = P[np.argsort((P - c) @ u, kind="stable")]
             if len(P) > k:
                 P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
-            sproj = (self.E[g].reshape(-1, 2) - c) @ u
+            sproj = (E[g].reshape(-1, 2) - c) @ u
             out.append((P, np.r_[c + sproj.min() * u, c + sproj.max() * u]))
         return out
 
