@@ -57,6 +57,14 @@ Method (f unknown unless given; the principal point is given or the image centre
    sets' long segments (plumb-line calibration, :func:`estimate_radial_distortion`), kept when significant.
    The solves of step 7 then run on undistorted points, and the returned problem keeps the photo's points
    with "lens_distortion": {"k1": -lam f^2} (the same model to first order, docs/problem-schema.md).
+6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
+   of step 3 the true frame explains bowed edges worse than straight ones, and on York Urban photos a
+   frame at a larger f that fits clutter (kerbs, paths) then often outscores it. The usable segments are
+   undistorted with step 6b's lam and steps 2-5 run again on them (``lens_hypotheses`` fresh samples, and
+   the first pass's frame competes); the lines keep their photo points for the returned problem. When the
+   second pass fails (no two sets, or its photo problem does not solve: checked when the first-order k1
+   differs from the undistortion by more than a pixel, about lam^2 r^5 at the farthest corner r), the
+   first pass stands.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
