@@ -68,19 +68,22 @@ def _detect(gray, pp=None, focal=None):
     return prob, r, err
 
 
-def york_photos(quick=False):
+def york_photos(quick=False, second=False):
+    """The first half of the sorted photo list (the train half), or the second half (second True: a
+    validation half, reported separately and not used for tuning)."""
     paths = sorted(glob.glob(os.path.join(YORK, "*", "*.json")))
-    half = paths[: (len(paths) + 1) // 2]
+    n = (len(paths) + 1) // 2
+    half = paths[n:] if second else paths[:n]
     return half[:6] if quick else half
 
 
-def york_run(quick=False, log=print):
+def york_run(quick=False, log=print, second=False):
     from baselines import BaselineFailure, two_line
     from lsd_standin import lsd_segments
     from methods import run_ours
     from real import _lines_problem, york_case
 
-    paths = york_photos(quick)
+    paths = york_photos(quick, second)
     if not paths:
         return None
     rows = []
@@ -244,6 +247,7 @@ def pictures(out_path, york_names=("P1020177", "P1040812", "P1020845")):
 def run(quick=False, log=print):
     return {
         "york": york_run(quick, log),
+        "york_val": york_run(quick, log, second=True),
         "city": city_run(quick, log),
         "samples": samples_run(log),
     }
@@ -256,16 +260,22 @@ def _med(v):
 
 def summary(res):
     out = {}
-    york = res.get("york") or []
-    if york:
+    for part in ("york", "york_val"):
+        york = res.get(part) or []
+        if not york:
+            continue
         for key in ("ours", "lsd", "labelled", "two_line"):
             ok = [abs(r[key]["df"]) for r in york if "df" in r.get(key, {})]
-            out[f"york_{key}"] = {
+            out[f"{part}_{key}"] = {
                 "n": len(york),
                 "ok": len(ok),
+                # "failed" counts errors only; a photo more than 100 px (15%) off is counted beside it
+                "over_100": int(sum(v > 100.0 for v in ok)),
                 "median_abs_df": _med(ok),
                 "p80_abs_df": float(np.percentile(ok, 80)) if ok else float("nan"),
             }
+    york = res.get("york") or []
+    if york:
         t = [r["ours"]["time_s"] for r in york if "time_s" in r["ours"]]
         if t:
             out["york_time"] = {k: _med([x[k] for x in t]) for k in ("segments", "sets", "solve", "total")}
@@ -285,10 +295,16 @@ def markdown(res, picture=None):
         "hand marks. f is unknown, the principal point given (the dataset's, the render's, or the "
         "hand-marked problem's).\n"
     )
-    if "york_ours" in s:
-        L.append("### York Urban, training half (first half of the sorted photo list)\n")
-        L.append("| method | photos | failed | median \\|Δf\\| px | p80 \\|Δf\\| px |")
-        L.append("|---|---|---|---|---|")
+    titles = {
+        "york": "### York Urban, training half (first half of the sorted photo list)\n",
+        "york_val": "### York Urban, second half (validation: reported, not tuned on)\n",
+    }
+    for part, title in titles.items():
+        if f"{part}_ours" not in s:
+            continue
+        L.append(title)
+        L.append("| method | photos | failed (error) | > 100 px off | median \\|Δf\\| px | p80 \\|Δf\\| px |")
+        L.append("|---|---|---|---|---|---|")
         names = {
             "ours": "**ours, detected** (segments.py + line_sets.py)",
             "lsd": "our line sets on OpenCV LSD segments (dev-only)",
@@ -296,14 +312,17 @@ def markdown(res, picture=None):
             "two_line": "two-line method on the labelled segments",
         }
         for k, label in names.items():
-            v = s[f"york_{k}"]
+            v = s[f"{part}_{k}"]
             failed = v["n"] - v["ok"]
-            L.append(f"| {label} | {v['n']} | {failed} | {v['median_abs_df']:.1f} | {v['p80_abs_df']:.1f} |")
+            L.append(
+                f"| {label} | {v['n']} | {failed} | {v['over_100']} | {v['median_abs_df']:.1f} "
+                f"| {v['p80_abs_df']:.1f} |"
+            )
         L.append("")
         L.append("Per photo (Δf px; ours detected / LSD / labelled / two-line; sets found):\n")
         L.append("| photo | ours | LSD | labelled | two-line | sets | time s (segments + sets + solve) |")
         L.append("|---|---|---|---|---|---|---|")
-        for r in res["york"]:
+        for r in res[part]:
 
             def cell(k, r=r):
                 v = r.get(k, {})

@@ -123,7 +123,7 @@ DEFAULTS = {
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
-    "lens_hypotheses": 750,  # ... with this many fresh minimal samples, and the first pass's frame
+    "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
     "seed": 0,
