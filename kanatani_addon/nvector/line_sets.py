@@ -62,8 +62,7 @@ Method (f unknown unless given; the principal point is given or the image centre
    frame at a larger f that fits clutter (kerbs, paths) then often outscores it. The usable segments are
    undistorted with step 6b's lam and steps 2-5 run again on them (``lens_hypotheses`` fresh samples, and
    the first pass's frame competes); the lines keep their photo points for the returned problem. When the
-   second pass fails (no two sets, or its photo problem does not solve: checked when the first-order k1
-   differs from the undistortion by more than a pixel, about lam^2 r^5 at the farthest corner r), the
+   second pass fails (no two sets, or its photo problem, with the first-order k1, does not solve), the
    first pass stands.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
@@ -71,6 +70,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    dropped (at most ``outlier_rounds`` rounds). A round drops only the lines above both the threshold and
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
    pushed over the threshold are judged again without it.
+
+8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
+   problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
+   no f), the next refined candidates of step 4 whose phi differs by at least 2% from the frames already
+   tried are used instead, best score first; when none solves, the best frame's reason is raised.
 
 Segments in no set (no vanishing point within tau, a dropped set, or a chi-square outlier) are "rejected";
 their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for display. Pure numpy.
@@ -124,6 +128,7 @@ DEFAULTS = {
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
     "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
+    "fallback_frames": 2,  # refined candidates tried after the best when its sets do not solve (step 8)
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
     "seed": 0,
@@ -549,31 +554,54 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     determine the camera.
     """
     t0 = time.perf_counter()
-    work = _Work(segments, image_size, principal_point, focal_px, _options(options))
-    work.cluster()
-    work.make_sets()
+    first = _Work(segments, image_size, principal_point, focal_px, _options(options))
+    first.cluster()
     t_cluster = time.perf_counter()
+    # The best frame first; when its sets do not give a solvable problem (only one direction, or two sets
+    # that are not perpendicular for any f), the next refined candidates of step 4 (step 8).
+    frames = first.candidates[1:] if first.focal_px is None else []
+    first_error, tried, result = None, [first.phi], None
+    for k in range(1 + int(first.opt["fallback_frames"])):
+        if k > 0:
+            while frames and min(abs(frames[0][1] / q - 1.0) for q in tried) < 0.02:
+                frames.pop(0)  # the same frame again (refinements that met)
+            if not frames:
+                break
+            first.use_frame(*frames.pop(0))
+            tried.append(first.phi)
+        try:
+            result = _sets_and_solve(first)
+            break
+        except CalibrationError as err:
+            first_error = first_error or err  # the best frame's reason is the one reported
+    if result is None:
+        raise first_error
+    work, chosen = result
+    prob, lens_k1 = _photo_problem(work, chosen)
+    prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
+    prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
+    return prob
+
+
+def _sets_and_solve(work):
+    """Steps 5-7 for the frame of work.cluster() (or work.use_frame()): returns the _Work whose sets were
+    solved (the second pass of relens() when it stands) and choose()'s tuple."""
+    work.make_sets()
     work.estimate_lens()
-    relensed = None
     if work.lam != 0.0 and work.opt["lens_recluster"]:
         try:
             second = work.relens()
             relensed = second.choose()
             # The returned problem has the photo's points and the first-order lens k1, whose model differs
-            # from the undistortion the sets were found with by about lam^2 r^5 at the farthest corner r;
-            # beyond a pixel the photo problem may not solve (three sets no longer orthogonal), so it is
-            # solved as a check, and the first pass stands when it fails.
-            corner = np.abs(np.array([[0.0, 0.0], [work.W, work.H]]) - work.pp).max(axis=0)
-            if work.lam**2 * float(np.hypot(*corner)) ** 5 > 1.0:
-                _photo_problem(second, relensed, check=True)
-            work = second
+            # from the undistortion the sets were found with (by about lam^2 r^5 at a corner r from the
+            # principal point); on a nearly degenerate frame the photo problem then may not solve (three
+            # sets no longer orthogonal), so it is solved as a check, and the first pass stands when it
+            # fails.
+            _photo_problem(second, relensed, check=True)
+            return second, relensed
         except CalibrationError:
-            relensed = None  # the first pass stands (its sets passed make_sets)
-    chosen = relensed or work.choose()
-    prob, lens_k1 = _photo_problem(work, chosen)
-    prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
-    prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
-    return prob
+            pass  # the first pass stands (its sets passed make_sets)
+    return work, work.choose()
 
 
 def _photo_problem(work, chosen, check=False):
@@ -684,15 +712,23 @@ class _Work:
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
         # drawn or fitted from four segments); the best refined frame is often not the refined best one.
         # The candidates get two rounds each (most of the gain), the winner the rest.
-        best_score, chosen = -np.inf, None
         rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
         refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
+        candidates = []
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
             Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
             sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
-            if sb > best_score:
-                best_score, chosen = sb, (Db, phib)
-        D, phi, self.labels = _refine(*chosen, *geometry, rounds, *refine_args)
+            candidates.append((sb, Db, phib))
+        candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
+        # the refined candidates, best first, as (D, phi): the fallbacks of step 8
+        self.candidates = [(Db, phib) for _, Db, phib in candidates]
+        self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
+        self.use_frame(*self.candidates[0])
+
+    def use_frame(self, D, phi):
+        """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
+        geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
         self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
         self.frame = (D, phi)

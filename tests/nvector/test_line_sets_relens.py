@@ -118,3 +118,48 @@ def test_york_photo_where_the_lens_pass_removes_a_bias():
         errors[on] = solve_problem(prob)["focal_px"] - d["focal_px"]
     assert abs(errors[False]) > 30.0
     assert abs(errors[True]) < 15.0
+
+
+def test_use_frame_repeats_the_clustering():
+    """use_frame on the best refined candidate gives exactly the labels and phi of cluster()."""
+    segs, labels, R, f, pp, size = _scene(np.random.default_rng(9), clutter=30)
+    w = LS._Work(segs, size, pp, None, LS._options({}))
+    w.cluster()
+    lab, phi, frame = w.labels.copy(), w.phi, w.frame
+    assert len(w.candidates) == LS.DEFAULTS["local_refine"]
+    w.use_frame(*w.candidates[0])
+    np.testing.assert_array_equal(w.labels, lab)
+    assert w.phi == phi
+    np.testing.assert_array_equal(w.frame[0], frame[0])
+
+
+def test_fallback_to_the_next_frame(monkeypatch):
+    """Step 8: when the best frame's sets do not solve, the next refined candidates whose phi differs by
+    2% or more from the frames tried are tried (at most fallback_frames of them), and the reason of the
+    best frame is raised when none solves. (A cluttered scene with few samples, whose candidates differ.)"""
+    segs, labels, R, f, pp, size = _scene(np.random.default_rng(42), clutter=40)
+    opts = {"hypotheses": 200}
+    real = LS._sets_and_solve
+    seen = []
+
+    def fail_first(work):
+        seen.append(work.phi)
+        if len(seen) == 1:
+            raise LS.CalibrationError("first frame refused")
+        return real(work)
+
+    monkeypatch.setattr(LS, "_sets_and_solve", fail_first)
+    prob = LS.line_sets_from_segments(segs, size, pp, **opts)
+    assert len(seen) >= 2
+    assert all(abs(seen[j] / seen[i] - 1) >= 0.02 for j in range(1, len(seen)) for i in range(j))
+    assert prob["detection"]["focal_px_initial"] == pytest.approx(seen[-1] * max(size), rel=1e-12)
+
+    def fail_all(work):
+        seen.append(work.phi)
+        raise LS.CalibrationError("refused " + str(len(seen)))
+
+    seen.clear()
+    monkeypatch.setattr(LS, "_sets_and_solve", fail_all)
+    with pytest.raises(LS.CalibrationError, match="refused 1$"):
+        LS.line_sets_from_segments(segs, size, pp, fallback_frames=1, **opts)
+    assert len(seen) == 2
