@@ -10,11 +10,15 @@ Sections:
   with the dataset's principal point and f unknown. Beside it, on the same photos: ours on the hand-labelled
   segments (3 sets when labelled, else the 2 horizontal ones), the two-line method on the labelled
   segments, and our line sets on OpenCV's LSD segments (dev-only comparison of the segment detector).
+- York Urban, second half (the photos the train half does not use): the same rows, a validation half
+  that is reported separately and not tuned on. "failed" counts errors (no result); a result more than
+  100 px (15%) off is counted beside it, as "> 100 px off".
 - City renders (bench/city_scenes.py): known f, R, principal point; many Manhattan edges plus clutter, blur
   and noise; the principal point is given.
 - The bundled samples: the rendered boards (truth and hand-marked problem) and the OpenCV chessboard photos
   (their hand-marked problems); detection gets the principal point of the hand-marked problem.
-- Speed: the split (segments, sets, solve) per 640 x 480 York photo in this Python.
+- Speed: the split (segments, sets, solve) per 640 x 480 York photo in this Python; "sets" is the
+  clustering (line_sets.py steps 1-4), "solve" the rest (sets, lens, the lens pass, the solves and tests).
 """
 
 from __future__ import annotations
