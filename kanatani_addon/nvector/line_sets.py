@@ -57,6 +57,13 @@ Method (f unknown unless given; the principal point is given or the image centre
    sets' long segments (plumb-line calibration, :func:`estimate_radial_distortion`), kept when significant.
    The solves of step 7 then run on undistorted points, and the returned problem keeps the photo's points
    with "lens_distortion": {"k1": -lam f^2} (the same model to first order, docs/problem-schema.md).
+6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
+   of step 3 the true frame explains bowed edges worse than straight ones, and on York Urban photos a
+   frame at a larger f that fits clutter (kerbs, paths) then often outscores it. The usable segments are
+   undistorted with step 6b's lam and steps 2-5 run again on them (``lens_hypotheses`` fresh samples, and
+   the first pass's frame competes); the lines keep their photo points for the returned problem. When the
+   second pass fails (no two sets, or its photo problem, with the first-order k1, does not solve), the
+   first pass stands.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
@@ -64,12 +71,18 @@ Method (f unknown unless given; the principal point is given or the image centre
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
    pushed over the threshold are judged again without it.
 
+8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
+   problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
+   no f), the next refined candidates of step 4 whose phi differs by at least 2% from the frames already
+   tried are used instead, best score first; when none solves, the best frame's reason is raised.
+
 Segments in no set (no vanishing point within tau, a dropped set, or a chi-square outlier) are "rejected";
 their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for display. Pure numpy.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 
@@ -113,6 +126,9 @@ DEFAULTS = {
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
+    "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
+    "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
+    "fallback_frames": 2,  # refined candidates tried after the best when its sets do not solve (step 8)
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
     "seed": 0,
@@ -538,22 +554,72 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     determine the camera.
     """
     t0 = time.perf_counter()
-    work = _Work(segments, image_size, principal_point, focal_px, _options(options))
-    work.cluster()
-    work.make_sets()
+    first = _Work(segments, image_size, principal_point, focal_px, _options(options))
+    first.cluster()
     t_cluster = time.perf_counter()
-    work.estimate_lens()
-    prob, result, members_of, outliers, final_sets = work.choose()
-    lens_k1 = None
-    if work.lam != 0.0:
-        # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
-        # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
-        lens_k1 = -work.lam * float(result["focal_px"]) ** 2
-        prob = work.build(final_sets, photo=True)
-        prob["lens_distortion"] = {"k1": lens_k1}
-    prob["detection"] = work.detection(prob, result, members_of, outliers, lens_k1)
+    # The best frame first; when its sets do not give a solvable problem (only one direction, or two sets
+    # that are not perpendicular for any f), the next refined candidates of step 4 (step 8).
+    frames = first.candidates[1:] if first.focal_px is None else []
+    first_error, tried, result = None, [first.phi], None
+    for k in range(1 + int(first.opt["fallback_frames"])):
+        if k > 0:
+            while frames and min(abs(frames[0][1] / q - 1.0) for q in tried) < 0.02:
+                frames.pop(0)  # the same frame again (refinements that met)
+            if not frames:
+                break
+            first.use_frame(*frames.pop(0))
+            tried.append(first.phi)
+        try:
+            result = _sets_and_solve(first)
+            break
+        except CalibrationError as err:
+            first_error = first_error or err  # the best frame's reason is the one reported
+    if result is None:
+        raise first_error
+    work, chosen = result
+    prob, lens_k1 = _photo_problem(work, chosen)
+    prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
     prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
     return prob
+
+
+def _sets_and_solve(work):
+    """Steps 5-7 for the frame of work.cluster() (or work.use_frame()): returns the _Work whose sets were
+    solved (the second pass of relens() when it stands) and choose()'s tuple."""
+    work.make_sets()
+    work.estimate_lens()
+    if work.lam != 0.0 and work.opt["lens_recluster"]:
+        try:
+            second = work.relens()
+            relensed = second.choose()
+            # The returned problem has the photo's points and the first-order lens k1, whose model differs
+            # from the undistortion the sets were found with (by about lam^2 r^5 at a corner r from the
+            # principal point); on a nearly degenerate frame the photo problem then may not solve (three
+            # sets no longer orthogonal), so it is solved as a check, and the first pass stands when it
+            # fails.
+            _photo_problem(second, relensed, check=True)
+            return second, relensed
+        except CalibrationError:
+            pass  # the first pass stands (its sets passed make_sets)
+    return work, work.choose()
+
+
+def _photo_problem(work, chosen, check=False):
+    """The problem of the chosen sets as marked on the photo (choose()'s tuple) and its lens k1 (or None);
+    check: solve it (CalibrationError when it does not solve)."""
+    prob, result, _, _, final_sets = chosen
+    if work.lam == 0.0:
+        return prob, None
+    # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
+    # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
+    lens_k1 = -work.lam * float(result["focal_px"]) ** 2
+    prob = work.build(final_sets, photo=True)
+    prob["lens_distortion"] = {"k1": lens_k1}
+    if check:
+        from .problem import solve_problem
+
+        solve_problem(prob)
+    return prob, lens_k1
 
 
 class _Work:
@@ -580,25 +646,57 @@ class _Work:
                 "px); use a photo with more straight lines (buildings, a room, a board) or mark the lines by "
                 "hand."
             )
-        self.E = E = self.E_all[self.usable]
-        self.L = L = L_all[self.usable]
-        ends_s = (E - pp) / self.s
+        self._geometry(self.E_all[self.usable])
+        # the photo's points and endpoints: the same as the working ones until relens() undistorts them
+        self.pts_photo, self.E_photo = self.pts_all, self.E
+        self.lam = 0.0
+
+    def _geometry(self, E):
+        """The usable segments' endpoints E (n, 2, 2), pixels, and what the clustering reads from them."""
+        self.E = E
+        self.L = L = np.linalg.norm(E[:, 1] - E[:, 0], axis=1)
+        ends_s = (E - self.pp) / self.s
         self.mid = ends_s.mean(axis=1)
         self.t = (E[:, 1] - E[:, 0]) / L[:, None]
         self.half = 0.5 * L
         hom = np.concatenate([ends_s, np.ones((len(E), 2, 1))], axis=2)
         self.lines = _normalise(np.cross(hom[:, 0], hom[:, 1]))
-        self.lam = 0.0
 
-    def cluster(self):
-        """Steps 2-4: the best orthogonal frame and the segments' labels."""
+    def relens(self):
+        """Step 6c: the clustering again, on the segments undistorted with the lens of step 6b.
+
+        Barrel distortion bows long edges, so at the 1 px tolerance of step 3 the true frame explains the
+        photo's segments worse than it would explain straight ones, and a frame at a larger f that fits
+        clutter (kerbs, paths, reflections) can outscore it. On the undistorted segments the frame and
+        the sets are found again; the sets' lines keep their photo points for the returned problem.
+        Returns a new _Work (this one is left as it is, the fallback when the second pass fails)."""
+        w = copy.copy(self)
+        w.pts_all = list(self.pts_all)
+        for i in self.usable:
+            w.pts_all[i] = _undistort(self.pts_all[i], self.pp, self.lam)
+        w._geometry(_undistort(self.E, self.pp, self.lam))
+        # fewer fresh samples: the first pass's frame competes too (the lens moves it only a little)
+        D, phi = self.frame
+        w.cluster(count=self.opt["lens_hypotheses"], extra=(D[None], np.array([phi])))
+        w.make_sets()
+        for k in w.sets:
+            photo = w._lines_of(w.members_of[k], k, photo=True)
+            w.sets[k] = [(P, e, Pp, ep) for (P, e), (Pp, ep) in zip(w.sets[k], photo, strict=True)]
+        return w
+
+    def cluster(self, count=None, extra=None):
+        """Steps 2-4: the best orthogonal frame and the segments' labels. count: the minimal samples
+        (default ``hypotheses``); extra: (D (m, 3, 3), phi (m,)) more frames to compete (relens())."""
         opt = self.opt
         phi_given = None if self.focal_px is None else float(self.focal_px) / self.s
         fr = tuple(float(v) for v in opt["focal_range"])
         rng = np.random.default_rng(int(opt["seed"]))
         tau = float(opt["inlier_px"])
         L = self.L
-        D, phi = _hypotheses(self.lines, L / L.sum(), phi_given, fr, int(opt["hypotheses"]), rng)
+        count = int(opt["hypotheses"]) if count is None else int(count)
+        D, phi = _hypotheses(self.lines, L / L.sum(), phi_given, fr, count, rng)
+        if extra is not None:
+            D, phi = np.concatenate([D, extra[0]]), np.concatenate([phi, extra[1]])
         if len(D) == 0:
             raise CalibrationError(
                 "The straight edges of the photo do not meet at perpendicular vanishing points for any "
@@ -614,17 +712,26 @@ class _Work:
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
         # drawn or fitted from four segments); the best refined frame is often not the refined best one.
         # The candidates get two rounds each (most of the gain), the winner the rest.
-        best_score, chosen = -np.inf, None
         rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
         refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
+        candidates = []
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
             Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
             sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
-            if sb > best_score:
-                best_score, chosen = sb, (Db, phib)
-        D, phi, self.labels = _refine(*chosen, *geometry, rounds, *refine_args)
+            candidates.append((sb, Db, phib))
+        candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
+        # the refined candidates, best first, as (D, phi): the fallbacks of step 8
+        self.candidates = [(Db, phib) for _, Db, phib in candidates]
+        self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
+        self.use_frame(*self.candidates[0])
+
+    def use_frame(self, D, phi):
+        """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
+        geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
         self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
+        self.frame = (D, phi)
 
     def make_sets(self):
         """Steps 5-6: the surviving sets, collinear fragments merged, the longest lines, named."""
@@ -684,12 +791,12 @@ class _Work:
             problem["options"] = {**problem.get("options", {}), **opt["solver_options"]}
         self.problem = problem
 
-    def _lines_of(self, groups, name):
+    def _lines_of(self, groups, name, photo=False):
         """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
-        (points (K, 2), endpoints (4,)). The total-least-squares fits of all groups at once (_fit_many)."""
-        pts = [
-            np.concatenate([np.asarray(self.pts_all[self.usable[i]], dtype=float) for i in g]) for g in groups
-        ]
+        (points (K, 2), endpoints (4,)), of the working points (undistorted after relens()) or, photo
+        True, of the photo's. The total-least-squares fits of all groups at once (_fit_many)."""
+        src, E = (self.pts_photo, self.E_photo) if photo else (self.pts_all, self.E)
+        pts = [np.concatenate([np.asarray(src[self.usable[i]], dtype=float) for i in g]) for g in groups]
         cen, dirs, _, _ = _fit_many(pts)
         # the rule of step 6 for the sign of each line's direction u
         if name == "z":
@@ -703,7 +810,7 @@ class _Work:
             P = P[np.argsort((P - c) @ u, kind="stable")]
             if len(P) > k:
                 P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
-            sproj = (self.E[g].reshape(-1, 2) - c) @ u
+            sproj = (E[g].reshape(-1, 2) - c) @ u
             out.append((P, np.r_[c + sproj.min() * u, c + sproj.max() * u]))
         return out
 
