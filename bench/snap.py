@@ -141,10 +141,146 @@ def _end_distance(res, seg):
     return float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2))))))
 
 
-def york_run(edges, draws=3, limit=None, log=print):
-    """Rows per (image, noise level, draw): |df| labelled / noisy / snapped, and per-line snap statistics."""
+def _solve_result(case, sets, lens_distortion=None):
+    """The solver's result dict for the three sets (pinhole at the dataset's principal point, or with the
+    given "lens_distortion" entry, centred on it), None when it fails."""
+    prob = {
+        "image_size": case["size"],
+        "principal_point": case["pp"],
+        "lines": {k: lines for k, lines in zip("xyz", sets, strict=True)},
+    }
+    if lens_distortion is not None:
+        prob["lens_distortion"] = lens_distortion
+    try:
+        return solve_problem(prob)
+    except CalibrationError:
+        return None
+
+
+def _df(case, result):
+    return math.nan if result is None else abs(float(result["focal_px"]) - case["f"])
+
+
+ESTIMATE_K1 = {"estimate": ["k1"]}
+
+
+def lens_workflow(case, gray, lines, segments, opts):
+    """The add-on's lens workflow on one photo, without ground truth or other photos: Estimate from Lines
+    (k1 from these marks alone, nvector/lens_estimate.py), Snap All again through that lens (each mark from
+    its current ends, nvector/lens_snap.py as blender/lens_ops.snap_through_lens does; a mark that fails or
+    is refused keeps what it had), then Solve with the lens.
+
+    lines: per set, the marks as the first Snap All left them (LINEs: edge-point objects or segments);
+    segments: per set, their current (4,) ends. Returns (|df| of the final solve, the estimated k1, the
+    share of marks snapped through the lens); NaNs when the estimate fails.
+    """
+    from kanatani_addon.nvector.lens_snap import snap_line_lens
+
+    est = _solve_result(case, lines, ESTIMATE_K1)
+    if est is None:
+        return math.nan, math.nan, math.nan
+    k1, f1 = float(est["lens_distortion"]["k1"]), float(est["focal_px"])
+    out, snapped, total = [], 0, 0
+    for group_lines, group_segs in zip(lines, segments, strict=True):
+        kept = []
+        for line, seg in zip(group_lines, group_segs, strict=True):
+            total += 1
+            try:
+                res = snap_line_lens(gray, seg, case["pp"], f1, (k1, 0.0, 0.0), **opts)
+            except CalibrationError:
+                kept.append(line)
+                continue
+            kept.append(res.problem_line())
+            snapped += 1
+        out.append(kept)
+    final = _solve_result(case, out, {"k1": k1})
+    return _df(case, final), k1, snapped / max(total, 1)
+
+
+def york_image(path, edges, draws, lens, log=print, lens_workflow_on=True):
+    """Rows of one York photo (york_run); lens: bench/real.py's cross-validated (k1, cx, cy) or None."""
     from PIL import Image
 
+    case = _york_case(path)
+    if case is None:
+        return []
+    gray = edges.luminance(np.asarray(Image.open(case["image"]).convert("L")))
+    labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
+    df_label = _solve(case, labelled)
+    df_label_lens = _solve(case, labelled, lens) if lens is not None else math.nan
+    df_label_lw = _df(case, _solve_result(case, labelled, ESTIMATE_K1)) if lens_workflow_on else math.nan
+    rows = []
+    for n in NOISE_LEVELS:
+        opts = {"precision_px": PRECISION_PER_NOISE * math.hypot(n, LABEL_ERROR_PX)}
+        for d in range(draws):
+            rng = np.random.default_rng([zlib.crc32(case["name"].encode()), int(10 * n), d])
+            noisy_sets, snapped_sets, snapped_ends = [], [], []
+            status, dist_noisy, dist_snap, moved = [], [], [], []
+            for group in case["sets"]:
+                noisy = group + rng.normal(0.0, n, group.shape)
+                noisy_sets.append([[float(v) for v in s] for s in noisy])
+                out, ends = [], []
+                for seg, true in zip(noisy, group, strict=True):
+                    st, res, _msg = _snap(edges, gray, seg, opts)
+                    status.append(st)
+                    # How far the drawn ends are from the labelled line (perpendicular).
+                    lab = np.asarray(true, float)
+                    dvec = (lab[2:] - lab[:2]) / np.hypot(*(lab[2:] - lab[:2]))
+                    nrm = np.array([-dvec[1], dvec[0]])
+                    dist_noisy.append(float(np.max(np.abs((np.reshape(seg, (2, 2)) - lab[:2]) @ nrm))))
+                    if st == "snapped":
+                        out.append(res.problem_line())
+                        ends.append([float(v) for v in res.endpoints])
+                        dist_snap.append(_end_distance(res, true))
+                        moved.append(float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2)))))))
+                    else:
+                        out.append([float(v) for v in seg])
+                        ends.append([float(v) for v in seg])
+                snapped_sets.append(out)
+                snapped_ends.append(ends)
+            row = {
+                "name": case["name"],
+                "noise": n,
+                "draw": d,
+                "df_label": df_label,
+                "df_noisy": _solve(case, noisy_sets),
+                "df_snap": _solve(case, snapped_sets),
+                # The same snaps given to the solver as their two endpoints (one noise level for
+                # every line), without the measured edge-point covariances.
+                "df_snap_ends": _solve(case, snapped_ends),
+                "df_label_lens": df_label_lens,
+                "df_noisy_lens": _solve(case, noisy_sets, lens) if lens is not None else math.nan,
+                "df_snap_lens": _solve(case, snapped_sets, lens) if lens is not None else math.nan,
+                "n_lines": len(status),
+                "n_snapped": status.count("snapped"),
+                "n_refused": status.count("refused"),
+                "n_failed": status.count("failed"),
+                "dist_noisy": dist_noisy,
+                "dist_snap": dist_snap,
+                "moved": moved,
+            }
+            if lens_workflow_on:
+                # The lens workflow, per photo: the labelled and the drawn lines with the lens estimated
+                # from them (no snap), and Snap All -> Estimate from Lines -> Snap All -> Solve.
+                row["df_label_lw"] = df_label_lw
+                row["df_noisy_lw"] = _df(case, _solve_result(case, noisy_sets, ESTIMATE_K1))
+                df, k1, share = lens_workflow(case, gray, snapped_sets, snapped_ends, opts)
+                row.update(df_snap_lw=df, k1_lw=k1, lw_snapped=share)
+            rows.append(row)
+    log(f"york snap: {case['name']} done")
+    return rows
+
+
+def _york_image_job(args):
+    path, edges_path, draws, lens, lens_workflow_on = args
+    return york_image(
+        path, load_edges(edges_path), draws, lens, log=lambda m: None, lens_workflow_on=lens_workflow_on
+    )
+
+
+def york_run(edges, draws=3, limit=None, log=print, edges_path=None, workers=1, lens_workflow_on=True):
+    """Rows per (image, noise level, draw): |df| labelled / noisy / snapped (pinhole, with the
+    cross-validated lens, and in the add-on's lens workflow), and per-line snap statistics."""
     paths = york_paths()[:limit]
     if not paths or not os.path.isdir(YORK):
         return None
@@ -155,68 +291,49 @@ def york_run(edges, draws=3, limit=None, log=print):
 
     lenses = real.york_lens_cross_validated([real.york_case(p) for p in paths], log=lambda m: None)
     rows = []
+    if workers > 1:
+        import multiprocessing
+
+        jobs = [
+            (p, edges_path, draws, lenses.get(os.path.basename(os.path.dirname(p))), lens_workflow_on)
+            for p in paths
+        ]
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for part in pool.imap(_york_image_job, jobs):
+                rows.extend(part)
+                if part:
+                    log(f"york snap: {part[0]['name']} done")
+        return rows
     for path in paths:
-        case = _york_case(path)
-        if case is None:
-            continue
-        gray = edges.luminance(np.asarray(Image.open(case["image"]).convert("L")))
-        labelled = [[[float(v) for v in s] for s in group] for group in case["sets"]]
-        lens = lenses.get(case["name"])
-        df_label = _solve(case, labelled)
-        df_label_lens = _solve(case, labelled, lens) if lens is not None else math.nan
-        for n in NOISE_LEVELS:
-            opts = {"precision_px": PRECISION_PER_NOISE * math.hypot(n, LABEL_ERROR_PX)}
-            for d in range(draws):
-                rng = np.random.default_rng([zlib.crc32(case["name"].encode()), int(10 * n), d])
-                noisy_sets, snapped_sets, snapped_ends = [], [], []
-                status, dist_noisy, dist_snap, moved = [], [], [], []
-                for group in case["sets"]:
-                    noisy = group + rng.normal(0.0, n, group.shape)
-                    noisy_sets.append([[float(v) for v in s] for s in noisy])
-                    out, ends = [], []
-                    for seg, true in zip(noisy, group, strict=True):
-                        st, res, _msg = _snap(edges, gray, seg, opts)
-                        status.append(st)
-                        # How far the drawn ends are from the labelled line (perpendicular).
-                        lab = np.asarray(true, float)
-                        dvec = (lab[2:] - lab[:2]) / np.hypot(*(lab[2:] - lab[:2]))
-                        nrm = np.array([-dvec[1], dvec[0]])
-                        dist_noisy.append(float(np.max(np.abs((np.reshape(seg, (2, 2)) - lab[:2]) @ nrm))))
-                        if st == "snapped":
-                            out.append(res.problem_line())
-                            ends.append([float(v) for v in res.endpoints])
-                            dist_snap.append(_end_distance(res, true))
-                            moved.append(float(np.max(np.abs(res.distance(np.reshape(seg, (2, 2)))))))
-                        else:
-                            out.append([float(v) for v in seg])
-                            ends.append([float(v) for v in seg])
-                    snapped_sets.append(out)
-                    snapped_ends.append(ends)
-                rows.append(
-                    {
-                        "name": case["name"],
-                        "noise": n,
-                        "draw": d,
-                        "df_label": df_label,
-                        "df_noisy": _solve(case, noisy_sets),
-                        "df_snap": _solve(case, snapped_sets),
-                        # The same snaps given to the solver as their two endpoints (one noise level for
-                        # every line), without the measured edge-point covariances.
-                        "df_snap_ends": _solve(case, snapped_ends),
-                        "df_label_lens": df_label_lens,
-                        "df_noisy_lens": _solve(case, noisy_sets, lens) if lens is not None else math.nan,
-                        "df_snap_lens": _solve(case, snapped_sets, lens) if lens is not None else math.nan,
-                        "n_lines": len(status),
-                        "n_snapped": status.count("snapped"),
-                        "n_refused": status.count("refused"),
-                        "n_failed": status.count("failed"),
-                        "dist_noisy": dist_noisy,
-                        "dist_snap": dist_snap,
-                        "moved": moved,
-                    }
-                )
-        log(f"york snap: {case['name']} done")
+        name = os.path.basename(os.path.dirname(path))
+        rows.extend(
+            york_image(path, edges, draws, lenses.get(name), log=log, lens_workflow_on=lens_workflow_on)
+        )
     return rows
+
+
+def _paired_bootstrap_sd(sel, key_a, key_b, draws=2000, seed=0):
+    """Standard deviation of median(b) - median(a) over photos resampled with replacement (px); NaN when
+    the keys are absent."""
+    names = sorted({r["name"] for r in sel})
+    per = {
+        nm: (
+            [r.get(key_a, math.nan) for r in sel if r["name"] == nm],
+            [r.get(key_b, math.nan) for r in sel if r["name"] == nm],
+        )
+        for nm in names
+    }
+    if not names or all(np.all(np.isnan(per[nm][1])) for nm in names):
+        return math.nan
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(draws):
+        pick = rng.choice(len(names), len(names))
+        a = np.concatenate([per[names[i]][0] for i in pick])
+        b = np.concatenate([per[names[i]][1] for i in pick])
+        with np.errstate(all="ignore"):
+            out.append(np.nanmedian(b) - np.nanmedian(a))
+    return float(np.nanstd(out))
 
 
 def york_table(rows):
@@ -252,7 +369,17 @@ def york_table(rows):
                     k: float(np.nanmedian([r.get(f"df_{k}_lens", math.nan) for r in sel]))
                     for k in ("label", "noisy", "snap")
                 },
+                "lw": {
+                    k: float(np.nanmedian([r.get(f"df_{k}_lw", math.nan) for r in sel]))
+                    for k in ("label", "noisy", "snap")
+                },
+                "lw_k1": float(np.nanmedian([r.get("k1_lw", math.nan) for r in sel])),
+                "lw_snapped_pct": 100.0 * float(np.nanmean([r.get("lw_snapped", math.nan) for r in sel])),
                 "ratio": float(np.nanmedian(snap) / np.nanmedian(lab)),
+                # How well the pooled medians are known: paired bootstrap over the photos (the draws of a
+                # photo stay together), the standard deviation of median(snapped) - median(labelled).
+                "boot_sd": _paired_bootstrap_sd(sel, "df_label", "df_snap"),
+                "boot_sd_lw": _paired_bootstrap_sd(sel, "df_label_lw", "df_snap_lw"),
                 "per_draw": per_draw,
                 "failed_solves": int(np.sum(~np.isfinite(snap))),
                 "lines": lines,
@@ -497,6 +624,7 @@ def york_markdown(table):
                 draws,
                 f"{t['snapped_pct']:.0f} / {t['refused_pct']:.0f} / {t['failed_pct']:.0f}",
                 f"{t['snap_end_p50']:.2f} / {t['snap_end_p90']:.2f} / {t['snap_far_pct']:.1f}%",
+                f"{t['boot_sd']:.1f}",
             ]
         )
     return _md(
@@ -512,6 +640,47 @@ def york_markdown(table):
             "per draw: noisy/snapped",
             "lines snapped / refused / failed (%)",
             "snapped ends from label: p50 / p90 (px) / >3 px",
+            "sd of snapped - labelled (paired bootstrap over photos)",
+        ],
+        rows,
+    )
+
+
+def york_lens_workflow_markdown(table):
+    """The add-on's lens workflow per photo (york_image): a table, or '' when it was not run."""
+    rows = []
+    for t in table:
+        lw = t["lw"]
+        if not np.isfinite(lw["snap"]):
+            continue
+        rows.append(
+            [
+                f"{t['noise']:g}",
+                f"{t['images']} x {t['draws']}",
+                f"{t['median_label']:.2f}",
+                f"{lw['label']:.2f}",
+                f"{lw['noisy']:.2f}",
+                f"**{lw['snap']:.2f}**",
+                f"{lw['snap'] / t['median_label']:.2f} / {lw['snap'] / lw['label']:.2f}",
+                f"{t['boot_sd_lw']:.1f}",
+                f"{t['lw_k1']:+.4f}",
+                f"{t['lw_snapped_pct']:.0f}%",
+            ]
+        )
+    if not rows:
+        return ""
+    return _md(
+        [
+            "endpoint noise (px)",
+            "images x draws",
+            "labelled, pinhole",
+            "labelled, k1 estimated from them",
+            "drawn, k1 estimated from them",
+            "Snap All, Estimate from Lines, Snap All, Solve",
+            "snapped / labelled (pinhole / own k1)",
+            "sd of snapped - labelled own k1 (bootstrap)",
+            "median k1 estimated from the snaps",
+            "lines snapped through the lens",
         ],
         rows,
     )
@@ -548,13 +717,21 @@ def scenes_markdown(table):
     )
 
 
-def run(edges_path=None, draws=3, limit=None, quick=False, log=print):
+def run(edges_path=None, draws=3, limit=None, quick=False, log=print, workers=2, lens_workflow_on=True):
     edges = load_edges(edges_path)
     t0 = time.time()
     raw = {"edges": edges_path or "kanatani_addon/nvector/edges.py", "draws": draws}
     raw["scenes"] = scenes_run(edges, scene_cases(12 if quick else 48), log=log)
     raw["board"] = board_run(edges, marks_per_line=2 if quick else 8, log=log)
-    raw["york"] = york_run(edges, draws=1 if quick else draws, limit=2 if quick else limit, log=log)
+    raw["york"] = york_run(
+        edges,
+        draws=1 if quick else draws,
+        limit=2 if quick else limit,
+        log=log,
+        edges_path=edges_path,
+        workers=workers,
+        lens_workflow_on=lens_workflow_on,
+    )
     raw["seconds"] = time.time() - t0
     return raw
 
@@ -566,7 +743,18 @@ def markdown(raw):
     L.append(scenes_markdown(scenes_table(raw["scenes"] + raw["board"])))
     if raw.get("york"):
         L.append("\nYork Urban train half, three sets (precision 1.5 sqrt(noise^2 + 1) px):\n")
-        L.append(york_markdown(york_table(raw["york"])))
+        table = york_table(raw["york"])
+        L.append(york_markdown(table))
+        lw = york_lens_workflow_markdown(table)
+        if lw:
+            L.append(
+                "\nThe lens workflow, per photo (no ground truth, no other photos): Snap All; Estimate from "
+                'Lines (`"lens_distortion": {"estimate": ["k1"]}` on the snapped marks); Snap All again '
+                "through that lens (nvector/lens_snap.py, from each mark's current ends; a mark that fails "
+                "keeps its first snap); Solve with the lens. Labelled and drawn: k1 estimated from those "
+                "lines, solved with it. Median |df| (px):\n"
+            )
+            L.append(lw)
     else:
         L.append("\nYork Urban: ../shared/datasets absent, skipped.")
     return "\n".join(L) + "\n"
@@ -640,6 +828,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--tag", default="current")
     ap.add_argument("--skip-york", action="store_true")
+    ap.add_argument("--workers", type=int, default=2, help="processes for the York photos")
+    ap.add_argument(
+        "--no-lens-workflow", action="store_true", help="skip the per-photo lens workflow (the slow part)"
+    )
     ap.add_argument("--fixed-band", type=float, default=None, help="snap with this band_px, no precision")
     args = ap.parse_args(argv)
     global FIXED_BAND_PX
@@ -655,7 +847,14 @@ def main(argv=None):
         raw["york"] = None
         raw["seconds"] = time.time() - t0
     else:
-        raw = run(args.edges, args.draws, args.limit, args.quick)
+        raw = run(
+            args.edges,
+            args.draws,
+            args.limit,
+            args.quick,
+            workers=args.workers,
+            lens_workflow_on=not args.no_lens_workflow,
+        )
     text = markdown(raw)
     print(text)
     import pickle

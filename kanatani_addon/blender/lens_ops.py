@@ -235,6 +235,12 @@ def draw_lens_estimate(layout, image):
     op.image_name = image.name
     op.estimate_k2 = options.estimate_k2
     row.prop(options, "estimate_k2", text="k2", toggle=True)
+    if image.kanatani.mode == "LINES":
+        # Snapped lines are precise enough that the lens, not the marks, limits a pinhole solve: snap,
+        # estimate the lens from the snapped lines and snap again through it, in one step (bench/SNAP.md).
+        op = layout.operator("kanatani.snap_all", text="Snap All, Estimate, Snap Again", icon="SNAP_ON")
+        op.image_name = image.name
+        op.with_lens = True
     lens = stored_estimate(image)
     if lens is not None:
         col = layout.column(align=True)

@@ -474,6 +474,31 @@ _IMAGE_NAME = StringProperty(
 )
 
 
+def _snap_pass(image, grey, todo, options):
+    """Snap the (set, line) marks of `todo` (through the image's lens when it has one) and store the
+    snapped ones. Returns (done, refused, failed): [(s, i, result)], [(reason, set name, line number)],
+    [(set name, line number, sentence)]; the lines refused or failed are unchanged."""
+    from .lens_ops import snap_through_lens
+
+    settings = image.kanatani
+    done, refused, failed = [], [], []
+    for s, i in todo:
+        line_set = settings.line_sets[s]
+        try:
+            result = snap_through_lens(image, grey, _line_segment(line_set.lines[i]), options)
+        except SnapRefused as err:
+            refused.append((err.reason, line_set.name, i + 1))
+            continue
+        except CalibrationError as err:
+            failed.append((line_set.name, i + 1, str(err)))
+            continue
+        done.append((s, i, result))
+    with suspend_live_solve():
+        for s, i, result in done:
+            _store(settings.line_sets[s].lines[i], result)
+    return done, refused, failed
+
+
 class KANATANI_OT_snap_line(KanataniOperator, bpy.types.Operator):
     """Move a marked line onto the image edge it follows, measured to a fraction of a pixel"""
 
@@ -538,36 +563,53 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         return None
 
     image_name: _IMAGE_NAME
+    with_lens: BoolProperty(
+        name="Estimate the Lens",
+        default=False,
+        options={"SKIP_SAVE"},
+        description=(
+            "Then estimate the lens distortion k1 from the snapped lines (Estimate from Lines) and snap "
+            "every line again through that lens: snapped lines are precise enough that a photo's lens "
+            "distortion, not the marks, limits the focal length when it is solved as a pinhole"
+        ),
+    )
 
     def run(self, context, image):
         settings = image.kanatani
         if settings.mode == "GRID":
             return self._grid(image)
-        from .lens_ops import snap_through_lens
-
         todo = [(s, i) for s, line_set in enumerate(settings.line_sets) for i in range(len(line_set.lines))]
         if not todo:
             raise CalibrationError("There are no lines to snap; mark some lines first.")
         grey = pixels.grey_pixels(image)
         options = _options(image, editor_precision_px(context, image))
-        done, refused, failed = [], [], []
-        for s, i in todo:
-            line_set = settings.line_sets[s]
+        done, refused, failed = _snap_pass(image, grey, todo, options)
+        lens_text = None
+        if self.with_lens and done:
+            # Snap All -> Estimate from Lines -> Snap All (bench/SNAP.md: on York Urban this, not the
+            # snap, is what makes snapped lines beat the labelled ones). Each line is snapped again from
+            # its snapped ends, now through the lens; a line that fails keeps its first snap.
+            from .lens_ops import estimate_lens, estimate_summary
+
             try:
-                result = snap_through_lens(image, grey, _line_segment(line_set.lines[i]), options)
-            except SnapRefused as err:
-                refused.append((err.reason, line_set.name, i + 1))
-                continue
+                estimate = estimate_lens(image)
             except CalibrationError as err:
-                failed.append((line_set.name, i + 1, str(err)))
-                continue
-            done.append((s, i, result))
-        with suspend_live_solve():
-            for s, i, result in done:
-                _store(settings.line_sets[s].lines[i], result)
+                self.report({"WARNING"}, rpt_("The lens could not be estimated: {}").format(str(err)))
+            else:
+                lens_text = "; ".join(estimate_summary(estimate["lens_distortion"]))
+                first = {(s, i) for s, i, _r in done}
+                names = {(settings.line_sets[s].name, i + 1): (s, i) for s, i in todo}
+                again, refused, failed = _snap_pass(image, grey, todo, options)
+                kept = {(s, i) for s, i, _r in again}
+                done = again + [(s, i, r) for s, i, r in done if (s, i) not in kept]
+                # A line that kept its first snap is snapped, not refused.
+                refused = [r for r in refused if names[(r[1], r[2])] not in first]
+                failed = [f for f in failed if names[(f[0], f[1])] not in first]
         if done:
             keep_image(image)
             _live(image)
+        if lens_text:
+            self.report({"INFO"}, rpt_("Snapped again through the estimated lens ({}).").format(lens_text))
         rms = math.sqrt(sum(r.rms_px**2 for _s, _i, r in done) / len(done)) if done else 0.0
         if refused or failed:
             text = snap_all_summary(len(done), len(todo), refused, failed)

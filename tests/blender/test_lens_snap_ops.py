@@ -82,3 +82,27 @@ def test_the_lens_sample_snapped_through_its_lens_gives_back_its_lens(scene):
     result = json.loads(settings.result_json)
     assert settings.lens_k1 == pytest.approx(truth["lens_distortion"]["k1"], abs=0.005)
     assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=0.001)
+
+
+def test_snap_all_with_the_lens_estimates_it_and_snaps_again_through_it(scene):
+    """Snap All (with_lens): the board_lens lines snapped as a pinhole, k1 estimated from them, every line
+    snapped again through that lens; the solve then gives the sample's focal length, which the pinhole snap
+    alone misses."""
+    truth = load_truth("board_lens")
+    image = load_sample("board_lens_lines")
+    settings = image.kanatani
+    settings.live_solve = False
+    settings.lens_k1 = 0.0  # a user who does not know the lens
+    assert OPS.snap_all(image_name=image.name) == {"FINISHED"}
+    assert OPS.solve(image_name=image.name) == {"FINISHED"}
+    pinhole_error = abs(json.loads(settings.result_json)["focal_px"] - truth["focal_px"])
+    assert settings.lens_k1 == 0.0
+
+    assert OPS.snap_all(image_name=image.name, with_lens=True) == {"FINISHED"}
+    assert settings.lens_k1 == pytest.approx(truth["lens_distortion"]["k1"], abs=0.005)
+    snaps = installed("kanatani_addon.blender.snap_ops")
+    assert all(snaps.line_snap(line) is not None for s in settings.line_sets for line in s.lines)
+    assert OPS.solve(image_name=image.name) == {"FINISHED"}
+    result = json.loads(settings.result_json)
+    assert result["focal_px"] == pytest.approx(truth["focal_px"], rel=0.001)
+    assert abs(result["focal_px"] - truth["focal_px"]) < 0.2 * pinhole_error
