@@ -585,7 +585,7 @@ class KANATANI_OT_snap_all(KanataniOperator, bpy.types.Operator):
         options = _options(image, editor_precision_px(context, image))
         done, refused, failed = _snap_pass(image, grey, todo, options)
         lens_text = None
-        if self.with_lens and done:
+        if getattr(self, "with_lens", False) and done:
             # Snap All -> Estimate from Lines -> Snap All (bench/SNAP.md: on York Urban this, not the
             # snap, is what makes snapped lines beat the labelled ones). Each line is snapped again from
             # its snapped ends, now through the lens; a line that fails keeps its first snap.
