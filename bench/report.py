@@ -337,6 +337,10 @@ def targets(raw):
                     "; ".join(why),
                 )
             )
+    if raw.get("snap") and raw["snap"].get("york"):
+        import snap
+
+        out.extend(snap.targets(raw["snap"]))
     sp = raw.get("speed")
     if sp:
         for n, limit, label in (

@@ -686,6 +686,44 @@ def york_lens_workflow_markdown(table):
     )
 
 
+def targets(raw):
+    """Issue 11's York check as rows of RESULTS.md's target table: (target, measured, verdict, note), for the
+    pinhole solve and for the lens workflow."""
+    table = york_table(raw["york"])
+    out = []
+    for label, key, ref in (
+        ("pinhole", "snap", "label"),
+        ("lens workflow (k1 estimated per photo)", "lw", "lw"),
+    ):
+        vals = []
+        ok = True
+        for t in table:
+            snap_v = t["median_snap"] if key == "snap" else t["lw"]["snap"]
+            lab_v = t["median_label"] if ref == "label" else t["lw"]["label"]
+            noisy_v = t["median_noisy"] if key == "snap" else t["lw"]["noisy"]
+            if not (np.isfinite(snap_v) and np.isfinite(lab_v)):
+                ok = None
+                break
+            vals.append(
+                f"n={t['noise']:g}: {snap_v:.2f} vs {lab_v:.2f} ({snap_v / lab_v:.2f}x), drawn {noisy_v:.2f}"
+            )
+            ok = ok and snap_v <= 1.1 * lab_v and snap_v <= noisy_v
+        if ok is None:
+            continue
+        sd = max(t["boot_sd"] if key == "snap" else t["boot_sd_lw"] for t in table)
+        out.append(
+            (
+                f"York train half, snapped, three sets ({label}): median abs df <= 1.1x labelled, "
+                "never worse than drawn",
+                "; ".join(vals),
+                "met" if ok else "NOT met",
+                f"labelled solved the same way; paired bootstrap sd of the difference up to {sd:.1f} px "
+                "(bench/SNAP.md)",
+            )
+        )
+    return out
+
+
 def scenes_markdown(table):
     rows = [
         [
