@@ -695,7 +695,7 @@ def targets(raw):
         ("pinhole", "snap", "label"),
         ("lens workflow (k1 estimated per photo)", "lw", "lw"),
     ):
-        vals = []
+        vals, margins = [], []
         ok = True
         for t in table:
             snap_v = t["median_snap"] if key == "snap" else t["lw"]["snap"]
@@ -708,6 +708,7 @@ def targets(raw):
                 f"n={t['noise']:g}: {snap_v:.2f} vs {lab_v:.2f} ({snap_v / lab_v:.2f}x), drawn {noisy_v:.2f}"
             )
             ok = ok and snap_v <= 1.1 * lab_v and snap_v <= noisy_v
+            margins.append(1.1 * lab_v - snap_v)
         if ok is None:
             continue
         sd = max(t["boot_sd"] if key == "snap" else t["boot_sd_lw"] for t in table)
@@ -717,8 +718,8 @@ def targets(raw):
                 "never worse than drawn",
                 "; ".join(vals),
                 "met" if ok else "NOT met",
-                f"labelled solved the same way; paired bootstrap sd of the difference up to {sd:.1f} px "
-                "(bench/SNAP.md)",
+                f"labelled solved the same way; smallest margin to 1.1x {min(margins):+.2f} px, against a "
+                f"paired bootstrap sd of the difference up to {sd:.1f} px (bench/SNAP.md)",
             )
         )
     return out
