@@ -475,6 +475,14 @@ def write(raw, out_dir):
         + (" with uncommitted changes in kanatani_addon/" if env["dirty"] else "")
         + "."
     )
+    if raw.get("parts"):
+        L.append("\nThe report combines the raw results of these runs (each section from one of them):\n")
+    for part in raw.get("parts", ()):
+        L.append(
+            f"- part `{part['command']}` ({', '.join(part['sections'])}): {part['date']},"
+            f" {part['runtime_s'] / 60:.1f} min, commit {part['commit']}"
+            + (" with uncommitted changes in kanatani_addon/" if part["dirty"] else "")
+        )
     if raw["quick"]:
         L.append(
             "\n**This is a --quick smoke run: few cells and trials; the numbers are not the benchmark.**"

@@ -45,6 +45,14 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--report-only", action="store_true", help="re-render from the last run's bench/_work/results-*.pkl"
     )
+    ap.add_argument(
+        "--combine",
+        nargs="+",
+        metavar="PKL",
+        default=None,
+        help="write one report from the raw results of several partial runs (bench/_work/results-*.pkl),"
+        " e.g. sections run at different times so that the speed section runs on a quiet machine",
+    )
     args = ap.parse_args(argv)
 
     work = os.path.join(HERE, "_work")
@@ -56,6 +64,10 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     tag = "full" if os.path.abspath(args.out) == HERE else os.path.basename(os.path.abspath(args.out))
     raw_path = os.path.join(work, f"results-{tag}.pkl")
+    if args.combine:
+        report.write(combine_runs(args.combine), args.out)
+        print(f"wrote {os.path.join(args.out, 'RESULTS.md')}")
+        return 0
     if args.report_only:
         with open(raw_path, "rb") as fh:
             raw = pickle.load(fh)
@@ -129,6 +141,39 @@ def main(argv=None) -> int:
     report.write(raw, args.out)
     log(f"wrote {os.path.join(args.out, 'RESULTS.md')} (total {raw['runtime_s']:.0f} s)")
     return 0
+
+
+def combine_runs(paths):
+    """One raw result dict from several partial runs' pickles.
+
+    Each part keeps its own command, date, commit and run time in ``raw["parts"]`` (the report lists
+    them); a section present in two parts is taken from the later file on the command line.
+    """
+    parts = []
+    for path in paths:
+        with open(path, "rb") as fh:
+            parts.append(pickle.load(fh))
+    if any(part["quick"] for part in parts):
+        raise SystemExit("--combine: refusing to mix a --quick smoke run into a report")
+    combined = {}
+    for part in parts:
+        combined.update(part)
+    combined["sections"] = sorted({name for part in parts for name in part["sections"]})
+    combined["runtime_s"] = sum(part["runtime_s"] for part in parts)
+    combined["workers"] = max(part["workers"] for part in parts)
+    combined["command"] = "python bench/run.py --combine " + " ".join(os.path.basename(p) for p in paths)
+    combined["parts"] = [
+        {
+            "command": part["command"],
+            "sections": part["sections"],
+            "date": part["environment"]["date"],
+            "commit": part["environment"]["commit"],
+            "dirty": part["environment"]["dirty"],
+            "runtime_s": part["runtime_s"],
+        }
+        for part in parts
+    ]
+    return combined
 
 
 if __name__ == "__main__":
