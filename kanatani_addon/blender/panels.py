@@ -19,6 +19,7 @@ from bpy.props import EnumProperty, IntVectorProperty, PointerProperty
 from bpy.types import Menu, Panel, PropertyGroup, UIList
 from mathutils import Matrix
 
+from ..nvector import line_test
 from ..nvector.problem import Z95
 from ..ui.tool import GRID_POINT_COUNT
 from . import camera as camera_apply
@@ -190,15 +191,14 @@ def current_line_tests(image):
 
 def line_test_row(line_set, index):
     """The line test of line ``index`` of ``line_set`` (a KANATANI_PG_line_set) in the current result:
-    {"flagged", "sigma", "message", "excluded", ...} or None."""
+    {"flagged", "sigma", "message", "excluded", ...} (nvector.line_test.line_row) or None."""
     image = line_set.id_data
     if not isinstance(image, bpy.types.Image):
         return None
     entry = current_line_tests(image).get(str(line_set.axis).lower())
-    rows = entry.get("lines") if isinstance(entry, dict) else None
-    if not isinstance(rows, list) or len(rows) != len(line_set.lines) or not 0 <= index < len(rows):
+    if line_test.line_count(entry) != len(line_set.lines):
         return None
-    return rows[index] if isinstance(rows[index], dict) else None
+    return line_test.line_row(entry, index)
 
 
 def edge_line_summary(line):

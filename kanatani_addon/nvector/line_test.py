@@ -61,6 +61,7 @@ import math
 import numpy as np
 
 from .errors import CalibrationError
+from .intersection import intersection_chi2
 from .lines import LineBundle
 from .stats import chi2_quantile
 
@@ -365,101 +366,44 @@ def _excluded_eps(full, noise):
     return out
 
 
-# Sets of up to this many lines without excluded ones are tested in plain floats (the sidebar re-solves on
-# every mouse move, and numpy's per-call overhead is most of the time for a few lines).
+# Sets of up to this many lines without excluded ones are tested in plain floats, from the solver's own lines
+# at the final f (the sidebar re-solves on every mouse move, and numpy's per-call overhead is most of the time
+# for a few lines); p-values of up to this many lines that share a distribution are computed one by one.
 _SMALL = 40
 
 
-def _set_statistics_small(ls, vp, pp, f):
-    """_set_statistics for a set without excluded lines, in plain floats: the N-vector n and the factors
-    a, b of V[n] = a a^T + b b^T of each line (lines.LineBundle.parts with its weights folded in, the
-    algebra of problem/vanishing._Batch.lines_at). Returns lists (u, r2_over_q, dof_ok)."""
-    cx0, cy0 = float(pp[0]), float(pp[1])
-    m1, m2, m3 = vp.mt
-    c11, c12, c13, c22, c23, c33 = vp.ct
-    ff = f * f
-    u, rq, ok = [], [], []
-    for (gx, gy), (tx, ty), k, s2, e, ang in zip(
-        ls.rows("centroid"),
-        ls.rows("direction"),
-        ls.rows("count"),
-        ls.rows("second_moment"),
-        ls.rows("eps"),
-        ls.rows("angular"),
-        strict=True,
-    ):
-        cx, cy = gx - cx0, gy - cy0
-        kap = cx * ty - cy * tx
-        inv = 1.0 / math.sqrt(ff + kap * kap)
-        bx, by, ct = -f * tx, -f * ty, cx * tx + cy * ty
-        n1, n2, n3 = by * inv, -bx * inv, kap * inv
-        sa = math.sqrt(0.5 * e * e / k) * inv
-        sb = math.sqrt(0.5 * e * e / s2 + ang) * inv
-        bn = bx * n1 + by * n2 + ct * n3
-        am = (n3 * n1 * m1 + n3 * n2 * m2 + (n3 * n3 - 1.0) * m3) * sa
-        bm = ((bx - bn * n1) * m1 + (by - bn * n2) * m2 + (ct - bn * n3) * m3) * sb
-        q = max(am * am + bm * bm, 1e-300)
-        r = n1 * m1 + n2 * m2 + n3 * m3
-        g = (
-            c11 * n1 * n1
-            + c22 * n2 * n2
-            + c33 * n3 * n3
-            + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
-        )
-        good = 1.0 - g / q > _NO_DOF
-        u.append(r * r / max(q - g, 1e-300) if good else 0.0)
-        rq.append(r * r / q)
-        ok.append(good)
-    return u, rq, ok
-
-
-def _set_statistics(bundle, vp, f, included):
-    """Per line of one set: (u, r2_over_q, dof_ok) with u = r^2 / Var[r] (module docstring) at the scale
-    of the covariances, r2_over_q = r^2 / (m, V[n] m) (the line's term of the set's residual), and dof_ok
-    False where the line has no residual of its own (leverage 1). included: (N,) bool."""
-    included = np.asarray(included, dtype=bool)
-    n, a, b = bundle.parts(f)
-    m = vp.m
-    r = n @ m
-    q = bundle.wa0 * (a @ m) ** 2 + bundle.wb0 * (b @ m) ** 2
-    q = np.maximum(q, 1e-300)
-    g = np.einsum("ai,ij,aj->a", n, vp.cov, n)
-    h = g / q
-    var = np.where(included, q - g, q + g)
-    ok = ~included | (1.0 - h > _NO_DOF)
-    u = np.where(ok, r * r / np.maximum(var, 1e-300), 0.0)
-    return u, r * r / q, ok
-
-
-def line_tests(ex, sets, vps, pp, f, noise, warnings):
+def line_tests(ex, sets, vps, pp, f, noise, warnings, batch=None):
     """Test every line (excluded ones too) against its set's vanishing point (module docstring).
 
     ex: Exclusions; sets: the solved (included) sets, vps: their vanishing points at focal length f and
     principal point pp (2,) (the _VP objects of problem/vanishing.py, covariances at the lines' noise
     scale); noise: {"known": bool (given or measured from edge points), "given": px or None, "pooled": the
     pooled edge-point noise px or None, "prior_dof": its moderation prior dof or None, "inflated": bool
-    (known_noise_scale replaced the known level), "extra_dof": 0 or 1}. Appends a sentence to
-    ``warnings`` for every flagged included line and for every three-line set that fails as a whole.
+    (known_noise_scale replaced the known level), "extra_dof": 0 or 1}; batch: the solver's
+    problem/vanishing._Batch of ``sets`` or None (its lines at f, in plain floats for a small problem, and
+    its LineBundle are reused rather than made again). Appends a sentence to ``warnings`` for every flagged
+    included line and for every three-line set that fails as a whole.
+
     Returns {set name: {"dof": lines - 2 (included), "chi2", "p" (the set's residual and its p-value, None
-    without dof), "test": "chi2" | "t", "test_dof", "note" (a sentence or None), "lines": [{"excluded",
-    "tested", "sigma", "chi2", "p", "flagged", "message"}]}}, every line of the set in the user's order.
+    without dof), "test": "chi2" | "t", "test_dof", "note" (a sentence or None), "lines": COLUMNS}}, with
+    COLUMNS = {"excluded", "tested", "sigma", "chi2", "p", "flagged": lists with one entry per line of the
+    set in the user's order (sigma, chi2 = sigma^2 and p None where a line is not tested), "messages":
+    [{"index": 0-based line, "message": sentence}] for the flagged lines only}: columns, so that a large
+    problem's result stays a few lists (docs/problem-schema.md; ``line_row`` and ``flagged_lines`` read it).
     """
-    stats, C, D = _all_statistics(ex, sets, vps, pp, f, noise)
+    stats, C, D = _all_statistics(ex, sets, vps, pp, f, noise, batch)
     scale = _Scale(noise["known"], noise["inflated"], C, D - int(noise.get("extra_dof", 0)))
     out, pending = {}, []
     for full in ex.full:
-        included, st = stats[full.name]
-        entry, tests, set_warnings = _set_tests(full.name, included, st, scale)
+        included, count, st = stats[full.name]
+        entry, groups, set_warnings = _set_tests(full.name, included, count, st, scale)
         out[full.name] = entry
-        pending.append((full, included, tests, set_warnings))
+        pending.append((full.name, included, groups, set_warnings))
     # All lines share at most three test distributions: their p-values are computed together.
-    p_values = iter(_p_values([t for _, _, tests, _ in pending for t in tests]))
-    for full, included, tests, set_warnings in pending:
+    tested = _p_values([groups for _, _, groups, _ in pending])
+    for (name, included, _, set_warnings), parts in zip(pending, tested, strict=True):
         warnings.extend(set_warnings)
-        rows = []
-        for i, test in enumerate(tests):
-            rows.append(_line_row(full.name, i, not included[i], test, next(p_values), warnings))
-        out[full.name]["lines"] = rows
+        out[name]["lines"] = _columns(name, included, parts, warnings)
     return out
 
 
@@ -472,32 +416,99 @@ def _included_flags(full, keep):
     return included
 
 
-def _all_statistics(ex, sets, vps, pp, f, noise):
-    """Per set: (included flags, (u, ok, chi2, dof) or None without a vanishing point); and C, D, the
-    sets' residual sum and degrees of freedom (module docstring)."""
-    by_name = {ls.name: (ls, vp) for ls, vp in zip(sets, vps, strict=True)}
+def _all_statistics(ex, sets, vps, pp, f, noise, batch):
+    """Per set: (included flags, number of included lines, (u, ok, chi2, dof) or None without a vanishing
+    point); and C, D, the sets' residual sum and degrees of freedom (module docstring). u and ok are None
+    for a set of fewer than four included lines (only the set is tested), lists for a small set without
+    excluded lines, arrays (with the flags a bool array) otherwise."""
+    index = {ls.name: i for i, ls in enumerate(sets)}
+    small = batch is not None and batch.small
     stats = {}
     C, D = 0.0, 0
+    rows = parts = None
     for full in ex.full:
-        reduced, vp = by_name.get(full.name, (None, None))
+        i = index.get(full.name)
         keep = ex.keep.get(full.name)
-        included = _included_flags(full, keep)
-        if reduced is None:
-            stats[full.name] = (included, None)
+        if i is None:
+            stats[full.name] = (_included_flags(full, keep), 0, None)
             continue
-        if keep is None and len(full) <= _SMALL:
-            u, rq, ok = _set_statistics_small(reduced, vp, pp, f)
-            chi2_set = sum(rq)
+        reduced, vp = sets[i], vps[i]
+        count = len(reduced)
+        dof_set = count - 2
+        if keep is None and small and count <= _SMALL:
+            included = [True] * count
+            if rows is None:
+                rows = batch.lines_at(pp, f)
+            if dof_set >= 2:
+                u, chi2_set, ok = _set_statistics_small(rows[i], vp)
+            else:
+                u = ok = None
+                chi2_set = intersection_chi2(rows[i], vp.mt)
         else:
-            ratio = float(reduced.angular[0]) if len(reduced) else 0.0
-            bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
-            u, rq, ok = _set_statistics(bundle, vp, f, included)
-            chi2_set = float(np.sum(rq[np.asarray(included)]))
-        dof_set = sum(included) - 2
+            included = np.ones(len(full), dtype=bool)
+            if keep is not None:
+                included[:] = False
+                included[keep] = True
+            if keep is None and batch is not None:
+                if parts is None:
+                    bundle = batch.bundle(pp)
+                    parts = (*bundle.parts(f), bundle.wa0, bundle.wb0)
+                lo, hi = batch.bounds[i], batch.bounds[i + 1]
+                n, a, b, wa0, wb0 = (x[lo:hi] for x in parts)
+            else:
+                ratio = float(reduced.angular[0]) if count else 0.0
+                bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
+                n, a, b = bundle.parts(f)
+                wa0, wb0 = bundle.wa0, bundle.wb0
+            u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, included)
+            chi2_set = float(np.sum(rq[included]))
         C += chi2_set
         D += dof_set
-        stats[full.name] = (included, (u, ok, chi2_set, dof_set))
+        stats[full.name] = (included, count, (u, ok, chi2_set, dof_set))
     return stats, C, D
+
+
+def _set_statistics_small(rows, vp):
+    """_set_statistics for a set without excluded lines, in plain floats, from the solver's lines at the final
+    f (problem/vanishing._Batch.lines_at: per line the 9-tuple n, a, b with V[n] = a a^T + b b^T at the
+    covariances' scale). Returns (u list, the set's chi2 = sum r^2 / (m, V[n] m), dof_ok list)."""
+    m1, m2, m3 = vp.mt
+    c11, c12, c13, c22, c23, c33 = vp.ct
+    u, ok = [], []
+    chi2 = 0.0
+    for n1, n2, n3, a1, a2, a3, b1, b2, b3 in rows:
+        r = n1 * m1 + n2 * m2 + n3 * m3
+        am = a1 * m1 + a2 * m2 + a3 * m3
+        bm = b1 * m1 + b2 * m2 + b3 * m3
+        q = max(am * am + bm * bm, 1e-300)
+        g = (
+            c11 * n1 * n1
+            + c22 * n2 * n2
+            + c33 * n3 * n3
+            + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
+        )
+        chi2 += r * r / q
+        good = 1.0 - g / q > _NO_DOF
+        u.append(r * r / max(q - g, 1e-300) if good else 0.0)
+        ok.append(good)
+    return u, chi2, ok
+
+
+def _set_statistics(n, a, b, wa0, wb0, vp, included):
+    """Per line of one set: (u, r2_over_q, dof_ok) with u = r^2 / Var[r] (module docstring) at the scale
+    of the covariances, r2_over_q = r^2 / (m, V[n] m) (the line's term of the set's residual), and dof_ok
+    False where the line has no residual of its own (leverage 1). n, a, b (N, 3): LineBundle.parts at f,
+    V[n] = wa0 a a^T + wb0 b b^T (wa0, wb0 (N,)); included: (N,) bool."""
+    m = vp.m
+    r = n @ m
+    q = wa0 * (a @ m) ** 2 + wb0 * (b @ m) ** 2
+    q = np.maximum(q, 1e-300)
+    g = np.einsum("ai,ij,aj->a", n, vp.cov, n)
+    h = g / q
+    var = np.where(included, q - g, q + g)
+    ok = ~included | (1.0 - h > _NO_DOF)
+    u = np.where(ok, r * r / np.maximum(var, 1e-300), 0.0)
+    return u, r * r / q, ok
 
 
 class _Scale:
@@ -521,17 +532,47 @@ class _Scale:
             return (s2, dof) if s2 > 1.0 else (1.0, None)
         return (s2, dof) if s2 > 0 else (None, None)
 
+    def groups(self, u, included, testable):
+        """``of`` for the lines of a set at once (arrays (N,)): ({dof or None: (indices, t^2)} of the
+        testable lines, True when an included line is tested with Student's t)."""
+        if self.known and not self.inflated:
+            idx = np.flatnonzero(testable)
+            return ({None: (idx, u[idx])} if len(idx) else {}), False
+        groups = {}
+        t_included = False
+        for in_c in (True, False):
+            dof = self.D - 1 if in_c else self.D
+            sel = np.flatnonzero(testable & (included if in_c else ~included))
+            if not len(sel) or dof < 1:
+                continue
+            us = u[sel]
+            s2 = np.maximum(self.C - us if in_c else np.full(len(sel), self.C), 0.0) / dof
+            scaled = s2 > 1.0 if self.known else s2 > 0
+            if scaled.any():
+                _add_group(groups, dof, sel[scaled], us[scaled] / s2[scaled])
+                t_included |= in_c
+            if self.known and not scaled.all():
+                _add_group(groups, None, sel[~scaled], us[~scaled])
+        return groups, t_included
 
-def _set_tests(name, included, st, scale):
-    """(entry without "lines", per line (t^2, dof) or None, set-level warnings) of one set."""
-    entry = {"dof": max(sum(included) - 2, 0), "chi2": None, "p": None, "test": "chi2", "test_dof": None}
-    tests = [None] * len(included)
+
+def _add_group(groups, dof, idx, t2):
+    if dof in groups:
+        idx0, t20 = groups[dof]
+        idx, t2 = np.concatenate([idx0, idx]), np.concatenate([t20, t2])
+    groups[dof] = (idx, t2)
+
+
+def _set_tests(name, included, count, st, scale):
+    """(entry without "lines", {dof or None: (indices, t^2)} of the lines tested, set-level warnings) of one
+    set; count: its number of included lines."""
+    entry = {"dof": max(count - 2, 0), "chi2": None, "p": None, "test": "chi2", "test_dof": None}
     set_warnings = []
     if st is None:
         entry["note"] = (
             f"All lines of the {name} set are excluded, so it has no vanishing point to test them against."
         )
-        return entry, tests, set_warnings
+        return entry, {}, set_warnings
     u, ok, chi2_set, dof_set = st
     entry["note"] = _set_note(name, dof_set, scale.exact)
     if dof_set == 1 and not scale.exact:
@@ -551,16 +592,29 @@ def _set_tests(name, included, st, scale):
             # The set's residual is chi2(lines - 2) at a known noise level (with an estimated one it is
             # part of the estimate itself).
             entry["p"] = _chi2_sf(chi2_set, dof_set)
-    localisable = dof_set >= 2 and not scale.exact
-    for i, inc in enumerate(included):
-        if scale.exact or not (not inc or (localisable and ok[i])):
-            continue
-        s2, tdof = scale.of(float(u[i]), inc)
-        if s2 is not None:
-            tests[i] = (float(u[i]) / s2, tdof)
-            if inc and tdof is not None:
-                entry.update(test="t", test_dof=tdof)
-    return entry, tests, set_warnings
+    if scale.exact or u is None:
+        return entry, {}, set_warnings
+    localisable = dof_set >= 2
+    if type(u) is list:
+        # A small set without excluded lines, in plain floats.
+        groups, t_included = {}, False
+        for i, ui in enumerate(u):
+            if not ok[i]:
+                continue
+            s2, tdof = scale.of(ui, True)
+            if s2 is not None:
+                idx, t2 = groups.setdefault(tdof, ([], []))
+                idx.append(i)
+                t2.append(ui / s2)
+                t_included |= tdof is not None
+    else:
+        # Excluded lines are tested whenever the set has a vanishing point, included ones with a residual
+        # of their own in a set that can tell which line is off.
+        testable = ~included | (ok & localisable) if u is not None else ~included
+        groups, t_included = scale.groups(u, included, testable)
+    if t_included:
+        entry.update(test="t", test_dof=scale.D - 1)
+    return entry, groups, set_warnings
 
 
 def _set_note(name, dof_set, exact):
@@ -580,58 +634,168 @@ def _set_note(name, dof_set, exact):
     return None
 
 
-def _line_row(name, i, excluded, test, p, warnings):
-    """The result row of line i of set ``name``; a flagged included line's sentence goes to warnings."""
-    if test is None:
-        return _row(excluded, None, None, False)
-    stat = test[0]
-    sigma = math.sqrt(stat)
-    flagged = p < LEVEL
-    message = None
-    if flagged:
-        message = f"Line {i + 1} of the {name} set misses the {name} vanishing point by {sigma:.1f} sigma"
-        message += " (excluded)." if excluded else "; check it, or exclude it."
-        if not excluded:
-            warnings.append(message)
-    return _row(excluded, stat, p, flagged, sigma, message)
-
-
 _ERFC = np.frompyfunc(math.erfc, 1, 1)
 
 
-def _p_values(tests):
-    """Two-sided p-values of tests [(t^2, dof or None) or None]: one by one for a few, vectorised per
-    number of degrees of freedom for many (the incomplete beta function is most of the time there)."""
-    out = [None] * len(tests)
-    groups = {}
-    for i, t in enumerate(tests):
-        if t is not None:
-            groups.setdefault(t[1], []).append(i)
-    for dof, idx in groups.items():
-        if len(idx) <= _SMALL:
-            for i in idx:
-                out[i] = t_two_sided_p(tests[i][0], dof)
-        elif dof is None or not math.isfinite(dof):
+def _p_values(per_set):
+    """Two-sided p-values of the tests of every set (per_set: [{dof or None: (indices, t^2)}]): one by one
+    where a distribution has a few lines, vectorised over all lines that share it where it has many (the
+    incomplete beta function is most of the time there). Returns per set [(indices, t^2, p)]."""
+    by_dof = {}
+    for k, groups in enumerate(per_set):
+        for dof, (idx, t2) in groups.items():
+            by_dof.setdefault(dof, []).append((k, idx, t2))
+    out = [[] for _ in per_set]
+    for dof, members in by_dof.items():
+        if sum(len(idx) for _, idx, _ in members) <= _SMALL:
+            for k, idx, t2 in members:
+                t2 = t2.tolist() if isinstance(t2, np.ndarray) else t2
+                out[k].append((idx, t2, [t_two_sided_p(v, dof) for v in t2]))
+            continue
+        t2 = np.concatenate([np.asarray(t, dtype=float) for _, _, t in members])
+        if dof is None or not math.isfinite(dof):
             # The same math.erfc as chi2_1_sf, applied by numpy's loop instead of one call chain per line.
-            u = np.maximum(np.array([tests[i][0] for i in idx], dtype=float), 0.0)
-            for i, p in zip(idx, _ERFC(np.sqrt(u / 2.0)).tolist(), strict=True):
-                out[i] = p
+            p = _ERFC(np.sqrt(np.maximum(t2, 0.0) / 2.0)).astype(float)
         else:
-            for i, p in zip(idx, t_two_sided_p_array([tests[i][0] for i in idx], dof).tolist(), strict=True):
-                out[i] = p
+            p = t_two_sided_p_array(t2, dof)
+        start = 0
+        for k, idx, t in members:
+            out[k].append((idx, t, p[start : start + len(idx)]))
+            start += len(idx)
     return out
 
 
-def _row(excluded, chi2, p, flagged, sigma=None, message=None):
+def _columns(name, included, parts, warnings):
+    """result["line_tests"][name]["lines"] (line_tests) from the included flags (N,) and the tested lines
+    [(indices, t^2, p)]; a flagged included line's sentence goes to warnings too."""
+    N = len(included)
+    excluded = [not v for v in included] if type(included) is list else (~included).tolist()
+    K = sum(len(idx) for idx, _, _ in parts)
+    if K == 0:
+        none = [None] * N
+        return _column_dict(excluded, [False] * N, none, none, none, [False] * N, name, [], warnings)
+    if K <= _SMALL:
+        tested, flagged = [False] * N, [False] * N
+        sigma, chi2, p = [None] * N, [None] * N, [None] * N
+        for idx, t2, pv in parts:
+            for i, t, q in zip(_plain(idx), _plain(t2), _plain(pv), strict=True):
+                tested[i], chi2[i], sigma[i], p[i], flagged[i] = True, t, math.sqrt(t), q, q < LEVEL
+        flagged_idx = [i for i in range(N) if flagged[i]]
+        return _column_dict(excluded, tested, sigma, chi2, p, flagged, name, flagged_idx, warnings)
+    idx = np.concatenate([np.asarray(i, dtype=int) for i, _, _ in parts])
+    stat, pf = np.zeros(N), np.ones(N)
+    stat[idx] = np.concatenate([np.asarray(t, dtype=float) for _, t, _ in parts])
+    pf[idx] = np.concatenate([np.asarray(q, dtype=float) for _, _, q in parts])
+    fl = pf < LEVEL
+    chi2, sigma, p = stat.tolist(), np.sqrt(stat).tolist(), pf.tolist()
+    if K == N:
+        tested = [True] * N
+    else:
+        mask = np.zeros(N, dtype=bool)
+        mask[idx] = True
+        fl &= mask
+        tested = mask.tolist()
+        chi2, sigma, p = (
+            [v if t else None for v, t in zip(c, tested, strict=True)] for c in (chi2, sigma, p)
+        )
+    flagged_idx = np.flatnonzero(fl).tolist()
+    return _column_dict(excluded, tested, sigma, chi2, p, fl.tolist(), name, flagged_idx, warnings)
+
+
+def _plain(v):
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def _column_dict(excluded, tested, sigma, chi2, p, flagged, name, flagged_idx, warnings):
+    messages = []
+    for i in flagged_idx:
+        message = f"Line {i + 1} of the {name} set misses the {name} vanishing point by {sigma[i]:.1f} sigma"
+        if excluded[i]:
+            message += " (excluded)."
+        else:
+            message += "; check it, or exclude it."
+            warnings.append(message)
+        messages.append({"index": i, "message": message})
     return {
-        "excluded": bool(excluded),
-        "tested": chi2 is not None,
+        "excluded": excluded,
+        "tested": tested,
         "sigma": sigma,
         "chi2": chi2,
         "p": p,
-        "flagged": bool(flagged),
-        "message": message,
+        "flagged": flagged,
+        "messages": messages,
     }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Reading the line tests of a result (the sidebar, the overlay, tests): one set's entry, columns per line
+
+_COLUMNS = ("excluded", "tested", "sigma", "chi2", "p", "flagged")
+
+
+def line_count(entry):
+    """The number of lines in a set's entry of result["line_tests"], or None when ``entry`` is not such an
+    entry (a malformed or foreign result: columns missing, or of different lengths)."""
+    cols = entry.get("lines") if type(entry) is dict else None
+    if type(cols) is not dict:
+        return None
+    n = None
+    for key in _COLUMNS:
+        col = cols.get(key)
+        if type(col) is not list or (n is not None and len(col) != n):
+            return None
+        n = len(col)
+    return n
+
+
+def _messages(cols):
+    """{0-based line: sentence} of the flagged lines."""
+    out = {}
+    for m in cols.get("messages") or ():
+        if type(m) is dict and type(m.get("index")) is int and isinstance(m.get("message"), str):
+            out[m["index"]] = m["message"]
+    return out
+
+
+def line_rows(entry):
+    """Every line's test of a set's entry as one dict a line, {"excluded", "tested", "sigma", "chi2", "p",
+    "flagged", "message" (the sentence of a flagged line, else None)}, in the user's order; [] for an entry
+    that is not one (line_count)."""
+    n = line_count(entry)
+    if n is None:
+        return []
+    cols = entry["lines"]
+    messages = _messages(cols)
+    columns = [cols[key] for key in _COLUMNS]
+    rows = zip(*columns, strict=True)
+    return [dict(zip(_COLUMNS, v, strict=True), message=messages.get(i)) for i, v in enumerate(rows)]
+
+
+def line_row(entry, i):
+    """Line i's test (0-based) of a set's entry as one dict (as line_rows), or None."""
+    n = line_count(entry)
+    if n is None or not 0 <= i < n:
+        return None
+    cols = entry["lines"]
+    row = {key: cols[key][i] for key in _COLUMNS}
+    row["message"] = _messages(cols).get(i)
+    return row
+
+
+def flagged_lines(entry):
+    """{0-based line: (sigma, sentence)} of the flagged lines of a set's entry ({} for an entry that is not
+    one, line_count)."""
+    n = line_count(entry)
+    if n is None:
+        return {}
+    cols = entry["lines"]
+    flagged, sigma = cols["flagged"], cols["sigma"]
+    out = {}
+    for i, message in _messages(cols).items():
+        if 0 <= i < n and flagged[i] is True:
+            s = sigma[i]
+            out[i] = (float(s) if isinstance(s, (int, float)) else 0.0, message)
+    return dict(sorted(out.items()))
 
 
 def _chi2_sf(x, k):

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..nvector import line_test
 from ..nvector.distortion import distort_pixels, fold_radius, radial_profile, undistort_pixels
 from ..nvector.errors import CalibrationError
 from ..nvector.pose import camera_to_pixels, scene_to_camera
@@ -568,12 +569,10 @@ def flagged_lines(result, marks):
     out = {}
     for s, line_set in enumerate(marks.line_sets):
         entry = tests.get(str(line_set.axis).lower())
-        rows = entry.get("lines") if isinstance(entry, dict) else None
-        if not isinstance(rows, list) or len(rows) != len(line_set.lines):
+        if line_test.line_count(entry) != len(line_set.lines):
             continue  # another set of this axis, or marks that changed since
-        for j, row in enumerate(rows):
-            if isinstance(row, dict) and row.get("flagged"):
-                out[(s, j)] = (float(row.get("sigma") or 0.0), str(row.get("message") or ""))
+        for j, flag in line_test.flagged_lines(entry).items():
+            out[(s, j)] = flag
     return out
 
 

@@ -102,14 +102,14 @@ def test_exact_marks_pass_with_known_noise_and_are_exact_when_estimated():
         t = res["line_tests"][name]
         assert t["dof"] == 3
         assert t["p"] == pytest.approx(1.0, abs=1e-9)
-        for row in t["lines"]:
+        for row in line_test.line_rows(t):
             assert row["tested"] and not row["flagged"] and not row["excluded"]
             assert row["sigma"] < 1e-6
     res = solve_problem(_problem(size, pp, segs))
     for name in "xyz":
         t = res["line_tests"][name]
         assert "exactly" in t["note"]
-        assert not any(row["tested"] or row["flagged"] for row in t["lines"])
+        assert not any(row["tested"] or row["flagged"] for row in line_test.line_rows(t))
     assert not any("misses" in w for w in res["warnings"])
 
 
@@ -121,8 +121,8 @@ def test_two_line_sets_cannot_be_tested_and_say_so():
         t = res["line_tests"][name]
         assert t["dof"] == 0 and t["chi2"] is None and t["p"] is None
         assert t["note"].startswith(f"Two lines always meet in a point, so the {name} lines cannot be tested")
-        assert [row["tested"] for row in t["lines"]] == [False, False]
-        assert not any(row["flagged"] for row in t["lines"])
+        assert [row["tested"] for row in line_test.line_rows(t)] == [False, False]
+        assert not any(row["flagged"] for row in line_test.line_rows(t))
 
 
 def test_three_line_set_is_tested_as_a_whole():
@@ -133,9 +133,47 @@ def test_three_line_set_is_tested_as_a_whole():
     t = res["line_tests"]["y"]
     assert t["dof"] == 1 and t["p"] < 1e-6
     assert "tested only as a whole" in t["note"]
-    assert not any(row["tested"] for row in t["lines"])
+    assert not any(row["tested"] for row in line_test.line_rows(t))
     assert any(w.startswith("The three y lines do not meet in one point") for w in res["warnings"])
     assert not any("misses the y vanishing point" in w for w in res["warnings"])
+
+
+def test_the_line_tests_are_columns_with_sentences_for_the_flagged_lines_only():
+    rng, R, f, pp, size, segs = _scene(6, "xyz", 5)
+    segs = _noisy(rng, segs, 1.0)
+    segs["x"] = segs["x"].copy()
+    segs["x"][2] = _moved(segs["x"][2], R, f, pp, 0, 1.0, 10.0)
+    prob = _problem(size, pp, segs, noise=1.0)
+    _exclude(prob, "y", 1)
+    res = solve_problem(prob)
+    x = res["line_tests"]["x"]
+    cols = x["lines"]
+    assert sorted(cols) == ["chi2", "excluded", "flagged", "messages", "p", "sigma", "tested"]
+    for key in ("chi2", "excluded", "flagged", "p", "sigma", "tested"):
+        assert type(cols[key]) is list and len(cols[key]) == 5
+    assert cols["flagged"] == [False, False, True, False, False]
+    message = cols["messages"][0]["message"]
+    assert cols["messages"] == [{"index": 2, "message": message}]
+    assert message == (
+        f"Line 3 of the x set misses the x vanishing point by {cols['sigma'][2]:.1f} sigma; check it, or "
+        "exclude it."
+    )
+    assert message in res["warnings"]
+    assert all(
+        s == pytest.approx(np.sqrt(c), rel=1e-15) for s, c in zip(cols["sigma"], cols["chi2"], strict=True)
+    )
+    assert res["line_tests"]["y"]["lines"]["excluded"] == [False, True, False, False, False]
+    # The readers: one row, the flagged lines, and nothing from an entry that is not one.
+    assert line_test.line_count(x) == 5
+    row = line_test.line_row(x, 2)
+    assert row == dict(line_test.line_rows(x)[2])
+    assert row["flagged"] and row["message"] == message and row["sigma"] == cols["sigma"][2]
+    assert line_test.line_row(x, 0)["message"] is None and line_test.line_row(x, 5) is None
+    assert line_test.flagged_lines(x) == {2: (cols["sigma"][2], message)}
+    broken = {"lines": dict(cols, sigma=cols["sigma"][:4])}
+    for entry in (None, {}, {"lines": [row]}, broken):
+        assert line_test.line_count(entry) is None and line_test.line_row(entry, 0) is None
+        assert line_test.flagged_lines(entry) == {} and line_test.line_rows(entry) == []
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -160,7 +198,7 @@ def test_an_excluded_line_leaves_the_solve_and_is_still_tested():
         np.testing.assert_allclose(res["focal_ci95_px"], ref["focal_ci95_px"], rtol=1e-9)
         np.testing.assert_allclose(res["rotation"], ref["rotation"], atol=1e-9)
         assert res["vanishing_points"]["x"]["line_count"] == 4
-        rows = res["line_tests"]["x"]["lines"]
+        rows = line_test.line_rows(res["line_tests"]["x"])
         assert len(rows) == 5 and [r["excluded"] for r in rows] == [False, False, True, False, False]
         assert rows[2]["tested"] and rows[2]["flagged"] and rows[2]["sigma"] > 5.0
         assert rows[2]["message"].startswith("Line 3 of the x set misses the x vanishing point by")
@@ -168,7 +206,9 @@ def test_an_excluded_line_leaves_the_solve_and_is_still_tested():
         # The user already acted on it: no warning.
         assert not any("misses" in w for w in res["warnings"])
         # The included lines' statistics match the problem without the line.
-        for a, b in zip([r for r in rows if not r["excluded"]], ref["line_tests"]["x"]["lines"], strict=True):
+        for a, b in zip(
+            [r for r in rows if not r["excluded"]], line_test.line_rows(ref["line_tests"]["x"]), strict=True
+        ):
             assert a["chi2"] == pytest.approx(b["chi2"], rel=1e-9)
 
 
@@ -203,7 +243,7 @@ def test_exclusion_errors_and_edge_point_lines():
     res = solve_problem(prob)
     assert sorted(res["vanishing_points"]) == ["x", "y"]
     assert res["line_tests"]["z"]["note"].startswith("All lines of the z set are excluded")
-    assert all(r["excluded"] and not r["tested"] for r in res["line_tests"]["z"]["lines"])
+    assert all(r["excluded"] and not r["tested"] for r in line_test.line_rows(res["line_tests"]["z"]))
     two = {k: v for k, v in copy.deepcopy(base).items()}
     del two["lines"]["z"]
     for i in range(4):
@@ -228,7 +268,8 @@ def test_exclusion_errors_and_edge_point_lines():
         prob["lines"]["y"][i] = {"edge_points": pts.tolist(), "exclude": i == 2}
     res = solve_problem(prob)
     assert res["vanishing_points"]["y"]["line_count"] == 3
-    assert res["line_tests"]["y"]["lines"][2]["excluded"] and res["line_tests"]["y"]["lines"][2]["tested"]
+    row = line_test.line_rows(res["line_tests"]["y"])[2]
+    assert row["excluded"] and row["tested"]
 
 
 def test_exclusion_survives_lens_distortion():
@@ -237,7 +278,7 @@ def test_exclusion_survives_lens_distortion():
     _exclude(prob, "x", 1)
     res = solve_problem(prob)
     assert res["vanishing_points"]["x"]["line_count"] == 3
-    assert res["line_tests"]["x"]["lines"][1]["excluded"]
+    assert line_test.line_rows(res["line_tests"]["x"])[1]["excluded"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -260,7 +301,7 @@ def _monte_carlo(seed, sets, count, trials, eps, give_noise, bad_line):
         out["clean"] += lo <= f <= hi
         width["clean"] += hi - lo
         for t in clean["line_tests"].values():
-            for row in t["lines"]:
+            for row in line_test.line_rows(t):
                 if row["tested"]:
                     out["tests"] += 1
                     out["false"] += row["flagged"]
@@ -270,7 +311,7 @@ def _monte_carlo(seed, sets, count, trials, eps, give_noise, bad_line):
         lo, hi = res["focal_ci95_px"]
         out["bad"] += lo <= f <= hi
         width["bad"] += hi - lo
-        out["flagged"] += res["line_tests"][name]["lines"][i]["flagged"]
+        out["flagged"] += line_test.line_rows(res["line_tests"][name])[i]["flagged"]
         _exclude(prob, name, i)
         res = solve_problem(prob)
         lo, hi = res["focal_ci95_px"]
@@ -310,7 +351,7 @@ def test_plain_float_and_numpy_paths_agree(noise, monkeypatch):
     monkeypatch.setattr(line_test, "_SMALL", 0)
     large = solve_problem(prob)["line_tests"]
     for name in "xyz":
-        for a, b in zip(small[name]["lines"], large[name]["lines"], strict=True):
+        for a, b in zip(line_test.line_rows(small[name]), line_test.line_rows(large[name]), strict=True):
             assert a["tested"] and b["tested"]
             assert a["chi2"] == pytest.approx(b["chi2"], rel=1e-9)
             assert a["p"] == pytest.approx(b["p"], rel=1e-9)

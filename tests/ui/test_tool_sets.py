@@ -124,17 +124,28 @@ def test_flagged_and_excluded_lines_are_drawn_apart():
         ),
         image_size=(640, 480),
     )
-    row = {"flagged": False, "sigma": 0.5, "message": None}
-    bad = {
-        "flagged": True,
-        "sigma": 6.2,
-        "message": "Line 2 of the x set misses the x vanishing point by 6.2 sigma",
-    }
+    message = "Line 2 of the x set misses the x vanishing point by 6.2 sigma"
+
+    def columns(sigma, flagged):
+        """A set's lines as nvector.line_test writes them: one list a field, sentences for flagged lines."""
+        n = len(sigma)
+        return {
+            "lines": {
+                "excluded": [False] * n,
+                "tested": [True] * n,
+                "sigma": sigma,
+                "chi2": [s * s for s in sigma],
+                "p": [0.5] * n,
+                "flagged": [i == flagged for i in range(n)],
+                "messages": [{"index": flagged, "message": message}] if flagged is not None else [],
+            }
+        }
+
     result = {
         "focal_px": 500.0,
-        "line_tests": {"x": {"lines": [row, bad, row]}, "y": {"lines": [row, row]}},
+        "line_tests": {"x": columns([0.5, 6.2, 0.5], 1), "y": columns([0.5, 0.5], None)},
     }
-    assert ov.flagged_lines(result, marks) == {(0, 1): (6.2, bad["message"])}
+    assert ov.flagged_lines(result, marks) == {(0, 1): (6.2, message)}
     built = ov.build_overlay(marks, result)
     halos = built.of_kind("flagged")
     assert [(h.p1, h.p2) for h in halos] == [((0.0, 50.0), (100.0, 60.0))]
@@ -147,7 +158,7 @@ def test_flagged_and_excluded_lines_are_drawn_apart():
     # a stale result flags nothing (its line numbers may be old)
     assert ov.build_overlay(marks, result, result_stale=True).of_kind("flagged") == []
     # line tests of other marks (another count of lines) are ignored
-    assert ov.flagged_lines({"line_tests": {"x": {"lines": [bad]}}}, marks) == {}
+    assert ov.flagged_lines({"line_tests": {"x": columns([6.2], 0)}}, marks) == {}
 
 
 def test_the_hover_highlight_is_drawn_apart_from_the_cached_frame():

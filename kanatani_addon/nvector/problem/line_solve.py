@@ -382,6 +382,7 @@ def _line_tests(exclusions, sets, core, s, noise, ratio, noise_model, warnings):
             "extra_dof": 1 if ratio > 0 else 0,
         },
         warnings,
+        batch=_batch(sets),
     )
     for name, (sign, against) in list(core["against"].items()):
         core["against"][name] = (sign, [exclusions.original_index(name, int(i)) for i in against])

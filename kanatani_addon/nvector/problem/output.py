@@ -35,7 +35,7 @@ def _plain_floats(x):
 def _plain_finite(x):
     """True when x holds plain Python values only (dicts, lists, str, int, bool, None, float), raising
     _NonFinite for a NaN or infinity among them; False at the first value that needs converting (numpy,
-    tuples), which _finalize then handles. The same checks as _finalize (lists of plain floats through their
+    tuples), which _finalize then handles. The same checks as _finalize (lists of plain numbers through their
     sums), walked with a stack instead of a call per container: the result of a live solve is all plain."""
     stack = [x]
     pop = stack.pop
@@ -49,16 +49,22 @@ def _plain_finite(x):
         elif t is dict:
             extend(v.values())
         elif t is list:
-            if v and type(v[0]) is float:
+            t0 = type(v[0]) if v else None
+            if t0 is float or t0 is bool or t0 is int:
+                # A list of plain numbers (the per-line columns of line_tests: floats, bools) through its
+                # sum: plain floats, ints and bools only give a plain float or int; a None or a string among
+                # them raises TypeError (then walked), numpy scalars give a numpy sum.
                 try:
                     total = sum(v)
                 except TypeError:
                     extend(v)
                     continue
-                if type(total) is not float:
+                tt = type(total)
+                if tt is float:
+                    if total - total != 0.0:
+                        raise _NonFinite
+                elif tt is not int:
                     return False
-                if total - total != 0.0:
-                    raise _NonFinite
             else:
                 extend(v)
         elif not (v is None or t is str or t is int or t is bool):
