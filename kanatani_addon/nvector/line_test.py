@@ -61,7 +61,6 @@ import math
 import numpy as np
 
 from .errors import CalibrationError
-from .intersection import intersection_chi2
 from .lines import LineBundle
 from .stats import chi2_quantile
 
@@ -380,9 +379,9 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings, batch=None):
     scale); noise: {"known": bool (given or measured from edge points), "given": px or None, "pooled": the
     pooled edge-point noise px or None, "prior_dof": its moderation prior dof or None, "inflated": bool
     (known_noise_scale replaced the known level), "extra_dof": 0 or 1}; batch: the solver's
-    problem/vanishing._Batch of ``sets`` or None (its lines at f, in plain floats for a small problem, and
-    its LineBundle are reused rather than made again). Appends a sentence to ``warnings`` for every flagged
-    included line and for every three-line set that fails as a whole.
+    problem/vanishing._Batch of ``sets`` or None (its per-line constants in plain floats for a small problem
+    and its LineBundle for a large one are reused rather than made again). Appends a sentence to
+    ``warnings`` for every flagged included line and for every three-line set that fails as a whole.
 
     Returns {set name: {"dof": lines - 2 (included), "chi2", "p" (the set's residual and its p-value, None
     without dof), "test": "chi2" | "t", "test_dof", "note" (a sentence or None), "lines": COLUMNS}}, with
@@ -425,7 +424,7 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
     small = batch is not None and batch.small
     stats = {}
     C, D = 0.0, 0
-    rows = parts = None
+    consts = parts = None
     for full in ex.full:
         i = index.get(full.name)
         keep = ex.keep.get(full.name)
@@ -437,13 +436,9 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
         dof_set = count - 2
         if keep is None and small and count <= _SMALL:
             included = [True] * count
-            if rows is None:
-                rows = batch.lines_at(pp, f)
-            if dof_set >= 2:
-                u, chi2_set, ok = _set_statistics_small(rows[i], vp)
-            else:
-                u = ok = None
-                chi2_set = intersection_chi2(rows[i], vp.mt)
+            if consts is None:
+                consts = batch._line_constants(pp)
+            chi2_set, u, ok = _set_statistics_small(consts[i], vp, f, dof_set >= 2)
         else:
             included = np.ones(len(full), dtype=bool)
             if keep is not None:
@@ -468,30 +463,42 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
     return stats, C, D
 
 
-def _set_statistics_small(rows, vp):
-    """_set_statistics for a set without excluded lines, in plain floats, from the solver's lines at the final
-    f (problem/vanishing._Batch.lines_at: per line the 9-tuple n, a, b with V[n] = a a^T + b b^T at the
-    covariances' scale). Returns (u list, the set's chi2 = sum r^2 / (m, V[n] m), dof_ok list)."""
+def _set_statistics_small(consts, vp, f, per_line):
+    """_set_statistics for a set without excluded lines, in plain floats, from the solver's f-independent
+    constants of its lines (problem/vanishing._Batch._line_constants: per line t_x, t_y, kappa, kappa^2,
+    c . t, sqrt(wa0), sqrt(wb0)) with the algebra of _Batch.lines_at at f. Returns (the set's chi2 = sum
+    r^2 / (m, V[n] m), u list, dof_ok list); without ``per_line`` (a set of two or three lines, tested as a
+    whole) only the chi2, and None, None."""
     m1, m2, m3 = vp.mt
     c11, c12, c13, c22, c23, c33 = vp.ct
+    sqrt = math.sqrt
+    ff = f * f
+    nf = -f
     u, ok = [], []
     chi2 = 0.0
-    for n1, n2, n3, a1, a2, a3, b1, b2, b3 in rows:
+    for tx, ty, kap, k2, ct, ra, rb in consts:
+        inv = 1.0 / sqrt(ff + k2)
+        bx, by = nf * tx, nf * ty
+        n1, n2, n3 = by * inv, -bx * inv, kap * inv
+        bn = bx * n1 + by * n2 + ct * n3
+        am = (n3 * n1 * m1 + n3 * n2 * m2 + (n3 * n3 - 1.0) * m3) * (ra * inv)
+        bm = ((bx - bn * n1) * m1 + (by - bn * n2) * m2 + (ct - bn * n3) * m3) * (rb * inv)
+        q = am * am + bm * bm
+        if q < 1e-300:
+            q = 1e-300
         r = n1 * m1 + n2 * m2 + n3 * m3
-        am = a1 * m1 + a2 * m2 + a3 * m3
-        bm = b1 * m1 + b2 * m2 + b3 * m3
-        q = max(am * am + bm * bm, 1e-300)
-        g = (
-            c11 * n1 * n1
-            + c22 * n2 * n2
-            + c33 * n3 * n3
-            + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
-        )
         chi2 += r * r / q
-        good = 1.0 - g / q > _NO_DOF
-        u.append(r * r / max(q - g, 1e-300) if good else 0.0)
-        ok.append(good)
-    return u, chi2, ok
+        if per_line:
+            g = (
+                c11 * n1 * n1
+                + c22 * n2 * n2
+                + c33 * n3 * n3
+                + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
+            )
+            good = 1.0 - g / q > _NO_DOF
+            u.append(r * r / max(q - g, 1e-300) if good else 0.0)
+            ok.append(good)
+    return (chi2, u, ok) if per_line else (chi2, None, None)
 
 
 def _set_statistics(n, a, b, wa0, wb0, vp, included):
