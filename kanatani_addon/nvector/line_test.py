@@ -398,8 +398,10 @@ def line_tests(ex, sets, vps, pp, f, noise, warnings, batch=None):
         entry, groups, set_warnings = _set_tests(full.name, included, count, st, scale)
         out[full.name] = entry
         pending.append((full.name, included, groups, set_warnings))
-    # All lines share at most three test distributions: their p-values are computed together.
-    tested = _p_values([groups for _, _, groups, _ in pending])
+    # All lines share at most three test distributions: their p-values are computed together (sets of two
+    # or three lines, the usual marking, have none).
+    groups = [g for _, _, g, _ in pending]
+    tested = _p_values(groups) if any(groups) else [()] * len(groups)
     for (name, included, _, set_warnings), parts in zip(pending, tested, strict=True):
         warnings.extend(set_warnings)
         out[name]["lines"] = _columns(name, included, parts, warnings)
@@ -466,29 +468,35 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
 def _set_statistics_small(consts, vp, f, per_line):
     """_set_statistics for a set without excluded lines, in plain floats, from the solver's f-independent
     constants of its lines (problem/vanishing._Batch._line_constants: per line t_x, t_y, kappa, kappa^2,
-    c . t, sqrt(wa0), sqrt(wb0)) with the algebra of _Batch.lines_at at f. Returns (the set's chi2 = sum
-    r^2 / (m, V[n] m), u list, dof_ok list); without ``per_line`` (a set of two or three lines, tested as a
-    whole) only the chi2, and None, None."""
+    c . t, sqrt(wa0), sqrt(wb0)). Returns (the set's chi2 = sum r^2 / (m, V[n] m), u list, dof_ok list);
+    without ``per_line`` (a set of two or three lines, tested as a whole) only the chi2, and None, None.
+
+    The algebra of _Batch.lines_at contracted with m: n = (-f t_y, f t_x, kappa) / s, s = |G x T|, so
+    r = (n, m) = (f (t_x m2 - t_y m1) + kappa m3) / s; a = n3 n - z gives (a, m) = n3 r - m3; and with
+    b_raw = (-f t_x, -f t_y, c . t), whose product with n is (c . t) n3, (b, m) = (b_raw, m) - (c . t) n3 r;
+    both scaled by sqrt(wa0) / s and sqrt(wb0) / s."""
     m1, m2, m3 = vp.mt
-    c11, c12, c13, c22, c23, c33 = vp.ct
+    fm1, fm2 = f * m1, f * m2
     sqrt = math.sqrt
     ff = f * f
-    nf = -f
     u, ok = [], []
     chi2 = 0.0
+    if per_line:
+        c11, c12, c13, c22, c23, c33 = vp.ct
     for tx, ty, kap, k2, ct, ra, rb in consts:
         inv = 1.0 / sqrt(ff + k2)
-        bx, by = nf * tx, nf * ty
-        n1, n2, n3 = by * inv, -bx * inv, kap * inv
-        bn = bx * n1 + by * n2 + ct * n3
-        am = (n3 * n1 * m1 + n3 * n2 * m2 + (n3 * n3 - 1.0) * m3) * (ra * inv)
-        bm = ((bx - bn * n1) * m1 + (by - bn * n2) * m2 + (ct - bn * n3) * m3) * (rb * inv)
+        n3 = kap * inv
+        r = (tx * fm2 - ty * fm1 + kap * m3) * inv
+        n3r = n3 * r
+        am = (n3r - m3) * (ra * inv)
+        bm = (ct * (m3 - n3r) - tx * fm1 - ty * fm2) * (rb * inv)
         q = am * am + bm * bm
         if q < 1e-300:
             q = 1e-300
-        r = n1 * m1 + n2 * m2 + n3 * m3
-        chi2 += r * r / q
+        r2 = r * r
+        chi2 += r2 / q
         if per_line:
+            n1, n2 = -f * ty * inv, f * tx * inv
             g = (
                 c11 * n1 * n1
                 + c22 * n2 * n2
@@ -496,7 +504,7 @@ def _set_statistics_small(consts, vp, f, per_line):
                 + 2.0 * (c12 * n1 * n2 + c13 * n1 * n3 + c23 * n2 * n3)
             )
             good = 1.0 - g / q > _NO_DOF
-            u.append(r * r / max(q - g, 1e-300) if good else 0.0)
+            u.append(r2 / max(q - g, 1e-300) if good else 0.0)
             ok.append(good)
     return (chi2, u, ok) if per_line else (chi2, None, None)
 
@@ -677,10 +685,18 @@ def _columns(name, included, parts, warnings):
     [(indices, t^2, p)]; a flagged included line's sentence goes to warnings too."""
     N = len(included)
     excluded = [not v for v in included] if type(included) is list else (~included).tolist()
-    K = sum(len(idx) for idx, _, _ in parts)
+    K = sum(len(idx) for idx, _, _ in parts) if parts else 0
     if K == 0:
         none = [None] * N
-        return _column_dict(excluded, [False] * N, none, none, none, [False] * N, name, [], warnings)
+        return {
+            "excluded": excluded,
+            "tested": [False] * N,
+            "sigma": none,
+            "chi2": none[:],
+            "p": none[:],
+            "flagged": [False] * N,
+            "messages": [],
+        }
     if K <= _SMALL:
         tested, flagged = [False] * N, [False] * N
         sigma, chi2, p = [None] * N, [None] * N, [None] * N

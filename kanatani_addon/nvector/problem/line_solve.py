@@ -384,8 +384,9 @@ def _line_tests(exclusions, sets, core, s, noise, ratio, noise_model, warnings):
         warnings,
         batch=_batch(sets),
     )
-    for name, (sign, against) in list(core["against"].items()):
-        core["against"][name] = (sign, [exclusions.original_index(name, int(i)) for i in against])
+    if exclusions.keep:
+        for name, (sign, against) in list(core["against"].items()):
+            core["against"][name] = (sign, [exclusions.original_index(name, int(i)) for i in against])
     return tests
 
 
