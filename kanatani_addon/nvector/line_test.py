@@ -179,10 +179,20 @@ def chi2_1_sf(u):
 
 
 def t_two_sided_p(t2, dof):
-    """P(|T| > |t|) for Student's t with ``dof`` degrees of freedom, given t^2 (= P(F(1, dof) > t^2))."""
+    """P(|T| > |t|) for Student's t with ``dof`` degrees of freedom, given t^2 (= P(F(1, dof) > t^2)).
+
+    One and two degrees of freedom (the set-level test of a few three-line sets with the noise estimated)
+    have closed forms, without cancellation in the tail: (2 / pi) atan(1 / |t|) (Cauchy) and
+    2 / (s (s + |t|)), s = sqrt(t^2 + 2), i.e. 1 - |t| / s."""
     if dof is None or not math.isfinite(dof):
         return chi2_1_sf(t2)
-    return betainc(0.5 * dof, 0.5, dof / (dof + max(t2, 0.0)))
+    t2 = max(t2, 0.0)
+    if dof == 1:
+        return 2.0 / math.pi * math.atan2(1.0, math.sqrt(t2))
+    if dof == 2:
+        s = math.sqrt(t2 + 2.0)
+        return 2.0 / (s * (s + math.sqrt(t2)))
+    return betainc(0.5 * dof, 0.5, dof / (dof + t2))
 
 
 # ----------------------------------------------------------------------------------------------------------

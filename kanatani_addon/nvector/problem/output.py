@@ -65,7 +65,8 @@ def _plain_finite(x):
                         raise _NonFinite
                 elif tt is not int:
                     return False
-            else:
+            elif t0 is not type(None) or v.count(None) != len(v):
+                # (a column of lines that were not tested is all None: nothing to walk)
                 extend(v)
         elif not (v is None or t is str or t is int or t is bool):
             return False
