@@ -660,6 +660,11 @@ def _set_note(name, dof_set, exact):
 
 
 _ERFC = np.frompyfunc(math.erfc, 1, 1)
+# Student's t p-values of up to this many lines are computed one by one: the vectorised continued fraction
+# (t_two_sided_p_array) makes tens of passes over all lines, each pass costing about as much as the scalar
+# function for a few lines, so it pays only for several hundred lines (measured: 60 lines 2.7 ms against
+# 1.7 ms one by one, 600 lines 5.1 ms against 7.0 ms).
+_SMALL_T = 400
 
 
 def _p_values(per_set):
@@ -672,13 +677,14 @@ def _p_values(per_set):
             by_dof.setdefault(dof, []).append((k, idx, t2))
     out = [[] for _ in per_set]
     for dof, members in by_dof.items():
-        if sum(len(idx) for _, idx, _ in members) <= _SMALL:
+        chi2_1 = dof is None or not math.isfinite(dof)
+        if sum(len(idx) for _, idx, _ in members) <= (_SMALL if chi2_1 else _SMALL_T):
             for k, idx, t2 in members:
                 t2 = t2.tolist() if isinstance(t2, np.ndarray) else t2
                 out[k].append((idx, t2, [t_two_sided_p(v, dof) for v in t2]))
             continue
         t2 = np.concatenate([np.asarray(t, dtype=float) for _, _, t in members])
-        if dof is None or not math.isfinite(dof):
+        if chi2_1:
             # The same math.erfc as chi2_1_sf, applied by numpy's loop instead of one call chain per line.
             p = _ERFC(np.sqrt(np.maximum(t2, 0.0) / 2.0)).astype(float)
         else:

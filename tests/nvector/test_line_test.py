@@ -349,6 +349,7 @@ def test_plain_float_and_numpy_paths_agree(noise, monkeypatch):
     prob = _problem(size, pp, _noisy(rng, segs, 0.7), noise=noise)
     small = solve_problem(prob)["line_tests"]
     monkeypatch.setattr(line_test, "_SMALL", 0)
+    monkeypatch.setattr(line_test, "_SMALL_T", 0)
     large = solve_problem(prob)["line_tests"]
     for name in "xyz":
         for a, b in zip(line_test.line_rows(small[name]), line_test.line_rows(large[name]), strict=True):
