@@ -60,6 +60,7 @@ def detect_problem(image, progress=None):
     CalibrationError.
     """
     from ..nvector.line_sets import line_sets_from_segments
+    from ..nvector.segment_chains import chain_segments
     from ..nvector.segments import detect_segments
 
     settings = image.kanatani
@@ -69,6 +70,7 @@ def detect_problem(image, progress=None):
     t0 = time.perf_counter()
     grey = np.clip(pixels.grey_pixels(image), 0.0, 1.0).astype(np.float32)
     segments = detect_segments(grey)
+    segments = chain_segments(segments, grey)  # collinear pieces of either polarity as one line
     t_seg = time.perf_counter()
     if progress is not None:
         progress(1)

@@ -118,6 +118,8 @@ DEFAULTS = {
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
     "solver_options": None,  # more problem options (a dict), for benchmarks
+    "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
+    "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
 }
 
 
@@ -659,6 +661,13 @@ class _Work:
             groups = [members[g] for g in groups]
             # the longest lines (by their summed segment length) go into the problem
             groups.sort(key=lambda g: -float(L[g].sum()))
+            if opt["evidence_test"]:
+                # each line judged by its own edge points against the set's vanishing point (set_evidence.py)
+                from .set_evidence import consistent_lines
+
+                pts = [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in groups]
+                ok = consistent_lines(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
+                groups = [g for g, k in zip(groups, ok, strict=True) if k]
             cap = int(opt["max_lines_per_set"])
             self.spare.extend(i for g in groups[cap:] for i in g)
             groups_per_set.append(groups[:cap])
@@ -782,7 +791,7 @@ class _Work:
                 kappa2 = math.radians(float(result["noise_model"].get("angular_noise_deg") or 0.0)) ** 2
             dropped = False
             for name in list(sets):
-                num, c0, c1 = parts[name]
+                num, c0, c1 = parts[name][:3]
                 chi2 = num / np.maximum(c0 + kappa2 * c1, 1e-300)
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
@@ -915,6 +924,10 @@ def detect_line_sets(gray, principal_point=None, focal_px=None, **options) -> di
         raise CalibrationError("The grey image has non-finite pixel values.")
     seg_opts = dict(options.get("segment_options") or {})
     segs = detect_segments(g.astype(np.float32, copy=False), **seg_opts)
+    if options.get("chain_segments", DEFAULTS["chain_segments"]):
+        from .segment_chains import chain_segments
+
+        segs = chain_segments(segs, g)
     t_seg = time.perf_counter()
     prob = line_sets_from_segments(
         segs, (g.shape[1], g.shape[0]), principal_point, focal_px, **{k: v for k, v in options.items()}

@@ -1,0 +1,462 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Chains of collinear segments: one long line out of the pieces of a chessboard row, a tiled floor or a
+window grid (the automatic mode, between segments.py and line_sets.py).
+
+Why: a line-support region (segments.py, as in LSD) holds pixels of one gradient direction, polarity
+included. The line between two rows of a chessboard changes polarity at every corner (black above white,
+then white above black), so the detector returns one short segment per square side, and the line sets'
+search, which weighs segments by their length, then prefers a few long edges of the clutter around the
+board. segments.py joins only pieces of the same polarity; here pieces of either polarity are joined when
+they lie on one image line, follow each other along it and the image shows an edge in the gaps between
+them. The chain is one segment of the union of its pieces' edge points: the line a chessboard's corners
+define, measured with every edge point along it.
+
+Method (:func:`chain_segments`, vectorised except for a walk along each chain):
+
+1. **Pairs.** Segments whose undirected directions differ by at most ``angle_deg`` (found by sorting the
+   angles, not by an all-pairs table) and that follow each other along their common direction: they
+   overlap by at most ``max_overlap_px`` and the gap between them is at most ``free_gap_px`` +
+   ``max_gap_fraction`` times the shorter one's length.
+2. **Collinearity** of the pair: the total-least-squares line of both pieces' edge points (from their
+   moments) passes within ``offset_px`` of all four endpoints (each piece's fitted line runs between its
+   endpoints, so the whole piece then lies within ``offset_px`` of the joint line).
+3. **Evidence in the gap.** A gap longer than ``free_gap_px`` (the blur of a corner: an X-junction has no
+   step across the line at its centre) must show the edge: at stations 1 px apart along the joint line in
+   the gap, the derivative of a Gaussian (sigma ``FINE_SIGMA_PX``) across the line, of either sign, is
+   taken at the line and one pixel to either side; a station is an edge station when its largest
+   magnitude is at least ``edge_fraction`` of the two pieces' median magnitude (measured the same way on
+   stations inside them) and the gradient there lies within 22.5 degrees (LSD's tau) of the line's normal.
+   At least ``gap_support`` of the gap's stations must be edge stations. Two pieces of different scene
+   lines that happen to line up across a plain wall are rejected here.
+4. **Neighbours.** Of the accepted pairs, each segment keeps its nearest partner ahead and behind along
+   the line (smallest gap), and a pair is kept when the choice is mutual: the chains are simple paths.
+5. **The whole line.** Along each path, pieces are added in order while the total-least-squares line of
+   all the chain's edge points still passes within ``offset_px`` of every piece's endpoints; a piece that
+   breaks this starts a new chain (a line bowed by the lens becomes a few straight chains, and two
+   pieces that fit each other but not the rest are not joined by way of each other).
+
+Coordinates: pixels of the full image (origin at the top-left corner, x right, y down, pixel centres at
++0.5), as segments.py. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .edges import _kernel, sample_bilinear
+from .segments import Segments, _components
+
+__all__ = ["chain_segments"]
+
+ANGLE_DEG = 2.0
+OFFSET_PX = 1.0
+MAX_OVERLAP_PX = 2.0
+# Gaps up to this (times the reduction factor of the detection) need no evidence: the pieces of a
+# chessboard line stop one to three pixels short of each corner.
+FREE_GAP_PX = 3.0
+MAX_GAP_FRACTION = 1.0
+GAP_SUPPORT = 0.7
+EDGE_FRACTION = 0.3
+FINE_SIGMA_PX = 1.0
+# Stations per gap (longer gaps are sampled more sparsely) and per piece (its reference response).
+GAP_STATIONS = 64
+PIECE_STATIONS = 9
+# A chain's RMS residual may exceed its worst piece's by this much (pixels): the pieces of a chessboard
+# line alternate in polarity, and a blurred, gamma-encoded step is located a little towards one side.
+RMS_SLACK_PX = 0.25
+# Most offset (pixels, times the reduction factor) between the lines of the two polarities of a chain:
+# ink spread and the camera's tone curve place the edges of the black squares of a chessboard a little
+# outside those of the white ones, so the pieces of one row alternate by up to a pixel or so about the
+# line through the corners.
+MAX_BIAS_PX = 2.0
+TAN_TAU = math.tan(math.radians(22.5))
+
+
+def _moments(points):
+    """Per point set: count n (N,), sums of x, y (N, 2) and of xx, xy, yy (N, 3), pixels."""
+    n = np.array([len(p) for p in points], dtype=np.float64)
+    allp = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in points])
+    owner = np.repeat(np.arange(len(points)), n.astype(np.int64))
+    x, y = allp[:, 0], allp[:, 1]
+    s1 = np.stack([np.bincount(owner, x, len(points)), np.bincount(owner, y, len(points))], axis=1)
+    s2 = np.stack(
+        [
+            np.bincount(owner, x * x, len(points)),
+            np.bincount(owner, x * y, len(points)),
+            np.bincount(owner, y * y, len(points)),
+        ],
+        axis=1,
+    )
+    return n, s1, s2
+
+
+def _line_from_moments(n, s1, s2):
+    """Total-least-squares lines from summed moments (..., broadcast): centre (..., 2), unit direction
+    (..., 2)."""
+    c = s1 / n[..., None]
+    sxx = s2[..., 0] - n * c[..., 0] ** 2
+    sxy = s2[..., 1] - n * c[..., 0] * c[..., 1]
+    syy = s2[..., 2] - n * c[..., 1] ** 2
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return c, np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+def _fit2(na, s1a, s2a, nb, s1b, s2b):
+    """The midline of two parallel point clouds A and B (summed moments, leading axes broadcast; B may be
+    empty, n = 0): direction from the pooled within-cloud scatter, centre halfway between the clouds'
+    centroids. Returns centre (..., 2), unit direction u (..., 2), delta (...,) = n . (c_B - c_A) with
+    n = (-u_y, u_x) (0 when B is empty), and the RMS residual (...,) of both clouds about their own
+    parallel lines (pixels)."""
+    nb_safe = np.maximum(nb, 1e-300)
+    ca = s1a / na[..., None]
+    cb = np.where((nb > 0)[..., None], s1b / nb_safe[..., None], ca)
+    sxx = s2a[..., 0] - na * ca[..., 0] ** 2 + s2b[..., 0] - nb * cb[..., 0] ** 2
+    sxy = s2a[..., 1] - na * ca[..., 0] * ca[..., 1] + s2b[..., 1] - nb * cb[..., 0] * cb[..., 1]
+    syy = s2a[..., 2] - na * ca[..., 1] ** 2 + s2b[..., 2] - nb * cb[..., 1] ** 2
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    u = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    nrm = np.stack([-u[..., 1], u[..., 0]], axis=-1)
+    delta = np.sum(nrm * (cb - ca), axis=-1)
+    minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+    rms = np.sqrt(np.maximum(minor, 0.0) / np.maximum(na + nb - 2.0, 1.0))
+    return 0.5 * (ca + cb), u, delta, rms
+
+
+def _class_offsets(ends, c, u, delta, side):
+    """Distances (..., 2) of endpoints ends (..., 2, 2) from their cloud's line: the midline through c
+    along u moved by -delta / 2 (side -1, cloud A) or +delta / 2 (side +1, cloud B) along its normal."""
+    d = ends - c[..., None, :]
+    signed = d[..., 1] * u[..., None, 0] - d[..., 0] * u[..., None, 1]
+    return np.abs(signed - 0.5 * (delta * side)[..., None])
+
+
+def _rms(n, s1, s2):
+    """RMS perpendicular residual (pixels) of the total-least-squares line of summed moments (scalars)."""
+    c = s1 / n
+    sxx = s2[0] - n * c[0] ** 2
+    sxy = s2[1] - n * c[0] * c[1]
+    syy = s2[2] - n * c[1] ** 2
+    minor = 0.5 * (sxx + syy) - 0.5 * math.hypot(sxx - syy, 2.0 * sxy)
+    return math.sqrt(max(minor, 0.0) / max(n - 2.0, 1.0))
+
+
+def _offsets(ends, c, u):
+    """Distances (..., 2) of endpoints ends (..., 2, 2) from the lines through c (..., 2) along u."""
+    d = ends - c[..., None, :]
+    return np.abs(d[..., 0] * u[..., None, 1] - d[..., 1] * u[..., None, 0])
+
+
+def _angle_pairs(theta, tol):
+    """Index pairs (i, j), i != j, each once, of undirected angles theta (N,) in [0, pi) within tol."""
+    order = np.argsort(theta, kind="stable")
+    ts = theta[order]
+    # the angles once more, shifted by pi, so that pairs across the wrap-around are found too
+    ext = np.concatenate([ts, ts + math.pi])
+    n = len(ts)
+    hi = np.searchsorted(ext, ts + tol, side="right")
+    hi = np.minimum(hi, np.arange(n) + n)  # never the element itself again
+    cnt = hi - np.arange(n) - 1
+    a = np.repeat(np.arange(n), cnt)
+    b = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt) + a + 1
+    i, j = order[a], order[b % n]
+    keep = i != j
+    i, j = i[keep], j[keep]
+    lo_, hi_ = np.minimum(i, j), np.maximum(i, j)
+    key = np.unique(lo_.astype(np.int64) * n + hi_)
+    return key // n, key % n
+
+
+def _edge_response(img, px, py, nx, ny, sigma):
+    """At points (px, py) (...,) on lines of unit normal (nx, ny) (...,): (|response| (...,), aligned
+    (...,) bool). The response is the derivative of a Gaussian of sigma across the line, the largest in
+    magnitude at offsets -1, 0, +1 px; aligned says the gradient there is within LSD's tau of the normal
+    (the derivative along the line, a central difference, is at most tan(tau) times the response)."""
+    kern = _kernel(sigma, 1, 1.0)
+    kr = (len(kern) - 1) // 2
+    offs = np.arange(-kr - 1, kr + 2, dtype=np.float32)  # covers offsets -1..1 with the kernel
+    xs = px[..., None] + offs * nx[..., None]
+    ys = py[..., None] + offs * ny[..., None]
+    prof = sample_bilinear(img, xs, ys)
+    win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=-1)  # (..., 3, K)
+    resp = win @ kern  # (..., 3)
+    k = np.argmax(np.abs(resp), axis=-1)
+    r = np.take_along_axis(resp, k[..., None], axis=-1)[..., 0]
+    o = (k - 1).astype(np.float32)
+    cx, cy = px + o * nx, py + o * ny
+    # the unit tangent is (-ny, nx) (either sign: only the magnitude is used)
+    ahead = sample_bilinear(img, cx - ny, cy + nx)
+    behind = sample_bilinear(img, cx + ny, cy - nx)
+    tangential = 0.5 * np.abs(ahead - behind)
+    return np.abs(r), tangential <= TAN_TAU * np.abs(r)
+
+
+def chain_segments(
+    segments: Segments,
+    gray: np.ndarray | None = None,
+    *,
+    angle_deg: float = ANGLE_DEG,
+    offset_px: float = OFFSET_PX,
+    max_overlap_px: float = MAX_OVERLAP_PX,
+    free_gap_px: float = FREE_GAP_PX,
+    max_gap_fraction: float = MAX_GAP_FRACTION,
+    gap_support: float = GAP_SUPPORT,
+    edge_fraction: float = EDGE_FRACTION,
+    rms_slack_px: float | None = RMS_SLACK_PX,
+    max_bias_px: float = MAX_BIAS_PX,
+) -> Segments:
+    """Join collinear segments (either polarity) into chains, one segment per chain (module docstring).
+
+    Args:
+        segments: Segments of segments.detect_segments (endpoints (N, 2, 2), points, lines, polarity, rms_px,
+            log_nfa, scale; full-image pixels).
+        gray: the (H, W) float grey image the segments were found in, for the evidence in the gaps (step 3);
+            None joins only pieces whose gap is at most free_gap_px (times the detection's reduction factor).
+        angle_deg, offset_px, max_overlap_px, free_gap_px, max_gap_fraction, gap_support, edge_fraction:
+            the limits of steps 1-3; free_gap_px is in work pixels of the detection (times segments.scale).
+    Returns:
+        Segments: the chains (M <= N) in the format of segments.py, longest first; a chain's points are the
+        union of its pieces' edge points ordered along it, its line and rms_px their total-least-squares
+        fit, its endpoints the extreme projections of its pieces' endpoints, its polarity the pieces'
+        common one or 0 when it changes along the chain, its log_nfa the largest of its pieces'. stats gets
+        "chained" (M) and "chain_joins" (N - M); timings gets "chain".
+    """
+    t0 = time.perf_counter()
+    N = len(segments)
+    E = np.asarray(segments.endpoints, dtype=np.float64).reshape(-1, 2, 2)
+    pts = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in segments.points]
+    if N < 2:
+        return segments
+    k_scale = max(1, int(getattr(segments, "scale", 1) or 1))
+    free_gap = float(free_gap_px) * k_scale
+    d = E[:, 1] - E[:, 0]
+    L = np.linalg.norm(d, axis=1)
+    t = d / np.maximum(L, 1e-12)[:, None]
+    theta = np.mod(np.arctan2(t[:, 1], t[:, 0]), math.pi)
+
+    # ---- 1. pairs of near-parallel segments that follow each other
+    i, j = _angle_pairs(theta, math.radians(angle_deg))
+    sgn = np.where(np.sum(t[i] * t[j], axis=1) >= 0, 1.0, -1.0)
+    u = t[i] + sgn[:, None] * t[j]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    pi_ = np.einsum("pek,pk->pe", E[i], u)
+    pj_ = np.einsum("pek,pk->pe", E[j], u)
+    a_i, b_i = pi_.min(axis=1), pi_.max(axis=1)
+    a_j, b_j = pj_.min(axis=1), pj_.max(axis=1)
+    gap = np.maximum(a_j - b_i, a_i - b_j)
+    longest_gap = free_gap + float(max_gap_fraction) * np.minimum(L[i], L[j])
+    ok = (gap >= -float(max_overlap_px)) & (gap <= longest_gap)
+    i, j, gap = i[ok], j[ok], gap[ok]
+    a_i, b_i, a_j, b_j = a_i[ok], b_i[ok], a_j[ok], b_j[ok]
+
+    # ---- 2. collinear: the joint line passes near all four endpoints (two clouds when the polarity flips)
+    n, s1, s2 = _moments(pts)
+    pol_in = np.asarray(segments.polarity, dtype=np.float64).reshape(-1)
+    bright = (
+        np.asarray(segments.lines, dtype=np.float64).reshape(-1, 3)[:, :2]
+        * np.where(pol_in == 0, 1, pol_in)[:, None]
+    )
+    flips = np.sum(bright[i] * bright[j], axis=1) < 0
+    fb = flips.astype(np.float64)
+    c, v, delta, _ = _fit2(
+        n[i] + (1 - fb) * n[j],
+        s1[i] + (1 - fb)[:, None] * s1[j],
+        s2[i] + (1 - fb)[:, None] * s2[j],
+        fb * n[j],
+        fb[:, None] * s1[j],
+        fb[:, None] * s2[j],
+    )
+    side_j = np.where(flips, 1.0, -1.0)
+    off = np.maximum(
+        _class_offsets(E[i], c, v, delta, -np.ones(len(i))).max(axis=1),
+        _class_offsets(E[j], c, v, delta, side_j).max(axis=1),
+    )
+    ok = (off <= float(offset_px)) & (np.abs(delta) <= float(max_bias_px) * k_scale)
+    i, j, gap, c, v = i[ok], j[ok], gap[ok], c[ok], v[ok]
+    a_i, b_i, a_j, b_j = a_i[ok], b_i[ok], a_j[ok], b_j[ok]
+
+    # ---- 3. evidence in the gaps longer than the free gap
+    wide = gap > free_gap
+    if np.any(wide):
+        if gray is None:
+            ok = ~wide
+        else:
+            img = np.asarray(gray, dtype=np.float32)
+            sigma = FINE_SIGMA_PX * math.sqrt(k_scale)
+            w = np.flatnonzero(wide)
+            vv = v[w]
+            # the gap runs between the facing ends of the two pieces, along the joint line
+            proj0 = np.einsum("pk,pk->p", c[w], vv)
+            s_i = np.einsum("pek,pk->pe", E[i[w]], vv) - proj0[:, None]
+            s_j = np.einsum("pek,pk->pe", E[j[w]], vv) - proj0[:, None]
+            lo = np.where(s_i.mean(1) < s_j.mean(1), s_i.max(1), s_j.max(1))
+            hi = np.where(s_i.mean(1) < s_j.mean(1), s_j.min(1), s_i.min(1))
+            m = np.clip(np.ceil(hi - lo).astype(np.int64), 1, GAP_STATIONS)
+            frac = (np.arange(GAP_STATIONS)[None, :] + 0.5) / m[:, None]
+            s = lo[:, None] + frac * (hi - lo)[:, None]
+            valid_st = np.arange(GAP_STATIONS)[None, :] < m[:, None]
+            px = (c[w, 0:1] + s * vv[:, 0:1]).astype(np.float32)
+            py = (c[w, 1:2] + s * vv[:, 1:2]).astype(np.float32)
+            nx = np.broadcast_to(-vv[:, 1:2], px.shape).astype(np.float32)
+            ny = np.broadcast_to(vv[:, 0:1], px.shape).astype(np.float32)
+            resp, aligned = _edge_response(img, px, py, nx, ny, sigma)
+            # reference: the response inside the two pieces
+            involved = np.unique(np.concatenate([i[w], j[w]]))
+            fr = (np.arange(PIECE_STATIONS) + 0.5) / PIECE_STATIONS
+            q = E[involved, 0, None, :] + fr[None, :, None] * (E[involved, 1] - E[involved, 0])[:, None, :]
+            tn = t[involved]
+            r_in, _ = _edge_response(
+                img,
+                q[..., 0].astype(np.float32),
+                q[..., 1].astype(np.float32),
+                np.broadcast_to(-tn[:, 1:2], q.shape[:2]).astype(np.float32),
+                np.broadcast_to(tn[:, 0:1], q.shape[:2]).astype(np.float32),
+                sigma,
+            )
+            ref = np.zeros(N)
+            ref[involved] = np.median(r_in, axis=1)
+            need = float(edge_fraction) * np.median(np.stack([ref[i[w]], ref[j[w]]], axis=1), axis=1)
+            edge = valid_st & aligned & (resp >= need[:, None])
+            support = edge.sum(axis=1) / m
+            ok = np.ones(len(i), dtype=bool)
+            ok[w] = support >= float(gap_support)
+        i, j, gap = i[ok], j[ok], gap[ok]
+        a_i, b_i, a_j, b_j = a_i[ok], b_i[ok], a_j[ok], b_j[ok]
+
+    # ---- 4. mutual nearest neighbours ahead / behind
+    if len(i):
+        ahead = (a_j + b_j) > (a_i + b_i)  # j ahead of i along u
+        src = np.concatenate([i, j])
+        dst = np.concatenate([j, i])
+        side = np.concatenate([ahead, ~ahead]).astype(np.int64)
+        g2 = np.concatenate([gap, gap])
+        key = src.astype(np.int64) * 2 + side
+        order = np.lexsort((g2, key))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        best = np.full(2 * N, -1, dtype=np.int64)
+        best[key[order][first]] = dst[order][first]
+        ai = ahead.astype(np.int64)
+        mutual = (best[i * 2 + ai] == j) & (best[j * 2 + (1 - ai)] == i)
+        i, j = i[mutual], j[mutual]
+
+    # ---- 5. walk along each path; a piece that bends the chain's line starts a new chain
+    rms_in = np.asarray(segments.rms_px, dtype=np.float64).reshape(-1)
+    if len(rms_in) != N:
+        rms_in = np.zeros(N)
+    root = _components(N, i.astype(np.int32), j.astype(np.int32)) if len(i) else np.arange(N, dtype=np.int32)
+    sizes = np.bincount(root, minlength=N)
+    chains = [[int(q)] for q in np.flatnonzero((root == np.arange(N)) & (sizes == 1))]
+    by_root = np.argsort(root, kind="stable")
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    zero3 = np.zeros(3)
+    for r in np.flatnonzero(sizes > 1):
+        mem = by_root[starts[r] : starts[r] + sizes[r]]
+        _, dirn = _line_from_moments(n[mem].sum(), s1[mem].sum(axis=0), s2[mem].sum(axis=0))
+        mem = mem[np.argsort(E[mem].mean(axis=1) @ dirn, kind="stable")]
+
+        def start(q):
+            # moments of cloud A (the polarity of the chain's first piece) and cloud B (the other)
+            return (
+                [q],
+                [n[q], s1[q].copy(), s2[q].copy(), np.float64(0.0), np.zeros(2), zero3.copy()],
+                bright[q],
+            )
+
+        cur, acc, ref = start(int(mem[0]))
+        for q in mem[1:]:
+            q = int(q)
+            b = 3 if float(bright[q] @ ref) < 0 else 0
+            trial = list(acc)
+            trial[b], trial[b + 1], trial[b + 2] = acc[b] + n[q], acc[b + 1] + s1[q], acc[b + 2] + s2[q]
+            cc, vv, dd, rr = _fit2(*trial)
+            members = np.array([*cur, q])
+            sides = np.where(bright[members] @ ref < 0, 1.0, -1.0)
+            straight = float(_class_offsets(E[members], cc[None], vv[None], dd, sides).max()) <= float(
+                offset_px
+            )
+            straight &= abs(float(dd)) <= float(max_bias_px) * k_scale
+            if straight and rms_slack_px is not None:
+                straight = float(rr) <= float(rms_in[members].max()) + float(rms_slack_px)
+            if straight:
+                cur.append(q)
+                acc = trial
+            else:
+                chains.append(cur)
+                cur, acc, ref = start(q)
+        chains.append(cur)
+
+    out = _assemble(segments, E, pts, chains)
+    out.timings = {**dict(segments.timings or {}), "chain": time.perf_counter() - t0}
+    out.stats = {**dict(segments.stats or {}), "chained": len(chains), "chain_joins": N - len(chains)}
+    return out
+
+
+def _assemble(segments, E, pts, chains):
+    """The Segments of the chains (lists of segment indices), longest first."""
+    pol_in = np.asarray(segments.polarity).reshape(-1)
+    nfa_in = np.asarray(segments.log_nfa, dtype=float).reshape(-1)
+    rms_in = np.asarray(segments.rms_px, dtype=float).reshape(-1)
+    lines_in = np.asarray(segments.lines, dtype=float).reshape(-1, 3)
+    M = len(chains)
+    ends = np.zeros((M, 2, 2))
+    lines = np.zeros((M, 3))
+    rms = np.zeros(M)
+    pol = np.zeros(M, dtype=np.int8)
+    nfa = np.zeros(M)
+    points = []
+    for q, mem in enumerate(chains):
+        if len(mem) == 1:
+            s = mem[0]
+            ends[q], points_q = E[s], pts[s]
+            lines[q] = lines_in[s] if len(lines_in) else 0.0
+            rms[q] = rms_in[s] if len(rms_in) else 0.0
+            pol[q], nfa[q] = pol_in[s], nfa_in[s]
+            points.append(points_q)
+            continue
+        bright = lines_in[mem, :2] * np.where(pol_in[mem] == 0, 1, pol_in[mem])[:, None]
+        in_b = bright @ bright[0] < 0  # the pieces of the other polarity (cloud B)
+        cnt = [len(pts[s]) for s in mem]
+        P = np.concatenate([pts[s] for s in mem])
+        side = np.repeat(np.where(in_b, 1.0, -1.0), cnt)
+        mom = [np.sum(x) for x in (side < 0, side > 0)]
+        sums = [P[side < 0].sum(axis=0), P[side > 0].sum(axis=0)]
+        sq = [
+            np.array([(Q[:, 0] ** 2).sum(), (Q[:, 0] * Q[:, 1]).sum(), (Q[:, 1] ** 2).sum()])
+            for Q in (P[side < 0], P[side > 0])
+        ]
+        cen, u2, delta, _ = _fit2(np.float64(mom[0]), sums[0], sq[0], np.float64(mom[1]), sums[1], sq[1])
+        # each cloud moved onto the midline: the line through the corners of a chessboard
+        P = P - 0.5 * (float(delta) * side)[:, None] * np.array([-u2[1], u2[0]])
+        e = P - cen
+        dx, dy = float(u2[0]), float(u2[1])
+        # positive along the dominant image axis, as segments.py orders its endpoints
+        if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
+            dx, dy = -dx, -dy
+        u = np.array([dx, dy])
+        sv = e @ u
+        se = (E[mem].reshape(-1, 2) - cen) @ u
+        ends[q] = [cen + se.min() * u, cen + se.max() * u]
+        na, nb = -dy, dx
+        lines[q] = [na, nb, -(na * cen[0] + nb * cen[1])]
+        rv = e @ np.array([na, nb])
+        rms[q] = math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))
+        # the pieces' polarity relative to the chain's normal: one value, or 0 when it flips
+        own = np.einsum("mk,k->m", lines_in[mem, :2], np.array([na, nb])) * pol_in[mem]
+        pol[q] = 1 if np.all(own > 0) else (-1 if np.all(own < 0) else 0)
+        nfa[q] = float(nfa_in[mem].max())
+        points.append(P[np.argsort(sv, kind="stable")])
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    order = np.argsort(-length, kind="stable")
+    return Segments(
+        endpoints=ends[order],
+        points=[points[q] for q in order],
+        log_nfa=nfa[order],
+        polarity=pol[order],
+        lines=lines[order],
+        rms_px=rms[order],
+        scale=segments.scale,
+        image_size=segments.image_size,
+    )
