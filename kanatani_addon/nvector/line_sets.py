@@ -36,8 +36,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    rotation.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
-   dropped (so a floor, one facade or a board gives two sets); fewer
-   than two remaining sets is a CalibrationError. Collinear fragments of one edge (the same image line
+   dropped (so a floor, one facade or a board gives two sets); fewer than two remaining sets is a
+   CalibrationError. With ``evidence_test``, each set's merged lines (below) are judged
+   by their own edge points against the set's vanishing point (set_evidence.py), which removes the short
+   clutter edges that pass step 3's pixel tolerance beside a board's long lines. Collinear fragments
+   of one edge (the same image line
    within ``merge_px``) are merged into one edge-point line, so that a broken edge counts once. The
    ``max_lines_per_set`` longest lines of each set go into the problem; the others are "spare" (consistent,
    but they add little to the longer ones and would slow the live re-solve). A line keeps
@@ -791,7 +794,7 @@ class _Work:
                 kappa2 = math.radians(float(result["noise_model"].get("angular_noise_deg") or 0.0)) ** 2
             dropped = False
             for name in list(sets):
-                num, c0, c1 = parts[name][:3]
+                num, c0, c1 = parts[name]
                 chi2 = num / np.maximum(c0 + kappa2 * c1, 1e-300)
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
