@@ -17,12 +17,17 @@ short edge of the clutter must agree within its own, wider, tolerance.
 Method (:func:`consistent_lines`, per set; pure numpy, no solve of the camera):
 
 1. Each line's centroid c_i, direction and S2_i, and its RMS residual; sigma = the median RMS of the
-   set's lines (robust: a few curved edges do not inflate it), at least ``SIGMA_FLOOR_PX``.
+   set's lines (robust: a few curved edges do not inflate it), at least ``SIGMA_FLOOR_PX``. Lines whose
+   RMS exceeds ``STRAIGHT_FACTOR`` sigma are dropped: their points do not follow a straight edge.
 2. The vanishing point v (homogeneous, in coordinates centred on the principal point and scaled by the
    image's long side) minimises sum_i w_i sin^2(theta_i), w_i = 1 / (sigma_theta_i^2 + kappa^2), by
    iteratively reweighted eigenvectors: sin theta_i = (n_i . v) / |v_xy - c_i v_z| (n_i the line's
-   homogeneous line vector with a unit normal), so each round takes the smallest eigenvector of
-   sum_i w_i n_i n_i^T / |v_xy - c_i v_z|^2 at the previous v (the first round weighs by length).
+   homogeneous line vector with a unit normal), so each iteration takes the smallest eigenvector of
+   sum_i w_i n_i n_i^T / |v_xy - c_i v_z|^2 at the previous v. The start is v of the length-weighted
+   lines; the first iteration weighs by the lines' own precision alone (kappa = 0: the long, precise
+   lines place v), the later ones by w_i times Tukey's biweight (1 - z_i / chi2_999)^2 of the statistic
+   z_i below, so that the many short edges of clutter cannot pull v once kappa makes all lines weigh
+   alike.
 3. kappa is fitted robustly: the smallest value at which the length-weighted median of the lines' statistics
    z_i = theta_i^2 / (sigma_theta_i^2 + kappa^2) is the median of chi2(1) (0 when it already is below).
    Weighted by length, the board's long lines set it, not the many short edges around them.
@@ -44,6 +49,9 @@ __all__ = ["consistent_lines"]
 CHI2_1_999 = chi2_quantile(0.999, 1)
 CHI2_1_MEDIAN = chi2_quantile(0.5, 1)
 SIGMA_FLOOR_PX = 0.05
+# A line whose RMS residual exceeds this many times the set's median is not a straight edge (step 1).
+STRAIGHT_FACTOR = 3.0
+IRLS_ITERATIONS = 6
 
 
 def _line_stats(lines):
@@ -90,6 +98,10 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
         return keep
     cen_px, dirs, s2, rms = _line_stats(lines)
     sigma = max(float(np.median(rms)), SIGMA_FLOOR_PX)
+    # step 1: a line whose edge points scatter far more than the set's are not a straight edge
+    straight = rms <= STRAIGHT_FACTOR * sigma
+    if straight.sum() >= min_keep:
+        keep &= straight
     var_theta = sigma * sigma / np.maximum(s2, 1e-12)  # radians^2
     length = 2.0 * np.sqrt(3.0 * s2 / np.array([len(p) for p in lines]))  # of an even spread of points
     cen = (cen_px - np.asarray(principal_point, dtype=float)) / float(scale)
@@ -99,19 +111,23 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     kappa2 = 0.0
     for _ in range(max_rounds):
         idx = np.flatnonzero(keep)
-        v = None
-        for _it in range(6):
-            if v is None:
-                M = (nvec[idx] * length[idx, None]).T @ nvec[idx]
+        # a rough v from the lines weighted by length, then the evidence weights (step 2)
+        v = np.linalg.eigh((nvec[idx] * length[idx, None]).T @ nvec[idx])[1][:, 0]
+        for it in range(IRLS_ITERATIONS):
+            dx = v[0] - cen[idx, 0] * v[2]
+            dy = v[1] - cen[idx, 1] * v[2]
+            d2 = np.maximum(dx * dx + dy * dy, 1e-300)
+            if it == 0:
+                # the lines' own precision only: the long, precise lines place v, clutter cannot pull it
+                wt = 1.0 / (var_theta[idx] * d2)
             else:
-                dx = v[0] - cen[idx, 0] * v[2]
-                dy = v[1] - cen[idx, 1] * v[2]
-                d2 = np.maximum(dx * dx + dy * dy, 1e-300)
-                wt = 1.0 / ((var_theta[idx] + kappa2) * d2)
-                M = (nvec[idx] * wt[:, None]).T @ nvec[idx]
-            _, vecs = np.linalg.eigh(M)
-            v = vecs[:, 0]
-            # kappa from this round's residuals (step 3), then the weights of the next iteration
+                # Tukey's biweight on the statistic: clear outliers of this round do not pull v either
+                z = _sin_theta(nvec[idx], cen[idx], v) ** 2 / (var_theta[idx] + kappa2)
+                wt = np.maximum(1.0 - z / CHI2_1_999, 0.0) ** 2 / ((var_theta[idx] + kappa2) * d2)
+                if not np.any(wt > 0):
+                    wt = 1.0 / ((var_theta[idx] + kappa2) * d2)
+            v = np.linalg.eigh((nvec[idx] * wt[:, None]).T @ nvec[idx])[1][:, 0]
+            # kappa from this iteration's residuals (step 3), for the weights of the next
             th2 = _sin_theta(nvec[idx], cen[idx], v) ** 2
             kappa2 = _fit_kappa2(th2, var_theta[idx], length[idx])
         th2 = _sin_theta(nvec, cen, v) ** 2
