@@ -16,8 +16,9 @@ short edge of the clutter must agree within its own, wider, tolerance.
 
 Method (:func:`consistent_lines`, per set; pure numpy, no solve of the camera):
 
-1. Each line's centroid c_i, direction and S2_i, and its RMS residual; sigma = the median RMS of the
-   set's lines (robust: a few curved edges do not inflate it), at least ``SIGMA_FLOOR_PX``. Lines whose
+1. Each line's centroid c_i, direction and S2_i, and its RMS residual; sigma = the length-weighted
+   median RMS of the set's lines (robust: a few curved edges do not inflate it, nor do many short edges of
+   clutter), at least ``SIGMA_FLOOR_PX``. Lines whose
    RMS exceeds ``STRAIGHT_FACTOR`` sigma are dropped: their points do not follow a straight edge.
 2. The vanishing point v (homogeneous, in coordinates centred on the principal point and scaled by the
    image's long side) minimises sum_i w_i sin^2(theta_i), w_i = 1 / (sigma_theta_i^2 + kappa^2), by
@@ -97,13 +98,13 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     if N <= max(min_keep, 2):
         return keep
     cen_px, dirs, s2, rms = _line_stats(lines)
-    sigma = max(float(np.median(rms)), SIGMA_FLOOR_PX)
+    length = 2.0 * np.sqrt(3.0 * s2 / np.array([len(p) for p in lines]))  # of an even spread of points
+    sigma = max(_weighted_median(rms, length), SIGMA_FLOOR_PX)
     # step 1: a line whose edge points scatter far more than the set's are not a straight edge
     straight = rms <= STRAIGHT_FACTOR * sigma
     if straight.sum() >= min_keep:
         keep &= straight
     var_theta = sigma * sigma / np.maximum(s2, 1e-12)  # radians^2
-    length = 2.0 * np.sqrt(3.0 * s2 / np.array([len(p) for p in lines]))  # of an even spread of points
     cen = (cen_px - np.asarray(principal_point, dtype=float)) / float(scale)
     # homogeneous lines with unit normals in the scaled coordinates: n = (a, b, -(a cx + b cy))
     nrm = np.c_[-dirs[:, 1], dirs[:, 0]]
