@@ -176,6 +176,9 @@ def samples_run(log=print):
         gray = read_png_gray(os.path.join(SAMPLES, s["image"]))
         prob, r, err = _detect(gray, marked.get("principal_point"))
         rec = {"name": key, "f_marked": r_marked["focal_px"]}
+        if s.get("truth"):
+            with open(os.path.join(SAMPLES, s["truth"])) as fh:
+                rec["f_truth"] = float(json.load(fh)["focal_px"])
         if r is not None:
             rec.update(
                 f=r["focal_px"],
@@ -340,16 +343,28 @@ def markdown(res, picture=None):
         L.append("")
     if res.get("samples"):
         L.append("### Bundled samples: detected vs hand-marked\n")
-        L.append("| sample | f hand-marked px | f detected px | difference | sets |")
-        L.append("|---|---|---|---|---|")
+        rels = [abs(r["rel"]) for r in res["samples"] if "rel" in r]
+        within = sum(v <= 0.01 for v in rels)
+        L.append(
+            f"{len(res['samples'])} samples, {len(res['samples']) - len(rels)} failed, {within} within 1% of "
+            f"the hand-marked f; median |difference| {100 * _med(rels):.2f}%. The truth column is the "
+            "render's f (boards) or OpenCV's calibration of the chessboard photos (the hand-marked problems "
+            "are themselves 0.3-3% uncertain, solve_problem's focal_std_px).\n"
+        )
+        L.append("| sample | f hand-marked px | f detected px | difference | f truth px | vs truth | sets |")
+        L.append("|---|---|---|---|---|---|---|")
         for r in res["samples"]:
             sets = ", ".join(f"{a} {b}" for a, b in r.get("sets", {}).items())
+            ft = r.get("f_truth")
+            tcell = f"{ft:.1f}" if ft else ""
             if "rel" in r:
+                vs = f"{100 * (r['f'] / ft - 1):+.2f}%" if ft else ""
                 L.append(
-                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {sets} |"
+                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {tcell} "
+                    f"| {vs} | {sets} |"
                 )
             else:
-                L.append(f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | |")
+                L.append(f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | {tcell} | | |")
         L.append("")
     if picture:
         L.append(f"![detected line sets]({picture})\n")

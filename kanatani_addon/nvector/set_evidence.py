@@ -31,9 +31,11 @@ Method (:func:`consistent_lines`, per set; pure numpy, no solve of the camera):
    alike.
 3. kappa is fitted robustly: the smallest value at which the length-weighted median of the lines' statistics
    z_i = theta_i^2 / (sigma_theta_i^2 + kappa^2) is the median of chi2(1) (0 when it already is below).
-   Weighted by length, the board's long lines set it, not the many short edges around them.
+   Weighted by length, the board's long lines set it, not the many short edges around them. It is fitted
+   in the first round, on all the set's lines (at each iteration's v), and kept after: refitted on the
+   survivors it would shrink round after round and peel sound lines off.
 4. Lines with z_i above the 99.9% point and above a tenth of the largest z are dropped (the clear ones of
-   this round: a gross outlier pulls v), and steps 2-4 repeat until none is dropped. At least
+   this round: a gross outlier pulls v), and steps 2 and 4 repeat until none is dropped. At least
    ``min_keep`` lines are kept.
 """
 
@@ -109,7 +111,7 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     # homogeneous lines with unit normals in the scaled coordinates: n = (a, b, -(a cx + b cy))
     nrm = np.c_[-dirs[:, 1], dirs[:, 0]]
     nvec = np.c_[nrm, -np.sum(nrm * cen, axis=1)]
-    kappa2 = 0.0
+    kappa2, first_round = 0.0, True
     for _ in range(max_rounds):
         idx = np.flatnonzero(keep)
         # a rough v from the lines weighted by length, then the evidence weights (step 2)
@@ -128,9 +130,13 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
                 if not np.any(wt > 0):
                     wt = 1.0 / ((var_theta[idx] + kappa2) * d2)
             v = np.linalg.eigh((nvec[idx] * wt[:, None]).T @ nvec[idx])[1][:, 0]
-            # kappa from this iteration's residuals (step 3), for the weights of the next
-            th2 = _sin_theta(nvec[idx], cen[idx], v) ** 2
-            kappa2 = _fit_kappa2(th2, var_theta[idx], length[idx])
+            # kappa from this iteration's residuals (step 3), for the weights of the next; fitted in the
+            # first round only, on all the set's lines: refitted on the survivors it would shrink round
+            # after round and peel sound lines off
+            if first_round:
+                th2 = _sin_theta(nvec[idx], cen[idx], v) ** 2
+                kappa2 = _fit_kappa2(th2, var_theta[idx], length[idx])
+        first_round = False
         th2 = _sin_theta(nvec, cen, v) ** 2
         z = th2 / (var_theta + kappa2)
         zk = z[keep]

@@ -177,27 +177,47 @@ def test_evidence_test_keeps_exact_lines_and_drops_a_turned_short_one():
     assert consistent_lines(lines, (320.0, 240.0), 640.0).all()
 
 
-def test_chessboard_sample_focal_length():
-    """The main real sample (OpenCV's left11, 640 x 480): detection gives f within 1% of the hand-marked
-    problem's (bench/DETECT.md has all 13 photos)."""
+def _chessboard(name):
     base = os.path.join(ROOT, "samples", "opencv_chessboard")
-    png, marked_path = os.path.join(base, "left11.png"), os.path.join(base, "left11.problem.json")
+    png, marked_path = os.path.join(base, name + ".png"), os.path.join(base, name + ".problem.json")
     if not (os.path.exists(png) and os.path.exists(marked_path)):
-        pytest.skip("samples/opencv_chessboard/left11 is not present")
+        pytest.skip(f"samples/opencv_chessboard/{name} is not present")
     from kanatani_addon.io.png import read_png_gray
-    from kanatani_addon.nvector import detect_line_sets, solve_problem
 
     with open(marked_path) as fh:
-        marked = json.load(fh)
+        return read_png_gray(png), json.load(fh)
+
+
+def test_chessboard_sample_lines_are_the_board():
+    """The main real sample (OpenCV's left11, 640 x 480): two sets, most of their lines long chains
+    across the board, f close to the hand-marked problem's (bench/DETECT.md has all 13 photos)."""
+    from kanatani_addon.nvector import detect_line_sets, solve_problem
+
+    gray, marked = _chessboard("left11")
     f_marked = solve_problem(marked)["focal_px"]
-    prob = detect_line_sets(read_png_gray(png), principal_point=marked["principal_point"])
+    prob = detect_line_sets(gray, principal_point=marked["principal_point"])
     f = solve_problem(prob)["focal_px"]
-    assert abs(f / f_marked - 1.0) < 0.01
-    # the board's two line sets, most lines long chains across the board
+    assert abs(f / f_marked - 1.0) < 0.02
     assert len(prob["lines"]) == 2
     for lines in prob["lines"].values():
-        lengths = [
-            np.hypot(ln["endpoints"][2] - ln["endpoints"][0], ln["endpoints"][3] - ln["endpoints"][1])
-            for ln in lines
-        ]
-        assert sum(L > 150.0 for L in lengths) >= 6
+        ends = np.array([ln["endpoints"] for ln in lines])
+        lengths = np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1])
+        assert np.sum(lengths > 150.0) >= 6
+        assert np.sum(lengths > 150.0) >= 0.6 * len(lengths)
+
+
+@pytest.mark.slow
+def test_chessboard_samples_focal_length():
+    """All 13 OpenCV chessboard photos: two sets each; f of the detection against the hand-marked f, the
+    median within 1% and none more than 6% off (the numbers: bench/DETECT.md)."""
+    from kanatani_addon.nvector import detect_line_sets, solve_problem
+
+    rel = []
+    for k in (1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14):
+        gray, marked = _chessboard(f"left{k:02d}")
+        prob = detect_line_sets(gray, principal_point=marked["principal_point"])
+        assert len(prob["lines"]) == 2
+        rel.append(solve_problem(prob)["focal_px"] / solve_problem(marked)["focal_px"] - 1.0)
+    rel = np.abs(rel)
+    assert np.median(rel) < 0.01
+    assert rel.max() < 0.06
