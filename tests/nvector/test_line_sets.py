@@ -185,11 +185,19 @@ def test_chi2_outlier_is_dropped():
     ends = segs.endpoints.copy()
     ends[i] = (ends[i] - c) @ rot.T + c
     turned = _segments_from_lines(ends)
-    prob = line_sets_from_segments(turned, size, pp)
+    # the chi-square test of step 7 alone (without the evidence test of set_evidence.py, which drops the
+    # segment before the solve: see the default below)
+    prob = line_sets_from_segments(turned, size, pp, evidence_test=False)
     det = prob["detection"]
     used = {j for lines in det["line_segments"].values() for g in lines for j in g}
     assert i not in used
     assert det["outliers"] == 1
+    assert solve_problem(prob)["focal_px"] == pytest.approx(f, rel=1e-8)
+    prob = line_sets_from_segments(turned, size, pp)
+    det = prob["detection"]
+    used = {j for lines in det["line_segments"].values() for g in lines for j in g}
+    assert i not in used
+    assert det["outliers"] == 0
     assert solve_problem(prob)["focal_px"] == pytest.approx(f, rel=1e-8)
 
 
