@@ -58,10 +58,10 @@ def _solve(prob):
     return r, None
 
 
-def _detect(gray, pp=None, focal=None):
+def _detect(gray, pp=None, focal=None, **options):
     """(problem or None, result or None, error or None)."""
     try:
-        prob = detect_line_sets(gray, principal_point=pp, focal_px=focal)
+        prob = detect_line_sets(gray, principal_point=pp, focal_px=focal, **options)
     except CalibrationError as err:
         return None, None, str(err)
     r, err = _solve(prob)
@@ -188,6 +188,10 @@ def samples_run(log=print):
             )
         else:
             rec["error"] = err
+        # the same detection with the pinhole model of the hand-marked problems (no lens estimated)
+        _p, r_pin, _e = _detect(gray, marked.get("principal_point"), estimate_lens=False)
+        if r_pin is not None:
+            rec["rel_pinhole"] = r_pin["focal_px"] / r_marked["focal_px"] - 1
         rows.append(rec)
         log(f"sample {key}: {rec.get('rel', rec.get('error'))}")
     return rows
@@ -344,27 +348,38 @@ def markdown(res, picture=None):
     if res.get("samples"):
         L.append("### Bundled samples: detected vs hand-marked\n")
         rels = [abs(r["rel"]) for r in res["samples"] if "rel" in r]
+        pins = [abs(r["rel_pinhole"]) for r in res["samples"] if "rel_pinhole" in r]
         within = sum(v <= 0.01 for v in rels)
         L.append(
             f"{len(res['samples'])} samples, {len(res['samples']) - len(rels)} failed, {within} within 1% of "
-            f"the hand-marked f; median |difference| {100 * _med(rels):.2f}%. The truth column is the "
-            "render's f (boards) or OpenCV's calibration of the chessboard photos (the hand-marked problems "
-            "are themselves 0.3-3% uncertain, solve_problem's focal_std_px).\n"
+            f"the hand-marked f; median |difference| {100 * _med(rels):.2f}%. With the pinhole model of the "
+            f"hand-marked problems (estimate_lens=False, column 'pinhole'): {sum(v <= 0.01 for v in pins)} "
+            f"within 1%, median {100 * _med(pins):.2f}%; the default detection fits one radial lens "
+            "coefficient where the lines bow (by the same plumb-line fit, the hand-marked corners of 8 of "
+            "the 13 OpenCV photos bow too, k1 -0.01 to -0.04). The truth column is the render's f (boards) "
+            "or OpenCV's calibration of the chessboard photos (the hand-marked problems are themselves "
+            "0.3-3% uncertain, solve_problem's "
+            "focal_std_px).\n"
         )
-        L.append("| sample | f hand-marked px | f detected px | difference | f truth px | vs truth | sets |")
-        L.append("|---|---|---|---|---|---|---|")
+        L.append(
+            "| sample | f marked px | f detected px | difference | pinhole | f truth px | vs truth | sets |"
+        )
+        L.append("|---|---|---|---|---|---|---|---|")
         for r in res["samples"]:
             sets = ", ".join(f"{a} {b}" for a, b in r.get("sets", {}).items())
             ft = r.get("f_truth")
             tcell = f"{ft:.1f}" if ft else ""
+            pin = f"{100 * r['rel_pinhole']:+.2f}%" if "rel_pinhole" in r else "fail"
             if "rel" in r:
                 vs = f"{100 * (r['f'] / ft - 1):+.2f}%" if ft else ""
                 L.append(
-                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {tcell} "
-                    f"| {vs} | {sets} |"
+                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {pin} "
+                    f"| {tcell} | {vs} | {sets} |"
                 )
             else:
-                L.append(f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | {tcell} | | |")
+                L.append(
+                    f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | {pin} | {tcell} | | |"
+                )
         L.append("")
     if picture:
         L.append(f"![detected line sets]({picture})\n")
