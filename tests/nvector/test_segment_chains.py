@@ -221,3 +221,76 @@ def test_chessboard_samples_focal_length():
     rel = np.abs(rel)
     assert np.median(rel) < 0.01
     assert rel.max() < 0.06
+
+
+def _render_chessboard(seed, clutter=150, W=640, H=480, ss=3):
+    """A 10 x 7-square chessboard (squares of 1, white margin) seen by a pinhole camera of known f and the
+    principal point at the centre, on a background of 12 large and `clutter` small rectangles (half of
+    the small ones turned within a few degrees of the board's rows or columns, the short edges of a
+    keyboard or a striped shirt). 3 x 3 supersampling, a 0.7 px blur, noise 0.01. Returns (image, f)."""
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(450, 900)
+
+    def rot(axis, a):
+        c, s = math.cos(a), math.sin(a)
+        i, j = [(1, 2), (0, 2), (0, 1)][axis]
+        m = np.eye(3)
+        m[i, i] = m[j, j] = c
+        m[i, j], m[j, i] = -s, s
+        return m
+
+    R = rot(2, rng.uniform(-0.4, 0.4)) @ rot(0, rng.uniform(-0.8, 0.8)) @ rot(1, rng.uniform(-0.8, 0.8))
+    t = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), f * 12.0 / (0.75 * W)])
+    ys, xs = np.mgrid[0 : H * ss, 0 : W * ss]
+    u, v = (xs + 0.5) / ss, (ys + 0.5) / ss
+    d = np.stack([(u - W / 2) / f, (v - H / 2) / f, np.ones_like(u)], axis=-1)
+    lam = (R[:, 2] @ t) / (d @ R[:, 2])
+    P = d * lam[..., None] - t
+    a, b = P @ R[:, 0], P @ R[:, 1]
+    img = (0.35 + 0.2 * (u / W) - 0.1 * (v / H)).astype(np.float32)
+    for k in range(12 + clutter):
+        cx, cy = rng.uniform(0, W), rng.uniform(0, H)
+        if k < 12:
+            w_, h_ = rng.uniform(20, 200), rng.uniform(5, 80)
+            th = rng.uniform(-0.3, 0.3) + (math.pi / 2 if rng.random() < 0.5 else 0.0)
+        else:
+            w_, h_ = rng.uniform(8, 40), rng.uniform(3, 12)
+            if rng.random() < 0.5:
+                th = (
+                    math.atan2(R[1, 0], R[0, 0])
+                    + rng.normal(0, 0.05)
+                    + (math.pi / 2 if rng.random() < 0.5 else 0)
+                )
+            else:
+                th = rng.uniform(0, math.pi)
+        # only the rectangle's bounding box is visited (supersampled pixels)
+        r = 0.5 * math.hypot(w_, h_)
+        i0, i1 = max(int((cy - r) * ss), 0), min(int((cy + r) * ss) + 1, H * ss)
+        j0, j1 = max(int((cx - r) * ss), 0), min(int((cx + r) * ss) + 1, W * ss)
+        uu, vv = u[i0:i1, j0:j1], v[i0:i1, j0:j1]
+        du = (uu - cx) * math.cos(th) + (vv - cy) * math.sin(th)
+        dv = -(uu - cx) * math.sin(th) + (vv - cy) * math.cos(th)
+        img[i0:i1, j0:j1][(np.abs(du) < w_ / 2) & (np.abs(dv) < h_ / 2)] = rng.uniform(0.1, 0.9)
+    board = (lam > 0) & (np.abs(a) < 5.8) & (np.abs(b) < 4.3)
+    black = (np.abs(a) < 5) & (np.abs(b) < 3.5) & ((np.floor(a + 5) + np.floor(b + 3.5)) % 2 == 0)
+    img[board] = 0.85
+    img[board & black] = 0.08
+    img = img.reshape(H, ss, W, ss).mean(axis=(1, 3))
+    g = np.exp(-0.5 * (np.arange(-3, 4) / 0.7) ** 2)
+    g /= g.sum()
+    pad = np.pad(img, 3, mode="edge")
+    img = sum(g[i] * pad[:, i : i + W] for i in range(7))
+    img = sum(g[i] * img[i : i + H] for i in range(7))
+    return np.clip(img + rng.normal(0, 0.01, img.shape), 0, 1).astype(np.float32), f
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rendered_chessboard_among_short_clutter(seed):
+    """A rendered chessboard among many short edges nearly parallel to its rows and columns: the chains
+    and the evidence test give f within 0.5% (without them these three are 0.7%, 1.1% and 3.5% off, and
+    the median of 16 such scenes is 10%)."""
+    from kanatani_addon.nvector import detect_line_sets, solve_problem
+
+    img, f = _render_chessboard(seed)
+    prob = detect_line_sets(img, principal_point=[320.0, 240.0])
+    assert abs(solve_problem(prob)["focal_px"] / f - 1.0) < 0.005
