@@ -19,7 +19,13 @@ Method (:func:`chain_segments`, vectorised except for a walk along each chain):
    ``max_gap_fraction`` times the shorter one's length.
 2. **Collinearity** of the pair: the total-least-squares line of both pieces' edge points (from their
    moments) passes within ``offset_px`` of all four endpoints (each piece's fitted line runs between its
-   endpoints, so the whole piece then lies within ``offset_px`` of the joint line).
+   endpoints, so the whole piece then lies within ``offset_px`` of the joint line). When the polarity
+   flips, the two pieces are two clouds of one line with a polarity bias: a blurred, tone-mapped step is
+   located a little towards one side, and ink spread moves the edges of a chessboard's black squares
+   outwards, so the pieces of one row alternate by up to a pixel about the line through its corners.
+   The model is then two parallel lines (direction from the pooled within-cloud scatter) a distance
+   delta apart, |delta| <= ``max_bias_px``, and the chain's line is their midline; each piece's endpoints
+   must lie within ``offset_px`` of its own cloud's line.
 3. **Evidence in the gap.** A gap longer than ``free_gap_px`` (the blur of a corner: an X-junction has no
    step across the line at its centre) must show the edge: at stations 1 px apart along the joint line in
    the gap, the derivative of a Gaussian (sigma ``FINE_SIGMA_PX``) across the line, of either sign, is
@@ -30,10 +36,13 @@ Method (:func:`chain_segments`, vectorised except for a walk along each chain):
    lines that happen to line up across a plain wall are rejected here.
 4. **Neighbours.** Of the accepted pairs, each segment keeps its nearest partner ahead and behind along
    the line (smallest gap), and a pair is kept when the choice is mutual: the chains are simple paths.
-5. **The whole line.** Along each path, pieces are added in order while the total-least-squares line of
-   all the chain's edge points still passes within ``offset_px`` of every piece's endpoints; a piece that
-   breaks this starts a new chain (a line bowed by the lens becomes a few straight chains, and two
-   pieces that fit each other but not the rest are not joined by way of each other).
+5. **The whole line.** Along each path, pieces are added in order while the line of all the chain's edge
+   points (the midline of step 2 when the polarity flips) still passes within ``offset_px`` of every
+   piece's endpoints, |delta| stays within ``max_bias_px`` and the chain's RMS residual stays within
+   ``rms_slack_px`` of its worst piece's; a piece that breaks this starts a new chain (a line bowed by
+   the lens becomes a few straight chains, and two pieces that fit each other but not the rest are not
+   joined by way of each other). The chain's edge points of the two clouds are moved by -+delta / 2
+   onto the midline (the line through a chessboard's corners).
 
 Coordinates: pixels of the full image (origin at the top-left corner, x right, y down, pixel centres at
 +0.5), as segments.py. Pure numpy.
@@ -216,12 +225,15 @@ def chain_segments(
             None joins only pieces whose gap is at most free_gap_px (times the detection's reduction factor).
         angle_deg, offset_px, max_overlap_px, free_gap_px, max_gap_fraction, gap_support, edge_fraction:
             the limits of steps 1-3; free_gap_px is in work pixels of the detection (times segments.scale).
+        rms_slack_px, max_bias_px: the limits of steps 2 and 5 (max_bias_px times segments.scale);
+            rms_slack_px None leaves the RMS test out.
     Returns:
         Segments: the chains (M <= N) in the format of segments.py, longest first; a chain's points are the
-        union of its pieces' edge points ordered along it, its line and rms_px their total-least-squares
-        fit, its endpoints the extreme projections of its pieces' endpoints, its polarity the pieces'
-        common one or 0 when it changes along the chain, its log_nfa the largest of its pieces'. stats gets
-        "chained" (M) and "chain_joins" (N - M); timings gets "chain".
+        union of its pieces' edge points ordered along it (moved onto the midline when the polarity flips,
+        step 5), its line and rms_px their total-least-squares fit, its endpoints the extreme projections
+        of its pieces' endpoints, its polarity the pieces' common one or 0 when it changes along the chain,
+        its log_nfa the largest of its pieces'. stats gets "chained" (M) and "chain_joins" (N - M);
+        timings gets "chain".
     """
     t0 = time.perf_counter()
     N = len(segments)
