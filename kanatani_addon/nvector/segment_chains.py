@@ -292,91 +292,110 @@ def chain_segments(
     # ---- 3. evidence in the gaps longer than the free gap
     wide = gap > free_gap
     if np.any(wide):
-        if gray is None:
-            ok = ~wide
-        else:
-            img = np.asarray(gray, dtype=np.float32)
-            sigma = FINE_SIGMA_PX * math.sqrt(k_scale)
+        ok = ~wide
+        if gray is not None:
             w = np.flatnonzero(wide)
-            vv = v[w]
-            # the gap runs between the facing ends of the two pieces, along the joint line
-            proj0 = np.einsum("pk,pk->p", c[w], vv)
-            s_i = np.einsum("pek,pk->pe", E[i[w]], vv) - proj0[:, None]
-            s_j = np.einsum("pek,pk->pe", E[j[w]], vv) - proj0[:, None]
-            lo = np.where(s_i.mean(1) < s_j.mean(1), s_i.max(1), s_j.max(1))
-            hi = np.where(s_i.mean(1) < s_j.mean(1), s_j.min(1), s_i.min(1))
-            m = np.clip(np.ceil(hi - lo).astype(np.int64), 1, GAP_STATIONS)
-            frac = (np.arange(GAP_STATIONS)[None, :] + 0.5) / m[:, None]
-            s = lo[:, None] + frac * (hi - lo)[:, None]
-            valid_st = np.arange(GAP_STATIONS)[None, :] < m[:, None]
-            px = (c[w, 0:1] + s * vv[:, 0:1]).astype(np.float32)
-            py = (c[w, 1:2] + s * vv[:, 1:2]).astype(np.float32)
-            nx = np.broadcast_to(-vv[:, 1:2], px.shape).astype(np.float32)
-            ny = np.broadcast_to(vv[:, 0:1], px.shape).astype(np.float32)
-            resp, aligned = _edge_response(img, px, py, nx, ny, sigma)
-            # reference: the response inside the two pieces
-            involved = np.unique(np.concatenate([i[w], j[w]]))
-            fr = (np.arange(PIECE_STATIONS) + 0.5) / PIECE_STATIONS
-            q = E[involved, 0, None, :] + fr[None, :, None] * (E[involved, 1] - E[involved, 0])[:, None, :]
-            tn = t[involved]
-            r_in, _ = _edge_response(
-                img,
-                q[..., 0].astype(np.float32),
-                q[..., 1].astype(np.float32),
-                np.broadcast_to(-tn[:, 1:2], q.shape[:2]).astype(np.float32),
-                np.broadcast_to(tn[:, 0:1], q.shape[:2]).astype(np.float32),
-                sigma,
-            )
-            ref = np.zeros(N)
-            ref[involved] = np.median(r_in, axis=1)
-            need = float(edge_fraction) * np.median(np.stack([ref[i[w]], ref[j[w]]], axis=1), axis=1)
-            edge = valid_st & aligned & (resp >= need[:, None])
-            support = edge.sum(axis=1) / m
-            ok = np.ones(len(i), dtype=bool)
+            sigma = FINE_SIGMA_PX * math.sqrt(k_scale)
+            img = np.asarray(gray, dtype=np.float32)
+            support = _gap_support(img, E, t, i[w], j[w], c[w], v[w], sigma, float(edge_fraction))
             ok[w] = support >= float(gap_support)
         i, j, gap = i[ok], j[ok], gap[ok]
         a_i, b_i, a_j, b_j = a_i[ok], b_i[ok], a_j[ok], b_j[ok]
 
     # ---- 4. mutual nearest neighbours ahead / behind
     if len(i):
-        ahead = (a_j + b_j) > (a_i + b_i)  # j ahead of i along u
-        src = np.concatenate([i, j])
-        dst = np.concatenate([j, i])
-        side = np.concatenate([ahead, ~ahead]).astype(np.int64)
-        g2 = np.concatenate([gap, gap])
-        key = src.astype(np.int64) * 2 + side
-        order = np.lexsort((g2, key))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = key[order][1:] != key[order][:-1]
-        best = np.full(2 * N, -1, dtype=np.int64)
-        best[key[order][first]] = dst[order][first]
-        ai = ahead.astype(np.int64)
-        mutual = (best[i * 2 + ai] == j) & (best[j * 2 + (1 - ai)] == i)
-        i, j = i[mutual], j[mutual]
+        i, j = _mutual(i, j, gap, (a_j + b_j) > (a_i + b_i), N)
 
     # ---- 5. walk along each path; a piece that bends the chain's line starts a new chain
     rms_in = np.asarray(segments.rms_px, dtype=np.float64).reshape(-1)
     if len(rms_in) != N:
         rms_in = np.zeros(N)
+    limits = (float(offset_px), float(max_bias_px) * k_scale, rms_slack_px)
+    chains = _walk(i, j, N, E, (n, s1, s2), bright, rms_in, limits)
+
+    out = _assemble(segments, E, pts, chains)
+    out.timings = {**dict(segments.timings or {}), "chain": time.perf_counter() - t0}
+    out.stats = {**dict(segments.stats or {}), "chained": len(chains), "chain_joins": N - len(chains)}
+    return out
+
+
+def _gap_support(img, E, t, i, j, c, v, sigma, edge_fraction=EDGE_FRACTION):
+    """Step 3 for the pairs (i, j) (P,) with joint lines through c (P, 2) along v (P, 2): the fraction (P,)
+    of the gap's stations (1 px apart between the facing ends) that are edge stations."""
+    # the gap runs between the facing ends of the two pieces, along the joint line
+    proj0 = np.einsum("pk,pk->p", c, v)
+    s_i = np.einsum("pek,pk->pe", E[i], v) - proj0[:, None]
+    s_j = np.einsum("pek,pk->pe", E[j], v) - proj0[:, None]
+    first = s_i.mean(1) < s_j.mean(1)
+    lo = np.where(first, s_i.max(1), s_j.max(1))
+    hi = np.where(first, s_j.min(1), s_i.min(1))
+    m = np.clip(np.ceil(hi - lo).astype(np.int64), 1, GAP_STATIONS)
+    frac = (np.arange(GAP_STATIONS)[None, :] + 0.5) / m[:, None]
+    s = lo[:, None] + frac * (hi - lo)[:, None]
+    valid_st = np.arange(GAP_STATIONS)[None, :] < m[:, None]
+    px = (c[:, 0:1] + s * v[:, 0:1]).astype(np.float32)
+    py = (c[:, 1:2] + s * v[:, 1:2]).astype(np.float32)
+    nx = np.broadcast_to(-v[:, 1:2], px.shape).astype(np.float32)
+    ny = np.broadcast_to(v[:, 0:1], px.shape).astype(np.float32)
+    resp, aligned = _edge_response(img, px, py, nx, ny, sigma)
+    # reference: the response inside the two pieces
+    involved = np.unique(np.concatenate([i, j]))
+    fr = (np.arange(PIECE_STATIONS) + 0.5) / PIECE_STATIONS
+    q = E[involved, 0, None, :] + fr[None, :, None] * (E[involved, 1] - E[involved, 0])[:, None, :]
+    tn = t[involved]
+    r_in, _ = _edge_response(
+        img,
+        q[..., 0].astype(np.float32),
+        q[..., 1].astype(np.float32),
+        np.broadcast_to(-tn[:, 1:2], q.shape[:2]).astype(np.float32),
+        np.broadcast_to(tn[:, 0:1], q.shape[:2]).astype(np.float32),
+        sigma,
+    )
+    ref = np.zeros(len(E))
+    ref[involved] = np.median(r_in, axis=1)
+    need = float(edge_fraction) * np.median(np.stack([ref[i], ref[j]], axis=1), axis=1)
+    edge = valid_st & aligned & (resp >= need[:, None])
+    return edge.sum(axis=1) / m
+
+
+def _mutual(i, j, gap, ahead, N):
+    """Step 4: the pairs (i, j) where j is i's nearest partner on its side (ahead: j ahead of i along
+    their direction) and i is j's nearest on the other side."""
+    src = np.concatenate([i, j])
+    dst = np.concatenate([j, i])
+    side = np.concatenate([ahead, ~ahead]).astype(np.int64)
+    g2 = np.concatenate([gap, gap])
+    key = src.astype(np.int64) * 2 + side
+    order = np.lexsort((g2, key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    best = np.full(2 * N, -1, dtype=np.int64)
+    best[key[order][first]] = dst[order][first]
+    ai = ahead.astype(np.int64)
+    mutual = (best[i * 2 + ai] == j) & (best[j * 2 + (1 - ai)] == i)
+    return i[mutual], j[mutual]
+
+
+def _walk(i, j, N, E, moments, bright, rms_in, limits):
+    """Step 5: the chains (lists of segment indices) along the paths of the pairs (i, j). moments: (n, s1,
+    s2) of each segment's points; bright: (N, 2) normals towards the brighter side; limits: (offset_px,
+    max_bias_px, rms_slack_px or None)."""
+    n, s1, s2 = moments
+    offset_px, max_bias, rms_slack_px = limits
     root = _components(N, i.astype(np.int32), j.astype(np.int32)) if len(i) else np.arange(N, dtype=np.int32)
     sizes = np.bincount(root, minlength=N)
     chains = [[int(q)] for q in np.flatnonzero((root == np.arange(N)) & (sizes == 1))]
     by_root = np.argsort(root, kind="stable")
     starts = np.r_[0, np.cumsum(sizes)[:-1]]
-    zero3 = np.zeros(3)
+
+    def start(q):
+        # moments of cloud A (the polarity of the chain's first piece) and cloud B (the other)
+        return [q], [n[q], s1[q].copy(), s2[q].copy(), np.float64(0.0), np.zeros(2), np.zeros(3)], bright[q]
+
     for r in np.flatnonzero(sizes > 1):
         mem = by_root[starts[r] : starts[r] + sizes[r]]
         _, dirn = _line_from_moments(n[mem].sum(), s1[mem].sum(axis=0), s2[mem].sum(axis=0))
         mem = mem[np.argsort(E[mem].mean(axis=1) @ dirn, kind="stable")]
-
-        def start(q):
-            # moments of cloud A (the polarity of the chain's first piece) and cloud B (the other)
-            return (
-                [q],
-                [n[q], s1[q].copy(), s2[q].copy(), np.float64(0.0), np.zeros(2), zero3.copy()],
-                bright[q],
-            )
-
         cur, acc, ref = start(int(mem[0]))
         for q in mem[1:]:
             q = int(q)
@@ -386,10 +405,8 @@ def chain_segments(
             cc, vv, dd, rr = _fit2(*trial)
             members = np.array([*cur, q])
             sides = np.where(bright[members] @ ref < 0, 1.0, -1.0)
-            straight = float(_class_offsets(E[members], cc[None], vv[None], dd, sides).max()) <= float(
-                offset_px
-            )
-            straight &= abs(float(dd)) <= float(max_bias_px) * k_scale
+            straight = float(_class_offsets(E[members], cc[None], vv[None], dd, sides).max()) <= offset_px
+            straight &= abs(float(dd)) <= max_bias
             if straight and rms_slack_px is not None:
                 straight = float(rr) <= float(rms_in[members].max()) + float(rms_slack_px)
             if straight:
@@ -399,11 +416,7 @@ def chain_segments(
                 chains.append(cur)
                 cur, acc, ref = start(q)
         chains.append(cur)
-
-    out = _assemble(segments, E, pts, chains)
-    out.timings = {**dict(segments.timings or {}), "chain": time.perf_counter() - t0}
-    out.stats = {**dict(segments.stats or {}), "chained": len(chains), "chain_joins": N - len(chains)}
-    return out
+    return chains
 
 
 def _assemble(segments, E, pts, chains):
