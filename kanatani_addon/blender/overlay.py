@@ -13,15 +13,17 @@ from dataclasses import replace
 
 import bpy
 
-from ..ui.batching import pack_overlay
+from ..ui.batching import image_space_packable, map_prepared, pack_image_space, prepare_overlay
 from ..ui.overlay import (
     GRID_COLOR,
+    OverlayCache,
     build_overlay,
-    default_extent,
+    dot_spacing,
+    edge_point_overlay,
     expand,
     hover_overlay,
     target_label,
-    union_extent,
+    view_extent,
 )
 from ..ui.overlay import rejected_segments as ui_rejected_segments
 from ..ui.snap_precision import loupe_magnification
@@ -92,31 +94,70 @@ def _shader(name, *fallbacks):
     raise ValueError(f"none of the shaders {name}, {fallbacks} exists")
 
 
+_formats = {}  # (id of a shader in _shaders, attribute sizes) -> GPUVertFormat
+
+
+def _batch(shader, kind, content):
+    """A GPUBatch of ``kind`` ('LINES', 'TRIS') for ``shader`` with the vertex attributes ``content``
+    ({name: (N, k) array or list of k-tuples}): gpu_extras' batch_for_shader, with the vertex format made
+    once per shader and attribute sizes (asking the shader for its attributes at every batch cost more than
+    filling them)."""
+    import gpu
+
+    sizes = []
+    count = None
+    for name, data in content.items():
+        shape = getattr(data, "shape", None)
+        size = (shape[1] if len(shape) > 1 else 1) if shape is not None else len(data[0])
+        sizes.append((name, size))
+        count = len(data) if count is None else count
+    key = (id(shader), tuple(sizes))  # the shaders are kept in _shaders: their ids stay theirs
+    fmt = _formats.get(key)
+    if fmt is None:
+        types = dict(shader.attrs_info_get())
+        fmt = gpu.types.GPUVertFormat()
+        for name, attr_type in types.items():
+            size = dict(sizes).get(name, 1)
+            comp = "F32" if attr_type in {"FLOAT", "VEC2", "VEC3", "VEC4", "MAT3", "MAT4"} else "I32"
+            fmt.attr_add(id=name, comp_type=comp, len=size, fetch_mode="FLOAT" if comp == "F32" else "INT")
+        _formats[key] = fmt
+    vbo = gpu.types.GPUVertBuf(fmt, count)
+    for name, data in content.items():
+        vbo.attr_fill(name, data)
+    return gpu.types.GPUBatch(type=kind, buf=vbo)
+
+
+def _draw_batch(batch, shader):
+    """batch.draw(shader), its time added to the callback's draw time (with software GL, the rasterising
+    happens inside the draw calls: that is not the callback's Python time, bench/overlay_timing.md)."""
+    started = _gpu_clock()
+    batch.draw(shader)
+    _gpu_time(started)
+
+
 def _draw_lines(coords, color, width, viewport):
     """Region-space segments (a flat list of point pairs) with the polyline shader (wide, smooth lines)."""
     if not coords:
         return
-    from gpu_extras.batch import batch_for_shader
 
     shader = _shader("POLYLINE_UNIFORM_COLOR")
-    batch = batch_for_shader(shader, "LINES", {"pos": coords})
+    batch = _batch(shader, "LINES", {"pos": coords})
     shader.bind()
     shader.uniform_float("viewportSize", viewport)
     shader.uniform_float("lineWidth", float(width))
     shader.uniform_float("color", tuple(color))
-    batch.draw(shader)
+    _draw_batch(batch, shader)
 
 
 def _draw_tris(coords, color):
     if not coords:
         return
-    from gpu_extras.batch import batch_for_shader
 
     shader = _shader("UNIFORM_COLOR")
-    batch = batch_for_shader(shader, "TRIS", {"pos": coords})
+    batch = _batch(shader, "TRIS", {"pos": coords})
     shader.bind()
     shader.uniform_float("color", tuple(color))
-    batch.draw(shader)
+    _draw_batch(batch, shader)
 
 
 def _circle(center, radius, count=24):
@@ -154,7 +195,9 @@ def _draw_text(text, x, y, size, color, shadow=True):
         blf.shadow(font, 3, 0.0, 0.0, 0.0, 0.9)
         blf.shadow_offset(font, 1, -1)
     blf.position(font, x, y, 0)
+    started = _gpu_clock()
     blf.draw(font, text)
+    _gpu_time(started)
     if shadow:
         blf.disable(font, blf.SHADOW)
 
@@ -164,56 +207,193 @@ class Frame:
     of what is drawn and drawn again as long as nothing changes (the cursor moving over the image, the
     loupe). ``batches``: [(kind 'LINES' | 'TRIS', width px or None, GPUBatch)]; ``labels``: blf texts."""
 
-    def __init__(self, overlay, affine, ui_scale):
-        from gpu_extras.batch import batch_for_shader
-
-        packed = pack_overlay(overlay, affine, ui_scale)
+    def __init__(self, overlay, affine, ui_scale, prepared=None, loupe=None):
+        """prepared, loupe: the ui.batching.Prepared arrays and the ui.loupe.LoupeMarks of this overlay
+        from a frame drawn in another view (a pan or zoom maps them again; nothing else is redone)."""
+        started = time.perf_counter()
+        self.prepared = prepared if prepared is not None else prepare_overlay(overlay, ui_scale)
+        packed = map_prepared(self.prepared, affine)
+        packed_at = time.perf_counter()
         self.overlay = overlay
         self.labels = packed.labels
         self.batch_count = packed.batch_count
         self.batches = []
+        self.line_count = len(packed.lines)
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
         for width, pos, col in packed.lines:
-            self.batches.append(
-                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("LINES", width, _batch(line_shader, "LINES", {"pos": pos, "color": col})))
         if packed.tris is not None:
             pos, col = packed.tris
-            self.batches.append(
-                ("TRIS", None, batch_for_shader(tri_shader, "TRIS", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("TRIS", None, _batch(tri_shader, "TRIS", {"pos": pos, "color": col})))
         for width, pos, col in packed.rings:
-            self.batches.append(
-                ("LINES", width, batch_for_shader(line_shader, "LINES", {"pos": pos, "color": col}))
-            )
+            self.batches.append(("LINES", width, _batch(line_shader, "LINES", {"pos": pos, "color": col})))
+        self.times = (packed_at - started, time.perf_counter() - packed_at)  # pack, gpu batches (s)
+        self._loupe = loupe
 
-    def draw(self, viewport):
+    def loupe_marks(self):
+        """The marks the loupe shows, as arrays (ui.loupe.LoupeMarks), made at the first loupe drawn."""
+        if self._loupe is None:
+            from ..ui.loupe import LoupeMarks
+
+            self._loupe = LoupeMarks(self.overlay)
+        return self._loupe
+
+    def draw(self, viewport, lines=True, discs=True, labels=True):
+        """Draw the segments (``lines``), then the discs and rings (``discs``), then the ``labels``: the
+        draw callback puts the edge points' layer between the marks' segments and their handles."""
         line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
         tri_shader = _shader("FLAT_COLOR", "SMOOTH_COLOR")
-        started = time.perf_counter()
-        for kind, width, batch in self.batches:
+        started = _gpu_clock()
+        chosen = self.batches[: self.line_count] if lines else []
+        if discs:
+            chosen = chosen + self.batches[self.line_count :]
+        bound = None
+        for kind, width, batch in chosen:
             if kind == "LINES":
+                if bound != "LINES":
+                    line_shader.bind()
+                    line_shader.uniform_float("viewportSize", viewport)
+                    bound = "LINES"
+                line_shader.uniform_float("lineWidth", float(width))
+                batch.draw(line_shader)
+            else:
+                if bound != "TRIS":
+                    tri_shader.bind()
+                    bound = "TRIS"
+                batch.draw(tri_shader)
+        # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
+        _gpu_time(started)
+        for x, y, text, size, color in self.labels if labels else ():
+            _draw_text(text, x, y, size, color)
+
+
+# The edge points' dots drawn through the view's affine map on the gpu: each vertex is its disc's centre in
+# image pixels plus an offset in screen pixels, so that a pan or a zoom changes two uniforms, not 60 000
+# vertices. The projection is the region's own (gpu.matrix), as the builtin shaders use.
+_DOT_VERTEX = """
+void main()
+{
+  vec2 region = vec2(pos.x * affine.x + affine.y, pos.y * affine.z + affine.w) + offset;
+  gl_Position = projection * vec4(region, 0.0, 1.0);
+  finalColor = color;
+}
+"""
+_DOT_FRAGMENT = """
+void main()
+{
+  fragColor = finalColor;
+}
+"""
+
+
+def _dot_shader():
+    """The image-space dot shader, or None where it cannot be made (then the edge points are packed in
+    region pixels like the rest, and packed again at every change of the view)."""
+    if "kanatani_dots" in _shaders:
+        return _shaders["kanatani_dots"]
+    shader = None
+    try:
+        import gpu
+
+        iface = gpu.types.GPUStageInterfaceInfo("kanatani_dots_iface")
+        iface.smooth("VEC4", "finalColor")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("MAT4", "projection")
+        info.push_constant("VEC4", "affine")
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_in(1, "VEC2", "offset")
+        info.vertex_in(2, "VEC4", "color")
+        info.vertex_out(iface)
+        info.fragment_out(0, "VEC4", "fragColor")
+        info.vertex_source(_DOT_VERTEX)
+        info.fragment_source(_DOT_FRAGMENT)
+        shader = gpu.shader.create_from_info(info)
+    except Exception as err:  # noqa: BLE001 - any failure of a custom shader: fall back to region pixels
+        if len(draw_errors) < 20:
+            draw_errors.append(f"the dot shader: {type(err).__name__}: {err}")
+        shader = None
+    _shaders["kanatani_dots"] = shader
+    return shader
+
+
+class ImageFrame:
+    """A layer of segments and filled discs packed once in image pixels (ui.batching.pack_image_space) and
+    drawn through the view's affine map: the segments under a gpu.matrix translate and scale (the polyline
+    shader keeps its width in screen pixels), the discs with the dot shader."""
+
+    def __init__(self, overlay, ui_scale, dot_shader):
+
+        started = time.perf_counter()
+        packed = pack_image_space(overlay, ui_scale)
+        packed_at = time.perf_counter()
+        self.overlay = overlay
+        self.batch_count = packed.batch_count
+        self.dot_shader = dot_shader
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        self.lines = [
+            (width, _batch(line_shader, "LINES", {"pos": pos, "color": col}))
+            for width, pos, col in packed.lines
+        ]
+        self.tris = None
+        if packed.tris is not None:
+            pos, offset, col = packed.tris
+            self.tris = _batch(dot_shader, "TRIS", {"pos": pos, "offset": offset, "color": col})
+        self.times = (packed_at - started, time.perf_counter() - packed_at)
+
+    def draw(self, viewport, affine):
+        import gpu
+
+        started = _gpu_clock()
+        ax, bx, ay, by = affine
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        with gpu.matrix.push_pop():
+            gpu.matrix.translate((bx, by))
+            gpu.matrix.scale((ax, ay))
+            for width, batch in self.lines:
                 line_shader.bind()
                 line_shader.uniform_float("viewportSize", viewport)
                 line_shader.uniform_float("lineWidth", float(width))
                 batch.draw(line_shader)
-            else:
-                tri_shader.bind()
-                batch.draw(tri_shader)
-        # the time in batch.draw: with software GL (the benchmark's virtual screen) the rasterising itself
-        _gl_time[0] += time.perf_counter() - started
-        for x, y, text, size, color in self.labels:
-            _draw_text(text, x, y, size, color)
+        if self.tris is not None:
+            shader = self.dot_shader
+            shader.bind()
+            shader.uniform_float("projection", gpu.matrix.get_projection_matrix())
+            shader.uniform_float("affine", (ax, bx, ay, by))
+            self.tris.draw(shader)
+        _gpu_time(started)
 
 
-# The last frame drawn per Image Editor area: {area pointer: (key, Frame)}.
+# The last frame drawn per Image Editor area: {area pointer: (key, Frame, what the key's ids refer to)}, and
+# the last layer of edge points: {area pointer: (key, Frame, edge points)}.
 _frames = {}
+_edge_frames = {}
+_spacings = {}  # the edge-point dot spacing last drawn per area (image pixels)
+# What build_overlay keeps between frames (each line's geometry, the result's): a drag rebuilds one line.
+_cache = OverlayCache()
+# Of each frame built: (build_overlay s, pack s, gpu batches s) of the marks and of the edge points' layer.
+build_timings = []
 # Python time of the last draw callbacks, seconds, and how many frames were built or drawn again from the
 # cache (bench/overlay_timing.md reads them in the real GUI).
 timings = []
-gl_timings = []  # of each callback, the part spent in Frame.draw's batch.draw calls
-_gl_time = [0.0]
+gl_timings = []  # of each callback, the part spent in the gpu draw calls (batch.draw, blf.draw)
+# The same as CPU time of Blender's main thread (time.thread_time): on a machine shared with other work the
+# wall time also counts the moments the thread waited for a core.
+cpu_timings = []
+gl_cpu_timings = []
+_gl_time = [0.0, 0.0]
+
+
+def _gpu_clock():
+    return time.perf_counter(), time.thread_time()
+
+
+def _gpu_time(started):
+    """Add the wall and CPU time since ``started`` (_gpu_clock) to the callback's draw-call time."""
+    _gl_time[0] += time.perf_counter() - started[0]
+    _gl_time[1] += time.thread_time() - started[1]
+
+
 frame_counts = {"built": 0, "reused": 0}
 # The benchmark's "before": build the overlay at every redraw and draw it one batch per run of one colour.
 legacy_drawing = False
@@ -343,13 +523,22 @@ def _draw_hud(context, overlay, hint, ui_scale, message=""):
         _draw_text(text, cx - 7 * ui_scale, cy - 4 * ui_scale, 10 * ui_scale, color, shadow=False)
 
 
-def _draw_loupe(context, image, overlay, transform, options, ui_scale):
-    """A magnified view of the image around the tool's cursor, with the marks and a crosshair."""
-    import gpu
-    from gpu_extras.batch import batch_for_shader
+def _draw_loupe(context, image, overlay, transform, options, ui_scale, loupe_marks=None):
+    """A magnified view of the image around the tool's cursor, with the marks and a crosshair.
 
+    Image pixels are drawn as squares at least LOUPE_LEAST_PX wide (ui.snap_precision), each of its own
+    colour (ui.loupe.pixel_quads), the marks near the cursor in as many batches as they have line widths
+    (ui.loupe), all of it clipped to the loupe's square by the scissor test, whose rectangle is in the
+    region's own pixels (the Image Editor's main region draws into its own framebuffer). loupe_marks:
+    [ui.loupe.LoupeMarks] of the layers drawn (default: of ``overlay``).
+    """
+    import gpu
+
+    from ..ui.loupe import LoupeMarks, loupe_lines, pixel_quads
     from .tool import session
 
+    if loupe_marks is None:
+        loupe_marks = [LoupeMarks(overlay)]
     cursor = overlay.cursor
     mouse = session.mouse_region
     region = context.region
@@ -374,61 +563,45 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
     half = size / 2.0 / zoom  # image pixels from the loupe centre to its edge
     viewport = (region.width, region.height)
 
-    def to_loupe(px, py):
-        return (cx + (px - cursor[0]) * zoom, cy - (py - cursor[1]) * zoom)
-
     quad = [(x, y), (x + size, y), (x + size, y + size), (x, y), (x + size, y + size), (x, y + size)]
     _draw_tris(quad, (0.05, 0.05, 0.05, 1.0))
     width, height = int(image.size[0]), int(image.size[1])
-    # the part of the image inside the loupe, drawn as one textured quad
-    ix0, ix1 = max(cursor[0] - half, 0.0), min(cursor[0] + half, float(width))
-    iy0, iy1 = max(cursor[1] - half, 0.0), min(cursor[1] + half, float(height))
-    if ix0 < ix1 and iy0 < iy1:
-        try:
-            texture = gpu.texture.from_image(image)
-        except (RuntimeError, ValueError):
-            texture = None
-        if texture is not None:
-            shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
-            (ax, ay), (bx, by) = to_loupe(ix0, iy1), to_loupe(ix1, iy0)
-            u0, u1 = ix0 / width, ix1 / width
-            v0, v1 = 1.0 - iy1 / height, 1.0 - iy0 / height
-            batch = batch_for_shader(
-                shader,
-                "TRIS",
-                {
-                    "pos": [(ax, ay), (bx, ay), (bx, by), (ax, ay), (bx, by), (ax, by)],
-                    "texCoord": [(u0, v0), (u1, v0), (u1, v1), (u0, v0), (u1, v1), (u0, v1)],
-                },
-            )
-            shader.bind()
-            shader.uniform_sampler("image", texture)
-            batch.draw(shader)
     gpu.state.scissor_test_set(True)
-    gpu.state.scissor_set(int(region.x + x), int(region.y + y), int(size), int(size))
+    gpu.state.scissor_set(int(x), int(y), int(math.ceil(size)), int(math.ceil(size)))
     try:
+        # the image pixels inside the loupe, each a square of its own colour (ui.loupe.pixel_quads)
+        pos, texcoord = pixel_quads(cursor, half, (width, height), (cx, cy), zoom)
+        if len(pos):
+            try:
+                texture = gpu.texture.from_image(image)
+            except (RuntimeError, ValueError):
+                texture = None
+            if texture is not None:
+                # colour-managed like the editor's own image
+                shader = _shader("IMAGE_SCENE_LINEAR_TO_REC709_SRGB", "IMAGE")
+                batch = _batch(shader, "TRIS", {"pos": pos, "texCoord": texcoord})
+                shader.bind()
+                shader.uniform_sampler("image", texture)
+                _draw_batch(batch, shader)
         # the marks near the cursor only (the loupe shows a few dozen image pixels), magnified
-        near = half * 1.5
-        for seg in overlay.segments:
-            if seg.kind in _LOUPE_SEGMENTS and _near_segment(seg, cursor, near):
-                _draw_lines(
-                    [to_loupe(*seg.p1), to_loupe(*seg.p2)],
-                    seg.color,
-                    max(1.0, seg.width * 0.75) * ui_scale,
-                    viewport,
-                )
-        for disc in overlay.discs:
-            if (
-                disc.kind in _LOUPE_DISCS
-                and abs(disc.center[0] - cursor[0]) < near
-                and abs(disc.center[1] - cursor[1]) < near
-            ):
-                _draw_lines(
-                    _ring_lines(to_loupe(*disc.center), 2.0 * zoom if zoom < 4 else 6.0 * ui_scale),
-                    disc.color,
-                    1.0 * ui_scale,
-                    viewport,
-                )
+        lines, handles = [], []
+        for shown in loupe_marks:
+            more_lines, more_handles = loupe_lines(shown, cursor, (cx, cy), zoom, half * 1.5)
+            lines += more_lines
+            handles += more_handles
+        line_shader = _shader("POLYLINE_FLAT_COLOR", "POLYLINE_SMOOTH_COLOR")
+        for line_width, pos, col in lines:
+            batch = _batch(line_shader, "LINES", {"pos": pos, "color": col})
+            line_shader.bind()
+            line_shader.uniform_float("viewportSize", viewport)
+            line_shader.uniform_float("lineWidth", float(line_width) * ui_scale)
+            _draw_batch(batch, line_shader)
+        radius = 2.0 * zoom if zoom < 4 else 6.0 * ui_scale
+        for centers, color in handles:
+            rings = []
+            for c in centers.tolist():
+                rings += _ring_lines(c, radius)
+            _draw_lines(rings, color, 1.0 * ui_scale, viewport)
     finally:
         gpu.state.scissor_test_set(False)
     arm, hole = 14.0 * ui_scale, 3.0 * ui_scale
@@ -465,15 +638,6 @@ def _draw_loupe(context, image, overlay, transform, options, ui_scale):
 
 
 _EDGE = 6
-_LOUPE_SEGMENTS = ("line", "preview", "grid_line", "reference_line", "selection", "excluded_line", "flagged")
-_LOUPE_DISCS = ("handle", "grid_point", "reference")
-
-
-def _near_segment(seg, cursor, reach):
-    """True when the segment's bounding box comes within ``reach`` image pixels of the cursor."""
-    (x1, y1), (x2, y2) = seg.p1, seg.p2
-    cx, cy = cursor
-    return min(x1, x2) - reach < cx < max(x1, x2) + reach and min(y1, y2) - reach < cy < max(y1, y2) + reach
 
 
 def _stored_result(image):
@@ -493,15 +657,17 @@ def _stored_result(image):
 def draw_callback():
     """The Image Editor's POST_PIXEL handler: marks, solution and tool feedback for the shown image."""
     context = bpy.context
-    started = time.perf_counter()
-    _gl_time[0] = 0.0
+    started, cpu = time.perf_counter(), time.thread_time()
+    _gl_time[0] = _gl_time[1] = 0.0
     try:
         _draw(context)
         timings.append(time.perf_counter() - started)
+        cpu_timings.append(time.thread_time() - cpu)
         gl_timings.append(_gl_time[0])
+        gl_cpu_timings.append(_gl_time[1])
         if len(timings) > _TIMINGS_KEPT:
-            del timings[: len(timings) - _TIMINGS_KEPT]
-            del gl_timings[: len(gl_timings) - _TIMINGS_KEPT]
+            for kept in (timings, cpu_timings, gl_timings, gl_cpu_timings):
+                del kept[: len(kept) - _TIMINGS_KEPT]
     except Exception as err:  # noqa: BLE001 - a draw handler must never raise: it would spam every redraw
         if len(draw_errors) < 20:
             draw_errors.append(f"{type(err).__name__}: {err}")
@@ -512,7 +678,7 @@ def _draw(context):
     import gpu
 
     from .detect_ops import rejected_key, rejected_segments
-    from .tool import image_marks, session, tool_is_active, tool_options
+    from .tool import image_marks, session, tool_is_active
 
     space = context.space_data
     region = context.region
@@ -537,10 +703,10 @@ def _draw(context):
         return
     transform = ViewTransform(region.view2d, (width, height))
     visible = (*transform.to_image(0.0, region.height), *transform.to_image(region.width, 0.0))
-    extent = union_extent(default_extent((width, height)), visible)
+    # in steps of the view: a pan or zoom within one keeps the clipped lines and the dots (OverlayCache)
+    extent = view_extent((width, height), visible)
     edge_points, magnification = shown_edge_points(image, context)
     ui_scale = context.preferences.system.ui_scale
-    # dots at least 3 screen pixels apart: a dot per edge point would be a solid line at low zoom
     # Everything but the cursor decides what is drawn; the cursor's own marks (the cross, the set's name,
     # the loupe) are drawn apart, so that moving the mouse redraws a cached frame.
     # The hover highlight is drawn on top of the cached frame (hover_overlay): gliding over many lines
@@ -550,82 +716,180 @@ def _draw(context):
     )
     if preview is not None and preview.drag is not None:
         still = replace(preview, cursor=None)
-    spacing = 3.0 * ui_scale * transform.pixel_size
+    slot = context.area.as_pointer()
+    # dots 3 to 6 screen pixels apart (a dot per edge point would be a solid line at low zoom); the
+    # spacing stays while the zoom keeps it in that range, so that a zoom redraws the same dots
+    spacing = dot_spacing(transform.pixel_size, ui_scale, previous=_spacings.get(slot))
+    _spacings[slot] = spacing
+    if legacy_drawing:
+        _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
+        return
+    # while a line (or its end) is dragged, or a new one drawn, the frame without it is kept and the line
+    # alone is built at every motion
+    dragging = marks.mode == "LINES" and still is not None and still.drag in ("ENDPOINT", "LINE", "NEW_LINE")
+    base = replace(still, line=None) if dragging else still
     key = (
         id(marks),
         image.kanatani.result_json,
         stale,
-        still,
+        base,
         transform.affine,
         extent,
         ui_scale,
-        id(edge_points),
-        magnification,
-        spacing,
         rejected_key(image),
     )
-    slot = context.area.as_pointer()
     cached = _frames.get(slot)
-    if legacy_drawing:
-        _draw_legacy(context, marks, result, preview, extent, stale, edge_points, magnification, spacing)
-        return
+    if cached is not None and cached[0] != key and _same_but_view(cached[0], key):
+        # a pan or a zoom: the same overlay in image pixels, mapped again
+        old = cached[1]
+        frame = Frame(old.overlay, transform.affine, ui_scale, prepared=old.prepared, loupe=old._loupe)
+        cached = _frames[slot] = (key, frame, marks)
+        frame_counts["built"] += 1
+        _record_build("marks", 0.0, frame)
     if cached is None or cached[0] != key:
+        started = time.perf_counter()
+        layer = "still" if dragging else None
         overlay = build_overlay(
-            marks,
-            result,
-            still,
-            extent=extent,
-            result_stale=stale,
-            edge_points=edge_points,
-            residual_magnification=magnification,
-            edge_point_spacing=spacing,
+            marks, result, base, extent=extent, result_stale=stale, cache=_cache, layer=layer
         )
         rejected = rejected_segments(image)  # the line detection's, on request: beneath the marks
         if rejected is not None:
             overlay.segments[:0] = ui_rejected_segments(rejected, extent)
+        built = time.perf_counter() - started
         if len(_frames) > 8:
             _frames.clear()
-        # the entry holds the marks and edge points whose ids are in the key, so no other object gets them
-        cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), (marks, edge_points))
+        # the entry holds the marks whose id is in the key, so that no other object gets it
+        cached = _frames[slot] = (key, Frame(overlay, transform.affine, ui_scale), marks)
         frame_counts["built"] += 1
+        _record_build("marks", built, cached[1])
     else:
         frame_counts["reused"] += 1
     frame = cached[1]
+    top = None
+    if dragging:
+        started = time.perf_counter()
+        moving = build_overlay(
+            marks, result, still, extent=extent, result_stale=stale, cache=_cache, layer="dragged"
+        )
+        built = time.perf_counter() - started
+        top = Frame(moving, transform.affine, ui_scale)
+        _record_build("dragged line", built, top)
+    edges = _edge_layer(slot, marks, edge_points, still, magnification, spacing, transform, ui_scale)
     overlay = frame.overlay
     overlay.cursor = preview.cursor if preview is not None else None
     viewport = (region.width, region.height)
     gpu.state.blend_set("ALPHA")
     try:
-        frame.draw(viewport)
+        # the marks' segments, the edge points' ticks and dots over them, the handles and labels on top
+        frame.draw(viewport, discs=False, labels=False)
+        if top is not None:
+            top.draw(viewport, discs=False, labels=False)
+        if isinstance(edges, ImageFrame):
+            edges.draw(viewport, transform.affine)
+        elif edges is not None:
+            edges.draw(viewport)
+        frame.draw(viewport, lines=False, labels=False)
+        if top is not None:
+            top.draw(viewport, lines=False)
+        frame.draw(viewport, lines=False, discs=False)
         if preview is not None and preview.drag is None and preview.hover is not None:
             Frame(hover_overlay(marks, preview.hover), transform.affine, ui_scale).draw(viewport)
-        label = target_label(marks, preview) if active else None
-        if label is not None:
-            x, y = transform.to_region(*label.position)
-            _draw_text(
-                label.text,
-                x + label.offset[0] * ui_scale,
-                y + label.offset[1] * ui_scale,
-                label.size * ui_scale,
-                label.color,
-            )
-        if active:
-            if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
-                cx, cy = transform.to_region(*preview.cursor)
-                arm = 6 * ui_scale
-                _draw_lines(
-                    [(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
-                    (1.0, 1.0, 1.0, 1.0),
-                    1.0 * ui_scale,
-                    viewport,
-                )
-            tool = session.tool if session.image_name == image.name else MarkingTool()
-            _draw_hud(context, overlay, tool.hint(marks), ui_scale, tool.message)
-            options = tool_options(context)
-            if options is not None and options.show_loupe and preview is not None:
-                _draw_loupe(context, image, overlay, transform, options, ui_scale)
+        _draw_tool_feedback(context, image, marks, preview, frame, top, transform, ui_scale, active)
     finally:
         gpu.state.blend_set("NONE")
+
+
+def _draw_tool_feedback(context, image, marks, preview, frame, top, transform, ui_scale, active):
+    """What follows the cursor: the target set's name, the precise-mode cross, the hint line and the loupe
+    (drawn over the cached frame ``frame`` and the dragged line's ``top``, which may be None)."""
+    from .tool import session, tool_options
+
+    overlay = frame.overlay
+    viewport = (context.region.width, context.region.height)
+    label = target_label(marks, preview) if active else None
+    if label is not None:
+        x, y = transform.to_region(*label.position)
+        _draw_text(
+            label.text,
+            x + label.offset[0] * ui_scale,
+            y + label.offset[1] * ui_scale,
+            label.size * ui_scale,
+            label.color,
+        )
+    if active:
+        if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
+            cx, cy = transform.to_region(*preview.cursor)
+            arm = 6 * ui_scale
+            _draw_lines(
+                [(cx - arm, cy), (cx + arm, cy), (cx, cy - arm), (cx, cy + arm)],
+                (1.0, 1.0, 1.0, 1.0),
+                1.0 * ui_scale,
+                viewport,
+            )
+        tool = session.tool if session.image_name == image.name else MarkingTool()
+        _draw_hud(context, overlay, tool.hint(marks), ui_scale, tool.message)
+        options = tool_options(context)
+        if options is not None and options.show_loupe and preview is not None:
+            shown = [frame.loupe_marks()] + ([top.loupe_marks()] if top is not None else [])
+            _draw_loupe(context, image, overlay, transform, options, ui_scale, shown)
+
+
+_VIEW_KEY = 4  # the place of the view's affine map in the frame's key (_draw)
+
+
+def _same_but_view(a, b):
+    """True when two frame keys differ at most in the view's affine map."""
+    return a[:_VIEW_KEY] == b[:_VIEW_KEY] and a[_VIEW_KEY + 1 :] == b[_VIEW_KEY + 1 :]
+
+
+def _record_build(layer, built, frame):
+    build_timings.append((layer, built, *frame.times))
+    if len(build_timings) > _TIMINGS_KEPT:
+        del build_timings[: len(build_timings) - _TIMINGS_KEPT]
+
+
+def _edge_layer(slot, marks, edge_points, preview, magnification, spacing, transform, ui_scale):
+    """The layer of the snapped lines' edge points (ticks and dots): an ImageFrame (drawn through the view's
+    affine map), else a Frame; None when none are shown. Kept while the points, the other snapped lines
+    and the dot spacing stay as they are, so that neither a drag of a line end (whose own points are
+    hidden) nor a pan or a zoom within one spacing step packs thousands of dots again."""
+    if not edge_points:
+        _edge_frames.pop(slot, None)
+        return None
+    cached = _edge_frames.get(slot)
+    if cached is not None and cached[2] is not edge_points:
+        # the same points read again (the marks' counter moved, not the snaps): keep the objects the
+        # caches know, so that their ids in the keys stay valid
+        try:
+            same = cached[2] == edge_points
+        except (ValueError, TypeError):  # arrays compare elementwise
+            same = False
+        if same:
+            edge_points = cached[2]
+    dragging = preview is not None and preview.drag in ("ENDPOINT", "LINE")
+    hidden = (preview.set_index, preview.line_index) if dragging else None
+    snapped = tuple(
+        marks.line(s, j)
+        for s, j, _, _ in edge_points
+        if (s, j) != hidden and s < len(marks.line_sets) and j < len(marks.line_sets[s].lines)
+    )
+    dots = _dot_shader()
+    view = None if dots is not None else transform.affine
+    key = (id(edge_points), hidden, snapped, view, magnification, spacing, ui_scale)
+    if cached is None or cached[0] != key:
+        started = time.perf_counter()
+        overlay = edge_point_overlay(marks, edge_points, preview, magnification, spacing, cache=_cache)
+        built = time.perf_counter() - started
+        if len(_edge_frames) > 8:
+            _edge_frames.clear()
+        if dots is not None and image_space_packable(overlay):
+            frame = ImageFrame(overlay, ui_scale, dots)
+        else:
+            frame = Frame(overlay, transform.affine, ui_scale)
+        # the entry holds the edge points whose id is in the key
+        cached = _edge_frames[slot] = (key, frame, edge_points)
+        _record_build("edge points", built, frame)
+    return cached[1]
 
 
 _marks_cache = {}
@@ -720,6 +984,10 @@ def unregister():
         bpy.types.SpaceImageEditor.draw_handler_remove(_handle, "WINDOW")
         _handle = None
     _shaders.clear()
+    _formats.clear()
     _frames.clear()
+    _edge_frames.clear()
+    _spacings.clear()
+    _cache.clear()
     _marks_cache.clear()
     _result_cache.update(text=None, result=None)

@@ -84,9 +84,11 @@ _CIRCLES = {}
 
 
 def _circle(sides):
+    """(unit circle (sides, 2), the same rolled by one) of a polygon of ``sides``, made once."""
     c = _CIRCLES.get(sides)
     if c is None:
-        c = _CIRCLES[sides] = _unit_circle(sides)
+        ring = _unit_circle(sides)
+        c = _CIRCLES[sides] = (ring, np.roll(ring, -1, axis=0))
     return c
 
 
@@ -106,10 +108,16 @@ class _Groups:
         self.pos[key].append(pos)
         self.col[key].append((color, count))
 
-    def arrays(self, key):
-        """(pos, colour) float32 arrays of a key; a chunk's colour is one RGBA for all of its vertices or
-        an array with one RGBA per vertex."""
-        pos = np.concatenate(self.pos[key]).astype(np.float32, copy=False)
+    def arrays(self, key, affine=None, keep=False):
+        """(pos, colour) arrays of a key, float32 (pos in float64 with ``keep``: image pixels to be mapped
+        later); a chunk's colour is one RGBA for all of its vertices or an array with one RGBA per vertex.
+        With ``affine`` the chunks hold image pixels, mapped here all at once."""
+        chunks = self.pos[key]
+        pos = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        if affine is not None:
+            pos = _map(pos, affine)
+        if not keep:
+            pos = pos.astype(np.float32, copy=False)
         col = np.empty((len(pos), 4), dtype=np.float32)
         start = 0
         for color, count in self.col[key]:
@@ -129,25 +137,59 @@ def _map(points, affine):
 
 def _segment_points(segments):
     """Interleaved endpoints (2N, 2) of Segment objects."""
-    flat = []
-    for s in segments:
-        flat.append(s.p1)
-        flat.append(s.p2)
-    return np.asarray(flat, dtype=float).reshape(-1, 2)
+    return np.array([(*s.p1, *s.p2) for s in segments], dtype=float).reshape(-1, 2)
+
+
+@dataclass
+class Prepared:
+    """An overlay packed before the view's affine map (:func:`prepare_overlay`): what a pan or a zoom keeps.
+
+    lines: [(width px, pos (2N, 2) image px, colour (2N, 4))]; tris: (centres (M, 2) image px, offsets
+    (M, 2) screen px, colour (M, 4)) or None; rings: [(width px, centres, offsets, colour)]; labels: [(x, y
+    image px, dx, dy screen px, text, size px, colour)].
+    """
+
+    lines: list = field(default_factory=list)
+    tris: tuple | None = None
+    rings: list = field(default_factory=list)
+    labels: list = field(default_factory=list)
 
 
 def pack_overlay(overlay, affine, ui_scale=1.0):
     """The Batches that draw ``overlay`` (ui.overlay.Overlay; its lists may also hold SegmentArray and
     DiscArray) in a region where image pixel (x, y) lies at region pixel (ax x + bx, ay y + by), with
     affine = (ax, bx, ay, by). Widths and radii (screen pixels) are multiplied by ui_scale."""
+    return map_prepared(prepare_overlay(overlay, ui_scale), affine)
+
+
+def map_prepared(prepared, affine):
+    """The Batches of a :class:`Prepared` overlay in the view ``affine`` (see :func:`pack_overlay`): one
+    affine map of all positions and the discs' screen offsets added, in numpy."""
     out = Batches()
+    for width, pos, col in prepared.lines:
+        out.lines.append((width, _map(pos, affine).astype(np.float32), col))
+    if prepared.tris is not None:
+        centres, offsets, col = prepared.tris
+        out.tris = ((_map(centres, affine) + offsets).astype(np.float32), col)
+    for width, centres, offsets, col in prepared.rings:
+        out.rings.append((width, (_map(centres, affine) + offsets).astype(np.float32), col))
+    ax, bx, ay, by = affine
+    for x, y, dx, dy, text, size, color in prepared.labels:
+        out.labels.append((ax * x + bx + dx, ay * y + by + dy, text, size, color))
+    return out
+
+
+def prepare_overlay(overlay, ui_scale=1.0):
+    """The :class:`Prepared` batches of ``overlay``: the segments grouped by drawing key (extension lines
+    first, then widest first), each disc's fan or ring as its centre repeated plus screen offsets."""
+    out = Prepared()
     lines = _Groups()
     run_key, run = None, []
 
     def flush():
         if not run:
             return
-        pos = _map(_segment_points(run), affine)
+        pos = _segment_points(run)
         # one chunk per run of one colour keeps the colour fill cheap
         start = 0
         for color, n in _colour_runs(run):
@@ -165,7 +207,7 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
                 pts = np.empty((2 * len(p1), 2))
                 pts[0::2] = p1
                 pts[1::2] = p2
-                lines.add(key, _map(pts, affine), seg.color, len(pts))
+                lines.add(key, pts, seg.color, len(pts))
             run_key = None
             continue
         if key != run_key:
@@ -174,46 +216,48 @@ def pack_overlay(overlay, affine, ui_scale=1.0):
         run.append(seg)
     flush()
 
-    tris = _Groups()
-    rings = _Groups()
+    tris, rings = _Groups(), _Groups()
+    tri_offsets, ring_offsets = {}, {}
     for shape, centers, colors in _disc_runs(overlay.discs):
         filled, radius, ring_width = shape
-        centers = _map(centers, affine)
         radius *= ui_scale
         if filled:
             sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
-            ring = radius * _circle(sides)
+            ring, rolled = _circle(sides)
             # a fan of `sides` triangles per disc: (centre, ring k, ring k + 1)
-            tri = np.empty((len(centers), sides, 3, 2))
-            tri[:, :, 0] = centers[:, None, :]
-            tri[:, :, 1] = centers[:, None, :] + ring[None, :, :]
-            tri[:, :, 2] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
-            per_disc, key, target = 3 * sides, 0, tris
+            shape_offsets = np.zeros((sides, 3, 2))
+            shape_offsets[:, 1] = radius * ring
+            shape_offsets[:, 2] = radius * rolled
+            key, target, offsets = 0, tris, tri_offsets
         else:
-            ring = radius * _circle(RING_SIDES)
-            tri = np.empty((len(centers), RING_SIDES, 2, 2))
-            tri[:, :, 0] = centers[:, None, :] + ring[None, :, :]
-            tri[:, :, 1] = centers[:, None, :] + np.roll(ring, -1, axis=0)[None, :, :]
-            per_disc, key, target = 2 * RING_SIDES, -ring_width * ui_scale, rings
-        pts = tri.reshape(-1, 2)
+            ring, rolled = _circle(RING_SIDES)
+            shape_offsets = np.empty((RING_SIDES, 2, 2))
+            shape_offsets[:, 0] = radius * ring
+            shape_offsets[:, 1] = radius * rolled
+            key, target, offsets = -ring_width * ui_scale, rings, ring_offsets
+        per_disc = shape_offsets.shape[0] * shape_offsets.shape[1]
+        n = len(centers)
         color = colors if not isinstance(colors, np.ndarray) else np.repeat(colors, per_disc, axis=0)
-        target.add(key, pts, color, len(pts))
+        target.add(key, np.repeat(centers, per_disc, axis=0), color, n * per_disc)
+        offsets.setdefault(key, []).append(np.tile(shape_offsets.reshape(-1, 2), (n, 1)))
 
     for key in sorted(lines.order):
-        pos, col = lines.arrays(key)
+        pos, col = lines.arrays(key, keep=True)
         out.lines.append((-key[1], pos, col))
     if tris.order:
-        out.tris = tris.arrays(0)
+        centres, col = tris.arrays(0, keep=True)
+        out.tris = (centres, np.concatenate(tri_offsets[0]), col)
     for key in sorted(rings.order):
-        pos, col = rings.arrays(key)
-        out.rings.append((-key, pos, col))
-    ax, bx, ay, by = affine
+        centres, col = rings.arrays(key, keep=True)
+        out.rings.append((-key, centres, np.concatenate(ring_offsets[key]), col))
     for label in overlay.labels:
         x, y = label.position
         out.labels.append(
             (
-                ax * x + bx + label.offset[0] * ui_scale,
-                ay * y + by + label.offset[1] * ui_scale,
+                float(x),
+                float(y),
+                label.offset[0] * ui_scale,
+                label.offset[1] * ui_scale,
                 label.text,
                 label.size * ui_scale,
                 label.color,
@@ -269,3 +313,69 @@ def _colour_runs(segments):
     if count:
         runs.append((last, count))
     return runs
+
+
+@dataclass
+class ImageBatches:
+    """Vertex arrays in IMAGE pixels, for a layer drawn through the view's affine map on the gpu (a pan or
+    zoom then changes a uniform, not the vertices).
+
+    lines: [(width px, pos (2N, 2) image px, colour (2N, 4))]; tris: (pos (3M, 2) image px, offset (3M, 2)
+    screen px from the disc's centre, colour (3M, 4)) or None. float32.
+    """
+
+    lines: list = field(default_factory=list)
+    tris: tuple | None = None
+
+    @property
+    def batch_count(self):
+        return len(self.lines) + (1 if self.tris is not None else 0)
+
+
+def image_space_packable(overlay):
+    """True when every primitive of ``overlay`` can be drawn from :func:`pack_image_space`: segments and
+    filled discs, no rings and no labels (the snapped lines' edge points)."""
+    return not overlay.labels and all(d.filled for d in overlay.discs)
+
+
+def pack_image_space(overlay, ui_scale=1.0):
+    """The :class:`ImageBatches` of an overlay of segments and filled discs (:func:`image_space_packable`):
+    the same batches as :func:`pack_overlay` before its affine map, each disc's fan as its centre (image
+    pixels) plus offsets of its radius (screen pixels, times ui_scale)."""
+    out = ImageBatches()
+    identity = (1.0, 0.0, 1.0, 0.0)
+    packed = pack_overlay(_Segments(overlay.segments), identity, ui_scale)
+    out.lines = packed.lines
+    # the runs of one shape together: one repeat and one tile for all their discs
+    runs = {}
+    for shape, centers, colors in _disc_runs(overlay.discs):
+        if not shape[0]:
+            raise ValueError("pack_image_space draws filled discs only")
+        if not isinstance(colors, np.ndarray):
+            colors = np.asarray(colors, dtype=float).reshape(1, 4).repeat(len(centers), axis=0)
+        runs.setdefault(shape, []).append((centers, colors))
+    centres, offsets, colours = [], [], []
+    for (_, radius, _), parts in runs.items():
+        radius *= ui_scale
+        sides = SMALL_DISC_SIDES if radius < SMALL_DISC_PX * ui_scale else DISC_SIDES
+        ring, rolled = _circle(sides)
+        fan = np.zeros((sides, 3, 2))
+        fan[:, 1] = radius * ring
+        fan[:, 2] = radius * rolled
+        centers = np.concatenate([c for c, _ in parts])
+        colors = np.concatenate([c for _, c in parts])
+        centres.append(np.repeat(centers, 3 * sides, axis=0))
+        offsets.append(np.tile(fan.reshape(-1, 2), (len(centers), 1)))
+        colours.append(np.repeat(colors, 3 * sides, axis=0))
+    if centres:
+        out.tris = tuple(np.concatenate(a).astype(np.float32) for a in (centres, offsets, colours))
+    return out
+
+
+@dataclass
+class _Segments:
+    """The segments of an overlay alone, for pack_overlay."""
+
+    segments: list
+    discs: list = field(default_factory=list)
+    labels: list = field(default_factory=list)
