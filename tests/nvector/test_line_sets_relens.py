@@ -101,8 +101,10 @@ def test_relens_off_is_the_first_pass():
 
 @pytest.mark.skipif(not os.path.isdir(YORK), reason="York Urban (../shared/datasets) is not available")
 def test_york_photo_where_the_lens_pass_removes_a_bias():
-    """York Urban P1020872 (train half): the first pass, clustered on the bowed edges, is off by more than
-    30 px; clustering again on the undistorted segments brings f within 15 px of the truth (674.9 px)."""
+    """York Urban P1020872 (train half), on the segments alone (no chains, no evidence test): the first
+    pass, clustered on the bowed edges, is off by more than 30 px; clustering again on the undistorted
+    segments brings f within 15 px of the truth (674.9 px). With the chains and the evidence test (the
+    default) the first pass is already close, and the result stays within 15 px."""
     from PIL import Image
 
     from kanatani_addon.nvector import detect_line_sets
@@ -113,11 +115,14 @@ def test_york_photo_where_the_lens_pass_removes_a_bias():
         d = json.load(fh)
     gray = luminance(np.asarray(Image.open(path[:-5] + ".jpg").convert("RGB")))
     errors = {}
+    plain = {"chain_segments": False, "evidence_test": False}
     for on in (False, True):
-        prob = detect_line_sets(gray, principal_point=d["principal_point"], lens_recluster=on)
+        prob = detect_line_sets(gray, principal_point=d["principal_point"], lens_recluster=on, **plain)
         errors[on] = solve_problem(prob)["focal_px"] - d["focal_px"]
     assert abs(errors[False]) > 30.0
     assert abs(errors[True]) < 15.0
+    prob = detect_line_sets(gray, principal_point=d["principal_point"])
+    assert abs(solve_problem(prob)["focal_px"] - d["focal_px"]) < 15.0
 
 
 def test_use_frame_repeats_the_clustering():
