@@ -36,8 +36,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    rotation.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
-   dropped (so a floor, one facade or a board gives two sets); fewer
-   than two remaining sets is a CalibrationError. Collinear fragments of one edge (the same image line
+   dropped (so a floor, one facade or a board gives two sets); fewer than two remaining sets is a
+   CalibrationError. With ``evidence_test``, each set's merged lines (below) are judged
+   by their own edge points against the set's vanishing point (set_evidence.py), which removes the short
+   clutter edges that pass step 3's pixel tolerance beside a board's long lines. Collinear fragments
+   of one edge (the same image line
    within ``merge_px``) are merged into one edge-point line, so that a broken edge counts once. The
    ``max_lines_per_set`` longest lines of each set go into the problem; the others are "spare" (consistent,
    but they add little to the longer ones and would slow the live re-solve). A line keeps
@@ -134,6 +137,8 @@ DEFAULTS = {
     "seed": 0,
     "noise_model": "angular",  # written into the problem's options (docs/problem-schema.md)
     "solver_options": None,  # more problem options (a dict), for benchmarks
+    "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
+    "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
 }
 
 
@@ -766,6 +771,13 @@ class _Work:
             groups = [members[g] for g in groups]
             # the longest lines (by their summed segment length) go into the problem
             groups.sort(key=lambda g: -float(L[g].sum()))
+            if opt["evidence_test"]:
+                # each line judged by its own edge points against the set's vanishing point (set_evidence.py)
+                from .set_evidence import consistent_lines
+
+                pts = [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in groups]
+                ok = consistent_lines(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
+                groups = [g for g, k in zip(groups, ok, strict=True) if k]
             cap = int(opt["max_lines_per_set"])
             self.spare.extend(i for g in groups[cap:] for i in g)
             groups_per_set.append(groups[:cap])
@@ -1022,6 +1034,10 @@ def detect_line_sets(gray, principal_point=None, focal_px=None, **options) -> di
         raise CalibrationError("The grey image has non-finite pixel values.")
     seg_opts = dict(options.get("segment_options") or {})
     segs = detect_segments(g.astype(np.float32, copy=False), **seg_opts)
+    if options.get("chain_segments", DEFAULTS["chain_segments"]):
+        from .segment_chains import chain_segments
+
+        segs = chain_segments(segs, g)
     t_seg = time.perf_counter()
     prob = line_sets_from_segments(
         segs, (g.shape[1], g.shape[0]), principal_point, focal_px, **{k: v for k, v in options.items()}
