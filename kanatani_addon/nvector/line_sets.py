@@ -621,10 +621,23 @@ def _photo_problem(work, chosen, check=False):
     prob = work.build(final_sets, photo=True)
     prob["lens_distortion"] = {"k1": lens_k1}
     if check:
-        from .problem import solve_problem
-
-        solve_problem(prob)
+        _check_photo_problem(prob, float(result["focal_px"]))
     return prob, lens_k1
+
+
+def _check_photo_problem(prob, focal_px):
+    """Solve the photo problem with its lens (prob["lens_distortion"]) as solve_problem does, but with the
+    focal fixed point started at focal_px (the f of the undistorted sets, within a small fraction of the
+    fixed point) instead of at the pinhole solve of the distorted marks: one solve fewer for the start and
+    usually one step fewer. Raises CalibrationError when it does not solve."""
+    from .distortion import solve_with_lens_distortion
+    from .problem.solve import _solve_pinhole
+    from .problem.validate import lens_coefficients, validate_problem
+
+    validate_problem(prob)
+    coefficients = lens_coefficients(prob["lens_distortion"])
+    with np.errstate(all="ignore"):
+        solve_with_lens_distortion(prob, coefficients, _solve_pinhole, focal_start=focal_px)
 
 
 class _Work:
@@ -677,8 +690,12 @@ class _Work:
         Returns a new _Work (this one is left as it is, the fallback when the second pass fails)."""
         w = copy.copy(self)
         w.pts_all = list(self.pts_all)
-        for i in self.usable:
-            w.pts_all[i] = _undistort(self.pts_all[i], self.pp, self.lam)
+        # all usable segments' points undistorted in one call (the same arithmetic point by point), then
+        # split back by segment: the segments are hundreds and small, so numpy's per-call cost dominated
+        Q, counts = _stack_lines([self.pts_all[i] for i in self.usable])
+        undistorted = np.split(_undistort(Q, self.pp, self.lam), np.cumsum(counts)[:-1])
+        for i, Qi in zip(self.usable, undistorted, strict=True):
+            w.pts_all[i] = Qi
         w._geometry(_undistort(self.E, self.pp, self.lam))
         # fewer fresh samples: the first pass's frame competes too (the lens moves it only a little)
         D, phi = self.frame
