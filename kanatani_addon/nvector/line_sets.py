@@ -614,7 +614,7 @@ def _photo_problem(work, chosen, check=False):
     check: solve it (CalibrationError when it does not solve)."""
     prob, result, _, _, final_sets = chosen
     if work.lam == 0.0:
-        return prob, None
+        return work.build(final_sets, photo=True), None  # the solves' problem holds arrays, this one lists
     # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
     # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
     lens_k1 = -work.lam * float(result["focal_px"]) ** 2
@@ -877,10 +877,13 @@ class _Work:
         """The problem of the given sets: undistorted points (photo False, for the solves inside) or the
         photo's points (photo True, the returned problem; the caller adds the lens)."""
         i = 2 if photo else 0
+        # the internal solves take the arrays as they are (schema.py reads float arrays directly); the
+        # returned problem has plain lists (JSON)
+        conv = (lambda a: a.tolist()) if photo else (lambda a: np.asarray(a, dtype=float))
         return {
             **self.problem,
             "lines": {
-                k: [{"edge_points": ln[i].tolist(), "endpoints": ln[i + 1].tolist()} for ln in sets[k]]
+                k: [{"edge_points": conv(ln[i]), "endpoints": conv(ln[i + 1])} for ln in sets[k]]
                 for k in ("x", "y", "z")
                 if k in sets
             },

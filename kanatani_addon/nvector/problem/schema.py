@@ -374,6 +374,16 @@ def _edge_point_array_set(name, lines, s):
             return None
         P = line.get("edge_points")
         e = line.get("endpoints")
+        if _float_points(P) and (e is None or (_float_points(e) and e.shape == (4,))):
+            # numpy floats from a Python caller (line_sets.py's internal solves): the same numbers the
+            # list path reads, without the per-point type checks (no bool or string can hide in them)
+            P = np.asarray(P, dtype=float)
+            e = None if e is None else np.asarray(e, dtype=float)
+            if P.ndim != 2 or P.shape[1] != 2 or len(P) < (2 if s.noise is not None else 3):
+                return None
+            pts.append(P)
+            ends.append(e)
+            continue
         if not isinstance(P, (list, tuple)) or (
             e is not None and not (isinstance(e, (list, tuple)) and len(e) == 4)
         ):
@@ -580,6 +590,13 @@ def _parse_endpoint_lines_small(name, lines, s, label):
 
 
 _PLAIN = (int, float)
+
+
+def _float_points(a):
+    """True for a numpy array of floats (edge points or endpoints passed as arrays)."""
+    return isinstance(a, np.ndarray) and a.dtype.kind == "f"
+
+
 # Element types of a coordinate list that np.array turns into the same numbers the strict parser reads.
 _ARRAY_NUMBER_TYPES = {int, float, np.float64, np.float32, np.int64, np.int32}
 _SEQ = (list, tuple)
