@@ -212,16 +212,29 @@ def _undistort(P, pp, lam):
 def _straightness(lines, pp, lam):
     """Sum over lines of the residual sum of squares of their total-least-squares fits (pixels^2).
     lines: a list of (K_i, 2) arrays, or the (points (K, 2), counts (N,)) pair of _stack_lines."""
+    return _straightness_of(lines, pp)(lam)
+
+
+def _straightness_of(lines, pp):
+    """_straightness(lines, pp, lam) as a function of lam alone, for the golden-section search: the offsets
+    from the principal point, their squared radii and the lines' starts are computed once (the same
+    arithmetic as _undistort at every lam)."""
     P, counts = lines if isinstance(lines, tuple) else _stack_lines(lines)
-    Q = _undistort(P, pp, lam)
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
-    q = Q - np.repeat(cen, counts, axis=0)
-    sxx = np.add.reduceat(q[:, 0] ** 2, starts)
-    syy = np.add.reduceat(q[:, 1] ** 2, starts)
-    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
-    minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
-    return float(np.sum(np.maximum(minor, 0.0)))
+    d = np.asarray(P, dtype=float) - pp
+    r2 = np.sum(d * d, axis=-1, keepdims=True)
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+
+    def rss(lam):
+        Q = pp + d * (1.0 + lam * r2)
+        cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
+        q = Q - np.repeat(cen, counts, axis=0)
+        sxx = np.add.reduceat(q[:, 0] ** 2, starts)
+        syy = np.add.reduceat(q[:, 1] ** 2, starts)
+        sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+        minor = 0.5 * (sxx + syy) - 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+        return float(np.sum(np.maximum(minor, 0.0)))
+
+    return rss
 
 
 def _stack_lines(lines):
@@ -248,20 +261,21 @@ def estimate_radial_distortion(lines, principal_point, scale, limit=0.3, min_gai
     a, b = -limit, limit
     g = (math.sqrt(5.0) - 1.0) / 2.0
     c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = _straightness(long_lines, pp, c * unit), _straightness(long_lines, pp, d * unit)
+    straightness = _straightness_of(long_lines, pp)
+    fc, fd = straightness(c * unit), straightness(d * unit)
     for _ in range(40):
         if b - a < 1e-5 * limit:  # lam known to far below a thousandth of a pixel at the corners
             break
         if fc < fd:
             b, d, fd = d, c, fc
             c = b - g * (b - a)
-            fc = _straightness(long_lines, pp, c * unit)
+            fc = straightness(c * unit)
         else:
             a, c, fc = c, d, fd
             d = a + g * (b - a)
-            fd = _straightness(long_lines, pp, d * unit)
+            fd = straightness(d * unit)
     mu = 0.5 * (a + b)
-    f0, f1 = _straightness(long_lines, pp, 0.0), _straightness(long_lines, pp, mu * unit)
+    f0, f1 = straightness(0.0), straightness(mu * unit)
     n_points = int(long_lines[1].sum())
     dof = n_points - 2 * len(long_lines[1]) - 1
     # significant (an F-like test at 99.9% on one parameter), worth it (min_gain of the residual sum) and
@@ -433,7 +447,7 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
         labels = new
         support = np.array([length[labels == j].sum() for j in range(3)])
         counts = np.array([np.sum(labels == j) for j in range(3)])
-        normals = np.c_[phi * lines[:, :2], lines[:, 2]]
+        normals = np.column_stack((phi * lines[:, :2], lines[:, 2]))
         normals = _normalise(normals)
         newD = D.copy()
         for j in range(3):
@@ -840,7 +854,7 @@ class _Work:
             if len(P) > k:
                 P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
             sproj = (E[g].reshape(-1, 2) - c) @ u
-            out.append((P, np.r_[c + sproj.min() * u, c + sproj.max() * u]))
+            out.append((P, np.concatenate((c + sproj.min() * u, c + sproj.max() * u))))
         return out
 
     def estimate_lens(self):
