@@ -356,9 +356,11 @@ class MarkTable:
             )
         return c + (self.points - c) * scale[:, None]
 
-    def problem_at(self, focal_px, coefficients, undistorted=None):
+    def problem_at(self, focal_px, coefficients, undistorted=None, arrays=False):
         """A copy of the problem (without lens_distortion) with the marks undistorted at focal_px;
-        ``undistorted`` (M, 2) may pass the result of ``undistorted`` when it is already at hand."""
+        ``undistorted`` (M, 2) may pass the result of ``undistorted`` when it is already at hand; arrays:
+        edge points and their endpoints as float arrays, not lists (for the solver inside: the parser reads
+        the same numbers without converting them back)."""
         problem = self.problem
         out = dict(problem)
         out.pop("lens_distortion", None)
@@ -376,7 +378,8 @@ class MarkTable:
                     _, first, n = kind
                     new_lines[name] = U[first : first + 2 * n].reshape(n, 4).tolist()
                 else:
-                    new_lines[name] = [_rebuild(e, d, U) for e, d in zip(entries, kind[1], strict=True)]
+                    rebuilt = zip(entries, kind[1], strict=True)
+                    new_lines[name] = [_rebuild(e, d, U, arrays) for e, d in rebuilt]
             out["lines"] = new_lines
         if self.grid is not None:
             out["grid"] = {**problem["grid"], "points": U[self.grid].tolist()}
@@ -393,14 +396,15 @@ class MarkTable:
         return out
 
 
-def _rebuild(entry, d, U):
+def _rebuild(entry, d, U, arrays=False):
     if d[0] == "segment":
         return U[d[1] : d[1] + 2].reshape(4).tolist()
     if d[0] == "edge":
         e = dict(entry)
-        e["edge_points"] = U[d[1] : d[1] + d[2]].tolist()
+        e["edge_points"] = U[d[1] : d[1] + d[2]].copy() if arrays else U[d[1] : d[1] + d[2]].tolist()
         if d[3] is not None:
-            e["endpoints"] = U[d[3] : d[3] + 2].reshape(4).tolist()
+            ends = U[d[3] : d[3] + 2].reshape(4)
+            e["endpoints"] = ends.copy() if arrays else ends.tolist()
         return e
     return entry
 
@@ -436,7 +440,7 @@ def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_s
     table = MarkTable(problem) if table is None else table
     known = problem.get("focal_px")
     if isinstance(known, (int, float)) and not isinstance(known, bool) and math.isfinite(known) and known > 0:
-        result = solve(table.problem_at(float(known), coefficients))
+        result = solve(table.problem_at(float(known), coefficients, arrays=True))
         iterations = 1
     elif focal_start is not None:
         result, iterations = _focal_fixed_point(table, coefficients, solve, float(focal_start))
@@ -477,7 +481,7 @@ def _focal_fixed_point(table, coefficients, solve, f):
     f_prev = h_prev = None
     best = None
     for iterations in range(1, _FIXED_POINT_STEPS + 1):
-        result = solve(table.problem_at(f, coefficients))
+        result = solve(table.problem_at(f, coefficients, arrays=True))
         h = result["focal_px"] - f
         sd = result.get("focal_std_px") or 0.0
         if abs(h) <= max(_FIXED_POINT_TOL * result["focal_px"], 1e-6 * sd):

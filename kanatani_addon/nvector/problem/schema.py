@@ -361,7 +361,19 @@ def _parse_set(name, lines, s):
     ls = _edge_point_array_set(name, lines, s)
     if ls is not None:
         return ls
+    # float arrays of edge points are read as the lists they equal (the same checks and sentences)
+    lines = [_listed(line) for line in lines]
     return _mixed_line_set(name, lines, s, label)
+
+
+_POINT_KEYS = ("edge_points", "endpoints")
+
+
+def _listed(line):
+    """An edge-point line with its float arrays (edge_points, endpoints) as lists; other lines as given."""
+    if not isinstance(line, dict) or not any(_float_points(line.get(k)) for k in _POINT_KEYS):
+        return line
+    return {k: v.tolist() if _float_points(v) else v for k, v in line.items()}
 
 
 def _edge_point_array_set(name, lines, s):
