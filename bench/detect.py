@@ -298,6 +298,63 @@ def summary(res):
     return out
 
 
+def targets(res):
+    """Rows (target, measured, verdict, note) of issue 12's targets for RESULTS.md's table."""
+    sm = summary(res)
+    rows = []
+    for part, label in (("york", "York train half"), ("york_val", "York second half (validation)")):
+        y = sm.get(f"{part}_ours")
+        if not y:
+            continue
+        failed = y["n"] - y["ok"]
+        gross = failed + y["over_100"]
+        lab = sm.get(f"{part}_labelled", {})
+        rows.append(
+            (
+                f"Detect Lines, {label}: median abs df <= 15 px, <= 5% of photos failing",
+                f"median {y['median_abs_df']:.1f} px; {failed} of {y['n']} errors, {y['over_100']} more than"
+                f" 100 px off ({100 * gross / y['n']:.0f}% failing)",
+                "met" if y["median_abs_df"] <= 15 and gross <= 0.05 * y["n"] else "NOT met",
+                f"the labelled segments give {lab.get('median_abs_df', float('nan')):.1f} px with"
+                f" {lab.get('over_100', 0)} photo(s) over 100 px off; bench/DETECT.md",
+            )
+        )
+    t = sm.get("york_time")
+    if t:
+        rows.append(
+            (
+                "Detect Lines, 640x480 photo: <= 0.3 s",
+                f"CPU time median {t['cpu']:.3f} s (wall {t['total']:.3f} s)",
+                "met" if t["cpu"] <= 0.3 else "NOT met",
+                "York photos, bpy's numpy; the 12 MP check is bench/segments_bench.py",
+            )
+        )
+    c = sm.get("city")
+    if c:
+        rows.append(
+            (
+                "Detect Lines, city renders with known f: median abs df/f <= 2%",
+                f"median {100 * c['median_abs_rel']:.2f}% over {c['n']} scenes, {c['n'] - c['ok']} failed",
+                "met" if c["median_abs_rel"] <= 0.02 and c["ok"] == c["n"] else "NOT met",
+                "bench/city_scenes.py",
+            )
+        )
+    samples = res.get("samples") or []
+    if samples:
+        within = [r for r in samples if "rel" in r and abs(r["rel"]) <= 0.01]
+        worst = max(samples, key=lambda r: abs(r.get("rel", float("inf"))))
+        rows.append(
+            (
+                "Detect Lines, bundled board and chessboard samples: f within 1% of the hand-marked result",
+                f"{len(within)} of {len(samples)} within 1%; worst {worst['name']}"
+                f" {100 * worst.get('rel', float('nan')):+.2f}%",
+                "met" if len(within) == len(samples) else "NOT met",
+                "the hand-marked chessboard problems are themselves 0.3-3% uncertain (their focal_std_px)",
+            )
+        )
+    return rows
+
+
 def markdown(res, picture=None):
     s = summary(res)
     L = ["## Detection: one-click calibration (issue 12)\n"]

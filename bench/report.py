@@ -342,6 +342,10 @@ def targets(raw):
         import snap
 
         out.extend(snap.targets(raw["snap"]))
+    if raw.get("detect"):
+        import detect
+
+        out.extend(detect.targets(raw["detect"]))
     sp = raw.get("speed")
     if sp:
         for n, limit, label in (
