@@ -184,6 +184,18 @@ def _ring_lines(center, radius):
     return lines
 
 
+def _draw_label(label, transform, ui_scale):
+    """A ui.overlay Label at its image position, offset and sized in UI-scaled pixels."""
+    x, y = transform.to_region(*label.position)
+    _draw_text(
+        label.text,
+        x + label.offset[0] * ui_scale,
+        y + label.offset[1] * ui_scale,
+        label.size * ui_scale,
+        label.color,
+    )
+
+
 def _draw_text(text, x, y, size, color, shadow=True):
     import blf
 
@@ -438,14 +450,7 @@ def draw_overlay_per_run(overlay, transform, viewport, ui_scale=1.0):
     if tris:
         _draw_tris(tris, key)
     for label in overlay.labels:
-        x, y = transform.to_region(*label.position)
-        _draw_text(
-            label.text,
-            x + label.offset[0] * ui_scale,
-            y + label.offset[1] * ui_scale,
-            label.size * ui_scale,
-            label.color,
-        )
+        _draw_label(label, transform, ui_scale)
 
 
 def _side_regions(area, region):
@@ -808,14 +813,7 @@ def _draw_tool_feedback(context, image, marks, preview, frame, top, transform, u
     viewport = (context.region.width, context.region.height)
     label = target_label(marks, preview) if active else None
     if label is not None:
-        x, y = transform.to_region(*label.position)
-        _draw_text(
-            label.text,
-            x + label.offset[0] * ui_scale,
-            y + label.offset[1] * ui_scale,
-            label.size * ui_scale,
-            label.color,
-        )
+        _draw_label(label, transform, ui_scale)
     if active:
         if preview is not None and preview.cursor is not None and (preview.precise or preview.drag):
             cx, cy = transform.to_region(*preview.cursor)

@@ -92,7 +92,7 @@ import time
 import numpy as np
 
 from .errors import CalibrationError
-from .lines import LineBundle
+from .lines import LineBundle, fit_point_sets
 from .stats import chi2_quantile
 
 __all__ = [
@@ -292,18 +292,7 @@ def _fit_many(lines):
     """Orthogonal least-squares lines through many point sets at once. lines: list of (K_i, 2) pixels.
     Returns centroid (N, 2), unit direction (N, 2) (sign arbitrary), count (N,), S2 (N,) = sum of squared
     positions along the line about the centroid (pixels^2)."""
-    counts = np.array([len(p) for p in lines])
-    P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines])
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
-    q = P - np.repeat(cen, counts, axis=0)
-    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
-    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
-    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
-    # the major axis of the 2 x 2 scatter matrix, at angle 0.5 atan2(2 sxy, sxx - syy)
-    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    dirs = np.c_[np.cos(ang), np.sin(ang)]
-    s2 = 0.5 * (sxx + syy) + 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+    cen, dirs, counts, s2, _ = fit_point_sets(lines)
     return cen, dirs, counts.astype(float), s2
 
 

@@ -217,3 +217,27 @@ def fit_line(points_px, principal_point, f, noise_px=None):
         second_moment=s2,
         count=K,
     )
+
+
+def fit_point_sets(point_sets):
+    """Orthogonal least-squares lines through many point sets at once.
+
+    point_sets: sequence of (K_i, 2) pixel arrays (or nested lists), K_i >= 1. Returns centroid (N, 2),
+    unit direction (N, 2) (sign arbitrary), count (N,) int, and the two eigenvalues of each set's 2 x 2
+    scatter matrix about its centroid, major (N,) and minor (N,) (pixels^2): major is the sum of squared
+    positions along the line, minor the sum of squared residuals across it.
+    """
+    counts = np.array([len(p) for p in point_sets])
+    P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in point_sets])
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
+    q = P - np.repeat(cen, counts, axis=0)
+    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
+    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
+    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    # the major axis of the scatter matrix lies at angle 0.5 atan2(2 sxy, sxx - syy)
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    root = 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
+    major = 0.5 * (sxx + syy) + root
+    minor = np.maximum(0.5 * (sxx + syy) - root, 0.0)
+    return cen, np.c_[np.cos(ang), np.sin(ang)], counts, major, minor

@@ -45,6 +45,7 @@ import math
 
 import numpy as np
 
+from .lines import fit_point_sets
 from .stats import chi2_quantile
 
 __all__ = ["consistent_lines"]
@@ -59,20 +60,8 @@ IRLS_ITERATIONS = 6
 
 def _line_stats(lines):
     """Per line: centroid (N, 2), unit direction (N, 2), S2 (N,) (pixels^2), RMS residual (N,) (pixels)."""
-    counts = np.array([len(p) for p in lines])
-    P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines])
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
-    q = P - np.repeat(cen, counts, axis=0)
-    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
-    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
-    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
-    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    root = 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
-    major = 0.5 * (sxx + syy) + root
-    minor = np.maximum(0.5 * (sxx + syy) - root, 0.0)
-    rms = np.sqrt(minor / np.maximum(counts - 2, 1))
-    return cen, np.c_[np.cos(ang), np.sin(ang)], major, rms
+    cen, dirs, counts, major, minor = fit_point_sets(lines)
+    return cen, dirs, major, np.sqrt(minor / np.maximum(counts - 2, 1))
 
 
 def _weighted_median(x, w):
