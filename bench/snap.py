@@ -118,9 +118,10 @@ def _york_case(path):
     }
 
 
-def _solve(case, sets, lens=None):
+def _solve(case, sets, lens=None, options=None):
     """|f - f_true| (px) of the three-set solve of `sets` (lists of LINEs), NaN when it fails. lens: (k1, cx,
-    cy) of bench/real.py's cross-validated York lens, or None for a pinhole."""
+    cy) of bench/real.py's cross-validated York lens, or None for a pinhole; options: the problem's
+    "options" object, or None."""
     prob = {
         "image_size": case["size"],
         "principal_point": case["pp"],
@@ -129,6 +130,8 @@ def _solve(case, sets, lens=None):
     if lens is not None:
         prob["lens_distortion"] = {"k1": lens[0]}
         prob["principal_point"] = [lens[1], lens[2]]
+    if options:
+        prob["options"] = options
     try:
         res = solve_problem(prob)
     except CalibrationError:

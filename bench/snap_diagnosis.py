@@ -39,7 +39,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 import snap  # noqa: E402
 
-from kanatani_addon.nvector import CalibrationError, edges, solve_problem  # noqa: E402
+from kanatani_addon.nvector import edges  # noqa: E402
 from kanatani_addon.nvector.edges import _fit_tls  # noqa: E402
 from kanatani_addon.nvector.problem import line_solve  # noqa: E402
 
@@ -173,23 +173,6 @@ def _prior_noise_oracle(sets, s):
     return noise
 
 
-def solve(case, sets, lens=None, options=None):
-    prob = {
-        "image_size": case["size"],
-        "principal_point": case["pp"],
-        "lines": {k: lines for k, lines in zip("xyz", sets, strict=True)},
-    }
-    if lens is not None:
-        prob["lens_distortion"] = {"k1": lens[0]}
-        prob["principal_point"] = [lens[1], lens[2]]
-    if options:
-        prob["options"] = options
-    try:
-        return abs(float(solve_problem(prob)["focal_px"]) - case["f"])
-    except CalibrationError:
-        return math.nan
-
-
 def run_variant(data, form, lenses=None, options=None, oracle=False):
     """{(name, n, draw): |df|}."""
     out = {}
@@ -197,7 +180,8 @@ def run_variant(data, form, lenses=None, options=None, oracle=False):
         lens = lenses.get(name) if lenses is not None else None
         for (n, d), sets in item["marks"].items():
             _ORACLE["eps"] = math.sqrt(2.0) * math.hypot(n, 0.7) if oracle else None
-            out[(name, n, d)] = solve(item["case"], [[form(m) for m in ms] for ms in sets], lens, options)
+            marks = [[form(m) for m in ms] for ms in sets]
+            out[(name, n, d)] = snap._solve(item["case"], marks, lens, options)
     _ORACLE["eps"] = None
     return out
 
