@@ -219,6 +219,22 @@ def fit_line(points_px, principal_point, f, noise_px=None):
     )
 
 
+def centred_scatter(P, counts):
+    """The scatter of many point sets stored one after another.
+
+    P: (sum K_i, 2) pixels, the sets in order; counts: (N,) int, K_i >= 1. Returns starts (N,) (each set's
+    first row in P), centroid (N, 2), q (sum K_i, 2) = P minus its set's centroid, and the entries sxx, syy,
+    sxy (N,) of each set's 2 x 2 scatter matrix about its centroid (pixels^2).
+    """
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
+    q = P - np.repeat(cen, counts, axis=0)
+    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
+    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
+    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    return starts, cen, q, sxx, syy, sxy
+
+
 def fit_point_sets(point_sets):
     """Orthogonal least-squares lines through many point sets at once.
 
@@ -229,12 +245,7 @@ def fit_point_sets(point_sets):
     """
     counts = np.array([len(p) for p in point_sets])
     P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in point_sets])
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
-    q = P - np.repeat(cen, counts, axis=0)
-    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
-    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
-    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    _, cen, _, sxx, syy, sxy = centred_scatter(P, counts)
     # the major axis of the scatter matrix lies at angle 0.5 atan2(2 sxy, sxx - syy)
     ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     root = 0.5 * np.hypot(sxx - syy, 2.0 * sxy)

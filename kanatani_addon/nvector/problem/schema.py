@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ..errors import CalibrationError
-from ..lines import fit_line, segment_geometry
+from ..lines import centred_scatter, fit_line, segment_geometry
 
 SET_NAMES = ("x", "y", "z")
 AXIS_NAMES = ("X", "Y", "Z")
@@ -422,12 +422,7 @@ def _edge_point_array_set(name, lines, s):
         return None
     if any(e is not None and not np.all(np.isfinite(e)) for e in ends):
         return None
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    cen = np.add.reduceat(Q, starts, axis=0) / counts[:, None]
-    q = Q - np.repeat(cen, counts, axis=0)
-    sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
-    syy = np.add.reduceat(q[:, 1] * q[:, 1], starts)
-    sxy = np.add.reduceat(q[:, 0] * q[:, 1], starts)
+    starts, cen, q, sxx, syy, sxy = centred_scatter(Q, counts)
     # the major axis of each 2 x 2 scatter matrix (lines.fit_line takes it from eigh), pointing from the
     # first towards the last point as fit_line does
     ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
