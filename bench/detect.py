@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import glob
 import json
+import math
 import os
 import sys
 import time
@@ -182,13 +183,14 @@ def samples_run(log=print):
             continue
         gray = read_png_gray(os.path.join(SAMPLES, s["image"]))
         prob, r, err = _detect(gray, marked.get("principal_point"))
-        rec = {"name": key, "f_marked": r_marked["focal_px"]}
+        rec = {"name": key, "f_marked": r_marked["focal_px"], "sd_marked": r_marked.get("focal_std_px")}
         if s.get("truth"):
             with open(os.path.join(SAMPLES, s["truth"])) as fh:
                 rec["f_truth"] = float(json.load(fh)["focal_px"])
         if r is not None:
             rec.update(
                 f=r["focal_px"],
+                sd=r.get("focal_std_px"),
                 rel=r["focal_px"] / r_marked["focal_px"] - 1,
                 sets=prob["detection"]["sets"],
                 time_s=prob["detection"]["time_s"],
@@ -439,12 +441,15 @@ def markdown(res, picture=None):
             "the 13 OpenCV photos bow too, k1 -0.01 to -0.04). The truth column is the render's f (boards) "
             "or OpenCV's calibration of the chessboard photos (the hand-marked problems are themselves "
             "0.3-3% uncertain, solve_problem's "
-            "focal_std_px).\n"
+            "focal_std_px). 'diff / sd': the difference in units of the two solves' combined standard "
+            "deviation (bench/samples_diagnosis.py and SAMPLES_DIAGNOSIS.md take the photos apart line by "
+            "line).\n"
         )
         L.append(
-            "| sample | f marked px | f detected px | difference | pinhole | f truth px | vs truth | sets |"
+            "| sample | f marked px | f detected px | difference | diff / sd | pinhole | f truth px "
+            "| vs truth | sets |"
         )
-        L.append("|---|---|---|---|---|---|---|---|")
+        L.append("|---|---|---|---|---|---|---|---|---|")
         for r in res["samples"]:
             sets = ", ".join(f"{a} {b}" for a, b in r.get("sets", {}).items())
             ft = r.get("f_truth")
@@ -452,13 +457,16 @@ def markdown(res, picture=None):
             pin = f"{100 * r['rel_pinhole']:+.2f}%" if "rel_pinhole" in r else "fail"
             if "rel" in r:
                 vs = f"{100 * (r['f'] / ft - 1):+.2f}%" if ft else ""
+                comb = math.hypot(r.get("sd_marked") or 0.0, r.get("sd") or 0.0)
+                z = f"{(r['f'] - r['f_marked']) / comb:+.2f}" if comb > 0 else ""
                 L.append(
-                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {pin} "
-                    f"| {tcell} | {vs} | {sets} |"
+                    f"| {r['name']} | {r['f_marked']:.1f} | {r['f']:.1f} | {100 * r['rel']:+.2f}% | {z} "
+                    f"| {pin} | {tcell} | {vs} | {sets} |"
                 )
             else:
                 L.append(
-                    f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | {pin} | {tcell} | | |"
+                    f"| {r['name']} | {r['f_marked']:.1f} | fail | {r['error'][:80]} | | {pin} | {tcell} "
+                    "| | |"
                 )
         L.append("")
     if picture:
