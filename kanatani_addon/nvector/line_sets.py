@@ -78,6 +78,9 @@ Method (f unknown unless given; the principal point is given or the image centre
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
    no f), the next refined candidates of step 4 whose phi differs by at least 2% from the frames already
    tried are used instead, best score first; when none solves, the best frame's reason is raised.
+9. Reassignment (``reassign``, two sets only): the usable long segments in no set that fit a solved
+   vanishing point of step 7 are recruits; when they are a substantial part of a set, steps 5-7 run again
+   with them (set_reassign.py: a frame bent by a third direction of clutter loses a board's lines).
 
 Segments in no set (no vanishing point within tau, a dropped set, or a chi-square outlier) are "rejected";
 their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for display. Pure numpy.
@@ -139,6 +142,7 @@ DEFAULTS = {
     "solver_options": None,  # more problem options (a dict), for benchmarks
     "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
     "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
+    "reassign": True,  # sets formed again from the solved vanishing points when they recruit enough
 }
 
 
@@ -585,6 +589,10 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     if result is None:
         raise first_error
     work, chosen = result
+    if first.opt["reassign"]:
+        from .set_reassign import reassign  # the segments against the solved vanishing points
+
+        work, chosen = reassign(work, chosen)
     prob, lens_k1 = _photo_problem(work, chosen)
     prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
     prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}
