@@ -21,8 +21,9 @@ image's long side, in no set and not dropped by the chi-square test, that fit on
 segment length (a few short edges that now fit do not change f enough to pay for another solve), they
 join their sets' segments (the spare ones too, when they still fit), and steps 5-7 run again on these
 labels, with the lens of the first pass (not estimated again). The new sets stand when they solve (the
-photo problem with its lens too); otherwise the first ones stand. On York Urban's training half it acts
-on 1 photo of 26 (3 of 51 in all); on OpenCV's chessboard photos on left01, left06 and left14. Pure numpy.
+photo problem with its lens too); otherwise the first ones stand. It acts on 4 of York Urban's 51
+photos (20-70 ms each; the others pay under 0.4 ms for the test) and on 8 of the 13 OpenCV chessboard
+photos (left01: the columns i = 0..4 come back). Pure numpy.
 """
 
 from __future__ import annotations
