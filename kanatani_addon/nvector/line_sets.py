@@ -592,7 +592,7 @@ def line_sets_from_segments(segments, image_size, principal_point=None, focal_px
     if first.opt["reassign"]:
         from .set_reassign import reassign  # the segments against the solved vanishing points
 
-        work, chosen = reassign(work, chosen)
+        work, chosen = reassign(work, chosen, lambda w, c: _photo_problem(w, c, check=True))
     prob, lens_k1 = _photo_problem(work, chosen)
     prob["detection"] = work.detection(prob, chosen[1], chosen[2], chosen[3], lens_k1)
     prob["detection"]["time_s"] = {"sets": t_cluster - t0, "solve": time.perf_counter() - t_cluster}

@@ -44,14 +44,18 @@ LONG_FRACTION = 0.1
 
 def _labels_from_result(work, result, names):
     """(best (N,), fits (N,) bool) of the usable segments against the solved vanishing points of the sets
-    names (in that order): best the index into names, fits r < inlier_px."""
-    from .line_sets import _residual_px, _vp_images
-
+    names (in that order): best the index into names, fits r < inlier_px, with r = h sin(theta) of
+    line_sets' step 3 (h the half-length in pixels, theta the angle between the segment and the line from
+    its midpoint to the vanishing point)."""
     R = np.asarray(result["rotation"], dtype=float)
     D = np.array([R["XYZ".index(result["vanishing_points"][k]["axis"][-1])] for k in names])
     phi = float(result["focal_px"]) / work.s
-    P = _vp_images(D[None], np.array([phi]))[0]
-    r = _residual_px(P, work.mid, work.t, work.half)  # (len(names), N) pixels
+    # homogeneous vanishing points in the scaled, centred coordinates of the segments: (d_x, d_y, d_z / phi)
+    P = np.c_[D[:, :2], D[:, 2] / phi]
+    wx = P[:, 0, None] - work.mid[:, 0] * P[:, 2, None]
+    wy = P[:, 1, None] - work.mid[:, 1] * P[:, 2, None]
+    cross = np.abs(work.t[:, 0] * wy - work.t[:, 1] * wx)
+    r = work.half * cross / np.maximum(np.hypot(wx, wy), 1e-300)  # (len(names), N) pixels
     best = np.argmin(r, axis=0)
     return best, r[best, np.arange(r.shape[1])] < float(work.opt["inlier_px"])
 
@@ -67,12 +71,12 @@ def _with_lens(w2):
             w2.sets[k] = [(P, e, P, e) for P, e in w2.sets[k]]
 
 
-def reassign(work, chosen):
+def reassign(work, chosen, check_photo=None):
     """The sets formed again with the long segments they lost (module docstring). work: line_sets' _Work
     whose sets were solved; chosen: its choose() tuple (problem, result, members_of, outlier segment
-    positions, sets). Returns (work, chosen): the given ones, or a new _Work and its choose() tuple."""
-    from .line_sets import _photo_problem
-
+    positions, sets); check_photo(work, chosen): raises CalibrationError when the photo problem (with the
+    lens) of new sets does not solve (line_sets passes its _photo_problem check; this module does not
+    import line_sets). Returns (work, chosen): the given ones, or a new _Work and its choose() tuple."""
     _prob, result, members_of, outliers, _sets = chosen
     names = list(members_of)
     if len(names) != 2:
@@ -105,8 +109,8 @@ def reassign(work, chosen):
         w2.make_sets()
         _with_lens(w2)
         chosen2 = w2.choose()
-        if w2.lam != 0.0:
-            _photo_problem(w2, chosen2, check=True)
+        if w2.lam != 0.0 and check_photo is not None:
+            check_photo(w2, chosen2)
     except CalibrationError:
         return work, chosen
     return w2, chosen2
