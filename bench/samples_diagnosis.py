@@ -12,7 +12,8 @@ whatever else in the room runs to the same vanishing points. Per photo this repo
   cardboard's edges), "other" (the rest: background, hand, clothes);
 - how far each line is from being parallel to the board's axes under OpenCV's calibration of the camera
   (truth.json: f, principal point and the board's rotation): the largest distance of its edge points from
-  the line through their centroid and the true vanishing point, pixels;
+  the line through their centroid and the true vanishing point, pixels, and the angle between its fitted
+  line and that line (summed up per class over the photos);
 - f of the detected problem restricted to the pattern lines, to the pattern lines' edge points between
   the outermost corners (the hand-marked lines, measured by their edges instead of their corners), to
   pattern and board-edge lines, all lines, and all lines without the estimated lens;
@@ -86,19 +87,22 @@ def classify(points, H, n_inner):
 
 
 def truth_offset(points, truth):
-    """Largest distance (px) of the edge points from the line through their centroid and the nearer of the
-    board's two true vanishing points (OpenCV's f, principal point and rotation)."""
+    """(largest distance (px) of the edge points from the line through their centroid and the nearer of
+    the board's two true vanishing points (OpenCV's f, principal point and rotation), the angle (degrees)
+    between the points' total-least-squares line and that line)."""
     R = np.asarray(truth["rotation"], dtype=float)
     f, pp = float(truth["focal_px"]), np.asarray(truth["principal_point"], dtype=float)
     c = points.mean(axis=0)
-    best = math.inf
+    u = np.linalg.svd(points - c)[2][0]
+    best = (math.inf, math.inf)
     for a in (0, 1):
         d = R[a]
         v = np.array([pp[0] * d[2] + f * d[0], pp[1] * d[2] + f * d[1], d[2]])  # homogeneous pixels
         w = v[:2] - c * v[2]
         w = w / np.linalg.norm(w)
         dist = np.abs((points - c) @ np.array([-w[1], w[0]]))
-        best = min(best, float(dist.max()))
+        angle = math.degrees(math.asin(min(1.0, abs(float(u[0] * w[1] - u[1] * w[0])))))
+        best = min(best, (float(dist.max()), angle))
     return best
 
 
@@ -137,7 +141,7 @@ def diagnose(name):
             if kind == "pattern" and within.sum() >= 3:
                 inside["lines"][k].append({"edge_points": P[within].tolist(), "endpoints": ln["endpoints"]})
             length = float(np.linalg.norm(e[2:] - e[:2]))
-            lines.append((k, kind, axis, val, length, truth_offset(P, truth)))
+            lines.append((k, kind, axis, val, length, *truth_offset(P, truth)))
     sub = {}
     for label, ok in (("pattern", {"pattern"}), ("pattern + board edge", {"pattern", "board edge"})):
         try:
@@ -233,12 +237,23 @@ def markdown(rows):
             f"{100 * (fm / ft - 1):+.2f}% | {100 * (fd / ft - 1):+.2f}% |"
         )
     L.append("")
+    L.append(
+        "Angle between each detected line (at least 100 px long) and the direction to OpenCV's vanishing "
+        "point from its centroid, by class, over these photos:\n"
+    )
+    L.append("| class | lines | median deg | RMS deg |")
+    L.append("|---|---|---|---|")
+    for kind in ("pattern", "board edge", "other"):
+        a = np.array([ln[6] for r in rows for ln in r["lines"] if ln[1] == kind and ln[4] >= 100.0])
+        if len(a):
+            L.append(f"| {kind} | {len(a)} | {np.median(a):.3f} | {math.sqrt(float(np.mean(a * a))):.3f} |")
+    L.append("")
     for r in rows:
         L.append(f"## {r['name']}: sets {r['sets']}\n")
-        L.append("| set | class | grid line | length px | max off true VP px |")
-        L.append("|---|---|---|---|---|")
-        for k, kind, axis, val, length, off in r["lines"]:
-            L.append(f"| {k} | {kind} | {axis} = {val:.2f} | {length:.0f} | {off:.2f} |")
+        L.append("| set | class | grid line | length px | max off true VP px | angle to true VP deg |")
+        L.append("|---|---|---|---|---|---|")
+        for k, kind, axis, val, length, off, ang in r["lines"]:
+            L.append(f"| {k} | {kind} | {axis} = {val:.2f} | {length:.0f} | {off:.2f} | {ang:.3f} |")
         L.append("")
     return "\n".join(L) + "\n"
 
