@@ -450,10 +450,13 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
         if good.sum() >= 2:
             D = _nearest_rotation(newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
             if fit_phi:
-                phi_new = _phi_from_pairs(D, phi, np.where(good, support, 0.0), focal_range)
+                # phi from the sets' own directions: the rows of the nearest rotation are orthogonal at
+                # the current phi by construction, and would only give it back
+                phi_new = _phi_from_pairs(newD, phi, np.where(good, support, 0.0), focal_range)
                 if phi_new != phi:
-                    # the directions move with phi: keep their image points, re-read them at the new phi
-                    P = _vp_images(D[None], np.array([phi]))[0]
+                    # the directions move with phi: keep the sets' vanishing points in the image, re-read
+                    # them at the new phi
+                    P = _vp_images(newD[None], np.array([phi]))[0]
                     D2 = P.copy()
                     D2[:, 2] = P[:, 2] * phi_new
                     D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))

@@ -385,6 +385,7 @@ def test_local_refinement_never_scores_lower():
             w = LS._Work(segs, size, pp, None, LS._options({"local_refine": k, "hypotheses": 200}))
             w.cluster()
             scores.append(w.cluster_score)
-        assert scores[1] >= scores[0]
+        # both may end at the same frame (the refinement's fixed point), equal to rounding
+        assert scores[1] >= scores[0] * (1.0 - 1e-7)
         prob = line_sets_from_segments(segs, size, pp, local_refine=10, hypotheses=200)
         _assert_pure(prob["detection"], labels, 3)

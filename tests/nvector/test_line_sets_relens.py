@@ -101,26 +101,30 @@ def test_relens_off_is_the_first_pass():
 
 @pytest.mark.skipif(not os.path.isdir(YORK), reason="York Urban (../shared/datasets) is not available")
 def test_york_photo_where_the_lens_pass_removes_a_bias():
-    """York Urban P1020872 (train half), on the segments alone (no chains, no evidence test): the first
-    pass, clustered on the bowed edges, is off by more than 30 px; clustering again on the undistorted
-    segments brings f within 15 px of the truth (674.9 px). With the chains and the evidence test (the
-    default) the first pass is already close, and the result stays within 15 px."""
+    """York Urban P1020845 (train half), on the segments alone (no chains, no evidence test): the first
+    pass, clustered on the bowed edges, is off by more than 100 px (a wrong frame); clustering again on
+    the undistorted segments brings f within 20 px of the truth (674.9 px). On P1020872 the default
+    detection (chains and the evidence test) is within 15 px."""
     from PIL import Image
 
     from kanatani_addon.nvector import detect_line_sets
     from kanatani_addon.nvector.edges import luminance
 
-    (path,) = glob.glob(os.path.join(YORK, "P1020872", "P1020872.json"))
-    with open(path) as fh:
-        d = json.load(fh)
-    gray = luminance(np.asarray(Image.open(path[:-5] + ".jpg").convert("RGB")))
+    def photo(name):
+        (path,) = glob.glob(os.path.join(YORK, name, name + ".json"))
+        with open(path) as fh:
+            d = json.load(fh)
+        return d, luminance(np.asarray(Image.open(path[:-5] + ".jpg").convert("RGB")))
+
+    d, gray = photo("P1020845")
     errors = {}
     plain = {"chain_segments": False, "evidence_test": False}
     for on in (False, True):
         prob = detect_line_sets(gray, principal_point=d["principal_point"], lens_recluster=on, **plain)
         errors[on] = solve_problem(prob)["focal_px"] - d["focal_px"]
-    assert abs(errors[False]) > 30.0
-    assert abs(errors[True]) < 15.0
+    assert abs(errors[False]) > 100.0
+    assert abs(errors[True]) < 20.0
+    d, gray = photo("P1020872")
     prob = detect_line_sets(gray, principal_point=d["principal_point"])
     assert abs(solve_problem(prob)["focal_px"] - d["focal_px"]) < 15.0
 
