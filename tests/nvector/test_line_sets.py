@@ -389,3 +389,23 @@ def test_local_refinement_never_scores_lower():
         assert scores[1] >= scores[0] * (1.0 - 1e-7)
         prob = line_sets_from_segments(segs, size, pp, local_refine=10, hypotheses=200)
         _assert_pure(prob["detection"], labels, 3)
+
+
+def test_refinement_refits_the_focal_length():
+    """Step 4 re-fits phi: from the exact vanishing points of a noise-free scene read at a focal length
+    15% too long, one refinement gives the true f (to 1e-9) and a rotation."""
+    from kanatani_addon.nvector import line_sets as LS
+
+    segs, labels, R, f, pp, size = _scene(np.random.default_rng(5), clutter=0)
+    w = LS._Work(segs, size, pp, None, LS._options({}))
+    lab = labels[w.usable]
+    phi_true, phi0 = f / w.s, 1.15 * f / w.s
+    D0 = np.empty((3, 3))
+    for axis in range(3):
+        i, j = np.nonzero(lab == axis)[0][:2]
+        v = np.cross(w.lines[i], w.lines[j])  # the exact vanishing point (homogeneous, scaled image)
+        D0[axis] = LS._normalise(np.array([v[0], v[1], phi0 * v[2]]))
+    D, phi, got = LS._refine(D0, phi0, w.lines, w.mid, w.t, w.half, w.L, 1.0, 4, True, (0.25, 5.0), 3)
+    np.testing.assert_array_equal(got, lab)
+    assert phi == pytest.approx(phi_true, rel=1e-9)
+    np.testing.assert_allclose(D @ D.T, np.eye(3), atol=1e-12)
