@@ -332,38 +332,51 @@ def _parse_set(name, lines, s):
             f"The {name} set has only one line; mark at least two lines per set (or remove the set)."
         )
     if N <= _SMALL:
-        fast = all(isinstance(line, (list, tuple)) and len(line) == 4 for line in lines)
-        if fast:
+        if all(isinstance(line, (list, tuple)) and len(line) == 4 for line in lines):
             ls = _parse_endpoint_lines_small(name, lines, s, label)
             if ls is not None:
                 return ls
         # A coordinate that is not a plain int or float: the line-by-line path says what is wrong (numpy
         # would silently take true as 1.0).
-        fast = False
     else:
-        # numpy checks the shape and the element types (an object or string array falls through to the
-        # line-by-line path, which says what is wrong); a bool among floats would become 1.0 there, so the
-        # element types are checked first (one pass over the types, not per-value calls).
-        fast = (
-            all(isinstance(line, (list, tuple)) for line in lines)
-            and set(map(type, itertools.chain.from_iterable(lines))) <= _ARRAY_NUMBER_TYPES
-        )
-    arr = None
-    if fast:
-        try:
-            arr = np.array(lines)
-        except (ValueError, TypeError):
-            arr = None
-        if arr is not None and (arr.dtype.kind not in "iuf" or arr.shape != (N, 4)):
-            arr = None
-    if arr is not None:
-        return _endpoint_array_set(name, arr, s, label)
+        arr = _endpoint_array(lines, N)
+        if arr is not None:
+            return _endpoint_array_set(name, arr, s, label)
     ls = _edge_point_array_set(name, lines, s)
     if ls is not None:
         return ls
     # float arrays of edge points are read as the lists they equal (the same checks and sentences)
     lines = [_listed(line) for line in lines]
     return _mixed_line_set(name, lines, s, label)
+
+
+def _endpoint_array(lines, N):
+    """The (N, 4) array of a set given as N endpoint segments of plain numbers, or None (the line-by-line
+    path then reads the set and says what is wrong).
+
+    numpy would silently read true as 1.0 and "1.5" or an edge-point object into a string or object array,
+    so the rows must be lists or tuples of four numbers whose types are all in _ARRAY_NUMBER_TYPES. These
+    checks are passes over the types at C level (no per-value Python calls); the coordinates are then read
+    from one flat list, which numpy converts faster than the nested rows (the same numbers and dtype: the
+    values are those of np.array(lines), so the result is bit for bit that of the per-row path).
+    """
+    row_types = set(map(type, lines))
+    if not row_types <= _SEQ_TYPES:
+        # (subclasses of list or tuple are rows too)
+        if not all(isinstance(line, (list, tuple)) for line in lines):
+            return None
+    if set(map(len, lines)) != {4}:
+        return None
+    flat = list(itertools.chain.from_iterable(lines))
+    if not set(map(type, flat)) <= _ARRAY_NUMBER_TYPES:
+        return None
+    try:
+        arr = np.array(flat)
+    except (ValueError, TypeError):
+        return None
+    if arr.dtype.kind not in "iuf":
+        return None
+    return arr.reshape(N, 4)
 
 
 _POINT_KEYS = ("edge_points", "endpoints")
@@ -607,6 +620,7 @@ def _float_points(a):
 # Element types of a coordinate list that np.array turns into the same numbers the strict parser reads.
 _ARRAY_NUMBER_TYPES = {int, float, np.float64, np.float32, np.int64, np.int32}
 _SEQ = (list, tuple)
+_SEQ_TYPES = {list, tuple}
 
 
 def _check_duplicates(sets):
