@@ -507,8 +507,13 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
                 bundle = _full_bundle(full, reduced, keep, _excluded_eps(full, noise), pp, ratio)
                 n, a, b = bundle.parts(f)
                 wa0, wb0 = bundle.wa0, bundle.wb0
-            u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, included)
-            chi2_set = float(np.sum(rq[included]))
+            if keep is None:
+                # (every line included: the same sums without the masks)
+                u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, None)
+                chi2_set = float(np.sum(rq))
+            else:
+                u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, included)
+                chi2_set = float(np.sum(rq[included]))
         C += chi2_set
         D += dof_set
         stats[full.name] = (included, count, (u, ok, chi2_set, dof_set))
@@ -563,17 +568,21 @@ def _set_statistics(n, a, b, wa0, wb0, vp, included):
     """Per line of one set: (u, r2_over_q, dof_ok) with u = r^2 / Var[r] (module docstring) at the scale
     of the covariances, r2_over_q = r^2 / (m, V[n] m) (the line's term of the set's residual), and dof_ok
     False where the line has no residual of its own (leverage 1). n, a, b (N, 3): LineBundle.parts at f,
-    V[n] = wa0 a a^T + wb0 b b^T (wa0, wb0 (N,)); included: (N,) bool."""
+    V[n] = wa0 a a^T + wb0 b b^T (wa0, wb0 (N,)); included: (N,) bool, or None when every line is."""
     m = vp.m
     r = n @ m
+    r2 = r * r
     q = wa0 * (a @ m) ** 2 + wb0 * (b @ m) ** 2
     q = np.maximum(q, 1e-300)
     g = np.einsum("ai,ij,aj->a", n, vp.cov, n)
-    h = g / q
-    var = np.where(included, q - g, q + g)
-    ok = ~included | (1.0 - h > _NO_DOF)
-    u = np.where(ok, r * r / np.maximum(var, 1e-300), 0.0)
-    return u, r * r / q, ok
+    if included is None:
+        ok = 1.0 - g / q > _NO_DOF
+        var = q - g
+    else:
+        ok = ~included | (1.0 - g / q > _NO_DOF)
+        var = np.where(included, q - g, q + g)
+    u = np.where(ok, r2 / np.maximum(var, 1e-300), 0.0)
+    return u, r2 / q, ok
 
 
 class _Scale:
