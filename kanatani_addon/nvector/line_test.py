@@ -82,32 +82,33 @@ def _betacf(a, b, x):
 
 
 def _betacf_lentz(a, b, x):
-    """_betacf and the number of its iterations m (terms up to d_(2m+1) of _betacf_backward's fraction)."""
+    """_betacf and the number of its iterations m (terms up to d_(2m+1) of _betacf_backward's fraction).
+    (-t < v < t is abs(v) < t without the call, NaN included.)"""
     tiny = 1e-300
     qab, qap, qam = a + b, a + 1.0, a - 1.0
     c = 1.0
     d = 1.0 - qab * x / qap
-    d = tiny if abs(d) < tiny else d
+    d = tiny if -tiny < d < tiny else d
     d = 1.0 / d
     h = d
     for m in range(1, 400):
         m2 = 2 * m
         aa = m * (b - m) * x / ((qam + m2) * (a + m2))
         d = 1.0 + aa * d
-        d = tiny if abs(d) < tiny else d
+        d = tiny if -tiny < d < tiny else d
         c = 1.0 + aa / c
-        c = tiny if abs(c) < tiny else c
+        c = tiny if -tiny < c < tiny else c
         d = 1.0 / d
         h *= d * c
         aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
         d = 1.0 + aa * d
-        d = tiny if abs(d) < tiny else d
+        d = tiny if -tiny < d < tiny else d
         c = 1.0 + aa / c
-        c = tiny if abs(c) < tiny else c
+        c = tiny if -tiny < c < tiny else c
         d = 1.0 / d
         step = d * c
         h *= step
-        if abs(step - 1.0) < 1e-15:
+        if -1e-15 < step - 1.0 < 1e-15:
             break
     return h, m
 
@@ -895,11 +896,12 @@ def _chi2_sf(x, k):
     if x < a + 1.0:
         term = total = 1.0 / a
         ap = a
+        # (every term is positive: no abs needed in the stopping test)
         for _ in range(1000):
             ap += 1.0
             term *= x / ap
             total += term
-            if abs(term) < abs(total) * 1e-16:
+            if term < total * 1e-16:
                 break
         return max(0.0, 1.0 - total * math.exp(log_front))
     tiny = 1e-300
@@ -911,12 +913,14 @@ def _chi2_sf(x, k):
         an = -i * (i - a)
         b += 2.0
         d = an * d + b
-        d = tiny if abs(d) < tiny else d
+        if -tiny < d < tiny:
+            d = tiny
         c = b + an / c
-        c = tiny if abs(c) < tiny else c
+        if -tiny < c < tiny:
+            c = tiny
         d = 1.0 / d
         step = d * c
         h *= step
-        if abs(step - 1.0) < 1e-15:
+        if -1e-15 < step - 1.0 < 1e-15:
             break
     return math.exp(log_front) * h

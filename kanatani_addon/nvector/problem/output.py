@@ -36,65 +36,41 @@ def _plain_finite(x):
     """True when x holds plain Python values only (dicts, lists, str, int, bool, None, float), raising
     _NonFinite for a NaN or infinity among them; False at the first value that needs converting (numpy,
     tuples), which _finalize then handles. The same checks as _finalize (lists of plain numbers through their
-    sums), walked with a stack of containers instead of a call per container: the result of a live solve is
-    all plain, and the sidebar re-solves on every mouse move."""
+    sums), walked with a stack instead of a call per container: the result of a live solve is all plain."""
     stack = [x]
     pop = stack.pop
-    push = stack.append
     extend = stack.extend
     while stack:
         v = pop()
         t = type(v)
-        if t is dict:
-            # the scalars of a dict inline, only its containers on the stack
-            for w in v.values():
-                tw = type(w)
-                if tw is float:
-                    if w - w != 0.0:
-                        raise _NonFinite
-                elif tw is dict or tw is list:
-                    push(w)
-                elif tw not in _SCALARS:
-                    return False
-            continue
-        if t is not list:
-            if t is float:
-                if v - v != 0.0:
-                    raise _NonFinite
-            elif t not in _SCALARS:
-                return False
-            continue
-        t0 = type(v[0]) if v else None
-        try:
+        if t is float:
+            if v - v != 0.0:
+                raise _NonFinite
+        elif t is dict:
+            extend(v.values())
+        elif t is list:
+            t0 = type(v[0]) if v else None
             if t0 is float or t0 is bool or t0 is int:
                 # A list of plain numbers (the per-line columns of line_tests: floats, bools) through its
                 # sum: plain floats, ints and bools only give a plain float or int; a None or a string among
                 # them raises TypeError (then walked), numpy scalars give a numpy sum.
-                total = sum(v)
-            elif t0 is list and set(map(type, v)) == _LIST_ONLY:
-                # Rows (a matrix): the sum of the rows' sums tests every row at once (a row that is not all
-                # plain numbers raises TypeError, then the rows are walked one by one).
-                total = sum(map(sum, v))
-            else:
-                # (a column of lines that were not tested is all None: nothing to walk)
-                if t0 is not _NONE or v.count(None) != len(v):
+                try:
+                    total = sum(v)
+                except TypeError:
                     extend(v)
-                continue
-        except TypeError:
-            extend(v)
-            continue
-        tt = type(total)
-        if tt is float:
-            if total - total != 0.0:
-                raise _NonFinite
-        elif tt is not int:
+                    continue
+                tt = type(total)
+                if tt is float:
+                    if total - total != 0.0:
+                        raise _NonFinite
+                elif tt is not int:
+                    return False
+            elif t0 is not type(None) or v.count(None) != len(v):
+                # (a column of lines that were not tested is all None: nothing to walk)
+                extend(v)
+        elif not (v is None or t is str or t is int or t is bool):
             return False
     return True
-
-
-_SCALARS = frozenset((str, int, bool, type(None)))
-_NONE = type(None)
-_LIST_ONLY = {list}
 
 
 def _finalize(x):
