@@ -887,14 +887,16 @@ def flagged_lines(entry):
     return dict(sorted(out.items()))
 
 
-def _chi2_sf(x, k):
-    """P(chi2(k) > x) through the regularised incomplete gamma function (series / continued fraction)."""
-    a, x = 0.5 * k, 0.5 * max(x, 0.0)
-    if x == 0.0:
-        return 1.0
-    log_front = a * math.log(x) - x - math.lgamma(a)
-    if x < a + 1.0:
-        term = total = 1.0 / a
+def _gamma_series(a, x):
+    """sum_(k >= 0) x^k / (a (a + 1) ... (a + k)), the series of the lower incomplete gamma function (x > 0,
+    a > 0), to the first term below 1e-16 of the sum (at most 1000 terms).
+
+    Term by term in Python for a few dozen terms; for large a (the residual of a set of hundreds of lines
+    needs hundreds of terms) as running products and sums over all terms at once: np.cumprod and np.cumsum
+    accumulate strictly in order, so every term and partial sum is the one the loop would give, bit for bit
+    (a + k is exact for the half-integers a here)."""
+    term = total = 1.0 / a
+    if a < 50.0:
         ap = a
         # (every term is positive: no abs needed in the stopping test)
         for _ in range(1000):
@@ -903,7 +905,24 @@ def _chi2_sf(x, k):
             total += term
             if term < total * 1e-16:
                 break
-        return max(0.0, 1.0 - total * math.exp(log_front))
+        return total
+    ratios = np.empty(1001)
+    ratios[0] = term
+    ratios[1:] = x / (a + np.arange(1.0, 1001.0))
+    terms = np.cumprod(ratios)
+    totals = np.cumsum(terms)
+    stop = np.flatnonzero(terms[1:] < totals[1:] * 1e-16)
+    return float(totals[stop[0] + 1] if stop.size else totals[-1])
+
+
+def _chi2_sf(x, k):
+    """P(chi2(k) > x) through the regularised incomplete gamma function (series / continued fraction)."""
+    a, x = 0.5 * k, 0.5 * max(x, 0.0)
+    if x == 0.0:
+        return 1.0
+    log_front = a * math.log(x) - x - math.lgamma(a)
+    if x < a + 1.0:
+        return max(0.0, 1.0 - _gamma_series(a, x) * math.exp(log_front))
     tiny = 1e-300
     b = x + 1.0 - a
     c = 1.0 / tiny
