@@ -56,6 +56,7 @@ the solve, tested against the vanishing point and reported. The pose origin stay
 first marked lines of the first two sets, excluded or not, so that excluding a line does not move it.
 """
 
+import itertools
 import math
 
 import numpy as np
@@ -736,7 +737,7 @@ def _p_values(per_set):
         if chi2_1:
             # The same math.erfc as chi2_1_sf (np.sqrt and math.sqrt both round correctly), mapped over a
             # list at C level instead of one call chain per line.
-            p = np.array(list(map(math.erfc, np.sqrt(np.maximum(t2, 0.0) / 2.0).tolist())))
+            p = list(map(math.erfc, np.sqrt(np.maximum(t2, 0.0) / 2.0).tolist()))
         else:
             p = t_two_sided_p_array(t2, dof)
         start = 0
@@ -771,6 +772,16 @@ def _columns(name, included, parts, warnings):
                 tested[i], chi2[i], sigma[i], p[i], flagged[i] = True, t, math.sqrt(t), q, q < LEVEL
         flagged_idx = [i for i in range(N) if flagged[i]]
         return _column_dict(excluded, tested, sigma, chi2, p, flagged, name, flagged_idx, warnings)
+    if K == N and len(parts) == 1 and type(parts[0][1]) is np.ndarray:
+        idx, t2, pv = parts[0]
+        if bool(np.all(idx[1:] > idx[:-1])):
+            # Every line tested, in order (the usual case): the columns straight from the test's values,
+            # the same floats as through the scatter below, without building them twice.
+            p = pv if type(pv) is list else pv.tolist()
+            flagged = list(map(LEVEL.__gt__, p))
+            flagged_idx = list(itertools.compress(range(N), flagged))
+            chi2, sigma = t2.tolist(), np.sqrt(t2).tolist()
+            return _column_dict(excluded, [True] * N, sigma, chi2, p, flagged, name, flagged_idx, warnings)
     idx = np.concatenate([np.asarray(i, dtype=int) for i, _, _ in parts])
     stat, pf = np.zeros(N), np.ones(N)
     stat[idx] = np.concatenate([np.asarray(t, dtype=float) for _, t, _ in parts])
