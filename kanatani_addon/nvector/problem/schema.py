@@ -359,7 +359,8 @@ def _endpoint_array(lines, N):
     checks are passes over the types at C level (no per-value Python calls); the coordinates are then read
     from one flat list, which numpy converts faster than the nested rows (np.fromiter for floats only,
     np.array otherwise: the values are those of np.array(lines), so the result is bit for bit that of the
-    per-row array; measured 11.2M instructions against 15.5M for a set of 3000 lines).
+    per-row array; measured 10.0M instructions for a set of 3000 lines, against 15.5M before and 9.4M for
+    np.array(lines) alone).
     """
     row_types = set(map(type, lines))
     if not row_types <= _SEQ_TYPES:
