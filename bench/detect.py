@@ -273,8 +273,11 @@ def _med(v):
 
 def summary(res):
     out = {}
-    for part in ("york", "york_val"):
-        york = res.get(part) or []
+    # York Urban's training set is the 51 photos in ../shared, which the issue calls York's "train half" (the
+    # dataset's other half is held out); here it is split again into a tuning half and a validation half
+    pooled = (res.get("york") or []) + (res.get("york_val") or []) if res.get("york_val") else []
+    for part in ("york", "york_val", "york_all"):
+        york = pooled if part == "york_all" else res.get(part) or []
         if not york:
             continue
         for key in ("ours", "lsd", "labelled", "two_line"):
@@ -304,7 +307,12 @@ def targets(res):
     """Rows (target, measured, verdict, note) of issue 12's targets for RESULTS.md's table."""
     sm = summary(res)
     rows = []
-    for part, label in (("york", "York train half"), ("york_val", "York second half (validation)")):
+    parts = (
+        ("york_all", "York Urban training set, all photos in ../shared"),
+        ("york", "its first half (tuned on)"),
+        ("york_val", "its second half (validation)"),
+    )
+    for part, label in parts:
         y = sm.get(f"{part}_ours")
         if not y:
             continue
@@ -366,6 +374,7 @@ def markdown(res, picture=None):
         "hand-marked problem's).\n"
     )
     titles = {
+        "york_all": "### York Urban training set, all photos (both halves below)\n",
         "york": "### York Urban, training half (first half of the sorted photo list)\n",
         "york_val": "### York Urban, second half (validation: reported, not tuned on)\n",
     }
@@ -389,6 +398,8 @@ def markdown(res, picture=None):
                 f"| {v['p80_abs_df']:.1f} |"
             )
         L.append("")
+        if part == "york_all":
+            continue  # the photos are listed under the two halves
         L.append("Per photo (Δf px; ours detected / LSD / labelled / two-line; sets found):\n")
         L.append("| photo | ours | LSD | labelled | two-line | sets | time s (segments + sets + solve) |")
         L.append("|---|---|---|---|---|---|---|")
