@@ -53,11 +53,20 @@ Method (f unknown unless given; the principal point is given or the image centre
    average within 30 degrees of the image vertical (a facade: sets x and z), otherwise the sets are X (the
    more horizontal) and Y (a floor or a board). Lines are drawn left to right in x and y, bottom to top in
    z. The solver's sign rules (docs/problem-schema.md) then fix the axis signs.
-6b. The lens (beyond the paper, ``estimate_lens``, f unknown): barrel distortion bows long lines, and the
-   straight line fitted to a bowed edge lies towards its bulge, which moves every vanishing point outwards
-   (f comes out too large; York Urban's photos show it). One radial coefficient lam of the undistortion
-   u = c + d (1 + lam |d|^2) (c the principal point, d = u_photo - c) is fitted to the straightness of the
-   sets' long segments (plumb-line calibration, :func:`estimate_radial_distortion`), kept when significant.
+6b. The lens (beyond the paper, ``estimate_lens``, f unknown): barrel distortion moves points outwards by
+   an amount that grows with the cube of their radius, which bows long edges and moves every vanishing
+   point outwards (f comes out too large; York Urban's photos show it). One radial coefficient lam of the
+   undistortion u = c + d (1 + lam |d|^2) (c the principal point, d = u_photo - c) is fitted to the
+   concurrency of the sets (``lens_method`` "sets", lens_from_sets.py): after undistortion the lines of
+   a set must meet at one point, and a lens turns lines far from the centre more than near ones. Each
+   line counts with all the edge points of its collinear segments. The fit's standard error is the
+   cluster-robust one (the lines are the independent units), and a weak Gaussian prior on k1 = -lam f^2
+   (standard deviation 0.1, ordinary photo lenses; f from the clustering) shrinks it towards 0. The lens
+   is none when the fit does not determine its sign (|lam| below ``lens_min_z`` standard errors: on a
+   lens-free photo a lens fitted to noise would only cost a second pass and bend f), or when it moves no
+   image point by ``lens_negligible_px``. ``lens_method`` "plumb" is the straightness of the sets' long
+   segments instead (plumb-line calibration, :func:`estimate_radial_distortion`, kept when significant):
+   on short or central edges the sagitta is a small fraction of a pixel and it often finds no lens.
    The solves of step 7 then run on undistorted points, and the returned problem keeps the photo's points
    with "lens_distortion": {"k1": -lam f^2} (the same model to first order, docs/problem-schema.md).
 6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
@@ -67,6 +76,9 @@ Method (f unknown unless given; the principal point is given or the image centre
    the first pass's frame competes); the lines keep their photo points for the returned problem. When the
    second pass fails (no two sets, or its photo problem, with the first-order k1, does not solve), the
    first pass stands.
+   With ``lens_refit`` (and ``lens_method`` "sets"), the lens is fitted again to the second pass's sets
+   (clustered on nearly straight segments, they hold fewer misassigned lines), and the second pass's
+   lines are undistorted with it for step 7.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
@@ -131,7 +143,11 @@ DEFAULTS = {
     "local_refine": 10,  # the best samples refined, the best refined frame wins (step 4)
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
-    "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
+    "estimate_lens": True,  # one radial distortion coefficient from the line sets (step 6b)
+    "lens_method": "sets",  # "sets": the sets' lines meet at one point (step 6b); "plumb": straightness
+    "lens_negligible_px": 0.05,  # a lens that moves no image point by this much is none (step 6b)
+    "lens_refit": True,  # the lens fitted again to the sets of step 6c
+    "lens_min_z": 2.0,  # a lens is kept only when |lam| >= lens_min_z standard errors (None: always)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
     "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
     "fallback_frames": 2,  # refined candidates tried after the best when its sets do not solve (step 8)
@@ -718,6 +734,20 @@ class _Work:
         for k in w.sets:
             photo = w._lines_of(w.members_of[k], k, photo=True)
             w.sets[k] = [(P, e, Pp, ep) for (P, e), (Pp, ep) in zip(w.sets[k], photo, strict=True)]
+        if self.opt["lens_refit"] and self.opt["lens_method"] == "sets":
+            lam = w._lens_of_sets(self.pts_photo)
+            if lam != 0.0:
+                w.lam = lam
+                for k in w.sets:
+                    w.sets[k] = [
+                        (
+                            _undistort(Pp, self.pp, lam),
+                            _undistort(ep.reshape(2, 2), self.pp, lam).ravel(),
+                            Pp,
+                            ep,
+                        )
+                        for _, _, Pp, ep in w.sets[k]
+                    ]
         return w
 
     def cluster(self, count=None, extra=None):
@@ -858,14 +888,17 @@ class _Work:
         return out
 
     def estimate_lens(self):
-        """Step 6b (beyond the paper). Barrel distortion bows long lines, and a straight line fitted to a
-        bowed edge lies towards its bulge, which moves every vanishing point outwards (f too large). With
-        estimate_lens, one radial coefficient is fitted to the lines' straightness (plumb-line
-        calibration); the solves inside run on the undistorted points (pinhole, fast), and the problem
-        keeps the photo's points with the equivalent "lens_distortion" k1 (docs/problem-schema.md). Each
-        line becomes (undistorted points, undistorted endpoints, photo points, photo endpoints)."""
+        """Step 6b (beyond the paper). Barrel distortion bows long lines and turns lines far from the
+        centre, which moves every vanishing point outwards (f too large). With estimate_lens, one radial
+        coefficient is fitted to the sets' concurrency (lens_method "sets", _lens_of_sets) or to the
+        lines' straightness ("plumb"); the solves inside run on the undistorted points (pinhole, fast),
+        and the problem keeps the photo's points with the equivalent "lens_distortion" k1
+        (docs/problem-schema.md). Each line becomes (undistorted points, undistorted endpoints, photo
+        points, photo endpoints)."""
         pp, lam = self.pp, 0.0
-        if self.opt["estimate_lens"] and self.focal_px is None:
+        if self.opt["estimate_lens"] and self.focal_px is None and self.opt["lens_method"] == "sets":
+            lam = self._lens_of_sets(self.pts_all)
+        elif self.opt["estimate_lens"] and self.focal_px is None:
             # the long segments of the sets, with all their edge points (a merged line may join pieces of
             # edges that are straight only together)
             plumb = [
@@ -886,6 +919,27 @@ class _Work:
                 self.sets[k] = [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(self.sets[k])]
             else:
                 self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
+
+    def _lens_of_sets(self, pts):
+        """Step 6b's lam of the sets' lines meeting at one point (lens_from_sets.py: the posterior mode
+        under its prior), each line with all the edge points of its collinear segments (pts: the
+        per-segment points, photo coordinates). 0 when the fit is within lens_min_z standard errors of no
+        lens, or when the undistortion moves no point of the image by lens_negligible_px."""
+        from .lens_from_sets import estimate_lens_from_sets
+
+        set_lines = [
+            [np.concatenate([pts[self.usable[i]] for i in g]) for g in self.members_of[k]]
+            for k in self.members_of
+        ]
+        est = estimate_lens_from_sets(set_lines, self.pp, self.s, self.phi * self.s)
+        lam = est.lam
+        z = self.opt["lens_min_z"]
+        if z is not None and not abs(est.lam_fit) >= float(z) * est.se:
+            return 0.0
+        corners = np.array([[0.0, 0.0], [self.W, 0.0], [0.0, self.H], [self.W, self.H]]) - self.pp
+        if abs(lam) * float(np.max(np.sum(corners**2, axis=1))) ** 1.5 < self.opt["lens_negligible_px"]:
+            lam = 0.0
+        return lam
 
     def build(self, sets, photo=False):
         """The problem of the given sets: undistorted points (photo False, for the solves inside) or the
