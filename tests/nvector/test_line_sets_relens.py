@@ -105,8 +105,8 @@ def test_york_photo_where_the_lens_pass_removes_a_bias():
     plumb-line lens (lens_method "plumb"): the first pass, clustered on the bowed edges, is off by more
     than 100 px (a wrong frame); clustering again on the undistorted segments brings f within 20 px of
     the truth (674.9 px). On P1020872 the plumb-line detection (chains and the evidence test) is within
-    15 px. (With the default concurrency lens, P1020872 is 47 px off: one set's lines meet only through
-    a lens of k1 = -0.12, which the fit trusts; see bench/DETECT.md.)"""
+    15 px. (With the default concurrency lens of step 6b, P1020872 is 47 px off: the lines of one set
+    meet only through a lens of k1 of about -0.12, and the fit trusts them.)"""
     from PIL import Image
 
     from kanatani_addon.nvector import detect_line_sets
