@@ -78,7 +78,8 @@ Method (f unknown unless given; the principal point is given or the image centre
    first pass stands.
    With ``lens_refit`` (and ``lens_method`` "sets"), the lens is fitted again to the second pass's sets
    (clustered on nearly straight segments, they hold fewer misassigned lines), and the second pass's
-   lines are undistorted with it for step 7.
+   lines are undistorted with it for step 7. Off by default: on York Urban (51 photos, seeds 0-3) it
+   helps without the gate of step 6b (mean median 13.5 -> 12.6 px) but not with it (12.5 -> 13.3 px).
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
@@ -146,7 +147,7 @@ DEFAULTS = {
     "estimate_lens": True,  # one radial distortion coefficient from the line sets (step 6b)
     "lens_method": "sets",  # "sets": the sets' lines meet at one point (step 6b); "plumb": straightness
     "lens_negligible_px": 0.05,  # a lens that moves no image point by this much is none (step 6b)
-    "lens_refit": True,  # the lens fitted again to the sets of step 6c
+    "lens_refit": False,  # the lens fitted again to the sets of step 6c (better with lens_min_z None)
     "lens_min_z": 2.0,  # a lens is kept only when |lam| >= lens_min_z standard errors (None: always)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
     "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame

@@ -64,21 +64,48 @@ def test_relens_undistorts_the_working_points_and_keeps_the_photos():
             assert e_work.shape == e_photo.shape == (4,)
 
 
+def test_relens_refit_undistorts_with_the_second_lens():
+    """lens_refit: the lens is fitted again to the second pass's sets (from the photo's points), and the
+    sets' working points are the photo's points undistorted with it."""
+    from kanatani_addon.nvector.lens_from_sets import estimate_lens_from_sets
+
+    segs, labels, f, pp, size = _distorted_scene(7, 0.06 / 640.0**2)
+    w = LS._Work(segs, size, pp, None, LS._options({"lens_refit": True}))
+    w.cluster()
+    w.make_sets()
+    w.estimate_lens()
+    w2 = w.relens()
+    lines = [
+        [np.concatenate([w.pts_photo[w.usable[i]] for i in g]) for g in w2.members_of[k]]
+        for k in w2.members_of
+    ]
+    assert w2.lam == estimate_lens_from_sets(lines, pp, w.s, w2.phi * w.s).lam != w.lam
+    for set_lines in w2.sets.values():
+        for P_work, e_work, P_photo, e_photo in set_lines:
+            np.testing.assert_allclose(P_work, LS._undistort(P_photo, pp, w2.lam), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(
+                e_work, LS._undistort(e_photo.reshape(2, 2), pp, w2.lam).ravel(), atol=1e-9
+            )
+
+
 def test_relens_recovers_the_camera_from_distorted_segments():
     """Exact segments seen through a lens: the returned problem carries the lens, its sets are pure, and
-    the working (undistorted) problem of the second pass gives f to the plumb-line fit's accuracy."""
+    the working (undistorted) problem of the second pass gives f within 2e-4 (seed 8: the first pass's
+    sets, clustered on bowed edges, give a lens 1.3% off), and exactly (1e-9) with lens_refit, whose lens
+    comes from the second pass's sets."""
     lam = 0.06 / 640.0**2
     for seed in (7, 8):
         segs, labels, f, pp, size = _distorted_scene(seed, lam)
         prob = LS.line_sets_from_segments(segs, size, pp)
         assert prob["lens_distortion"]["k1"] < 0  # barrel
         _assert_pure(prob["detection"], labels, 8)
-        w = LS._Work(segs, size, pp, None, LS._options({}))
-        w.cluster()
-        w.make_sets()
-        w.estimate_lens()
-        _, res, _, _, _ = w.relens().choose()  # the solves of the second pass, after the chi-square test
-        assert res["focal_px"] == pytest.approx(f, rel=1e-6)
+        for refit, tol in ((False, 2e-4), (True, 1e-9)):
+            w = LS._Work(segs, size, pp, None, LS._options({"lens_refit": refit}))
+            w.cluster()
+            w.make_sets()
+            w.estimate_lens()
+            _, res, _, _, _ = w.relens().choose()  # the solves of the second pass, after the chi-square test
+            assert res["focal_px"] == pytest.approx(f, rel=tol)
 
 
 def test_relens_off_is_the_first_pass():
