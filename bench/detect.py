@@ -168,6 +168,37 @@ def city_run(quick=False, log=print):
     return rows
 
 
+def big_run(quick=False, log=print):
+    """The 12 MP speed check: detect_line_sets on a 4000 x 3000 city render against one np.sort of its
+    pixels, CPU time of this process (the fairer measure on a shared machine), best of two rounds each."""
+    from segments_bench import twelve_megapixel_image
+
+    if quick:
+        return None
+    big = twelve_megapixel_image()
+    sorts, dets, prob = [], [], None
+    for _ in range(2):
+        c0 = time.process_time()
+        np.sort(big, axis=None)
+        sorts.append(time.process_time() - c0)
+        c0 = time.process_time()
+        try:
+            prob = detect_line_sets(big)
+        except CalibrationError as err:
+            log(f"12 MP: {err}")
+            return {"error": str(err)}
+        dets.append(time.process_time() - c0)
+    rec = {
+        "size": [int(big.shape[1]), int(big.shape[0])],
+        "sort_cpu_s": min(sorts),
+        "detect_cpu_s": min(dets),
+        "time_s": prob["detection"]["time_s"],
+        "sets": prob["detection"]["sets"],
+    }
+    log(f"12 MP: detection {rec['detect_cpu_s']:.2f} s CPU, np.sort {rec['sort_cpu_s']:.2f} s")
+    return rec
+
+
 def samples_run(log=print):
     with open(os.path.join(SAMPLES, "index.json")) as fh:
         index = json.load(fh)["samples"]
@@ -263,6 +294,7 @@ def run(quick=False, log=print):
         "york_val": york_run(quick, log, second=True),
         "city": city_run(quick, log),
         "samples": samples_run(log),
+        "big": big_run(quick, log),
     }
 
 
@@ -336,7 +368,19 @@ def targets(res):
                 "Detect Lines, 640x480 photo: <= 0.3 s",
                 f"CPU time median {t['cpu']:.3f} s (wall {t['total']:.3f} s)",
                 "met" if t["cpu"] <= 0.3 else "NOT met",
-                "York photos, bpy's numpy; the 12 MP check is bench/segments_bench.py",
+                "York photos, bpy's numpy",
+            )
+        )
+    b = res.get("big")
+    if b and "detect_cpu_s" in b:
+        ratio = b["detect_cpu_s"] / b["sort_cpu_s"]
+        rows.append(
+            (
+                "Detect Lines, 12 MP photo: <= 8x one np.sort of its pixels",
+                f"{b['detect_cpu_s']:.2f} s CPU, {ratio:.2f}x np.sort ({b['sort_cpu_s']:.2f} s)",
+                "met" if ratio <= 8.0 else "NOT met",
+                f"a {b['size'][0]} x {b['size'][1]} city render, the whole detect_line_sets (segments at a "
+                "reduced scale, refined at full resolution; sets; solve)",
             )
         )
     c = sm.get("city")
@@ -424,6 +468,16 @@ def markdown(res, picture=None):
             f"Speed per 640 x 480 York photo (median, this machine, shared with other jobs): segments "
             f"{t['segments']:.3f} s, line sets {t['sets']:.3f} s, solve and outlier test {t['solve']:.3f} s, "
             f"total {t['total']:.3f} s; CPU time of the detection {t['cpu']:.3f} s (median).\n"
+        )
+    b = res.get("big")
+    if b and "detect_cpu_s" in b:
+        t = b["time_s"]
+        L.append(
+            f"12 MP ({b['size'][0]} x {b['size'][1]} city render): detect_line_sets "
+            f"{b['detect_cpu_s']:.2f} s CPU (segments {t['segments']:.2f} s, sets {t['sets']:.2f} s, "
+            f"solve {t['solve']:.2f} s wall), "
+            f"{b['detect_cpu_s'] / b['sort_cpu_s']:.2f}x one np.sort of its pixels ({b['sort_cpu_s']:.2f} s "
+            f"CPU) in the same process.\n"
         )
     if "city" in s:
         c = s["city"]

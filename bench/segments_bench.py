@@ -220,6 +220,22 @@ def _since(start):
     return wall - start[0], cpu - start[1]
 
 
+def twelve_megapixel_image():
+    """A 4000 x 3000 city render (float32 grey), cached in /tmp: a 2000 x 1500 render upsampled 2x (pixel
+    replication, then a blur) with fresh noise."""
+    import city_scenes
+
+    cache = "/tmp/segments_bench_12mp.npy"
+    if os.path.exists(cache):
+        return np.load(cache)
+    sc = city_scenes.render_city(6, image_size=(2000, 1500), supersample=2, blur_px=1.0)
+    big = np.repeat(np.repeat(sc.clean, 2, axis=0), 2, axis=1)
+    big = city_scenes._gaussian_blur(big, 1.0)
+    big = np.clip(big + np.random.default_rng(1).normal(0, 0.008, big.shape), 0, 1).astype(np.float32)
+    np.save(cache, big)
+    return big
+
+
 def speed():
     """Time per 640 x 480 city render and for a 12 MP image, against one np.sort of its pixels.
 
@@ -242,16 +258,7 @@ def speed():
         f"{1000 * np.median(t[:, 0]):.0f} ms; CPU best {1000 * t[:, 1].min():.0f} ms median "
         f"{1000 * np.median(t[:, 1]):.0f} ms"
     )
-    cache = "/tmp/segments_bench_12mp.npy"
-    if os.path.exists(cache):
-        big = np.load(cache)
-    else:
-        sc = city_scenes.render_city(6, image_size=(2000, 1500), supersample=2, blur_px=1.0)
-        # 2x upsampling (pixel replication, then a blur) to 4000 x 3000 with fresh noise.
-        big = np.repeat(np.repeat(sc.clean, 2, axis=0), 2, axis=1)
-        big = city_scenes._gaussian_blur(big, 1.0)
-        big = np.clip(big + np.random.default_rng(1).normal(0, 0.008, big.shape), 0, 1).astype(np.float32)
-        np.save(cache, big)
+    big = twelve_megapixel_image()
     sorts, dets = [], []
     for _ in range(2):
         start = _clock()
