@@ -89,6 +89,7 @@ their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for di
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 
@@ -483,12 +484,15 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     c = ends.mean(axis=1)
     # distance of segment j's two endpoints from segment i's line: (n, n, 2)
     rel = ends[None, :, :, :] - c[:, None, None, :]
-    dist = np.abs(np.einsum("ijkc,ic->ijk", rel, nu)).max(axis=2)
+    # (the larger of the two endpoints' distances elementwise: numpy's reductions over an axis of two are
+    # several times slower than one np.maximum, for the same values)
+    off = np.abs(np.einsum("ijkc,ic->ijk", rel, nu))
+    dist = np.maximum(off[:, :, 0], off[:, :, 1])
     cos = np.abs(t @ t.T)
     # Fragments of one broken edge follow each other along it; two distinct lines that converge towards
     # their vanishing point can be as close, but they run side by side (their extents overlap).
     s = np.einsum("jkc,ic->ijk", ends, t)  # (n, n, 2): positions of j's endpoints along i's direction
-    lo, hi = s.min(axis=2), s.max(axis=2)
+    lo, hi = np.minimum(s[:, :, 0], s[:, :, 1]), np.maximum(s[:, :, 0], s[:, :, 1])
     overlap = np.minimum(hi, hi.diagonal()[:, None]) - np.maximum(lo, lo.diagonal()[:, None])
     close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
     close &= overlap < 2.0
@@ -505,7 +509,21 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
         if ri != rj:
             parent[max(ri, rj)] = min(ri, rj)
     roots = np.array([find(i) for i in range(n)])
-    return [np.nonzero(roots == r)[0] for r in np.unique(roots)]
+    # the groups in the order of their roots, members ascending (a stable sort; one split, not a scan of
+    # all roots per group)
+    order = np.argsort(roots, kind="stable")
+    _, counts = np.unique(roots[order], return_counts=True)
+    return np.split(order, np.cumsum(counts)[:-1])
+
+
+@functools.lru_cache(maxsize=4096)
+def _spread_indices(n, k):
+    """The k of n indices (0..n-1) evenly spread, ends included, rounded (fewer where two round alike): the
+    points a line keeps (step 5). They depend on n and k only, and the lines are many; the returned array
+    is shared, so it is read-only."""
+    idx = np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))
+    idx.flags.writeable = False
+    return idx
 
 
 def _verticality(dirs, length):
@@ -852,7 +870,7 @@ class _Work:
         for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
             P = P[np.argsort((P - c) @ u, kind="stable")]
             if len(P) > k:
-                P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
+                P = P[_spread_indices(len(P), k)]
             sproj = (E[g].reshape(-1, 2) - c) @ u
             out.append((P, np.concatenate((c + sproj.min() * u, c + sproj.max() * u))))
         return out
