@@ -255,8 +255,9 @@ def chain_segments(
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     pi_ = np.einsum("pek,pk->pe", E[i], u)
     pj_ = np.einsum("pek,pk->pe", E[j], u)
-    a_i, b_i = pi_.min(axis=1), pi_.max(axis=1)
-    a_j, b_j = pj_.min(axis=1), pj_.max(axis=1)
+    # (of two values elementwise: numpy's reductions over an axis of two cost several times more)
+    a_i, b_i = np.minimum(pi_[:, 0], pi_[:, 1]), np.maximum(pi_[:, 0], pi_[:, 1])
+    a_j, b_j = np.minimum(pj_[:, 0], pj_[:, 1]), np.maximum(pj_[:, 0], pj_[:, 1])
     gap = np.maximum(a_j - b_i, a_i - b_j)
     longest_gap = free_gap + float(max_gap_fraction) * np.minimum(L[i], L[j])
     ok = (gap >= -float(max_overlap_px)) & (gap <= longest_gap)
@@ -281,10 +282,9 @@ def chain_segments(
         fb[:, None] * s2[j],
     )
     side_j = np.where(flips, 1.0, -1.0)
-    off = np.maximum(
-        _class_offsets(E[i], c, v, delta, -np.ones(len(i))).max(axis=1),
-        _class_offsets(E[j], c, v, delta, side_j).max(axis=1),
-    )
+    off_i = _class_offsets(E[i], c, v, delta, -np.ones(len(i)))
+    off_j = _class_offsets(E[j], c, v, delta, side_j)
+    off = np.maximum(np.maximum(off_i[:, 0], off_i[:, 1]), np.maximum(off_j[:, 0], off_j[:, 1]))
     ok = (off <= float(offset_px)) & (np.abs(delta) <= float(max_bias_px) * k_scale)
     i, j, gap, c, v = i[ok], j[ok], gap[ok], c[ok], v[ok]
     a_i, b_i, a_j, b_j = a_i[ok], b_i[ok], a_j[ok], b_j[ok]
@@ -432,14 +432,19 @@ def _assemble(segments, E, pts, chains):
     pol = np.zeros(M, dtype=np.int8)
     nfa = np.zeros(M)
     points = []
+    # the single pieces all at once (most chains are one piece)
+    one = np.array([len(mem) == 1 for mem in chains], dtype=bool)
+    q1 = np.flatnonzero(one)
+    s1 = np.array([chains[q][0] for q in q1], dtype=np.int64)
+    ends[q1] = E[s1]
+    if len(lines_in):
+        lines[q1] = lines_in[s1]
+    if len(rms_in):
+        rms[q1] = rms_in[s1]
+    pol[q1], nfa[q1] = pol_in[s1], nfa_in[s1]
     for q, mem in enumerate(chains):
         if len(mem) == 1:
-            s = mem[0]
-            ends[q], points_q = E[s], pts[s]
-            lines[q] = lines_in[s] if len(lines_in) else 0.0
-            rms[q] = rms_in[s] if len(rms_in) else 0.0
-            pol[q], nfa[q] = pol_in[s], nfa_in[s]
-            points.append(points_q)
+            points.append(pts[mem[0]])
             continue
         bright = lines_in[mem, :2] * np.where(pol_in[mem] == 0, 1, pol_in[mem])[:, None]
         in_b = bright @ bright[0] < 0  # the pieces of the other polarity (cloud B)
