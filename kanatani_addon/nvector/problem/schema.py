@@ -440,21 +440,26 @@ def _edge_point_array_set(name, lines, s):
     Q = np.concatenate(pts)
     if Q.dtype.kind != "f" or not np.all(np.isfinite(Q)) or np.any(np.abs(Q) > _FAR * s.size):
         return None
-    if any(e is not None and not np.all(np.isfinite(e)) for e in ends):
+    # the given endpoints in one array (a set of a detected problem has dozens of lines: one check, not
+    # one per line); below, sums and extremes of two values are written out elementwise, the same values
+    # as numpy's reductions over an axis of two, which cost several times more
+    given = [i for i, e in enumerate(ends) if e is not None]
+    E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
+    if not np.all(np.isfinite(E)):
         return None
     starts, cen, q, sxx, syy, sxy = centred_scatter(Q, counts)
     # the major axis of each 2 x 2 scatter matrix (lines.fit_line takes it from eigh), pointing from the
     # first towards the last point as fit_line does
     ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    t = np.c_[np.cos(ang), np.sin(ang)]
-    last = np.array([P[-1] - P[0] for P in pts])
-    t[np.sum(last * t, axis=1) < 0] *= -1.0
+    t = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    last = Q[starts + counts - 1] - Q[starts]
+    t[last[:, 0] * t[:, 0] + last[:, 1] * t[:, 1] < 0] *= -1.0
     tq = np.repeat(t, counts, axis=0)
-    along = np.sum(q * tq, axis=1)
+    along = q[:, 0] * tq[:, 0] + q[:, 1] * tq[:, 1]
     perp = q[:, 1] * tq[:, 0] - q[:, 0] * tq[:, 1]
     smin = np.minimum.reduceat(along, starts)
     smax = np.maximum.reduceat(along, starts)
-    scale = np.maximum(1.0, np.maximum.reduceat(np.abs(Q).max(axis=1), starts))
+    scale = np.maximum(1.0, np.maximum.reduceat(np.maximum(np.abs(Q[:, 0]), np.abs(Q[:, 1])), starts))
     if not np.all(smax - smin > 1e-9 * scale):
         return None
     s2 = np.add.reduceat(along * along, starts)
@@ -462,14 +467,22 @@ def _edge_point_array_set(name, lines, s):
         eps = np.maximum(np.sqrt(2.0 * np.add.reduceat(perp * perp, starts) / (counts - 2)), 1e-9)
     else:
         eps = np.full(len(pts), float(s.noise))
-    fe = np.c_[cen + smin[:, None] * t, cen + smax[:, None] * t]
+    fe = np.concatenate([cen + smin[:, None] * t, cen + smax[:, None] * t], axis=1)
     direction = t.copy()
-    for i, e in enumerate(ends):
-        if e is not None and np.dot(e[2:] - e[:2], direction[i]) < 0:
-            direction[i] = -direction[i]
+    if given:
+        # the direction the way the given endpoints are drawn; np.dot (whose rounding may differ from
+        # the products written out) decides the few signs within rounding of zero
+        g = np.array(given)
+        dE = E[:, 2:] - E[:, :2]
+        tg = direction[g]
+        dot = dE[:, 0] * tg[:, 0] + dE[:, 1] * tg[:, 1]
+        against = dot < 0
+        for k in np.flatnonzero(np.abs(dot) <= 1e-12 * (np.abs(dE[:, 0]) + np.abs(dE[:, 1]))):
+            against[k] = np.dot(dE[k], tg[k]) < 0
+        direction[g[against]] *= -1.0
     # the fitted endpoints drawn the way the direction points
-    flip = np.sum((fe[:, 2:] - fe[:, :2]) * direction, axis=1) < 0
-    fe[flip] = np.c_[fe[flip, 2:], fe[flip, :2]]
+    flip = (fe[:, 2] - fe[:, 0]) * direction[:, 0] + (fe[:, 3] - fe[:, 1]) * direction[:, 1] < 0
+    fe[flip] = np.concatenate([fe[flip, 2:], fe[flip, :2]], axis=1)
     return _LineSet(name, cen, direction, counts.astype(float), s2, eps, fe, np.ones(len(pts), dtype=bool))
 
 
