@@ -396,13 +396,20 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
 
 def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
     """Lower median of values per group (count groups); 0 for empty groups."""
-    order = np.lexsort((values, group))
+    # The values sorted by (group, value), as np.lexsort((values, group)) orders them, in two passes that
+    # cost less: any sort of the values (equal values are interchangeable here: only the median's value is
+    # read), then a stable sort by group, a radix sort when the group numbers fit 16 bits.
+    by_value = np.argsort(values)
+    g = group[by_value]
+    if count <= np.iinfo(np.int16).max:
+        g = g.astype(np.int16)
+    ordered = values[by_value][np.argsort(g, kind="stable")]
     sizes = np.bincount(group, minlength=count)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     mid = starts + np.maximum(sizes - 1, 0) // 2
     out = np.zeros(count)
     ne = sizes > 0
-    out[ne] = values[order][mid[ne]]
+    out[ne] = ordered[mid[ne]]
     return out
 
 
