@@ -810,9 +810,17 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     na, nb = -ldy, ldx
     polarity = np.where(na * nx + nb * ny >= 0, 1, -1).astype(np.int8)
     lines = np.stack([na, nb, -(na * lx + nb * ly)], axis=1)
-    # Points ordered along the segment.
-    order = np.lexsort((s, owner))
-    pts = np.stack([x, y], axis=1)[order]
+    # Points ordered along the segment (a stable sort by (owner, s)). They come one per profile, rows (or
+    # columns) in increasing order, and the direction is positive along that axis for most segments, whose
+    # points are then in order already: only the segments that are not are sorted (each segment's points
+    # are contiguous, owner ascending, so sorting those in place gives the permutation of the full sort).
+    pts = np.stack([x, y], axis=1)
+    descent = (owner[1:] == owner[:-1]) & (s[1:] < s[:-1])
+    if descent.any():
+        unsorted = np.zeros(n_seg, dtype=bool)
+        unsorted[owner[1:][descent]] = True
+        rows = np.flatnonzero(unsorted[owner])
+        pts[rows] = pts[rows[np.lexsort((s[rows], owner[rows]))]]
     points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
     return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
