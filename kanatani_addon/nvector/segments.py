@@ -211,24 +211,35 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Connected components of the graph with nodes 0..n-1 and edges (a[i], b[i]): root label per node.
 
     Vectorised union-find: every round hooks the larger root of each unsatisfied edge onto the smaller one
-    (so no cycle can form) and then compresses all paths by pointer jumping. Edges whose ends share a root
-    stay satisfied and are dropped.
+    (so no cycle can form), and edges whose ends share a root stay satisfied and are dropped. The root of
+    a component is its smallest node, whatever the order of the hooks. Before a round every node points
+    at its root; the hooks make chains among the roots only, so those few are settled first (pointer
+    jumping on them), and then every node reaches its root in one step (no passes over all nodes until
+    nothing moves).
     """
     parent = np.arange(n, dtype=np.int32)
+    ra, rb = a, b
+    hooked = np.zeros(n, dtype=bool)
     while len(a):
-        ra = parent[a]
-        rb = parent[b]
         open_ = ra != rb
         if not np.any(open_):
             break
         a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
         hi = np.maximum(ra, rb)
         parent[hi] = np.minimum(ra, rb)
-        while True:
-            grand = parent[parent]
-            if np.array_equal(grand, parent):
-                break
-            parent = grand
+        # the roots hooked in this round (each once), settled onto the roots at the ends of their chains
+        hooked[:] = False
+        hooked[hi] = True
+        h = np.flatnonzero(hooked)
+        while len(h):
+            ph = parent[h]
+            pph = parent[ph]
+            moved = pph != ph
+            parent[h] = pph
+            h = h[moved]
+        parent = parent[parent]
+        ra = parent[a]
+        rb = parent[b]
     return parent
 
 
