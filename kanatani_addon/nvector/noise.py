@@ -144,11 +144,23 @@ def _trigamma(x):
     return out + inv + 0.5 * inv2 + inv * inv2 * (1 / 6 - inv2 * (1 / 30 - inv2 * (1 / 42 - inv2 / 30)))
 
 
+def _trigamma_scalar(x):
+    """_trigamma of one float x > 0, in Python floats: the same operations in the same order, so the same
+    value, without numpy's per-call cost (Newton's method below calls it a few times per solve)."""
+    out = 0.0
+    while x < 6.0:
+        out += 1.0 / (x * x)
+        x += 1.0
+    inv = 1.0 / x
+    inv2 = inv * inv
+    return out + inv + 0.5 * inv2 + inv * inv2 * (1 / 6 - inv2 * (1 / 30 - inv2 * (1 / 42 - inv2 / 30)))
+
+
 def _trigamma_inverse(y):
     """x with psi'(x) = y > 0 (Newton's method on 1 / psi', as in Smyth 2004)."""
     x = 0.5 + 1.0 / y if y < 1e6 else 1.0 / math.sqrt(y)
     for _ in range(50):
-        t = float(_trigamma(np.array([x]))[0])
+        t = _trigamma_scalar(x)
         # d/dx psi'(x) = psi''(x), approximated through the series of 1 / psi' (Smyth's update).
         dif = t * (1.0 - t / y) / _tetragamma(x)
         x += dif
