@@ -643,30 +643,43 @@ def _sets_and_solve(work):
 
 def _photo_problem(work, chosen, check=False):
     """The problem of the chosen sets as marked on the photo (choose()'s tuple) and its lens k1 (or None);
-    check: solve it (CalibrationError when it does not solve)."""
+    check: solve it (CalibrationError when it does not solve). The problem of the last call is kept on
+    work, so that the checked problem is not built again when those sets stand (the caller owns it)."""
     prob, result, _, _, final_sets = chosen
     if work.lam == 0.0:
         return work.build(final_sets, photo=True), None  # the solves' problem holds arrays, this one lists
     # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
     # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
     lens_k1 = -work.lam * float(result["focal_px"]) ** 2
+    kept = getattr(work, "_photo_built", None)
+    if kept is not None and kept[0] is chosen:
+        return kept[1], lens_k1
     prob = work.build(final_sets, photo=True)
     prob["lens_distortion"] = {"k1": lens_k1}
     if check:
-        _check_photo_problem(prob, float(result["focal_px"]))
+        # the same problem with the photo's points as float arrays, for the validation only: the parser
+        # reads them as it reads the lists they equal (the same checks and sentences), without the
+        # per-point type checks of the lists
+        arrays = {
+            **work.build(final_sets, photo=True, arrays=True),
+            "lens_distortion": prob["lens_distortion"],
+        }
+        _check_photo_problem(prob, float(result["focal_px"]), arrays)
+        work._photo_built = (chosen, prob)
     return prob, lens_k1
 
 
-def _check_photo_problem(prob, focal_px):
+def _check_photo_problem(prob, focal_px, arrays=None):
     """Solve the photo problem with its lens (prob["lens_distortion"]) as solve_problem does, but with the
     focal fixed point started at focal_px (the f of the undistorted sets, within a small fraction of the
     fixed point) instead of at the pinhole solve of the distorted marks: one solve fewer for the start and
-    usually one step fewer. Raises CalibrationError when it does not solve."""
+    usually one step fewer. arrays: the same problem with float arrays for the points, validated instead of
+    prob (the same outcome, faster). Raises CalibrationError when it does not solve."""
     from .distortion import solve_with_lens_distortion
     from .problem.solve import _solve_pinhole
     from .problem.validate import lens_coefficients, validate_problem
 
-    validate_problem(prob)
+    validate_problem(prob if arrays is None else arrays)
     coefficients = lens_coefficients(prob["lens_distortion"])
     with np.errstate(all="ignore"):
         solve_with_lens_distortion(prob, coefficients, _solve_pinhole, focal_start=focal_px)
@@ -905,13 +918,15 @@ class _Work:
             else:
                 self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
 
-    def build(self, sets, photo=False):
+    def build(self, sets, photo=False, arrays=None):
         """The problem of the given sets: undistorted points (photo False, for the solves inside) or the
-        photo's points (photo True, the returned problem; the caller adds the lens)."""
+        photo's points (photo True, the returned problem; the caller adds the lens); arrays: float arrays
+        for the points, not lists (default: for the solves inside)."""
         i = 2 if photo else 0
         # the internal solves take the arrays as they are (schema.py reads float arrays directly); the
         # returned problem has plain lists (JSON)
-        conv = (lambda a: a.tolist()) if photo else (lambda a: np.asarray(a, dtype=float))
+        arrays = not photo if arrays is None else arrays
+        conv = (lambda a: np.asarray(a, dtype=float)) if arrays else (lambda a: a.tolist())
         return {
             **self.problem,
             "lines": {
