@@ -250,9 +250,10 @@ def chain_segments(
 
     # ---- 1. pairs of near-parallel segments that follow each other
     i, j = _angle_pairs(theta, math.radians(angle_deg))
-    sgn = np.where(np.sum(t[i] * t[j], axis=1) >= 0, 1.0, -1.0)
-    u = t[i] + sgn[:, None] * t[j]
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    ti, tj = t[i], t[j]
+    sgn = np.where(ti[:, 0] * tj[:, 0] + ti[:, 1] * tj[:, 1] >= 0, 1.0, -1.0)
+    u = ti + sgn[:, None] * tj
+    u /= np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1])[:, None]  # (np.linalg.norm's value)
     pi_ = np.einsum("pek,pk->pe", E[i], u)
     pj_ = np.einsum("pek,pk->pe", E[j], u)
     # (of two values elementwise: numpy's reductions over an axis of two cost several times more)
@@ -271,7 +272,8 @@ def chain_segments(
         np.asarray(segments.lines, dtype=np.float64).reshape(-1, 3)[:, :2]
         * np.where(pol_in == 0, 1, pol_in)[:, None]
     )
-    flips = np.sum(bright[i] * bright[j], axis=1) < 0
+    bi, bj = bright[i], bright[j]
+    flips = bi[:, 0] * bj[:, 0] + bi[:, 1] * bj[:, 1] < 0
     fb = flips.astype(np.float64)
     c, v, delta, _ = _fit2(
         n[i] + (1 - fb) * n[j],
