@@ -677,17 +677,23 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fid = np.cumsum(is_root, dtype=np.int32) - 1
     flab = fid[froot]  # fine component of each pixel
     nfc = int(np.count_nonzero(is_root))
-    fc_bin = fbin[is_root]
     fc_size = np.bincount(flab, minlength=nfc)
-    diff = (fb - fa) % n_fine
-    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    # Pairs of neighbouring fine bins (a bin apart by less than n_grids, cyclically), and below the pairs
+    # in one coarse bin of grid g, looked up in small tables by the pair of fine bins: the same tests as
+    # the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
+    fine = np.arange(n_fine)
+    diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
+    near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
+    code = fa * n_fine + fb
+    near = near_table[code]
+    code = code[near]
     # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
     ca, cb = flab[pa[near]], flab[pb[near]]
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
-        coarse = ((fc_bin + g) // n_grids) % n_bins
-        sel = coarse[ca] == coarse[cb]
+        coarse = ((fine + g) // n_grids) % n_bins
+        sel = (coarse[:, None] == coarse[None, :]).ravel()[code]
         groot = _components(nfc, ca[sel], cb[sel])
         gsize = np.bincount(groot, fc_size, nfc)
         big_root = gsize >= min_size
