@@ -642,7 +642,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
     """
     gh, gw = valid.shape
-    pix = np.flatnonzero(valid.ravel())
+    pr, pc = np.nonzero(valid)  # (rows and columns at once: cheaper than a divmod of the flat indices)
+    pix = pr * gw + pc
     npix = len(pix)
     if npix == 0:
         return None
@@ -652,7 +653,6 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
     unit = ang / (2.0 * math.pi) * n_bins
     # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
-    pr, pc = np.divmod(pix, gw)
     pairs_a, pairs_b = [], []
     for src_sl, dst_sl in (
         ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
