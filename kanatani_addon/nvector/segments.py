@@ -898,14 +898,18 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     m = lines[:, :2] * polarity[:, None]
     angle = np.arctan2(m[:, 1], m[:, 0]) % (2 * math.pi)
     i, j = _candidate_pairs(angle, math.radians(MERGE_ANGLE_DEG))
-    ok = np.sum(m[i] * m[j], axis=1) >= math.cos(math.radians(MERGE_ANGLE_DEG))
+    # (sums and extremes of two values elementwise: the same values as numpy's reductions over an axis of
+    # two, which cost several times more)
+    ok = m[i, 0] * m[j, 0] + m[i, 1] * m[j, 1] >= math.cos(math.radians(MERGE_ANGLE_DEG))
     i, j = i[ok], j[ok]
     if len(i) == 0:
         return endpoints, points, polarity, lines, rms, log_nfa
     # Each piece's ends close to the other's line.
     off_j = np.abs(np.einsum("pek,pk->pe", endpoints[j], lines[i, :2]) + lines[i, 2:3])
     off_i = np.abs(np.einsum("pek,pk->pe", endpoints[i], lines[j, :2]) + lines[j, 2:3])
-    ok = (off_j.max(axis=1) <= MERGE_OFFSET_PX) & (off_i.max(axis=1) <= MERGE_OFFSET_PX)
+    ok = (np.maximum(off_j[:, 0], off_j[:, 1]) <= MERGE_OFFSET_PX) & (
+        np.maximum(off_i[:, 0], off_i[:, 1]) <= MERGE_OFFSET_PX
+    )
     i, j = i[ok], j[ok]
     # Gap along the line.
     d = endpoints[:, 1] - endpoints[:, 0]
@@ -914,7 +918,7 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     a_i = np.einsum("pk,pk->p", endpoints[i, 0], u[i])
     b_i = np.einsum("pk,pk->p", endpoints[i, 1], u[i])
     pj = np.einsum("pek,pk->pe", endpoints[j], u[i])
-    a_j, b_j = pj.min(axis=1), pj.max(axis=1)
+    a_j, b_j = np.minimum(pj[:, 0], pj[:, 1]), np.maximum(pj[:, 0], pj[:, 1])
     gap = np.maximum(a_j - b_i, a_i - b_j)
     ok = gap <= MERGE_GAP_PX + MERGE_GAP_FRACTION * (length[i] + length[j])
     i, j = i[ok], j[ok]
