@@ -211,24 +211,35 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Connected components of the graph with nodes 0..n-1 and edges (a[i], b[i]): root label per node.
 
     Vectorised union-find: every round hooks the larger root of each unsatisfied edge onto the smaller one
-    (so no cycle can form) and then compresses all paths by pointer jumping. Edges whose ends share a root
-    stay satisfied and are dropped.
+    (so no cycle can form), and edges whose ends share a root stay satisfied and are dropped. The root of
+    a component is its smallest node, whatever the order of the hooks. Before a round every node points
+    at its root; the hooks make chains among the roots only, so those few are settled first (pointer
+    jumping on them), and then every node reaches its root in one step (no passes over all nodes until
+    nothing moves).
     """
     parent = np.arange(n, dtype=np.int32)
+    ra, rb = a, b
+    hooked = np.zeros(n, dtype=bool)
     while len(a):
-        ra = parent[a]
-        rb = parent[b]
         open_ = ra != rb
         if not np.any(open_):
             break
         a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
         hi = np.maximum(ra, rb)
         parent[hi] = np.minimum(ra, rb)
-        while True:
-            grand = parent[parent]
-            if np.array_equal(grand, parent):
-                break
-            parent = grand
+        # the roots hooked in this round (each once), settled onto the roots at the ends of their chains
+        hooked[:] = False
+        hooked[hi] = True
+        h = np.flatnonzero(hooked)
+        while len(h):
+            ph = parent[h]
+            pph = parent[ph]
+            moved = pph != ph
+            parent[h] = pph
+            h = h[moved]
+        parent = parent[parent]
+        ra = parent[a]
+        rb = parent[b]
     return parent
 
 
@@ -396,13 +407,20 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
 
 def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
     """Lower median of values per group (count groups); 0 for empty groups."""
-    order = np.lexsort((values, group))
+    # The values sorted by (group, value), as np.lexsort((values, group)) orders them, in two passes that
+    # cost less: any sort of the values (equal values are interchangeable here: only the median's value is
+    # read), then a stable sort by group, a radix sort when the group numbers fit 16 bits.
+    by_value = np.argsort(values)
+    g = group[by_value]
+    if count <= np.iinfo(np.int16).max:
+        g = g.astype(np.int16)
+    ordered = values[by_value][np.argsort(g, kind="stable")]
     sizes = np.bincount(group, minlength=count)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     mid = starts + np.maximum(sizes - 1, 0) // 2
     out = np.zeros(count)
     ne = sizes > 0
-    out[ne] = values[order][mid[ne]]
+    out[ne] = ordered[mid[ne]]
     return out
 
 
@@ -624,7 +642,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
     """
     gh, gw = valid.shape
-    pix = np.flatnonzero(valid.ravel())
+    pr, pc = np.nonzero(valid)  # (rows and columns at once: cheaper than a divmod of the flat indices)
+    pix = pr * gw + pc
     npix = len(pix)
     if npix == 0:
         return None
@@ -634,7 +653,6 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
     unit = ang / (2.0 * math.pi) * n_bins
     # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
-    pr, pc = np.divmod(pix, gw)
     pairs_a, pairs_b = [], []
     for src_sl, dst_sl in (
         ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
@@ -659,17 +677,23 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fid = np.cumsum(is_root, dtype=np.int32) - 1
     flab = fid[froot]  # fine component of each pixel
     nfc = int(np.count_nonzero(is_root))
-    fc_bin = fbin[is_root]
     fc_size = np.bincount(flab, minlength=nfc)
-    diff = (fb - fa) % n_fine
-    near = (diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))
+    # Pairs of neighbouring fine bins (a bin apart by less than n_grids, cyclically), and below the pairs
+    # in one coarse bin of grid g, looked up in small tables by the pair of fine bins: the same tests as
+    # the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
+    fine = np.arange(n_fine)
+    diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
+    near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
+    code = fa * n_fine + fb
+    near = near_table[code]
+    code = code[near]
     # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
     ca, cb = flab[pa[near]], flab[pb[near]]
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
-        coarse = ((fc_bin + g) // n_grids) % n_bins
-        sel = coarse[ca] == coarse[cb]
+        coarse = ((fine + g) // n_grids) % n_bins
+        sel = (coarse[:, None] == coarse[None, :]).ravel()[code]
         groot = _components(nfc, ca[sel], cb[sel])
         gsize = np.bincount(groot, fc_size, nfc)
         big_root = gsize >= min_size
@@ -803,9 +827,17 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     na, nb = -ldy, ldx
     polarity = np.where(na * nx + nb * ny >= 0, 1, -1).astype(np.int8)
     lines = np.stack([na, nb, -(na * lx + nb * ly)], axis=1)
-    # Points ordered along the segment.
-    order = np.lexsort((s, owner))
-    pts = np.stack([x, y], axis=1)[order]
+    # Points ordered along the segment (a stable sort by (owner, s)). They come one per profile, rows (or
+    # columns) in increasing order, and the direction is positive along that axis for most segments, whose
+    # points are then in order already: only the segments that are not are sorted (each segment's points
+    # are contiguous, owner ascending, so sorting those in place gives the permutation of the full sort).
+    pts = np.stack([x, y], axis=1)
+    descent = (owner[1:] == owner[:-1]) & (s[1:] < s[:-1])
+    if descent.any():
+        unsorted = np.zeros(n_seg, dtype=bool)
+        unsorted[owner[1:][descent]] = True
+        rows = np.flatnonzero(unsorted[owner])
+        pts[rows] = pts[rows[np.lexsort((s[rows], owner[rows]))]]
     points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
     return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
@@ -866,14 +898,18 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     m = lines[:, :2] * polarity[:, None]
     angle = np.arctan2(m[:, 1], m[:, 0]) % (2 * math.pi)
     i, j = _candidate_pairs(angle, math.radians(MERGE_ANGLE_DEG))
-    ok = np.sum(m[i] * m[j], axis=1) >= math.cos(math.radians(MERGE_ANGLE_DEG))
+    # (sums and extremes of two values elementwise: the same values as numpy's reductions over an axis of
+    # two, which cost several times more)
+    ok = m[i, 0] * m[j, 0] + m[i, 1] * m[j, 1] >= math.cos(math.radians(MERGE_ANGLE_DEG))
     i, j = i[ok], j[ok]
     if len(i) == 0:
         return endpoints, points, polarity, lines, rms, log_nfa
     # Each piece's ends close to the other's line.
     off_j = np.abs(np.einsum("pek,pk->pe", endpoints[j], lines[i, :2]) + lines[i, 2:3])
     off_i = np.abs(np.einsum("pek,pk->pe", endpoints[i], lines[j, :2]) + lines[j, 2:3])
-    ok = (off_j.max(axis=1) <= MERGE_OFFSET_PX) & (off_i.max(axis=1) <= MERGE_OFFSET_PX)
+    ok = (np.maximum(off_j[:, 0], off_j[:, 1]) <= MERGE_OFFSET_PX) & (
+        np.maximum(off_i[:, 0], off_i[:, 1]) <= MERGE_OFFSET_PX
+    )
     i, j = i[ok], j[ok]
     # Gap along the line.
     d = endpoints[:, 1] - endpoints[:, 0]
@@ -882,7 +918,7 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     a_i = np.einsum("pk,pk->p", endpoints[i, 0], u[i])
     b_i = np.einsum("pk,pk->p", endpoints[i, 1], u[i])
     pj = np.einsum("pek,pk->pe", endpoints[j], u[i])
-    a_j, b_j = pj.min(axis=1), pj.max(axis=1)
+    a_j, b_j = np.minimum(pj[:, 0], pj[:, 1]), np.maximum(pj[:, 0], pj[:, 1])
     gap = np.maximum(a_j - b_i, a_i - b_j)
     ok = gap <= MERGE_GAP_PX + MERGE_GAP_FRACTION * (length[i] + length[j])
     i, j = i[ok], j[ok]
