@@ -72,7 +72,16 @@ Method (f unknown unless given; the principal point is given or the image centre
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
    dropped (at most ``outlier_rounds`` rounds). A round drops only the lines above both the threshold and
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
-   pushed over the threshold are judged again without it.
+   pushed over the threshold are judged again without it. The same rounds drop every line that must turn
+   by more than ``max_angle_deg`` about its centroid to meet its set's solved vanishing point
+   (:func:`line_angle_deg`), however short: the chi-square allows a short line an angle as wide as its
+   own uncertainty (a 40 px edge: several degrees at the 3-sigma point), and in photos the short edges
+   that pass step 3's pixel tolerance at such angles are mostly not the set's (kerbs, paths, ornaments,
+   reflections that are only roughly parallel to it); a true member that short carries little weight. On
+   York Urban (lens fixed at k1 = -0.06, a diagnosis only) the per-line leave-one-out influence on f of
+   such lines is small one by one, but together they moved f by a few pixels in the median; dropping them
+   (about 2 lines a photo) did about as well as dropping the lines more than 1 degree from the
+   ground-truth vanishing points.
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
@@ -103,6 +112,7 @@ __all__ = [
     "DEFAULTS",
     "detect_line_sets",
     "estimate_radial_distortion",
+    "line_angle_deg",
     "line_chi2",
     "robust_angular_noise_deg",
     "line_sets_from_segments",
@@ -143,6 +153,7 @@ DEFAULTS = {
     "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
     "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
     "reassign": True,  # sets formed again from the solved vanishing points when they recruit enough
+    "max_angle_deg": 1.0,  # step 7: a line that must turn by more to meet its vanishing point is dropped
 }
 
 
@@ -172,6 +183,24 @@ def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noi
     """
     num, c0, c1 = _chi2_parts(lines, direction, focal_px, principal_point, noise_px)
     return num / np.maximum(c0 + math.radians(angular_noise_deg) ** 2 * c1, 1e-300)
+
+
+def _turn_angle(num, c1):
+    """The angle (radians, (N,)) each line must turn about its centroid to pass through the vanishing
+    point, from _chi2_parts' num = (n, m)^2 and c1 = (b, m)^2: b is the change of n per radian of rotation
+    of the line's image direction, so the turn is |n, m| / |b, m| to first order in the angle."""
+    return np.sqrt(num / np.maximum(c1, 1e-300))
+
+
+def line_angle_deg(lines, direction, focal_px, principal_point):
+    """The angle (degrees, (N,)) by which each line must turn about its centroid to pass through the
+    vanishing point of a direction (first order in the angle; step 7's angular test).
+
+    lines: list of (K_i, 2) edge-point arrays, pixels (K_i >= 2); direction: (3,) the set's vanishing
+    direction in the camera frame (x right, y down, z forward), any sign or length; focal_px: f in pixels;
+    principal_point: (2,) pixels."""
+    num, _, c1 = _chi2_parts(lines, direction, focal_px, principal_point, 1.0)
+    return np.degrees(_turn_angle(num, c1))
 
 
 def robust_angular_noise_deg(parts, quantile=0.5):
@@ -940,6 +969,10 @@ class _Work:
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
                 bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
+                if opt["max_angle_deg"]:
+                    # and every line that must turn by more than max_angle_deg to meet the vanishing point,
+                    # however short (a short clutter edge's own wide tolerance lets it pass the chi-square)
+                    bad |= _turn_angle(num, c1) > math.radians(float(opt["max_angle_deg"]))
                 # never drop a set below two lines: the solver needs two
                 if bad.any() and len(sets[name]) - bad.sum() < 2:
                     bad[:] = False
