@@ -74,14 +74,17 @@ Method (f unknown unless given; the principal point is given or the image centre
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
    pushed over the threshold are judged again without it. The same rounds drop every line that must turn
    by more than ``max_angle_deg`` about its centroid to meet its set's solved vanishing point
-   (:func:`line_angle_deg`), however short: the chi-square allows a short line an angle as wide as its
-   own uncertainty (a 40 px edge: several degrees at the 3-sigma point), and in photos the short edges
-   that pass step 3's pixel tolerance at such angles are mostly not the set's (kerbs, paths, ornaments,
-   reflections that are only roughly parallel to it); a true member that short carries little weight. On
-   York Urban (lens fixed at k1 = -0.06, a diagnosis only) the per-line leave-one-out influence on f of
-   such lines is small one by one, but together they moved f by a few pixels in the median; dropping them
-   (about 2 lines a photo) did about as well as dropping the lines more than 1 degree from the
-   ground-truth vanishing points.
+   (:func:`line_angle_deg`), however short, unless its own noise explains the turn (its chi-square at most
+   ``max_angle_chi2``, the 90% point of chi2(1): a 16 px edge's direction is uncertain to about a degree).
+   The chi-square alone allows a short line an angle as wide as its own uncertainty (a 40 px edge:
+   several degrees at the 99.9% point), and in photos the short edges that pass step 3's pixel tolerance
+   at such angles are mostly not the set's (kerbs, paths, ornaments, reflections that are only roughly
+   parallel to it); a true member that short carries little weight. On
+   York Urban's 51 training photos (with the lens fixed at k1 = -0.06 for the diagnosis) the lines this
+   drops, about 2 a photo, are short (median 36 px), two thirds of them more than 1 degree from the
+   ground-truth vanishing point, with a chi-square median of 5.5 (below the threshold); one by one each
+   moves f by under 2 px, but with a consistent sign (towards the photo's error), and dropping them took
+   the median |df| of the same problems from 12.2 to 9.6 px.
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
@@ -120,6 +123,8 @@ __all__ = [
 
 # The 99.9% point of chi-square with one degree of freedom (10.8276).
 CHI2_1_999 = chi2_quantile(0.999, 1)
+# Its 90% point (2.7055): the angular test of step 7 leaves a line alone when its own noise explains its turn.
+CHI2_1_90 = chi2_quantile(0.90, 1)
 
 DEFAULTS = {
     "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
@@ -153,7 +158,8 @@ DEFAULTS = {
     "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
     "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
     "reassign": True,  # sets formed again from the solved vanishing points when they recruit enough
-    "max_angle_deg": 1.0,  # step 7: a line that must turn by more to meet its vanishing point is dropped
+    "max_angle_deg": 1.0,  # step 7: a line that must turn by more to meet its vanishing point is dropped,
+    "max_angle_chi2": CHI2_1_90,  # ... unless its chi-square is within this (its own noise explains it)
 }
 
 
@@ -970,9 +976,11 @@ class _Work:
                 # near the threshold are judged again once it is gone.
                 bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
                 if opt["max_angle_deg"]:
-                    # and every line that must turn by more than max_angle_deg to meet the vanishing point,
-                    # however short (a short clutter edge's own wide tolerance lets it pass the chi-square)
-                    bad |= _turn_angle(num, c1) > math.radians(float(opt["max_angle_deg"]))
+                    # and every line that must turn by more than max_angle_deg to meet the vanishing point
+                    # (a short clutter edge's own wide tolerance lets it pass the chi-square), unless its
+                    # own noise explains the turn (its chi-square within max_angle_chi2)
+                    turn = _turn_angle(num, c1) > math.radians(float(opt["max_angle_deg"]))
+                    bad |= turn & (chi2 > float(opt["max_angle_chi2"]))
                 # never drop a set below two lines: the solver needs two
                 if bad.any() and len(sets[name]) - bad.sum() < 2:
                     bad[:] = False

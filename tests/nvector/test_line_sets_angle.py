@@ -40,7 +40,7 @@ def test_line_angle_exact():
     )
 
 
-def _planted(rng, turn_deg, noise_px):
+def _planted(rng, turn_deg, noise_px, planted_points=9):
     """A three-set scene of long exact lines with edge-point noise noise_px (RMS 2-D), and one short (40
     px) segment added towards the x set's vanishing point but turned by turn_deg about its middle: its
     ends move by 20 sin(turn) px, within the clustering's 1 px. Returns (segments, index of the planted
@@ -67,10 +67,11 @@ def _planted(rng, turn_deg, noise_px):
     ends.append(np.array([c - 20.0 * u, c + 20.0 * u]))
     segs = _segments_from_lines(np.array(ends))
     pts = [p + rng.normal(scale=noise_px / math.sqrt(2), size=p.shape) for p in segs.points]
-    # the planted segment itself exact (only its turn makes it wrong), with an edge point every 5 px: its
-    # direction is then known to about 0.6 degrees at the scene's noise, so that 1.5 degrees passes the
-    # chi-square test
-    pts[-1] = segs.points[-1][::5]
+    # the planted segment itself exact (only its turn makes it wrong), with planted_points edge points
+    # evenly spread: with 9 its direction is known to about 0.6 degrees at the scene's noise, so that 1.5
+    # degrees passes the chi-square test
+    p, q = segs.endpoints[-1]
+    pts[-1] = p + np.linspace(0.0, 1.0, planted_points)[:, None] * (q - p)
     return Segs(segs.endpoints, pts, segs.log_nfa, segs.polarity), len(ends) - 1, f, pp, size
 
 
@@ -93,6 +94,19 @@ def test_planted_wrong_line_is_dropped_by_its_angle():
     assert det["outliers"] == 1
     res = solve_problem(on)
     assert abs(res["focal_px"] - f) < 4.0 * res["focal_std_px"]
+
+
+def test_short_line_whose_noise_explains_its_turn_is_kept():
+    """The planted segment 1.2 degrees off but with only 3 edge points: its own direction is uncertain to
+    about 0.7 degrees, its chi-square lies within the 90% point (max_angle_chi2), and the angular test
+    leaves it in its set; at 1.3 degrees it no longer does."""
+    opts = dict(evidence_test=False, max_points_per_line=1000, reassign=False)
+    for turn, kept in ((1.2, True), (1.3, False)):
+        segs, planted, f, pp, size = _planted(np.random.default_rng(21), turn, 0.5, planted_points=3)
+        det = line_sets_from_segments(segs, size, pp, **opts)["detection"]
+        used = {j for lines in det["line_segments"].values() for g in lines for j in g}
+        assert (planted in used) == kept
+        assert det["outliers"] == (0 if kept else 1)
 
 
 def test_clean_scene_keeps_all_its_lines():
