@@ -84,7 +84,9 @@ Method (f unknown unless given; the principal point is given or the image centre
    drops, about 2 a photo, are short (median 36 px), two thirds of them more than 1 degree from the
    ground-truth vanishing point, with a chi-square median of 5.5 (below the threshold); one by one each
    moves f by under 2 px, but with a consistent sign (towards the photo's error), and dropping them took
-   the median |df| of the same problems from 12.2 to 9.6 px.
+   the median |df| of the same problems from 12.2 to 9.6 px. In the detection as it is (its own lens),
+   the median over the 51 photos, averaged over seeds 0-3, went from 14.5 to 13.8 px (worst seed 17.1 to
+   16.1); the city renders and the bundled boards changed by under 0.15% of f.
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
