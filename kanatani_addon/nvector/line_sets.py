@@ -72,7 +72,21 @@ Method (f unknown unless given; the principal point is given or the image centre
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
    dropped (at most ``outlier_rounds`` rounds). A round drops only the lines above both the threshold and
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
-   pushed over the threshold are judged again without it.
+   pushed over the threshold are judged again without it. The same rounds drop every line that must turn
+   by more than ``max_angle_deg`` about its centroid to meet its set's solved vanishing point
+   (:func:`line_angle_deg`), however short, unless its own noise explains the turn (its chi-square at most
+   ``max_angle_chi2``, the 90% point of chi2(1): a 16 px edge's direction is uncertain to about a degree).
+   The chi-square alone allows a short line an angle as wide as its own uncertainty (a 40 px edge:
+   several degrees at the 99.9% point), and in photos the short edges that pass step 3's pixel tolerance
+   at such angles are mostly not the set's (kerbs, paths, ornaments, reflections that are only roughly
+   parallel to it); a true member that short carries little weight. On
+   York Urban's 51 training photos (with the lens fixed at k1 = -0.06 for the diagnosis) the lines this
+   drops, about 2 a photo, are short (median 36 px), two thirds of them more than 1 degree from the
+   ground-truth vanishing point, with a chi-square median of 5.5 (below the threshold); one by one each
+   moves f by under 2 px, but with a consistent sign (towards the photo's error), and dropping them took
+   the median |df| of the same problems from 12.2 to 9.6 px. In the detection as it is (its own lens),
+   the median over the 51 photos, averaged over seeds 0-3, went from 14.5 to 13.8 px (worst seed 17.1 to
+   16.1); the city renders and the bundled boards changed by under 0.15% of f.
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
@@ -104,6 +118,7 @@ __all__ = [
     "DEFAULTS",
     "detect_line_sets",
     "estimate_radial_distortion",
+    "line_angle_deg",
     "line_chi2",
     "robust_angular_noise_deg",
     "line_sets_from_segments",
@@ -111,6 +126,8 @@ __all__ = [
 
 # The 99.9% point of chi-square with one degree of freedom (10.8276).
 CHI2_1_999 = chi2_quantile(0.999, 1)
+# Its 90% point (2.7055): the angular test of step 7 leaves a line alone when its own noise explains its turn.
+CHI2_1_90 = chi2_quantile(0.90, 1)
 
 DEFAULTS = {
     "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
@@ -144,6 +161,8 @@ DEFAULTS = {
     "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
     "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
     "reassign": True,  # sets formed again from the solved vanishing points when they recruit enough
+    "max_angle_deg": 1.0,  # step 7: a line that must turn by more to meet its vanishing point is dropped,
+    "max_angle_chi2": CHI2_1_90,  # ... unless its chi-square is within this (its own noise explains it)
 }
 
 
@@ -173,6 +192,24 @@ def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noi
     """
     num, c0, c1 = _chi2_parts(lines, direction, focal_px, principal_point, noise_px)
     return num / np.maximum(c0 + math.radians(angular_noise_deg) ** 2 * c1, 1e-300)
+
+
+def _turn_angle(num, c1):
+    """The angle (radians, (N,)) each line must turn about its centroid to pass through the vanishing
+    point, from _chi2_parts' num = (n, m)^2 and c1 = (b, m)^2: b is the change of n per radian of rotation
+    of the line's image direction, so the turn is |n, m| / |b, m| to first order in the angle."""
+    return np.sqrt(num / np.maximum(c1, 1e-300))
+
+
+def line_angle_deg(lines, direction, focal_px, principal_point):
+    """The angle (degrees, (N,)) by which each line must turn about its centroid to pass through the
+    vanishing point of a direction (first order in the angle; step 7's angular test).
+
+    lines: list of (K_i, 2) edge-point arrays, pixels (K_i >= 2); direction: (3,) the set's vanishing
+    direction in the camera frame (x right, y down, z forward), any sign or length; focal_px: f in pixels;
+    principal_point: (2,) pixels."""
+    num, _, c1 = _chi2_parts(lines, direction, focal_px, principal_point, 1.0)
+    return np.degrees(_turn_angle(num, c1))
 
 
 def robust_angular_noise_deg(parts, quantile=0.5):
@@ -973,6 +1010,12 @@ class _Work:
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
                 bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
+                if opt["max_angle_deg"]:
+                    # and every line that must turn by more than max_angle_deg to meet the vanishing point
+                    # (a short clutter edge's own wide tolerance lets it pass the chi-square), unless its
+                    # own noise explains the turn (its chi-square within max_angle_chi2)
+                    turn = _turn_angle(num, c1) > math.radians(float(opt["max_angle_deg"]))
+                    bad |= turn & (chi2 > float(opt["max_angle_chi2"]))
                 # never drop a set below two lines: the solver needs two
                 if bad.any() and len(sets[name]) - bad.sum() < 2:
                     bad[:] = False
