@@ -27,13 +27,22 @@ Method (f unknown unless given; the principal point is given or the image centre
    With f unknown the score is multiplied by a weak log-normal prior on phi (``focal_prior``, sigma = ln 3,
    centred on f = s): near-affine frames (large f) fit many nearly parallel segments about as well as the
    true frame, and the prior breaks such near-ties towards ordinary fields of view.
-4. Local refinement (a few rounds) of the ``local_refine`` best-scoring samples; the refined frame with
-   the best score (step 3) wins (local optimisation as in LO-RANSAC: a minimal sample is a noisy frame,
-   and the refined best sample is often not the best refined one). A refinement: segments are assigned
-   to their best vanishing point (r < tau); each set's direction is the least-squares common point of
-   its segments' planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is
-   re-fitted to the pairwise orthogonality conditions; the three directions are replaced by the nearest
-   rotation.
+4. Local refinement of the ``local_refine`` best-scoring samples, each climbing to a local maximum of
+   the score of step 3; the refined frame with the best score (with the prior) wins (local optimisation
+   as in LO-RANSAC: a minimal sample is a noisy frame, and the refined best sample is often not the best
+   refined one). The climb is on the score without the prior (which only ranks the maxima: climbing on it
+   would pull phi towards f = s). First a few least-squares rounds: segments are assigned to their best
+   vanishing point (r < tau); each set's direction is the least-squares common point of its segments'
+   planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to
+   the pairwise orthogonality conditions; the three directions are replaced by the nearest rotation. A
+   round is kept only when it raises the score (that fit is not the score's maximum, and on York Urban
+   photos it often lowered the score, far from the true frame), and the rounds stop at the first that
+   does not. Then ``polish_iterations`` Levenberg-Marquardt steps (all candidates at once): with the
+   assignment fixed, the score is sum L_i - sum L_i (r_i / tau)^2 over the assigned segments, so a
+   Gauss-Newton step on the residuals r_i over a rotation vector and ln phi raises it; the damping makes
+   every step one that raises the score, and the assignment is made again before each. Samples in one
+   basin of the score so end at one frame, and the frame (with it the sets, the lens and f) depends on
+   the random draw far less than when the rounds' fixed point was taken.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
    dropped (so a floor, one facade or a board gives two sets); fewer than two remaining sets is a
@@ -63,10 +72,12 @@ Method (f unknown unless given; the principal point is given or the image centre
 6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
    of step 3 the true frame explains bowed edges worse than straight ones, and on York Urban photos a
    frame at a larger f that fits clutter (kerbs, paths) then often outscores it. The usable segments are
-   undistorted with step 6b's lam and steps 2-5 run again on them (``lens_hypotheses`` fresh samples, and
-   the first pass's frame competes); the lines keep their photo points for the returned problem. When the
-   second pass fails (no two sets, or its photo problem, with the first-order k1, does not solve), the
-   first pass stands.
+   undistorted with step 6b's lam and steps 3-5 run again on them, started from the first pass's frame
+   and its refined candidates of step 4 (the lens moves them only a little, and step 4's climb follows
+   them to the undistorted segments' maximum; ``lens_hypotheses`` fresh samples besides, none by default:
+   fresh draws made the second pass's frame depend on the seed); the lines keep their photo points for
+   the returned problem. When the second pass fails (no two sets, or its photo problem, with the
+   first-order k1, does not solve), the first pass stands.
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
@@ -129,11 +140,12 @@ DEFAULTS = {
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
     "local_refine": 10,  # the best samples refined, the best refined frame wins (step 4)
+    "polish_iterations": 6,  # Levenberg-Marquardt steps of the score's ascent in step 4 (0: none)
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the lines' straightness (step 6b)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
-    "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
+    "lens_hypotheses": 0,  # ... fresh minimal samples beside the first pass's refined candidates
     "fallback_frames": 2,  # refined candidates tried after the best when its sets do not solve (step 8)
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
@@ -428,16 +440,26 @@ def _phi_from_pairs(D, phi, support, focal_range):
     return math.sqrt(phi2)
 
 
-def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines):
-    """Step 4. Returns D, phi, labels (N,) in {-1, 0, 1, 2}."""
+def _assign(D, phi, mid, t, half, tau):
+    """Each segment's best vanishing point of the frame (D, phi), or -1 when none is within tau: (N,)."""
+    r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
+    k = np.argmin(r, axis=0)
+    return np.where(r[k, np.arange(len(k))] < tau, k, -1)
+
+
+def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, score_of=None):
+    """Step 4's least-squares rounds from the frame D (3, 3), phi. score_of: (D, phi) -> score, or None;
+    given, a round is kept only when it raises the score, and the rounds stop at the first that does
+    not (the frame then is the one before it, and the labels its assignment). Returns D, phi, labels (N,)
+    in {-1, 0, 1, 2} (D is the argument itself when no round was kept)."""
     labels = np.full(len(mid), -1)
+    best = None if score_of is None else score_of(D, phi)
     for _ in range(rounds + 1):
-        r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
-        k = np.argmin(r, axis=0)
-        new = np.where(r[k, np.arange(len(k))] < tau, k, -1)
+        new = _assign(D, phi, mid, t, half, tau)
         if np.array_equal(new, labels):
             break
         labels = new
+        prevD, prevphi = D, phi
         support = np.array([length[labels == j].sum() for j in range(3)])
         counts = np.array([np.sum(labels == j) for j in range(3)])
         normals = np.column_stack((phi * lines[:, :2], lines[:, 2]))
@@ -465,7 +487,102 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
                     D2[:, 2] = P[:, 2] * phi_new
                     D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
                     phi = phi_new
+        if score_of is not None:
+            s = score_of(D, phi)
+            if s <= best:
+                D, phi = prevD, prevphi  # labels are already those of prevD
+                break
+            best = s
     return D, phi, labels
+
+
+def _rotations(w):
+    """Rotation matrices (M, 3, 3) of rotation vectors w (M, 3) (Rodrigues' formula)."""
+    a = np.linalg.norm(w, axis=1)
+    k = w / np.maximum(a, 1e-300)[:, None]
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    return np.eye(3) + np.sin(a)[:, None, None] * K + (1.0 - np.cos(a))[:, None, None] * (K @ K)
+
+
+def _weighted_residuals(D, phi, k, sw, mid, t):
+    """sw * r / h of _polish_many: the signed sin(theta) of each segment against its assigned vanishing
+    point k (m, N) of the frames D (m, 3, 3), phi (m,), times sw (m, N) = sqrt(L) h / tau (0 for the
+    segments outside tau). Returns (m, N)."""
+    Pj = np.take_along_axis(_vp_images(D, phi), k[:, :, None], axis=1)  # (m, N, 3)
+    wx = Pj[..., 0] - mid[:, 0] * Pj[..., 2]
+    wy = Pj[..., 1] - mid[:, 1] * Pj[..., 2]
+    return sw * (t[:, 0] * wy - t[:, 1] * wx) / np.maximum(np.hypot(wx, wy), 1e-300)
+
+
+def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range, iterations=6, tol=1e-6):
+    """Step 4's ascent: each frame climbs to a local maximum of its score (step 3, without the prior).
+
+    D (M, 3, 3) frames (rows d1, d2, d3, camera frame), phi (M,) = f / s; mid, t, half, length, tau: the
+    scoring segments of _score (scaled midpoints (N, 2), unit directions (N, 2), half-lengths and lengths
+    (N,) in pixels, tau in pixels); prior: the factor of _focal_prior; fit_phi: phi is a parameter (f
+    unknown); focal_range: its bounds (multiples of s). With the segments' assignment fixed (each to its
+    best vanishing point when r < tau), the score is sum L_i - sum e_i^2 with e_i = sqrt(L_i) r_i / tau
+    and r_i = h_i sin(theta_i) signed (_residual_px), so a Gauss-Newton step on e over the frame's
+    parameters, a rotation vector w (d_j -> R(w) d_j) and ln phi, raises it; a Levenberg-Marquardt
+    damping makes each step one that raises the full score, and the assignment is made again before
+    each step. A frame stops when its step gains less than tol of its score, or after iterations steps.
+    All frames step together (one set of array operations per step). The prior only ranks the maxima
+    (cluster()): climbing on it too would pull each frame's phi towards f = s, off the segments' own
+    maximum. Returns D, phi and the score with the prior (M,); no frame's score without the prior is
+    lower than it started."""
+    D, phi = D.copy(), phi.astype(float).copy()
+    M, N = len(D), len(mid)
+    best = _score(D, phi, mid, t, half, length, tau)
+    n_par = 4 if fit_phi else 3
+    lo, hi = focal_range
+    damp = np.full(M, 1e-3)
+    active = np.ones(M, dtype=bool)
+    eps = 1e-6
+
+    def frames(Db, phib, x):
+        D2 = np.einsum("mij,mkj->mik", Db, _rotations(x[:, :3]))
+        return D2, (phib * np.exp(x[:, 3]) if fit_phi else phib)
+
+    for _ in range(iterations):
+        idx = np.nonzero(active)[0]
+        if len(idx) == 0:
+            break
+        Db, phib = D[idx], phi[idx]
+        P = _vp_images(Db, phib)
+        r = _residual_px(P, mid, t, half)  # (m, 3, N)
+        k = np.argmin(r, axis=1)  # (m, N)
+        inl = np.take_along_axis(r, k[:, None, :], axis=1)[:, 0] < tau
+        sw = np.where(inl, np.sqrt(length) / tau, 0.0) * half
+
+        x0 = np.zeros((len(idx), 4))
+        e0 = _weighted_residuals(*frames(Db, phib, x0), k, sw, mid, t)
+        J = np.empty((len(idx), N, n_par))
+        for q in range(n_par):  # forward differences: four cheap evaluations, no derivative algebra
+            dx = x0.copy()
+            dx[:, q] = eps
+            J[..., q] = (_weighted_residuals(*frames(Db, phib, dx), k, sw, mid, t) - e0) / eps
+        A = np.einsum("mnp,mnq->mpq", J, J)
+        g = np.einsum("mnp,mn->mp", J, e0)
+        diag = np.einsum("mpp->mp", A)
+        A = A + (damp[idx, None] * (diag + 1e-12))[:, :, None] * np.eye(n_par)
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        x = np.zeros((len(idx), 4))
+        x[:, :n_par] = step
+        D2, phi2 = frames(Db, phib, x)
+        ok = (phi2 > lo) & (phi2 < hi) if fit_phi else np.ones(len(idx), dtype=bool)
+        s2 = np.where(ok, _score(D2, np.where(ok, phi2, 1.0), mid, t, half, length, tau), -1.0)
+        better = s2 > best[idx]
+        gain = np.where(better, s2 - best[idx], 0.0)
+        up = idx[better]
+        D[up], phi[up], best[up] = D2[better], phi2[better], s2[better]
+        damp[up] = np.maximum(damp[up] * 0.1, 1e-9)
+        damp[idx[~better]] *= 10.0
+        # converged: a step that gains (almost) nothing, or a damping so large that the step is nil
+        active[idx[better & (gain <= tol * best[idx])]] = False
+        active[idx[~better & (damp[idx] > 1e3)]] = False
+    return D, phi, best * prior(phi)
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
@@ -711,9 +828,13 @@ class _Work:
         for i, Qi in zip(self.usable, undistorted, strict=True):
             w.pts_all[i] = Qi
         w._geometry(_undistort(self.E, self.pp, self.lam))
-        # fewer fresh samples: the first pass's frame competes too (the lens moves it only a little)
-        D, phi = self.frame
-        w.cluster(count=self.opt["lens_hypotheses"], extra=(D[None], np.array([phi])))
+        # The first pass's refined candidates (its frame first) start the search again: the lens moves
+        # them only a little, and the refinement of step 4 follows them to the undistorted segments'
+        # score maximum. Fresh random samples (lens_hypotheses, none by default) made the frame, and
+        # with it the sets and the lens, depend on the seed.
+        frames = [self.frame] + list(self.candidates)
+        extra = (np.array([Df for Df, _ in frames]), np.array([pf for _, pf in frames]))
+        w.cluster(count=self.opt["lens_hypotheses"], extra=extra)
         w.make_sets()
         for k in w.sets:
             photo = w._lines_of(w.members_of[k], k, photo=True)
@@ -747,24 +868,42 @@ class _Work:
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
         # drawn or fitted from four segments); the best refined frame is often not the refined best one.
-        # The candidates get two rounds each (most of the gain), the winner the rest.
+        # The candidates get two rounds each (most of the gain), the winner the rest. A round is kept
+        # only when it raises the score (the least-squares fit to the assigned segments is not the
+        # score's maximum, and on York Urban photos it often lowered it), and the Levenberg-Marquardt
+        # ascent of _polish_many then climbs to the score's local maximum: samples in one basin end
+        # at one frame, so the result depends far less on which samples were drawn.
         rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
-        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
+
+        def data_score(Dq, phiq):  # the ascent's criterion: the segments' score alone (see _polish_many)
+            return float(_score(Dq[None], np.array([phiq]), *scoring)[0])
+
+        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]), data_score)
+        polish = (*scoring, prior, phi_given is None, fr, int(opt["polish_iterations"]))
         candidates = []
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
             Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
-            sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
-            candidates.append((sb, Db, phib))
+            candidates.append((Db, phib))
+        Dc, phic, sc = _polish_many(
+            np.array([c[0] for c in candidates]), np.array([c[1] for c in candidates]), *polish
+        )
+        candidates = [(float(sc[q]), Dc[q], float(phic[q])) for q in range(len(candidates))]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
         self.candidates = [(Db, phib) for _, Db, phib in candidates]
         self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
+        self._polish = polish
         self.use_frame(*self.candidates[0])
 
     def use_frame(self, D, phi):
         """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
         geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        D0 = D
         D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
+        if D is not D0:  # the rounds raised the score: climb to its local maximum again
+            Dp, phip, _ = _polish_many(D[None], np.array([phi]), *self._polish)
+            D, phi = Dp[0], float(phip[0])
+            self.labels = _assign(D, phi, *geometry[1:4], geometry[5])
         self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
         self.frame = (D, phi)

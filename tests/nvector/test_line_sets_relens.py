@@ -83,8 +83,7 @@ def test_relens_recovers_the_camera_from_distorted_segments():
 
 def test_relens_off_is_the_first_pass():
     """lens_recluster False: the result is the first pass's (the behaviour before step 6c), and with it on
-    the returned problem is the second pass's. (On these clean scenes both are right; York P1020872 below
-    is a photo where the first pass is not.)"""
+    the returned problem is the second pass's. (On these clean scenes both are right.)"""
     lam = 0.06 / 640.0**2
     segs, labels, f, pp, size = _distorted_scene(7, lam)
     w = LS._Work(segs, size, pp, None, LS._options({}))
@@ -100,33 +99,24 @@ def test_relens_off_is_the_first_pass():
 
 
 @pytest.mark.skipif(not os.path.isdir(YORK), reason="York Urban (../shared/datasets) is not available")
-def test_york_photo_where_the_lens_pass_removes_a_bias():
-    """York Urban P1020845 (train half), on the segments alone (no chains, no evidence test): the first
-    pass, clustered on the bowed edges, is off by more than 100 px (a wrong frame); clustering again on
-    the undistorted segments brings f within 20 px of the truth (674.9 px). On P1020872 the default
-    detection (chains and the evidence test) is within 15 px."""
+def test_york_photos_of_the_lens_pass():
+    """York Urban P1020845 and P1020887 (train half), default detection: within 10 px of the truth (674.9
+    px) with the lens pass and without it. (On P1020845's segments alone the first pass was once more
+    than 100 px off and the lens pass rescued it; since step 4 climbs to the score's maximum, the first
+    pass finds the right frame itself.)"""
     from PIL import Image
 
     from kanatani_addon.nvector import detect_line_sets
     from kanatani_addon.nvector.edges import luminance
 
-    def photo(name):
+    for name in ("P1020845", "P1020887"):
         (path,) = glob.glob(os.path.join(YORK, name, name + ".json"))
         with open(path) as fh:
             d = json.load(fh)
-        return d, luminance(np.asarray(Image.open(path[:-5] + ".jpg").convert("RGB")))
-
-    d, gray = photo("P1020845")
-    errors = {}
-    plain = {"chain_segments": False, "evidence_test": False}
-    for on in (False, True):
-        prob = detect_line_sets(gray, principal_point=d["principal_point"], lens_recluster=on, **plain)
-        errors[on] = solve_problem(prob)["focal_px"] - d["focal_px"]
-    assert abs(errors[False]) > 100.0
-    assert abs(errors[True]) < 20.0
-    d, gray = photo("P1020872")
-    prob = detect_line_sets(gray, principal_point=d["principal_point"])
-    assert abs(solve_problem(prob)["focal_px"] - d["focal_px"]) < 15.0
+        gray = luminance(np.asarray(Image.open(path[:-5] + ".jpg").convert("RGB")))
+        for on in (False, True):
+            prob = detect_line_sets(gray, principal_point=d["principal_point"], lens_recluster=on)
+            assert abs(solve_problem(prob)["focal_px"] - d["focal_px"]) < 10.0, (name, on)
 
 
 def test_use_frame_repeats_the_clustering():
