@@ -506,14 +506,35 @@ def _rotations(w):
     return np.eye(3) + np.sin(a)[:, None, None] * K + (1.0 - np.cos(a))[:, None, None] * (K @ K)
 
 
-def _weighted_residuals(D, phi, k, sw, mid, t):
+def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     """sw * r / h of _polish_many: the signed sin(theta) of each segment against its assigned vanishing
     point k (m, N) of the frames D (m, 3, 3), phi (m,), times sw (m, N) = sqrt(L) h / tau (0 for the
-    segments outside tau). Returns (m, N)."""
-    Pj = np.take_along_axis(_vp_images(D, phi), k[:, :, None], axis=1)  # (m, N, 3)
-    wx = Pj[..., 0] - mid[:, 0] * Pj[..., 2]
-    wy = Pj[..., 1] - mid[:, 1] * Pj[..., 2]
-    return sw * (t[:, 0] * wy - t[:, 1] * wx) / np.maximum(np.hypot(wx, wy), 1e-300)
+    segments outside tau). Returns e (m, N), and with jacobian its derivatives (m, N, 4) with respect to
+    a rotation vector w (d -> R(w) d, at w = 0) and ln phi.
+
+    With P = (d_x, d_y, d_z / phi) the assigned vanishing point, q = P_xy - m P_z (the midpoint m) and
+    c = t x q: e = sw c / |q|, so de/dP = sw / |q| (a - (c / |q|^2) b) with a = dc/dP = (-t_y, t_x,
+    t_y m_x - t_x m_y) and b = d(|q|^2 / 2)/dP = (q_x, q_y, -q . m). A rotation moves d by w x d, P by
+    S (w x d) (S = diag(1, 1, 1 / phi)), so de/dw = d x (S de/dP); ln phi moves P_z by -P_z."""
+    dj = np.take_along_axis(D, k[:, :, None], axis=1)  # (m, N, 3) the assigned directions
+    Pz = dj[..., 2] / phi[:, None]
+    qx = dj[..., 0] - mid[:, 0] * Pz
+    qy = dj[..., 1] - mid[:, 1] * Pz
+    c = t[:, 0] * qy - t[:, 1] * qx
+    n2 = np.maximum(qx * qx + qy * qy, 1e-300)
+    inv = sw / np.sqrt(n2)
+    e = c * inv
+    if not jacobian:
+        return e
+    u = c / n2
+    gx = inv * (-t[:, 1] - u * qx)
+    gy = inv * (t[:, 0] - u * qy)
+    gz = inv * ((t[:, 1] * mid[:, 0] - t[:, 0] * mid[:, 1]) + u * (qx * mid[:, 0] + qy * mid[:, 1]))
+    Sg = np.stack([gx, gy, gz / phi[:, None]], axis=-1)
+    J = np.empty(e.shape + (4,))
+    J[..., :3] = np.cross(dj, Sg)
+    J[..., 3] = -gz * Pz
+    return e, J
 
 
 def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range, iterations=6, tol=1e-6):
@@ -533,13 +554,12 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
     maximum. Returns D, phi and the score with the prior (M,); no frame's score without the prior is
     lower than it started."""
     D, phi = D.copy(), phi.astype(float).copy()
-    M, N = len(D), len(mid)
+    M = len(D)
     best = _score(D, phi, mid, t, half, length, tau)
     n_par = 4 if fit_phi else 3
     lo, hi = focal_range
     damp = np.full(M, 1e-3)
     active = np.ones(M, dtype=bool)
-    eps = 1e-6
 
     def frames(Db, phib, x):
         D2 = np.einsum("mij,mkj->mik", Db, _rotations(x[:, :3]))
@@ -556,13 +576,8 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
         inl = np.take_along_axis(r, k[:, None, :], axis=1)[:, 0] < tau
         sw = np.where(inl, np.sqrt(length) / tau, 0.0) * half
 
-        x0 = np.zeros((len(idx), 4))
-        e0 = _weighted_residuals(*frames(Db, phib, x0), k, sw, mid, t)
-        J = np.empty((len(idx), N, n_par))
-        for q in range(n_par):  # forward differences: four cheap evaluations, no derivative algebra
-            dx = x0.copy()
-            dx[:, q] = eps
-            J[..., q] = (_weighted_residuals(*frames(Db, phib, dx), k, sw, mid, t) - e0) / eps
+        e0, J = _weighted_residuals(Db, phib, k, sw, mid, t, jacobian=True)
+        J = J[..., :n_par]
         A = np.einsum("mnp,mnq->mpq", J, J)
         g = np.einsum("mnp,mn->mp", J, e0)
         diag = np.einsum("mpp->mp", A)

@@ -49,12 +49,35 @@ def test_rotations_are_rodrigues():
     np.testing.assert_array_equal(R[1], np.eye(3))
 
 
+def test_residual_jacobian_is_the_derivative():
+    """_weighted_residuals' analytic derivatives (rotation vector, ln phi) against central differences of
+    the residuals themselves, on random frames, assignments and weights (to 1e-7 of the largest)."""
+    segs, labels, R, f, pp, size = _scene(np.random.default_rng(11), clutter=40)
+    w = _work(segs, size, pp)
+    rng = np.random.default_rng(0)
+    D, phi = LS._hypotheses(w.lines, w.L / w.L.sum(), None, (0.25, 5.0), 6, rng)
+    k = rng.integers(0, 3, size=(len(D), len(w.mid)))
+    sw = rng.uniform(0.5, 2.0, size=(len(D), len(w.mid)))
+    e, J = LS._weighted_residuals(D, phi, k, sw, w.mid, w.t, jacobian=True)
+    np.testing.assert_array_equal(e, LS._weighted_residuals(D, phi, k, sw, w.mid, w.t))
+    h = 1e-6
+    for q in range(4):
+        x = np.zeros((len(D), 4))
+        diffs = []
+        for sign in (1.0, -1.0):
+            x[:, q] = sign * h
+            Dq = np.einsum("mij,mkj->mik", D, LS._rotations(x[:, :3]))
+            diffs.append(LS._weighted_residuals(Dq, phi * np.exp(x[:, 3]), k, sw, w.mid, w.t))
+        num = (diffs[0] - diffs[1]) / (2.0 * h)
+        np.testing.assert_allclose(J[..., q], num, rtol=0, atol=1e-7 * np.abs(num).max())
+
+
 def test_polish_climbs_to_the_exact_frame():
     """Noise-free segments, no clutter: from the true frame turned by 0.1 degree and phi 0.5% off, the
     climb (no gain tolerance) ends at the true frame and f, where every segment's residual is zero and
-    the score is the prior (at the phi found) times the summed length of the scoring segments (1e-12). The frame is found to
-    1e-7 only: within sqrt(machine epsilon) of its maximum the score is flat to rounding, and a step is
-    taken only when the score rises."""
+    the score is the prior (at the phi found) times the summed length of the scoring segments (1e-12).
+    The frame is found to 1e-7 only: within sqrt(machine epsilon) of its maximum the score is flat to
+    rounding, and a step is taken only when the score rises."""
     segs, labels, R, f, pp, size = _scene(np.random.default_rng(3), clutter=0)
     w = _work(segs, size, pp)
     phi_true = f / w.s
