@@ -51,16 +51,15 @@ def _board_lines_found(name, **options):
 
 
 def test_board_columns_lost_by_the_frame_come_back():
-    """OpenCV's left01: the room's verticals bend the clustering's frame, and without the reassignment
-    the board's corner columns i = 0..4 (225-245 px lines) are in no set (i = 5 only by a short piece);
-    with it all nine columns and all six rows are lines of the two sets."""
-    before = _board_lines_found("left01", reassign=False)
-    after = _board_lines_found("left01")
+    """OpenCV's left01: all nine corner columns and all six rows of the board are lines of the two sets.
+    The room's verticals once bent the clustering's frame so that without the reassignment the columns
+    i = 0..4 (225-245 px lines) were in no set; since step 4 of line_sets climbs to the score's maximum
+    the frame keeps them itself (at every seed 0-3), and the reassignment keeps them too."""
     columns = [("i", k) for k in range(9)]
     rows = [("j", k) for k in range(6)]
-    assert after == {"x": rows, "z": columns}
-    assert before["x"] == rows
-    assert before["z"] == [("i", 5), ("i", 6), ("i", 7), ("i", 8)]  # the compromise fits one side
+    assert _board_lines_found("left01") == {"x": rows, "z": columns}
+    for seed in range(4):
+        assert _board_lines_found("left01", reassign=False, seed=seed) == {"x": rows, "z": columns}
 
 
 class _FakeWork:
