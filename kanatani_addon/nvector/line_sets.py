@@ -1195,8 +1195,10 @@ class _Work:
 
     def choose(self):
         """Step 7 with the third set in question. The weakest of three may be clutter that happens to fit
-        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too;
-        when their f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when
+        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too.
+        The weakest set is dropped when the full solve's own outlier test removed more than half of it (by
+        length): what is left of it is not a direction the photo shows, and would fix f tightly and
+        wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when
         most of its lines (by length) pass the chi-square test against the third direction they predict
         (the row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise
         it is kept when its support is at least weak_set_support of the strongest set's. When one solve
@@ -1220,7 +1222,14 @@ class _Work:
                 first_error = first_error or err
             if full is not None and two is not None:
                 r2 = two[1]
-                if float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
+                # the share (by length) of the weakest set's lines that the full solve's own outlier test
+                # kept: a set of clutter that happens to fit the third direction at the clustering's f
+                # loses most of its lines there, and the two or three left would fix f tightly and wrongly
+                lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
+                survived = sum(float(self.L[g].sum()) for g in full[2].get(weakest, [])) / lw.sum()
+                if survived < 0.5:
+                    keep = False
+                elif float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
                     keep = weak_support
                 else:
                     kappa = robust_angular_noise_deg(
@@ -1230,7 +1239,6 @@ class _Work:
                     third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
                     lines_w = [ln[0] for ln in self.sets[weakest]]
                     chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
-                    lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
                     keep = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
                 if not keep:
                     full = None
