@@ -1198,10 +1198,10 @@ class _Work:
         the third direction at the hypothesis' focal length. The two strongest sets are solved alone too.
         The weakest set is dropped when the full solve's own outlier test removed more than half of it (by
         length): what is left of it is not a direction the photo shows, and would fix f tightly and
-        wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when
-        most of its lines (by length) pass the chi-square test against the third direction they predict
-        (the row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise
-        it is kept when its support is at least weak_set_support of the strongest set's. When one solve
+        wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd),
+        the weakest set is kept when most of its lines (by length) pass the chi-square test against the
+        third direction they predict (the row of their R for the remaining axis, at their f, noise and
+        robust angular noise); otherwise it is kept when its support is at least weak_set_support of the strongest set's. When one solve
         fails, the other is taken (with a warning when f then rests on a weak third set). Returns
         solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
