@@ -1201,9 +1201,9 @@ class _Work:
         wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd),
         the weakest set is kept when most of its lines (by length) pass the chi-square test against the
         third direction they predict (the row of their R for the remaining axis, at their f, noise and
-        robust angular noise); otherwise it is kept when its support is at least weak_set_support of the strongest set's. When one solve
-        fails, the other is taken (with a warning when f then rests on a weak third set). Returns
-        solve_sets' tuple."""
+        robust angular noise); otherwise it is kept when its support is at least weak_set_support of the
+        strongest set's. When one solve fails, the other is taken (with a warning when f then rests on a
+        weak third set). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
         try:
