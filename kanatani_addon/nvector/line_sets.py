@@ -27,13 +27,22 @@ Method (f unknown unless given; the principal point is given or the image centre
    With f unknown the score is multiplied by a weak log-normal prior on phi (``focal_prior``, sigma = ln 3,
    centred on f = s): near-affine frames (large f) fit many nearly parallel segments about as well as the
    true frame, and the prior breaks such near-ties towards ordinary fields of view.
-4. Local refinement (a few rounds) of the ``local_refine`` best-scoring samples; the refined frame with
-   the best score (step 3) wins (local optimisation as in LO-RANSAC: a minimal sample is a noisy frame,
-   and the refined best sample is often not the best refined one). A refinement: segments are assigned
-   to their best vanishing point (r < tau); each set's direction is the least-squares common point of
-   its segments' planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is
-   re-fitted to the pairwise orthogonality conditions; the three directions are replaced by the nearest
-   rotation.
+4. Local refinement of the ``local_refine`` best-scoring samples, each climbing to a local maximum of
+   the score of step 3; the refined frame with the best score (with the prior) wins (local optimisation
+   as in LO-RANSAC: a minimal sample is a noisy frame, and the refined best sample is often not the best
+   refined one). The climb is on the score without the prior (which only ranks the maxima: climbing on it
+   would pull phi towards f = s). First a few least-squares rounds: segments are assigned to their best
+   vanishing point (r < tau); each set's direction is the least-squares common point of its segments'
+   planes (smallest eigenvector of sum_i w_i n_i n_i^T, w = length); with f unknown phi is re-fitted to
+   the pairwise orthogonality conditions; the three directions are replaced by the nearest rotation. A
+   round is kept only when it raises the score (that fit is not the score's maximum, and on York Urban
+   photos it often lowered the score, far from the true frame), and the rounds stop at the first that
+   does not. Then ``polish_iterations`` Levenberg-Marquardt steps (all candidates at once): with the
+   assignment fixed, the score is sum L_i - sum L_i (r_i / tau)^2 over the assigned segments, so a
+   Gauss-Newton step on the residuals r_i over a rotation vector and ln phi raises it; the damping makes
+   every step one that raises the score, and the assignment is made again before each. Samples in one
+   basin of the score so end at one frame, and the frame (with it the sets, the lens and f) depends on
+   the random draw far less than when the rounds' fixed point was taken.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
    dropped (so a floor, one facade or a board gives two sets); fewer than two remaining sets is a
@@ -72,10 +81,12 @@ Method (f unknown unless given; the principal point is given or the image centre
 6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
    of step 3 the true frame explains bowed edges worse than straight ones, and on York Urban photos a
    frame at a larger f that fits clutter (kerbs, paths) then often outscores it. The usable segments are
-   undistorted with step 6b's lam and steps 2-5 run again on them (``lens_hypotheses`` fresh samples, and
-   the first pass's frame competes); the lines keep their photo points for the returned problem. When the
-   second pass fails (no two sets, or its photo problem, with the first-order k1, does not solve), the
-   first pass stands.
+   undistorted with step 6b's lam and steps 3-5 run again on them, started from the first pass's frame
+   and its refined candidates of step 4 (the lens moves them only a little, and step 4's climb follows
+   them to the undistorted segments' maximum; ``lens_hypotheses`` fresh samples besides, none by default:
+   fresh draws made the second pass's frame depend on the seed); the lines keep their photo points for
+   the returned problem. When the second pass fails (no two sets, or its photo problem, with the
+   first-order k1, does not solve), the first pass stands.
    With ``lens_refit`` (and ``lens_method`` "sets"), the lens is fitted again to the second pass's sets
    (clustered on nearly straight segments, they hold fewer misassigned lines), and the second pass's
    lines are undistorted with it for step 7. Off by default: on York Urban (51 photos, seeds 0-3) it
@@ -85,7 +96,21 @@ Method (f unknown unless given; the principal point is given or the image centre
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
    dropped (at most ``outlier_rounds`` rounds). A round drops only the lines above both the threshold and
    a tenth of the set's largest chi-square: a gross outlier pulls the vanishing point, and the lines it
-   pushed over the threshold are judged again without it.
+   pushed over the threshold are judged again without it. The same rounds drop every line that must turn
+   by more than ``max_angle_deg`` about its centroid to meet its set's solved vanishing point
+   (:func:`line_angle_deg`), however short, unless its own noise explains the turn (its chi-square at most
+   ``max_angle_chi2``, the 90% point of chi2(1): a 16 px edge's direction is uncertain to about a degree).
+   The chi-square alone allows a short line an angle as wide as its own uncertainty (a 40 px edge:
+   several degrees at the 99.9% point), and in photos the short edges that pass step 3's pixel tolerance
+   at such angles are mostly not the set's (kerbs, paths, ornaments, reflections that are only roughly
+   parallel to it); a true member that short carries little weight. On
+   York Urban's 51 training photos (with the lens fixed at k1 = -0.06 for the diagnosis) the lines this
+   drops, about 2 a photo, are short (median 36 px), two thirds of them more than 1 degree from the
+   ground-truth vanishing point, with a chi-square median of 5.5 (below the threshold); one by one each
+   moves f by under 2 px, but with a consistent sign (towards the photo's error), and dropping them took
+   the median |df| of the same problems from 12.2 to 9.6 px. In the detection as it is (its own lens),
+   the median over the 51 photos, averaged over seeds 0-3, went from 14.5 to 13.8 px (worst seed 17.1 to
+   16.1); the city renders and the bundled boards changed by under 0.15% of f.
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
@@ -102,6 +127,7 @@ their endpoints are kept in ``problem["detection"]["rejected_segments"]`` for di
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 
@@ -116,6 +142,7 @@ __all__ = [
     "DEFAULTS",
     "detect_line_sets",
     "estimate_radial_distortion",
+    "line_angle_deg",
     "line_chi2",
     "robust_angular_noise_deg",
     "line_sets_from_segments",
@@ -123,6 +150,8 @@ __all__ = [
 
 # The 99.9% point of chi-square with one degree of freedom (10.8276).
 CHI2_1_999 = chi2_quantile(0.999, 1)
+# Its 90% point (2.7055): the angular test of step 7 leaves a line alone when its own noise explains its turn.
+CHI2_1_90 = chi2_quantile(0.90, 1)
 
 DEFAULTS = {
     "min_length_px": None,  # None: 2.5% of max(W, H), at least 10 px
@@ -142,6 +171,7 @@ DEFAULTS = {
     "merge_angle_deg": 1.0,
     "refine_rounds": 4,
     "local_refine": 10,  # the best samples refined, the best refined frame wins (step 4)
+    "polish_iterations": 6,  # Levenberg-Marquardt steps of the score's ascent in step 4 (0: none)
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the line sets (step 6b)
@@ -150,7 +180,7 @@ DEFAULTS = {
     "lens_refit": False,  # the lens fitted again to the sets of step 6c (better with lens_min_z None)
     "lens_min_z": 2.0,  # a lens is kept only when |lam| >= lens_min_z standard errors (None: always)
     "lens_recluster": True,  # with a lens found, cluster again on the undistorted segments (step 6c)
-    "lens_hypotheses": 400,  # ... with this many fresh minimal samples, and the first pass's frame
+    "lens_hypotheses": 0,  # ... fresh minimal samples beside the first pass's refined candidates
     "fallback_frames": 2,  # refined candidates tried after the best when its sets do not solve (step 8)
     "robust_kappa": True,  # the test's angular noise: robust (a quantile) rather than the solver's ML one
     "kappa_quantile": 0.8,  # ... fitted at this quantile of the lines' statistics
@@ -160,6 +190,8 @@ DEFAULTS = {
     "evidence_test": True,  # lines of a set judged by their own edge points first (set_evidence.py)
     "chain_segments": True,  # detect_line_sets: collinear segments joined first (segment_chains.py)
     "reassign": True,  # sets formed again from the solved vanishing points when they recruit enough
+    "max_angle_deg": 1.0,  # step 7: a line that must turn by more to meet its vanishing point is dropped,
+    "max_angle_chi2": CHI2_1_90,  # ... unless its chi-square is within this (its own noise explains it)
 }
 
 
@@ -189,6 +221,24 @@ def line_chi2(lines, direction, focal_px, principal_point, noise_px, angular_noi
     """
     num, c0, c1 = _chi2_parts(lines, direction, focal_px, principal_point, noise_px)
     return num / np.maximum(c0 + math.radians(angular_noise_deg) ** 2 * c1, 1e-300)
+
+
+def _turn_angle(num, c1):
+    """The angle (radians, (N,)) each line must turn about its centroid to pass through the vanishing
+    point, from _chi2_parts' num = (n, m)^2 and c1 = (b, m)^2: b is the change of n per radian of rotation
+    of the line's image direction, so the turn is |n, m| / |b, m| to first order in the angle."""
+    return np.sqrt(num / np.maximum(c1, 1e-300))
+
+
+def line_angle_deg(lines, direction, focal_px, principal_point):
+    """The angle (degrees, (N,)) by which each line must turn about its centroid to pass through the
+    vanishing point of a direction (first order in the angle; step 7's angular test).
+
+    lines: list of (K_i, 2) edge-point arrays, pixels (K_i >= 2); direction: (3,) the set's vanishing
+    direction in the camera frame (x right, y down, z forward), any sign or length; focal_px: f in pixels;
+    principal_point: (2,) pixels."""
+    num, _, c1 = _chi2_parts(lines, direction, focal_px, principal_point, 1.0)
+    return np.degrees(_turn_angle(num, c1))
 
 
 def robust_angular_noise_deg(parts, quantile=0.5):
@@ -445,16 +495,26 @@ def _phi_from_pairs(D, phi, support, focal_range):
     return math.sqrt(phi2)
 
 
-def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines):
-    """Step 4. Returns D, phi, labels (N,) in {-1, 0, 1, 2}."""
+def _assign(D, phi, mid, t, half, tau):
+    """Each segment's best vanishing point of the frame (D, phi), or -1 when none is within tau: (N,)."""
+    r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
+    k = np.argmin(r, axis=0)
+    return np.where(r[k, np.arange(len(k))] < tau, k, -1)
+
+
+def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, score_of=None):
+    """Step 4's least-squares rounds from the frame D (3, 3), phi. score_of: (D, phi) -> score, or None;
+    given, a round is kept only when it raises the score, and the rounds stop at the first that does
+    not (the frame then is the one before it, and the labels its assignment). Returns D, phi, labels (N,)
+    in {-1, 0, 1, 2} (D is the argument itself when no round was kept)."""
     labels = np.full(len(mid), -1)
+    best = None if score_of is None else score_of(D, phi)
     for _ in range(rounds + 1):
-        r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
-        k = np.argmin(r, axis=0)
-        new = np.where(r[k, np.arange(len(k))] < tau, k, -1)
+        new = _assign(D, phi, mid, t, half, tau)
         if np.array_equal(new, labels):
             break
         labels = new
+        prevD, prevphi = D, phi
         support = np.array([length[labels == j].sum() for j in range(3)])
         counts = np.array([np.sum(labels == j) for j in range(3)])
         normals = np.column_stack((phi * lines[:, :2], lines[:, 2]))
@@ -482,7 +542,117 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
                     D2[:, 2] = P[:, 2] * phi_new
                     D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
                     phi = phi_new
+        if score_of is not None:
+            s = score_of(D, phi)
+            if s <= best:
+                D, phi = prevD, prevphi  # labels are already those of prevD
+                break
+            best = s
     return D, phi, labels
+
+
+def _rotations(w):
+    """Rotation matrices (M, 3, 3) of rotation vectors w (M, 3) (Rodrigues' formula)."""
+    a = np.linalg.norm(w, axis=1)
+    k = w / np.maximum(a, 1e-300)[:, None]
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    return np.eye(3) + np.sin(a)[:, None, None] * K + (1.0 - np.cos(a))[:, None, None] * (K @ K)
+
+
+def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
+    """sw * r / h of _polish_many: the signed sin(theta) of each segment against its assigned vanishing
+    point k (m, N) of the frames D (m, 3, 3), phi (m,), times sw (m, N) = sqrt(L) h / tau (0 for the
+    segments outside tau). Returns e (m, N), and with jacobian its derivatives (m, N, 4) with respect to
+    a rotation vector w (d -> R(w) d, at w = 0) and ln phi.
+
+    With P = (d_x, d_y, d_z / phi) the assigned vanishing point, q = P_xy - m P_z (the midpoint m) and
+    c = t x q: e = sw c / |q|, so de/dP = sw / |q| (a - (c / |q|^2) b) with a = dc/dP = (-t_y, t_x,
+    t_y m_x - t_x m_y) and b = d(|q|^2 / 2)/dP = (q_x, q_y, -q . m). A rotation moves d by w x d, P by
+    S (w x d) (S = diag(1, 1, 1 / phi)), so de/dw = d x (S de/dP); ln phi moves P_z by -P_z."""
+    dj = np.take_along_axis(D, k[:, :, None], axis=1)  # (m, N, 3) the assigned directions
+    Pz = dj[..., 2] / phi[:, None]
+    qx = dj[..., 0] - mid[:, 0] * Pz
+    qy = dj[..., 1] - mid[:, 1] * Pz
+    c = t[:, 0] * qy - t[:, 1] * qx
+    n2 = np.maximum(qx * qx + qy * qy, 1e-300)
+    inv = sw / np.sqrt(n2)
+    e = c * inv
+    if not jacobian:
+        return e
+    u = c / n2
+    gx = inv * (-t[:, 1] - u * qx)
+    gy = inv * (t[:, 0] - u * qy)
+    gz = inv * ((t[:, 1] * mid[:, 0] - t[:, 0] * mid[:, 1]) + u * (qx * mid[:, 0] + qy * mid[:, 1]))
+    Sg = np.stack([gx, gy, gz / phi[:, None]], axis=-1)
+    J = np.empty(e.shape + (4,))
+    J[..., :3] = np.cross(dj, Sg)
+    J[..., 3] = -gz * Pz
+    return e, J
+
+
+def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range, iterations=6, tol=1e-6):
+    """Step 4's ascent: each frame climbs to a local maximum of its score (step 3, without the prior).
+
+    D (M, 3, 3) frames (rows d1, d2, d3, camera frame), phi (M,) = f / s; mid, t, half, length, tau: the
+    scoring segments of _score (scaled midpoints (N, 2), unit directions (N, 2), half-lengths and lengths
+    (N,) in pixels, tau in pixels); prior: the factor of _focal_prior; fit_phi: phi is a parameter (f
+    unknown); focal_range: its bounds (multiples of s). With the segments' assignment fixed (each to its
+    best vanishing point when r < tau), the score is sum L_i - sum e_i^2 with e_i = sqrt(L_i) r_i / tau
+    and r_i = h_i sin(theta_i) signed (_residual_px), so a Gauss-Newton step on e over the frame's
+    parameters, a rotation vector w (d_j -> R(w) d_j) and ln phi, raises it; a Levenberg-Marquardt
+    damping makes each step one that raises the full score, and the assignment is made again before
+    each step. A frame stops when its step gains less than tol of its score, or after iterations steps.
+    All frames step together (one set of array operations per step). The prior only ranks the maxima
+    (cluster()): climbing on it too would pull each frame's phi towards f = s, off the segments' own
+    maximum. Returns D, phi and the score with the prior (M,); no frame's score without the prior is
+    lower than it started."""
+    D, phi = D.copy(), phi.astype(float).copy()
+    M = len(D)
+    best = _score(D, phi, mid, t, half, length, tau)
+    n_par = 4 if fit_phi else 3
+    lo, hi = focal_range
+    damp = np.full(M, 1e-3)
+    active = np.ones(M, dtype=bool)
+
+    def frames(Db, phib, x):
+        D2 = np.einsum("mij,mkj->mik", Db, _rotations(x[:, :3]))
+        return D2, (phib * np.exp(x[:, 3]) if fit_phi else phib)
+
+    for _ in range(iterations):
+        idx = np.nonzero(active)[0]
+        if len(idx) == 0:
+            break
+        Db, phib = D[idx], phi[idx]
+        P = _vp_images(Db, phib)
+        r = _residual_px(P, mid, t, half)  # (m, 3, N)
+        k = np.argmin(r, axis=1)  # (m, N)
+        inl = np.take_along_axis(r, k[:, None, :], axis=1)[:, 0] < tau
+        sw = np.where(inl, np.sqrt(length) / tau, 0.0) * half
+
+        e0, J = _weighted_residuals(Db, phib, k, sw, mid, t, jacobian=True)
+        J = J[..., :n_par]
+        A = np.einsum("mnp,mnq->mpq", J, J)
+        g = np.einsum("mnp,mn->mp", J, e0)
+        diag = np.einsum("mpp->mp", A)
+        A = A + (damp[idx, None] * (diag + 1e-12))[:, :, None] * np.eye(n_par)
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        x = np.zeros((len(idx), 4))
+        x[:, :n_par] = step
+        D2, phi2 = frames(Db, phib, x)
+        ok = (phi2 > lo) & (phi2 < hi) if fit_phi else np.ones(len(idx), dtype=bool)
+        s2 = np.where(ok, _score(D2, np.where(ok, phi2, 1.0), mid, t, half, length, tau), -1.0)
+        better = s2 > best[idx]
+        gain = np.where(better, s2 - best[idx], 0.0)
+        up = idx[better]
+        D[up], phi[up], best[up] = D2[better], phi2[better], s2[better]
+        damp[up] = np.maximum(damp[up] * 0.1, 1e-9)
+        damp[idx[~better]] *= 10.0
+        # converged: a step that gains (almost) nothing, or a damping so large that the step is nil
+        active[idx[better & (gain <= tol * best[idx])]] = False
+        active[idx[~better & (damp[idx] > 1e3)]] = False
+    return D, phi, best * prior(phi)
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
@@ -500,12 +670,15 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     c = ends.mean(axis=1)
     # distance of segment j's two endpoints from segment i's line: (n, n, 2)
     rel = ends[None, :, :, :] - c[:, None, None, :]
-    dist = np.abs(np.einsum("ijkc,ic->ijk", rel, nu)).max(axis=2)
+    # (the larger of the two endpoints' distances elementwise: numpy's reductions over an axis of two are
+    # several times slower than one np.maximum, for the same values)
+    off = np.abs(np.einsum("ijkc,ic->ijk", rel, nu))
+    dist = np.maximum(off[:, :, 0], off[:, :, 1])
     cos = np.abs(t @ t.T)
     # Fragments of one broken edge follow each other along it; two distinct lines that converge towards
     # their vanishing point can be as close, but they run side by side (their extents overlap).
     s = np.einsum("jkc,ic->ijk", ends, t)  # (n, n, 2): positions of j's endpoints along i's direction
-    lo, hi = s.min(axis=2), s.max(axis=2)
+    lo, hi = np.minimum(s[:, :, 0], s[:, :, 1]), np.maximum(s[:, :, 0], s[:, :, 1])
     overlap = np.minimum(hi, hi.diagonal()[:, None]) - np.maximum(lo, lo.diagonal()[:, None])
     close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
     close &= overlap < 2.0
@@ -522,7 +695,21 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
         if ri != rj:
             parent[max(ri, rj)] = min(ri, rj)
     roots = np.array([find(i) for i in range(n)])
-    return [np.nonzero(roots == r)[0] for r in np.unique(roots)]
+    # the groups in the order of their roots, members ascending (a stable sort; one split, not a scan of
+    # all roots per group)
+    order = np.argsort(roots, kind="stable")
+    _, counts = np.unique(roots[order], return_counts=True)
+    return np.split(order, np.cumsum(counts)[:-1])
+
+
+@functools.lru_cache(maxsize=4096)
+def _spread_indices(n, k):
+    """The k of n indices (0..n-1) evenly spread, ends included, rounded (fewer where two round alike): the
+    points a line keeps (step 5). They depend on n and k only, and the lines are many; the returned array
+    is shared, so it is read-only."""
+    idx = np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))
+    idx.flags.writeable = False
+    return idx
 
 
 def _verticality(dirs, length):
@@ -642,30 +829,43 @@ def _sets_and_solve(work):
 
 def _photo_problem(work, chosen, check=False):
     """The problem of the chosen sets as marked on the photo (choose()'s tuple) and its lens k1 (or None);
-    check: solve it (CalibrationError when it does not solve)."""
+    check: solve it (CalibrationError when it does not solve). The problem of the last call is kept on
+    work, so that the checked problem is not built again when those sets stand (the caller owns it)."""
     prob, result, _, _, final_sets = chosen
     if work.lam == 0.0:
         return work.build(final_sets, photo=True), None  # the solves' problem holds arrays, this one lists
     # the problem as marked on the photo, with the lens: u_d = c + d (1 + k1 |d|^2 / f^2) is to first
     # order the inverse of the undistortion c + d (1 + lam |d|^2), so k1 = -lam f^2 at the solved f
     lens_k1 = -work.lam * float(result["focal_px"]) ** 2
+    kept = getattr(work, "_photo_built", None)
+    if kept is not None and kept[0] is chosen:
+        return kept[1], lens_k1
     prob = work.build(final_sets, photo=True)
     prob["lens_distortion"] = {"k1": lens_k1}
     if check:
-        _check_photo_problem(prob, float(result["focal_px"]))
+        # the same problem with the photo's points as float arrays, for the validation only: the parser
+        # reads them as it reads the lists they equal (the same checks and sentences), without the
+        # per-point type checks of the lists
+        arrays = {
+            **work.build(final_sets, photo=True, arrays=True),
+            "lens_distortion": prob["lens_distortion"],
+        }
+        _check_photo_problem(prob, float(result["focal_px"]), arrays)
+        work._photo_built = (chosen, prob)
     return prob, lens_k1
 
 
-def _check_photo_problem(prob, focal_px):
+def _check_photo_problem(prob, focal_px, arrays=None):
     """Solve the photo problem with its lens (prob["lens_distortion"]) as solve_problem does, but with the
     focal fixed point started at focal_px (the f of the undistorted sets, within a small fraction of the
     fixed point) instead of at the pinhole solve of the distorted marks: one solve fewer for the start and
-    usually one step fewer. Raises CalibrationError when it does not solve."""
+    usually one step fewer. arrays: the same problem with float arrays for the points, validated instead of
+    prob (the same outcome, faster). Raises CalibrationError when it does not solve."""
     from .distortion import solve_with_lens_distortion
     from .problem.solve import _solve_pinhole
     from .problem.validate import lens_coefficients, validate_problem
 
-    validate_problem(prob)
+    validate_problem(prob if arrays is None else arrays)
     coefficients = lens_coefficients(prob["lens_distortion"])
     with np.errstate(all="ignore"):
         solve_with_lens_distortion(prob, coefficients, _solve_pinhole, focal_start=focal_px)
@@ -728,9 +928,13 @@ class _Work:
         for i, Qi in zip(self.usable, undistorted, strict=True):
             w.pts_all[i] = Qi
         w._geometry(_undistort(self.E, self.pp, self.lam))
-        # fewer fresh samples: the first pass's frame competes too (the lens moves it only a little)
-        D, phi = self.frame
-        w.cluster(count=self.opt["lens_hypotheses"], extra=(D[None], np.array([phi])))
+        # The first pass's refined candidates (its frame first) start the search again: the lens moves
+        # them only a little, and the refinement of step 4 follows them to the undistorted segments'
+        # score maximum. Fresh random samples (lens_hypotheses, none by default) made the frame, and
+        # with it the sets and the lens, depend on the seed.
+        frames = [self.frame] + list(self.candidates)
+        extra = (np.array([Df for Df, _ in frames]), np.array([pf for _, pf in frames]))
+        w.cluster(count=self.opt["lens_hypotheses"], extra=extra)
         w.make_sets()
         for k in w.sets:
             photo = w._lines_of(w.members_of[k], k, photo=True)
@@ -778,24 +982,42 @@ class _Work:
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
         # drawn or fitted from four segments); the best refined frame is often not the refined best one.
-        # The candidates get two rounds each (most of the gain), the winner the rest.
+        # The candidates get two rounds each (most of the gain), the winner the rest. A round is kept
+        # only when it raises the score (the least-squares fit to the assigned segments is not the
+        # score's maximum, and on York Urban photos it often lowered it), and the Levenberg-Marquardt
+        # ascent of _polish_many then climbs to the score's local maximum: samples in one basin end
+        # at one frame, so the result depends far less on which samples were drawn.
         rounds, lo_rounds = int(opt["refine_rounds"]), min(2, int(opt["refine_rounds"]))
-        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]))
+
+        def data_score(Dq, phiq):  # the ascent's criterion: the segments' score alone (see _polish_many)
+            return float(_score(Dq[None], np.array([phiq]), *scoring)[0])
+
+        refine_args = (phi_given is None, fr, int(opt["min_set_lines"]), data_score)
+        polish = (*scoring, prior, phi_given is None, fr, int(opt["polish_iterations"]))
         candidates = []
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
             Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
-            sb = float(_score(Db[None], np.array([phib]), *scoring)[0] * prior(np.array([phib]))[0])
-            candidates.append((sb, Db, phib))
+            candidates.append((Db, phib))
+        Dc, phic, sc = _polish_many(
+            np.array([c[0] for c in candidates]), np.array([c[1] for c in candidates]), *polish
+        )
+        candidates = [(float(sc[q]), Dc[q], float(phic[q])) for q in range(len(candidates))]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
         self.candidates = [(Db, phib) for _, Db, phib in candidates]
         self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
+        self._polish = polish
         self.use_frame(*self.candidates[0])
 
     def use_frame(self, D, phi):
         """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
         geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        D0 = D
         D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
+        if D is not D0:  # the rounds raised the score: climb to its local maximum again
+            Dp, phip, _ = _polish_many(D[None], np.array([phi]), *self._polish)
+            D, phi = Dp[0], float(phip[0])
+            self.labels = _assign(D, phi, *geometry[1:4], geometry[5])
         self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
         self.frame = (D, phi)
@@ -883,7 +1105,7 @@ class _Work:
         for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
             P = P[np.argsort((P - c) @ u, kind="stable")]
             if len(P) > k:
-                P = P[np.unique(np.round(np.linspace(0, len(P) - 1, k)).astype(int))]
+                P = P[_spread_indices(len(P), k)]
             sproj = (E[g].reshape(-1, 2) - c) @ u
             out.append((P, np.concatenate((c + sproj.min() * u, c + sproj.max() * u))))
         return out
@@ -942,13 +1164,15 @@ class _Work:
             lam = 0.0
         return lam
 
-    def build(self, sets, photo=False):
+    def build(self, sets, photo=False, arrays=None):
         """The problem of the given sets: undistorted points (photo False, for the solves inside) or the
-        photo's points (photo True, the returned problem; the caller adds the lens)."""
+        photo's points (photo True, the returned problem; the caller adds the lens); arrays: float arrays
+        for the points, not lists (default: for the solves inside)."""
         i = 2 if photo else 0
         # the internal solves take the arrays as they are (schema.py reads float arrays directly); the
         # returned problem has plain lists (JSON)
-        conv = (lambda a: a.tolist()) if photo else (lambda a: np.asarray(a, dtype=float))
+        arrays = not photo if arrays is None else arrays
+        conv = (lambda a: np.asarray(a, dtype=float)) if arrays else (lambda a: a.tolist())
         return {
             **self.problem,
             "lines": {
@@ -995,6 +1219,12 @@ class _Work:
                 # Only the clear outliers of this round: a gross one pulls the vanishing point, and lines
                 # near the threshold are judged again once it is gone.
                 bad = chi2 > max(float(opt["outlier_chi2"]), 0.1 * float(chi2.max()))
+                if opt["max_angle_deg"]:
+                    # and every line that must turn by more than max_angle_deg to meet the vanishing point
+                    # (a short clutter edge's own wide tolerance lets it pass the chi-square), unless its
+                    # own noise explains the turn (its chi-square within max_angle_chi2)
+                    turn = _turn_angle(num, c1) > math.radians(float(opt["max_angle_deg"]))
+                    bad |= turn & (chi2 > float(opt["max_angle_chi2"]))
                 # never drop a set below two lines: the solver needs two
                 if bad.any() and len(sets[name]) - bad.sum() < 2:
                     bad[:] = False
@@ -1020,13 +1250,15 @@ class _Work:
 
     def choose(self):
         """Step 7 with the third set in question. The weakest of three may be clutter that happens to fit
-        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too;
-        when their f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when
-        most of its lines (by length) pass the chi-square test against the third direction they predict
-        (the row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise
-        it is kept when its support is at least weak_set_support of the strongest set's. When one solve
-        fails, the other is taken (with a warning when f then rests on a weak third set). Returns
-        solve_sets' tuple."""
+        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too.
+        The weakest set is dropped when the full solve's own outlier test removed more than half of it (by
+        length): what is left of it is not a direction the photo shows, and would fix f tightly and
+        wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd),
+        the weakest set is kept when most of its lines (by length) pass the chi-square test against the
+        third direction they predict (the row of their R for the remaining axis, at their f, noise and
+        robust angular noise); otherwise it is kept when its support is at least weak_set_support of the
+        strongest set's. When one solve fails, the other is taken (with a warning when f then rests on a
+        weak third set). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
         try:
@@ -1045,7 +1277,14 @@ class _Work:
                 first_error = first_error or err
             if full is not None and two is not None:
                 r2 = two[1]
-                if float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
+                # the share (by length) of the weakest set's lines that the full solve's own outlier test
+                # kept: a set of clutter that happens to fit the third direction at the clustering's f
+                # loses most of its lines there, and the two or three left would fix f tightly and wrongly
+                lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
+                survived = sum(float(self.L[g].sum()) for g in full[2].get(weakest, [])) / lw.sum()
+                if survived < 0.5:
+                    keep = False
+                elif float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
                     keep = weak_support
                 else:
                     kappa = robust_angular_noise_deg(
@@ -1055,7 +1294,6 @@ class _Work:
                     third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
                     lines_w = [ln[0] for ln in self.sets[weakest]]
                     chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
-                    lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
                     keep = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
                 if not keep:
                     full = None
