@@ -45,8 +45,9 @@ Method (f unknown unless given; the principal point is given or the image centre
    the random draw far less than when the rounds' fixed point was taken.
 5. Sets of fewer than ``min_set_lines`` lines, or whose summed segment length is below ``min_set_support``
    times that of the strongest set (a few clutter segments that happen to fit the third direction), are
-   dropped (so a floor, one facade or a board gives two sets); fewer than two remaining sets is a
-   CalibrationError. With ``evidence_test``, each set's merged lines (below) are judged
+   dropped (so a floor, one facade or a board gives two sets), and so is a third set that keeps fewer
+   than ``min_set_lines`` distinct lines once its collinear fragments are merged; fewer than two
+   remaining sets is a CalibrationError. With ``evidence_test``, each set's merged lines (below) are judged
    by their own edge points against the set's vanishing point (set_evidence.py), which removes the short
    clutter edges that pass step 3's pixel tolerance beside a board's long lines. Collinear fragments
    of one edge (the same image line
@@ -76,6 +77,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    image point by ``lens_negligible_px``. ``lens_method`` "plumb" is the straightness of the sets' long
    segments instead (plumb-line calibration, :func:`estimate_radial_distortion`, kept when significant):
    on short or central edges the sagitta is a small fraction of a pixel and it often finds no lens.
+   The default, "sets_plumb", fits the concurrency first and the straightness when the concurrency does
+   not determine a lens: a weak lens bows long board edges measurably long before it makes the few lines
+   of a board's set miss their common point (York Urban, 51 photos, seeds 0-3: median 9.2 / 10.0 / 9.1 /
+   9.1 px against 10.0 / 11.4 / 9.4 / 9.6 with "sets" alone; the 13 OpenCV chessboard photos: 9 against
+   6 within 1% of the hand-marked f).
    The solves of step 7 then run on undistorted points, and the returned problem keeps the photo's points
    with "lens_distortion": {"k1": -lam f^2} (the same model to first order, docs/problem-schema.md).
 6c. Clustering again through the lens (``lens_recluster``, when step 6b found one): at the 1 px tolerance
@@ -87,10 +93,11 @@ Method (f unknown unless given; the principal point is given or the image centre
    fresh draws made the second pass's frame depend on the seed); the lines keep their photo points for
    the returned problem. When the second pass fails (no two sets, or its photo problem, with the
    first-order k1, does not solve), the first pass stands.
-   With ``lens_refit`` (and ``lens_method`` "sets"), the lens is fitted again to the second pass's sets
-   (clustered on nearly straight segments, they hold fewer misassigned lines), and the second pass's
-   lines are undistorted with it for step 7. Off by default: on York Urban (51 photos, seeds 0-3) it
-   helps without the gate of step 6b (mean median 13.5 -> 12.6 px) but not with it (12.5 -> 13.3 px).
+   With ``lens_refit`` (and ``lens_method`` "sets" or "sets_plumb"), the lens is fitted again to the
+   second pass's sets (clustered on nearly straight segments, they hold fewer misassigned lines), by
+   their concurrency, and the second pass's lines are undistorted with it for step 7. Off by default:
+   on York Urban (51 photos, seeds 0-3, "sets") it helps without the gate of step 6b (mean median
+   13.5 -> 12.6 px) but not with it (12.5 -> 13.3 px).
 7. The problem is solved with the optimal solver (``solve_problem``), and lines whose chi-square against
    their set's vanishing point exceeds the 99.9% point of chi2(1) (:func:`line_chi2`, with the solve's
    pooled edge-point noise and angular noise term) are dropped and the problem re-solved, until none is
@@ -111,6 +118,10 @@ Method (f unknown unless given; the principal point is given or the image centre
    the median |df| of the same problems from 12.2 to 9.6 px. In the detection as it is (its own lens),
    the median over the 51 photos, averaged over seeds 0-3, went from 14.5 to 13.8 px (worst seed 17.1 to
    16.1); the city renders and the bundled boards changed by under 0.15% of f.
+   With three sets, :meth:`_Work.choose` judges the weakest (its docstring). When it is dropped, the
+   lens of step 6b, which its lines helped to fit, is fitted again to the two sets kept, and they are
+   solved again when it moved: clutter that fits the third direction can bend it (on the chessboard
+   photo left07 eight such segments gave a pincushion lens and f 7% off).
 
 8. Fallback frames (``fallback_frames``, f unknown): when the best frame's sets do not give a solvable
    problem (a CalibrationError of steps 5-7: one direction only, or two sets that are perpendicular for
@@ -175,7 +186,7 @@ DEFAULTS = {
     "outlier_chi2": CHI2_1_999,
     "outlier_rounds": 2,
     "estimate_lens": True,  # one radial distortion coefficient from the line sets (step 6b)
-    "lens_method": "sets",  # "sets": the sets' lines meet at one point (step 6b); "plumb": straightness
+    "lens_method": "sets_plumb",  # step 6b: "sets" (concurrency), "plumb" (straightness), or both in turn
     "lens_negligible_px": 0.05,  # a lens that moves no image point by this much is none (step 6b)
     "lens_refit": False,  # the lens fitted again to the sets of step 6c (better with lens_min_z None)
     "lens_min_z": 2.0,  # a lens is kept only when |lam| >= lens_min_z standard errors (None: always)
@@ -820,11 +831,32 @@ def _sets_and_solve(work):
             # principal point); on a nearly degenerate frame the photo problem then may not solve (three
             # sets no longer orthogonal), so it is solved as a check, and the first pass stands when it
             # fails.
+            second, relensed = _lens_without_dropped_set(second, relensed)
             _photo_problem(second, relensed, check=True)
             return second, relensed
         except CalibrationError:
             pass  # the first pass stands (its sets passed make_sets)
-    return work, work.choose()
+    return _lens_without_dropped_set(work, work.choose())
+
+
+def _lens_without_dropped_set(work, chosen):
+    """Step 7's third set dropped by choose(): the lens of step 6b was fitted with that set's lines too,
+    and clutter that happened to fit the third direction can bend it (on a chessboard photo, eight such
+    segments gave a pincushion lens that moved f by 7%). The lens is fitted again to the two sets kept, and
+    when it changes they are solved again with it. Returns (work, chosen), new ones when the lens moved."""
+    if work.dropped is None or work.lam == 0.0:
+        return work, chosen
+    w = copy.copy(work)
+    sets, w.members_of = work._without(work.dropped)
+    w.sets = {k: [(ln[2], ln[3]) for ln in lines] for k, lines in sets.items()}  # the photo's lines
+    w.pts_all = work.pts_photo  # the photo's points (relens() undistorted the working ones)
+    w.estimate_lens()
+    if w.lam == work.lam:
+        return work, chosen
+    try:
+        return w, w.choose()
+    except CalibrationError:
+        return work, chosen
 
 
 def _photo_problem(work, chosen, check=False):
@@ -939,7 +971,7 @@ class _Work:
         for k in w.sets:
             photo = w._lines_of(w.members_of[k], k, photo=True)
             w.sets[k] = [(P, e, Pp, ep) for (P, e), (Pp, ep) in zip(w.sets[k], photo, strict=True)]
-        if self.opt["lens_refit"] and self.opt["lens_method"] == "sets":
+        if self.opt["lens_refit"] and self.opt["lens_method"] in ("sets", "sets_plumb"):
             lam = w._lens_of_sets(self.pts_photo)
             if lam != 0.0:
                 w.lam = lam
@@ -1065,6 +1097,13 @@ class _Work:
             cap = int(opt["max_lines_per_set"])
             self.spare.extend(i for g in groups[cap:] for i in g)
             groups_per_set.append(groups[:cap])
+        if len(groups_per_set) == 3:
+            # a third set needs min_set_lines distinct lines too once its fragments are merged: two lines
+            # always meet at a point, so they neither show a direction nor can be tested against one
+            few = [k for k, g in enumerate(groups_per_set) if len(g) < int(opt["min_set_lines"])]
+            if len(few) == 1:
+                del groups_per_set[few[0]]  # its segments count as rejected
+                kept = [j for k, j in enumerate(kept) if k != few[0]]
         set_dirs = [self.t[np.concatenate(g)] for g in groups_per_set]
         set_len = [L[np.concatenate(g)] for g in groups_per_set]
         names = _name_sets(set_dirs, set_len)
@@ -1119,9 +1158,10 @@ class _Work:
         (docs/problem-schema.md). Each line becomes (undistorted points, undistorted endpoints, photo
         points, photo endpoints)."""
         pp, lam = self.pp, 0.0
-        if self.opt["estimate_lens"] and self.focal_px is None and self.opt["lens_method"] == "sets":
+        method = self.opt["lens_method"] if self.opt["estimate_lens"] and self.focal_px is None else None
+        if method in ("sets", "sets_plumb"):
             lam = self._lens_of_sets(self.pts_all)
-        elif self.opt["estimate_lens"] and self.focal_px is None:
+        if method == "plumb" or (method == "sets_plumb" and lam == 0.0):
             # the long segments of the sets, with all their edge points (a merged line may join pieces of
             # edges that are straight only together)
             plumb = [
@@ -1252,13 +1292,14 @@ class _Work:
         """Step 7 with the third set in question. The weakest of three may be clutter that happens to fit
         the third direction at the hypothesis' focal length. The two strongest sets are solved alone too.
         The weakest set is dropped when the full solve's own outlier test removed more than half of it (by
-        length): what is left of it is not a direction the photo shows, and would fix f tightly and
-        wrongly. Otherwise, when the two sets' f is well determined (sigma_f / f <= two_set_focal_rsd),
-        the weakest set is kept when most of its lines (by length) pass the chi-square test against the
-        third direction they predict (the row of their R for the remaining axis, at their f, noise and
-        robust angular noise); otherwise it is kept when its support is at least weak_set_support of the
-        strongest set's. When one solve fails, the other is taken (with a warning when f then rests on a
-        weak third set). Returns solve_sets' tuple."""
+        length) or left it fewer than min_set_lines lines: what is left of it is not a direction the
+        photo shows (two lines always meet), and could fix f tightly and wrongly. Otherwise, when the two
+        sets' f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when most
+        of its lines (by length) pass the chi-square test against the third direction they predict (the
+        row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise it
+        is kept when its support is at least weak_set_support of the strongest set's. When one solve
+        fails, the other is taken (with a warning when f then rests on a weak third set). Sets the
+        dropped set's name on self.dropped (or None). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
         try:
@@ -1282,7 +1323,7 @@ class _Work:
                 # loses most of its lines there, and the two or three left would fix f tightly and wrongly
                 lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
                 survived = sum(float(self.L[g].sum()) for g in full[2].get(weakest, [])) / lw.sum()
-                if survived < 0.5:
+                if survived < 0.5 or len(full[4].get(weakest, [])) < int(opt["min_set_lines"]):
                     keep = False
                 elif float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
                     keep = weak_support
@@ -1307,6 +1348,8 @@ class _Work:
         chosen = full or two
         if chosen is None:
             raise first_error
+        # the set left out, for _lens_without_dropped_set
+        self.dropped = weakest if len(self.sets) == 3 and chosen is two else None
         return chosen
 
     def detection(self, prob, result, members_of, outliers, lens_k1):

@@ -209,18 +209,23 @@ def test_chessboard_sample_lines_are_the_board():
 @pytest.mark.slow
 def test_chessboard_samples_focal_length():
     """All 13 OpenCV chessboard photos: two sets each; f of the detection against the hand-marked f, the
-    median within 1% and none more than 6% off (the numbers: bench/DETECT.md)."""
+    median within 1%; and against OpenCV's calibration of the camera (the truth files), none more than 4%
+    off. The hand-marked f of a single photo is not the bound: left07's is itself 6.4% below OpenCV's
+    (a weakly determined photo, bench/SAMPLES_DIAGNOSIS.md), while its detection is within 1% of it."""
     from kanatani_addon.nvector import detect_line_sets, solve_problem
 
-    rel = []
+    rel, rel_truth = [], []
     for k in (1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14):
         gray, marked = _chessboard(f"left{k:02d}")
+        with open(os.path.join(ROOT, "samples", "opencv_chessboard", f"left{k:02d}.truth.json")) as fh:
+            f_truth = json.load(fh)["focal_px"]
         prob = detect_line_sets(gray, principal_point=marked["principal_point"])
         assert len(prob["lines"]) == 2
-        rel.append(solve_problem(prob)["focal_px"] / solve_problem(marked)["focal_px"] - 1.0)
-    rel = np.abs(rel)
-    assert np.median(rel) < 0.01
-    assert rel.max() < 0.06
+        f = solve_problem(prob)["focal_px"]
+        rel.append(f / solve_problem(marked)["focal_px"] - 1.0)
+        rel_truth.append(f / f_truth - 1.0)
+    assert np.median(np.abs(rel)) < 0.01
+    assert np.max(np.abs(rel_truth)) < 0.04
 
 
 def _render_chessboard(seed, clutter=150, W=640, H=480, ss=3):
@@ -294,3 +299,19 @@ def test_rendered_chessboard_among_short_clutter(seed):
     img, f = _render_chessboard(seed)
     prob = detect_line_sets(img, principal_point=[320.0, 240.0])
     assert abs(solve_problem(prob)["focal_px"] / f - 1.0) < 0.005
+
+
+def test_chessboard_left07_clutter_set_and_its_lens_are_dropped():
+    """left07: eight clutter segments fit a third direction; the full solve's outlier test keeps two of
+    their lines, which alone would fix f to 2 px, 7% off. choose() drops the set, the lens they helped to
+    fit (a pincushion one) is fitted again without them, and f lands within 2% of OpenCV's calibration."""
+    from kanatani_addon.nvector import detect_line_sets, solve_problem
+
+    gray, marked = _chessboard("left07")
+    with open(os.path.join(ROOT, "samples", "opencv_chessboard", "left07.truth.json")) as fh:
+        f_truth = json.load(fh)["focal_px"]
+    prob = detect_line_sets(gray, principal_point=marked["principal_point"])
+    assert sorted(prob["lines"]) == ["x", "z"]
+    k1 = prob["detection"]["lens_k1"]
+    assert k1 is None or k1 < 0.0  # not the clutter's pincushion
+    assert abs(solve_problem(prob)["focal_px"] / f_truth - 1.0) < 0.02
