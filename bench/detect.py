@@ -396,6 +396,8 @@ def targets(res):
     samples = res.get("samples") or []
     if samples:
         within = [r for r in samples if "rel" in r and abs(r["rel"]) <= 0.01]
+        truth_det = [abs(r["f"] / r["f_truth"] - 1) for r in samples if "rel" in r and r.get("f_truth")]
+        truth_marked = [abs(r["f_marked"] / r["f_truth"] - 1) for r in samples if r.get("f_truth")]
         worst = max(samples, key=lambda r: abs(r.get("rel", float("inf"))))
         rows.append(
             (
@@ -403,7 +405,9 @@ def targets(res):
                 f"{len(within)} of {len(samples)} within 1%; worst {worst['name']}"
                 f" {100 * worst.get('rel', float('nan')):+.2f}%",
                 "met" if len(within) == len(samples) else "NOT met",
-                "the hand-marked chessboard problems are themselves 0.3-3% uncertain (their focal_std_px)",
+                "the hand-marked chessboard problems are themselves 0.3-3% uncertain (their focal_std_px); "
+                f"against the truth (the render's f, OpenCV's calibration) the detection is off by a median "
+                f"of {100 * _med(truth_det):.2f}%, the hand marks by {100 * _med(truth_marked):.2f}%",
             )
         )
     return rows
