@@ -319,6 +319,18 @@ def _straightness_of(lines, pp):
     return rss
 
 
+def _undistorted_lines(lines, pp, lam):
+    """Photo lines [(points (K, 2), endpoints (4,)), ...] -> [(undistorted points, undistorted endpoints,
+    points, endpoints), ...] at lam (_undistort; the photo's lines twice when lam is 0). All points and
+    endpoints are undistorted in one call, then split by line: the lines are many and small."""
+    if lam == 0.0:
+        return [(P, e, P, e) for P, e in lines]
+    Q, counts = _stack_lines([P for P, e in lines])
+    Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
+    Eu = _undistort(np.array([e for P, e in lines]).reshape(-1, 2, 2), pp, lam)
+    return [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(lines)]
+
+
 def _stack_lines(lines):
     """All points of the lines in one (K, 2) array, and the lines' point counts (N,): the undistortion of
     the golden-section search then runs once per trial on one array (the lines are many and small)."""
@@ -849,7 +861,10 @@ def _lens_without_dropped_set(work, chosen):
     w = copy.copy(work)
     sets, w.members_of = work._without(work.dropped)
     w.sets = {k: [(ln[2], ln[3]) for ln in lines] for k, lines in sets.items()}  # the photo's lines
-    w.pts_all = work.pts_photo  # the photo's points (relens() undistorted the working ones)
+    # the photo's points and segments as the working ones (relens() had undistorted them with the old
+    # lens), as after a first pass: set_reassign then reads a consistent state
+    w.pts_all = work.pts_photo
+    w._geometry(work.E_photo)
     w.estimate_lens()
     if w.lam == work.lam:
         return work, chosen
@@ -976,15 +991,7 @@ class _Work:
             if lam != 0.0:
                 w.lam = lam
                 for k in w.sets:
-                    w.sets[k] = [
-                        (
-                            _undistort(Pp, self.pp, lam),
-                            _undistort(ep.reshape(2, 2), self.pp, lam).ravel(),
-                            Pp,
-                            ep,
-                        )
-                        for _, _, Pp, ep in w.sets[k]
-                    ]
+                    w.sets[k] = _undistorted_lines([(Pp, ep) for _, _, Pp, ep in w.sets[k]], self.pp, lam)
         return w
 
     def cluster(self, count=None, extra=None):
@@ -1174,14 +1181,7 @@ class _Work:
             lam = estimate_radial_distortion(plumb, pp, self.s)
         self.lam = lam
         for k in self.sets:
-            if lam != 0.0:
-                # all points and endpoints of the set undistorted at once, then split by line
-                Q, counts = _stack_lines([P for P, e in self.sets[k]])
-                Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
-                Eu = _undistort(np.array([e for P, e in self.sets[k]]).reshape(-1, 2, 2), pp, lam)
-                self.sets[k] = [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(self.sets[k])]
-            else:
-                self.sets[k] = [(P, e, P, e) for P, e in self.sets[k]]
+            self.sets[k] = _undistorted_lines(self.sets[k], pp, lam)
 
     def _lens_of_sets(self, pts):
         """Step 6b's lam of the sets' lines meeting at one point (lens_from_sets.py: the posterior mode
