@@ -39,69 +39,168 @@ def _rotation(w):
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * (K @ K)
 
 
-def _model(geometry, k, R, f, pp, free_f, free_pp=False):
-    """Normalised residuals e_a = (n_a, r_k) / sqrt((r_k, V[n_a] r_k)) (N,) and their Jacobian.
+# The cyclic index orders of the cross product's components.
+_NEXT = [1, 2, 0]
+_PREV = [2, 0, 1]
 
-    The Appendix A covariance of lines.py in closed form along r: with G = (c, f), t the image direction,
-    n = N[G x T], L = f^2 + kappa^2 (kappa = c_x t_y - c_y t_x), a = P_n (0, 0, -1), b = P_n (-f t, c . t),
-    (r, V r) = sigma^2 / L ((r, a)^2 / K + (r, b)^2 / S2), so no 3x3 matrices are formed. The rotation
-    derivative is d e / d w = (r x n) / s - e (r x V r) / s^2; the f and principal-point derivatives
-    differentiate n (Eq. 16), a, b and L analytically (c = centroid - principal point).
-    Jacobian columns: [f if free_f], w1, w2, w3, [c_x, c_y if free_pp]. An optional sixth geometry entry,
-    the angular variance (N,) of noise.py, adds to the angle term: sigma^2 / S2 -> sigma^2 / S2 + k2.
+
+def _row_dots(P):
+    """Sums over the last axis (3) of P (..., 3), the products of row-wise dot products: the sums that
+    np.einsum("...i,...i->...") forms from the same products, in its order (x0 y0 + x2 y2) + x1 y1, so that
+    the results are bit for bit einsum's, at a third of its cost for rows of three."""
+    return (P[..., 0] + P[..., 2]) + P[..., 1]
+
+
+class _JointModel:
+    """The normalised residuals of the joint cost J(f, R) and their Jacobian (``evaluate``) for the lines of
+    all three sets (N in all).
+
+    What depends on neither f nor R is computed once here, and what depends on the principal point once per
+    principal point: the LM loop evaluates the model about five times per solve, and at tens of lines per
+    set numpy's per-call cost, not the arithmetic, is the time. So the row-wise dot products are formed all
+    at once from one array of vectors (``evaluate``), and every value is the same floating-point expression,
+    operation for operation, as the algebra in ``evaluate``'s docstring: the solve does not depend on how
+    the work is grouped.
+
+    geometry, set_index: as for ``solve_orthogonal_sets``; free_f, free_pp: the free parameters besides w.
     """
-    centroid, direction, count, second_moment, eps = geometry[:5]
-    k2 = geometry[5] if len(geometry) > 5 else 0.0
-    c = centroid - np.asarray(pp, dtype=float)
-    tx, ty = direction[:, 0], direction[:, 1]
-    cx, cy = c[:, 0], c[:, 1]
-    sig2 = 0.5 * np.asarray(eps, dtype=float) ** 2
-    kappa = cx * ty - cy * tx
-    L = f * f + kappa * kappa
-    sq = np.sqrt(L)
-    n = np.stack([-f * ty, f * tx, kappa], axis=1) / sq[:, None]
-    r = R[k]
-    rho = np.einsum("ai,ai->a", n, r)
-    n3 = n[:, 2]
-    A = -(r[:, 2] - n3 * rho)
-    a_vec = n3[:, None] * n
-    a_vec[:, 2] -= 1.0
-    braw = np.stack([-f * tx, -f * ty, cx * tx + cy * ty], axis=1)
-    bn = np.einsum("ai,ai->a", braw, n)
-    b_vec = braw - bn[:, None] * n
-    B = np.einsum("ai,ai->a", r, braw) - bn * rho
-    ca = sig2 / count
-    cb = sig2 / second_moment + k2
-    Q = ca * A * A + cb * B * B
-    s2 = np.maximum(Q / L, 1e-300)
-    s = np.sqrt(s2)
-    e = rho / s
-    Vr = (1.0 / L)[:, None] * (a_vec * (ca * A)[:, None] + b_vec * (cb * B)[:, None])
-    cols = []
-    p_n = -n3[:, None] * n
-    p_n[:, 2] += 1.0  # P_n z = z - n3 n
 
-    def derivative(dn, dbraw, dL):
-        drho = np.einsum("ai,ai->a", dn, r)
-        dA = dn[:, 2] * rho + n3 * drho
-        dbn = np.einsum("ai,ai->a", dbraw, n) + np.einsum("ai,ai->a", braw, dn)
-        dB = np.einsum("ai,ai->a", r, dbraw) - dbn * rho - bn * drho
-        dQ = 2 * ca * A * dA + 2 * cb * B * dB
-        ds2 = (dQ * L - Q * dL) / (L * L)
-        return drho / s - rho * ds2 / (2 * s2 * s)
+    def __init__(self, geometry, set_index, free_f, free_pp):
+        centroid, direction, count, second_moment, eps = geometry[:5]
+        k2 = geometry[5] if len(geometry) > 5 else 0.0
+        self.centroid = np.asarray(centroid, dtype=float)
+        t = np.asarray(direction, dtype=float)
+        self.direction = t
+        self.tx, self.ty = t[:, 0], t[:, 1]
+        self.k = np.asarray(set_index)
+        self.free_f, self.free_pp = free_f, free_pp
+        N = t.shape[0]
+        sig2 = 0.5 * np.asarray(eps, dtype=float) ** 2
+        # The variances (along the unit directions a, b of lines.py) of the line's offset, sigma^2 / K, and
+        # of its angle, sigma^2 / S2 plus the angular term; twice them for the derivative of Q.
+        self.ca = sig2 / count
+        self.cb = sig2 / second_moment + k2
+        self.ca2 = 2 * self.ca
+        self.cb2 = 2 * self.cb
+        # n_raw = f (-t_y, t_x, 0) + (0, 0, kappa): the part that f multiplies.
+        self.t_perp = np.stack([-self.ty, self.tx], axis=1)
+        # The vectors whose dot products the model needs, U = [n, dn_1..d, braw, dbraw_1..d] (2 + 2d, N, 3)
+        # for the d derivatives other than w: n and braw (and dn) at each evaluation, the d braw constant.
+        # f: d braw / df = (-t, 0). The principal point (c = centroid - pp): d braw3 = -t . d pp.
+        d = int(free_f) + 2 * int(free_pp)
+        self.d = d
+        self.U = np.zeros((2 + 2 * d, N, 3))
+        rows = []
+        if free_f:
+            rows.append((-self.tx, -self.ty, None))
+        if free_pp:
+            rows += [(None, None, -self.tx), (None, None, -self.ty)]
+        for j, (b1, b2, b3) in enumerate(rows):
+            for i, v in enumerate((b1, b2, b3)):
+                if v is not None:
+                    self.U[2 + d + j, :, i] = v
+        # the products of the dot products (3 + 4 d, N, 3), and n and V r (N, 2, 3), refilled at each evaluation
+        self.P = np.empty((3 + 4 * d, N, 3))
+        self.Y = np.empty((N, 2, 3))
+        self._pp = None
 
-    zero = np.zeros_like(tx)
-    if free_f:
-        # n = N[(-t_y, t_x, kappa / f)]: dn/df = -(n3 / f) P_n z; d braw / df = (-t, 0); dL/df = 2 f.
-        cols.append(derivative(-(n3 / f)[:, None] * p_n, np.stack([-tx, -ty, zero], axis=1), 2 * f))
-    Jw = cross_arrays(r, n) / s[:, None] - (e / s2)[:, None] * cross_arrays(r, Vr)
-    cols += [Jw[:, 0], Jw[:, 1], Jw[:, 2]]
-    if free_pp:
-        # c = centroid - pp: d kappa = -(t_y, -t_x) . d pp, d braw3 = -t . d pp; dn/dkappa = P_n z / sq.
-        for dk, db3 in ((-ty, -tx), (tx, -ty)):
-            dn = (dk / sq)[:, None] * p_n
-            cols.append(derivative(dn, np.stack([zero, zero, db3], axis=1), 2 * kappa * dk))
-    return e, np.column_stack(cols)
+    def _at_pp(self, pp):
+        """The principal-point quantities (N,): kappa = c_x t_y - c_y t_x, kappa^2 and c . t, for
+        c = centroid - pp (pixels); kept while the same pp array is passed."""
+        if pp is self._pp:
+            return
+        c = self.centroid - np.asarray(pp, dtype=float)
+        cx, cy = c[:, 0], c[:, 1]
+        self.kappa = cx * self.ty - cy * self.tx
+        self.kappa2 = self.kappa * self.kappa
+        self.ct = cx * self.tx + cy * self.ty
+        self._pp = pp
+
+    def evaluate(self, R, f, pp):
+        """Normalised residuals e_a = (n_a, r_k) / sqrt((r_k, V[n_a] r_k)) (N,) and their Jacobian (N, p).
+
+        R (3, 3) rows r_k the scene axes in the camera frame, f pixels, pp (2,) pixels. The Appendix A
+        covariance of lines.py in closed form along r: with G = (c, f), t the image direction,
+        n = N[G x T], L = f^2 + kappa^2 (kappa = c_x t_y - c_y t_x), a = P_n (0, 0, -1), b = P_n (-f t, c . t),
+        (r, V r) = sigma^2 / L ((r, a)^2 / K + (r, b)^2 / S2), so no 3x3 matrices are formed. The rotation
+        derivative is d e / d w = (r x n) / s - e (r x V r) / s^2; the f and principal-point derivatives
+        differentiate n (Eq. 16), a, b and L analytically (c = centroid - principal point).
+        Jacobian columns: [f if free_f], w1, w2, w3, [c_x, c_y if free_pp]. An optional sixth geometry
+        entry, the angular variance (N,) of noise.py, adds to the angle term: sigma^2 / S2 -> sigma^2 / S2
+        + k2.
+        """
+        self._at_pp(pp)
+        kappa, ca, cb, d, U, P = self.kappa, self.ca, self.cb, self.d, self.U, self.P
+        N = kappa.shape[0]
+        L = f * f + self.kappa2
+        sq = np.sqrt(L)
+        # n = (-f t_y, f t_x, kappa) / sq and braw = b_raw = (-f t_x, -f t_y, c . t), written into U
+        n = U[0]
+        np.multiply(self.t_perp, f, out=n[:, :2])
+        n[:, 2] = kappa
+        n /= sq[:, None]
+        braw = U[1 + d]
+        np.multiply(self.direction, -f, out=braw[:, :2])
+        braw[:, 2] = self.ct
+        r = R[self.k]
+        n3 = n[:, 2]
+        a_vec = n3[:, None] * n
+        a_vec[:, 2] -= 1.0
+        dL = []
+        if d:
+            p_n = -n3[:, None] * n
+            p_n[:, 2] += 1.0  # P_n z = z - n3 n
+            # f: n = N[(-t_y, t_x, kappa / f)], so dn/df = -(n3 / f) P_n z, and dL/df = 2 f. The principal
+            # point: d kappa = -(t_y, -t_x) . d pp, dn/dkappa = P_n z / sq, dL = 2 kappa d kappa.
+            j = 1
+            if self.free_f:
+                np.multiply(-(n3 / f)[:, None], p_n, out=U[j])
+                dL.append(np.full(N, 2.0 * f))
+                j += 1
+            if self.free_pp:
+                for dk in (-self.ty, self.tx):
+                    np.multiply((dk / sq)[:, None], p_n, out=U[j])
+                    dL.append(2 * kappa * dk)
+                    j += 1
+        # The dot products, one row each: r with every vector of U, [rho, drho_1..d, (r, braw),
+        # (r, dbraw_1..d)]; n with [braw, dbraw_1..d], [bn, (dbraw_j, n)]; braw with dn_1..d.
+        np.multiply(U, r, out=P[: 2 + 2 * d])
+        np.multiply(U[1 + d :], n, out=P[2 + 2 * d : 3 + 3 * d])
+        np.multiply(U[1 : 1 + d], braw, out=P[3 + 3 * d :])
+        dots = _row_dots(P)
+        rho, rB, bn = dots[0], dots[1 + d], dots[2 + 2 * d]
+        A = -(r[:, 2] - n3 * rho)
+        b_vec = braw - bn[:, None] * n
+        B = rB - bn * rho
+        caA = ca * A
+        cbB = cb * B
+        Q = caA * A + cbB * B
+        s2 = np.maximum(Q / L, 1e-300)
+        s = np.sqrt(s2)
+        e = rho / s
+        J = np.empty((N, 3 + d))
+        iw = 1 if self.free_f else 0
+        # d e / d w = (r x n) / s - e (r x V r) / s^2, both cross products at once:
+        # r x y = r[1 2 0] y[2 0 1] - r[2 0 1] y[1 2 0] (the components of vec3.cross_arrays).
+        Y = self.Y
+        Y[:, 0] = n
+        np.multiply((1.0 / L)[:, None], a_vec * caA[:, None] + b_vec * cbB[:, None], out=Y[:, 1])
+        X = r[:, None, _NEXT] * Y[:, :, _PREV] - r[:, None, _PREV] * Y[:, :, _NEXT]
+        np.subtract(X[:, 0] / s[:, None], (e / s2)[:, None] * X[:, 1], out=J[:, iw : iw + 3])
+        if d:
+            # d e = d rho / s - rho d(s^2) / (2 s^3), s^2 = Q / L: every derivative (row) at once
+            drho, r_db = dots[1 : 1 + d], dots[2 + d : 2 + 2 * d]
+            dbn = dots[3 + 2 * d : 3 + 3 * d] + dots[3 + 3 * d :]
+            dA = U[1 : 1 + d, :, 2] * rho + n3 * drho
+            dB = r_db - dbn * rho - bn * drho
+            dQ = self.ca2 * A * dA + self.cb2 * B * dB
+            ds2 = (dQ * L - Q * np.array(dL)) / (L * L)
+            de = drho / s - rho * ds2 / (2 * s2 * s)
+            if self.free_f:
+                J[:, 0] = de[0]
+            if self.free_pp:
+                J[:, -2:] = de[-2:].T
+        return e, J
 
 
 def solve_orthogonal_sets(
@@ -138,7 +237,8 @@ def solve_orthogonal_sets(
     R = np.array(R0, dtype=float)
     f = float(f0)
     f_max = 1e7 * f
-    e, J = _model(geometry, k, R, f, pp, free_f, free_pp)
+    model = _JointModel(geometry, k, free_f, free_pp)
+    e, J = model.evaluate(R, f, pp)
     cost = float(e @ e)
     lam = 1e-4
     converged = False
@@ -172,7 +272,7 @@ def solve_orthogonal_sets(
         pp_new = pp + step[-2:] if free_pp else pp
         if not (0 < f_new < f_max):
             raise CalibrationError(_INCONSISTENT)
-        e_new, J_new = _model(geometry, k, R_new, f_new, pp_new, free_f, free_pp)
+        e_new, J_new = model.evaluate(R_new, f_new, pp_new)
         cost_new = float(e_new @ e_new)
         if cost_new < cost:
             R, f, pp, e, J, cost = R_new, f_new, pp_new, e_new, J_new, cost_new
