@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .vec3 import dot as dot3
-from .vec3 import smallest_eigen_near, smallest_eigen_pinv, sym_quad
+from .vec3 import dot_rows, smallest_eigen_near, smallest_eigen_pinv, sum3, sym_quad
 
 
 @dataclass
@@ -96,11 +96,10 @@ def common_intersection(n, V=None, weighting="optimal", iterations=3, initial=No
 
 
 def _sign_up(m):
-    """Rows of m (k, 3) with m3 >= 0 (ties broken on m2, then m1), as in Eq. (13)."""
-    for row in m:
-        x, y, z = float(row[0]), float(row[1]), float(row[2])
-        if z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))):
-            row *= -1.0
+    """Rows of m (k, 3) with m3 >= 0 (ties broken on m2, then m1), as in Eq. (13); m is changed in place."""
+    flip = [z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))) for x, y, z in m.tolist()]
+    if any(flip):
+        m[flip] *= -1.0
     return m
 
 
@@ -136,13 +135,17 @@ def batched_intersections(
         G[group, np.arange(N)] = 1.0
     else:
         G = onehot
-    # The products n_i n_j of each line (einsum forms them about twice as fast as broadcasting).
-    nn = np.einsum("ai,aj->aij", n, n).reshape(N, 9)
+    # The products n_i n_j of each line (the values of np.einsum("ai,aj->aij")).
+    nn = (n[:, :, None] * n[:, None, :]).reshape(N, 9)
     if factors is not None:
-        fa, fb = factors
+        # (m, a)^2 + (m, b)^2 with both dot products from one array of products (vec3.sum3: the sums of
+        # np.einsum("ai,ai->a"), in fewer numpy calls)
+        F = np.stack(factors)
 
         def quad(mg):
-            return np.einsum("ai,ai->a", fa, mg) ** 2 + np.einsum("ai,ai->a", fb, mg) ** 2
+            d = sum3(F * mg)
+            d *= d
+            return d[0] + d[1]
     else:
 
         def quad(mg):
@@ -179,7 +182,8 @@ def batched_intersections(
     uv = vec[:, :, 1:]
     pinv = (uv / lam[:, None, 1:]) @ uv.transpose(0, 2, 1)
     mg = m.take(group, axis=0)
-    r2 = np.einsum("ai,ai->a", n, mg) ** 2
+    r2 = dot_rows(n, mg)
+    r2 *= r2
     residual = G @ (W * r2)
     chi2 = None
     if has_v:

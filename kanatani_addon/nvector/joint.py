@@ -21,7 +21,7 @@ known only w is estimated.
 import numpy as np
 
 from .errors import CalibrationError
-from .vec3 import cross_arrays
+from .vec3 import sum3
 
 _INCONSISTENT = (
     "The three line sets are not consistent with three mutually perpendicular directions seen by one camera; "
@@ -42,13 +42,6 @@ def _rotation(w):
 # The cyclic index orders of the cross product's components.
 _NEXT = [1, 2, 0]
 _PREV = [2, 0, 1]
-
-
-def _row_dots(P):
-    """Sums over the last axis (3) of P (..., 3), the products of row-wise dot products: the sums that
-    np.einsum("...i,...i->...") forms from the same products, in its order (x0 y0 + x2 y2) + x1 y1, so that
-    the results are bit for bit einsum's, at a third of its cost for rows of three."""
-    return (P[..., 0] + P[..., 2]) + P[..., 1]
 
 
 class _JointModel:
@@ -167,7 +160,7 @@ class _JointModel:
         np.multiply(U, r, out=P[: 2 + 2 * d])
         np.multiply(U[1 + d :], n, out=P[2 + 2 * d : 3 + 3 * d])
         np.multiply(U[1 : 1 + d], braw, out=P[3 + 3 * d :])
-        dots = _row_dots(P)
+        dots = sum3(P)
         rho, rB, bn = dots[0], dots[1 + d], dots[2 + 2 * d]
         A = -(r[:, 2] - n3 * rho)
         b_vec = braw - bn[:, None] * n

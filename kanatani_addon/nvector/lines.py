@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import CalibrationError
+from .vec3 import dot_rows
 
 
 def segment_geometry(segments):
@@ -81,19 +82,33 @@ class LineBundle:
         self.wb_endpoint = half_eps2 / np.asarray(second_moment, dtype=float)
         self.wb0 = self.wb_endpoint + angular_variance
         self.kappa2 = self.kappa**2
+        self._parts = None
+        self._scales = None
 
     def parts(self, f):
         """n (N, 3) at focal length f and the unit directions a, b (N, 3) of V[n]: a = P_n (nu x T) /
         |G x T| moves n for a unit perpendicular offset of the line, b = P_n (G x nu) / |G x T| for a unit
         rotation (radians) of its image direction, so V[n] = wa0 a a^T + wb0 b b^T."""
+        # The solver asks again at the same f (the last vanishing points of a solve, then the angular noise
+        # or the line tests at that f): the last f's parts are kept, so callers must not change them.
+        if self._parts is not None and self._parts[0] == f:
+            return self._parts[1]
         norm2 = f * f + self.kappa2
         inv = 1.0 / np.sqrt(norm2)
         n = (f * self.n_f + self.n_0) * inv[:, None]
         a = n[:, 2][:, None] * n
         a[:, 2] -= 1.0
         b = f * self.b_f + self.b_0
-        b -= np.einsum("ni,ni->n", b, n)[:, None] * n
-        return n, a * inv[:, None], b * inv[:, None]
+        b -= dot_rows(b, n)[:, None] * n
+        out = (n, a * inv[:, None], b * inv[:, None])
+        self._parts = (f, out)
+        return out
+
+    def factor_scales(self):
+        """(sqrt(wa0), sqrt(wb0)) (N,) each: V[n] = (sqrt(wa0) a)(sqrt(wa0) a)^T + (sqrt(wb0) b)(...)^T."""
+        if self._scales is None:
+            self._scales = (np.sqrt(self.wa0), np.sqrt(self.wb0))
+        return self._scales
 
     def at(self, f):
         norm2 = f * f + self.kappa2

@@ -80,16 +80,33 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
         s2 = 1.0 if scale_known else s2
         k2 = max(k2, 0.0)
     steps = 0
+    # The weighted sums of each step in one reduction over the rows of a buffer (each row's sum is the
+    # one np.sum gives it alone), and the products that do not change between steps formed once: the same
+    # values as written out, at a fraction of numpy's per-call cost for tens of lines.
+    if scale_known:
+        u_minus_p = u - p
+        rows = np.empty((2, u.size))
+    else:
+        rows = np.empty((5, u.size))
     while steps < max_iter:
         steps += 1
         s = np.maximum(s2 * p + k2 * q, 1e-300)
         w = 1.0 / (s * s)
+        wq = w * q
         if scale_known:
-            k2_new = max(float(np.sum(w * q * (u - p)) / np.sum(w * q * q)), 0.0)
+            np.multiply(wq, u_minus_p, out=rows[0])
+            np.multiply(wq, q, out=rows[1])
+            squ_p, sqq = rows.sum(axis=1)
+            k2_new = max(float(squ_p / sqq), 0.0)
             s2_new = 1.0
         else:
-            spp, spq, sqq = float(np.sum(w * p * p)), float(np.sum(w * p * q)), float(np.sum(w * q * q))
-            spu, squ = float(np.sum(w * p * u)), float(np.sum(w * q * u))
+            wp = w * p
+            np.multiply(wp, p, out=rows[0])
+            np.multiply(wp, q, out=rows[1])
+            np.multiply(wq, q, out=rows[2])
+            np.multiply(wp, u, out=rows[3])
+            np.multiply(wq, u, out=rows[4])
+            spp, spq, sqq, spu, squ = rows.sum(axis=1).tolist()
             det = spp * sqq - spq * spq
             if det > 1e-14 * spp * sqq:
                 s2_new = (sqq * spu - spq * squ) / det

@@ -416,6 +416,20 @@ def smallest_eigen_near(s, m0):
 # numpy arrays (the vectorised path)
 
 
+def sum3(P):
+    """The sums over the last axis (of length 3) of P (..., 3), in the order (P0 + P2) + P1: the order in
+    which np.einsum("...i,...i->...") adds the three products of a row (numpy 1.26 on x86-64), so that
+    dot products formed this way are bit for bit einsum's, while einsum's loop costs per row and this three
+    calls in all."""
+    return (P[..., 0] + P[..., 2]) + P[..., 1]
+
+
+def dot_rows(a, b):
+    """Row-wise dot products (...,) of (..., 3) arrays (broadcasting): np.einsum("...i,...i->...", a, b),
+    bit for bit (sum3), at a fraction of its cost for tens of rows."""
+    return sum3(a * b)
+
+
 def cross_arrays(a, b):
     """Cross product of (..., 3) arrays (broadcasting), the same as np.cross without its overhead."""
     a = np.asarray(a, dtype=float)

@@ -222,8 +222,9 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
     bundle = bt.bundle(pp)
     n, a, b = bundle.parts(f)
     # V[n] = wa0 a a^T + wb0 b b^T is only ever used as a quadratic form: pass its factors.
-    a *= np.sqrt(bundle.wa0)[:, None]
-    b *= np.sqrt(bundle.wb0)[:, None]
+    ra, rb = bundle.factor_scales()
+    a = a * ra[:, None]
+    b = b * rb[:, None]
     try:
         m, cov, _, _, _, chi2, move = batched_intersections(
             n,
