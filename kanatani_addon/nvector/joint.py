@@ -92,7 +92,8 @@ class _JointModel:
             for i, v in enumerate((b1, b2, b3)):
                 if v is not None:
                     self.U[2 + d + j, :, i] = v
-        # the products of the dot products (3 + 4 d, N, 3), and n and V r (N, 2, 3), refilled at each evaluation
+        # the products of the dot products (3 + 4 d, N, 3), and n and V r (N, 2, 3), refilled at each
+        # evaluation
         self.P = np.empty((3 + 4 * d, N, 3))
         self.Y = np.empty((N, 2, 3))
         self._pp = None
@@ -113,8 +114,8 @@ class _JointModel:
         """Normalised residuals e_a = (n_a, r_k) / sqrt((r_k, V[n_a] r_k)) (N,) and their Jacobian (N, p).
 
         R (3, 3) rows r_k the scene axes in the camera frame, f pixels, pp (2,) pixels. The Appendix A
-        covariance of lines.py in closed form along r: with G = (c, f), t the image direction,
-        n = N[G x T], L = f^2 + kappa^2 (kappa = c_x t_y - c_y t_x), a = P_n (0, 0, -1), b = P_n (-f t, c . t),
+        covariance of lines.py in closed form along r: with G = (c, f), t the image direction, n = N[G x T],
+        L = f^2 + kappa^2 (kappa = c_x t_y - c_y t_x), a = P_n (0, 0, -1), b = P_n (-f t, c . t),
         (r, V r) = sigma^2 / L ((r, a)^2 / K + (r, b)^2 / S2), so no 3x3 matrices are formed. The rotation
         derivative is d e / d w = (r x n) / s - e (r x V r) / s^2; the f and principal-point derivatives
         differentiate n (Eq. 16), a, b and L analytically (c = centroid - principal point).

@@ -183,10 +183,15 @@ def _rescaled_cov(m, V, f_old, f_new):
     """Covariance of N[diag(1, 1, k) m] (Eq. 16, k = f_new / f_old) to first order."""
     k = f_new / f_old
     q = np.array([m[0], m[1], k * m[2]])
-    nq = np.linalg.norm(q)
+    # |q| as np.linalg.norm forms it (the square root of q . q), without its checks
+    nq = math.sqrt(q.dot(q))
     mq = q / nq
-    J = (np.eye(3) - np.outer(mq, mq)) @ np.diag([1.0, 1.0, k]) / nq
+    D = np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, k)))
+    J = (_EYE3 - mq[:, None] * mq[None, :]) @ D / nq
     return J @ V @ J.T
+
+
+_EYE3 = np.eye(3)
 
 
 def _align_signs(vps_old, vps_new, f_old, f_new, signs, against):

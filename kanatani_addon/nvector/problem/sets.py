@@ -23,8 +23,8 @@ from ..principal_point import principal_point_from_vanishing_points, vanishing_p
 from ..vec3 import inverse_array
 from .focal_loop import _align_signs, _focal_pair, _rescaled_cov, _scale_hint, _solve_pair_focal
 from .vanishing import (
-    _GEOMETRY,
     _at_infinity_z,
+    _batch,
     _check_distinct_vps,
     _default_signs,
     _sign_roles,
@@ -229,11 +229,12 @@ def _solve_three(sets, mapping, s, noise_known):
                 continue
             ma = rescale_point_nvectors(a.m, f_hat, fp)
             mb = rescale_point_nvectors(b.m, f_hat, fp)
-            var = focal_variance(
-                ma, _rescaled_cov(a.m, a.cov, f_hat, fp), mb, _rescaled_cov(b.m, b.cov, f_hat, fp), fp
-            )
+            Va = _rescaled_cov(a.m, a.cov, f_hat, fp)
+            Vb = _rescaled_cov(b.m, b.cov, f_hat, fp)
+            var = focal_variance(ma, Va, mb, Vb, fp)
             if best is None or var < best[0]:
-                best = (var, fp, i, j)
+                # (the pair's rescaled points and covariances start the joint solve below)
+                best = (var, fp, i, j, {i: (ma, Va), j: (mb, Vb)})
         if best is None:
             raise first_err
         f0 = best[1]
@@ -281,10 +282,20 @@ def _solve_three(sets, mapping, s, noise_known):
             "against": against,
             "warnings": local_warnings,
         }
-    d0 = [rescale_point_nvectors(dk, f_hat, f0) for dk in d]
-    V0 = [_rescaled_cov(vp.m, vp.cov, f_hat, f0) for vp in vps]
+    # The directions and covariances rescaled to f0; those of the best pair were rescaled to it above
+    # (the sign of d_k = +-m_k commutes with Eq. 16's rescaling exactly).
+    done = best[4] if s.focal is None else {}
+    d0, V0 = [], []
+    for k, vp in enumerate(vps):
+        if k in done:
+            m0, Vk = done[k]
+            d0.append((tsign[k] * signs[vp.set.name]) * m0)
+            V0.append(Vk)
+        else:
+            d0.append(rescale_point_nvectors(d[k], f_hat, f0))
+            V0.append(_rescaled_cov(vp.m, vp.cov, f_hat, f0))
     R0, _ = _frame_from_three(d0, V0, axes)
-    geometry = tuple(np.concatenate([getattr(ls, k) for ls in sets]) for k in _GEOMETRY)
+    geometry = tuple(_batch(sets).geometry)
     set_index = np.concatenate([np.full(len(ls), axes[i]) for i, ls in enumerate(sets)])
     f, R, cov, cost, dof, pp = solve_orthogonal_sets(
         geometry,
