@@ -114,6 +114,8 @@ def batched_intersections(
     onehot=None,
     factors=None,
     want_move=False,
+    products=None,
+    want_chi2=True,
 ):
     """``common_intersection`` for several line sets at once (one vanishing point per set).
 
@@ -126,7 +128,9 @@ def batched_intersections(
     mouse move). Returns (m (count, 3), covariance (count, 3, 3), residual (count,), weights (N,),
     eigenvalues (count, 3), chi2 (count,)) with chi2 = sum (m, n)^2 / (m, V[n] m) per set (None without V).
     With ``want_move`` a seventh value, move (count,): the squared Mahalanobis length of each set's last
-    refresh step as in ``intersection_small`` (zeros without a refresh).
+    refresh step as in ``intersection_small`` (zeros without a refresh). products: optional (N, 9), the
+    n_i n_j of each line row by row, for a caller that solves the same lines again; without ``want_chi2``
+    chi2 is None (not computed).
     Raises CalibrationError (with attribute ``set_index``) when the lines of a set all lie on one line.
     """
     N = n.shape[0]
@@ -136,7 +140,7 @@ def batched_intersections(
     else:
         G = onehot
     # The products n_i n_j of each line (the values of np.einsum("ai,aj->aij")).
-    nn = (n[:, :, None] * n[:, None, :]).reshape(N, 9)
+    nn = (n[:, :, None] * n[:, None, :]).reshape(N, 9) if products is None else products
     if factors is not None:
         # (m, a)^2 + (m, b)^2 with both dot products from one array of products (vec3.sum3: the sums of
         # np.einsum("ai,ai->a"), in fewer numpy calls)
@@ -186,9 +190,10 @@ def batched_intersections(
     r2 *= r2
     residual = G @ (W * r2)
     chi2 = None
-    if has_v:
+    if has_v and (want_chi2 or not optimal):
         q = quad(mg)
-        chi2 = G @ (r2 / np.maximum(q, 1e-300))
+        if want_chi2:
+            chi2 = G @ (r2 / np.maximum(q, 1e-300))
     if optimal:
         cov = pinv
     else:

@@ -241,7 +241,8 @@ def centred_scatter(P, counts):
     first row in P), centroid (N, 2), q (sum K_i, 2) = P minus its set's centroid, and the entries sxx, syy,
     sxy (N,) of each set's 2 x 2 scatter matrix about its centroid (pixels^2).
     """
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    starts = np.zeros(len(counts), dtype=np.result_type(counts, np.intp))
+    np.cumsum(counts[:-1], out=starts[1:])
     cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
     q = P - np.repeat(cen, counts, axis=0)
     sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)

@@ -27,6 +27,7 @@ from ..noise import (
 )
 from ..nvectors import image_point_py
 from ..stats import chi2_quantile, t_quantile
+from ..vec3 import sum3
 from .pose_marks import _origin_pixel, _pose_lines, _pose_marks
 from .schema import AXIS_NAMES, SET_NAMES, _check_duplicates, _parse_axes, _parse_set
 from .sets import _estimate_principal_point, _orthogonality, _rows, _solve_three, _solve_two
@@ -55,14 +56,22 @@ def _angular_noise(sets, s, f, scale_known):
     aa = a[:, :, None] * a[:, None, :]
     bb = b[:, :, None] * b[:, None, :]
     count = len(sets)
+    # What the solves below share: the lines' products n n^T, the vanishing points of the unweighted start
+    # (the same for every ratio: each solve then makes its three weight refreshes from them, as from its
+    # own uniform start), and n, b, a stacked for their dot products with m (vec3.sum3).
+    nn = (n[:, :, None] * n[:, None, :]).reshape(-1, 9)
+    start = np.linalg.eigh((bt.onehot @ nn).reshape(count, 3, 3))[1][:, :, 0]
+    nba = np.stack([n, b, a])
 
     def residuals(ratio):
         V = wa[:, None, None] * aa + (wb + ratio)[:, None, None] * bb
-        m, cov, _, _, _, _ = batched_intersections(n, V, bt.group, count, iterations=3, onehot=bt.onehot)
+        m, cov, _, _, _, _ = batched_intersections(
+            n, V, bt.group, count, iterations=3, initial=start, onehot=bt.onehot, products=nn, want_chi2=False
+        )
         mg = m[bt.group]
-        r = np.einsum("ai,ai->a", n, mg)
-        mb2 = np.einsum("ai,ai->a", b, mg) ** 2
-        p = wa * np.einsum("ai,ai->a", a, mg) ** 2 + wb * mb2
+        r, mb, ma = sum3(nba * mg)
+        mb2 = mb * mb
+        p = wa * (ma * ma) + wb * mb2
         q = mb2
         # Leverage of each line in its vanishing point (they sum to 2 per set).
         lev = np.einsum("ai,aij,aj->a", n, cov[bt.group], n) / np.maximum(p + ratio * q, 1e-300)

@@ -401,17 +401,24 @@ def _edge_point_array_set(name, lines, s):
     line by line, which took most of the time of a detected problem's solve); None when any line is not a
     plain, valid edge-point object (the line-by-line path then says what is wrong)."""
     pts, ends = [], []
+    min_points = 2 if s.noise is not None else 3
+    ndarray = np.ndarray
     for line in lines:
         if not isinstance(line, dict):
             return None
         P = line.get("edge_points")
         e = line.get("endpoints")
-        if _float_points(P) and (e is None or (_float_points(e) and e.shape == (4,))):
+        # (_float_points written out: this loop runs for every line of every solve of a detection)
+        if (
+            isinstance(P, ndarray)
+            and P.dtype.kind == "f"
+            and (e is None or (isinstance(e, ndarray) and e.dtype.kind == "f" and e.shape == (4,)))
+        ):
             # numpy floats from a Python caller (line_sets.py's internal solves): the same numbers the
             # list path reads, without the per-point type checks (no bool or string can hide in them)
             P = np.asarray(P, dtype=float)
             e = None if e is None else np.asarray(e, dtype=float)
-            if P.ndim != 2 or P.shape[1] != 2 or len(P) < (2 if s.noise is not None else 3):
+            if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < min_points:
                 return None
             pts.append(P)
             ends.append(e)
@@ -444,7 +451,12 @@ def _edge_point_array_set(name, lines, s):
     # one per line); below, sums and extremes of two values are written out elementwise, the same values
     # as numpy's reductions over an axis of two, which cost several times more
     given = [i for i, e in enumerate(ends) if e is not None]
-    E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
+    # (rows of four floats each: concatenated, the same array as np.array of the list, without its
+    # discovery of the nesting)
+    if given and all(isinstance(e, np.ndarray) for e in ends):
+        E = np.concatenate(ends).reshape(-1, 4)
+    else:
+        E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
     if not np.all(np.isfinite(E)):
         return None
     starts, cen, q, sxx, syy, sxy = centred_scatter(Q, counts)
