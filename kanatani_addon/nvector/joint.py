@@ -18,6 +18,8 @@ for the noise scale of the line covariances (times eps^2 when they were computed
 known only w is estimated.
 """
 
+import math
+
 import numpy as np
 
 from .errors import CalibrationError
@@ -32,11 +34,15 @@ _INCONSISTENT = (
 
 def _rotation(w):
     """Rotation matrix exp([w]x) (Rodrigues), (3, 3)."""
-    th = float(np.sqrt(w @ w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    th = math.sqrt(w @ w)
+    w0, w1, w2 = w.tolist()
+    K = np.array(((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0)))
     if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * (K @ K)
+        return _EYE3 + K
+    return _EYE3 + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * (K @ K)
+
+
+_EYE3 = np.eye(3)
 
 
 # The cyclic index orders of the cross product's components.

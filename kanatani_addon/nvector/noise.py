@@ -90,7 +90,8 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
         rows = np.empty((5, u.size))
     while steps < max_iter:
         steps += 1
-        s = np.maximum(s2 * p + k2 * q, 1e-300)
+        # (with the scale known s2 = 1, and 1 * p = p exactly)
+        s = np.maximum((p if scale_known else s2 * p) + k2 * q, 1e-300)
         w = 1.0 / (s * s)
         wq = w * q
         if scale_known:
@@ -136,14 +137,46 @@ def angular_noise_deg(angular_variance):
 # Edge-point noise: per-line estimates moderated towards their common level
 
 
+# Up to this many arguments below 6, the recurrences of _digamma and _trigamma run in Python floats.
+_FEW_SMALL = 32
+
+
+def _digamma_step(o, x):
+    return o - 1.0 / x
+
+
+def _trigamma_step(o, x):
+    return o + 1.0 / (x * x)
+
+
+def _recurrence_few(x, out, step):
+    """The recurrence of _digamma or _trigamma (``step``: out_i -> step(out_i, x_i), then x_i + 1, while
+    x_i < 6) in place on x and out (float arrays of one shape, out zero), element by element in Python
+    floats: the same operations as the array loop, which costs a dozen numpy calls per step when a detected
+    problem has only a few short lines. Returns False (nothing done) when more than _FEW_SMALL elements are
+    below 6."""
+    xf, of = x.reshape(-1), out.reshape(-1)
+    small = np.flatnonzero(xf < 6.0).tolist()
+    if len(small) > _FEW_SMALL:
+        return False
+    for i in small:
+        xi, oi = float(xf[i]), 0.0
+        while xi < 6.0:
+            oi = step(oi, xi)
+            xi += 1.0
+        xf[i], of[i] = xi, oi
+    return True
+
+
 def _digamma(x):
     """psi(x) for x > 0: recurrence up to x >= 6, then the asymptotic series (error < 1e-12)."""
     x = np.asarray(x, dtype=float).copy()
     out = np.zeros_like(x)
-    while np.any(x < 6.0):
-        small = x < 6.0
-        out[small] -= 1.0 / x[small]
-        x[small] += 1.0
+    if not _recurrence_few(x, out, _digamma_step):
+        while np.any(x < 6.0):
+            small = x < 6.0
+            out[small] -= 1.0 / x[small]
+            x[small] += 1.0
     inv2 = 1.0 / (x * x)
     return out + np.log(x) - 0.5 / x - inv2 * (1 / 12 - inv2 * (1 / 120 - inv2 * (1 / 252 - inv2 / 240)))
 
@@ -152,10 +185,11 @@ def _trigamma(x):
     """psi'(x) for x > 0: recurrence up to x >= 6, then the asymptotic series (error < 1e-12)."""
     x = np.asarray(x, dtype=float).copy()
     out = np.zeros_like(x)
-    while np.any(x < 6.0):
-        small = x < 6.0
-        out[small] += 1.0 / (x[small] * x[small])
-        x[small] += 1.0
+    if not _recurrence_few(x, out, _trigamma_step):
+        while np.any(x < 6.0):
+            small = x < 6.0
+            out[small] += 1.0 / (x[small] * x[small])
+            x[small] += 1.0
     inv = 1.0 / x
     inv2 = inv * inv
     return out + inv + 0.5 * inv2 + inv * inv2 * (1 / 6 - inv2 * (1 / 30 - inv2 * (1 / 42 - inv2 / 30)))

@@ -64,17 +64,22 @@ def _frame_from_three(d, V, axes):
         w.append(wk)
         M[:, A] = wk * dk
     U, _, Vt = np.linalg.svd(M)
-    Q = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    Q = U @ np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, np.linalg.det(U @ Vt)))) @ Vt
     R = Q.T
     H = np.zeros((3, 3))
     B = np.zeros((3, 3))
     for Vk, A, wk in zip(V, axes, w, strict=True):
         e = R[A]
-        H += wk * (np.eye(3) - np.outer(e, e))
-        X = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+        # (I - e e^T and [e]x as np.eye, np.outer and the nested list of e's entries give them)
+        H += wk * (_EYE3 - e[:, None] * e[None, :])
+        e0, e1, e2 = e.tolist()
+        X = np.array(((0.0, -e2, e1), (e2, 0.0, -e0), (-e1, e0, 0.0)))
         B += wk**2 * X @ Vk @ X.T
     Hi = inverse_array(H)
     return R, Hi @ B @ Hi
+
+
+_EYE3 = np.eye(3)
 
 
 def _orthogonality(da, ca, db, cb, scale2):

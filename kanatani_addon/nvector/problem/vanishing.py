@@ -380,7 +380,8 @@ def _rms_residual_px(vp, pp, f):
         return math.sqrt(total / (2 * len(ls)))
     rays = _endpoint_rays(ls, pp, f)
     nc = cross_arrays(0.5 * (rays[:, 0] + rays[:, 1]), vp.m)
-    d = np.abs(np.einsum("ai,abi->ab", nc, rays)) / np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)[:, None]
+    norm = np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)
+    d = np.abs(vec3.dot_rows(nc[:, None, :], rays)) / norm[:, None]
     return float(np.sqrt(np.mean(d * d)))
 
 
