@@ -97,9 +97,8 @@ def common_intersection(n, V=None, weighting="optimal", iterations=3, initial=No
 
 def _sign_up(m):
     """Rows of m (k, 3) with m3 >= 0 (ties broken on m2, then m1), as in Eq. (13); m is changed in place."""
-    flip = [z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))) for x, y, z in m.tolist()]
-    if any(flip):
-        m[flip] *= -1.0
+    signs = [-1.0 if z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))) else 1.0 for x, y, z in m.tolist()]
+    m *= np.array(signs)[:, None]
     return m
 
 

@@ -251,7 +251,7 @@ def solve_orthogonal_sets(
             step = -np.linalg.solve(H + lam * D, g)
         except np.linalg.LinAlgError as err:
             raise CalibrationError(_INCONSISTENT) from err
-        if not np.all(np.isfinite(step)):
+        if not np.isfinite(step).all():
             raise CalibrationError(_INCONSISTENT)
         w = step[iw]
         # Stop when the step is negligible in absolute terms or against the noise: the predicted decrease
@@ -290,7 +290,7 @@ def solve_orthogonal_sets(
         cov = np.linalg.inv(H)
     except np.linalg.LinAlgError as err:
         raise CalibrationError(_INCONSISTENT) from err
-    if not (np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0)):
+    if not (np.isfinite(cov).all() and (np.diag(cov) > 0).all()):
         raise CalibrationError(_INCONSISTENT)
     # Re-orthonormalise against round-off accumulated by the updates.
     U, _, Vt = np.linalg.svd(R)

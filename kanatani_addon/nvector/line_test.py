@@ -512,10 +512,10 @@ def _all_statistics(ex, sets, vps, pp, f, noise, batch):
             if keep is None:
                 # (every line included: the same sums without the masks)
                 u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, None)
-                chi2_set = float(np.sum(rq))
+                chi2_set = float(rq.sum())
             else:
                 u, rq, ok = _set_statistics(n, a, b, wa0, wb0, vp, included)
-                chi2_set = float(np.sum(rq[included]))
+                chi2_set = float(rq[included].sum())
         C += chi2_set
         D += dof_set
         stats[full.name] = (included, count, (u, ok, chi2_set, dof_set))

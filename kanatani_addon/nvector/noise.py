@@ -51,12 +51,12 @@ class VarianceComponents:
 
 
 def _loglik(u, s):
-    return -0.5 * float(np.sum(np.log(s) + u / s))
+    return -0.5 * float((np.log(s) + u / s).sum())
 
 
 def fit_plain_scale(u, p, scale_known):
     """Maximum likelihood with kappa = 0: sigma^2 = mean(u / p) (1 when known). Returns VarianceComponents."""
-    s2 = 1.0 if scale_known else max(float(np.mean(u / p)), 1e-300)
+    s2 = 1.0 if scale_known else max(float((u / p).mean()), 1e-300)
     return VarianceComponents(s2, 0.0, _loglik(u, s2 * p), 0)
 
 
@@ -74,7 +74,7 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
     if start is None:
         plain = fit_plain_scale(u, p, scale_known)
         # Start from a split of the plain variance: half of it angular, so that neither term starts at zero.
-        s2, k2 = plain.scale2 * (1.0 if scale_known else 0.5), 0.5 * plain.scale2 * float(np.mean(p / q))
+        s2, k2 = plain.scale2 * (1.0 if scale_known else 0.5), 0.5 * plain.scale2 * float((p / q).mean())
     else:
         s2, k2 = start
         s2 = 1.0 if scale_known else s2
@@ -119,7 +119,7 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
             if s2_new <= 0:
                 # All of the variance is angular: keep a tiny endpoint term so that the weights stay finite.
                 k2_new = max(squ / sqq, 0.0)
-                s2_new = 1e-9 * k2_new * float(np.mean(q / p))
+                s2_new = 1e-9 * k2_new * float((q / p).mean())
         done = abs(s2_new - s2) <= tol * s2_new and abs(k2_new - k2) <= tol * max(k2_new, 1e-300)
         s2, k2 = s2_new, k2_new
         if done:
@@ -248,19 +248,19 @@ def moderated_variances(s2, dof):
     """
     s2 = np.maximum(np.asarray(s2, dtype=float), 1e-300)
     d = np.asarray(dof, dtype=float)
-    total = float(np.sum(d))
-    pooled = float(np.sum(d * s2) / total)
+    total = float(d.sum())
+    pooled = float((d * s2).sum() / total)
     N = s2.size
     if N < 3:
         return s2.copy(), 0.0, pooled
-    bartlett = (total * math.log(pooled) - float(np.sum(d * np.log(s2)))) / (
-        1.0 + (float(np.sum(1.0 / d)) - 1.0 / total) / (3.0 * (N - 1))
+    bartlett = (total * math.log(pooled) - float((d * np.log(s2)).sum())) / (
+        1.0 + (float((1.0 / d).sum()) - 1.0 / total) / (3.0 * (N - 1))
     )
     if bartlett <= chi2_quantile(0.95, N - 1):
         return np.full(N, pooled), math.inf, pooled
     e = np.log(s2) - _digamma(d / 2) + np.log(d / 2)
     mean = float(e.mean())
-    excess = float(np.sum((e - mean) ** 2) / (N - 1) - np.mean(_trigamma(d / 2)))
+    excess = float(((e - mean) ** 2).sum() / (N - 1) - _trigamma(d / 2).mean())
     if excess <= 0:
         return np.full(N, pooled), math.inf, pooled
     nu0 = 2.0 * _trigamma_inverse(excess)

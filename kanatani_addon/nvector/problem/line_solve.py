@@ -162,7 +162,7 @@ def _prior_noise(sets, s):
         return _Noise(False, None, None, None)
     eps_e = np.concatenate([ls.eps[ls.is_edge] for ls in sets])
     k_e = np.concatenate([ls.count[ls.is_edge] for ls in sets])
-    pooled = float(np.sqrt(np.sum(eps_e**2 * (k_e - 2)) / np.sum(k_e - 2)))
+    pooled = float(np.sqrt((eps_e**2 * (k_e - 2)).sum() / (k_e - 2).sum()))
     # A line fitted to a few points has a poor noise estimate of its own (4 degrees of freedom for six
     # points): moderate them towards the common level (noise.py), as much as their spread allows.
     if s.noise_model == "paper":
@@ -177,7 +177,7 @@ def _prior_noise(sets, s):
         eps_l[ls.is_edge] = moderated[start : start + k]
         start += k
         ls.eps = eps_l
-    return _Noise(True, "estimated", pooled, float(np.sum(k_e - 2)), edge_prior_dof)
+    return _Noise(True, "estimated", pooled, float((k_e - 2).sum()), edge_prior_dof)
 
 
 def _solve_sets(sets, mapping, s, noise_known, marks, pp_given):

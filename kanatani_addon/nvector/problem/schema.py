@@ -445,7 +445,7 @@ def _edge_point_array_set(name, lines, s):
         ends.append(e)
     counts = np.array([len(P) for P in pts])
     Q = np.concatenate(pts)
-    if Q.dtype.kind != "f" or not np.all(np.isfinite(Q)) or np.any(np.abs(Q) > _FAR * s.size):
+    if Q.dtype.kind != "f" or not np.isfinite(Q).all() or (np.abs(Q) > _FAR * s.size).any():
         return None
     # the given endpoints in one array (a set of a detected problem has dozens of lines: one check, not
     # one per line); below, sums and extremes of two values are written out elementwise, the same values
@@ -457,7 +457,7 @@ def _edge_point_array_set(name, lines, s):
         E = np.concatenate(ends).reshape(-1, 4)
     else:
         E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
-    if not np.all(np.isfinite(E)):
+    if not np.isfinite(E).all():
         return None
     starts, cen, q, sxx, syy, sxy = centred_scatter(Q, counts)
     # the major axis of each 2 x 2 scatter matrix (lines.fit_line takes it from eigh), pointing from the
@@ -472,7 +472,7 @@ def _edge_point_array_set(name, lines, s):
     smin = np.minimum.reduceat(along, starts)
     smax = np.maximum.reduceat(along, starts)
     scale = np.maximum(1.0, np.maximum.reduceat(np.maximum(np.abs(Q[:, 0]), np.abs(Q[:, 1])), starts))
-    if not np.all(smax - smin > 1e-9 * scale):
+    if not (smax - smin > 1e-9 * scale).all():
         return None
     s2 = np.add.reduceat(along * along, starts)
     if s.noise is None:

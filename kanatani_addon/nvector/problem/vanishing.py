@@ -282,7 +282,7 @@ def _drawn_sign(vp, pp, f):
         sign = 1.0 if sum(proj) >= 0 else -1.0
         return sign, [i for i, p in enumerate(proj) if p * sign < 0]
     rays = _endpoint_rays(ls, pp, f)
-    unit = rays / np.sqrt(np.einsum("abi,abi->ab", rays, rays))[:, :, None]
+    unit = rays / np.sqrt(vec3.dot_rows(rays, rays))[:, :, None]
     proj = (unit[:, 1] - unit[:, 0]) @ vp.m
     sign = 1.0 if proj.sum() >= 0 else -1.0
     return sign, np.nonzero(proj * sign < 0)[0].tolist()
@@ -305,7 +305,7 @@ def _up_sign(vp, pp, f):
         norm = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-300)
         E = ls.ends
         length = np.hypot(E[:, 2] - E[:, 0], E[:, 3] - E[:, 1])
-        return 1.0 if -float(np.sum(length * v[:, 1] / norm)) >= 0 else -1.0
+        return 1.0 if -float((length * v[:, 1] / norm).sum()) >= 0 else -1.0
     vote = 0.0
     for (gx, gy), (x1, y1, x2, y2) in zip(ls.rows("centroid"), ls.rows("ends"), strict=True):
         vx = f * d1 - (gx - cx) * d3
@@ -382,7 +382,7 @@ def _rms_residual_px(vp, pp, f):
     nc = cross_arrays(0.5 * (rays[:, 0] + rays[:, 1]), vp.m)
     norm = np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)
     d = np.abs(vec3.dot_rows(nc[:, None, :], rays)) / norm[:, None]
-    return float(np.sqrt(np.mean(d * d)))
+    return float(np.sqrt((d * d).mean()))
 
 
 def _at_infinity_z(vp, scale2):
