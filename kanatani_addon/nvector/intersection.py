@@ -115,6 +115,7 @@ def batched_intersections(
     want_move=False,
     products=None,
     want_chi2=True,
+    want_residual=True,
 ):
     """``common_intersection`` for several line sets at once (one vanishing point per set).
 
@@ -129,7 +130,7 @@ def batched_intersections(
     With ``want_move`` a seventh value, move (count,): the squared Mahalanobis length of each set's last
     refresh step as in ``intersection_small`` (zeros without a refresh). products: optional (N, 9), the
     n_i n_j of each line row by row, for a caller that solves the same lines again; without ``want_chi2``
-    chi2 is None (not computed).
+    chi2 is None (not computed), without ``want_residual`` residual.
     Raises CalibrationError (with attribute ``set_index``) when the lines of a set all lie on one line.
     """
     N = n.shape[0]
@@ -162,7 +163,8 @@ def batched_intersections(
     else:
         lam, vec = np.linalg.eigh((G @ nn).reshape(count, 3, 3))
         m = vec[:, :, 0]
-    W = np.ones(N)
+    # (the weights of the uniform start; the optimal refreshes replace them)
+    W = np.ones(N) if not (optimal and iterations > 0) else None
     q = None
     m_before = None
     if optimal:
@@ -187,7 +189,7 @@ def batched_intersections(
     mg = m.take(group, axis=0)
     r2 = dot_rows(n, mg)
     r2 *= r2
-    residual = G @ (W * r2)
+    residual = np.maximum(G @ (W * r2), 0.0) if want_residual else None
     chi2 = None
     if has_v and (want_chi2 or not optimal):
         q = quad(mg)
@@ -201,14 +203,17 @@ def batched_intersections(
         B = ((G * (W**2 * q)) @ nn).reshape(count, 3, 3)
         cov = pinv @ B @ pinv
     if not want_move:
-        return m, cov, np.maximum(residual, 0.0), W, lam, chi2
+        return m, cov, residual, W, lam, chi2
     move = np.zeros(count)
     if m_before is not None:
-        # The step to the nearer of m and -m, measured in the last moment matrix, sum_k lam_k (v_k, d)^2.
-        k = np.where(np.einsum("ai,ai->a", m, m_before) < 0, -1.0, 1.0)
+        # The step to the nearer of m and -m, measured in the last moment matrix, sum_k lam_k (v_k, d)^2
+        # (the dot products summed as np.einsum sums them: vec3.dot_rows, and (v_k, d) over i in order).
+        k = np.where(dot_rows(m, m_before) < 0, -1.0, 1.0)
         d = m - k[:, None] * m_before
-        move = np.einsum("ak,ak->a", lam, np.einsum("aik,ai->ak", vec, d) ** 2)
-    return m, cov, np.maximum(residual, 0.0), W, lam, chi2, move
+        P = vec * d[:, :, None]
+        vd = (P[:, 0] + P[:, 1]) + P[:, 2]
+        move = dot_rows(lam, vd * vd)
+    return m, cov, residual, W, lam, chi2, move
 
 
 def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_move=False, near=False):

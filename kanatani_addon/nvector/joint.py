@@ -43,6 +43,8 @@ def _rotation(w):
 
 
 _EYE3 = np.eye(3)
+# (I * diag(H) is np.diag(np.diag(H)): the same entries, the off-diagonal ones 0 * H_jj = 0 as H_jj >= 0)
+_EYE_BY_SIZE = {k: np.eye(k) for k in (3, 4, 5, 6)}
 
 
 # The cyclic index orders of the cross product's components.
@@ -155,7 +157,7 @@ class _JointModel:
             j = 1
             if self.free_f:
                 np.multiply(-(n3 / f)[:, None], p_n, out=U[j])
-                dL.append(np.full(N, 2.0 * f))
+                dL.append(2.0 * f)
                 j += 1
             if self.free_pp:
                 for dk in (-self.ty, self.tx):
@@ -194,7 +196,9 @@ class _JointModel:
             dA = U[1 : 1 + d, :, 2] * rho + n3 * drho
             dB = r_db - dbn * rho - bn * drho
             dQ = self.ca2 * A * dA + self.cb2 * B * dB
-            ds2 = (dQ * L - Q * np.array(dL)) / (L * L)
+            # (dL/df = 2 f is one number for every line)
+            dLs = dL[0] if not self.free_pp else np.stack(np.broadcast_arrays(*dL))
+            ds2 = (dQ * L - Q * dLs) / (L * L)
             de = drho / s - rho * ds2 / (2 * s2 * s)
             if self.free_f:
                 J[:, 0] = de[0]
@@ -246,7 +250,7 @@ def solve_orthogonal_sets(
     for _ in range(max_iter):
         H = J.T @ J
         g = J.T @ e
-        D = np.diag(np.diag(H)) + 1e-300
+        D = _EYE_BY_SIZE[H.shape[0]] * H.diagonal() + 1e-300
         try:
             step = -np.linalg.solve(H + lam * D, g)
         except np.linalg.LinAlgError as err:

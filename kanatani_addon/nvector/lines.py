@@ -24,6 +24,7 @@ exact first-order form rather than (A.2)'s m_G m_G^T / f^2. A two-endpoint line 
 S2 = w^2 / 2.
 """
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,7 +83,7 @@ class LineBundle:
         self.wb_endpoint = half_eps2 / np.asarray(second_moment, dtype=float)
         self.wb0 = self.wb_endpoint + angular_variance
         self.kappa2 = self.kappa**2
-        self._parts = None
+        self._parts = {}
         self._scales = None
 
     def parts(self, f):
@@ -90,9 +91,11 @@ class LineBundle:
         |G x T| moves n for a unit perpendicular offset of the line, b = P_n (G x nu) / |G x T| for a unit
         rotation (radians) of its image direction, so V[n] = wa0 a a^T + wb0 b b^T."""
         # The solver asks again at the same f (the last vanishing points of a solve, then the angular noise
-        # or the line tests at that f): the last f's parts are kept, so callers must not change them.
-        if self._parts is not None and self._parts[0] == f:
-            return self._parts[1]
+        # or the line tests at that f; the solve with the angular term starts at the first one's f): the
+        # parts of the last few f are kept, so callers must not change them.
+        hit = self._parts.get(f)
+        if hit is not None:
+            return hit
         norm2 = f * f + self.kappa2
         inv = 1.0 / np.sqrt(norm2)
         n = (f * self.n_f + self.n_0) * inv[:, None]
@@ -101,8 +104,18 @@ class LineBundle:
         b = f * self.b_f + self.b_0
         b -= dot_rows(b, n)[:, None] * n
         out = (n, a * inv[:, None], b * inv[:, None])
-        self._parts = (f, out)
+        if len(self._parts) >= 4:
+            self._parts.clear()
+        self._parts[f] = out
         return out
+
+    def with_angular(self, angular_variance):
+        """The same lines with another angular variance (N,) or scalar: only wb0 changes (and the factor
+        scales); the parts at any f, which do not depend on it, are shared."""
+        other = copy.copy(self)
+        other.wb0 = self.wb_endpoint + angular_variance
+        other._scales = None
+        return other
 
     def factor_scales(self):
         """(sqrt(wa0), sqrt(wb0)) (N,) each: V[n] = (sqrt(wa0) a)(sqrt(wa0) a)^T + (sqrt(wb0) b)(...)^T."""

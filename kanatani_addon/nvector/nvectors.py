@@ -18,7 +18,8 @@ INFINITY_M3 = 1e-12
 
 def _normalize_rows(a):
     """Rows of ``a`` (..., 3) scaled to unit length (N[.] of the paper)."""
-    return a / np.linalg.norm(a, axis=-1, keepdims=True)
+    # |a| as np.linalg.norm(a, axis=-1) forms it (the square root of the sum of squares), without its checks
+    return a / np.sqrt((a * a).sum(axis=-1, keepdims=True))
 
 
 def point_nvectors(points_px, principal_point, f):

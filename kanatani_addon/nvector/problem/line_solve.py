@@ -31,7 +31,7 @@ from ..vec3 import sum3
 from .pose_marks import _origin_pixel, _pose_lines, _pose_marks
 from .schema import AXIS_NAMES, SET_NAMES, _check_duplicates, _parse_axes, _parse_set
 from .sets import _estimate_principal_point, _orthogonality, _rows, _solve_three, _solve_two
-from .vanishing import _at_infinity_z, _batch, _rms_residual_px, _undetermined_message
+from .vanishing import _at_infinity_z, _batch, _rms_residual_px, _set_angular, _undetermined_message
 
 # Residual degrees of freedom (lines minus two per set) below which the angular term is not tested.
 _MIN_NOISE_DOF = 6
@@ -59,14 +59,22 @@ def _angular_noise(sets, s, f, scale_known):
     # What the solves below share: the lines' products n n^T, the vanishing points of the unweighted start
     # (the same for every ratio: each solve then makes its three weight refreshes from them, as from its
     # own uniform start), and n, b, a stacked for their dot products with m (vec3.sum3).
-    nn = (n[:, :, None] * n[:, None, :]).reshape(-1, 9)
-    start = np.linalg.eigh((bt.onehot @ nn).reshape(count, 3, 3))[1][:, :, 0]
+    nn, start = bt.uniform_start(s.pp, f, n)
     nba = np.stack([n, b, a])
 
     def residuals(ratio):
         V = wa[:, None, None] * aa + (wb + ratio)[:, None, None] * bb
         m, cov, _, _, _, _ = batched_intersections(
-            n, V, bt.group, count, iterations=3, initial=start, onehot=bt.onehot, products=nn, want_chi2=False
+            n,
+            V,
+            bt.group,
+            count,
+            iterations=3,
+            initial=start,
+            onehot=bt.onehot,
+            products=nn,
+            want_chi2=False,
+            want_residual=False,
         )
         mg = m[bt.group]
         r, mb, ma = sum3(nba * mg)
@@ -430,9 +438,7 @@ def _solve_lines(problem, s):
         edge_prior_dof = noise.edge_prior_dof
         noise_model["edge_noise_prior_dof"] = edge_prior_dof if math.isfinite(edge_prior_dof) else None
     if ratio > 0:
-        for ls in sets:
-            ls.angular = np.full(len(ls), ratio)
-            ls.batches = {}
+        _set_angular(sets, ratio)
         core = _solve_sets(sets, mapping, s, noise.known, marks, pp_given)
 
     scale2_lines = _posterior_noise(core, noise, ratio, noise_model, warnings)

@@ -11,6 +11,7 @@ to _SMALL lines stay in plain Python lists (docs/design.md "Speed").
 
 import itertools
 import math
+import operator
 
 import numpy as np
 
@@ -400,8 +401,12 @@ def _edge_point_array_set(name, lines, s):
     """A _LineSet of well-formed edge-point lines fitted all at once (the same fits as _edge_point_line
     line by line, which took most of the time of a detected problem's solve); None when any line is not a
     plain, valid edge-point object (the line-by-line path then says what is wrong)."""
-    pts, ends = [], []
     min_points = 2 if s.noise is not None else 3
+    arrays = _float64_lines(lines, min_points)
+    if arrays is not None:
+        pts, ends = arrays
+        return _fit_edge_point_arrays(name, pts, ends, s)
+    pts, ends = [], []
     ndarray = np.ndarray
     for line in lines:
         if not isinstance(line, dict):
@@ -443,6 +448,41 @@ def _edge_point_array_set(name, lines, s):
             return None
         pts.append(P)
         ends.append(e)
+    return _fit_edge_point_arrays(name, pts, ends, s)
+
+
+def _float64_lines(lines, min_points):
+    """(edge points, endpoints) of a set whose lines are all dicts with float64 arrays, edge_points
+    (K, 2) with K >= min_points and endpoints (4,) (a detected problem), read with C-level passes over the
+    lines; None for anything else (the line-by-line checks of _edge_point_array_set then read the set).
+    The arrays are the ones _edge_point_array_set's loop takes from such lines (np.asarray of a float64
+    array is the array)."""
+    if set(map(type, lines)) != _DICT:
+        return None
+    pts = list(map(dict.get, lines, itertools.repeat("edge_points")))
+    ends = list(map(dict.get, lines, itertools.repeat("endpoints")))
+    f64 = _F64
+    if set(map(type, pts)) != _NDARRAY or set(map(_dtype, pts)) != f64:
+        return None
+    if set(map(type, ends)) != _NDARRAY or set(map(_dtype, ends)) != f64 or set(map(_shape, ends)) != _END:
+        return None
+    shapes = set(map(_shape, pts))
+    if any(len(sh) != 2 or sh[1] != 2 or sh[0] < min_points for sh in shapes):
+        return None
+    return pts, ends
+
+
+_DICT = {dict}
+_NDARRAY = {np.ndarray}
+_F64 = {np.dtype(float)}
+_END = {(4,)}
+_dtype = operator.attrgetter("dtype")
+_shape = operator.attrgetter("shape")
+
+
+def _fit_edge_point_arrays(name, pts, ends, s):
+    """The fits of _edge_point_array_set from the lines' edge points pts [(K, 2) float arrays] and
+    endpoints ends [(4,) float arrays or None]; None when a line's points do not spread along it."""
     counts = np.array([len(P) for P in pts])
     Q = np.concatenate(pts)
     if Q.dtype.kind != "f" or not np.isfinite(Q).all() or (np.abs(Q) > _FAR * s.size).any():

@@ -318,6 +318,9 @@ def _solve_three(sets, mapping, s, noise_known):
         _check_estimated_principal_point(pp, s)
         s.pp = pp
         pp_cov = cov[-2:, -2:]
+    # f is a numpy scalar from the LM steps: a float from here on, as in the two-set solve (the same value;
+    # the result then needs no conversion, output._plain_finite)
+    f = float(f)
     vps_f = _vanishing_points(
         sets, s.pp, f, s.weighting, [rescale_point_nvectors(vp.m, f_hat, f) for vp in vps]
     )

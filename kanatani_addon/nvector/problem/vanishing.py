@@ -86,6 +86,32 @@ class _Batch:
         self._constants = None
         self._lines_key = None
         self._lines = None
+        self._starts = {}
+
+    def angular_changed(self):
+        """Take the sets' new angular variances (line_solve: the angular term adopted): the geometry's last
+        entry and the bundle's weights follow them, the rest (the lines' N-vectors at any f, the
+        unweighted starts) does not depend on them and is kept."""
+        if self._geometry is not None:
+            self._geometry[5] = np.concatenate([ls.angular for ls in self.sets])
+            if self._bundle is not None:
+                self._bundle = self._bundle.with_angular(self._geometry[5])
+        self._constants = self._constants_pp = None
+        self._lines_key = self._lines = None
+
+    def uniform_start(self, pp, f, n):
+        """(n n^T (N, 9) of each line, the vanishing points (count, 3) of the unweighted moment matrices)
+        of the lines n (N, 3) at principal point pp (the array) and focal length f: where Prop. 1's weights
+        start (batched_intersections without ``initial``), kept for the next solve at the same f."""
+        key = (f, id(pp))
+        hit = self._starts.get(key)
+        if hit is None or hit[0] is not pp:
+            nn = (n[:, :, None] * n[:, None, :]).reshape(-1, 9)
+            start = np.linalg.eigh((self.onehot @ nn).reshape(len(self.sets), 3, 3))[1][:, :, 0]
+            if len(self._starts) >= 4:
+                self._starts.clear()
+            hit = self._starts[key] = (pp, nn, start)
+        return hit[1], hit[2]
 
     @property
     def geometry(self):
@@ -195,6 +221,16 @@ def _batch(sets):
     return cache[key]
 
 
+def _set_angular(sets, ratio):
+    """Give every line of the sets the angular variance ``ratio`` (radians^2 at the noise scale of eps,
+    noise.py) and bring the sets' batches up to date with it."""
+    for ls in sets:
+        ls.angular = np.full(len(ls), ratio)
+    for ls in sets:
+        for bt in ls.batches.values():
+            bt.angular_changed()
+
+
 def _collinear_error(name):
     return CalibrationError(
         f"The lines of the {name} set all lie on one line in the image, so they have no single "
@@ -225,6 +261,11 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
     ra, rb = bundle.factor_scales()
     a = a * ra[:, None]
     b = b * rb[:, None]
+    nn = None
+    if optimal and initial is None and iterations > 0:
+        # Prop. 1's weights start from the unweighted solution, the same for every weighting of these
+        # lines (the solve again with the angular term starts where the first did).
+        nn, initial = bt.uniform_start(pp, f, n)
     try:
         m, cov, _, _, _, chi2, move = batched_intersections(
             n,
@@ -237,6 +278,8 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
             onehot=None if bt.small else bt.onehot,
             factors=(a, b),
             want_move=True,
+            want_residual=False,
+            products=nn,
         )
     except CalibrationError as err:
         raise _collinear_error(sets[getattr(err, "set_index", 0)].name) from err
