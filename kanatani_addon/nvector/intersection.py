@@ -186,9 +186,10 @@ def batched_intersections(
     m = _sign_up(m.copy())
     uv = vec[:, :, 1:]
     pinv = (uv / lam[:, None, 1:]) @ uv.transpose(0, 2, 1)
-    mg = m.take(group, axis=0)
-    r2 = dot_rows(n, mg)
-    r2 *= r2
+    if want_residual or want_chi2 or not optimal:
+        mg = m.take(group, axis=0)
+        r2 = dot_rows(n, mg)
+        r2 *= r2
     residual = np.maximum(G @ (W * r2), 0.0) if want_residual else None
     chi2 = None
     if has_v and (want_chi2 or not optimal):

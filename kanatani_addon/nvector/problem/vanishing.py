@@ -28,11 +28,12 @@ class _VP:
     with covariance ct (its six symmetric entries) and chi2 = sum (m, n)^2 / (m, V m). ``m`` (3,) and
     ``cov`` (3, 3) are the same as numpy arrays, made when first asked for. A vanishing point computed in
     plain floats may leave chi2 to be summed when first asked for, from its ``lines`` (the f-loop needs it
-    at every pass only when the noise is estimated). ``move``: see intersection_small."""
+    at every pass only when the noise is estimated); one computed with others by the vectorised
+    intersection takes it from their ``_SetsChi2`` (``lines`` then). ``move``: see intersection_small."""
 
-    __slots__ = ("set", "f", "mt", "ct", "move", "_chi2", "_lines", "_m", "_cov")
+    __slots__ = ("set", "f", "mt", "ct", "move", "_chi2", "_lines", "_m", "_cov", "_index")
 
-    def __init__(self, ls, f, mt, ct, chi2, lines=None, move=0.0):
+    def __init__(self, ls, f, mt, ct, chi2, lines=None, move=0.0, index=0):
         self.set = ls
         self.f = f
         self.mt = mt
@@ -43,11 +44,16 @@ class _VP:
         self._lines = lines
         self._m = None
         self._cov = None
+        self._index = index
 
     @property
     def chi2(self):
         if self._chi2 is None:
-            self._chi2 = intersection_chi2(self._lines, self.mt)
+            lines = self._lines
+            if isinstance(lines, _SetsChi2):
+                self._chi2 = float(lines.values()[self._index])
+            else:
+                self._chi2 = intersection_chi2(lines, self.mt)
         return self._chi2
 
     @property
@@ -61,6 +67,31 @@ class _VP:
         if self._cov is None:
             self._cov = np.array(vec3.sym(self.ct))
         return self._cov
+
+
+class _SetsChi2:
+    """chi2 = sum (m, n)^2 / (m, V[n] m) of each set of a vectorised intersection, computed when first
+    asked for, as batched_intersections computes it (the same operations, so the same values): with the
+    noise known, the f-loop and the first vanishing points of a three-set solve never need it.
+    n, a, b (N, 3): the lines and the factors of V[n] = a a^T + b b^T; group (N,); G (count, N) its
+    indicator matrix; m (count, 3) the vanishing points."""
+
+    def __init__(self, n, a, b, group, G, m):
+        self.args = (n, a, b, group, G, m.copy())
+        self._values = None
+
+    def values(self):
+        if self._values is None:
+            n, a, b, group, G, m = self.args
+            mg = m.take(group, axis=0)
+            r2 = vec3.dot_rows(n, mg)
+            r2 *= r2
+            d = vec3.sum3(np.stack((a, b)) * mg)
+            d *= d
+            q = d[0] + d[1]
+            self._values = G @ (r2 / np.maximum(q, 1e-300))
+            self.args = None
+        return self._values
 
 
 _GEOMETRY = ("centroid", "direction", "count", "second_moment", "eps", "angular")
@@ -267,7 +298,7 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
         # lines (the solve again with the angular term starts where the first did).
         nn, initial = bt.uniform_start(pp, f, n)
     try:
-        m, cov, _, _, _, chi2, move = batched_intersections(
+        m, cov, _, _, _, _, move = batched_intersections(
             n,
             None,
             bt.group,
@@ -279,17 +310,17 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
             factors=(a, b),
             want_move=True,
             want_residual=False,
+            want_chi2=False,
             products=nn,
         )
     except CalibrationError as err:
         raise _collinear_error(sets[getattr(err, "set_index", 0)].name) from err
+    chi2 = _SetsChi2(n, a, b, bt.group, bt.onehot, m)
     out = []
     for i, ls in enumerate(sets):
         c = cov[i]
         (c11, c12, c13), (_, c22, c23), (_, _, c33) = c.tolist()
-        vp = _VP(
-            ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]), move=float(move[i])
-        )
+        vp = _VP(ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), None, chi2, float(move[i]), i)
         vp._m = m[i]
         vp._cov = c
         out.append(vp)
