@@ -29,7 +29,14 @@ from ..nvectors import image_point_py
 from ..stats import chi2_quantile, t_quantile
 from ..vec3 import sum3
 from .pose_marks import _origin_pixel, _pose_lines, _pose_marks
-from .schema import AXIS_NAMES, SET_NAMES, _check_duplicates, _parse_axes, _parse_set
+from .schema import (
+    AXIS_NAMES,
+    SET_NAMES,
+    _check_duplicates,
+    _edge_point_sets_at_once,
+    _parse_axes,
+    _parse_set,
+)
 from .sets import _estimate_principal_point, _orthogonality, _rows, _solve_three, _solve_two
 from .vanishing import _at_infinity_z, _batch, _rms_residual_px, _set_angular, _undetermined_message
 
@@ -142,9 +149,13 @@ def _parse_line_sets(problem, s):
         raise CalibrationError(f'Unknown line set "{unknown[0]}"; the sets are called "x", "y" and "z".')
     lines, excluded = line_test.split_exclusions(lines)
     sets = []
+    # (a detected problem's sets of edge-point arrays in one pass; anything else set by set)
+    at_once = _edge_point_sets_at_once(lines, s) or {}
     for name in SET_NAMES:
         if name in lines and lines[name] is not None:
-            ls = _parse_set(name, lines[name], s)
+            ls = at_once.get(name)
+            if ls is None:
+                ls = _parse_set(name, lines[name], s)
             if ls is not None:
                 sets.append(ls)
     if len(sets) >= 2:

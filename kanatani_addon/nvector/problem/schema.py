@@ -482,7 +482,48 @@ _shape = operator.attrgetter("shape")
 
 def _fit_edge_point_arrays(name, pts, ends, s):
     """The fits of _edge_point_array_set from the lines' edge points pts [(K, 2) float arrays] and
-    endpoints ends [(4,) float arrays or None]; None when a line's points do not spread along it."""
+    endpoints ends [(4,) float arrays or None] as a _LineSet; None when a line's points do not spread along
+    it (or a coordinate is not finite or far outside)."""
+    fits = _edge_point_fits(pts, ends, s)
+    return None if fits is None else _LineSet(name, *fits, np.ones(len(pts), dtype=bool))
+
+
+def _edge_point_sets_at_once(lines, s):
+    """{name: _LineSet} of every set of ``lines`` ({set name: lines or None}) when each is a list of two or
+    more edge-point lines with float64 arrays (_float64_lines: a detected problem), fitted in one pass over
+    all their lines; None otherwise, or when any line does not fit, and the sets are then parsed one by one
+    (_parse_set, which says what is wrong). Each line's fit is computed on its own points only (per-line
+    reductions, elementwise functions), so it is the one _parse_set gives, at a third of numpy's calls."""
+    min_points = 2 if s.noise is not None else 3
+    names, pts, ends = [], [], []
+    for name in SET_NAMES:
+        v = lines.get(name)
+        if v is None:
+            continue
+        if not isinstance(v, (list, tuple)) or len(v) < 2:
+            return None
+        arrays = _float64_lines(v, min_points)
+        if arrays is None:
+            return None
+        names.append((name, len(v)))
+        pts += arrays[0]
+        ends += arrays[1]
+    if len(names) < 2:
+        return None
+    fits = _edge_point_fits(pts, ends, s)
+    if fits is None:
+        return None
+    out, start = {}, 0
+    for name, n in names:
+        part = [x[start : start + n] for x in fits]
+        out[name] = _LineSet(name, *part, np.ones(n, dtype=bool))
+        start += n
+    return out
+
+
+def _edge_point_fits(pts, ends, s):
+    """(centroid (N, 2), direction (N, 2), count (N,) float, second moment (N,), eps (N,), fitted endpoints
+    (N, 4)) of edge-point lines (see _fit_edge_point_arrays), or None."""
     counts = np.array([len(P) for P in pts])
     Q = np.concatenate(pts)
     if Q.dtype.kind != "f" or not np.isfinite(Q).all() or (np.abs(Q) > _FAR * s.size).any():
@@ -535,7 +576,7 @@ def _fit_edge_point_arrays(name, pts, ends, s):
     # the fitted endpoints drawn the way the direction points
     flip = (fe[:, 2] - fe[:, 0]) * direction[:, 0] + (fe[:, 3] - fe[:, 1]) * direction[:, 1] < 0
     fe[flip] = np.concatenate([fe[flip, 2:], fe[flip, :2]], axis=1)
-    return _LineSet(name, cen, direction, counts.astype(float), s2, eps, fe, np.ones(len(pts), dtype=bool))
+    return cen, direction, counts.astype(float), s2, eps, fe
 
 
 def _endpoint_array_set(name, arr, s, label):
