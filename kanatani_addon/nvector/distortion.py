@@ -424,7 +424,7 @@ def _distortion_centre(problem):
     return c if np.all(np.isfinite(c)) else None
 
 
-def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_start=None):
+def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_start=None, settle_sd=None):
     """Solve a problem whose marks were made on a distorted photo.
 
     problem: the problem dict (with "lens_distortion"); coefficients: (k1, k2, k3) from
@@ -434,6 +434,9 @@ def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_s
     started from focal_start when given (the lens estimate re-solves at nearby lenses), else from the solve
     of the marks as they are (the distortion moves f by a small fraction); if that first solve fails, the
     start is the image's larger side, a normal lens. table: the problem's MarkTable, when already built.
+    settle_sd: for a caller that needs to know only that the fixed point exists (line_sets' check of its
+    photo problem), a step with |F(f) - f| within settle_sd * sigma_f ends the iteration (see
+    ``_focal_fixed_point``); None: the fixed point to full precision.
     Returns the pinhole result with "lens_distortion" {"model", "k1", "k2", "k3", "focal_iterations"}; its
     pixel coordinates (vanishing points, residuals) are those of the undistorted image.
     """
@@ -443,7 +446,7 @@ def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_s
         result = solve(table.problem_at(float(known), coefficients, arrays=True))
         iterations = 1
     elif focal_start is not None:
-        result, iterations = _focal_fixed_point(table, coefficients, solve, float(focal_start))
+        result, iterations = _focal_fixed_point(table, coefficients, solve, float(focal_start), settle_sd)
     else:
         raw = dict(problem)
         raw.pop("lens_distortion", None)
@@ -455,7 +458,7 @@ def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_s
                 f = float(max(size))
             except (TypeError, ValueError, OverflowError):
                 return solve(raw)  # the solver's own message says what is wrong with the image size
-        result, iterations = _focal_fixed_point(table, coefficients, solve, f)
+        result, iterations = _focal_fixed_point(table, coefficients, solve, f, settle_sd)
     k1, k2, k3 = coefficients
     result["lens_distortion"] = {
         "model": "polynomial",
@@ -467,7 +470,7 @@ def solve_with_lens_distortion(problem, coefficients, solve, table=None, focal_s
     return result
 
 
-def _focal_fixed_point(table, coefficients, solve, f):
+def _focal_fixed_point(table, coefficients, solve, f, settle_sd=None):
     """Solve F(f) = f by the secant method on F(f) - f, F(f) = the focal length solved from the marks
     undistorted at f (table: the problem's MarkTable); returns (result at the fixed point, number of
     solves).
@@ -477,14 +480,22 @@ def _focal_fixed_point(table, coefficients, solve, f):
     its own loop settles to a small fraction of its standard deviation (problem/focal_loop.py), so F - f can
     jitter above 1e-11 relative: a step within 1e-6 sigma_f is converged as well, and when the steps run
     out, the best one within 1e-3 sigma_f is kept.
+
+    settle_sd (a fraction, or None): a step with |F(f) - f| <= settle_sd * sigma_f is accepted at once. The
+    undistorted marks depend on f only through the small distortion terms (|F'| << 1 for a lens that moves
+    f by a few percent), so the fixed point then lies within about that fraction of sigma_f of the solved
+    f, and the marks undistorted there differ from the solved ones by a tiny fraction of a pixel: the solve
+    that succeeded is the fixed point's to well within its uncertainty. The returned result is that step's,
+    not the fixed point's to full precision: for checks that the problem solves, not for the answer.
     """
     f_prev = h_prev = None
     best = None
+    settle = 1e-6 if settle_sd is None else max(1e-6, float(settle_sd))
     for iterations in range(1, _FIXED_POINT_STEPS + 1):
         result = solve(table.problem_at(f, coefficients, arrays=True))
         h = result["focal_px"] - f
         sd = result.get("focal_std_px") or 0.0
-        if abs(h) <= max(_FIXED_POINT_TOL * result["focal_px"], 1e-6 * sd):
+        if abs(h) <= max(_FIXED_POINT_TOL * result["focal_px"], settle * sd):
             return result, iterations
         if best is None or abs(h) < best[0]:
             best = (abs(h), result, sd)

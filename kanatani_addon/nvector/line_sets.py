@@ -902,12 +902,22 @@ def _photo_problem(work, chosen, check=False):
     return prob, lens_k1
 
 
+# _check_photo_problem accepts the focal fixed point once a step's |F(f) - f| is within this fraction of
+# sigma_f (distortion._focal_fixed_point's settle_sd). On the York photos (seeds 0-3) the first step from
+# the undistorted sets' f is within it on 60% of the checks (median 0.07 sigma_f, max 1.3), on the
+# chessboard samples on all (max 0.05); the rest continue the secant steps.
+CHECK_SETTLE_SD = 0.1
+
+
 def _check_photo_problem(prob, focal_px, arrays=None):
     """Solve the photo problem with its lens (prob["lens_distortion"]) as solve_problem does, but with the
     focal fixed point started at focal_px (the f of the undistorted sets, within a small fraction of the
-    fixed point) instead of at the pinhole solve of the distorted marks: one solve fewer for the start and
-    usually one step fewer. arrays: the same problem with float arrays for the points, validated instead of
-    prob (the same outcome, faster). Raises CalibrationError when it does not solve."""
+    fixed point) instead of at the pinhole solve of the distorted marks, and accepted as soon as a step
+    moves f by at most CHECK_SETTLE_SD sigma_f: the check needs to know that the problem solves, not its f
+    to full precision (the user's solve_problem finds that), so usually the first solve decides. A solve
+    that fails fails the check, as in the full fixed point. arrays: the same problem with float arrays for
+    the points, validated instead of prob (the same outcome, faster). Raises CalibrationError when it does
+    not solve."""
     from .distortion import solve_with_lens_distortion
     from .problem.solve import _solve_pinhole
     from .problem.validate import lens_coefficients, validate_problem
@@ -915,7 +925,9 @@ def _check_photo_problem(prob, focal_px, arrays=None):
     validate_problem(prob if arrays is None else arrays)
     coefficients = lens_coefficients(prob["lens_distortion"])
     with np.errstate(all="ignore"):
-        solve_with_lens_distortion(prob, coefficients, _solve_pinhole, focal_start=focal_px)
+        solve_with_lens_distortion(
+            prob, coefficients, _solve_pinhole, focal_start=focal_px, settle_sd=CHECK_SETTLE_SD
+        )
 
 
 class _Work:
