@@ -1302,16 +1302,18 @@ class _Work:
 
     def choose(self):
         """Step 7 with the third set in question. The weakest of three may be clutter that happens to fit
-        the third direction at the hypothesis' focal length. The two strongest sets are solved alone too.
-        The weakest set is dropped when the full solve's own outlier test removed more than half of it (by
-        length) or left it fewer than min_set_lines lines: what is left of it is not a direction the
-        photo shows (two lines always meet), and could fix f tightly and wrongly. Otherwise, when the two
-        sets' f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest set is kept when most
-        of its lines (by length) pass the chi-square test against the third direction they predict (the
-        row of their R for the remaining axis, at their f, noise and robust angular noise); otherwise it
-        is kept when its support is at least weak_set_support of the strongest set's. When one solve
-        fails, the other is taken (with a warning when f then rests on a weak third set). Sets the
-        dropped set's name on self.dropped (or None). Returns solve_sets' tuple."""
+        the third direction at the hypothesis' focal length. The weakest set is dropped when the full
+        solve's own outlier test removed more than half of it (by length) or left it fewer than
+        min_set_lines lines: what is left of it is not a direction the photo shows (two lines always
+        meet), and could fix f tightly and wrongly. Otherwise the two strongest sets are solved alone
+        (_third_stands): when their f is well determined (sigma_f / f <= two_set_focal_rsd), the weakest
+        set is kept when most of its lines (by length) pass the chi-square test against the third
+        direction they predict (the row of their R for the remaining axis, at their f, noise and robust
+        angular noise); otherwise it is kept when its support is at least weak_set_support of the
+        strongest set's. When the weakest set is dropped (or the full solve fails), the two sets are
+        solved with their own outlier rounds, and that is the result. When one solve fails, the other is
+        taken (with a warning when f then rests on a weak third set). Sets the dropped set's name on
+        self.dropped (or None). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
         try:
@@ -1324,45 +1326,71 @@ class _Work:
                 self.support_by.values()
             )
             two_sets, two_members = self._without(weakest)
-            try:
-                two = self.solve_sets(two_sets, two_members)
-            except CalibrationError as err:
-                first_error = first_error or err
-            if full is not None and two is not None:
-                r2 = two[1]
-                # the share (by length) of the weakest set's lines that the full solve's own outlier test
-                # kept: a set of clutter that happens to fit the third direction at the clustering's f
-                # loses most of its lines there, and the two or three left would fix f tightly and wrongly
-                lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
-                survived = sum(float(self.L[g].sum()) for g in full[2].get(weakest, [])) / lw.sum()
-                if survived < 0.5 or len(full[4].get(weakest, [])) < int(opt["min_set_lines"]):
-                    keep = False
-                elif float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
-                    keep = weak_support
-                else:
-                    kappa = robust_angular_noise_deg(
-                        list(self._parts(two_sets, r2).values()), float(opt["kappa_quantile"])
+            keep = None if full is None else self._third_stands(full, weakest, weak_support, two_sets)
+            if keep is not True:  # the two sets' own solve is (or decides) the result
+                try:
+                    two = self.solve_sets(two_sets, two_members)
+                except CalibrationError as err:
+                    first_error = first_error or err
+                if full is not None and two is not None:
+                    if keep is None:  # the quick two-set solve failed: judge with the sets' own solve
+                        keep = self._third_fits(two[1], weakest, weak_support, two_sets)
+                    if not keep:
+                        full = None
+                elif full is not None and not weak_support:
+                    # the two strong sets alone do not determine the camera, and the weak one cannot be
+                    # checked against them: it is kept, with a warning
+                    self.warnings.append(
+                        f"The focal length rests on the {weakest} set, which has few lines and could not be "
+                        "checked against the other two; check its lines, or give the focal length."
                     )
-                    used = {r2["vanishing_points"][k]["axis"][-1] for k in two_sets}
-                    third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
-                    lines_w = [ln[0] for ln in self.sets[weakest]]
-                    chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
-                    keep = float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
-                if not keep:
-                    full = None
-            elif full is not None and not weak_support:
-                # the two strong sets alone do not determine the camera, and the weak one cannot be
-                # checked against them: it is kept, with a warning
-                self.warnings.append(
-                    f"The focal length rests on the {weakest} set, which has few lines and could not be "
-                    "checked against the other two; check its lines, or give the focal length."
-                )
         chosen = full or two
         if chosen is None:
             raise first_error
         # the set left out, for _lens_without_dropped_set
         self.dropped = weakest if len(self.sets) == 3 and chosen is two else None
         return chosen
+
+    def _third_stands(self, full, weakest, weak_support, two_sets):
+        """choose()'s verdict on the weakest of three sets from the full solve (solve_sets' tuple): False
+        when the full solve's outlier test removed more than half of it (by length) or left it fewer than
+        min_set_lines lines; otherwise _third_fits of one solve of the two other sets' lines that the full
+        solve kept (the lines of a third direction that the photo shows agree with the other sets, so the
+        full solve's outlier test has already pruned them as their own rounds would: one solve instead of
+        two or three; when the set is dropped, the result is the two sets' own solve). None when that
+        solve fails."""
+        from .problem import solve_problem
+
+        # the share (by length) of the weakest set's lines that the full solve's own outlier test kept: a
+        # set of clutter that happens to fit the third direction at the clustering's f loses most of its
+        # lines there, and the two or three left would fix f tightly and wrongly
+        lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
+        survived = sum(float(self.L[g].sum()) for g in full[2].get(weakest, [])) / lw.sum()
+        if survived < 0.5 or len(full[4].get(weakest, [])) < int(self.opt["min_set_lines"]):
+            return False
+        rest = [k for k in self.sets if k != weakest]
+        new = _name_sets([self.dirs_by[k] for k in rest], [self.len_by[k] for k in rest])  # as _without
+        try:
+            r2 = solve_problem(self.build({new[i]: full[4][k] for i, k in enumerate(rest)}))
+        except CalibrationError:
+            return None
+        return self._third_fits(r2, weakest, weak_support, two_sets)
+
+    def _third_fits(self, r2, weakest, weak_support, two_sets):
+        """choose()'s test of the weakest set against the solve r2 of the two others (two_sets, named as
+        r2's sets): its support rule when r2's f is loose, else most of its lines (by length) within the
+        chi-square threshold of the third direction r2 predicts."""
+        opt = self.opt
+        if float(r2.get("focal_std_px") or 0.0) > float(opt["two_set_focal_rsd"]) * r2["focal_px"]:
+            return weak_support
+        parts = list(self._parts(two_sets, r2).values())
+        kappa = robust_angular_noise_deg(parts, float(opt["kappa_quantile"]))
+        used = {r2["vanishing_points"][k]["axis"][-1] for k in two_sets}
+        third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
+        lines_w = [ln[0] for ln in self.sets[weakest]]
+        chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
+        lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
+        return float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
 
     def detection(self, prob, result, members_of, outliers, lens_k1):
         """The "detection" entry (line_sets_from_segments), without time_s."""
