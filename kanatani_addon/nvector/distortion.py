@@ -165,6 +165,17 @@ def _plain_points(pts, count=None):
     return True
 
 
+def _float_points(pts):
+    """True when pts is a float64 (n >= 1, 2) numpy array (its values are checked where it is used)."""
+    return (
+        isinstance(pts, np.ndarray)
+        and pts.dtype == np.float64
+        and pts.ndim == 2
+        and pts.shape[1:] == (2,)
+        and len(pts) > 0
+    )
+
+
 def _plain_row(row, count):
     return isinstance(row, (list, tuple)) and len(row) == count and all(_plain_number(v) for v in row)
 
@@ -263,13 +274,17 @@ class MarkTable:
         return label, float(P[row, 0]), float(P[row, 1])
 
     def _add(self, pts, label):
-        """Append well-formed marks (a list of [x, y]); returns their first row, or None (left as given)."""
-        if not _plain_points(pts) or len(pts) == 0:
+        """Append well-formed marks (a list of [x, y], or a float (n, 2) array as Python callers and
+        line_sets pass edge points); returns their first row, or None (left as given)."""
+        if _float_points(pts):
+            arr = pts  # not NaN or beyond the far limit: the test below
+        elif not _plain_points(pts) or len(pts) == 0:
             return None
-        try:
-            arr = np.array(pts, float)
-        except OverflowError:  # an integer of hundreds of digits: the solver says what is wrong
-            return None
+        else:
+            try:
+                arr = np.array(pts, float)
+            except OverflowError:  # an integer of hundreds of digits: the solver says what is wrong
+                return None
         if not np.all(np.abs(arr) <= self._far):
             return None
         return self._push(arr, label)
@@ -326,6 +341,8 @@ class MarkTable:
             e_first = None
             if _plain_row(ends, 4):
                 e_first = self._add([ends[:2], ends[2:]], label)
+            elif isinstance(ends, np.ndarray) and ends.shape == (4,) and ends.dtype == np.float64:
+                e_first = self._add(ends.reshape(2, 2), label)
             return ("edge", first, len(pts), e_first)
         if _plain_row(entry, 4):
             first = self._add([entry[:2], entry[2:]], label)

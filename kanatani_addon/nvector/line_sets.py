@@ -916,17 +916,18 @@ def _check_photo_problem(prob, focal_px, arrays=None):
     moves f by at most CHECK_SETTLE_SD sigma_f: the check needs to know that the problem solves, not its f
     to full precision (the user's solve_problem finds that), so usually the first solve decides. A solve
     that fails fails the check, as in the full fixed point. arrays: the same problem with float arrays for
-    the points, validated instead of prob (the same outcome, faster). Raises CalibrationError when it does
-    not solve."""
+    the points, validated and solved instead of prob (the same numbers, without the per-point checks and
+    conversions of the lists). Raises CalibrationError when it does not solve."""
     from .distortion import solve_with_lens_distortion
     from .problem.solve import _solve_pinhole
     from .problem.validate import lens_coefficients, validate_problem
 
-    validate_problem(prob if arrays is None else arrays)
+    checked = prob if arrays is None else arrays
+    validate_problem(checked)
     coefficients = lens_coefficients(prob["lens_distortion"])
     with np.errstate(all="ignore"):
         solve_with_lens_distortion(
-            prob, coefficients, _solve_pinhole, focal_start=focal_px, settle_sd=CHECK_SETTLE_SD
+            checked, coefficients, _solve_pinhole, focal_start=focal_px, settle_sd=CHECK_SETTLE_SD
         )
 
 

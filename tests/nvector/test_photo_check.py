@@ -2,15 +2,17 @@
 """The check of line_sets' photo problem (_check_photo_problem) and the early acceptance of the focal fixed
 point it uses (distortion._focal_fixed_point's settle_sd): a step within settle_sd sigma_f ends the
 iteration, every failure of the full fixed point is still a failure, and the check refuses a photo
-problem that solve_problem refuses."""
+problem that solve_problem refuses; and the lens path reads edge points given as arrays (the check passes
+them so) as it reads lists."""
 
 import numpy as np
 import pytest
+from nvector_synth import manhattan_camera, scene_segments
 from test_line_sets_relens import _distorted_scene
 
 from kanatani_addon.nvector import CalibrationError, solve_problem
 from kanatani_addon.nvector import line_sets as LS
-from kanatani_addon.nvector.distortion import _focal_fixed_point
+from kanatani_addon.nvector.distortion import _focal_fixed_point, distort_pixels
 from kanatani_addon.nvector.problem import solve as solve_module
 
 
@@ -118,3 +120,37 @@ def test_check_refuses_a_photo_problem_that_does_not_solve(monkeypatch):
     with pytest.raises(CalibrationError):
         LS._check_photo_problem(prob, 1000.0)
     assert len(calls) == 1
+
+
+def test_array_edge_points_are_undistorted_as_lists():
+    """Edge points and endpoints given as float arrays (as Python callers and the check pass them) are
+    undistorted as the same points given as lists: the same f, bit for bit, and the pinhole answer of the
+    noise-free distorted marks (1e-9)."""
+    k = (-0.25, 0.06, -0.004)
+    rng = np.random.default_rng(11)
+    R, h, f, pp, size = manhattan_camera(rng)
+    t = np.linspace(0.0, 1.0, 9)[:, None]
+    lines = {}
+    for name in "xyz":
+        seg = scene_segments(R, h, f, pp, "xyz".index(name), 5, rng)
+        lines[name] = [distort_pixels(s[:2] + t * (s[2:] - s[:2]), pp, f, k) for s in seg]
+    base = {
+        "image_size": list(size),
+        "principal_point": pp.tolist(),
+        "line_noise_px": 0.5,
+        "lens_distortion": {"k1": k[0], "k2": k[1], "k3": k[2]},
+    }
+
+    def problem(conv):
+        return {
+            **base,
+            "lines": {
+                n: [{"edge_points": conv(P), "endpoints": conv(np.r_[P[0], P[-1]])} for P in v]
+                for n, v in lines.items()
+            },
+        }
+
+    as_lists = solve_problem(problem(lambda a: a.tolist()))
+    as_arrays = solve_problem(problem(lambda a: np.array(a, dtype=float)))
+    assert as_arrays["focal_px"] == as_lists["focal_px"]
+    assert as_lists["focal_px"] == pytest.approx(f, rel=1e-9)
