@@ -500,10 +500,11 @@ def _focal_fixed_point(table, coefficients, solve, f, settle_sd=None):
 
     settle_sd (a fraction, or None): a step with |F(f) - f| <= settle_sd * sigma_f is accepted at once. The
     undistorted marks depend on f only through the small distortion terms (|F'| << 1 for a lens that moves
-    f by a few percent), so the fixed point then lies within about that fraction of sigma_f of the solved
-    f, and the marks undistorted there differ from the solved ones by a tiny fraction of a pixel: the solve
-    that succeeded is the fixed point's to well within its uncertainty. The returned result is that step's,
-    not the fixed point's to full precision: for checks that the problem solves, not for the answer.
+    f by a few percent: at most 0.06 on the York Urban photos' detected lenses), so the fixed point then
+    lies within about that fraction of sigma_f of the solved f, and the marks undistorted there differ
+    from the solved ones by a tiny fraction of a pixel: the solve that succeeded is the fixed point's to
+    well within its uncertainty. The returned result is that step's, not the fixed point's to full
+    precision: for checks that the problem solves, not for the answer.
     """
     f_prev = h_prev = None
     best = None

@@ -905,7 +905,8 @@ def _photo_problem(work, chosen, check=False):
 # _check_photo_problem accepts the focal fixed point once a step's |F(f) - f| is within this fraction of
 # sigma_f (distortion._focal_fixed_point's settle_sd). On the York photos (seeds 0-3) the first step from
 # the undistorted sets' f is within it on 60% of the checks (median 0.07 sigma_f, max 1.3), on the
-# chessboard samples on all (max 0.05); the rest continue the secant steps.
+# chessboard samples on all (max 0.05); the rest continue the secant steps. No check failed there, with
+# the full fixed point or with this rule.
 CHECK_SETTLE_SD = 0.1
 
 
