@@ -287,18 +287,8 @@ def _solve_three(sets, mapping, s, noise_known):
             "against": against,
             "warnings": local_warnings,
         }
-    # The directions and covariances rescaled to f0; those of the best pair were rescaled to it above
-    # (the sign of d_k = +-m_k commutes with Eq. 16's rescaling exactly).
-    done = best[4] if s.focal is None else {}
-    d0, V0 = [], []
-    for k, vp in enumerate(vps):
-        if k in done:
-            m0, Vk = done[k]
-            d0.append((tsign[k] * signs[vp.set.name]) * m0)
-            V0.append(Vk)
-        else:
-            d0.append(rescale_point_nvectors(d[k], f_hat, f0))
-            V0.append(_rescaled_cov(vp.m, vp.cov, f_hat, f0))
+    ks = [tsign[k] * signs[vp.set.name] for k, vp in enumerate(vps)]
+    d0, V0 = _rescaled_directions(vps, ks, d, f_hat, f0, best[4] if s.focal is None else {})
     R0, _ = _frame_from_three(d0, V0, axes)
     geometry = tuple(_batch(sets).geometry)
     set_index = np.concatenate([np.full(len(ls), axes[i]) for i, ls in enumerate(sets)])
@@ -352,6 +342,22 @@ def _solve_three(sets, mapping, s, noise_known):
         "cov_fw": cov_fw,
         "cov_fwp": cov_fwp,
     }
+
+
+def _rescaled_directions(vps, ks, d, f_hat, f0, done):
+    """The signed directions d_k = ks_k m_k (3,) of the vanishing points vps (computed at f_hat) and their
+    covariances, rescaled to f0 by Eq. (16); done {k: (m_k, V_k) rescaled to f0}: those of the best pair,
+    rescaled already (the sign ks_k = +-1 commutes with the rescaling exactly)."""
+    d0, V0 = [], []
+    for k, vp in enumerate(vps):
+        if k in done:
+            m0, Vk = done[k]
+            d0.append(ks[k] * m0)
+            V0.append(Vk)
+        else:
+            d0.append(rescale_point_nvectors(d[k], f_hat, f0))
+            V0.append(_rescaled_cov(vp.m, vp.cov, f_hat, f0))
+    return d0, V0
 
 
 def _check_estimated_principal_point(p, s):
