@@ -48,6 +48,14 @@ def orthonormal_frame_py(m1, m2, w1, w2):
     q1, q2, q3 = r1 - c * p1, r2 - c * p2, r3 - c * p3
     s = math.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
     q1, q2, q3 = q1 / s, q2 / s, q3 / s
+    if s < 1e-3:
+        # m2 nearly along +-m1: r - c p cancels, and q keeps a component along p of about eps / s (1e-7
+        # for sets 1e-9 rad from parallel), so e1 and e2 would not be orthogonal. One more Gram-Schmidt
+        # step removes it (the residual after it is eps / s times smaller).
+        d = p1 * q1 + p2 * q2 + p3 * q3
+        q1, q2, q3 = q1 - d * p1, q2 - d * p2, q3 - d * p3
+        k = 1.0 / math.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
+        q1, q2, q3 = q1 * k, q2 * k, q3 * k
     t = math.atan2(-w2 * c, w1 + w2 * s)
     ct, st = math.cos(t), math.sin(t)
     e1 = (ct * p1 + st * q1, ct * p2 + st * q2, ct * p3 + st * q3)

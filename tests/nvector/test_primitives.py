@@ -210,6 +210,22 @@ def test_orthonormal_frame_appendix_c():
         np.testing.assert_allclose(E[1], (s - d) / np.sqrt(2), atol=1e-12)
 
 
+def test_orthonormal_frame_of_nearly_parallel_directions_is_orthonormal():
+    # two sets whose vanishing points (nearly) coincide: the part of m2 across m1 is 1e-4..1e-10 of it,
+    # and the frame must still be a rotation to rounding (hypothesis found 1e-7 off with m2 ~ -m1)
+    rng = np.random.default_rng(11)
+    for gap in (1e-4, 1e-6, 1e-8, 1e-10):
+        for sign in (1.0, -1.0):
+            m1 = rng.normal(size=3)
+            m1 /= np.linalg.norm(m1)
+            across = np.cross(m1, rng.normal(size=3))
+            m2 = sign * m1 + gap * across / np.linalg.norm(across)
+            m2 /= np.linalg.norm(m2)
+            E = orthonormal_frame(m1, np.eye(3), m2, 3 * np.eye(3))
+            np.testing.assert_allclose(E @ E.T, np.eye(3), atol=1e-14)
+            assert np.linalg.det(E) == pytest.approx(1.0, abs=1e-14)
+
+
 def test_frame_rotation_covariance_by_monte_carlo():
     rng = np.random.default_rng(7)
     R = random_rotation(rng)

@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from kanatani_addon.nvector import CalibrationError, solve_problem
@@ -289,5 +289,13 @@ def test_random_realistic_problems(seed):
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
+# found by hypothesis: two sets along one image direction with f given (R was 1e-7 from orthonormal)
+@example(
+    {
+        "image_size": [640, 480],
+        "lines": {"x": [[0, 0, 0.5, 33.5], [0, 1, 0.5, 34]], "y": [[0, 0, 0.25, 16.75], [1, 0, 1, 33.5]]},
+        "focal_px": 100.0,
+    }
+)
 def test_every_problem_gives_finite_result_or_calibration_error(problem):
     _outcome(problem)
