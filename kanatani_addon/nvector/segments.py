@@ -215,16 +215,22 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a component is its smallest node, whatever the order of the hooks. Before a round every node points
     at its root; the hooks make chains among the roots only, so those few are settled first (pointer
     jumping on them), and then every node reaches its root in one step (no passes over all nodes until
-    nothing moves).
+    nothing moves). An edge is carried by its two ends' roots only: the root of a root after a round is
+    the root of the edge's ends, so the ends themselves are not kept.
     """
     parent = np.arange(n, dtype=np.int32)
     ra, rb = a, b
     hooked = np.zeros(n, dtype=bool)
-    while len(a):
+    first = True
+    while len(ra):
         open_ = ra != rb
-        if not np.any(open_):
-            break
-        a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
+        if first and open_.all():
+            pass  # (the usual first round: no edge is a loop, nothing to drop)
+        else:
+            ra, rb = ra[open_], rb[open_]
+            if not len(ra):
+                break
+        first = False
         hi = np.maximum(ra, rb)
         parent[hi] = np.minimum(ra, rb)
         # the roots hooked in this round (each once), settled onto the roots at the ends of their chains
@@ -238,8 +244,8 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
             parent[h] = pph
             h = h[moved]
         parent = parent[parent]
-        ra = parent[a]
-        rb = parent[b]
+        ra = parent[ra]
+        rb = parent[rb]
     return parent
 
 
@@ -639,7 +645,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
 
     Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
     gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
-    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1). A grid's regions are
+    numbered in the order of their first pixel (row by row).
     """
     gh, gw = valid.shape
     pr, pc = np.nonzero(valid)  # (rows and columns at once: cheaper than a divmod of the flat indices)
@@ -647,48 +654,66 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     npix = len(pix)
     if npix == 0:
         return None
-    compact = np.full((gh, gw), -1, dtype=np.int32)
-    compact.ravel()[pix] = np.arange(npix, dtype=np.int32)
+    # Compact index of every valid pixel, -1 elsewhere; two rows of -1 below the image, so that the
+    # neighbours below any pixel can be looked up without a bounds test.
+    compact = np.full((gh + 2) * gw, -1, dtype=np.int32)
+    ar = np.arange(npix, dtype=np.int32)
+    compact[pix] = ar
     ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
     unit = ang / (2.0 * math.pi) * n_bins
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
-    pairs_a, pairs_b = [], []
-    for src_sl, dst_sl in (
-        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-        ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))),
-        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
-        ((slice(0, -1), slice(0, -1)), (slice(1, None), slice(1, None))),
-    ):
-        both = valid[src_sl] & valid[dst_sl]
-        pairs_a.append(compact[src_sl][both])
-        pairs_b.append(compact[dst_sl][both])
-    pa = np.concatenate(pairs_a)
-    pb = np.concatenate(pairs_b)
-    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
-    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
-    # graph of touching fine components whose fine bins share a coarse bin of that grid.
     n_fine = n_bins * n_grids
     fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
-    fa, fb = fbin[pa], fbin[pb]
-    same = fa == fb
-    froot = _components(npix, pa[same], pb[same])
-    is_root = froot == np.arange(npix, dtype=np.int32)
+    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, each direction in the order
+    # of its first pixel. Pixels are in row-major order, so the right neighbour is the next valid pixel.
+    right = np.flatnonzero((pix[1:] - pix[:-1] == 1) & (pc[1:] != 0))
+    pairs_a, pairs_b = [right.astype(np.int32)], [right.astype(np.int32) + 1]
+    for step, col_ok in ((gw - 1, pc > 0), (gw, None), (gw + 1, pc < gw - 1)):
+        q = compact[pix + step]
+        has = q >= 0
+        if col_ok is not None:
+            has &= col_ok
+        pairs_a.append(ar[has])
+        pairs_b.append(q[has])
+    # Components of each fine bin (width 2 rho / n_grids) first; the components of the coarse bins (width
+    # 2 rho) of grid g are unions of fine components, found on the much smaller graph of touching fine
+    # components whose fine bins share a coarse bin of that grid. The fine components are built from
+    # runs (maximal horizontal stretches of one fine bin): a union-find of the runs joined by their
+    # vertical and diagonal same-bin pairs, fewer nodes and edges than the pixels and all their pairs.
+    same_right = fbin[right] == fbin[right + 1]
+    run_start = np.ones(npix, dtype=bool)
+    run_start[right[same_right] + 1] = False
+    run = np.cumsum(run_start, dtype=np.int32) - 1
+    n_run = int(run[-1]) + 1
+    run_a, run_b = [], []
+    for a, b in zip(pairs_a[1:], pairs_b[1:], strict=True):
+        same = fbin[a] == fbin[b]
+        run_a.append(run[a[same]])
+        run_b.append(run[b[same]])
+    rroot = _components(n_run, np.concatenate(run_a), np.concatenate(run_b))
+    # The smallest run of a component holds its first pixel: the fine components numbered by their roots
+    # are in the order of their first pixels.
+    is_root = rroot == np.arange(n_run, dtype=np.int32)
     fid = np.cumsum(is_root, dtype=np.int32) - 1
-    flab = fid[froot]  # fine component of each pixel
-    nfc = int(np.count_nonzero(is_root))
+    flab = fid[rroot][run]  # fine component of each pixel
+    nfc = int(fid[-1]) + 1
     fc_size = np.bincount(flab, minlength=nfc)
     # Pairs of neighbouring fine bins (a bin apart by less than n_grids, cyclically), and below the pairs
-    # in one coarse bin of grid g, looked up in small tables by the pair of fine bins: the same tests as
-    # the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
+    # in one coarse bin of grid g, looked up in small tables indexed by the pair of fine bins: the same
+    # tests as the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
     fine = np.arange(n_fine)
     diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
     near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
-    code = fa * n_fine + fb
-    near = near_table[code]
-    code = code[near]
+    codes, cas, cbs = [], [], []
+    for a, b in zip(pairs_a, pairs_b, strict=True):
+        code = fbin[a] * n_fine + fbin[b]
+        near = near_table[code]
+        codes.append(code[near])
+        cas.append(flab[a[near]])
+        cbs.append(flab[b[near]])
+    code = np.concatenate(codes)
     # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
-    ca, cb = flab[pa[near]], flab[pb[near]]
+    ca, cb = np.concatenate(cas), np.concatenate(cbs)
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
