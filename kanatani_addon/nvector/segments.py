@@ -249,6 +249,17 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return parent
 
 
+def _dedup_consecutive(a: np.ndarray, b: np.ndarray):
+    """The pairs (a[i], b[i]) without those equal to the pair before them."""
+    if len(a) < 2:
+        return a, b
+    keep = np.empty(len(a), dtype=bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    keep[1:] |= b[1:] != b[:-1]
+    return a[keep], b[keep]
+
+
 # ------------------------------------------------------------------------------------------- rectangles
 
 
@@ -664,33 +675,36 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     unit = ang / (2.0 * math.pi) * n_bins
     n_fine = n_bins * n_grids
     fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, each direction in the order
-    # of its first pixel. Pixels are in row-major order, so the right neighbour is the next valid pixel.
+    # Neighbours (right, down-left, down, down-right) of every valid pixel, -1 where none: (P, 4), so that
+    # the pairs come pixel by pixel. Pixels are in row-major order: the right neighbour is the next one.
+    nbr = np.empty((npix, 4), dtype=np.int32)
+    nbr[:, 0] = -1
     right = np.flatnonzero((pix[1:] - pix[:-1] == 1) & (pc[1:] != 0))
-    pairs_a, pairs_b = [right.astype(np.int32)], [right.astype(np.int32) + 1]
-    for step, col_ok in ((gw - 1, pc > 0), (gw, None), (gw + 1, pc < gw - 1)):
-        q = compact[pix + step]
-        has = q >= 0
-        if col_ok is not None:
-            has &= col_ok
-        pairs_a.append(ar[has])
-        pairs_b.append(q[has])
+    nbr[right, 0] = right + 1
+    nbr[:, 1] = compact[pix + (gw - 1)]
+    nbr[pc == 0, 1] = -1
+    nbr[:, 2] = compact[pix + gw]
+    nbr[:, 3] = compact[pix + (gw + 1)]
+    nbr[pc == gw - 1, 3] = -1
+    flat = nbr.ravel()
+    e = np.flatnonzero(flat >= 0)
+    pa = (e >> 2).astype(np.int32)
+    pb = flat[e]
+    fa, fb = fbin[pa], fbin[pb]
+    same = fa == fb
+    horizontal = (e & 3) == 0
     # Components of each fine bin (width 2 rho / n_grids) first; the components of the coarse bins (width
     # 2 rho) of grid g are unions of fine components, found on the much smaller graph of touching fine
     # components whose fine bins share a coarse bin of that grid. The fine components are built from
     # runs (maximal horizontal stretches of one fine bin): a union-find of the runs joined by their
     # vertical and diagonal same-bin pairs, fewer nodes and edges than the pixels and all their pairs.
-    same_right = fbin[right] == fbin[right + 1]
     run_start = np.ones(npix, dtype=bool)
-    run_start[right[same_right] + 1] = False
+    run_start[pb[same & horizontal]] = False
     run = np.cumsum(run_start, dtype=np.int32) - 1
     n_run = int(run[-1]) + 1
-    run_a, run_b = [], []
-    for a, b in zip(pairs_a[1:], pairs_b[1:], strict=True):
-        same = fbin[a] == fbin[b]
-        run_a.append(run[a[same]])
-        run_b.append(run[b[same]])
-    rroot = _components(n_run, np.concatenate(run_a), np.concatenate(run_b))
+    vert = same & ~horizontal
+    ra, rb = _dedup_consecutive(run[pa[vert]], run[pb[vert]])
+    rroot = _components(n_run, ra, rb)
     # The smallest run of a component holds its first pixel: the fine components numbered by their roots
     # are in the order of their first pixels.
     is_root = rroot == np.arange(n_run, dtype=np.int32)
@@ -704,16 +718,14 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fine = np.arange(n_fine)
     diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
     near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
-    codes, cas, cbs = [], [], []
-    for a, b in zip(pairs_a, pairs_b, strict=True):
-        code = fbin[a] * n_fine + fbin[b]
-        near = near_table[code]
-        codes.append(code[near])
-        cas.append(flab[a[near]])
-        cbs.append(flab[b[near]])
-    code = np.concatenate(codes)
-    # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
-    ca, cb = np.concatenate(cas), np.concatenate(cbs)
+    code = fa * n_fine + fb
+    near = near_table[code]
+    # A boundary between two fine components gives the same pair at neighbouring pixels: the repeats in
+    # a row are dropped (the others are left to the union-find, cheaper than a sort to remove them).
+    ca, cb = _dedup_consecutive(flab[pa[near]], flab[pb[near]])
+    fc_bin = np.empty(nfc, dtype=np.int32)
+    fc_bin[flab] = fbin
+    code = fc_bin[ca] * n_fine + fc_bin[cb]
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
