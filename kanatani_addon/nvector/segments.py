@@ -337,8 +337,8 @@ def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float
 def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
     """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
 
-    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1);
-    valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
+    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1),
+    0 where not valid; valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
     """
     h, w = valid.shape
     ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
@@ -348,28 +348,45 @@ def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, 
     todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
     if len(todo) == 0:
         return out
-    nsu, ntu = ns[todo], nt[todo]
-    tot = nsu * ntu
-    owner = np.repeat(np.arange(len(todo)), tot)
-    starts = np.concatenate([[0], np.cumsum(tot)[:-1]])
-    q = np.arange(int(tot.sum())) - starts[owner]
-    ntq = ntu[owner]
-    si = q // ntq
-    ti = q - si * ntq
-    r = todo[owner]
-    s = rects.lmin[r] + si
-    t = rects.wmin[r] + ti
-    px = rects.cx[r] + s * rects.dx[r] + t * rects.nx[r]
-    py = rects.cy[r] + s * rects.dy[r] + t * rects.ny[r]
-    col = np.rint(px - 1.0).astype(np.int64)
-    row = np.rint(py - 1.0).astype(np.int64)
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = np.where(inside, row * w + col, 0)
-    ok = inside & valid.ravel()[flat]
-    cosang = gxu.ravel()[flat] * rects.nx[r] + gyu.ravel()[flat] * rects.ny[r]
-    n = np.bincount(owner, inside, len(todo))
-    k1 = np.bincount(owner, ok & (cosang >= math.cos(tau)), len(todo))
-    k2 = np.bincount(owner, ok & (cosang >= math.cos(0.5 * tau)), len(todo))
+    # Sample (si, ti) of rectangle r sits at cx + s dx + t nx (and y alike), s = lmin + si, t = wmin + ti:
+    # the part cx + s dx is computed once per row si of the rectangle, then t nx added per sample (the
+    # same operations in the same order as per sample, so the same positions).
+    nsu = ns[todo]
+    pos = np.repeat(np.arange(len(todo)), nsu)  # the rectangle of each row, as an index into todo
+    rect_of_row = todo[pos]
+    row_start = np.cumsum(nsu) - nsu
+    si = np.arange(len(rect_of_row)) - np.repeat(row_start, nsu)
+    s = rects.lmin[rect_of_row] + si
+    ax = rects.cx[rect_of_row] + s * rects.dx[rect_of_row]
+    ay = rects.cy[rect_of_row] + s * rects.dy[rect_of_row]
+    width = nt[rect_of_row]
+    row_of = np.repeat(np.arange(len(rect_of_row)), width)
+    ti = np.arange(len(row_of)) - np.repeat(np.cumsum(width) - width, width)
+    t = rects.wmin[rect_of_row][row_of] + ti
+    nx = rects.nx[rect_of_row][row_of]
+    ny = rects.ny[rect_of_row][row_of]
+    px = ax[row_of] + t * nx
+    py = ay[row_of] + t * ny
+    # nearest gradient pixel; inside the grid when 0 <= col <= w - 1 and 0 <= row <= h - 1 (integers)
+    col = np.rint(px - 1.0)
+    row = np.rint(py - 1.0)
+    inside = np.abs(col - 0.5 * (w - 1)) <= 0.5 * (w - 1)
+    inside &= np.abs(row - 0.5 * (h - 1)) <= 0.5 * (h - 1)
+    flat = np.where(inside, row * w + col, 0.0).astype(np.intp)
+    cosang = gxu.ravel()[flat] * nx + gyu.ravel()[flat] * ny
+    c1, c2 = math.cos(tau), math.cos(0.5 * tau)
+    if c1 > 0.0:
+        # a pixel without a reliable direction has a zero unit gradient (cosang 0: never aligned), and
+        # samples outside read pixel 0, on the grid's border, never valid
+        a1, a2 = cosang >= c1, cosang >= c2
+    else:
+        ok = inside & valid.ravel()[flat]
+        a1, a2 = ok & (cosang >= c1), ok & (cosang >= c2)
+    # counts per row, then per rectangle (integers: exact in any order)
+    n_rows = len(rect_of_row)
+    n = np.bincount(pos, np.bincount(row_of, inside, n_rows), len(todo))
+    k1 = np.bincount(pos, np.bincount(row_of, a1, n_rows), len(todo))
+    k2 = np.bincount(pos, np.bincount(row_of, a2, n_rows), len(todo))
     p = tau / math.pi
     b1 = _log10_binomial_tail(n, k1, p)
     b2 = _log10_binomial_tail(n, k2, 0.5 * p)
@@ -572,10 +589,17 @@ def detect_segments(
     score = np.full(n_grids * npix, -np.inf)
     score[nodes] = lnfa[label]
     grid_score = score.reshape(n_grids, npix)
-    best_grid = np.argmax(grid_score, axis=0)
+    # The first grid of the largest score (np.argmax over the grids, elementwise: an argmax along the
+    # first axis of (n_grids, P) works pixel by pixel).
+    best_grid = np.zeros(npix, dtype=np.int64)
+    best = grid_score[0].copy()
+    for g in range(1, n_grids):
+        better = grid_score[g] > best
+        best_grid[better] = g
+        np.maximum(best, grid_score[g], out=best)
     winner_node = best_grid * npix + np.arange(npix)
     wins = np.zeros(n_grids * npix, dtype=bool)
-    wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
+    wins[winner_node] = np.isfinite(best)
     won = wins[nodes]
     kept = np.bincount(label, won, n_cand)
     good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
@@ -584,7 +608,7 @@ def detect_segments(
         return _empty(W, H, k, timings)
     kept_comp = np.zeros(n_cand, dtype=bool)
     kept_comp[label[keep_node]] = True
-    lab2 = (np.cumsum(kept_comp) - 1)[label[keep_node]]
+    lab2 = (np.cumsum(kept_comp, dtype=np.int32) - 1).astype(np.int64)[label[keep_node]]
     n2 = int(np.count_nonzero(kept_comp))
     sel = keep_node
     rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
@@ -734,7 +758,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
         groot = _components(nfc, ca[sel], cb[sel])
         gsize = np.bincount(groot, fc_size, nfc)
         big_root = gsize >= min_size
-        new_id = np.cumsum(big_root) - 1 + n_cand
+        # (a cumulative sum that converts its input, bool to int64, costs 20 times one without)
+        new_id = (np.cumsum(big_root, dtype=np.int32) - 1 + n_cand).astype(np.int64)
         n_cand += int(np.count_nonzero(big_root))
         comp_of_pixel = groot[flab]
         px_idx = np.flatnonzero(big_root[comp_of_pixel])
