@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -278,6 +278,14 @@ class _Rects:
     wmin: np.ndarray  # (R,) extent across
     wmax: np.ndarray
     size: np.ndarray  # (R,) pixels in the region
+
+
+_RECT_FIELDS = tuple(f.name for f in fields(_Rects))
+
+
+def _take_rects(rects: _Rects, idx: np.ndarray) -> _Rects:
+    """The rectangles idx (copies)."""
+    return _Rects(*(getattr(rects, f)[idx] for f in _RECT_FIELDS))
 
 
 def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
@@ -603,15 +611,23 @@ def detect_segments(
     won = wins[nodes]
     kept = np.bincount(label, won, n_cand)
     good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
-    keep_node = won & good[label]
-    if not np.any(keep_node):
+    if not np.any(good):
         return _empty(W, H, k, timings)
-    kept_comp = np.zeros(n_cand, dtype=bool)
-    kept_comp[label[keep_node]] = True
-    lab2 = (np.cumsum(kept_comp, dtype=np.int32) - 1).astype(np.int64)[label[keep_node]]
-    n2 = int(np.count_nonzero(kept_comp))
-    sel = keep_node
-    rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
+    # The regions, in the order of the candidates. One that keeps all its pixels has the rectangle of
+    # the first pass (the same pixels in the same order: the same sums and extremes); only those that
+    # lost some are measured again, on the pixels they keep.
+    regions = np.flatnonzero(good)
+    n2 = len(regions)
+    part = np.flatnonzero(good & (kept != rects.size))
+    rects = _take_rects(rects, regions)
+    if len(part):
+        relabel = np.full(n_cand, -1, dtype=np.int64)
+        relabel[part] = np.arange(len(part))
+        sel = np.flatnonzero(won & (relabel[label] >= 0))
+        again = _rectangles(relabel[label[sel]], xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], len(part))
+        at = np.searchsorted(regions, part)
+        for f in _RECT_FIELDS:
+            getattr(rects, f)[at] = getattr(again, f)
     lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
     ok = lnfa >= log_eps
     timings["validation"] = time.perf_counter() - t0
