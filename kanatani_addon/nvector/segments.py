@@ -257,6 +257,7 @@ def _dedup_consecutive(a: np.ndarray, b: np.ndarray):
     keep[0] = True
     np.not_equal(a[1:], a[:-1], out=keep[1:])
     keep[1:] |= b[1:] != b[:-1]
+    keep = np.flatnonzero(keep)
     return a[keep], b[keep]
 
 
@@ -715,35 +716,34 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     unit = ang / (2.0 * math.pi) * n_bins
     n_fine = n_bins * n_grids
     fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
-    # Neighbours (right, down-left, down, down-right) of every valid pixel, -1 where none: (P, 4), so that
-    # the pairs come pixel by pixel. Pixels are in row-major order: the right neighbour is the next one.
-    nbr = np.empty((npix, 4), dtype=np.int32)
-    nbr[:, 0] = -1
+    # Pairs of neighbouring valid pixels. The right neighbour is the next pixel (row-major order); the
+    # neighbours below (down-left, down, down-right) are looked up in a (P, 3) table (-1 where none), so
+    # that those pairs come pixel by pixel. (Index arrays stay int64, the type numpy indexes with; a
+    # boolean selection that several arrays share is turned into indices once.)
     right = np.flatnonzero((pix[1:] - pix[:-1] == 1) & (pc[1:] != 0))
-    nbr[right, 0] = right + 1
-    nbr[:, 1] = compact[pix + (gw - 1)]
-    nbr[pc == 0, 1] = -1
-    nbr[:, 2] = compact[pix + gw]
-    nbr[:, 3] = compact[pix + (gw + 1)]
-    nbr[pc == gw - 1, 3] = -1
+    nbr = np.empty((npix, 3), dtype=np.int32)
+    nbr[:, 0] = compact[pix + (gw - 1)]
+    nbr[pc == 0, 0] = -1
+    nbr[:, 1] = compact[pix + gw]
+    nbr[:, 2] = compact[pix + (gw + 1)]
+    nbr[pc == gw - 1, 2] = -1
     flat = nbr.ravel()
     e = np.flatnonzero(flat >= 0)
-    pa = (e >> 2).astype(np.int32)
-    pb = flat[e]
+    pa = e // 3
+    pb = flat[e].astype(np.int64)
     fa, fb = fbin[pa], fbin[pb]
-    same = fa == fb
-    horizontal = (e & 3) == 0
+    f_left, f_right = fbin[right], fbin[right + 1]
     # Components of each fine bin (width 2 rho / n_grids) first; the components of the coarse bins (width
     # 2 rho) of grid g are unions of fine components, found on the much smaller graph of touching fine
     # components whose fine bins share a coarse bin of that grid. The fine components are built from
     # runs (maximal horizontal stretches of one fine bin): a union-find of the runs joined by their
     # vertical and diagonal same-bin pairs, fewer nodes and edges than the pixels and all their pairs.
     run_start = np.ones(npix, dtype=bool)
-    run_start[pb[same & horizontal]] = False
+    run_start[right[f_left == f_right] + 1] = False
     run = np.cumsum(run_start, dtype=np.int32) - 1
     n_run = int(run[-1]) + 1
-    vert = same & ~horizontal
-    ra, rb = _dedup_consecutive(run[pa[vert]], run[pb[vert]])
+    same = np.flatnonzero(fa == fb)
+    ra, rb = _dedup_consecutive(run[pa[same]], run[pb[same]])
     rroot = _components(n_run, ra, rb)
     # The smallest run of a component holds its first pixel: the fine components numbered by their roots
     # are in the order of their first pixels.
@@ -758,11 +758,13 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fine = np.arange(n_fine)
     diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
     near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
-    code = fa * n_fine + fb
-    near = near_table[code]
+    near_r = right[near_table[f_left * n_fine + f_right]]
+    near_v = np.flatnonzero(near_table[fa * n_fine + fb])
     # A boundary between two fine components gives the same pair at neighbouring pixels: the repeats in
     # a row are dropped (the others are left to the union-find, cheaper than a sort to remove them).
-    ca, cb = _dedup_consecutive(flab[pa[near]], flab[pb[near]])
+    ca, cb = _dedup_consecutive(
+        np.concatenate([flab[near_r], flab[pa[near_v]]]), np.concatenate([flab[near_r + 1], flab[pb[near_v]]])
+    )
     fc_bin = np.empty(nfc, dtype=np.int32)
     fc_bin[flab] = fbin
     code = fc_bin[ca] * n_fine + fc_bin[cb]
