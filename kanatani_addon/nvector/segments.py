@@ -429,11 +429,15 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
     xline = cx[owner] + (yc - cy[owner]) * (dx[owner] / dy[owner])
     hw = half_window
     base = np.floor(xline).astype(np.int64)  # column whose centre is nearest x - 0.5 .. x + 0.5
-    offs = np.arange(-hw - kr, hw + kr + 1)
-    cols = base[:, None] + offs[None, :]
-    inside = (cols[:, 0] >= 0) & (cols[:, -1] < w)
-    cols = np.clip(cols, 0, w - 1)
-    prof = img[rows[:, None], cols]
+    n_cols = 2 * (hw + kr) + 1
+    first = base - (hw + kr)
+    inside = (first >= 0) & (first + (n_cols - 1) < w)
+    if w >= n_cols:
+        # the profiles as windows of the rows: the same values where inside (the others are dropped)
+        prof = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1)[rows, np.clip(first, 0, w - n_cols)]
+    else:
+        cols = np.clip(first[:, None] + np.arange(n_cols)[None, :], 0, w - 1)
+        prof = img[rows[:, None], cols]
     win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
     resp = (win @ kern) * sign[owner][:, None].astype(np.float32)  # (P, 2 hw + 1)
     idx = np.argmax(resp, axis=1)
@@ -460,6 +464,23 @@ def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarr
     ordered = values[by_value][np.argsort(g, kind="stable")]
     sizes = np.bincount(group, minlength=count)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    mid = starts + np.maximum(sizes - 1, 0) // 2
+    out = np.zeros(count)
+    ne = sizes > 0
+    out[ne] = ordered[mid[ne]]
+    return out
+
+
+def _group_median_positive32(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """_group_median of positive float32 values (float64 out), by one sort of integer keys.
+
+    The bits of a positive float32, read as an integer, order the values as the floats do, so
+    group * 2^32 + bits sorts by (group, value): the values come out in the order of _group_median's.
+    """
+    key = np.sort((group.astype(np.int64) << 32) | values.view(np.int32).astype(np.int64))
+    ordered = (key & 0xFFFFFFFF).astype(np.int32).view(np.float32)
+    sizes = np.bincount(group, minlength=count)
+    starts = np.cumsum(sizes) - sizes
     mid = starts + np.maximum(sizes - 1, 0) // 2
     out = np.zeros(count)
     ne = sizes > 0
@@ -851,7 +872,7 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     owner = np.concatenate(out_owner)
     x = np.concatenate(out_x)
     y = np.concatenate(out_y)
-    strength = np.concatenate(out_s).astype(np.float64)
+    strength = np.concatenate(out_s)  # float32, > 0
     if len(owner) == 0:
         return None
     # Sort by segment (stable: keeps the profile order along each segment).
@@ -859,8 +880,8 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     owner, x, y, strength = owner[order], x[order], y[order], strength[order]
     n_prof = np.bincount(owner, minlength=n_seg)
     # Weak peaks: junctions, gaps, the segment's ends.
-    med = _group_median(owner, strength, n_seg)
-    strong = strength >= 0.35 * med[owner]
+    med = _group_median_positive32(owner, strength, n_seg)
+    strong = np.flatnonzero(strength.astype(np.float64) >= 0.35 * med[owner])
     owner, x, y = owner[strong], x[strong], y[strong]
     # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
     lx, ly, ldx, ldy = cx, cy, dx, dy
@@ -872,7 +893,7 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
         lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
         res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
     scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
-    inl = np.abs(res) <= 3.5 * scale[owner]
+    inl = np.flatnonzero(np.abs(res) <= 3.5 * scale[owner])
     owner, x, y = owner[inl], x[inl], y[inl]
     lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
     n_in = np.bincount(owner, minlength=n_seg)
@@ -918,9 +939,10 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
         unsorted[owner[1:][descent]] = True
         rows = np.flatnonzero(unsorted[owner])
         pts[rows] = pts[rows[np.lexsort((s[rows], owner[rows]))]]
-    points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
-    return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
+    ends = np.cumsum(n_in)
+    points = [pts[e - c : e] for e, c in zip(ends[keep].tolist(), n_in[keep].tolist(), strict=True)]
+    return keep, endpoints[keep], points, polarity[keep], lines[keep], rms[keep]
 
 
 def _point_moments(points: list):
