@@ -434,7 +434,8 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
     inside = (first >= 0) & (first + (n_cols - 1) < w)
     if w >= n_cols:
         # the profiles as windows of the rows: the same values where inside (the others are dropped)
-        prof = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1)[rows, np.clip(first, 0, w - n_cols)]
+        windows = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1)
+        prof = windows[rows, np.clip(first, 0, w - n_cols)]
     else:
         cols = np.clip(first[:, None] + np.arange(n_cols)[None, :], 0, w - 1)
         prof = img[rows[:, None], cols]
