@@ -1054,13 +1054,19 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     out_n.append(log_nfa[keep])
     groups = np.flatnonzero(is_root & (sizes > 1))
     members_sorted = np.argsort(root, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    for g in groups:
+    starts = np.cumsum(sizes) - sizes
+    # the largest log_nfa of each group (members grouped by root: one reduction over every root's run)
+    occupied = np.flatnonzero(sizes > 0)
+    root_nfa = np.maximum.reduceat(log_nfa[members_sorted], starts[occupied])
+    group_nfa = root_nfa[np.searchsorted(occupied, groups)]
+    g_ends, g_lines, g_pol, g_rms = [], [], [], []
+    for g in groups.tolist():
         mem = members_sorted[starts[g] : starts[g] + sizes[g]]
         pts = np.concatenate([points[q] for q in mem])
-        c = pts.mean(axis=0)
+        c = np.add.reduce(pts, axis=0) / len(pts)  # (pts.mean(axis=0), without its overhead)
         e = pts - c
-        theta = 0.5 * math.atan2(2.0 * float(e[:, 0] @ e[:, 1]), float(e[:, 0] @ e[:, 0] - e[:, 1] @ e[:, 1]))
+        ex, ey = e[:, 0], e[:, 1]
+        theta = 0.5 * math.atan2(2.0 * float(ex @ ey), float(ex @ ex - ey @ ey))
         dx, dy = math.cos(theta), math.sin(theta)
         if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
             dx, dy = -dx, -dy
@@ -1069,14 +1075,20 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
         order = np.argsort(sv, kind="stable")
         half_row = 0.5 / max(abs(dy) if abs(dy) >= abs(dx) else abs(dx), 0.7)
         s0, s1 = float(sv[order[0]]) - half_row, float(sv[order[-1]]) + half_row
-        out_e.append(np.array([[[c[0] + s0 * dx, c[1] + s0 * dy], [c[0] + s1 * dx, c[1] + s1 * dy]]]))
+        c0, c1 = float(c[0]), float(c[1])
+        g_ends.append([[c0 + s0 * dx, c1 + s0 * dy], [c0 + s1 * dx, c1 + s1 * dy]])
         out_p.append(pts[order])
         na, nb = -dy, dx
         bright = m[mem[0]]
-        out_pol.append(np.array([1 if na * bright[0] + nb * bright[1] >= 0 else -1], dtype=np.int8))
-        out_l.append(np.array([[na, nb, -(na * c[0] + nb * c[1])]]))
-        out_r.append(np.array([math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))]))
-        out_n.append(np.array([float(np.max(log_nfa[mem]))]))
+        g_pol.append(1 if na * bright[0] + nb * bright[1] >= 0 else -1)
+        g_lines.append([na, nb, -(na * c0 + nb * c1)])
+        g_rms.append(math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1)))
+    if len(groups):
+        out_n.append(group_nfa)
+        out_e.append(np.array(g_ends))
+        out_pol.append(np.array(g_pol, dtype=np.int8))
+        out_l.append(np.array(g_lines))
+        out_r.append(np.array(g_rms))
     return (
         np.concatenate(out_e),
         out_p,
