@@ -224,12 +224,11 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     first = True
     while len(ra):
         open_ = ra != rb
-        if first and open_.all():
-            pass  # (the usual first round: no edge is a loop, nothing to drop)
-        else:
-            ra, rb = ra[open_], rb[open_]
-            if not len(ra):
+        if not (first and open_.all()):  # (the usual first round: no edge is a loop, nothing to drop)
+            keep = np.flatnonzero(open_)  # (indices once for both arrays: cheaper than two masks)
+            if not len(keep):
                 break
+            ra, rb = ra[keep], rb[keep]
         first = False
         hi = np.maximum(ra, rb)
         parent[hi] = np.minimum(ra, rb)
