@@ -186,14 +186,16 @@ def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
     k = np.exp(-0.5 * (t / sigma) ** 2)
     k = (k / k.sum()).astype(np.float32)
     h, w = img.shape
+    # (each tap's product into one reused buffer: the same sums without a new image per tap)
     pad = np.pad(img, ((r, r), (0, 0)), mode="edge")
     out = k[0] * pad[0:h]
+    tmp = np.empty_like(out)
     for i in range(1, 2 * r + 1):
-        out += k[i] * pad[i : i + h]
+        out += np.multiply(k[i], pad[i : i + h], out=tmp)
     pad = np.pad(out, ((0, 0), (r, r)), mode="edge")
     out = k[0] * pad[:, 0:w]
     for i in range(1, 2 * r + 1):
-        out += k[i] * pad[:, i : i + w]
+        out += np.multiply(k[i], pad[:, i : i + w], out=tmp)
     return out
 
 
@@ -298,8 +300,9 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     cy = np.bincount(label, w * y, count) / safe
     ddx = x - cx[label]
     ddy = y - cy[label]
-    sxx = np.bincount(label, w * ddx * ddx, count)
-    sxy = np.bincount(label, w * ddx * ddy, count)
+    wdx = w * ddx
+    sxx = np.bincount(label, wdx * ddx, count)  # (w ddx ddx, as (w ddx) ddx)
+    sxy = np.bincount(label, wdx * ddy, count)
     syy = np.bincount(label, w * ddy * ddy, count)
     # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
@@ -604,11 +607,12 @@ def detect_segments(
 
     t0 = time.perf_counter()
     nodes = node_g.astype(np.int64) * npix + node_pix
-    xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
-    ys = pr[node_pix] + 1.0
+    # (per valid pixel first, then per node: the same values, converted once per pixel)
+    xs = (pc + 1.0)[node_pix]  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
+    ys = (pr + 1.0)[node_pix]
     mg = mag.ravel()[pix][node_pix]
-    ugx = gxu.ravel()[pix][node_pix].astype(np.float64)
-    ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
+    ugx = gxu.ravel()[pix].astype(np.float64)[node_pix]
+    ugy = gyu.ravel()[pix].astype(np.float64)[node_pix]
     max_samples = 40 * int(math.hypot(gw, gh))
     rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
     # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
