@@ -717,6 +717,58 @@ def _gradient(work: np.ndarray, threshold: float):
     return gx, gy, mag, valid, gx * inv, gy * inv
 
 
+def _fine_bins_exact(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.ndarray:
+    """Fine orientation bin (0..n_bins n_grids - 1, int32) of gradients gx, gy (float32, not both 0): the
+    direction atan2(gy, gx) (-pi..pi) in bins of 2 pi / (n_bins n_grids) from -pi."""
+    ang = np.arctan2(gy, gx).astype(np.float64)  # -pi..pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    return np.floor(unit * n_grids).astype(np.int32) % (n_bins * n_grids)
+
+
+# atan(z) on 0 <= z <= 1 within 1e-5 rad (Abramowitz and Stegun 4.4.49)
+_ATAN_COEF = (0.9998660, -0.3302995, 0.1801410, -0.0851330, 0.0208351)
+# A direction closer than this to a bin boundary (in bins) takes its bin from np.arctan2 itself.
+_BIN_MARGIN = 1e-3
+
+
+def _fine_bins(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.ndarray:
+    """_fine_bins_exact, with np.arctan2 (the slowest step of the regions) only near the bin boundaries.
+
+    Elsewhere the direction comes from a polynomial arctangent (within 1e-5 rad, float32 arithmetic
+    adding a few 1e-7): a direction more than _BIN_MARGIN of a bin (2e-4 rad and more) from a boundary is
+    in the bin of the exact one, hence of np.arctan2's (within 1 float32 ulp of it, 3e-7 rad at most).
+    """
+    n_fine = n_bins * n_grids
+    ax, ay = np.abs(gx), np.abs(gy)
+    z = np.minimum(ax, ay)
+    z /= np.maximum(ax, ay)
+    z2 = z * z
+    a = np.float32(_ATAN_COEF[-1]) * z2
+    for c in _ATAN_COEF[-2:0:-1]:
+        a += np.float32(c)
+        a *= z2
+    a += np.float32(_ATAN_COEF[0])
+    a *= z
+    # The octant by arithmetic (np.where and masked operations cost more than the rest together):
+    # pi / 2 - atan(|x| / |y|) above the diagonal, pi - that left of the y axis, negative below the x
+    # axis (the sign of y: at y = -0 and x < 0 the direction is -pi, the bin of +pi).
+    steep = (ay > ax).astype(np.float32)
+    a *= 1.0 - 2.0 * steep
+    a += np.float32(0.5 * math.pi) * steep
+    left = (gx < 0).astype(np.float32)
+    a *= 1.0 - 2.0 * left
+    a += np.float32(math.pi) * left
+    np.copysign(a, gy, out=a)
+    v = a * np.float32(n_fine / (2.0 * math.pi))  # -n_fine / 2 .. n_fine / 2
+    low = np.floor(v)
+    frac = v - low
+    fbin = low.astype(np.int32)
+    fbin += np.int32(n_fine) * (fbin < 0)  # (fbin % n_fine, for fbin in -n_fine .. n_fine - 1)
+    near = np.flatnonzero((frac < _BIN_MARGIN) | (frac > 1.0 - _BIN_MARGIN))
+    fbin[near] = _fine_bins_exact(gx[near], gy[near], n_bins, n_grids)
+    return fbin
+
+
 def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
     """Step 3: the 8-connected components of every orientation bin in every grid, of min_size pixels or more.
 
@@ -736,11 +788,9 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     compact = np.full((gh + 2) * gw, -1, dtype=np.int32)
     ar = np.arange(npix, dtype=np.int32)
     compact[pix] = ar
-    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
-    unit = ang / (2.0 * math.pi) * n_bins
     n_fine = n_bins * n_grids
-    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
+    fbin = _fine_bins(gx.ravel()[pix], gy.ravel()[pix], n_bins, n_grids)
     # Pairs of neighbouring valid pixels. The right neighbour is the next pixel (row-major order); the
     # neighbours below (down-left, down, down-right) are looked up in a (P, 3) table (-1 where none), so
     # that those pairs come pixel by pixel. (Index arrays stay int64, the type numpy indexes with; a
