@@ -491,6 +491,39 @@ def _group_median_positive32(group: np.ndarray, values: np.ndarray, count: int) 
     return out
 
 
+def _group_median_nonneg(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """_group_median of values >= 0 (float64, as np.abs gives them: no -0, no NaN), by one sort of
+    integer keys instead of two sorts.
+
+    The bits of a float64 >= 0, read as an integer, order the values as the floats do. The key
+    group * 2^32 + (the value's top 32 bits) sorts by group and then by value, except among values that
+    share their top 32 bits (within a millionth of each other). Where the median's key is unique in its
+    group, its value is that of the one point with that key; a group whose median key is shared takes
+    its median from _group_median (rare).
+    """
+    sizes = np.bincount(group, minlength=count)
+    out = np.zeros(count)
+    ne = np.flatnonzero(sizes)
+    if len(ne) == 0:
+        return out
+    bits = values.view(np.int64)
+    key = (group.astype(np.int64) << 32) | (bits >> 31)
+    ks = np.sort(key)
+    starts = np.cumsum(sizes) - sizes
+    mid = starts + (sizes - 1) // 2
+    mid_key = np.zeros(count, dtype=np.int64)
+    mid_key[ne] = ks[mid[ne]]
+    hits = np.flatnonzero(key == mid_key[group])
+    n_hits = np.bincount(group[hits], minlength=count)
+    unique = n_hits == 1
+    out[group[hits[unique[group[hits]]]]] = values[hits[unique[group[hits]]]]
+    tie = (sizes > 0) & ~unique
+    if tie.any():
+        sub = np.flatnonzero(tie[group])
+        out[tie] = _group_median(group[sub], values[sub], count)[tie]
+    return out
+
+
 def _fit_lines(owner, x, y, weights, count):
     """Weighted total-least-squares line per group: centre (S, 2), unit direction (S, 2)."""
     sw = np.maximum(np.bincount(owner, weights, count), 1e-30)
@@ -940,13 +973,14 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
     lx, ly, ldx, ldy = cx, cy, dx, dy
     res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
+    scale = np.maximum(1.4826 * _group_median_nonneg(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
     for _ in range(4):
         u = res / (4.685 * scale[owner])
         wts = np.maximum(1.0 - u * u, 0.0) ** 2
         lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
         res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
+    mad = _group_median_nonneg(owner, np.abs(res), n_seg)
+    scale = np.maximum(np.minimum(scale, 1.4826 * mad), SCALE_FLOOR_PX)
     inl = np.flatnonzero(np.abs(res) <= 3.5 * scale[owner])
     owner, x, y = owner[inl], x[inl], y[inl]
     lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)

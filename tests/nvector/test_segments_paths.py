@@ -186,3 +186,22 @@ def test_rect_log_nfa_equals_sampling_one_at_a_time():
     want = _rect_log_nfa_reference(rects, gxu, gyu, valid, tau, 10.0, 300)
     np.testing.assert_array_equal(got, want)
     assert np.any(got > 0) and np.any(np.isinf(got))
+
+
+@pytest.mark.parametrize("kind", ["spread", "ties", "close", "magnitudes"])
+def test_nonnegative_median_equals_the_general_one(kind):
+    rng = np.random.default_rng(13)
+    for count, n, ordered in ((1, 1, True), (9, 200, False), (700, 30_000, True), (2000, 5000, False)):
+        group = rng.integers(0, count, n)
+        if ordered:
+            group = np.sort(group)
+        if kind == "spread":
+            values = np.abs(rng.standard_normal(n))
+        elif kind == "ties":  # exact ties and zeros
+            values = rng.integers(0, 5, n) * 0.25
+        elif kind == "close":  # values that share their top 32 bits, ordered by the low ones
+            values = 1.0 + rng.integers(0, 3, n) * 1e-12
+        else:
+            values = np.abs(rng.standard_normal(n)) * 10.0 ** rng.integers(-300, 300, n)
+        got = S._group_median_nonneg(group, values, count)
+        np.testing.assert_array_equal(got, S._group_median(group, values, count))
