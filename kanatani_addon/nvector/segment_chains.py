@@ -85,9 +85,10 @@ TAN_TAU = math.tan(math.radians(22.5))
 
 
 def _moments(points):
-    """Per point set: count n (N,), sums of x, y (N, 2) and of xx, xy, yy (N, 3), pixels."""
+    """Per point set (a list of (M_i, 2) float64 arrays): count n (N,), sums of x, y (N, 2) and of xx, xy,
+    yy (N, 3), pixels."""
     n = np.array([len(p) for p in points], dtype=np.float64)
-    allp = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in points])
+    allp = np.concatenate(points)
     owner = np.repeat(np.arange(len(points)), n.astype(np.int64))
     x, y = allp[:, 0], allp[:, 1]
     s1 = np.stack([np.bincount(owner, x, len(points)), np.bincount(owner, y, len(points))], axis=1)

@@ -739,14 +739,23 @@ def _gradient(work: np.ndarray, threshold: float):
     b = work[:-1, 1:]
     c = work[1:, :-1]
     d = work[1:, 1:]
-    gx = 0.5 * ((b - a) + (d - c))
-    gy = 0.5 * ((c - a) + (d - b))
-    mag = np.sqrt(gx * gx + gy * gy)
+    # 0.5 ((b - a) + (d - c)) and 0.5 ((c - a) + (d - b)), and gx^2 + gy^2, in place (no image per term)
+    gx = np.subtract(b, a)
+    tmp = np.subtract(d, c)
+    gx += tmp
+    gx *= 0.5
+    gy = np.subtract(c, a)
+    np.subtract(d, b, out=tmp)
+    gy += tmp
+    gy *= 0.5
+    mag = np.multiply(gx, gx)
+    mag += np.multiply(gy, gy, out=tmp)
+    np.sqrt(mag, out=mag)
     valid = mag > threshold
     # Directions near the border are biased by the replicated edge of the blur.
     valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
     with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32, copy=False)
     return gx, gy, mag, valid, gx * inv, gy * inv
 
 
