@@ -84,6 +84,13 @@ MAX_BIAS_PX = 2.0
 TAN_TAU = math.tan(math.radians(22.5))
 
 
+def _as_points(p) -> np.ndarray:
+    """p as a (M, 2) float64 array (itself when it is one already: segments.py gives them so)."""
+    if type(p) is np.ndarray and p.dtype == np.float64 and p.ndim == 2 and p.shape[1] == 2:
+        return p
+    return np.asarray(p, dtype=np.float64).reshape(-1, 2)
+
+
 def _moments(points):
     """Per point set (a list of (M_i, 2) float64 arrays): count n (N,), sums of x, y (N, 2) and of xx, xy,
     yy (N, 3), pixels."""
@@ -175,7 +182,10 @@ def _angle_pairs(theta, tol):
     keep = i != j
     i, j = i[keep], j[keep]
     lo_, hi_ = np.minimum(i, j), np.maximum(i, j)
-    key = np.unique(lo_.astype(np.int64) * n + hi_)
+    key = lo_.astype(np.int64) * n + hi_
+    # A pair is found from its first angle, or across the wrap-around from its second: both only when
+    # the angles differ by at least pi - tol and at most tol, so below pi / 2 there are no repeats to drop.
+    key = np.sort(key) if tol < 0.5 * math.pi else np.unique(key)
     return key // n, key % n
 
 
@@ -239,7 +249,7 @@ def chain_segments(
     t0 = time.perf_counter()
     N = len(segments)
     E = np.asarray(segments.endpoints, dtype=np.float64).reshape(-1, 2, 2)
-    pts = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in segments.points]
+    pts = [_as_points(p) for p in segments.points]
     if N < 2:
         return segments
     k_scale = max(1, int(getattr(segments, "scale", 1) or 1))
