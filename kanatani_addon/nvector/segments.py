@@ -345,20 +345,13 @@ def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float
     return -(log_tests + np.minimum(b1, b2))
 
 
-def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
-    """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
+_NFA_CHUNK = 32768
 
-    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1),
-    0 where not valid; valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
-    """
+
+def _rect_counts(rects: _Rects, todo, ns, nt, gxu, gyu, valid, tau: float):
+    """_rect_log_nfa's counts for the rectangles todo: samples inside the grid n, aligned within tau k1 and
+    within tau / 2 k2 (each (len(todo),) float64)."""
     h, w = valid.shape
-    ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
-    nt = np.floor(rects.wmax - rects.wmin).astype(np.int64) + 1
-    total = ns * nt
-    out = np.full(len(ns), -np.inf)
-    todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
-    if len(todo) == 0:
-        return out
     # Sample (si, ti) of rectangle r sits at cx + s dx + t nx (and y alike), s = lmin + si, t = wmin + ti:
     # the part cx + s dx is computed once per row si of the rectangle, then t nx added per sample (the
     # same operations in the same order as per sample, so the same positions).
@@ -398,6 +391,36 @@ def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, 
     n = np.bincount(pos, np.bincount(row_of, inside, n_rows), len(todo))
     k1 = np.bincount(pos, np.bincount(row_of, a1, n_rows), len(todo))
     k2 = np.bincount(pos, np.bincount(row_of, a2, n_rows), len(todo))
+    return n, k1, k2
+
+
+def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
+    """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
+
+    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1),
+    0 where not valid; valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
+    """
+    ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
+    nt = np.floor(rects.wmax - rects.wmin).astype(np.int64) + 1
+    total = ns * nt
+    out = np.full(len(ns), -np.inf)
+    todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
+    if len(todo) == 0:
+        return out
+    # The rectangles in chunks of about _NFA_CHUNK samples: the counts of a rectangle do not depend on
+    # the others, and small arrays are reused from chunk to chunk (fresh memory, page by page, costs more
+    # than the arithmetic on some systems).
+    n = np.zeros(len(todo))
+    k1 = np.zeros(len(todo))
+    k2 = np.zeros(len(todo))
+    ends = np.cumsum(total[todo])
+    first = 0
+    while first < len(todo):
+        start = ends[first] - total[todo[first]]
+        last = max(first + 1, int(np.searchsorted(ends, start + _NFA_CHUNK, "right")))
+        sl = slice(first, last)
+        n[sl], k1[sl], k2[sl] = _rect_counts(rects, todo[sl], ns, nt, gxu, gyu, valid, tau)
+        first = last
     p = tau / math.pi
     b1 = _log10_binomial_tail(n, k1, p)
     b2 = _log10_binomial_tail(n, k2, 0.5 * p)
