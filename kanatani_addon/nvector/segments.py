@@ -293,17 +293,23 @@ def _take_rects(rects: _Rects, idx: np.ndarray) -> _Rects:
 def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     """LSD's rectangle of every region: label (M,) region of each pixel, x, y (M,) its position, mag its
     gradient magnitude, gx, gy its unit gradient."""
+    # (the per-pixel products go through two reused buffers a and b: the same values as the expressions
+    # in the comments, without a fresh array per term)
     w = mag.astype(np.float64)
     sw = np.bincount(label, w, count)
     safe = np.maximum(sw, 1e-30)
-    cx = np.bincount(label, w * x, count) / safe
-    cy = np.bincount(label, w * y, count) / safe
-    ddx = x - cx[label]
-    ddy = y - cy[label]
-    wdx = w * ddx
-    sxx = np.bincount(label, wdx * ddx, count)  # (w ddx ddx, as (w ddx) ddx)
-    sxy = np.bincount(label, wdx * ddy, count)
-    syy = np.bincount(label, w * ddy * ddy, count)
+    a = np.multiply(w, x)
+    cx = np.bincount(label, a, count) / safe  # w x
+    cy = np.bincount(label, np.multiply(w, y, out=a), count) / safe  # w y
+    ddx = np.take(cx, label, mode="clip")
+    np.subtract(x, ddx, out=ddx)  # x - cx[label]
+    ddy = np.take(cy, label, mode="clip")
+    np.subtract(y, ddy, out=ddy)
+    b = np.multiply(w, ddx)
+    sxx = np.bincount(label, np.multiply(b, ddx, out=a), count)  # (w ddx) ddx
+    sxy = np.bincount(label, np.multiply(b, ddy, out=a), count)  # (w ddx) ddy
+    np.multiply(w, ddy, out=b)
+    syy = np.bincount(label, np.multiply(b, ddy, out=a), count)  # (w ddy) ddy
     # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     dxv, dyv = np.cos(theta), np.sin(theta)
@@ -314,18 +320,28 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     flip = nx * mgx + ny * mgy < 0
     nx = np.where(flip, -nx, nx)
     ny = np.where(flip, -ny, ny)
-    s = ddx * dxv[label] + ddy * dyv[label]
-    t = ddx * nx[label] + ddy * ny[label]
+    # a = s = ddx dxv[label] + ddy dyv[label] (the projections on the axis)
+    np.take(dxv, label, out=a, mode="clip")
+    a *= ddx
+    np.take(dyv, label, out=b, mode="clip")
+    b *= ddy
+    a += b
     sizes = np.bincount(label, minlength=count)
     # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
     lmin = np.full(count, np.inf)
     lmax = np.full(count, -np.inf)
     wmin = np.full(count, np.inf)
     wmax = np.full(count, -np.inf)
-    np.minimum.at(lmin, label, s)
-    np.maximum.at(lmax, label, s)
-    np.minimum.at(wmin, label, t)
-    np.maximum.at(wmax, label, t)
+    np.minimum.at(lmin, label, a)
+    np.maximum.at(lmax, label, a)
+    # a = t = ddx nx[label] + ddy ny[label] (across)
+    np.take(nx, label, out=a, mode="clip")
+    a *= ddx
+    np.take(ny, label, out=b, mode="clip")
+    b *= ddy
+    a += b
+    np.minimum.at(wmin, label, a)
+    np.maximum.at(wmax, label, a)
     empty = sizes == 0
     for arr in (lmin, lmax, wmin, wmax):
         arr[empty] = 0.0
