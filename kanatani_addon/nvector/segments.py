@@ -850,6 +850,9 @@ def _fine_bins(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.
     return fbin
 
 
+_PAIR_CHUNK = 32768
+
+
 def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
     """Step 3: the 8-connected components of every orientation bin in every grid, of min_size pixels or more.
 
@@ -874,20 +877,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     fbin = _fine_bins(gx.ravel()[pix], gy.ravel()[pix], n_bins, n_grids)
     # Pairs of neighbouring valid pixels. The right neighbour is the next pixel (row-major order); the
     # neighbours below (down-left, down, down-right) are looked up in a (P, 3) table (-1 where none), so
-    # that those pairs come pixel by pixel. (Index arrays stay int64, the type numpy indexes with; a
-    # boolean selection that several arrays share is turned into indices once.)
+    # that those pairs come pixel by pixel. (Index arrays stay int64, the type numpy indexes with.)
     right = np.flatnonzero((pix[1:] - pix[:-1] == 1) & (pc[1:] != 0))
-    nbr = np.empty((npix, 3), dtype=np.int32)
-    nbr[:, 0] = compact[pix + (gw - 1)]
-    nbr[pc == 0, 0] = -1
-    nbr[:, 1] = compact[pix + gw]
-    nbr[:, 2] = compact[pix + (gw + 1)]
-    nbr[pc == gw - 1, 2] = -1
-    flat = nbr.ravel()
-    e = np.flatnonzero(flat >= 0)
-    pa = e // 3
-    pb = flat[e].astype(np.int64)
-    fa, fb = fbin[pa], fbin[pb]
     f_left, f_right = fbin[right], fbin[right + 1]
     # Components of each fine bin (width 2 rho / n_grids) first; the components of the coarse bins (width
     # 2 rho) of grid g are unions of fine components, found on the much smaller graph of touching fine
@@ -898,16 +889,6 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     run_start[right[f_left == f_right] + 1] = False
     run = np.cumsum(run_start, dtype=np.int32) - 1
     n_run = int(run[-1]) + 1
-    same = np.flatnonzero(fa == fb)
-    ra, rb = _dedup_consecutive(run[pa[same]], run[pb[same]])
-    rroot = _components(n_run, ra, rb)
-    # The smallest run of a component holds its first pixel: the fine components numbered by their roots
-    # are in the order of their first pixels.
-    is_root = rroot == np.arange(n_run, dtype=np.int32)
-    fid = np.cumsum(is_root, dtype=np.int32) - 1
-    flab = fid[rroot][run]  # fine component of each pixel
-    nfc = int(fid[-1]) + 1
-    fc_size = np.bincount(flab, minlength=nfc)
     # Pairs of neighbouring fine bins (a bin apart by less than n_grids, cyclically), and below the pairs
     # in one coarse bin of grid g, looked up in small tables indexed by the pair of fine bins: the same
     # tests as the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
@@ -915,11 +896,46 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
     near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
     near_r = right[near_table[f_left * n_fine + f_right]]
-    near_v = np.flatnonzero(near_table[fa * n_fine + fb])
-    # A boundary between two fine components gives the same pair at neighbouring pixels: the repeats in
-    # a row are dropped (the others are left to the union-find, cheaper than a sort to remove them).
+    # The pairs below, in chunks of pixels (small arrays reused from chunk to chunk: fresh memory, page by
+    # page, costs more than the arithmetic on some systems): the same-bin pairs as pairs of runs, the
+    # near-bin pairs as pairs of pixels (for their fine components, once those are known). A boundary
+    # gives the same pair at neighbouring pixels: the repeats in a row are dropped (the others are left
+    # to the union-find, cheaper than a sort to remove them).
+    run_a, run_b, near_a, near_b = [], [], [], []
+    for c0 in range(0, npix, _PAIR_CHUNK):
+        c1 = min(npix, c0 + _PAIR_CHUNK)
+        cpix, cpc = pix[c0:c1], pc[c0:c1]
+        nbr = np.empty((c1 - c0, 3), dtype=np.int32)
+        nbr[:, 0] = compact[cpix + (gw - 1)]
+        nbr[cpc == 0, 0] = -1
+        nbr[:, 1] = compact[cpix + gw]
+        nbr[:, 2] = compact[cpix + (gw + 1)]
+        nbr[cpc == gw - 1, 2] = -1
+        flat = nbr.ravel()
+        e = np.flatnonzero(flat >= 0)
+        pa = e // 3 + c0
+        pb = flat[e].astype(np.int64)
+        fa, fb = fbin[pa], fbin[pb]
+        same = np.flatnonzero(fa == fb)
+        ra, rb = _dedup_consecutive(run[pa[same]], run[pb[same]])
+        run_a.append(ra)
+        run_b.append(rb)
+        fa *= n_fine
+        fa += fb  # the pair's code: fine bin a * n_fine + fine bin b
+        near = np.flatnonzero(near_table[fa])
+        near_a.append(pa[near])
+        near_b.append(pb[near])
+    rroot = _components(n_run, np.concatenate(run_a), np.concatenate(run_b))
+    # The smallest run of a component holds its first pixel: the fine components numbered by their roots
+    # are in the order of their first pixels.
+    is_root = rroot == np.arange(n_run, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[rroot][run]  # fine component of each pixel
+    nfc = int(fid[-1]) + 1
+    fc_size = np.bincount(flab, minlength=nfc)
     ca, cb = _dedup_consecutive(
-        np.concatenate([flab[near_r], flab[pa[near_v]]]), np.concatenate([flab[near_r + 1], flab[pb[near_v]]])
+        np.concatenate([flab[near_r]] + [flab[q] for q in near_a]),
+        np.concatenate([flab[near_r + 1]] + [flab[q] for q in near_b]),
     )
     fc_bin = np.empty(nfc, dtype=np.int32)
     fc_bin[flab] = fbin
