@@ -447,6 +447,9 @@ def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, 
 # ---------------------------------------------------------------------------------------- fine pass
 
 
+_PROFILE_CHUNK = 8192
+
+
 def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points):
     """Sub-pixel edge points along near-vertical lines of `img` (one profile per pixel row).
 
@@ -473,24 +476,33 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
     n_cols = 2 * (hw + kr) + 1
     first = base - (hw + kr)
     inside = (first >= 0) & (first + (n_cols - 1) < w)
-    if w >= n_cols:
-        # the profiles as windows of the rows: the same values where inside (the others are dropped)
-        windows = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1)
-        prof = windows[rows, np.clip(first, 0, w - n_cols)]
-    else:
-        cols = np.clip(first[:, None] + np.arange(n_cols)[None, :], 0, w - 1)
-        prof = img[rows[:, None], cols]
-    win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
-    resp = (win @ kern) * sign[owner][:, None].astype(np.float32)  # (P, 2 hw + 1)
-    idx = np.argmax(resp, axis=1)
-    ar = np.arange(len(idx))
-    peak = resp[ar, idx]
-    interior = (idx > 0) & (idx < resp.shape[1] - 1)
-    left = resp[ar, np.maximum(idx - 1, 0)]
-    right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
-    off = _peak_offset(left, peak, right)
-    x = base + (idx - hw) + 0.5 + off
-    good = inside & interior & (peak > 0)
+    sgn = sign[owner].astype(np.float32)
+    windows = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1) if w >= n_cols else None
+    # in chunks of profiles (the same values; small arrays reused from chunk to chunk)
+    x_parts, peak_parts, ok_parts = [], [], []
+    for c0 in range(0, max(len(rows), 1), _PROFILE_CHUNK):
+        c = slice(c0, c0 + _PROFILE_CHUNK)
+        if windows is not None:
+            # the profiles as windows of the rows: the same values where inside (the others are dropped)
+            prof = windows[rows[c], np.clip(first[c], 0, w - n_cols)]
+        else:
+            cols = np.clip(first[c, None] + np.arange(n_cols)[None, :], 0, w - 1)
+            prof = img[rows[c, None], cols]
+        win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
+        resp = (win @ kern) * sgn[c, None]  # (chunk, 2 hw + 1)
+        idx = np.argmax(resp, axis=1)
+        ar = np.arange(len(idx))
+        peak = resp[ar, idx]
+        interior = (idx > 0) & (idx < resp.shape[1] - 1)
+        left = resp[ar, np.maximum(idx - 1, 0)]
+        right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
+        off = _peak_offset(left, peak, right)
+        x_parts.append(base[c] + (idx - hw) + 0.5 + off)
+        peak_parts.append(peak)
+        ok_parts.append(interior & (peak > 0))
+    x = np.concatenate(x_parts)
+    peak = np.concatenate(peak_parts)
+    good = inside & np.concatenate(ok_parts)
     return owner[good], x[good], yc[good], peak[good]
 
 
@@ -810,6 +822,7 @@ def _fine_bins_exact(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) 
 _ATAN_COEF = (0.9998660, -0.3302995, 0.1801410, -0.0851330, 0.0208351)
 # A direction closer than this to a bin boundary (in bins) takes its bin from np.arctan2 itself.
 _BIN_MARGIN = 1e-3
+_BIN_CHUNK = 32768
 
 
 def _fine_bins(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.ndarray:
@@ -819,6 +832,13 @@ def _fine_bins(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.
     adding a few 1e-7): a direction more than _BIN_MARGIN of a bin (2e-4 rad and more) from a boundary is
     in the bin of the exact one, hence of np.arctan2's (within 1 float32 ulp of it, 3e-7 rad at most).
     """
+    if len(gx) > _BIN_CHUNK:  # in chunks (the same bins; small arrays reused from chunk to chunk)
+        return np.concatenate(
+            [
+                _fine_bins(gx[c0 : c0 + _BIN_CHUNK], gy[c0 : c0 + _BIN_CHUNK], n_bins, n_grids)
+                for c0 in range(0, len(gx), _BIN_CHUNK)
+            ]
+        )
     n_fine = n_bins * n_grids
     ax, ay = np.abs(gx), np.abs(gy)
     z = np.minimum(ax, ay)
