@@ -348,13 +348,22 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
 
 
+_NODE_CHUNK = 32768
+
+
 def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float, count: int):
     """-log10 NFA of every rectangle with only its region's pixels counted as aligned (a lower bound)."""
     ns = np.floor(rects.lmax - rects.lmin) + 1.0
     nt = np.floor(rects.wmax - rects.wmin) + 1.0
-    cosang = ugx * rects.nx[label] + ugy * rects.ny[label]
-    k1 = np.bincount(label, cosang >= math.cos(tau), count)
-    k2 = np.bincount(label, cosang >= math.cos(0.5 * tau), count)
+    # counts (integers: exact summed chunk by chunk; small arrays reused from chunk to chunk)
+    k1 = np.zeros(count)
+    k2 = np.zeros(count)
+    c1, c2 = math.cos(tau), math.cos(0.5 * tau)
+    for c0 in range(0, len(label), _NODE_CHUNK):
+        lab = label[c0 : c0 + _NODE_CHUNK]
+        cosang = ugx[c0 : c0 + _NODE_CHUNK] * rects.nx[lab] + ugy[c0 : c0 + _NODE_CHUNK] * rects.ny[lab]
+        k1 += np.bincount(lab, cosang >= c1, count)
+        k2 += np.bincount(lab, cosang >= c2, count)
     p = tau / math.pi
     b1 = _log10_binomial_tail(ns * nt, k1, p)
     b2 = _log10_binomial_tail(ns * nt, k2, 0.5 * p)
