@@ -293,23 +293,37 @@ def _take_rects(rects: _Rects, idx: np.ndarray) -> _Rects:
 def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     """LSD's rectangle of every region: label (M,) region of each pixel, x, y (M,) its position, mag its
     gradient magnitude, gx, gy its unit gradient."""
-    # (the per-pixel products go through two reused buffers a and b: the same values as the expressions
-    # in the comments, without a fresh array per term)
-    w = mag.astype(np.float64)
-    sw = np.bincount(label, w, count)
+    # The per-pixel terms of each sum are written chunk by chunk into one buffer (the same values as the
+    # expressions in the comments; the sums over the whole buffer, in pixel order as before), and the
+    # extremes are taken chunk by chunk: small arrays reused instead of fresh memory per term.
+    m = len(label)
+    chunks = [slice(c0, c0 + _NODE_CHUNK) for c0 in range(0, m, _NODE_CHUNK)]
+    a = mag.astype(np.float64)  # w
+    sw = np.bincount(label, a, count)
     safe = np.maximum(sw, 1e-30)
-    a = np.multiply(w, x)
+    np.multiply(a, x, out=a)
     cx = np.bincount(label, a, count) / safe  # w x
-    cy = np.bincount(label, np.multiply(w, y, out=a), count) / safe  # w y
-    ddx = np.take(cx, label, mode="clip")
-    np.subtract(x, ddx, out=ddx)  # x - cx[label]
-    ddy = np.take(cy, label, mode="clip")
-    np.subtract(y, ddy, out=ddy)
-    b = np.multiply(w, ddx)
-    sxx = np.bincount(label, np.multiply(b, ddx, out=a), count)  # (w ddx) ddx
-    sxy = np.bincount(label, np.multiply(b, ddy, out=a), count)  # (w ddx) ddy
-    np.multiply(w, ddy, out=b)
-    syy = np.bincount(label, np.multiply(b, ddy, out=a), count)  # (w ddy) ddy
+    for c in chunks:
+        np.multiply(mag[c], y[c], out=a[c], dtype=np.float64)
+    cy = np.bincount(label, a, count) / safe  # w y
+
+    def deltas(c):
+        lab = label[c]
+        return mag[c].astype(np.float64), x[c] - cx[lab], y[c] - cy[lab], lab
+
+    for c in chunks:
+        w, ddx, _, _ = deltas(c)
+        np.multiply(np.multiply(w, ddx, out=w), ddx, out=a[c])
+    sxx = np.bincount(label, a, count)  # (w ddx) ddx
+    for c in chunks:
+        w, ddx, ddy, _ = deltas(c)
+        np.multiply(np.multiply(w, ddx, out=w), ddy, out=a[c])
+    sxy = np.bincount(label, a, count)  # (w ddx) ddy
+    for c in chunks:
+        w, _, ddy, _ = deltas(c)
+        np.multiply(np.multiply(w, ddy, out=w), ddy, out=a[c])
+    syy = np.bincount(label, a, count)  # (w ddy) ddy
+    del a
     # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     dxv, dyv = np.cos(theta), np.sin(theta)
@@ -320,28 +334,21 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     flip = nx * mgx + ny * mgy < 0
     nx = np.where(flip, -nx, nx)
     ny = np.where(flip, -ny, ny)
-    # a = s = ddx dxv[label] + ddy dyv[label] (the projections on the axis)
-    np.take(dxv, label, out=a, mode="clip")
-    a *= ddx
-    np.take(dyv, label, out=b, mode="clip")
-    b *= ddy
-    a += b
     sizes = np.bincount(label, minlength=count)
-    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
+    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more)
+    # of the projections on the axis s = ddx dxv + ddy dyv and across it t = ddx nx + ddy ny.
     lmin = np.full(count, np.inf)
     lmax = np.full(count, -np.inf)
     wmin = np.full(count, np.inf)
     wmax = np.full(count, -np.inf)
-    np.minimum.at(lmin, label, a)
-    np.maximum.at(lmax, label, a)
-    # a = t = ddx nx[label] + ddy ny[label] (across)
-    np.take(nx, label, out=a, mode="clip")
-    a *= ddx
-    np.take(ny, label, out=b, mode="clip")
-    b *= ddy
-    a += b
-    np.minimum.at(wmin, label, a)
-    np.maximum.at(wmax, label, a)
+    for c in chunks:
+        _, ddx, ddy, lab = deltas(c)
+        s = ddx * dxv[lab] + ddy * dyv[lab]
+        np.minimum.at(lmin, lab, s)
+        np.maximum.at(lmax, lab, s)
+        t = ddx * nx[lab] + ddy * ny[lab]
+        np.minimum.at(wmin, lab, t)
+        np.maximum.at(wmax, lab, t)
     empty = sizes == 0
     for arr in (lmin, lmax, wmin, wmax):
         arr[empty] = 0.0
