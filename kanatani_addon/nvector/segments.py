@@ -20,7 +20,8 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    2 rho (rho = ``region_tol_deg``), in ``n_grids`` grids offset by 2 rho / n_grids, so that an edge whose
    directions stay within +-rho (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The
    8-connected components of each bin, in each grid, are the candidate regions (union-find by vectorised
-   hooking and pointer jumping; the bins of width 2 rho / n_grids first, then their unions).
+   hooking and pointer jumping; the bins of width 2 rho / n_grids first, from their horizontal runs, then
+   their unions).
 4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
    region; length and width from the extreme projections of its pixels.
 5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
@@ -720,21 +721,7 @@ def detect_segments(
     lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
 
     # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
-    score = np.full(n_grids * npix, -np.inf)
-    score[nodes] = lnfa[label]
-    grid_score = score.reshape(n_grids, npix)
-    # The first grid of the largest score (np.argmax over the grids, elementwise: an argmax along the
-    # first axis of (n_grids, P) works pixel by pixel).
-    best_grid = np.zeros(npix, dtype=np.int64)
-    best = grid_score[0].copy()
-    for g in range(1, n_grids):
-        better = grid_score[g] > best
-        best_grid[better] = g
-        np.maximum(best, grid_score[g], out=best)
-    winner_node = best_grid * npix + np.arange(npix)
-    wins = np.zeros(n_grids * npix, dtype=bool)
-    wins[winner_node] = np.isfinite(best)
-    won = wins[nodes]
+    won = _winners(nodes, lnfa[label], n_grids, npix)
     kept = np.bincount(label, won, n_cand)
     good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
     if not np.any(good):
@@ -794,6 +781,25 @@ def detect_segments(
         timings=timings,
         stats=stats,
     )
+
+
+def _winners(nodes, node_score, n_grids: int, npix: int) -> np.ndarray:
+    """Step 6: per node (grid * npix + pixel) whether it is its pixel's most meaningful membership (the
+    first grid of the largest score, as np.argmax over the grids; none where all are -inf)."""
+    score = np.full(n_grids * npix, -np.inf)
+    score[nodes] = node_score
+    grid_score = score.reshape(n_grids, npix)
+    # (elementwise over the grids: an argmax along the first axis of (n_grids, P) works pixel by pixel)
+    best_grid = np.zeros(npix, dtype=np.int64)
+    best = grid_score[0].copy()
+    for g in range(1, n_grids):
+        better = grid_score[g] > best
+        best_grid[better] = g
+        np.maximum(best, grid_score[g], out=best)
+    winner_node = best_grid * npix + np.arange(npix)
+    wins = np.zeros(n_grids * npix, dtype=bool)
+    wins[winner_node] = np.isfinite(best)
+    return wins[nodes]
 
 
 def _gradient(work: np.ndarray, threshold: float):
