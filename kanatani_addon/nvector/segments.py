@@ -20,7 +20,8 @@ runs on whole arrays. Method (one call of :func:`detect_segments`):
    2 rho (rho = ``region_tol_deg``), in ``n_grids`` grids offset by 2 rho / n_grids, so that an edge whose
    directions stay within +-rho (1 - 1 / n_grids) of its own is wholly inside one bin of some grid. The
    8-connected components of each bin, in each grid, are the candidate regions (union-find by vectorised
-   hooking and pointer jumping; the bins of width 2 rho / n_grids first, then their unions).
+   hooking and pointer jumping; the bins of width 2 rho / n_grids first, from their horizontal runs, then
+   their unions).
 4. **Rectangles** (LSD Sect. 2.4): centre and axis from the gradient-magnitude-weighted inertia of the
    region; length and width from the extreme projections of its pixels.
 5. **Validation** (LSD Sect. 2.5): every rectangle is sampled on a 1-pixel grid in its own frame; a sample
@@ -51,7 +52,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -186,14 +187,16 @@ def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
     k = np.exp(-0.5 * (t / sigma) ** 2)
     k = (k / k.sum()).astype(np.float32)
     h, w = img.shape
+    # (each tap's product into one reused buffer: the same sums without a new image per tap)
     pad = np.pad(img, ((r, r), (0, 0)), mode="edge")
     out = k[0] * pad[0:h]
+    tmp = np.empty_like(out)
     for i in range(1, 2 * r + 1):
-        out += k[i] * pad[i : i + h]
+        out += np.multiply(k[i], pad[i : i + h], out=tmp)
     pad = np.pad(out, ((0, 0), (r, r)), mode="edge")
     out = k[0] * pad[:, 0:w]
     for i in range(1, 2 * r + 1):
-        out += k[i] * pad[:, i : i + w]
+        out += np.multiply(k[i], pad[:, i : i + w], out=tmp)
     return out
 
 
@@ -215,16 +218,21 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a component is its smallest node, whatever the order of the hooks. Before a round every node points
     at its root; the hooks make chains among the roots only, so those few are settled first (pointer
     jumping on them), and then every node reaches its root in one step (no passes over all nodes until
-    nothing moves).
+    nothing moves). An edge is carried by its two ends' roots only: the root of a root after a round is
+    the root of the edge's ends, so the ends themselves are not kept.
     """
     parent = np.arange(n, dtype=np.int32)
     ra, rb = a, b
     hooked = np.zeros(n, dtype=bool)
-    while len(a):
+    first = True
+    while len(ra):
         open_ = ra != rb
-        if not np.any(open_):
-            break
-        a, b, ra, rb = a[open_], b[open_], ra[open_], rb[open_]
+        if not (first and open_.all()):  # (the usual first round: no edge is a loop, nothing to drop)
+            keep = np.flatnonzero(open_)  # (indices once for both arrays: cheaper than two masks)
+            if not len(keep):
+                break
+            ra, rb = ra[keep], rb[keep]
+        first = False
         hi = np.maximum(ra, rb)
         parent[hi] = np.minimum(ra, rb)
         # the roots hooked in this round (each once), settled onto the roots at the ends of their chains
@@ -238,9 +246,21 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
             parent[h] = pph
             h = h[moved]
         parent = parent[parent]
-        ra = parent[a]
-        rb = parent[b]
+        ra = parent[ra]
+        rb = parent[rb]
     return parent
+
+
+def _dedup_consecutive(a: np.ndarray, b: np.ndarray):
+    """The pairs (a[i], b[i]) without those equal to the pair before them."""
+    if len(a) < 2:
+        return a, b
+    keep = np.empty(len(a), dtype=bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    keep[1:] |= b[1:] != b[:-1]
+    keep = np.flatnonzero(keep)
+    return a[keep], b[keep]
 
 
 # ------------------------------------------------------------------------------------------- rectangles
@@ -263,19 +283,48 @@ class _Rects:
     size: np.ndarray  # (R,) pixels in the region
 
 
+_RECT_FIELDS = tuple(f.name for f in fields(_Rects))
+
+
+def _take_rects(rects: _Rects, idx: np.ndarray) -> _Rects:
+    """The rectangles idx (copies)."""
+    return _Rects(*(getattr(rects, f)[idx] for f in _RECT_FIELDS))
+
+
 def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     """LSD's rectangle of every region: label (M,) region of each pixel, x, y (M,) its position, mag its
     gradient magnitude, gx, gy its unit gradient."""
-    w = mag.astype(np.float64)
-    sw = np.bincount(label, w, count)
+    # The per-pixel terms of each sum are written chunk by chunk into one buffer (the same values as the
+    # expressions in the comments; the sums over the whole buffer, in pixel order as before), and the
+    # extremes are taken chunk by chunk: small arrays reused instead of fresh memory per term.
+    m = len(label)
+    chunks = [slice(c0, c0 + _NODE_CHUNK) for c0 in range(0, m, _NODE_CHUNK)]
+    a = mag.astype(np.float64)  # w
+    sw = np.bincount(label, a, count)
     safe = np.maximum(sw, 1e-30)
-    cx = np.bincount(label, w * x, count) / safe
-    cy = np.bincount(label, w * y, count) / safe
-    ddx = x - cx[label]
-    ddy = y - cy[label]
-    sxx = np.bincount(label, w * ddx * ddx, count)
-    sxy = np.bincount(label, w * ddx * ddy, count)
-    syy = np.bincount(label, w * ddy * ddy, count)
+    np.multiply(a, x, out=a)
+    cx = np.bincount(label, a, count) / safe  # w x
+    for c in chunks:
+        np.multiply(mag[c], y[c], out=a[c], dtype=np.float64)
+    cy = np.bincount(label, a, count) / safe  # w y
+
+    def deltas(c):
+        lab = label[c]
+        return mag[c].astype(np.float64), x[c] - cx[lab], y[c] - cy[lab], lab
+
+    for c in chunks:
+        w, ddx, _, _ = deltas(c)
+        np.multiply(np.multiply(w, ddx, out=w), ddx, out=a[c])
+    sxx = np.bincount(label, a, count)  # (w ddx) ddx
+    for c in chunks:
+        w, ddx, ddy, _ = deltas(c)
+        np.multiply(np.multiply(w, ddx, out=w), ddy, out=a[c])
+    sxy = np.bincount(label, a, count)  # (w ddx) ddy
+    for c in chunks:
+        w, _, ddy, _ = deltas(c)
+        np.multiply(np.multiply(w, ddy, out=w), ddy, out=a[c])
+    syy = np.bincount(label, a, count)  # (w ddy) ddy
+    del a
     # Axis of largest inertia: angle 0.5 atan2(2 sxy, sxx - syy).
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     dxv, dyv = np.cos(theta), np.sin(theta)
@@ -286,44 +335,104 @@ def _rectangles(label, x, y, mag, gx, gy, count) -> _Rects:
     flip = nx * mgx + ny * mgy < 0
     nx = np.where(flip, -nx, nx)
     ny = np.where(flip, -ny, ny)
-    s = ddx * dxv[label] + ddy * dyv[label]
-    t = ddx * nx[label] + ddy * ny[label]
     sizes = np.bincount(label, minlength=count)
-    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more).
+    # Extremes per region by unbuffered ufunc.at (fast in numpy >= 1.25; a sort by label costs far more)
+    # of the projections on the axis s = ddx dxv + ddy dyv and across it t = ddx nx + ddy ny.
     lmin = np.full(count, np.inf)
     lmax = np.full(count, -np.inf)
     wmin = np.full(count, np.inf)
     wmax = np.full(count, -np.inf)
-    np.minimum.at(lmin, label, s)
-    np.maximum.at(lmax, label, s)
-    np.minimum.at(wmin, label, t)
-    np.maximum.at(wmax, label, t)
+    for c in chunks:
+        _, ddx, ddy, lab = deltas(c)
+        s = ddx * dxv[lab] + ddy * dyv[lab]
+        np.minimum.at(lmin, lab, s)
+        np.maximum.at(lmax, lab, s)
+        t = ddx * nx[lab] + ddy * ny[lab]
+        np.minimum.at(wmin, lab, t)
+        np.maximum.at(wmax, lab, t)
     empty = sizes == 0
     for arr in (lmin, lmax, wmin, wmax):
         arr[empty] = 0.0
     return _Rects(cx, cy, dxv, dyv, nx, ny, lmin, lmax, wmin, wmax, sizes)
 
 
+_NODE_CHUNK = 32768
+
+
 def _region_log_nfa(rects: _Rects, label, ugx, ugy, tau: float, log_tests: float, count: int):
     """-log10 NFA of every rectangle with only its region's pixels counted as aligned (a lower bound)."""
     ns = np.floor(rects.lmax - rects.lmin) + 1.0
     nt = np.floor(rects.wmax - rects.wmin) + 1.0
-    cosang = ugx * rects.nx[label] + ugy * rects.ny[label]
-    k1 = np.bincount(label, cosang >= math.cos(tau), count)
-    k2 = np.bincount(label, cosang >= math.cos(0.5 * tau), count)
+    # counts (integers: exact summed chunk by chunk; small arrays reused from chunk to chunk)
+    k1 = np.zeros(count)
+    k2 = np.zeros(count)
+    c1, c2 = math.cos(tau), math.cos(0.5 * tau)
+    for c0 in range(0, len(label), _NODE_CHUNK):
+        lab = label[c0 : c0 + _NODE_CHUNK]
+        cosang = ugx[c0 : c0 + _NODE_CHUNK] * rects.nx[lab] + ugy[c0 : c0 + _NODE_CHUNK] * rects.ny[lab]
+        k1 += np.bincount(lab, cosang >= c1, count)
+        k2 += np.bincount(lab, cosang >= c2, count)
     p = tau / math.pi
     b1 = _log10_binomial_tail(ns * nt, k1, p)
     b2 = _log10_binomial_tail(ns * nt, k2, 0.5 * p)
     return -(log_tests + np.minimum(b1, b2))
 
 
+_NFA_CHUNK = 32768
+
+
+def _rect_counts(rects: _Rects, todo, ns, nt, gxu, gyu, valid, tau: float):
+    """_rect_log_nfa's counts for the rectangles todo: samples inside the grid n, aligned within tau k1 and
+    within tau / 2 k2 (each (len(todo),) float64)."""
+    h, w = valid.shape
+    # Sample (si, ti) of rectangle r sits at cx + s dx + t nx (and y alike), s = lmin + si, t = wmin + ti:
+    # the part cx + s dx is computed once per row si of the rectangle, then t nx added per sample (the
+    # same operations in the same order as per sample, so the same positions).
+    nsu = ns[todo]
+    pos = np.repeat(np.arange(len(todo)), nsu)  # the rectangle of each row, as an index into todo
+    rect_of_row = todo[pos]
+    row_start = np.cumsum(nsu) - nsu
+    si = np.arange(len(rect_of_row)) - np.repeat(row_start, nsu)
+    s = rects.lmin[rect_of_row] + si
+    ax = rects.cx[rect_of_row] + s * rects.dx[rect_of_row]
+    ay = rects.cy[rect_of_row] + s * rects.dy[rect_of_row]
+    width = nt[rect_of_row]
+    row_of = np.repeat(np.arange(len(rect_of_row)), width)
+    ti = np.arange(len(row_of)) - np.repeat(np.cumsum(width) - width, width)
+    t = rects.wmin[rect_of_row][row_of] + ti
+    nx = rects.nx[rect_of_row][row_of]
+    ny = rects.ny[rect_of_row][row_of]
+    px = ax[row_of] + t * nx
+    py = ay[row_of] + t * ny
+    # nearest gradient pixel; inside the grid when 0 <= col <= w - 1 and 0 <= row <= h - 1 (integers)
+    col = np.rint(px - 1.0)
+    row = np.rint(py - 1.0)
+    inside = np.abs(col - 0.5 * (w - 1)) <= 0.5 * (w - 1)
+    inside &= np.abs(row - 0.5 * (h - 1)) <= 0.5 * (h - 1)
+    flat = np.where(inside, row * w + col, 0.0).astype(np.intp)
+    cosang = gxu.ravel()[flat] * nx + gyu.ravel()[flat] * ny
+    c1, c2 = math.cos(tau), math.cos(0.5 * tau)
+    if c1 > 0.0:
+        # a pixel without a reliable direction has a zero unit gradient (cosang 0: never aligned), and
+        # samples outside read pixel 0, on the grid's border, never valid
+        a1, a2 = cosang >= c1, cosang >= c2
+    else:
+        ok = inside & valid.ravel()[flat]
+        a1, a2 = ok & (cosang >= c1), ok & (cosang >= c2)
+    # counts per row, then per rectangle (integers: exact in any order)
+    n_rows = len(rect_of_row)
+    n = np.bincount(pos, np.bincount(row_of, inside, n_rows), len(todo))
+    k1 = np.bincount(pos, np.bincount(row_of, a1, n_rows), len(todo))
+    k2 = np.bincount(pos, np.bincount(row_of, a2, n_rows), len(todo))
+    return n, k1, k2
+
+
 def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, max_samples: int):
     """-log10 NFA of every rectangle (LSD Sect. 2.5), sampled on a 1-pixel grid in its own frame.
 
-    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1);
-    valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
+    gxu, gyu: (h, w) unit gradient of the gradient grid (gradient pixel (i, j) sits at x = j + 1, y = i + 1),
+    0 where not valid; valid: (h, w) bool, pixels with a reliable direction. Returns log_nfa (R,).
     """
-    h, w = valid.shape
     ns = np.floor(rects.lmax - rects.lmin).astype(np.int64) + 1
     nt = np.floor(rects.wmax - rects.wmin).astype(np.int64) + 1
     total = ns * nt
@@ -331,28 +440,20 @@ def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, 
     todo = np.flatnonzero((rects.size > 0) & (total <= max_samples))
     if len(todo) == 0:
         return out
-    nsu, ntu = ns[todo], nt[todo]
-    tot = nsu * ntu
-    owner = np.repeat(np.arange(len(todo)), tot)
-    starts = np.concatenate([[0], np.cumsum(tot)[:-1]])
-    q = np.arange(int(tot.sum())) - starts[owner]
-    ntq = ntu[owner]
-    si = q // ntq
-    ti = q - si * ntq
-    r = todo[owner]
-    s = rects.lmin[r] + si
-    t = rects.wmin[r] + ti
-    px = rects.cx[r] + s * rects.dx[r] + t * rects.nx[r]
-    py = rects.cy[r] + s * rects.dy[r] + t * rects.ny[r]
-    col = np.rint(px - 1.0).astype(np.int64)
-    row = np.rint(py - 1.0).astype(np.int64)
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = np.where(inside, row * w + col, 0)
-    ok = inside & valid.ravel()[flat]
-    cosang = gxu.ravel()[flat] * rects.nx[r] + gyu.ravel()[flat] * rects.ny[r]
-    n = np.bincount(owner, inside, len(todo))
-    k1 = np.bincount(owner, ok & (cosang >= math.cos(tau)), len(todo))
-    k2 = np.bincount(owner, ok & (cosang >= math.cos(0.5 * tau)), len(todo))
+    # The rectangles in chunks of about _NFA_CHUNK samples: the counts of a rectangle do not depend on
+    # the others, and small arrays are reused from chunk to chunk (fresh memory, page by page, costs more
+    # than the arithmetic on some systems).
+    n = np.zeros(len(todo))
+    k1 = np.zeros(len(todo))
+    k2 = np.zeros(len(todo))
+    ends = np.cumsum(total[todo])
+    first = 0
+    while first < len(todo):
+        start = ends[first] - total[todo[first]]
+        last = max(first + 1, int(np.searchsorted(ends, start + _NFA_CHUNK, "right")))
+        sl = slice(first, last)
+        n[sl], k1[sl], k2[sl] = _rect_counts(rects, todo[sl], ns, nt, gxu, gyu, valid, tau)
+        first = last
     p = tau / math.pi
     b1 = _log10_binomial_tail(n, k1, p)
     b2 = _log10_binomial_tail(n, k2, 0.5 * p)
@@ -361,6 +462,9 @@ def _rect_log_nfa(rects: _Rects, gxu, gyu, valid, tau: float, log_tests: float, 
 
 
 # ---------------------------------------------------------------------------------------- fine pass
+
+
+_PROFILE_CHUNK = 8192
 
 
 def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points):
@@ -386,22 +490,36 @@ def _fine_pass(img, cx, cy, dx, dy, lo, hi, sign, half_window, sigma, max_points
     xline = cx[owner] + (yc - cy[owner]) * (dx[owner] / dy[owner])
     hw = half_window
     base = np.floor(xline).astype(np.int64)  # column whose centre is nearest x - 0.5 .. x + 0.5
-    offs = np.arange(-hw - kr, hw + kr + 1)
-    cols = base[:, None] + offs[None, :]
-    inside = (cols[:, 0] >= 0) & (cols[:, -1] < w)
-    cols = np.clip(cols, 0, w - 1)
-    prof = img[rows[:, None], cols]
-    win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
-    resp = (win @ kern) * sign[owner][:, None].astype(np.float32)  # (P, 2 hw + 1)
-    idx = np.argmax(resp, axis=1)
-    ar = np.arange(len(idx))
-    peak = resp[ar, idx]
-    interior = (idx > 0) & (idx < resp.shape[1] - 1)
-    left = resp[ar, np.maximum(idx - 1, 0)]
-    right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
-    off = _peak_offset(left, peak, right)
-    x = base + (idx - hw) + 0.5 + off
-    good = inside & interior & (peak > 0)
+    n_cols = 2 * (hw + kr) + 1
+    first = base - (hw + kr)
+    inside = (first >= 0) & (first + (n_cols - 1) < w)
+    sgn = sign[owner].astype(np.float32)
+    windows = np.lib.stride_tricks.sliding_window_view(img, n_cols, axis=1) if w >= n_cols else None
+    # in chunks of profiles (the same values; small arrays reused from chunk to chunk)
+    x_parts, peak_parts, ok_parts = [], [], []
+    for c0 in range(0, max(len(rows), 1), _PROFILE_CHUNK):
+        c = slice(c0, c0 + _PROFILE_CHUNK)
+        if windows is not None:
+            # the profiles as windows of the rows: the same values where inside (the others are dropped)
+            prof = windows[rows[c], np.clip(first[c], 0, w - n_cols)]
+        else:
+            cols = np.clip(first[c, None] + np.arange(n_cols)[None, :], 0, w - 1)
+            prof = img[rows[c, None], cols]
+        win = np.lib.stride_tricks.sliding_window_view(prof, len(kern), axis=1)
+        resp = (win @ kern) * sgn[c, None]  # (chunk, 2 hw + 1)
+        idx = np.argmax(resp, axis=1)
+        ar = np.arange(len(idx))
+        peak = resp[ar, idx]
+        interior = (idx > 0) & (idx < resp.shape[1] - 1)
+        left = resp[ar, np.maximum(idx - 1, 0)]
+        right = resp[ar, np.minimum(idx + 1, resp.shape[1] - 1)]
+        off = _peak_offset(left, peak, right)
+        x_parts.append(base[c] + (idx - hw) + 0.5 + off)
+        peak_parts.append(peak)
+        ok_parts.append(interior & (peak > 0))
+    x = np.concatenate(x_parts)
+    peak = np.concatenate(peak_parts)
+    good = inside & np.concatenate(ok_parts)
     return owner[good], x[good], yc[good], peak[good]
 
 
@@ -421,6 +539,56 @@ def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarr
     out = np.zeros(count)
     ne = sizes > 0
     out[ne] = ordered[mid[ne]]
+    return out
+
+
+def _group_median_positive32(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """_group_median of positive float32 values (float64 out), by one sort of integer keys.
+
+    The bits of a positive float32, read as an integer, order the values as the floats do, so
+    group * 2^32 + bits sorts by (group, value): the values come out in the order of _group_median's.
+    """
+    key = np.sort((group.astype(np.int64) << 32) | values.view(np.int32).astype(np.int64))
+    ordered = (key & 0xFFFFFFFF).astype(np.int32).view(np.float32)
+    sizes = np.bincount(group, minlength=count)
+    starts = np.cumsum(sizes) - sizes
+    mid = starts + np.maximum(sizes - 1, 0) // 2
+    out = np.zeros(count)
+    ne = sizes > 0
+    out[ne] = ordered[mid[ne]]
+    return out
+
+
+def _group_median_nonneg(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """_group_median of values >= 0 (float64, as np.abs gives them: no -0, no NaN), by one sort of
+    integer keys instead of two sorts.
+
+    The bits of a float64 >= 0, read as an integer, order the values as the floats do. The key
+    group * 2^32 + (the value's top 32 bits) sorts by group and then by value, except among values that
+    share their top 32 bits (within a millionth of each other). Where the median's key is unique in its
+    group, its value is that of the one point with that key; a group whose median key is shared takes
+    its median from _group_median (rare).
+    """
+    sizes = np.bincount(group, minlength=count)
+    out = np.zeros(count)
+    ne = np.flatnonzero(sizes)
+    if len(ne) == 0:
+        return out
+    bits = values.view(np.int64)
+    key = (group.astype(np.int64) << 32) | (bits >> 31)
+    ks = np.sort(key)
+    starts = np.cumsum(sizes) - sizes
+    mid = starts + (sizes - 1) // 2
+    mid_key = np.zeros(count, dtype=np.int64)
+    mid_key[ne] = ks[mid[ne]]
+    hits = np.flatnonzero(key == mid_key[group])
+    n_hits = np.bincount(group[hits], minlength=count)
+    unique = n_hits == 1
+    out[group[hits[unique[group[hits]]]]] = values[hits[unique[group[hits]]]]
+    tie = (sizes > 0) & ~unique
+    if tie.any():
+        sub = np.flatnonzero(tie[group])
+        out[tie] = _group_median(group[sub], values[sub], count)[tie]
     return out
 
 
@@ -540,11 +708,12 @@ def detect_segments(
 
     t0 = time.perf_counter()
     nodes = node_g.astype(np.int64) * npix + node_pix
-    xs = pc[node_pix] + 1.0  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
-    ys = pr[node_pix] + 1.0
+    # (per valid pixel first, then per node: the same values, converted once per pixel)
+    xs = (pc + 1.0)[node_pix]  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
+    ys = (pr + 1.0)[node_pix]
     mg = mag.ravel()[pix][node_pix]
-    ugx = gxu.ravel()[pix][node_pix].astype(np.float64)
-    ugy = gyu.ravel()[pix][node_pix].astype(np.float64)
+    ugx = gxu.ravel()[pix].astype(np.float64)[node_pix]
+    ugy = gyu.ravel()[pix].astype(np.float64)[node_pix]
     max_samples = 40 * int(math.hypot(gw, gh))
     rects = _rectangles(label, xs, ys, mg, ugx, ugy, n_cand)
     # First pass: the rectangle's aligned points counted among the region's own pixels only (the others
@@ -552,25 +721,26 @@ def detect_segments(
     lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
 
     # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
-    score = np.full(n_grids * npix, -np.inf)
-    score[nodes] = lnfa[label]
-    grid_score = score.reshape(n_grids, npix)
-    best_grid = np.argmax(grid_score, axis=0)
-    winner_node = best_grid * npix + np.arange(npix)
-    wins = np.zeros(n_grids * npix, dtype=bool)
-    wins[winner_node] = np.isfinite(grid_score[best_grid, np.arange(npix)])
-    won = wins[nodes]
+    won = _winners(nodes, lnfa[label], n_grids, npix)
     kept = np.bincount(label, won, n_cand)
     good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
-    keep_node = won & good[label]
-    if not np.any(keep_node):
+    if not np.any(good):
         return _empty(W, H, k, timings)
-    kept_comp = np.zeros(n_cand, dtype=bool)
-    kept_comp[label[keep_node]] = True
-    lab2 = (np.cumsum(kept_comp) - 1)[label[keep_node]]
-    n2 = int(np.count_nonzero(kept_comp))
-    sel = keep_node
-    rects = _rectangles(lab2, xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], n2)
+    # The regions, in the order of the candidates. One that keeps all its pixels has the rectangle of
+    # the first pass (the same pixels in the same order: the same sums and extremes); only those that
+    # lost some are measured again, on the pixels they keep.
+    regions = np.flatnonzero(good)
+    n2 = len(regions)
+    part = np.flatnonzero(good & (kept != rects.size))
+    rects = _take_rects(rects, regions)
+    if len(part):
+        relabel = np.full(n_cand, -1, dtype=np.int64)
+        relabel[part] = np.arange(len(part))
+        sel = np.flatnonzero(won & (relabel[label] >= 0))
+        again = _rectangles(relabel[label[sel]], xs[sel], ys[sel], mg[sel], ugx[sel], ugy[sel], len(part))
+        at = np.searchsorted(regions, part)
+        for f in _RECT_FIELDS:
+            getattr(rects, f)[at] = getattr(again, f)
     lnfa = _rect_log_nfa(rects, gxu, gyu, valid, tau, log_tests, max_samples)
     ok = lnfa >= log_eps
     timings["validation"] = time.perf_counter() - t0
@@ -613,6 +783,25 @@ def detect_segments(
     )
 
 
+def _winners(nodes, node_score, n_grids: int, npix: int) -> np.ndarray:
+    """Step 6: per node (grid * npix + pixel) whether it is its pixel's most meaningful membership (the
+    first grid of the largest score, as np.argmax over the grids; none where all are -inf)."""
+    score = np.full(n_grids * npix, -np.inf)
+    score[nodes] = node_score
+    grid_score = score.reshape(n_grids, npix)
+    # (elementwise over the grids: an argmax along the first axis of (n_grids, P) works pixel by pixel)
+    best_grid = np.zeros(npix, dtype=np.int64)
+    best = grid_score[0].copy()
+    for g in range(1, n_grids):
+        better = grid_score[g] > best
+        best_grid[better] = g
+        np.maximum(best, grid_score[g], out=best)
+    winner_node = best_grid * npix + np.arange(npix)
+    wins = np.zeros(n_grids * npix, dtype=bool)
+    wins[winner_node] = np.isfinite(best)
+    return wins[nodes]
+
+
 def _gradient(work: np.ndarray, threshold: float):
     """LSD's 2 x 2 gradient of the (h, w) work image at the (h - 1, w - 1) inner pixel corners.
 
@@ -623,15 +812,87 @@ def _gradient(work: np.ndarray, threshold: float):
     b = work[:-1, 1:]
     c = work[1:, :-1]
     d = work[1:, 1:]
-    gx = 0.5 * ((b - a) + (d - c))
-    gy = 0.5 * ((c - a) + (d - b))
-    mag = np.sqrt(gx * gx + gy * gy)
+    # 0.5 ((b - a) + (d - c)) and 0.5 ((c - a) + (d - b)), and gx^2 + gy^2, in place (no image per term)
+    gx = np.subtract(b, a)
+    tmp = np.subtract(d, c)
+    gx += tmp
+    gx *= 0.5
+    gy = np.subtract(c, a)
+    np.subtract(d, b, out=tmp)
+    gy += tmp
+    gy *= 0.5
+    mag = np.multiply(gx, gx)
+    mag += np.multiply(gy, gy, out=tmp)
+    np.sqrt(mag, out=mag)
     valid = mag > threshold
     # Directions near the border are biased by the replicated edge of the blur.
     valid[0, :] = valid[-1, :] = valid[:, 0] = valid[:, -1] = False
     with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32)
+        inv = np.where(valid, 1.0 / np.maximum(mag, 1e-12), 0.0).astype(np.float32, copy=False)
     return gx, gy, mag, valid, gx * inv, gy * inv
+
+
+def _fine_bins_exact(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.ndarray:
+    """Fine orientation bin (0..n_bins n_grids - 1, int32) of gradients gx, gy (float32, not both 0): the
+    direction atan2(gy, gx) (-pi..pi) in bins of 2 pi / (n_bins n_grids) from -pi."""
+    ang = np.arctan2(gy, gx).astype(np.float64)  # -pi..pi
+    unit = ang / (2.0 * math.pi) * n_bins
+    return np.floor(unit * n_grids).astype(np.int32) % (n_bins * n_grids)
+
+
+# atan(z) on 0 <= z <= 1 within 1e-5 rad (Abramowitz and Stegun 4.4.49)
+_ATAN_COEF = (0.9998660, -0.3302995, 0.1801410, -0.0851330, 0.0208351)
+# A direction closer than this to a bin boundary (in bins) takes its bin from np.arctan2 itself.
+_BIN_MARGIN = 1e-3
+_BIN_CHUNK = 32768
+
+
+def _fine_bins(gx: np.ndarray, gy: np.ndarray, n_bins: int, n_grids: int) -> np.ndarray:
+    """_fine_bins_exact, with np.arctan2 (the slowest step of the regions) only near the bin boundaries.
+
+    Elsewhere the direction comes from a polynomial arctangent (within 1e-5 rad, float32 arithmetic
+    adding a few 1e-7): a direction more than _BIN_MARGIN of a bin (2e-4 rad and more) from a boundary is
+    in the bin of the exact one, hence of np.arctan2's (within 1 float32 ulp of it, 3e-7 rad at most).
+    """
+    if len(gx) > _BIN_CHUNK:  # in chunks (the same bins; small arrays reused from chunk to chunk)
+        return np.concatenate(
+            [
+                _fine_bins(gx[c0 : c0 + _BIN_CHUNK], gy[c0 : c0 + _BIN_CHUNK], n_bins, n_grids)
+                for c0 in range(0, len(gx), _BIN_CHUNK)
+            ]
+        )
+    n_fine = n_bins * n_grids
+    ax, ay = np.abs(gx), np.abs(gy)
+    z = np.minimum(ax, ay)
+    z /= np.maximum(ax, ay)
+    z2 = z * z
+    a = np.float32(_ATAN_COEF[-1]) * z2
+    for c in _ATAN_COEF[-2:0:-1]:
+        a += np.float32(c)
+        a *= z2
+    a += np.float32(_ATAN_COEF[0])
+    a *= z
+    # The octant by arithmetic (np.where and masked operations cost more than the rest together):
+    # pi / 2 - atan(|x| / |y|) above the diagonal, pi - that left of the y axis, negative below the x
+    # axis (the sign of y: at y = -0 and x < 0 the direction is -pi, the bin of +pi).
+    steep = (ay > ax).astype(np.float32)
+    a *= 1.0 - 2.0 * steep
+    a += np.float32(0.5 * math.pi) * steep
+    left = (gx < 0).astype(np.float32)
+    a *= 1.0 - 2.0 * left
+    a += np.float32(math.pi) * left
+    np.copysign(a, gy, out=a)
+    v = a * np.float32(n_fine / (2.0 * math.pi))  # -n_fine / 2 .. n_fine / 2
+    low = np.floor(v)
+    frac = v - low
+    fbin = low.astype(np.int32)
+    fbin += np.int32(n_fine) * (fbin < 0)  # (fbin % n_fine, for fbin in -n_fine .. n_fine - 1)
+    near = np.flatnonzero((frac < _BIN_MARGIN) | (frac > 1.0 - _BIN_MARGIN))
+    fbin[near] = _fine_bins_exact(gx[near], gy[near], n_bins, n_grids)
+    return fbin
+
+
+_PAIR_CHUNK = 32768
 
 
 def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size: int):
@@ -639,7 +900,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
 
     Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
     gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
-    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1).
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1). A grid's regions are
+    numbered in the order of their first pixel (row by row).
     """
     gh, gw = valid.shape
     pr, pc = np.nonzero(valid)  # (rows and columns at once: cheaper than a divmod of the flat indices)
@@ -647,48 +909,79 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
     npix = len(pix)
     if npix == 0:
         return None
-    compact = np.full((gh, gw), -1, dtype=np.int32)
-    compact.ravel()[pix] = np.arange(npix, dtype=np.int32)
-    ang = np.arctan2(gy.ravel()[pix], gx.ravel()[pix]).astype(np.float64)  # -pi..pi
+    # Compact index of every valid pixel, -1 elsewhere; two rows of -1 below the image, so that the
+    # neighbours below any pixel can be looked up without a bounds test.
+    compact = np.full((gh + 2) * gw, -1, dtype=np.int32)
+    ar = np.arange(npix, dtype=np.int32)
+    compact[pix] = ar
     n_bins = max(2, int(round(math.pi / region_tol)))  # bins of width 2 region_tol over 2 pi
-    unit = ang / (2.0 * math.pi) * n_bins
-    # Neighbour pairs (right, down-left, down, down-right) among valid pixels, from shifted views.
-    pairs_a, pairs_b = [], []
-    for src_sl, dst_sl in (
-        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-        ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))),
-        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
-        ((slice(0, -1), slice(0, -1)), (slice(1, None), slice(1, None))),
-    ):
-        both = valid[src_sl] & valid[dst_sl]
-        pairs_a.append(compact[src_sl][both])
-        pairs_b.append(compact[dst_sl][both])
-    pa = np.concatenate(pairs_a)
-    pb = np.concatenate(pairs_b)
-    # Components of each fine bin (width 2 rho / n_grids) first, on the pixel graph; the components of
-    # the coarse bins (width 2 rho) of grid g are unions of fine components, found on the much smaller
-    # graph of touching fine components whose fine bins share a coarse bin of that grid.
     n_fine = n_bins * n_grids
-    fbin = np.floor(unit * n_grids).astype(np.int32) % n_fine
-    fa, fb = fbin[pa], fbin[pb]
-    same = fa == fb
-    froot = _components(npix, pa[same], pb[same])
-    is_root = froot == np.arange(npix, dtype=np.int32)
-    fid = np.cumsum(is_root, dtype=np.int32) - 1
-    flab = fid[froot]  # fine component of each pixel
-    nfc = int(np.count_nonzero(is_root))
-    fc_size = np.bincount(flab, minlength=nfc)
+    fbin = _fine_bins(gx.ravel()[pix], gy.ravel()[pix], n_bins, n_grids)
+    # Pairs of neighbouring valid pixels. The right neighbour is the next pixel (row-major order); the
+    # neighbours below (down-left, down, down-right) are looked up in a (P, 3) table (-1 where none), so
+    # that those pairs come pixel by pixel. (Index arrays stay int64, the type numpy indexes with.)
+    right = np.flatnonzero((pix[1:] - pix[:-1] == 1) & (pc[1:] != 0))
+    f_left, f_right = fbin[right], fbin[right + 1]
+    # Components of each fine bin (width 2 rho / n_grids) first; the components of the coarse bins (width
+    # 2 rho) of grid g are unions of fine components, found on the much smaller graph of touching fine
+    # components whose fine bins share a coarse bin of that grid. The fine components are built from
+    # runs (maximal horizontal stretches of one fine bin): a union-find of the runs joined by their
+    # vertical and diagonal same-bin pairs, fewer nodes and edges than the pixels and all their pairs.
+    run_start = np.ones(npix, dtype=bool)
+    run_start[right[f_left == f_right] + 1] = False
+    run = np.cumsum(run_start, dtype=np.int32) - 1
+    n_run = int(run[-1]) + 1
     # Pairs of neighbouring fine bins (a bin apart by less than n_grids, cyclically), and below the pairs
-    # in one coarse bin of grid g, looked up in small tables by the pair of fine bins: the same tests as
-    # the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
+    # in one coarse bin of grid g, looked up in small tables indexed by the pair of fine bins: the same
+    # tests as the modular differences, at a fraction of their cost on hundreds of thousands of pairs.
     fine = np.arange(n_fine)
     diff = (fine[None, :] - fine[:, None]) % n_fine  # [bin a, bin b]
     near_table = ((diff != 0) & ((diff < n_grids) | (diff > n_fine - n_grids))).ravel()
-    code = fa * n_fine + fb
-    near = near_table[code]
-    code = code[near]
-    # Repeated pairs are left in: cheaper for the union-find than a sort to remove them.
-    ca, cb = flab[pa[near]], flab[pb[near]]
+    near_r = right[near_table[f_left * n_fine + f_right]]
+    # The pairs below, in chunks of pixels (small arrays reused from chunk to chunk: fresh memory, page by
+    # page, costs more than the arithmetic on some systems): the same-bin pairs as pairs of runs, the
+    # near-bin pairs as pairs of pixels (for their fine components, once those are known). A boundary
+    # gives the same pair at neighbouring pixels: the repeats in a row are dropped (the others are left
+    # to the union-find, cheaper than a sort to remove them).
+    run_a, run_b, near_a, near_b = [], [], [], []
+    for c0 in range(0, npix, _PAIR_CHUNK):
+        c1 = min(npix, c0 + _PAIR_CHUNK)
+        cpix, cpc = pix[c0:c1], pc[c0:c1]
+        nbr = np.empty((c1 - c0, 3), dtype=np.int32)
+        nbr[:, 0] = compact[cpix + (gw - 1)]
+        nbr[cpc == 0, 0] = -1
+        nbr[:, 1] = compact[cpix + gw]
+        nbr[:, 2] = compact[cpix + (gw + 1)]
+        nbr[cpc == gw - 1, 2] = -1
+        flat = nbr.ravel()
+        e = np.flatnonzero(flat >= 0)
+        pa = e // 3 + c0
+        pb = flat[e].astype(np.int64)
+        fa, fb = fbin[pa], fbin[pb]
+        same = np.flatnonzero(fa == fb)
+        ra, rb = _dedup_consecutive(run[pa[same]], run[pb[same]])
+        run_a.append(ra)
+        run_b.append(rb)
+        fa *= n_fine
+        fa += fb  # the pair's code: fine bin a * n_fine + fine bin b
+        near = np.flatnonzero(near_table[fa])
+        near_a.append(pa[near])
+        near_b.append(pb[near])
+    rroot = _components(n_run, np.concatenate(run_a), np.concatenate(run_b))
+    # The smallest run of a component holds its first pixel: the fine components numbered by their roots
+    # are in the order of their first pixels.
+    is_root = rroot == np.arange(n_run, dtype=np.int32)
+    fid = np.cumsum(is_root, dtype=np.int32) - 1
+    flab = fid[rroot][run]  # fine component of each pixel
+    nfc = int(fid[-1]) + 1
+    fc_size = np.bincount(flab, minlength=nfc)
+    ca, cb = _dedup_consecutive(
+        np.concatenate([flab[near_r]] + [flab[q] for q in near_a]),
+        np.concatenate([flab[near_r + 1]] + [flab[q] for q in near_b]),
+    )
+    fc_bin = np.empty(nfc, dtype=np.int32)
+    fc_bin[flab] = fbin
+    code = fc_bin[ca] * n_fine + fc_bin[cb]
     node_grid, node_pixel, node_comp = [], [], []
     n_cand = 0
     for g in range(n_grids):
@@ -697,7 +990,8 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
         groot = _components(nfc, ca[sel], cb[sel])
         gsize = np.bincount(groot, fc_size, nfc)
         big_root = gsize >= min_size
-        new_id = np.cumsum(big_root) - 1 + n_cand
+        # (a cumulative sum that converts its input, bool to int64, costs 20 times one without)
+        new_id = (np.cumsum(big_root, dtype=np.int32) - 1 + n_cand).astype(np.int64)
         n_cand += int(np.count_nonzero(big_root))
         comp_of_pixel = groot[flab]
         px_idx = np.flatnonzero(big_root[comp_of_pixel])
@@ -771,7 +1065,7 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     owner = np.concatenate(out_owner)
     x = np.concatenate(out_x)
     y = np.concatenate(out_y)
-    strength = np.concatenate(out_s).astype(np.float64)
+    strength = np.concatenate(out_s)  # float32, > 0
     if len(owner) == 0:
         return None
     # Sort by segment (stable: keeps the profile order along each segment).
@@ -779,20 +1073,21 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
     owner, x, y, strength = owner[order], x[order], y[order], strength[order]
     n_prof = np.bincount(owner, minlength=n_seg)
     # Weak peaks: junctions, gaps, the segment's ends.
-    med = _group_median(owner, strength, n_seg)
-    strong = strength >= 0.35 * med[owner]
+    med = _group_median_positive32(owner, strength, n_seg)
+    strong = np.flatnonzero(strength.astype(np.float64) >= 0.35 * med[owner])
     owner, x, y = owner[strong], x[strong], y[strong]
     # Tukey-biweight TLS per segment, from the rectangle's line; scale from the MAD of the residuals.
     lx, ly, ldx, ldy = cx, cy, dx, dy
     res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(1.4826 * _group_median(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
+    scale = np.maximum(1.4826 * _group_median_nonneg(owner, np.abs(res), n_seg), SCALE_FLOOR_PX)
     for _ in range(4):
         u = res / (4.685 * scale[owner])
         wts = np.maximum(1.0 - u * u, 0.0) ** 2
         lx, ly, ldx, ldy = _fit_lines(owner, x, y, wts, n_seg)
         res = (x - lx[owner]) * (-ldy[owner]) + (y - ly[owner]) * ldx[owner]
-    scale = np.maximum(np.minimum(scale, 1.4826 * _group_median(owner, np.abs(res), n_seg)), SCALE_FLOOR_PX)
-    inl = np.abs(res) <= 3.5 * scale[owner]
+    mad = _group_median_nonneg(owner, np.abs(res), n_seg)
+    scale = np.maximum(np.minimum(scale, 1.4826 * mad), SCALE_FLOOR_PX)
+    inl = np.flatnonzero(np.abs(res) <= 3.5 * scale[owner])
     owner, x, y = owner[inl], x[inl], y[inl]
     lx, ly, ldx, ldy = _fit_lines(owner, x, y, np.ones(len(x)), n_seg)
     n_in = np.bincount(owner, minlength=n_seg)
@@ -838,9 +1133,10 @@ def _refine(img, rects: _Rects, idx, k, sigma, max_points):
         unsorted[owner[1:][descent]] = True
         rows = np.flatnonzero(unsorted[owner])
         pts[rows] = pts[rows[np.lexsort((s[rows], owner[rows]))]]
-    points = np.split(pts, np.cumsum(n_in)[:-1])
     keep = np.flatnonzero(ok)
-    return keep, endpoints[keep], [points[i] for i in keep], polarity[keep], lines[keep], rms[keep]
+    ends = np.cumsum(n_in)
+    points = [pts[e - c : e] for e, c in zip(ends[keep].tolist(), n_in[keep].tolist(), strict=True)]
+    return keep, endpoints[keep], points, polarity[keep], lines[keep], rms[keep]
 
 
 def _point_moments(points: list):
@@ -951,13 +1247,19 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
     out_n.append(log_nfa[keep])
     groups = np.flatnonzero(is_root & (sizes > 1))
     members_sorted = np.argsort(root, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    for g in groups:
+    starts = np.cumsum(sizes) - sizes
+    # the largest log_nfa of each group (members grouped by root: one reduction over every root's run)
+    occupied = np.flatnonzero(sizes > 0)
+    root_nfa = np.maximum.reduceat(log_nfa[members_sorted], starts[occupied])
+    group_nfa = root_nfa[np.searchsorted(occupied, groups)]
+    g_ends, g_lines, g_pol, g_rms = [], [], [], []
+    for g in groups.tolist():
         mem = members_sorted[starts[g] : starts[g] + sizes[g]]
         pts = np.concatenate([points[q] for q in mem])
-        c = pts.mean(axis=0)
+        c = np.add.reduce(pts, axis=0) / len(pts)  # (pts.mean(axis=0), without its overhead)
         e = pts - c
-        theta = 0.5 * math.atan2(2.0 * float(e[:, 0] @ e[:, 1]), float(e[:, 0] @ e[:, 0] - e[:, 1] @ e[:, 1]))
+        ex, ey = e[:, 0], e[:, 1]
+        theta = 0.5 * math.atan2(2.0 * float(ex @ ey), float(ex @ ex - ey @ ey))
         dx, dy = math.cos(theta), math.sin(theta)
         if (dy < 0) if abs(dy) >= abs(dx) else (dx < 0):
             dx, dy = -dx, -dy
@@ -966,14 +1268,20 @@ def _merge_collinear(endpoints, points, polarity, lines, rms, log_nfa):
         order = np.argsort(sv, kind="stable")
         half_row = 0.5 / max(abs(dy) if abs(dy) >= abs(dx) else abs(dx), 0.7)
         s0, s1 = float(sv[order[0]]) - half_row, float(sv[order[-1]]) + half_row
-        out_e.append(np.array([[[c[0] + s0 * dx, c[1] + s0 * dy], [c[0] + s1 * dx, c[1] + s1 * dy]]]))
+        c0, c1 = float(c[0]), float(c[1])
+        g_ends.append([[c0 + s0 * dx, c1 + s0 * dy], [c0 + s1 * dx, c1 + s1 * dy]])
         out_p.append(pts[order])
         na, nb = -dy, dx
         bright = m[mem[0]]
-        out_pol.append(np.array([1 if na * bright[0] + nb * bright[1] >= 0 else -1], dtype=np.int8))
-        out_l.append(np.array([[na, nb, -(na * c[0] + nb * c[1])]]))
-        out_r.append(np.array([math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))]))
-        out_n.append(np.array([float(np.max(log_nfa[mem]))]))
+        g_pol.append(1 if na * bright[0] + nb * bright[1] >= 0 else -1)
+        g_lines.append([na, nb, -(na * c0 + nb * c1)])
+        g_rms.append(math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1)))
+    if len(groups):
+        out_n.append(group_nfa)
+        out_e.append(np.array(g_ends))
+        out_pol.append(np.array(g_pol, dtype=np.int8))
+        out_l.append(np.array(g_lines))
+        out_r.append(np.array(g_rms))
     return (
         np.concatenate(out_e),
         out_p,
