@@ -456,18 +456,41 @@ def _hypotheses(lines, prob, phi_given, focal_range, count, rng):
     return np.concatenate(out_D), np.concatenate(out_phi)
 
 
-def _score(D, phi, mid, t, half, length, tau, chunk=256):
-    """MSAC score of each frame (step 3). Returns (M,)."""
+def _score(D, phi, mid, t, half, length, tau, chunk=64):
+    """MSAC score of each frame (step 3). Returns (M,).
+
+    The frames are scored in chunks (each frame's score depends on its own row only), of 64: the
+    (chunk, 3, N) temporaries then stay in the processor's cache; the arithmetic runs in place, in the
+    order of _residual_px squared (the values are the same as without the buffers)."""
     out = np.empty(len(D))
+    hh = half * half / (tau * tau)
+    m0, m1, t0, t1 = mid[:, 0], mid[:, 1], t[:, 0], t[:, 1]
     for a in range(0, len(D), chunk):
         P = _vp_images(D[a : a + chunk], phi[a : a + chunk])  # (m, 3, 3)
         # (r / tau)^2 of _residual_px without its square root and absolute value (the hot loop)
         Px, Py, Pz = P[..., 0, None], P[..., 1, None], P[..., 2, None]
-        wx = Px - mid[:, 0] * Pz
-        wy = Py - mid[:, 1] * Pz
-        cross = t[:, 0] * wy - t[:, 1] * wx
-        r2 = (half * half / (tau * tau)) * (cross * cross) / np.maximum(wx * wx + wy * wy, 1e-300)
-        out[a : a + chunk] = np.sum(length * np.clip(1.0 - r2.min(axis=1), 0.0, None), axis=1)
+        wx = np.multiply(m0, Pz)
+        np.subtract(Px, wx, out=wx)  # wx = Px - m0 Pz
+        wy = np.multiply(m1, Pz)
+        np.subtract(Py, wy, out=wy)  # wy = Py - m1 Pz
+        cross = np.multiply(t0, wy)
+        tmp = np.multiply(t1, wx)
+        np.subtract(cross, tmp, out=cross)  # cross = t0 wy - t1 wx
+        np.multiply(cross, cross, out=cross)
+        np.multiply(hh, cross, out=cross)
+        np.multiply(wx, wx, out=wx)
+        np.multiply(wy, wy, out=wy)
+        np.add(wx, wy, out=wx)
+        np.maximum(wx, 1e-300, out=wx)
+        r2 = np.divide(cross, wx, out=cross)  # (h / tau)^2 cross^2 / max(|w|^2, 1e-300)
+        # the best vanishing point of each segment (the minimum of three, elementwise: the same values as
+        # r2.min(axis=1), faster), then length * max(0, 1 - r2min)
+        best = np.minimum(r2[:, 0], r2[:, 1], out=tmp[:, 0])
+        np.minimum(best, r2[:, 2], out=best)
+        np.subtract(1.0, best, out=best)
+        np.maximum(best, 0.0, out=best)
+        np.multiply(length, best, out=best)
+        out[a : a + chunk] = np.sum(best, axis=1)
     return out
 
 

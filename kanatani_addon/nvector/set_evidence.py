@@ -103,28 +103,35 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     kappa2, first_round = 0.0, True
     for _ in range(max_rounds):
         idx = np.flatnonzero(keep)
+        # the kept lines' arrays once per round (the same values and layouts as indexing them at each use)
+        nv, cx, cy, vt, ln = nvec[idx], cen[idx, 0], cen[idx, 1], var_theta[idx], length[idx]
         # a rough v from the lines weighted by length, then the evidence weights (step 2)
-        v = np.linalg.eigh((nvec[idx] * length[idx, None]).T @ nvec[idx])[1][:, 0]
+        v = np.linalg.eigh((nv * ln[:, None]).T @ nv)[1][:, 0]
+        th2 = None  # sin^2 theta at v, when known (the first round computes it for kappa)
         for it in range(IRLS_ITERATIONS):
-            dx = v[0] - cen[idx, 0] * v[2]
-            dy = v[1] - cen[idx, 1] * v[2]
+            dx = v[0] - cx * v[2]
+            dy = v[1] - cy * v[2]
             d2 = np.maximum(dx * dx + dy * dy, 1e-300)
             if it == 0:
                 # the lines' own precision only: the long, precise lines place v, clutter cannot pull it
-                wt = 1.0 / (var_theta[idx] * d2)
+                wt = 1.0 / (vt * d2)
             else:
                 # Tukey's biweight on the statistic: clear outliers of this round do not pull v either
-                z = _sin_theta(nvec[idx], cen[idx], v) ** 2 / (var_theta[idx] + kappa2)
-                wt = np.maximum(1.0 - z / CHI2_1_999, 0.0) ** 2 / ((var_theta[idx] + kappa2) * d2)
+                if th2 is None:
+                    th2 = ((nv @ v) / np.maximum(np.hypot(dx, dy), 1e-300)) ** 2  # _sin_theta at v
+                vk = vt + kappa2
+                z = th2 / vk
+                wt = np.maximum(1.0 - z / CHI2_1_999, 0.0) ** 2 / (vk * d2)
                 if not np.any(wt > 0):
-                    wt = 1.0 / ((var_theta[idx] + kappa2) * d2)
-            v = np.linalg.eigh((nvec[idx] * wt[:, None]).T @ nvec[idx])[1][:, 0]
+                    wt = 1.0 / (vk * d2)
+            v = np.linalg.eigh((nv * wt[:, None]).T @ nv)[1][:, 0]
+            th2 = None
             # kappa from this iteration's residuals (step 3), for the weights of the next; fitted in the
             # first round only, on all the set's lines: refitted on the survivors it would shrink round
             # after round and peel sound lines off
             if first_round:
-                th2 = _sin_theta(nvec[idx], cen[idx], v) ** 2
-                kappa2 = _fit_kappa2(th2, var_theta[idx], length[idx])
+                th2 = _sin_theta(nv, cen[idx], v) ** 2
+                kappa2 = _fit_kappa2(th2, vt, ln)
         first_round = False
         th2 = _sin_theta(nvec, cen, v) ** 2
         z = th2 / (var_theta + kappa2)
