@@ -510,26 +510,32 @@ def _nearest_rotation(D, weights):
     W = np.diag(np.maximum(weights, 1e-12))
     U, _, Vt = np.linalg.svd(W @ D)
     R = U @ Vt
-    # R maximises tr(R^T W D) over orthogonal R; the rows keep D's order and signs.
-    if np.linalg.det(R) < 0:
+    # R maximises tr(R^T W D) over orthogonal R; the rows keep D's order and signs. Its determinant is
+    # +-1 (to rounding), so the triple product of its rows has the sign of np.linalg.det(R) (and is cheaper).
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+    if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
         R[np.argmin(weights)] *= -1
     return R
 
 
-def _phi_from_pairs(D, phi, support, focal_range):
+def _phi_from_pairs(D, phi, support, focal_range, P=None):
     """Re-fit phi to the orthogonality of the supported pairs: with P the vanishing points at the current
     phi, a_jk + phi^2 b_jk = 0, a = P_jx P_kx + P_jy P_ky, b = P_jz P_kz; least squares weighted by the
-    pairs' support. Returns the new phi, or the old one when the pairs do not determine it."""
-    P = _vp_images(D[None], np.array([phi]))[0]
-    P = _normalise(P)
+    pairs' support. Returns the new phi, or the old one when the pairs do not determine it. P: the
+    vanishing points _vp_images of D at phi, when the caller has them."""
+    if P is None:
+        P = _vp_images(D[None], np.array([phi]))[0]
+    # in Python floats (the same IEEE double arithmetic as numpy's scalars, without their overhead)
+    P = _normalise(P).tolist()
+    support = [float(v) for v in support]
     num = den = 0.0
     for j in range(3):
         for k in range(j + 1, 3):
             w = min(support[j], support[k])
             if w <= 0:
                 continue
-            a = P[j, 0] * P[k, 0] + P[j, 1] * P[k, 1]
-            b = P[j, 2] * P[k, 2]
+            a = P[j][0] * P[k][0] + P[j][1] * P[k][1]
+            b = P[j][2] * P[k][2]
             num += w * a * b
             den += w * b * b
     if den <= 0:
@@ -543,35 +549,64 @@ def _phi_from_pairs(D, phi, support, focal_range):
 
 def _assign(D, phi, mid, t, half, tau):
     """Each segment's best vanishing point of the frame (D, phi), or -1 when none is within tau: (N,)."""
-    r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
+    P = D.copy()
+    P[:, 2] = D[:, 2] / phi  # _vp_images of the one frame
+    r = _residual_px(P, mid, t, half)  # (3, N)
     k = np.argmin(r, axis=0)
-    return np.where(r[k, np.arange(len(k))] < tau, k, -1)
+    # r[k, arange(N)], the smallest of the three (elementwise minima: the same values, faster)
+    return np.where(np.minimum(np.minimum(r[0], r[1]), r[2]) < tau, k, -1)
 
 
-def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, score_of=None):
+def _refine(
+    D,
+    phi,
+    lines,
+    mid,
+    t,
+    half,
+    length,
+    tau,
+    rounds,
+    fit_phi,
+    focal_range,
+    min_lines,
+    score_of=None,
+    score=None,
+    want_score=False,
+):
     """Step 4's least-squares rounds from the frame D (3, 3), phi. score_of: (D, phi) -> score, or None;
     given, a round is kept only when it raises the score, and the rounds stop at the first that does
-    not (the frame then is the one before it, and the labels its assignment). Returns D, phi, labels (N,)
-    in {-1, 0, 1, 2} (D is the argument itself when no round was kept)."""
+    not (the frame then is the one before it, and the labels its assignment). score: score_of(D, phi)
+    when the caller knows it (not computed again). Returns D, phi, labels (N,) in {-1, 0, 1, 2} (D is the
+    argument itself when no round was kept), and with want_score the score of the returned frame
+    (score_of's, None without score_of)."""
     labels = np.full(len(mid), -1)
-    best = None if score_of is None else score_of(D, phi)
+    best = None if score_of is None else (score_of(D, phi) if score is None else score)
+    normals, normals_phi = None, None
     for _ in range(rounds + 1):
         new = _assign(D, phi, mid, t, half, tau)
         if np.array_equal(new, labels):
             break
         labels = new
         prevD, prevphi = D, phi
-        support = np.array([length[labels == j].sum() for j in range(3)])
-        counts = np.array([np.sum(labels == j) for j in range(3)])
-        normals = np.column_stack((phi * lines[:, :2], lines[:, 2]))
-        normals = _normalise(normals)
+        masks = [labels == j for j in range(3)]
+        support = np.array([length[m].sum() for m in masks])
+        counts = np.array([np.count_nonzero(m) for m in masks])
+        if normals is None or phi != normals_phi:  # the planes' normals at phi (phi changes seldom)
+            normals = _normalise(np.column_stack((phi * lines[:, :2], lines[:, 2])))
+            normals_phi = phi
         newD = D.copy()
-        for j in range(3):
-            if counts[j] >= 2:
-                nj = normals[labels == j]
-                M = (nj * length[labels == j, None]).T @ nj
-                w, vecs = np.linalg.eigh(M)
-                d = vecs[:, 0]
+        fitted = [j for j in range(3) if counts[j] >= 2]
+        if fitted:
+            # each set's least-squares common point of its planes: the smallest eigenvectors of the
+            # sets' moment matrices, in one call (LAPACK solves each matrix alone: the same vectors)
+            M = np.empty((len(fitted), 3, 3))
+            for q, j in enumerate(fitted):
+                nj = normals[masks[j]]
+                M[q] = (nj * length[masks[j], None]).T @ nj
+            vecs = np.linalg.eigh(M)[1]
+            for q, j in enumerate(fitted):
+                d = vecs[q, :, 0]
                 newD[j] = d if d @ D[j] >= 0 else -d
         good = counts >= min_lines
         if good.sum() >= 2:
@@ -579,11 +614,11 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
             if fit_phi:
                 # phi from the sets' own directions: the rows of the nearest rotation are orthogonal at
                 # the current phi by construction, and would only give it back
-                phi_new = _phi_from_pairs(newD, phi, np.where(good, support, 0.0), focal_range)
+                P = _vp_images(newD[None], np.array([phi]))[0]
+                phi_new = _phi_from_pairs(newD, phi, np.where(good, support, 0.0), focal_range, P)
                 if phi_new != phi:
                     # the directions move with phi: keep the sets' vanishing points in the image, re-read
                     # them at the new phi
-                    P = _vp_images(newD[None], np.array([phi]))[0]
                     D2 = P.copy()
                     D2[:, 2] = P[:, 2] * phi_new
                     D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
@@ -594,7 +629,7 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
                 D, phi = prevD, prevphi  # labels are already those of prevD
                 break
             best = s
-    return D, phi, labels
+    return (D, phi, labels, best) if want_score else (D, phi, labels)
 
 
 def _rotations(w):
@@ -638,7 +673,22 @@ def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     return e, J
 
 
-def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range, iterations=6, tol=1e-6):
+def _polish_many(
+    D,
+    phi,
+    mid,
+    t,
+    half,
+    length,
+    tau,
+    prior,
+    fit_phi,
+    focal_range,
+    iterations=6,
+    tol=1e-6,
+    start=None,
+    want_raw=False,
+):
     """Step 4's ascent: each frame climbs to a local maximum of its score (step 3, without the prior).
 
     D (M, 3, 3) frames (rows d1, d2, d3, camera frame), phi (M,) = f / s; mid, t, half, length, tau: the
@@ -653,10 +703,11 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
     All frames step together (one set of array operations per step). The prior only ranks the maxima
     (cluster()): climbing on it too would pull each frame's phi towards f = s, off the segments' own
     maximum. Returns D, phi and the score with the prior (M,); no frame's score without the prior is
-    lower than it started."""
+    lower than it started. start: the frames' scores without the prior (M,) when the caller knows them
+    (_score's values); want_raw: the scores without the prior (M,) returned too."""
     D, phi = D.copy(), phi.astype(float).copy()
     M = len(D)
-    best = _score(D, phi, mid, t, half, length, tau)
+    best = _score(D, phi, mid, t, half, length, tau) if start is None else np.array(start, dtype=float)
     n_par = 4 if fit_phi else 3
     lo, hi = focal_range
     damp = np.full(M, 1e-3)
@@ -698,7 +749,7 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
         # converged: a step that gains (almost) nothing, or a damping so large that the step is nil
         active[idx[better & (gain <= tol * best[idx])]] = False
         active[idx[~better & (damp[idx] > 1e3)]] = False
-    return D, phi, best * prior(phi)
+    return (D, phi, best * prior(phi), best) if want_raw else (D, phi, best * prior(phi))
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
@@ -1039,7 +1090,8 @@ class _Work:
         ns = int(opt["score_segments"])  # the segments are sorted longest first
         scoring = (self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
         prior = _focal_prior(phi_given, opt["focal_prior"])
-        score = _score(D, phi, *scoring) * prior(phi)
+        raw = _score(D, phi, *scoring)  # without the prior: the refinement's criterion (below)
+        score = raw * prior(phi)
         geometry = (self.lines, self.mid, self.t, self.half, L, tau)
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
@@ -1056,17 +1108,27 @@ class _Work:
 
         refine_args = (phi_given is None, fr, int(opt["min_set_lines"]), data_score)
         polish = (*scoring, prior, phi_given is None, fr, int(opt["polish_iterations"]))
-        candidates = []
+        candidates, raws = [], []
+        # (each frame's score is that of its own row, so the scores known from _score, _refine and
+        # _polish_many are passed on instead of computed again)
         for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
-            Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
+            Db, phib, _, sb = _refine(
+                D[b], float(phi[b]), *geometry, lo_rounds, *refine_args, score=float(raw[b]), want_score=True
+            )
             candidates.append((Db, phib))
-        Dc, phic, sc = _polish_many(
-            np.array([c[0] for c in candidates]), np.array([c[1] for c in candidates]), *polish
+            raws.append(sb)
+        Dc, phic, sc, rawc = _polish_many(
+            np.array([c[0] for c in candidates]),
+            np.array([c[1] for c in candidates]),
+            *polish,
+            start=raws,
+            want_raw=True,
         )
-        candidates = [(float(sc[q]), Dc[q], float(phic[q])) for q in range(len(candidates))]
+        candidates = [(float(sc[q]), Dc[q], float(phic[q]), float(rawc[q])) for q in range(len(candidates))]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
-        self.candidates = [(Db, phib) for _, Db, phib in candidates]
+        self.candidates = [(Db, phib) for _, Db, phib, _ in candidates]
+        self._candidate_raw = [r for _, _, _, r in candidates]  # their scores without the prior
         self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
         self._polish = polish
         self.use_frame(*self.candidates[0])
@@ -1074,13 +1136,26 @@ class _Work:
     def use_frame(self, D, phi):
         """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
         geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        # the frame's score without the prior when it is one of cluster()'s candidates (known)
+        raw = next(
+            (
+                r
+                for (Dq, pq), r in zip(self.candidates, self._candidate_raw, strict=True)
+                if Dq is D and pq == phi
+            ),
+            None,
+        )
         D0 = D
-        D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
+        D, phi, self.labels, raw = _refine(
+            D, phi, *geometry, rounds, *refine_args, score=raw, want_score=True
+        )
         if D is not D0:  # the rounds raised the score: climb to its local maximum again
-            Dp, phip, _ = _polish_many(D[None], np.array([phi]), *self._polish)
-            D, phi = Dp[0], float(phip[0])
+            Dp, phip, _, rawp = _polish_many(
+                D[None], np.array([phi]), *self._polish, start=[raw], want_raw=True
+            )
+            D, phi, raw = Dp[0], float(phip[0]), float(rawp[0])
             self.labels = _assign(D, phi, *geometry[1:4], geometry[5])
-        self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
+        self.cluster_score = float(raw * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
         self.frame = (D, phi)
 
