@@ -81,7 +81,7 @@ class _Moments:
         P = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in lines])
         d = (P - pp) / h
         e = d * np.sum(d * d, axis=1, keepdims=True)
-        starts = np.r_[0, np.cumsum(counts)[:-1]]
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
         k = counts[:, None].astype(float)
         self.cd = np.add.reduceat(d, starts, axis=0) / k
         self.ce = np.add.reduceat(e, starts, axis=0) / k
@@ -115,7 +115,7 @@ def _concurrency(set_lines, pp, scale, cap_px):
     h = 0.5 * float(scale)
     lines = [P for s in set_lines for P in s]
     sid = np.repeat(np.arange(len(set_lines)), [len(s) for s in set_lines])
-    starts = np.r_[0, np.cumsum([len(s) for s in set_lines])[:-1]]
+    starts = np.concatenate(([0], np.cumsum([len(s) for s in set_lines])[:-1]))
     mom = _Moments(lines, np.asarray(pp, dtype=float), h)
     cap = (float(cap_px) / h) ** 2 * mom.counts
     h2 = h * h

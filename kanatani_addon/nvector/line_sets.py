@@ -326,9 +326,16 @@ def _undistorted_lines(lines, pp, lam):
     if lam == 0.0:
         return [(P, e, P, e) for P, e in lines]
     Q, counts = _stack_lines([P for P, e in lines])
-    Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
+    Qu = _split_rows(_undistort(Q, pp, lam), counts)
     Eu = _undistort(np.array([e for P, e in lines]).reshape(-1, 2, 2), pp, lam)
     return [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(lines)]
+
+
+def _split_rows(A, counts):
+    """np.split(A, np.cumsum(counts)[:-1]) (views of A's consecutive blocks of counts rows), by slicing:
+    np.split's own cost per piece dominated for hundreds of small pieces."""
+    b = np.cumsum(np.concatenate(([0], counts))).tolist()
+    return [A[b[i] : b[i + 1]] for i in range(len(b) - 1)]
 
 
 def _stack_lines(lines):
@@ -763,7 +770,7 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     d = ends[:, 1] - ends[:, 0]
     L = np.linalg.norm(d, axis=1)
     t = d / L[:, None]
-    nu = np.c_[-t[:, 1], t[:, 0]]
+    nu = np.column_stack((-t[:, 1], t[:, 0]))
     c = ends.mean(axis=1)
     # distance of segment j's two endpoints from segment i's line: (n, n, 2)
     rel = ends[None, :, :, :] - c[:, None, None, :]
@@ -796,7 +803,63 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     # all roots per group)
     order = np.argsort(roots, kind="stable")
     _, counts = np.unique(roots[order], return_counts=True)
-    return np.split(order, np.cumsum(counts)[:-1])
+    return _split_rows(order, counts)
+
+
+def _group_lines(src, E, usable, groups, name, k):
+    """Step 5's lines: one per group of collinear segments (index arrays into the usable segments), its
+    points (the groups' segments' points src[usable[i]], sorted along the line's total-least-squares
+    direction, at most k of them evenly spread) and its endpoints (4,) (the extreme projections of the
+    segments' endpoints E (n, 2, 2) onto the line), the direction signed by the rule of step 6 (name "z":
+    bottom to top, else left to right). Returns a list of (points (K, 2), endpoints (4,)), pixels.
+
+    All groups at once (the lines are many and small). Each point's position along its line, q . u, is
+    computed elementwise, and the points are sorted by group and position in one lexsort: the per-line
+    sort of the matrix product (P - c) @ u, whose rounding can differ from the elementwise product's in
+    the last bit, gives the same order wherever two positions differ by more than rounding, and a line
+    with two positions within 1e-9 px of each other is sorted by the product itself (its order as
+    always, ties included). The endpoints' positions are the products themselves, for all lines of as
+    many segments in one stacked product (numpy's matmul takes each matrix of the stack alone: the same
+    values as one product per line)."""
+    pts = [[np.asarray(src[usable[i]], dtype=float) for i in g] for g in groups]
+    P = np.concatenate([a for seg in pts for a in seg])
+    counts = np.array([sum(len(a) for a in seg) for seg in pts])
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    cen, dirs, _, _ = _fit_many(
+        [P[s0 : s0 + K] for s0, K in zip(starts.tolist(), counts.tolist(), strict=True)]
+    )
+    # the rule of step 6 for the sign of each line's direction u
+    if name == "z":
+        flip = dirs[:, 1] >= 0  # bottom to top
+    else:
+        flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
+    dirs[flip] *= -1.0
+    gid = np.repeat(np.arange(len(groups)), counts)
+    q = P - cen[gid]
+    pos = q[:, 0] * dirs[gid, 0] + q[:, 1] * dirs[gid, 1]
+    order = np.lexsort((pos, gid))  # by group, then position (stable: ties in the points' order)
+    near = np.diff(pos[order]) <= 1e-9 * (1.0 + float(np.max(np.abs(q), initial=0.0)))
+    near &= gid[1:] == gid[:-1]  # (gid is sorted, and order keeps the groups in place)
+    for j in np.unique(gid[1:][near]).tolist():
+        s0, K = int(starts[j]), int(counts[j])
+        order[s0 : s0 + K] = s0 + np.argsort((P[s0 : s0 + K] - cen[j]) @ dirs[j], kind="stable")
+    take = [
+        order[s0 : s0 + K] if K <= k else order[s0 + _spread_indices(K, k)]
+        for s0, K in zip(starts.tolist(), counts.tolist(), strict=True)
+    ]
+    Q = P[np.concatenate(take)]
+    bounds = np.cumsum([0] + [len(t) for t in take]).tolist()
+    lines = [Q[bounds[j] : bounds[j + 1]] for j in range(len(groups))]
+    # the endpoints' positions along each line, the lines of m segments in one stacked product
+    lo, hi = np.empty(len(groups)), np.empty(len(groups))
+    sizes = np.array([len(g) for g in groups])
+    for m in np.unique(sizes).tolist():
+        sel = np.flatnonzero(sizes == m)
+        seg = np.concatenate([groups[j] for j in sel.tolist()])
+        sproj = (E[seg].reshape(len(sel), 2 * m, 2) - cen[sel, None, :]) @ dirs[sel, :, None]
+        lo[sel], hi[sel] = sproj.min(axis=(1, 2)), sproj.max(axis=(1, 2))
+    ends = np.concatenate((cen + lo[:, None] * dirs, cen + hi[:, None] * dirs), axis=1)
+    return list(zip(lines, ends, strict=True))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -1020,6 +1083,7 @@ class _Work:
         # the photo's points and endpoints: the same as the working ones until relens() undistorts them
         self.pts_photo, self.E_photo = self.pts_all, self.E
         self.lam = 0.0
+        self._photo_lines = {}  # _lines_of's lines of the photo's points, by group (and name rule)
 
     def _geometry(self, E):
         """The usable segments' endpoints E (n, 2, 2), pixels, and what the clustering reads from them."""
@@ -1045,7 +1109,7 @@ class _Work:
         # all usable segments' points undistorted in one call (the same arithmetic point by point), then
         # split back by segment: the segments are hundreds and small, so numpy's per-call cost dominated
         Q, counts = _stack_lines([self.pts_all[i] for i in self.usable])
-        undistorted = np.split(_undistort(Q, self.pp, self.lam), np.cumsum(counts)[:-1])
+        undistorted = _split_rows(_undistort(Q, self.pp, self.lam), counts)
         for i, Qi in zip(self.usable, undistorted, strict=True):
             w.pts_all[i] = Qi
         w._geometry(_undistort(self.E, self.pp, self.lam))
@@ -1234,25 +1298,23 @@ class _Work:
     def _lines_of(self, groups, name, photo=False):
         """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
         (points (K, 2), endpoints (4,)), of the working points (undistorted after relens()) or, photo
-        True, of the photo's. The total-least-squares fits of all groups at once (_fit_many)."""
+        True, of the photo's (_group_lines)."""
         src, E = (self.pts_photo, self.E_photo) if photo else (self.pts_all, self.E)
-        pts = [np.concatenate([np.asarray(src[self.usable[i]], dtype=float) for i in g]) for g in groups]
-        cen, dirs, _, _ = _fit_many(pts)
-        # the rule of step 6 for the sign of each line's direction u
-        if name == "z":
-            flip = dirs[:, 1] >= 0  # bottom to top
-        else:
-            flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
-        dirs[flip] *= -1.0
         k = int(self.opt["max_points_per_line"])
-        out = []
-        for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
-            P = P[np.argsort((P - c) @ u, kind="stable")]
-            if len(P) > k:
-                P = P[_spread_indices(len(P), k)]
-            sproj = (E[g].reshape(-1, 2) - c) @ u
-            out.append((P, np.concatenate((c + sproj.min() * u, c + sproj.max() * u))))
-        return out
+        if not (src is self.pts_photo and E is self.E_photo):
+            return _group_lines(src, E, self.usable, groups, name, k)
+        # The photo's lines are asked for again and again (the first pass, relens()'s sets with the
+        # photo's points, set_reassign), mostly of the same groups: each group's line depends on its own
+        # segments only, so the lines are kept (shared by the copies of this _Work, whose photo points
+        # are the same) and only new groups are fitted.
+        cache = self._photo_lines
+        keys = [(tuple(np.asarray(g).tolist()), name == "z", k) for g in groups]
+        new = [j for j, key in enumerate(keys) if key not in cache]
+        if new:
+            lines = _group_lines(src, E, self.usable, [groups[j] for j in new], name, k)
+            for j, ln in zip(new, lines, strict=True):
+                cache[keys[j]] = ln
+        return [cache[key] for key in keys]
 
     def estimate_lens(self):
         """Step 6b (beyond the paper). Barrel distortion bows long lines and turns lines far from the

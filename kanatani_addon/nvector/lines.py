@@ -226,7 +226,7 @@ def centred_scatter(P, counts):
     first row in P), centroid (N, 2), q (sum K_i, 2) = P minus its set's centroid, and the entries sxx, syy,
     sxy (N,) of each set's 2 x 2 scatter matrix about its centroid (pixels^2).
     """
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))  # (np.r_ costs more than the sums)
     cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
     q = P - np.repeat(cen, counts, axis=0)
     sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)
@@ -251,4 +251,4 @@ def fit_point_sets(point_sets):
     root = 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
     major = 0.5 * (sxx + syy) + root
     minor = np.maximum(0.5 * (sxx + syy) - root, 0.0)
-    return cen, np.c_[np.cos(ang), np.sin(ang)], counts, major, minor
+    return cen, np.column_stack((np.cos(ang), np.sin(ang))), counts, major, minor

@@ -98,8 +98,8 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     var_theta = sigma * sigma / np.maximum(s2, 1e-12)  # radians^2
     cen = (cen_px - np.asarray(principal_point, dtype=float)) / float(scale)
     # homogeneous lines with unit normals in the scaled coordinates: n = (a, b, -(a cx + b cy))
-    nrm = np.c_[-dirs[:, 1], dirs[:, 0]]
-    nvec = np.c_[nrm, -np.sum(nrm * cen, axis=1)]
+    nrm = np.column_stack((-dirs[:, 1], dirs[:, 0]))
+    nvec = np.column_stack((nrm, -np.sum(nrm * cen, axis=1)))
     kappa2, first_round = 0.0, True
     for _ in range(max_rounds):
         idx = np.flatnonzero(keep)
