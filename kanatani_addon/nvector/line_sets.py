@@ -772,21 +772,32 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     t = d / L[:, None]
     nu = np.column_stack((-t[:, 1], t[:, 0]))
     c = ends.mean(axis=1)
-    # distance of segment j's two endpoints from segment i's line: (n, n, 2)
-    rel = ends[None, :, :, :] - c[:, None, None, :]
-    # (the larger of the two endpoints' distances elementwise: numpy's reductions over an axis of two are
-    # several times slower than one np.maximum, for the same values)
-    off = np.abs(np.einsum("ijkc,ic->ijk", rel, nu))
-    dist = np.maximum(off[:, :, 0], off[:, :, 1])
     cos = np.abs(t @ t.T)
+    # Only the pairs (i < j) whose directions agree and whose midpoints lie within tol_px (+ 1e-6 px for
+    # rounding) of each other's line are tested further (few of all pairs): an endpoint lies at least as
+    # far from a line as the midpoint. The tests are elementwise, with the sums of two products of the
+    # (n, n, 2) einsums they replace, value for value.
+    dc = c[None, :, :] - c[:, None, :]  # (n, n, 2): c_j - c_i
+    mid = np.abs(dc[..., 0] * nu[:, None, 0] + dc[..., 1] * nu[:, None, 1]) < tol_px + 1e-6
+    mid &= mid.T
+    i, j = np.nonzero(np.triu(mid & (cos > math.cos(math.radians(tol_deg))), 1))
+
+    def dist(a, b):  # the larger distance of segment b's two endpoints from segment a's line (pixels)
+        rel = ends[b] - c[a, None, :]  # (p, 2, 2)
+        off = np.abs(rel[..., 0] * nu[a, None, 0] + rel[..., 1] * nu[a, None, 1])
+        return np.maximum(off[:, 0], off[:, 1])
+
+    def extent(a, b):  # the positions of segment b's endpoints along segment a's direction: lo, hi (p,)
+        s = ends[b, :, 0] * t[a, None, 0] + ends[b, :, 1] * t[a, None, 1]
+        return np.minimum(s[:, 0], s[:, 1]), np.maximum(s[:, 0], s[:, 1])
+
+    close = (dist(i, j) < tol_px) & (dist(j, i) < tol_px)
     # Fragments of one broken edge follow each other along it; two distinct lines that converge towards
     # their vanishing point can be as close, but they run side by side (their extents overlap).
-    s = np.einsum("jkc,ic->ijk", ends, t)  # (n, n, 2): positions of j's endpoints along i's direction
-    lo, hi = np.minimum(s[:, :, 0], s[:, :, 1]), np.maximum(s[:, :, 0], s[:, :, 1])
-    overlap = np.minimum(hi, hi.diagonal()[:, None]) - np.maximum(lo, lo.diagonal()[:, None])
-    close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
-    close &= overlap < 2.0
-    parent = np.arange(n)
+    lo, hi = extent(i, j)
+    lo_i, hi_i = extent(i, i)
+    close &= np.minimum(hi, hi_i) - np.maximum(lo, lo_i) < 2.0
+    parent = list(range(n))
 
     def find(a):
         while parent[a] != a:
@@ -794,10 +805,10 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
             a = parent[a]
         return a
 
-    for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
+    for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
     roots = np.array([find(i) for i in range(n)])
     # the groups in the order of their roots, members ascending (a stable sort; one split, not a scan of
     # all roots per group)
