@@ -659,7 +659,7 @@ def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     c = t x q: e = sw c / |q|, so de/dP = sw / |q| (a - (c / |q|^2) b) with a = dc/dP = (-t_y, t_x,
     t_y m_x - t_x m_y) and b = d(|q|^2 / 2)/dP = (q_x, q_y, -q . m). A rotation moves d by w x d, P by
     S (w x d) (S = diag(1, 1, 1 / phi)), so de/dw = d x (S de/dP); ln phi moves P_z by -P_z."""
-    dj = np.take_along_axis(D, k[:, :, None], axis=1)  # (m, N, 3) the assigned directions
+    dj = D[np.arange(len(D))[:, None], k]  # (m, N, 3) the assigned directions
     Pz = dj[..., 2] / phi[:, None]
     qx = dj[..., 0] - mid[:, 0] * Pz
     qy = dj[..., 1] - mid[:, 1] * Pz
@@ -673,9 +673,12 @@ def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     gx = inv * (-t[:, 1] - u * qx)
     gy = inv * (t[:, 0] - u * qy)
     gz = inv * ((t[:, 1] * mid[:, 0] - t[:, 0] * mid[:, 1]) + u * (qx * mid[:, 0] + qy * mid[:, 1]))
-    Sg = np.stack([gx, gy, gz / phi[:, None]], axis=-1)
+    g3 = gz / phi[:, None]
     J = np.empty(e.shape + (4,))
-    J[..., :3] = np.cross(dj, Sg)
+    # d x (S g), written out as np.cross computes it (the same products and differences)
+    J[..., 0] = dj[..., 1] * g3 - dj[..., 2] * gy
+    J[..., 1] = dj[..., 2] * gx - dj[..., 0] * g3
+    J[..., 2] = dj[..., 0] * gy - dj[..., 1] * gx
     J[..., 3] = -gz * Pz
     return e, J
 
@@ -719,6 +722,7 @@ def _polish_many(
     lo, hi = focal_range
     damp = np.full(M, 1e-3)
     active = np.ones(M, dtype=bool)
+    root_w = np.sqrt(length) / tau
 
     def frames(Db, phib, x):
         D2 = np.einsum("mij,mkj->mik", Db, _rotations(x[:, :3]))
@@ -732,8 +736,8 @@ def _polish_many(
         P = _vp_images(Db, phib)
         r = _residual_px(P, mid, t, half)  # (m, 3, N)
         k = np.argmin(r, axis=1)  # (m, N)
-        inl = np.take_along_axis(r, k[:, None, :], axis=1)[:, 0] < tau
-        sw = np.where(inl, np.sqrt(length) / tau, 0.0) * half
+        inl = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2]) < tau  # r at k
+        sw = np.where(inl, root_w, 0.0) * half
 
         e0, J = _weighted_residuals(Db, phib, k, sw, mid, t, jacobian=True)
         J = J[..., :n_par]
