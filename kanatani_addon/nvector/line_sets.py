@@ -639,6 +639,80 @@ def _refine(
     return (D, phi, labels, best) if want_score else (D, phi, labels)
 
 
+def _refine_many(
+    D, phi, score, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, scoring
+):
+    """_refine of several frames, D (M, 3, 3) and phi (M,), whose scores without the prior are score (M,),
+    with score_of their _score on the segments scoring = (mid, t, half, length, tau): the same rounds,
+    frame by frame, with the assignments, the sets' eigenvectors and the scores of all frames of a round
+    in one call each (every frame's values are those of its own row: the same as one frame at a time).
+    Returns the frames' D (list of (3, 3)), phi (list) and scores (list), as _refine's want_score."""
+    M = len(D)
+    Ds, phis, best = [D[q] for q in range(M)], [float(v) for v in phi], [float(v) for v in score]
+    labels = [np.full(len(mid), -1) for _ in range(M)]
+    normals = [None] * M
+    active = list(range(M))
+    for _ in range(rounds + 1):
+        if not active:
+            break
+        Da = np.array([Ds[q] for q in active])
+        P = Da.copy()
+        P[..., 2] = Da[..., 2] / np.array([phis[q] for q in active])[:, None]  # _vp_images
+        r = _residual_px(P, mid, t, half)  # (m, 3, N)
+        new = np.where(np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2]) < tau, np.argmin(r, axis=1), -1)
+        work, moments, owners = [], [], []
+        for i, q in enumerate(active):
+            if np.array_equal(new[i], labels[q]):
+                continue  # the assignment stands: this frame is done
+            labels[q] = new[i]
+            masks = [new[i] == j for j in range(3)]
+            support = np.array([length[m].sum() for m in masks])
+            counts = np.array([np.count_nonzero(m) for m in masks])
+            if normals[q] is None or normals[q][0] != phis[q]:
+                nq = _normalise(np.column_stack((phis[q] * lines[:, :2], lines[:, 2])))
+                normals[q] = (phis[q], nq)
+            nq = normals[q][1]
+            fitted = [j for j in range(3) if counts[j] >= 2]
+            for j in fitted:
+                nj = nq[masks[j]]
+                moments.append((nj * length[masks[j], None]).T @ nj)
+            owners.append(len(fitted))
+            work.append((q, support, counts, fitted))
+        if moments:
+            vecs = np.linalg.eigh(np.array(moments))[1]
+        at, scored = 0, []
+        for q, support, counts, fitted in work:
+            D0, phi0 = Ds[q], phis[q]
+            newD = D0.copy()
+            for j in fitted:
+                d = vecs[at, :, 0]
+                at += 1
+                newD[j] = d if d @ D0[j] >= 0 else -d
+            Dq, phiq = D0, phi0
+            good = counts >= min_lines
+            if good.sum() >= 2:
+                Dq = _nearest_rotation(newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
+                if fit_phi:
+                    Pq = _vp_images(newD[None], np.array([phi0]))[0]
+                    phi_new = _phi_from_pairs(newD, phi0, np.where(good, support, 0.0), focal_range, Pq)
+                    if phi_new != phi0:
+                        D2 = Pq.copy()
+                        D2[:, 2] = Pq[:, 2] * phi_new
+                        Dq = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
+                        phiq = phi_new
+            scored.append((q, Dq, phiq))
+        still = []
+        if scored:
+            sc = _score(np.array([e[1] for e in scored]), np.array([e[2] for e in scored]), *scoring)
+            for (q, Dq, phiq), s in zip(scored, sc.tolist(), strict=True):
+                if s <= best[q]:
+                    continue  # the frame before this round stands (its labels are already those)
+                Ds[q], phis[q], best[q] = Dq, phiq, s
+                still.append(q)
+        active = still
+    return Ds, phis, best
+
+
 def _rotations(w):
     """Rotation matrices (M, 3, 3) of rotation vectors w (M, 3) (Rodrigues' formula)."""
     a = np.linalg.norm(w, axis=1)
@@ -1187,15 +1261,13 @@ class _Work:
 
         refine_args = (phi_given is None, fr, int(opt["min_set_lines"]), data_score)
         polish = (*scoring, prior, phi_given is None, fr, int(opt["polish_iterations"]))
-        candidates, raws = [], []
         # (each frame's score is that of its own row, so the scores known from _score, _refine and
         # _polish_many are passed on instead of computed again)
-        for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
-            Db, phib, _, sb = _refine(
-                D[b], float(phi[b]), *geometry, lo_rounds, *refine_args, score=float(raw[b]), want_score=True
-            )
-            candidates.append((Db, phib))
-            raws.append(sb)
+        top = np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]
+        Ds, phis, raws = _refine_many(
+            D[top], phi[top], raw[top], *geometry, lo_rounds, *refine_args[:3], scoring
+        )  # _refine of each, at once
+        candidates = list(zip(Ds, phis, strict=True))
         Dc, phic, sc, rawc = _polish_many(
             np.array([c[0] for c in candidates]),
             np.array([c[1] for c in candidates]),
