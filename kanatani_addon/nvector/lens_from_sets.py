@@ -101,17 +101,23 @@ class _Moments:
         self.counts = counts
 
     def at(self, x):
-        """Centroids (N, 2), scatter along (N,) and unit directions (N, 2) at x (scaled units)."""
+        """Centroids (N, 2), scatter along (N,) and unit directions (N, 2) at x (scaled units); x may be
+        an array (G,) of values, and the results then have a leading axis of G (the same values as at
+        each x alone)."""
+        x = np.asarray(x, dtype=float)[..., None, None]
         cen = self.cd + x * self.ce
         s = self.s0 + x * self.s1 + (x * x) * self.s2
-        sxx, syy, sxy = s[:, 0], s[:, 1], s[:, 2]
+        sxx, syy, sxy = s[..., 0], s[..., 1], s[..., 2]
         along = 0.5 * (sxx + syy) + 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
         ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-        return cen, along, np.column_stack((np.cos(ang), np.sin(ang)))
+        if x.ndim == 2:  # a single x: the arrays as they were
+            cen, along, ang = cen.reshape(-1, 2), along.reshape(-1), ang.reshape(-1)
+        return cen, along, np.stack((np.cos(ang), np.sin(ang)), axis=-1)
 
 
 def _concurrency(set_lines, pp, scale, cap_px):
-    """F of the module docstring as per-line values: a function x -> (N,) (pixels^2)."""
+    """F of the module docstring as per-line values: a function x -> (N,) (pixels^2), or of an array of
+    x (G,) -> (G, N) (each row the values at its x: the grid is evaluated in one call)."""
     h = 0.5 * float(scale)
     lines = [P for s in set_lines for P in s]
     sid = np.repeat(np.arange(len(set_lines)), [len(s) for s in set_lines])
@@ -122,16 +128,16 @@ def _concurrency(set_lines, pp, scale, cap_px):
 
     def per_line(x):
         cen, along, u = mom.at(x)
-        ln = np.column_stack((-u[:, 1], u[:, 0], u[:, 1] * cen[:, 0] - u[:, 0] * cen[:, 1]))
+        ln = np.stack((-u[..., 1], u[..., 0], u[..., 1] * cen[..., 0] - u[..., 0] * cen[..., 1]), axis=-1)
         w = along
         for _ in range(2):
             # each set's weighted scatter of its lines' homogeneous vectors: the common point is the
             # eigenvector of the smallest eigenvalue
-            A = np.add.reduceat((ln * w[:, None])[:, :, None] * ln[:, None, :], starts, axis=0)
-            p = np.linalg.eigh(A)[1][:, :, 0][sid]
-            den = (p[:, 0] - cen[:, 0] * p[:, 2]) ** 2 + (p[:, 1] - cen[:, 1] * p[:, 2]) ** 2
+            A = np.add.reduceat((ln * w[..., None])[..., :, None] * ln[..., None, :], starts, axis=-3)
+            p = np.linalg.eigh(A)[1][..., :, 0][..., sid, :]
+            den = (p[..., 0] - cen[..., 0] * p[..., 2]) ** 2 + (p[..., 1] - cen[..., 1] * p[..., 2]) ** 2
             w = along / np.maximum(den, 1e-300)
-        return np.minimum(w * np.sum(ln * p, axis=1) ** 2, cap) * h2
+        return np.minimum(w * np.sum(ln * p, axis=-1) ** 2, cap) * h2
 
     return per_line
 
@@ -173,13 +179,13 @@ def _fit(F, n, params, grid):
     def total(x):
         return float(np.sum(F(x)))
 
-    vals = np.array([total(x) for x in grid])
+    vals = np.sum(F(np.asarray(grid, dtype=float)), axis=-1)  # total at each grid point, in one call
     x = _minimise(total, grid, vals)
     if x is None or n <= params:
         return None
     # the sandwich variance: per-unit slopes and the total curvature by central differences
     dx = 1e-3 * float(grid[1] - grid[0])
-    fm, f0, fp = F(x - dx), F(x), F(x + dx)
+    fm, f0, fp = F(np.array([x - dx, x, x + dx]))
     g = (fp - fm) / (2.0 * dx)
     curv = float(np.sum(fm - 2.0 * f0 + fp)) / dx**2
     if not curv > 0.0:
