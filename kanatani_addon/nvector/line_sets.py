@@ -525,6 +525,19 @@ def _nearest_rotation(D, weights):
     return R
 
 
+def _nearest_rotations(D, weights):
+    """_nearest_rotation of several frames D (m, 3, 3) with their weights (m, 3): the products and the
+    SVDs in one call each (numpy takes each matrix of a stack alone: the same values). Returns (m, 3, 3)."""
+    W = np.zeros(D.shape)
+    W[:, [0, 1, 2], [0, 1, 2]] = np.maximum(weights, 1e-12)
+    U, _, Vt = np.linalg.svd(W @ D)
+    R = U @ Vt
+    for q, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2)) in enumerate(R.tolist()):
+        if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
+            R[q, np.argmin(weights[q])] *= -1
+    return R
+
+
 def _phi_from_pairs(D, phi, support, focal_range, P=None):
     """Re-fit phi to the orthogonality of the supported pairs: with P the vanishing points at the current
     phi, a_jk + phi^2 b_jk = 0, a = P_jx P_kx + P_jy P_ky, b = P_jz P_kz; least squares weighted by the
@@ -680,7 +693,7 @@ def _refine_many(
             work.append((q, support, counts, fitted))
         if moments:
             vecs = np.linalg.eigh(np.array(moments))[1]
-        at, scored = 0, []
+        at, scored, rotate = 0, [], []
         for q, support, counts, fitted in work:
             D0, phi0 = Ds[q], phis[q]
             newD = D0.copy()
@@ -688,19 +701,27 @@ def _refine_many(
                 d = vecs[at, :, 0]
                 at += 1
                 newD[j] = d if d @ D0[j] >= 0 else -d
-            Dq, phiq = D0, phi0
+            phiq = phi0
             good = counts >= min_lines
             if good.sum() >= 2:
-                Dq = _nearest_rotation(newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
+                # the nearest rotation of the sets' directions, or (phi re-fitted) of their vanishing
+                # points re-read at the new phi; _refine computes the first before it knows whether the
+                # second replaces it
+                target = (newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
                 if fit_phi:
                     Pq = _vp_images(newD[None], np.array([phi0]))[0]
                     phi_new = _phi_from_pairs(newD, phi0, np.where(good, support, 0.0), focal_range, Pq)
                     if phi_new != phi0:
                         D2 = Pq.copy()
                         D2[:, 2] = Pq[:, 2] * phi_new
-                        Dq = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
+                        target = (_normalise(D2), np.where(good, support, 1e-6 * support.max()))
                         phiq = phi_new
-            scored.append((q, Dq, phiq))
+                rotate.append((len(scored), *target))
+            scored.append([q, D0, phiq])
+        if rotate:
+            R = _nearest_rotations(np.array([e[1] for e in rotate]), np.array([e[2] for e in rotate]))
+            for (i, _, _), Rq in zip(rotate, R, strict=True):
+                scored[i][1] = Rq
         still = []
         if scored:
             sc = _score(np.array([e[1] for e in scored]), np.array([e[2] for e in scored]), *scoring)
