@@ -916,6 +916,22 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     return _split_rows(order, counts)
 
 
+def _longest_first(groups, L):
+    """The groups (index arrays) sorted by their summed lengths L[g].sum(), longest first, stably (as
+    groups.sort(key=lambda g: -float(L[g].sum()))). The sums are taken for all groups at once
+    (np.add.reduceat, whose rounding may differ from np.sum's in the last bit): the order is the same
+    unless two sums lie within 1e-9 of each other, and then the groups are sorted by np.sum itself."""
+    if len(groups) < 2:
+        return list(groups)
+    sizes = [len(g) for g in groups]
+    key = -np.add.reduceat(L[np.concatenate(groups)], np.concatenate(([0], np.cumsum(sizes)[:-1])))
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if np.any(np.diff(sk) <= 1e-9 * (1.0 + float(np.max(np.abs(sk))))):
+        return sorted(groups, key=lambda g: -float(L[g].sum()))
+    return [groups[i] for i in order.tolist()]
+
+
 def _group_lines(src, E, usable, groups, name, k):
     """Step 5's lines: one per group of collinear segments (index arrays into the usable segments), its
     points (the groups' segments' points src[usable[i]], sorted along the line's total-least-squares
@@ -953,13 +969,25 @@ def _group_lines(src, E, usable, groups, name, k):
     for j in np.unique(gid[1:][near]).tolist():
         s0, K = int(starts[j]), int(counts[j])
         order[s0 : s0 + K] = s0 + np.argsort((P[s0 : s0 + K] - cen[j]) @ dirs[j], kind="stable")
-    take = [
-        order[s0 : s0 + K] if K <= k else order[s0 + _spread_indices(K, k)]
-        for s0, K in zip(starts.tolist(), counts.tolist(), strict=True)
-    ]
-    Q = P[np.concatenate(take)]
-    bounds = np.cumsum([0] + [len(t) for t in take]).tolist()
-    lines = [Q[bounds[j] : bounds[j + 1]] for j in range(len(groups))]
+    # each line's points: all of them (K <= k), or the k at _spread_indices(K, k), whose linspace and
+    # rounding are computed here for all lines at once (the same arithmetic; for K > k the rounded
+    # positions are distinct, so its np.unique removes none)
+    kept = (
+        np.minimum(counts, k) if k >= 2 else np.array([len(_spread_indices(K, k)) for K in counts.tolist()])
+    )
+    kb = np.cumsum(kept)
+    ks = kb - kept
+    local = np.arange(int(kb[-1])) - np.repeat(ks, kept)
+    big = np.flatnonzero(counts > k)
+    if len(big) and k >= 2:
+        Y = np.arange(k, dtype=float) * ((counts[big] - 1.0) / (k - 1))[:, None]
+        Y[:, -1] = counts[big] - 1.0
+        local[(ks[big][:, None] + np.arange(k)).ravel()] = np.round(Y).astype(int).ravel()
+    elif len(big):
+        for j in big.tolist():
+            local[ks[j] : kb[j]] = _spread_indices(int(counts[j]), k)
+    Q = P[order[np.repeat(starts, kept) + local]]
+    lines = [Q[a:b] for a, b in zip(ks.tolist(), kb.tolist(), strict=True)]
     # the endpoints' positions along each line, the lines of m segments in one stacked product
     lo, hi = np.empty(len(groups)), np.empty(len(groups))
     sizes = np.array([len(g) for g in groups])
@@ -1363,7 +1391,7 @@ class _Work:
             self.merged += len(members) - len(groups)
             groups = [members[g] for g in groups]
             # the longest lines (by their summed segment length) go into the problem
-            groups.sort(key=lambda g: -float(L[g].sum()))
+            groups = _longest_first(groups, L)
             if opt["evidence_test"]:
                 # each line judged by its own edge points against the set's vanishing point (set_evidence.py)
                 from .set_evidence import consistent_lines
