@@ -501,6 +501,33 @@ def _score(D, phi, mid, t, half, length, tau, chunk=64):
     return out
 
 
+def _top_scores(D, phi, scoring, prior, k):
+    """_score of the frames D (M, 3, 3), phi (M,) on the segments scoring = (mid, t, half, length, tau)
+    (longest first), for the frames that can be among the k best by score * prior(phi), and -inf for
+    the others. A frame's score on the longest 5/8 of the segments is a lower bound of its score (each
+    segment adds length * max(0, 1 - (r / tau)^2) >= 0) and, plus the other segments' summed length, an
+    upper bound; a frame whose upper bound is below the k-th largest lower bound cannot be among the k
+    best (bounds widened by 1e-9 for rounding). The frames that can are scored in full (the same values
+    as _score of all: each frame's score depends on its own row). On York Urban photos about a tenth of
+    the samples of step 2 remain."""
+    mid, t, half, length, tau = scoring
+    n = len(length)
+    m = (5 * n) // 8
+    if len(D) <= 4 * k or m < 1:
+        return _score(D, phi, *scoring)
+    w = prior(phi)
+    part = _score(D, phi, mid[:m], t[:m], half[:m], length[:m], tau)
+    low = part * (1.0 - 1e-9) * w
+    if not np.all(np.isfinite(low)):
+        return _score(D, phi, *scoring)
+    high = (part + float(np.sum(length[m:]))) * (1.0 + 1e-9) * w
+    bar = np.partition(low, len(low) - k)[len(low) - k]  # the k-th largest lower bound
+    keep = np.flatnonzero(high >= bar)
+    raw = np.full(len(D), -np.inf)
+    raw[keep] = _score(D[keep], phi[keep], *scoring)
+    return raw
+
+
 def _focal_prior(phi_given, sigma):
     """The plausibility of phi = f / max(W, H) as a factor of the score (step 3): a log-normal prior
     exp(-(ln phi)^2 / (2 sigma^2)), centred on f = the long side (a 53 degree field of view; photos and
@@ -1292,8 +1319,11 @@ class _Work:
         ns = int(opt["score_segments"])  # the segments are sorted longest first
         scoring = (self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
         prior = _focal_prior(phi_given, opt["focal_prior"])
-        raw = _score(D, phi, *scoring)  # without the prior: the refinement's criterion (below)
+        # without the prior: the refinement's criterion (below); only the frames that can be among the
+        # local_refine best are scored in full (the others' scores are -inf)
+        raw = _top_scores(D, phi, scoring, prior, max(1, int(opt["local_refine"])))
         score = raw * prior(phi)
+        score[np.isneginf(raw)] = -np.inf
         geometry = (self.lines, self.mid, self.t, self.half, L, tau)
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
