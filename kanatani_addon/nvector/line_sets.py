@@ -1421,17 +1421,25 @@ class _Work:
             self.merged += len(members) - len(groups)
             groups = [members[g] for g in groups]
             # the longest lines (by their summed segment length) go into the problem
-            groups = _longest_first(groups, L)
-            if opt["evidence_test"]:
-                # each line judged by its own edge points against the set's vanishing point (set_evidence.py)
-                from .set_evidence import consistent_lines
+            groups_per_set.append(_longest_first(groups, L))
+        if opt["evidence_test"]:
+            # each line judged by its own edge points against the set's vanishing point (set_evidence.py),
+            # the sets side by side (each judged alone)
+            from .set_evidence import consistent_lines_many
 
-                pts = [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in groups]
-                ok = consistent_lines(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
-                groups = [g for g, k in zip(groups, ok, strict=True) if k]
-            cap = int(opt["max_lines_per_set"])
+            pts = [
+                [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in gs]
+                for gs in groups_per_set
+            ]
+            oks = consistent_lines_many(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
+            groups_per_set = [
+                [g for g, k in zip(gs, ok, strict=True) if k]
+                for gs, ok in zip(groups_per_set, oks, strict=True)
+            ]
+        cap = int(opt["max_lines_per_set"])
+        for q, groups in enumerate(groups_per_set):
             self.spare.extend(i for g in groups[cap:] for i in g)
-            groups_per_set.append(groups[:cap])
+            groups_per_set[q] = groups[:cap]
         if len(groups_per_set) == 3:
             # a third set needs min_set_lines distinct lines too once its fragments are merged: two lines
             # always meet at a point, so they neither show a direction nor can be tested against one

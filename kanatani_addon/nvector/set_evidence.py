@@ -48,7 +48,7 @@ import numpy as np
 from .lines import fit_point_sets
 from .stats import chi2_quantile
 
-__all__ = ["consistent_lines"]
+__all__ = ["consistent_lines", "consistent_lines_many"]
 
 CHI2_1_999 = chi2_quantile(0.999, 1)
 CHI2_1_MEDIAN = chi2_quantile(0.5, 1)
@@ -84,69 +84,119 @@ def consistent_lines(lines, principal_point, scale, min_keep=2, max_rounds=8):
     (2,) pixels; scale: a length in pixels (the image's long side) for the centred, scaled coordinates.
     Returns (N,) bool: True for the lines kept. Sets of at most min_keep lines are kept whole.
     """
-    N = len(lines)
-    keep = np.ones(N, dtype=bool)
-    if N <= max(min_keep, 2):
-        return keep
+    return consistent_lines_many([lines], principal_point, scale, min_keep, max_rounds)[0]
+
+
+def consistent_lines_many(sets, principal_point, scale, min_keep=2, max_rounds=8):
+    """consistent_lines of several sets (a list of lists of lines) at once: a list of (N_s,) bool.
+
+    Each set is judged alone, as consistent_lines judges it; the sets' rounds run side by side, and the
+    arithmetic of a round that is elementwise runs on all sets' lines in one array (the products that
+    are sums, the sets' moment matrices and their lines' dot products with v, are formed set by set, and
+    the eigenvectors of all sets' moment matrices come from one call: the same values as set by set)."""
+    keeps = [np.ones(len(s), dtype=bool) for s in sets]
+    todo = [i for i, s in enumerate(sets) if len(s) > max(min_keep, 2)]
+    if not todo:
+        return keeps
+    lines = [P for i in todo for P in sets[i]]
     cen_px, dirs, s2, rms = _line_stats(lines)
     length = 2.0 * np.sqrt(3.0 * s2 / np.array([len(p) for p in lines]))  # of an even spread of points
-    sigma = max(_weighted_median(rms, length), SIGMA_FLOOR_PX)
-    # step 1: a line whose edge points scatter far more than the set's are not a straight edge
-    straight = rms <= STRAIGHT_FACTOR * sigma
-    if straight.sum() >= min_keep:
-        keep &= straight
-    var_theta = sigma * sigma / np.maximum(s2, 1e-12)  # radians^2
     cen = (cen_px - np.asarray(principal_point, dtype=float)) / float(scale)
     # homogeneous lines with unit normals in the scaled coordinates: n = (a, b, -(a cx + b cy))
     nrm = np.column_stack((-dirs[:, 1], dirs[:, 0]))
     nvec = np.column_stack((nrm, -np.sum(nrm * cen, axis=1)))
-    kappa2, first_round = 0.0, True
-    for _ in range(max_rounds):
-        idx = np.flatnonzero(keep)
-        # the kept lines' arrays once per round (the same values and layouts as indexing them at each use)
-        nv, cx, cy, vt, ln = nvec[idx], cen[idx, 0], cen[idx, 1], var_theta[idx], length[idx]
+    st, b0 = [], 0
+    for i in todo:
+        b1 = b0 + len(sets[i])
+        keep = keeps[i]
+        sigma = max(_weighted_median(rms[b0:b1], length[b0:b1]), SIGMA_FLOOR_PX)
+        # step 1: a line whose edge points scatter far more than the set's are not a straight edge
+        straight = rms[b0:b1] <= STRAIGHT_FACTOR * sigma
+        if straight.sum() >= min_keep:
+            keep &= straight
+        var_theta = sigma * sigma / np.maximum(s2[b0:b1], 1e-12)  # radians^2
+        # (each set's arrays of its own: the products below see the layouts consistent_lines gave them)
+        st.append({"keep": keep, "vt": var_theta, "cen": cen[b0:b1].copy(), "nvec": nvec[b0:b1].copy()})
+        st[-1]["len"] = length[b0:b1]
+        b0 = b1
+    active = list(range(len(st)))
+    for rnd in range(max_rounds):
+        if not active:
+            break
+        first_round = rnd == 0
+        for k in active:
+            e = st[k]
+            idx = np.flatnonzero(e["keep"])
+            e["idx"], e["nv"] = idx, e["nvec"][idx]
+        sid = np.repeat(np.arange(len(active)), [len(st[k]["idx"]) for k in active])
+        bounds = np.concatenate(([0], np.cumsum([len(st[k]["idx"]) for k in active]))).tolist()
+        cx = np.concatenate([st[k]["cen"][st[k]["idx"], 0] for k in active])
+        cy = np.concatenate([st[k]["cen"][st[k]["idx"], 1] for k in active])
+        vt = np.concatenate([st[k]["vt"][st[k]["idx"]] for k in active])
+        ln = [st[k]["len"][st[k]["idx"]] for k in active]
         # a rough v from the lines weighted by length, then the evidence weights (step 2)
-        v = np.linalg.eigh((nv * ln[:, None]).T @ nv)[1][:, 0]
+        vecs = np.linalg.eigh(
+            np.array([(st[k]["nv"] * ln[a][:, None]).T @ st[k]["nv"] for a, k in enumerate(active)])
+        )
+        vs = [vecs[1][a][:, 0] for a in range(len(active))]
         th2 = None  # sin^2 theta at v, when known (the first round computes it for kappa)
         for it in range(IRLS_ITERATIONS):
-            dx = v[0] - cx * v[2]
-            dy = v[1] - cy * v[2]
+            V = np.array(vs)[sid]
+            dx = V[:, 0] - cx * V[:, 2]
+            dy = V[:, 1] - cy * V[:, 2]
             d2 = np.maximum(dx * dx + dy * dy, 1e-300)
             if it == 0:
                 # the lines' own precision only: the long, precise lines place v, clutter cannot pull it
                 wt = 1.0 / (vt * d2)
             else:
                 # Tukey's biweight on the statistic: clear outliers of this round do not pull v either
-                if th2 is None:
-                    th2 = ((nv @ v) / np.maximum(np.hypot(dx, dy), 1e-300)) ** 2  # _sin_theta at v
-                vk = vt + kappa2
+                if th2 is None:  # _sin_theta at v
+                    num = np.concatenate([st[k]["nv"] @ vs[a] for a, k in enumerate(active)])
+                    th2 = (num / np.maximum(np.hypot(dx, dy), 1e-300)) ** 2
+                vk = vt + np.array([st[k].get("kappa2", 0.0) for k in active])[sid]
                 z = th2 / vk
                 wt = np.maximum(1.0 - z / CHI2_1_999, 0.0) ** 2 / (vk * d2)
-                if not np.any(wt > 0):
-                    wt = 1.0 / (vk * d2)
-            v = np.linalg.eigh((nv * wt[:, None]).T @ nv)[1][:, 0]
+                for a in range(len(active)):
+                    lo, hi = bounds[a], bounds[a + 1]
+                    if not np.any(wt[lo:hi] > 0):
+                        wt[lo:hi] = 1.0 / (vk[lo:hi] * d2[lo:hi])
+            M = [
+                (st[k]["nv"] * wt[bounds[a] : bounds[a + 1], None]).T @ st[k]["nv"]
+                for a, k in enumerate(active)
+            ]
+            vecs = np.linalg.eigh(np.array(M))
+            vs = [vecs[1][a][:, 0] for a in range(len(active))]
             th2 = None
             # kappa from this iteration's residuals (step 3), for the weights of the next; fitted in the
             # first round only, on all the set's lines: refitted on the survivors it would shrink round
             # after round and peel sound lines off
             if first_round:
-                th2 = _sin_theta(nv, cen[idx], v) ** 2
-                kappa2 = _fit_kappa2(th2, vt, ln)
-        first_round = False
-        th2 = _sin_theta(nvec, cen, v) ** 2
-        z = th2 / (var_theta + kappa2)
-        zk = z[keep]
-        bad = keep & (z > max(CHI2_1_999, 0.1 * float(zk.max())))
-        if not bad.any():
-            break
-        if keep.sum() - bad.sum() < min_keep:
-            # keep the min_keep best of the remaining lines
-            order = idx[np.argsort(z[idx], kind="stable")]
-            keep[:] = False
-            keep[order[:min_keep]] = True
-            break
-        keep &= ~bad
-    return keep
+                parts = []
+                for a, k in enumerate(active):
+                    e = st[k]
+                    t2 = _sin_theta(e["nv"], e["cen"][e["idx"]], vs[a]) ** 2
+                    e["kappa2"] = _fit_kappa2(t2, e["vt"][e["idx"]], ln[a])
+                    parts.append(t2)
+                th2 = np.concatenate(parts)
+        still = []
+        for a, k in enumerate(active):
+            e = st[k]
+            keep, idx = e["keep"], e["idx"]
+            z = _sin_theta(e["nvec"], e["cen"], vs[a]) ** 2 / (e["vt"] + e.get("kappa2", 0.0))
+            zk = z[keep]
+            bad = keep & (z > max(CHI2_1_999, 0.1 * float(zk.max())))
+            if not bad.any():
+                continue
+            if keep.sum() - bad.sum() < min_keep:
+                # keep the min_keep best of the remaining lines
+                order = idx[np.argsort(z[idx], kind="stable")]
+                keep[:] = False
+                keep[order[:min_keep]] = True
+                continue
+            keep &= ~bad
+            still.append(k)
+        active = still
+    return keeps
 
 
 def _fit_kappa2(th2, var_theta, weight):
