@@ -12,6 +12,7 @@ from test_line_sets import _scene
 
 from kanatani_addon.nvector import lens_from_sets as LF
 from kanatani_addon.nvector import line_sets as LS
+from kanatani_addon.nvector import set_evidence as SE
 
 
 def _work(seed=11, clutter=40):
@@ -230,3 +231,28 @@ def test_concurrency_of_an_array_of_x_is_each_x_alone():
     rows = F(xs)
     for x, row in zip(xs, rows, strict=True):
         np.testing.assert_array_equal(row, F(float(x)))
+
+
+def test_consistent_lines_many_is_each_set_alone():
+    """set_evidence.consistent_lines_many: each set's kept lines exactly those of consistent_lines on the
+    set alone, for sets with clutter (lines that miss the vanishing point, curved point sets) and a set too
+    small to judge."""
+    rng = np.random.default_rng(9)
+    sets = []
+    for v, n_lines in (([900.0, 250.0], 14), ([-400.0, 260.0], 9), ([320.0, 5000.0], 20), ([0.0, 0.0], 2)):
+        lines = []
+        for q in range(n_lines):
+            a = rng.uniform(0, 640, 2)
+            target = np.array(v) + (rng.normal(scale=80.0, size=2) if q % 4 == 3 else 0.0)  # clutter
+            d = (target - a) / np.linalg.norm(target - a)
+            s = np.linspace(0.0, rng.uniform(20, 200), int(rng.integers(8, 40)))
+            P = a + s[:, None] * d + rng.normal(scale=0.3, size=(len(s), 2))
+            if q % 5 == 2:
+                P = P + np.c_[-d[1], d[0]] * (0.002 * (s - s.mean()) ** 2)[:, None]  # bowed
+            lines.append(P)
+        sets.append(lines)
+    for min_keep in (2, 3):
+        many = SE.consistent_lines_many(sets, (320.0, 240.0), 640.0, min_keep=min_keep)
+        for lines, keep in zip(sets, many, strict=True):
+            np.testing.assert_array_equal(keep, SE.consistent_lines(lines, (320.0, 240.0), 640.0, min_keep))
+        assert not all(k.all() for k in many)  # the clutter is judged (some lines dropped)
