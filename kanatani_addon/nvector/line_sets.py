@@ -508,8 +508,8 @@ def _top_scores(D, phi, scoring, prior, k):
     segment adds length * max(0, 1 - (r / tau)^2) >= 0) and, plus the other segments' summed length, an
     upper bound; a frame whose upper bound is below the k-th largest lower bound cannot be among the k
     best (bounds widened by 1e-9 for rounding). The frames that can are scored in full (the same values
-    as _score of all: each frame's score depends on its own row). On York Urban photos about a tenth of
-    the samples of step 2 remain."""
+    as _score of all: each frame's score depends on its own row). On York Urban photos (16, seed 0)
+    11-15% of the samples of step 2 remain."""
     mid, t, half, length, tau = scoring
     n = len(length)
     m = (5 * n) // 8
