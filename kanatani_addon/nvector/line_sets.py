@@ -1441,10 +1441,13 @@ class _Work:
             # the sets side by side (each judged alone)
             from .set_evidence import consistent_lines_many
 
-            pts = [
-                [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in gs]
-                for gs in groups_per_set
-            ]
+            # each line's points, the concatenation of its segments' (views of one array per set)
+            usable, pts = self.usable.tolist(), []
+            for gs in groups_per_set:
+                seg = [[self.pts_all[usable[i]] for i in g.tolist()] for g in gs]
+                P = np.concatenate([a for s in seg for a in s])
+                b = np.cumsum([0] + [sum(len(a) for a in s) for s in seg]).tolist()
+                pts.append([P[b[q] : b[q + 1]] for q in range(len(gs))])
             oks = consistent_lines_many(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
             groups_per_set = [
                 [g for g, k in zip(gs, ok, strict=True) if k]
