@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .vec3 import dot as dot3
-from .vec3 import smallest_eigen_near, smallest_eigen_pinv, sym_quad
+from .vec3 import dot_rows, smallest_eigen_near, smallest_eigen_pinv, sum3, sym_quad
 
 
 @dataclass
@@ -96,11 +96,9 @@ def common_intersection(n, V=None, weighting="optimal", iterations=3, initial=No
 
 
 def _sign_up(m):
-    """Rows of m (k, 3) with m3 >= 0 (ties broken on m2, then m1), as in Eq. (13)."""
-    for row in m:
-        x, y, z = float(row[0]), float(row[1]), float(row[2])
-        if z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))):
-            row *= -1.0
+    """Rows of m (k, 3) with m3 >= 0 (ties broken on m2, then m1), as in Eq. (13); m is changed in place."""
+    signs = [-1.0 if z < 0 or (z == 0 and (y < 0 or (y == 0 and x < 0))) else 1.0 for x, y, z in m.tolist()]
+    m *= np.array(signs)[:, None]
     return m
 
 
@@ -115,6 +113,9 @@ def batched_intersections(
     onehot=None,
     factors=None,
     want_move=False,
+    products=None,
+    want_chi2=True,
+    want_residual=True,
 ):
     """``common_intersection`` for several line sets at once (one vanishing point per set).
 
@@ -127,7 +128,9 @@ def batched_intersections(
     mouse move). Returns (m (count, 3), covariance (count, 3, 3), residual (count,), weights (N,),
     eigenvalues (count, 3), chi2 (count,)) with chi2 = sum (m, n)^2 / (m, V[n] m) per set (None without V).
     With ``want_move`` a seventh value, move (count,): the squared Mahalanobis length of each set's last
-    refresh step as in ``intersection_small`` (zeros without a refresh).
+    refresh step as in ``intersection_small`` (zeros without a refresh). products: optional (N, 9), the
+    n_i n_j of each line row by row, for a caller that solves the same lines again; without ``want_chi2``
+    chi2 is None (not computed), without ``want_residual`` residual.
     Raises CalibrationError (with attribute ``set_index``) when the lines of a set all lie on one line.
     """
     N = n.shape[0]
@@ -136,13 +139,17 @@ def batched_intersections(
         G[group, np.arange(N)] = 1.0
     else:
         G = onehot
-    # The products n_i n_j of each line (einsum forms them about twice as fast as broadcasting).
-    nn = np.einsum("ai,aj->aij", n, n).reshape(N, 9)
+    # The products n_i n_j of each line (the values of np.einsum("ai,aj->aij")).
+    nn = (n[:, :, None] * n[:, None, :]).reshape(N, 9) if products is None else products
     if factors is not None:
-        fa, fb = factors
+        # (m, a)^2 + (m, b)^2 with both dot products from one array of products (vec3.sum3: the sums of
+        # np.einsum("ai,ai->a"), in fewer numpy calls)
+        F = np.stack(factors)
 
         def quad(mg):
-            return np.einsum("ai,ai->a", fa, mg) ** 2 + np.einsum("ai,ai->a", fb, mg) ** 2
+            d = sum3(F * mg)
+            d *= d
+            return d[0] + d[1]
     else:
 
         def quad(mg):
@@ -156,7 +163,8 @@ def batched_intersections(
     else:
         lam, vec = np.linalg.eigh((G @ nn).reshape(count, 3, 3))
         m = vec[:, :, 0]
-    W = np.ones(N)
+    # (the weights of the uniform start; the optimal refreshes replace them)
+    W = np.ones(N) if not (optimal and iterations > 0) else None
     q = None
     m_before = None
     if optimal:
@@ -178,13 +186,16 @@ def batched_intersections(
     m = _sign_up(m.copy())
     uv = vec[:, :, 1:]
     pinv = (uv / lam[:, None, 1:]) @ uv.transpose(0, 2, 1)
-    mg = m.take(group, axis=0)
-    r2 = np.einsum("ai,ai->a", n, mg) ** 2
-    residual = G @ (W * r2)
+    if want_residual or want_chi2 or not optimal:
+        mg = m.take(group, axis=0)
+        r2 = dot_rows(n, mg)
+        r2 *= r2
+    residual = np.maximum(G @ (W * r2), 0.0) if want_residual else None
     chi2 = None
-    if has_v:
+    if has_v and (want_chi2 or not optimal):
         q = quad(mg)
-        chi2 = G @ (r2 / np.maximum(q, 1e-300))
+        if want_chi2:
+            chi2 = G @ (r2 / np.maximum(q, 1e-300))
     if optimal:
         cov = pinv
     else:
@@ -193,14 +204,17 @@ def batched_intersections(
         B = ((G * (W**2 * q)) @ nn).reshape(count, 3, 3)
         cov = pinv @ B @ pinv
     if not want_move:
-        return m, cov, np.maximum(residual, 0.0), W, lam, chi2
+        return m, cov, residual, W, lam, chi2
     move = np.zeros(count)
     if m_before is not None:
-        # The step to the nearer of m and -m, measured in the last moment matrix, sum_k lam_k (v_k, d)^2.
-        k = np.where(np.einsum("ai,ai->a", m, m_before) < 0, -1.0, 1.0)
+        # The step to the nearer of m and -m, measured in the last moment matrix, sum_k lam_k (v_k, d)^2
+        # (the dot products summed as np.einsum sums them: vec3.dot_rows, and (v_k, d) over i in order).
+        k = np.where(dot_rows(m, m_before) < 0, -1.0, 1.0)
         d = m - k[:, None] * m_before
-        move = np.einsum("ak,ak->a", lam, np.einsum("aik,ai->ak", vec, d) ** 2)
-    return m, cov, np.maximum(residual, 0.0), W, lam, chi2, move
+        P = vec * d[:, :, None]
+        vd = (P[:, 0] + P[:, 1]) + P[:, 2]
+        move = dot_rows(lam, vd * vd)
+    return m, cov, residual, W, lam, chi2, move
 
 
 def intersection_small(lines, initial=None, iterations=3, want_chi2=True, want_move=False, near=False):

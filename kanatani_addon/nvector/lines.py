@@ -24,11 +24,13 @@ exact first-order form rather than (A.2)'s m_G m_G^T / f^2. A two-endpoint line 
 S2 = w^2 / 2.
 """
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import CalibrationError
+from .vec3 import dot_rows
 
 
 def segment_geometry(segments):
@@ -81,19 +83,45 @@ class LineBundle:
         self.wb_endpoint = half_eps2 / np.asarray(second_moment, dtype=float)
         self.wb0 = self.wb_endpoint + angular_variance
         self.kappa2 = self.kappa**2
+        self._parts = {}
+        self._scales = None
 
     def parts(self, f):
         """n (N, 3) at focal length f and the unit directions a, b (N, 3) of V[n]: a = P_n (nu x T) /
         |G x T| moves n for a unit perpendicular offset of the line, b = P_n (G x nu) / |G x T| for a unit
         rotation (radians) of its image direction, so V[n] = wa0 a a^T + wb0 b b^T."""
+        # The solver asks again at the same f (the last vanishing points of a solve, then the angular noise
+        # or the line tests at that f; the solve with the angular term starts at the first one's f): the
+        # parts of the last few f are kept, so callers must not change them.
+        hit = self._parts.get(f)
+        if hit is not None:
+            return hit
         norm2 = f * f + self.kappa2
         inv = 1.0 / np.sqrt(norm2)
         n = (f * self.n_f + self.n_0) * inv[:, None]
         a = n[:, 2][:, None] * n
         a[:, 2] -= 1.0
         b = f * self.b_f + self.b_0
-        b -= np.einsum("ni,ni->n", b, n)[:, None] * n
-        return n, a * inv[:, None], b * inv[:, None]
+        b -= dot_rows(b, n)[:, None] * n
+        out = (n, a * inv[:, None], b * inv[:, None])
+        if len(self._parts) >= 4:
+            self._parts.clear()
+        self._parts[f] = out
+        return out
+
+    def with_angular(self, angular_variance):
+        """The same lines with another angular variance (N,) or scalar: only wb0 changes (and the factor
+        scales); the parts at any f, which do not depend on it, are shared."""
+        other = copy.copy(self)
+        other.wb0 = self.wb_endpoint + angular_variance
+        other._scales = None
+        return other
+
+    def factor_scales(self):
+        """(sqrt(wa0), sqrt(wb0)) (N,) each: V[n] = (sqrt(wa0) a)(sqrt(wa0) a)^T + (sqrt(wb0) b)(...)^T."""
+        if self._scales is None:
+            self._scales = (np.sqrt(self.wa0), np.sqrt(self.wb0))
+        return self._scales
 
     def at(self, f):
         norm2 = f * f + self.kappa2
@@ -226,7 +254,8 @@ def centred_scatter(P, counts):
     first row in P), centroid (N, 2), q (sum K_i, 2) = P minus its set's centroid, and the entries sxx, syy,
     sxy (N,) of each set's 2 x 2 scatter matrix about its centroid (pixels^2).
     """
-    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))  # (np.r_ costs more than the sums)
+    starts = np.zeros(len(counts), dtype=np.result_type(counts, np.intp))
+    np.cumsum(counts[:-1], out=starts[1:])
     cen = np.add.reduceat(P, starts, axis=0) / counts[:, None]
     q = P - np.repeat(cen, counts, axis=0)
     sxx = np.add.reduceat(q[:, 0] * q[:, 0], starts)

@@ -51,12 +51,12 @@ class VarianceComponents:
 
 
 def _loglik(u, s):
-    return -0.5 * float(np.sum(np.log(s) + u / s))
+    return -0.5 * float((np.log(s) + u / s).sum())
 
 
 def fit_plain_scale(u, p, scale_known):
     """Maximum likelihood with kappa = 0: sigma^2 = mean(u / p) (1 when known). Returns VarianceComponents."""
-    s2 = 1.0 if scale_known else max(float(np.mean(u / p)), 1e-300)
+    s2 = 1.0 if scale_known else max(float((u / p).mean()), 1e-300)
     return VarianceComponents(s2, 0.0, _loglik(u, s2 * p), 0)
 
 
@@ -74,22 +74,40 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
     if start is None:
         plain = fit_plain_scale(u, p, scale_known)
         # Start from a split of the plain variance: half of it angular, so that neither term starts at zero.
-        s2, k2 = plain.scale2 * (1.0 if scale_known else 0.5), 0.5 * plain.scale2 * float(np.mean(p / q))
+        s2, k2 = plain.scale2 * (1.0 if scale_known else 0.5), 0.5 * plain.scale2 * float((p / q).mean())
     else:
         s2, k2 = start
         s2 = 1.0 if scale_known else s2
         k2 = max(k2, 0.0)
     steps = 0
+    # The weighted sums of each step in one reduction over the rows of a buffer (each row's sum is the
+    # one np.sum gives it alone), and the products that do not change between steps formed once: the same
+    # values as written out, at a fraction of numpy's per-call cost for tens of lines.
+    if scale_known:
+        u_minus_p = u - p
+        rows = np.empty((2, u.size))
+    else:
+        rows = np.empty((5, u.size))
     while steps < max_iter:
         steps += 1
-        s = np.maximum(s2 * p + k2 * q, 1e-300)
+        # (with the scale known s2 = 1, and 1 * p = p exactly)
+        s = np.maximum((p if scale_known else s2 * p) + k2 * q, 1e-300)
         w = 1.0 / (s * s)
+        wq = w * q
         if scale_known:
-            k2_new = max(float(np.sum(w * q * (u - p)) / np.sum(w * q * q)), 0.0)
+            np.multiply(wq, u_minus_p, out=rows[0])
+            np.multiply(wq, q, out=rows[1])
+            squ_p, sqq = rows.sum(axis=1)
+            k2_new = max(float(squ_p / sqq), 0.0)
             s2_new = 1.0
         else:
-            spp, spq, sqq = float(np.sum(w * p * p)), float(np.sum(w * p * q)), float(np.sum(w * q * q))
-            spu, squ = float(np.sum(w * p * u)), float(np.sum(w * q * u))
+            wp = w * p
+            np.multiply(wp, p, out=rows[0])
+            np.multiply(wp, q, out=rows[1])
+            np.multiply(wq, q, out=rows[2])
+            np.multiply(wp, u, out=rows[3])
+            np.multiply(wq, u, out=rows[4])
+            spp, spq, sqq, spu, squ = rows.sum(axis=1).tolist()
             det = spp * sqq - spq * spq
             if det > 1e-14 * spp * sqq:
                 s2_new = (sqq * spu - spq * squ) / det
@@ -101,7 +119,7 @@ def fit_variance_components(u, p, q, scale_known, start=None, max_iter=200, tol=
             if s2_new <= 0:
                 # All of the variance is angular: keep a tiny endpoint term so that the weights stay finite.
                 k2_new = max(squ / sqq, 0.0)
-                s2_new = 1e-9 * k2_new * float(np.mean(q / p))
+                s2_new = 1e-9 * k2_new * float((q / p).mean())
         done = abs(s2_new - s2) <= tol * s2_new and abs(k2_new - k2) <= tol * max(k2_new, 1e-300)
         s2, k2 = s2_new, k2_new
         if done:
@@ -119,14 +137,46 @@ def angular_noise_deg(angular_variance):
 # Edge-point noise: per-line estimates moderated towards their common level
 
 
+# Up to this many arguments below 6, the recurrences of _digamma and _trigamma run in Python floats.
+_FEW_SMALL = 32
+
+
+def _digamma_step(o, x):
+    return o - 1.0 / x
+
+
+def _trigamma_step(o, x):
+    return o + 1.0 / (x * x)
+
+
+def _recurrence_few(x, out, step):
+    """The recurrence of _digamma or _trigamma (``step``: out_i -> step(out_i, x_i), then x_i + 1, while
+    x_i < 6) in place on x and out (float arrays of one shape, out zero), element by element in Python
+    floats: the same operations as the array loop, which costs a dozen numpy calls per step when a detected
+    problem has only a few short lines. Returns False (nothing done) when more than _FEW_SMALL elements are
+    below 6."""
+    xf, of = x.reshape(-1), out.reshape(-1)
+    small = np.flatnonzero(xf < 6.0).tolist()
+    if len(small) > _FEW_SMALL:
+        return False
+    for i in small:
+        xi, oi = float(xf[i]), 0.0
+        while xi < 6.0:
+            oi = step(oi, xi)
+            xi += 1.0
+        xf[i], of[i] = xi, oi
+    return True
+
+
 def _digamma(x):
     """psi(x) for x > 0: recurrence up to x >= 6, then the asymptotic series (error < 1e-12)."""
     x = np.asarray(x, dtype=float).copy()
     out = np.zeros_like(x)
-    while np.any(x < 6.0):
-        small = x < 6.0
-        out[small] -= 1.0 / x[small]
-        x[small] += 1.0
+    if not _recurrence_few(x, out, _digamma_step):
+        while np.any(x < 6.0):
+            small = x < 6.0
+            out[small] -= 1.0 / x[small]
+            x[small] += 1.0
     inv2 = 1.0 / (x * x)
     return out + np.log(x) - 0.5 / x - inv2 * (1 / 12 - inv2 * (1 / 120 - inv2 * (1 / 252 - inv2 / 240)))
 
@@ -135,10 +185,11 @@ def _trigamma(x):
     """psi'(x) for x > 0: recurrence up to x >= 6, then the asymptotic series (error < 1e-12)."""
     x = np.asarray(x, dtype=float).copy()
     out = np.zeros_like(x)
-    while np.any(x < 6.0):
-        small = x < 6.0
-        out[small] += 1.0 / (x[small] * x[small])
-        x[small] += 1.0
+    if not _recurrence_few(x, out, _trigamma_step):
+        while np.any(x < 6.0):
+            small = x < 6.0
+            out[small] += 1.0 / (x[small] * x[small])
+            x[small] += 1.0
     inv = 1.0 / x
     inv2 = inv * inv
     return out + inv + 0.5 * inv2 + inv * inv2 * (1 / 6 - inv2 * (1 / 30 - inv2 * (1 / 42 - inv2 / 30)))
@@ -197,19 +248,19 @@ def moderated_variances(s2, dof):
     """
     s2 = np.maximum(np.asarray(s2, dtype=float), 1e-300)
     d = np.asarray(dof, dtype=float)
-    total = float(np.sum(d))
-    pooled = float(np.sum(d * s2) / total)
+    total = float(d.sum())
+    pooled = float((d * s2).sum() / total)
     N = s2.size
     if N < 3:
         return s2.copy(), 0.0, pooled
-    bartlett = (total * math.log(pooled) - float(np.sum(d * np.log(s2)))) / (
-        1.0 + (float(np.sum(1.0 / d)) - 1.0 / total) / (3.0 * (N - 1))
+    bartlett = (total * math.log(pooled) - float((d * np.log(s2)).sum())) / (
+        1.0 + (float((1.0 / d).sum()) - 1.0 / total) / (3.0 * (N - 1))
     )
     if bartlett <= chi2_quantile(0.95, N - 1):
         return np.full(N, pooled), math.inf, pooled
     e = np.log(s2) - _digamma(d / 2) + np.log(d / 2)
     mean = float(e.mean())
-    excess = float(np.sum((e - mean) ** 2) / (N - 1) - np.mean(_trigamma(d / 2)))
+    excess = float(((e - mean) ** 2).sum() / (N - 1) - _trigamma(d / 2).mean())
     if excess <= 0:
         return np.full(N, pooled), math.inf, pooled
     nu0 = 2.0 * _trigamma_inverse(excess)

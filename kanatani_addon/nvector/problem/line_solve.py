@@ -27,10 +27,18 @@ from ..noise import (
 )
 from ..nvectors import image_point_py
 from ..stats import chi2_quantile, t_quantile
+from ..vec3 import sum3
 from .pose_marks import _origin_pixel, _pose_lines, _pose_marks
-from .schema import AXIS_NAMES, SET_NAMES, _check_duplicates, _parse_axes, _parse_set
+from .schema import (
+    AXIS_NAMES,
+    SET_NAMES,
+    _check_duplicates,
+    _edge_point_sets_at_once,
+    _parse_axes,
+    _parse_set,
+)
 from .sets import _estimate_principal_point, _orthogonality, _rows, _solve_three, _solve_two
-from .vanishing import _at_infinity_z, _batch, _rms_residual_px, _undetermined_message
+from .vanishing import _at_infinity_z, _batch, _rms_residual_px, _set_angular, _undetermined_message
 
 # Residual degrees of freedom (lines minus two per set) below which the angular term is not tested.
 _MIN_NOISE_DOF = 6
@@ -55,14 +63,30 @@ def _angular_noise(sets, s, f, scale_known):
     aa = a[:, :, None] * a[:, None, :]
     bb = b[:, :, None] * b[:, None, :]
     count = len(sets)
+    # What the solves below share: the lines' products n n^T, the vanishing points of the unweighted start
+    # (the same for every ratio: each solve then makes its three weight refreshes from them, as from its
+    # own uniform start), and n, b, a stacked for their dot products with m (vec3.sum3).
+    nn, start = bt.uniform_start(s.pp, f, n)
+    nba = np.stack([n, b, a])
 
     def residuals(ratio):
         V = wa[:, None, None] * aa + (wb + ratio)[:, None, None] * bb
-        m, cov, _, _, _, _ = batched_intersections(n, V, bt.group, count, iterations=3, onehot=bt.onehot)
+        m, cov, _, _, _, _ = batched_intersections(
+            n,
+            V,
+            bt.group,
+            count,
+            iterations=3,
+            initial=start,
+            onehot=bt.onehot,
+            products=nn,
+            want_chi2=False,
+            want_residual=False,
+        )
         mg = m[bt.group]
-        r = np.einsum("ai,ai->a", n, mg)
-        mb2 = np.einsum("ai,ai->a", b, mg) ** 2
-        p = wa * np.einsum("ai,ai->a", a, mg) ** 2 + wb * mb2
+        r, mb, ma = sum3(nba * mg)
+        mb2 = mb * mb
+        p = wa * (ma * ma) + wb * mb2
         q = mb2
         # Leverage of each line in its vanishing point (they sum to 2 per set).
         lev = np.einsum("ai,aij,aj->a", n, cov[bt.group], n) / np.maximum(p + ratio * q, 1e-300)
@@ -125,9 +149,13 @@ def _parse_line_sets(problem, s):
         raise CalibrationError(f'Unknown line set "{unknown[0]}"; the sets are called "x", "y" and "z".')
     lines, excluded = line_test.split_exclusions(lines)
     sets = []
+    # (a detected problem's sets of edge-point arrays in one pass; anything else set by set)
+    at_once = _edge_point_sets_at_once(lines, s) or {}
     for name in SET_NAMES:
         if name in lines and lines[name] is not None:
-            ls = _parse_set(name, lines[name], s)
+            ls = at_once.get(name)
+            if ls is None:
+                ls = _parse_set(name, lines[name], s)
             if ls is not None:
                 sets.append(ls)
     if len(sets) >= 2:
@@ -153,7 +181,7 @@ def _prior_noise(sets, s):
         return _Noise(False, None, None, None)
     eps_e = np.concatenate([ls.eps[ls.is_edge] for ls in sets])
     k_e = np.concatenate([ls.count[ls.is_edge] for ls in sets])
-    pooled = float(np.sqrt(np.sum(eps_e**2 * (k_e - 2)) / np.sum(k_e - 2)))
+    pooled = float(np.sqrt((eps_e**2 * (k_e - 2)).sum() / (k_e - 2).sum()))
     # A line fitted to a few points has a poor noise estimate of its own (4 degrees of freedom for six
     # points): moderate them towards the common level (noise.py), as much as their spread allows.
     if s.noise_model == "paper":
@@ -168,7 +196,7 @@ def _prior_noise(sets, s):
         eps_l[ls.is_edge] = moderated[start : start + k]
         start += k
         ls.eps = eps_l
-    return _Noise(True, "estimated", pooled, float(np.sum(k_e - 2)), edge_prior_dof)
+    return _Noise(True, "estimated", pooled, float((k_e - 2).sum()), edge_prior_dof)
 
 
 def _solve_sets(sets, mapping, s, noise_known, marks, pp_given):
@@ -421,9 +449,7 @@ def _solve_lines(problem, s):
         edge_prior_dof = noise.edge_prior_dof
         noise_model["edge_noise_prior_dof"] = edge_prior_dof if math.isfinite(edge_prior_dof) else None
     if ratio > 0:
-        for ls in sets:
-            ls.angular = np.full(len(ls), ratio)
-            ls.batches = {}
+        _set_angular(sets, ratio)
         core = _solve_sets(sets, mapping, s, noise.known, marks, pp_given)
 
     scale2_lines = _posterior_noise(core, noise, ratio, noise_model, warnings)

@@ -11,6 +11,7 @@ to _SMALL lines stay in plain Python lists (docs/design.md "Speed").
 
 import itertools
 import math
+import operator
 
 import numpy as np
 
@@ -400,18 +401,29 @@ def _edge_point_array_set(name, lines, s):
     """A _LineSet of well-formed edge-point lines fitted all at once (the same fits as _edge_point_line
     line by line, which took most of the time of a detected problem's solve); None when any line is not a
     plain, valid edge-point object (the line-by-line path then says what is wrong)."""
+    min_points = 2 if s.noise is not None else 3
+    arrays = _float64_lines(lines, min_points)
+    if arrays is not None:
+        pts, ends = arrays
+        return _fit_edge_point_arrays(name, pts, ends, s)
     pts, ends = [], []
+    ndarray = np.ndarray
     for line in lines:
         if not isinstance(line, dict):
             return None
         P = line.get("edge_points")
         e = line.get("endpoints")
-        if _float_points(P) and (e is None or (_float_points(e) and e.shape == (4,))):
+        # (_float_points written out: this loop runs for every line of every solve of a detection)
+        if (
+            isinstance(P, ndarray)
+            and P.dtype.kind == "f"
+            and (e is None or (isinstance(e, ndarray) and e.dtype.kind == "f" and e.shape == (4,)))
+        ):
             # numpy floats from a Python caller (line_sets.py's internal solves): the same numbers the
             # list path reads, without the per-point type checks (no bool or string can hide in them)
             P = np.asarray(P, dtype=float)
             e = None if e is None else np.asarray(e, dtype=float)
-            if P.ndim != 2 or P.shape[1] != 2 or len(P) < (2 if s.noise is not None else 3):
+            if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < min_points:
                 return None
             pts.append(P)
             ends.append(e)
@@ -436,16 +448,97 @@ def _edge_point_array_set(name, lines, s):
             return None
         pts.append(P)
         ends.append(e)
+    return _fit_edge_point_arrays(name, pts, ends, s)
+
+
+def _float64_lines(lines, min_points):
+    """(edge points, endpoints) of a set whose lines are all dicts with float64 arrays, edge_points
+    (K, 2) with K >= min_points and endpoints (4,) (a detected problem), read with C-level passes over the
+    lines; None for anything else (the line-by-line checks of _edge_point_array_set then read the set).
+    The arrays are the ones _edge_point_array_set's loop takes from such lines (np.asarray of a float64
+    array is the array)."""
+    if set(map(type, lines)) != _DICT:
+        return None
+    pts = list(map(dict.get, lines, itertools.repeat("edge_points")))
+    ends = list(map(dict.get, lines, itertools.repeat("endpoints")))
+    f64 = _F64
+    if set(map(type, pts)) != _NDARRAY or set(map(_dtype, pts)) != f64:
+        return None
+    if set(map(type, ends)) != _NDARRAY or set(map(_dtype, ends)) != f64 or set(map(_shape, ends)) != _END:
+        return None
+    shapes = set(map(_shape, pts))
+    if any(len(sh) != 2 or sh[1] != 2 or sh[0] < min_points for sh in shapes):
+        return None
+    return pts, ends
+
+
+_DICT = {dict}
+_NDARRAY = {np.ndarray}
+_F64 = {np.dtype(float)}
+_END = {(4,)}
+_dtype = operator.attrgetter("dtype")
+_shape = operator.attrgetter("shape")
+
+
+def _fit_edge_point_arrays(name, pts, ends, s):
+    """The fits of _edge_point_array_set from the lines' edge points pts [(K, 2) float arrays] and
+    endpoints ends [(4,) float arrays or None] as a _LineSet; None when a line's points do not spread along
+    it (or a coordinate is not finite or far outside)."""
+    fits = _edge_point_fits(pts, ends, s)
+    return None if fits is None else _LineSet(name, *fits, np.ones(len(pts), dtype=bool))
+
+
+def _edge_point_sets_at_once(lines, s):
+    """{name: _LineSet} of every set of ``lines`` ({set name: lines or None}) when each is a list of two or
+    more edge-point lines with float64 arrays (_float64_lines: a detected problem), fitted in one pass over
+    all their lines; None otherwise, or when any line does not fit, and the sets are then parsed one by one
+    (_parse_set, which says what is wrong). Each line's fit is computed on its own points only (per-line
+    reductions, elementwise functions), so it is the one _parse_set gives, at a third of numpy's calls."""
+    min_points = 2 if s.noise is not None else 3
+    names, pts, ends = [], [], []
+    for name in SET_NAMES:
+        v = lines.get(name)
+        if v is None:
+            continue
+        if not isinstance(v, (list, tuple)) or len(v) < 2:
+            return None
+        arrays = _float64_lines(v, min_points)
+        if arrays is None:
+            return None
+        names.append((name, len(v)))
+        pts += arrays[0]
+        ends += arrays[1]
+    if len(names) < 2:
+        return None
+    fits = _edge_point_fits(pts, ends, s)
+    if fits is None:
+        return None
+    out, start = {}, 0
+    for name, n in names:
+        part = [x[start : start + n] for x in fits]
+        out[name] = _LineSet(name, *part, np.ones(n, dtype=bool))
+        start += n
+    return out
+
+
+def _edge_point_fits(pts, ends, s):
+    """(centroid (N, 2), direction (N, 2), count (N,) float, second moment (N,), eps (N,), fitted endpoints
+    (N, 4)) of edge-point lines (see _fit_edge_point_arrays), or None."""
     counts = np.array([len(P) for P in pts])
     Q = np.concatenate(pts)
-    if Q.dtype.kind != "f" or not np.all(np.isfinite(Q)) or np.any(np.abs(Q) > _FAR * s.size):
+    if Q.dtype.kind != "f" or not np.isfinite(Q).all() or (np.abs(Q) > _FAR * s.size).any():
         return None
     # the given endpoints in one array (a set of a detected problem has dozens of lines: one check, not
     # one per line); below, sums and extremes of two values are written out elementwise, the same values
     # as numpy's reductions over an axis of two, which cost several times more
     given = [i for i, e in enumerate(ends) if e is not None]
-    E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
-    if not np.all(np.isfinite(E)):
+    # (rows of four floats each: concatenated, the same array as np.array of the list, without its
+    # discovery of the nesting)
+    if given and all(isinstance(e, np.ndarray) for e in ends):
+        E = np.concatenate(ends).reshape(-1, 4)
+    else:
+        E = np.array([ends[i] for i in given], dtype=float).reshape(-1, 4)
+    if not np.isfinite(E).all():
         return None
     starts, cen, q, sxx, syy, sxy = centred_scatter(Q, counts)
     # the major axis of each 2 x 2 scatter matrix (lines.fit_line takes it from eigh), pointing from the
@@ -460,7 +553,7 @@ def _edge_point_array_set(name, lines, s):
     smin = np.minimum.reduceat(along, starts)
     smax = np.maximum.reduceat(along, starts)
     scale = np.maximum(1.0, np.maximum.reduceat(np.maximum(np.abs(Q[:, 0]), np.abs(Q[:, 1])), starts))
-    if not np.all(smax - smin > 1e-9 * scale):
+    if not (smax - smin > 1e-9 * scale).all():
         return None
     s2 = np.add.reduceat(along * along, starts)
     if s.noise is None:
@@ -483,7 +576,7 @@ def _edge_point_array_set(name, lines, s):
     # the fitted endpoints drawn the way the direction points
     flip = (fe[:, 2] - fe[:, 0]) * direction[:, 0] + (fe[:, 3] - fe[:, 1]) * direction[:, 1] < 0
     fe[flip] = np.concatenate([fe[flip, 2:], fe[flip, :2]], axis=1)
-    return _LineSet(name, cen, direction, counts.astype(float), s2, eps, fe, np.ones(len(pts), dtype=bool))
+    return cen, direction, counts.astype(float), s2, eps, fe
 
 
 def _endpoint_array_set(name, arr, s, label):

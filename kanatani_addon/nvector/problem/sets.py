@@ -23,8 +23,8 @@ from ..principal_point import principal_point_from_vanishing_points, vanishing_p
 from ..vec3 import inverse_array
 from .focal_loop import _align_signs, _focal_pair, _rescaled_cov, _scale_hint, _solve_pair_focal
 from .vanishing import (
-    _GEOMETRY,
     _at_infinity_z,
+    _batch,
     _check_distinct_vps,
     _default_signs,
     _sign_roles,
@@ -64,17 +64,22 @@ def _frame_from_three(d, V, axes):
         w.append(wk)
         M[:, A] = wk * dk
     U, _, Vt = np.linalg.svd(M)
-    Q = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    Q = U @ np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, np.linalg.det(U @ Vt)))) @ Vt
     R = Q.T
     H = np.zeros((3, 3))
     B = np.zeros((3, 3))
     for Vk, A, wk in zip(V, axes, w, strict=True):
         e = R[A]
-        H += wk * (np.eye(3) - np.outer(e, e))
-        X = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+        # (I - e e^T and [e]x as np.eye, np.outer and the nested list of e's entries give them)
+        H += wk * (_EYE3 - e[:, None] * e[None, :])
+        e0, e1, e2 = e.tolist()
+        X = np.array(((0.0, -e2, e1), (e2, 0.0, -e0), (-e1, e0, 0.0)))
         B += wk**2 * X @ Vk @ X.T
     Hi = inverse_array(H)
     return R, Hi @ B @ Hi
+
+
+_EYE3 = np.eye(3)
 
 
 def _orthogonality(da, ca, db, cb, scale2):
@@ -229,11 +234,12 @@ def _solve_three(sets, mapping, s, noise_known):
                 continue
             ma = rescale_point_nvectors(a.m, f_hat, fp)
             mb = rescale_point_nvectors(b.m, f_hat, fp)
-            var = focal_variance(
-                ma, _rescaled_cov(a.m, a.cov, f_hat, fp), mb, _rescaled_cov(b.m, b.cov, f_hat, fp), fp
-            )
+            Va = _rescaled_cov(a.m, a.cov, f_hat, fp)
+            Vb = _rescaled_cov(b.m, b.cov, f_hat, fp)
+            var = focal_variance(ma, Va, mb, Vb, fp)
             if best is None or var < best[0]:
-                best = (var, fp, i, j)
+                # (the pair's rescaled points and covariances start the joint solve below)
+                best = (var, fp, i, j, {i: (ma, Va), j: (mb, Vb)})
         if best is None:
             raise first_err
         f0 = best[1]
@@ -281,10 +287,10 @@ def _solve_three(sets, mapping, s, noise_known):
             "against": against,
             "warnings": local_warnings,
         }
-    d0 = [rescale_point_nvectors(dk, f_hat, f0) for dk in d]
-    V0 = [_rescaled_cov(vp.m, vp.cov, f_hat, f0) for vp in vps]
+    ks = [tsign[k] * signs[vp.set.name] for k, vp in enumerate(vps)]
+    d0, V0 = _rescaled_directions(vps, ks, d, f_hat, f0, best[4] if s.focal is None else {})
     R0, _ = _frame_from_three(d0, V0, axes)
-    geometry = tuple(np.concatenate([getattr(ls, k) for ls in sets]) for k in _GEOMETRY)
+    geometry = tuple(_batch(sets).geometry)
     set_index = np.concatenate([np.full(len(ls), axes[i]) for i, ls in enumerate(sets)])
     f, R, cov, cost, dof, pp = solve_orthogonal_sets(
         geometry,
@@ -302,6 +308,9 @@ def _solve_three(sets, mapping, s, noise_known):
         _check_estimated_principal_point(pp, s)
         s.pp = pp
         pp_cov = cov[-2:, -2:]
+    # f is a numpy scalar from the LM steps: a float from here on, as in the two-set solve (the same value;
+    # the result then needs no conversion, output._plain_finite)
+    f = float(f)
     vps_f = _vanishing_points(
         sets, s.pp, f, s.weighting, [rescale_point_nvectors(vp.m, f_hat, f) for vp in vps]
     )
@@ -333,6 +342,22 @@ def _solve_three(sets, mapping, s, noise_known):
         "cov_fw": cov_fw,
         "cov_fwp": cov_fwp,
     }
+
+
+def _rescaled_directions(vps, ks, d, f_hat, f0, done):
+    """The signed directions d_k = ks_k m_k (3,) of the vanishing points vps (computed at f_hat) and their
+    covariances, rescaled to f0 by Eq. (16); done {k: (m_k, V_k) rescaled to f0}: those of the best pair,
+    rescaled already (the sign ks_k = +-1 commutes with the rescaling exactly)."""
+    d0, V0 = [], []
+    for k, vp in enumerate(vps):
+        if k in done:
+            m0, Vk = done[k]
+            d0.append(ks[k] * m0)
+            V0.append(Vk)
+        else:
+            d0.append(rescale_point_nvectors(d[k], f_hat, f0))
+            V0.append(_rescaled_cov(vp.m, vp.cov, f_hat, f0))
+    return d0, V0
 
 
 def _check_estimated_principal_point(p, s):

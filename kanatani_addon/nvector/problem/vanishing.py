@@ -28,11 +28,12 @@ class _VP:
     with covariance ct (its six symmetric entries) and chi2 = sum (m, n)^2 / (m, V m). ``m`` (3,) and
     ``cov`` (3, 3) are the same as numpy arrays, made when first asked for. A vanishing point computed in
     plain floats may leave chi2 to be summed when first asked for, from its ``lines`` (the f-loop needs it
-    at every pass only when the noise is estimated). ``move``: see intersection_small."""
+    at every pass only when the noise is estimated); one computed with others by the vectorised
+    intersection takes it from their ``_SetsChi2`` (``lines`` then). ``move``: see intersection_small."""
 
-    __slots__ = ("set", "f", "mt", "ct", "move", "_chi2", "_lines", "_m", "_cov")
+    __slots__ = ("set", "f", "mt", "ct", "move", "_chi2", "_lines", "_m", "_cov", "_index")
 
-    def __init__(self, ls, f, mt, ct, chi2, lines=None, move=0.0):
+    def __init__(self, ls, f, mt, ct, chi2, lines=None, move=0.0, index=0):
         self.set = ls
         self.f = f
         self.mt = mt
@@ -43,11 +44,16 @@ class _VP:
         self._lines = lines
         self._m = None
         self._cov = None
+        self._index = index
 
     @property
     def chi2(self):
         if self._chi2 is None:
-            self._chi2 = intersection_chi2(self._lines, self.mt)
+            lines = self._lines
+            if isinstance(lines, _SetsChi2):
+                self._chi2 = float(lines.values()[self._index])
+            else:
+                self._chi2 = intersection_chi2(lines, self.mt)
         return self._chi2
 
     @property
@@ -61,6 +67,31 @@ class _VP:
         if self._cov is None:
             self._cov = np.array(vec3.sym(self.ct))
         return self._cov
+
+
+class _SetsChi2:
+    """chi2 = sum (m, n)^2 / (m, V[n] m) of each set of a vectorised intersection, computed when first
+    asked for, as batched_intersections computes it (the same operations, so the same values): with the
+    noise known, the f-loop and the first vanishing points of a three-set solve never need it.
+    n, a, b (N, 3): the lines and the factors of V[n] = a a^T + b b^T; group (N,); G (count, N) its
+    indicator matrix; m (count, 3) the vanishing points."""
+
+    def __init__(self, n, a, b, group, G, m):
+        self.args = (n, a, b, group, G, m.copy())
+        self._values = None
+
+    def values(self):
+        if self._values is None:
+            n, a, b, group, G, m = self.args
+            mg = m.take(group, axis=0)
+            r2 = vec3.dot_rows(n, mg)
+            r2 *= r2
+            d = vec3.sum3(np.stack((a, b)) * mg)
+            d *= d
+            q = d[0] + d[1]
+            self._values = G @ (r2 / np.maximum(q, 1e-300))
+            self.args = None
+        return self._values
 
 
 _GEOMETRY = ("centroid", "direction", "count", "second_moment", "eps", "angular")
@@ -86,6 +117,32 @@ class _Batch:
         self._constants = None
         self._lines_key = None
         self._lines = None
+        self._starts = {}
+
+    def angular_changed(self):
+        """Take the sets' new angular variances (line_solve: the angular term adopted): the geometry's last
+        entry and the bundle's weights follow them, the rest (the lines' N-vectors at any f, the
+        unweighted starts) does not depend on them and is kept."""
+        if self._geometry is not None:
+            self._geometry[5] = np.concatenate([ls.angular for ls in self.sets])
+            if self._bundle is not None:
+                self._bundle = self._bundle.with_angular(self._geometry[5])
+        self._constants = self._constants_pp = None
+        self._lines_key = self._lines = None
+
+    def uniform_start(self, pp, f, n):
+        """(n n^T (N, 9) of each line, the vanishing points (count, 3) of the unweighted moment matrices)
+        of the lines n (N, 3) at principal point pp (the array) and focal length f: where Prop. 1's weights
+        start (batched_intersections without ``initial``), kept for the next solve at the same f."""
+        key = (f, id(pp))
+        hit = self._starts.get(key)
+        if hit is None or hit[0] is not pp:
+            nn = (n[:, :, None] * n[:, None, :]).reshape(-1, 9)
+            start = np.linalg.eigh((self.onehot @ nn).reshape(len(self.sets), 3, 3))[1][:, :, 0]
+            if len(self._starts) >= 4:
+                self._starts.clear()
+            hit = self._starts[key] = (pp, nn, start)
+        return hit[1], hit[2]
 
     @property
     def geometry(self):
@@ -195,6 +252,16 @@ def _batch(sets):
     return cache[key]
 
 
+def _set_angular(sets, ratio):
+    """Give every line of the sets the angular variance ``ratio`` (radians^2 at the noise scale of eps,
+    noise.py) and bring the sets' batches up to date with it."""
+    for ls in sets:
+        ls.angular = np.full(len(ls), ratio)
+    for ls in sets:
+        for bt in ls.batches.values():
+            bt.angular_changed()
+
+
 def _collinear_error(name):
     return CalibrationError(
         f"The lines of the {name} set all lie on one line in the image, so they have no single "
@@ -222,10 +289,16 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
     bundle = bt.bundle(pp)
     n, a, b = bundle.parts(f)
     # V[n] = wa0 a a^T + wb0 b b^T is only ever used as a quadratic form: pass its factors.
-    a *= np.sqrt(bundle.wa0)[:, None]
-    b *= np.sqrt(bundle.wb0)[:, None]
+    ra, rb = bundle.factor_scales()
+    a = a * ra[:, None]
+    b = b * rb[:, None]
+    nn = None
+    if optimal and initial is None and iterations > 0:
+        # Prop. 1's weights start from the unweighted solution, the same for every weighting of these
+        # lines (the solve again with the angular term starts where the first did).
+        nn, initial = bt.uniform_start(pp, f, n)
     try:
-        m, cov, _, _, _, chi2, move = batched_intersections(
+        m, cov, _, _, _, _, move = batched_intersections(
             n,
             None,
             bt.group,
@@ -236,16 +309,18 @@ def _vanishing_points(sets, pp, f, weighting, initial=None, iterations=3, near=F
             onehot=None if bt.small else bt.onehot,
             factors=(a, b),
             want_move=True,
+            want_residual=False,
+            want_chi2=False,
+            products=nn,
         )
     except CalibrationError as err:
         raise _collinear_error(sets[getattr(err, "set_index", 0)].name) from err
+    chi2 = _SetsChi2(n, a, b, bt.group, bt.onehot, m)
     out = []
     for i, ls in enumerate(sets):
         c = cov[i]
         (c11, c12, c13), (_, c22, c23), (_, _, c33) = c.tolist()
-        vp = _VP(
-            ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), float(chi2[i]), move=float(move[i])
-        )
+        vp = _VP(ls, f, tuple(m[i].tolist()), (c11, c12, c13, c22, c23, c33), None, chi2, float(move[i]), i)
         vp._m = m[i]
         vp._cov = c
         out.append(vp)
@@ -281,7 +356,7 @@ def _drawn_sign(vp, pp, f):
         sign = 1.0 if sum(proj) >= 0 else -1.0
         return sign, [i for i, p in enumerate(proj) if p * sign < 0]
     rays = _endpoint_rays(ls, pp, f)
-    unit = rays / np.sqrt(np.einsum("abi,abi->ab", rays, rays))[:, :, None]
+    unit = rays / np.sqrt(vec3.dot_rows(rays, rays))[:, :, None]
     proj = (unit[:, 1] - unit[:, 0]) @ vp.m
     sign = 1.0 if proj.sum() >= 0 else -1.0
     return sign, np.nonzero(proj * sign < 0)[0].tolist()
@@ -304,7 +379,7 @@ def _up_sign(vp, pp, f):
         norm = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-300)
         E = ls.ends
         length = np.hypot(E[:, 2] - E[:, 0], E[:, 3] - E[:, 1])
-        return 1.0 if -float(np.sum(length * v[:, 1] / norm)) >= 0 else -1.0
+        return 1.0 if -float((length * v[:, 1] / norm).sum()) >= 0 else -1.0
     vote = 0.0
     for (gx, gy), (x1, y1, x2, y2) in zip(ls.rows("centroid"), ls.rows("ends"), strict=True):
         vx = f * d1 - (gx - cx) * d3
@@ -379,8 +454,9 @@ def _rms_residual_px(vp, pp, f):
         return math.sqrt(total / (2 * len(ls)))
     rays = _endpoint_rays(ls, pp, f)
     nc = cross_arrays(0.5 * (rays[:, 0] + rays[:, 1]), vp.m)
-    d = np.abs(np.einsum("ai,abi->ab", nc, rays)) / np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)[:, None]
-    return float(np.sqrt(np.mean(d * d)))
+    norm = np.maximum(np.hypot(nc[:, 0], nc[:, 1]), 1e-300)
+    d = np.abs(vec3.dot_rows(nc[:, None, :], rays)) / norm[:, None]
+    return float(np.sqrt((d * d).mean()))
 
 
 def _at_infinity_z(vp, scale2):
