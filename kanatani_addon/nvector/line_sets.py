@@ -326,9 +326,16 @@ def _undistorted_lines(lines, pp, lam):
     if lam == 0.0:
         return [(P, e, P, e) for P, e in lines]
     Q, counts = _stack_lines([P for P, e in lines])
-    Qu = np.split(_undistort(Q, pp, lam), np.cumsum(counts)[:-1])
+    Qu = _split_rows(_undistort(Q, pp, lam), counts)
     Eu = _undistort(np.array([e for P, e in lines]).reshape(-1, 2, 2), pp, lam)
     return [(Qu[i], Eu[i].ravel(), P, e) for i, (P, e) in enumerate(lines)]
+
+
+def _split_rows(A, counts):
+    """np.split(A, np.cumsum(counts)[:-1]) (views of A's consecutive blocks of counts rows), by slicing:
+    np.split's own cost per piece dominated for hundreds of small pieces."""
+    b = np.cumsum(np.concatenate(([0], counts))).tolist()
+    return [A[b[i] : b[i + 1]] for i in range(len(b) - 1)]
 
 
 def _stack_lines(lines):
@@ -456,19 +463,69 @@ def _hypotheses(lines, prob, phi_given, focal_range, count, rng):
     return np.concatenate(out_D), np.concatenate(out_phi)
 
 
-def _score(D, phi, mid, t, half, length, tau, chunk=256):
-    """MSAC score of each frame (step 3). Returns (M,)."""
+def _score(D, phi, mid, t, half, length, tau, chunk=64):
+    """MSAC score of each frame (step 3). Returns (M,).
+
+    The frames are scored in chunks (each frame's score depends on its own row only), of 64: the
+    (chunk, 3, N) temporaries then stay in the processor's cache; the arithmetic runs in place, in the
+    order of _residual_px squared (the values are the same as without the buffers)."""
     out = np.empty(len(D))
+    hh = half * half / (tau * tau)
+    m0, m1, t0, t1 = mid[:, 0], mid[:, 1], t[:, 0], t[:, 1]
     for a in range(0, len(D), chunk):
         P = _vp_images(D[a : a + chunk], phi[a : a + chunk])  # (m, 3, 3)
         # (r / tau)^2 of _residual_px without its square root and absolute value (the hot loop)
         Px, Py, Pz = P[..., 0, None], P[..., 1, None], P[..., 2, None]
-        wx = Px - mid[:, 0] * Pz
-        wy = Py - mid[:, 1] * Pz
-        cross = t[:, 0] * wy - t[:, 1] * wx
-        r2 = (half * half / (tau * tau)) * (cross * cross) / np.maximum(wx * wx + wy * wy, 1e-300)
-        out[a : a + chunk] = np.sum(length * np.clip(1.0 - r2.min(axis=1), 0.0, None), axis=1)
+        wx = np.multiply(m0, Pz)
+        np.subtract(Px, wx, out=wx)  # wx = Px - m0 Pz
+        wy = np.multiply(m1, Pz)
+        np.subtract(Py, wy, out=wy)  # wy = Py - m1 Pz
+        cross = np.multiply(t0, wy)
+        tmp = np.multiply(t1, wx)
+        np.subtract(cross, tmp, out=cross)  # cross = t0 wy - t1 wx
+        np.multiply(cross, cross, out=cross)
+        np.multiply(hh, cross, out=cross)
+        np.multiply(wx, wx, out=wx)
+        np.multiply(wy, wy, out=wy)
+        np.add(wx, wy, out=wx)
+        np.maximum(wx, 1e-300, out=wx)
+        r2 = np.divide(cross, wx, out=cross)  # (h / tau)^2 cross^2 / max(|w|^2, 1e-300)
+        # the best vanishing point of each segment (the minimum of three, elementwise: the same values as
+        # r2.min(axis=1), faster), then length * max(0, 1 - r2min)
+        best = np.minimum(r2[:, 0], r2[:, 1], out=tmp[:, 0])
+        np.minimum(best, r2[:, 2], out=best)
+        np.subtract(1.0, best, out=best)
+        np.maximum(best, 0.0, out=best)
+        np.multiply(length, best, out=best)
+        out[a : a + chunk] = np.sum(best, axis=1)
     return out
+
+
+def _top_scores(D, phi, scoring, prior, k):
+    """_score of the frames D (M, 3, 3), phi (M,) on the segments scoring = (mid, t, half, length, tau)
+    (longest first), for the frames that can be among the k best by score * prior(phi), and -inf for
+    the others. A frame's score on the longest 5/8 of the segments is a lower bound of its score (each
+    segment adds length * max(0, 1 - (r / tau)^2) >= 0) and, plus the other segments' summed length, an
+    upper bound; a frame whose upper bound is below the k-th largest lower bound cannot be among the k
+    best (bounds widened by 1e-9 for rounding). The frames that can are scored in full (the same values
+    as _score of all: each frame's score depends on its own row). On York Urban photos (16, seed 0)
+    11-15% of the samples of step 2 remain."""
+    mid, t, half, length, tau = scoring
+    n = len(length)
+    m = (5 * n) // 8
+    if len(D) <= 4 * k or m < 1:
+        return _score(D, phi, *scoring)
+    w = prior(phi)
+    part = _score(D, phi, mid[:m], t[:m], half[:m], length[:m], tau)
+    low = part * (1.0 - 1e-9) * w
+    if not np.all(np.isfinite(low)):
+        return _score(D, phi, *scoring)
+    high = (part + float(np.sum(length[m:]))) * (1.0 + 1e-9) * w
+    bar = np.partition(low, len(low) - k)[len(low) - k]  # the k-th largest lower bound
+    keep = np.flatnonzero(high >= bar)
+    raw = np.full(len(D), -np.inf)
+    raw[keep] = _score(D[keep], phi[keep], *scoring)
+    return raw
 
 
 def _focal_prior(phi_given, sigma):
@@ -487,26 +544,45 @@ def _nearest_rotation(D, weights):
     W = np.diag(np.maximum(weights, 1e-12))
     U, _, Vt = np.linalg.svd(W @ D)
     R = U @ Vt
-    # R maximises tr(R^T W D) over orthogonal R; the rows keep D's order and signs.
-    if np.linalg.det(R) < 0:
+    # R maximises tr(R^T W D) over orthogonal R; the rows keep D's order and signs. Its determinant is
+    # +-1 (to rounding), so the triple product of its rows has the sign of np.linalg.det(R) (and is cheaper).
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+    if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
         R[np.argmin(weights)] *= -1
     return R
 
 
-def _phi_from_pairs(D, phi, support, focal_range):
+def _nearest_rotations(D, weights):
+    """_nearest_rotation of several frames D (m, 3, 3) with their weights (m, 3): the products and the
+    SVDs in one call each (numpy takes each matrix of a stack alone: the same values). Returns (m, 3, 3)."""
+    W = np.zeros(D.shape)
+    W[:, [0, 1, 2], [0, 1, 2]] = np.maximum(weights, 1e-12)
+    U, _, Vt = np.linalg.svd(W @ D)
+    R = U @ Vt
+    for q, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2)) in enumerate(R.tolist()):
+        if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
+            R[q, np.argmin(weights[q])] *= -1
+    return R
+
+
+def _phi_from_pairs(D, phi, support, focal_range, P=None):
     """Re-fit phi to the orthogonality of the supported pairs: with P the vanishing points at the current
     phi, a_jk + phi^2 b_jk = 0, a = P_jx P_kx + P_jy P_ky, b = P_jz P_kz; least squares weighted by the
-    pairs' support. Returns the new phi, or the old one when the pairs do not determine it."""
-    P = _vp_images(D[None], np.array([phi]))[0]
-    P = _normalise(P)
+    pairs' support. Returns the new phi, or the old one when the pairs do not determine it. P: the
+    vanishing points _vp_images of D at phi, when the caller has them."""
+    if P is None:
+        P = _vp_images(D[None], np.array([phi]))[0]
+    # in Python floats (the same IEEE double arithmetic as numpy's scalars, without their overhead)
+    P = _normalise(P).tolist()
+    support = [float(v) for v in support]
     num = den = 0.0
     for j in range(3):
         for k in range(j + 1, 3):
             w = min(support[j], support[k])
             if w <= 0:
                 continue
-            a = P[j, 0] * P[k, 0] + P[j, 1] * P[k, 1]
-            b = P[j, 2] * P[k, 2]
+            a = P[j][0] * P[k][0] + P[j][1] * P[k][1]
+            b = P[j][2] * P[k][2]
             num += w * a * b
             den += w * b * b
     if den <= 0:
@@ -520,35 +596,64 @@ def _phi_from_pairs(D, phi, support, focal_range):
 
 def _assign(D, phi, mid, t, half, tau):
     """Each segment's best vanishing point of the frame (D, phi), or -1 when none is within tau: (N,)."""
-    r = _residual_px(_vp_images(D[None], np.array([phi]))[0], mid, t, half)  # (3, N)
+    P = D.copy()
+    P[:, 2] = D[:, 2] / phi  # _vp_images of the one frame
+    r = _residual_px(P, mid, t, half)  # (3, N)
     k = np.argmin(r, axis=0)
-    return np.where(r[k, np.arange(len(k))] < tau, k, -1)
+    # r[k, arange(N)], the smallest of the three (elementwise minima: the same values, faster)
+    return np.where(np.minimum(np.minimum(r[0], r[1]), r[2]) < tau, k, -1)
 
 
-def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, score_of=None):
+def _refine(
+    D,
+    phi,
+    lines,
+    mid,
+    t,
+    half,
+    length,
+    tau,
+    rounds,
+    fit_phi,
+    focal_range,
+    min_lines,
+    score_of=None,
+    score=None,
+    want_score=False,
+):
     """Step 4's least-squares rounds from the frame D (3, 3), phi. score_of: (D, phi) -> score, or None;
     given, a round is kept only when it raises the score, and the rounds stop at the first that does
-    not (the frame then is the one before it, and the labels its assignment). Returns D, phi, labels (N,)
-    in {-1, 0, 1, 2} (D is the argument itself when no round was kept)."""
+    not (the frame then is the one before it, and the labels its assignment). score: score_of(D, phi)
+    when the caller knows it (not computed again). Returns D, phi, labels (N,) in {-1, 0, 1, 2} (D is the
+    argument itself when no round was kept), and with want_score the score of the returned frame
+    (score_of's, None without score_of)."""
     labels = np.full(len(mid), -1)
-    best = None if score_of is None else score_of(D, phi)
+    best = None if score_of is None else (score_of(D, phi) if score is None else score)
+    normals, normals_phi = None, None
     for _ in range(rounds + 1):
         new = _assign(D, phi, mid, t, half, tau)
         if np.array_equal(new, labels):
             break
         labels = new
         prevD, prevphi = D, phi
-        support = np.array([length[labels == j].sum() for j in range(3)])
-        counts = np.array([np.sum(labels == j) for j in range(3)])
-        normals = np.column_stack((phi * lines[:, :2], lines[:, 2]))
-        normals = _normalise(normals)
+        masks = [labels == j for j in range(3)]
+        support = np.array([length[m].sum() for m in masks])
+        counts = np.array([np.count_nonzero(m) for m in masks])
+        if normals is None or phi != normals_phi:  # the planes' normals at phi (phi changes seldom)
+            normals = _normalise(np.column_stack((phi * lines[:, :2], lines[:, 2])))
+            normals_phi = phi
         newD = D.copy()
-        for j in range(3):
-            if counts[j] >= 2:
-                nj = normals[labels == j]
-                M = (nj * length[labels == j, None]).T @ nj
-                w, vecs = np.linalg.eigh(M)
-                d = vecs[:, 0]
+        fitted = [j for j in range(3) if counts[j] >= 2]
+        if fitted:
+            # each set's least-squares common point of its planes: the smallest eigenvectors of the
+            # sets' moment matrices, in one call (LAPACK solves each matrix alone: the same vectors)
+            M = np.empty((len(fitted), 3, 3))
+            for q, j in enumerate(fitted):
+                nj = normals[masks[j]]
+                M[q] = (nj * length[masks[j], None]).T @ nj
+            vecs = np.linalg.eigh(M)[1]
+            for q, j in enumerate(fitted):
+                d = vecs[q, :, 0]
                 newD[j] = d if d @ D[j] >= 0 else -d
         good = counts >= min_lines
         if good.sum() >= 2:
@@ -556,11 +661,11 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
             if fit_phi:
                 # phi from the sets' own directions: the rows of the nearest rotation are orthogonal at
                 # the current phi by construction, and would only give it back
-                phi_new = _phi_from_pairs(newD, phi, np.where(good, support, 0.0), focal_range)
+                P = _vp_images(newD[None], np.array([phi]))[0]
+                phi_new = _phi_from_pairs(newD, phi, np.where(good, support, 0.0), focal_range, P)
                 if phi_new != phi:
                     # the directions move with phi: keep the sets' vanishing points in the image, re-read
                     # them at the new phi
-                    P = _vp_images(newD[None], np.array([phi]))[0]
                     D2 = P.copy()
                     D2[:, 2] = P[:, 2] * phi_new
                     D = _nearest_rotation(_normalise(D2), np.where(good, support, 1e-6 * support.max()))
@@ -571,7 +676,89 @@ def _refine(D, phi, lines, mid, t, half, length, tau, rounds, fit_phi, focal_ran
                 D, phi = prevD, prevphi  # labels are already those of prevD
                 break
             best = s
-    return D, phi, labels
+    return (D, phi, labels, best) if want_score else (D, phi, labels)
+
+
+def _refine_many(
+    D, phi, score, lines, mid, t, half, length, tau, rounds, fit_phi, focal_range, min_lines, scoring
+):
+    """_refine of several frames, D (M, 3, 3) and phi (M,), whose scores without the prior are score (M,),
+    with score_of their _score on the segments scoring = (mid, t, half, length, tau): the same rounds,
+    frame by frame, with the assignments, the sets' eigenvectors and the scores of all frames of a round
+    in one call each (every frame's values are those of its own row: the same as one frame at a time).
+    Returns the frames' D (list of (3, 3)), phi (list) and scores (list), as _refine's want_score."""
+    M = len(D)
+    Ds, phis, best = [D[q] for q in range(M)], [float(v) for v in phi], [float(v) for v in score]
+    labels = [np.full(len(mid), -1) for _ in range(M)]
+    normals = [None] * M
+    active = list(range(M))
+    for _ in range(rounds + 1):
+        if not active:
+            break
+        Da = np.array([Ds[q] for q in active])
+        P = Da.copy()
+        P[..., 2] = Da[..., 2] / np.array([phis[q] for q in active])[:, None]  # _vp_images
+        r = _residual_px(P, mid, t, half)  # (m, 3, N)
+        new = np.where(np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2]) < tau, np.argmin(r, axis=1), -1)
+        work, moments, owners = [], [], []
+        for i, q in enumerate(active):
+            if np.array_equal(new[i], labels[q]):
+                continue  # the assignment stands: this frame is done
+            labels[q] = new[i]
+            masks = [new[i] == j for j in range(3)]
+            support = np.array([length[m].sum() for m in masks])
+            counts = np.array([np.count_nonzero(m) for m in masks])
+            if normals[q] is None or normals[q][0] != phis[q]:
+                nq = _normalise(np.column_stack((phis[q] * lines[:, :2], lines[:, 2])))
+                normals[q] = (phis[q], nq)
+            nq = normals[q][1]
+            fitted = [j for j in range(3) if counts[j] >= 2]
+            for j in fitted:
+                nj = nq[masks[j]]
+                moments.append((nj * length[masks[j], None]).T @ nj)
+            owners.append(len(fitted))
+            work.append((q, support, counts, fitted))
+        if moments:
+            vecs = np.linalg.eigh(np.array(moments))[1]
+        at, scored, rotate = 0, [], []
+        for q, support, counts, fitted in work:
+            D0, phi0 = Ds[q], phis[q]
+            newD = D0.copy()
+            for j in fitted:
+                d = vecs[at, :, 0]
+                at += 1
+                newD[j] = d if d @ D0[j] >= 0 else -d
+            phiq = phi0
+            good = counts >= min_lines
+            if good.sum() >= 2:
+                # the nearest rotation of the sets' directions, or (phi re-fitted) of their vanishing
+                # points re-read at the new phi; _refine computes the first before it knows whether the
+                # second replaces it
+                target = (newD, np.where(good, support, 1e-6 * max(support.max(), 1.0)))
+                if fit_phi:
+                    Pq = _vp_images(newD[None], np.array([phi0]))[0]
+                    phi_new = _phi_from_pairs(newD, phi0, np.where(good, support, 0.0), focal_range, Pq)
+                    if phi_new != phi0:
+                        D2 = Pq.copy()
+                        D2[:, 2] = Pq[:, 2] * phi_new
+                        target = (_normalise(D2), np.where(good, support, 1e-6 * support.max()))
+                        phiq = phi_new
+                rotate.append((len(scored), *target))
+            scored.append([q, D0, phiq])
+        if rotate:
+            R = _nearest_rotations(np.array([e[1] for e in rotate]), np.array([e[2] for e in rotate]))
+            for (i, _, _), Rq in zip(rotate, R, strict=True):
+                scored[i][1] = Rq
+        still = []
+        if scored:
+            sc = _score(np.array([e[1] for e in scored]), np.array([e[2] for e in scored]), *scoring)
+            for (q, Dq, phiq), s in zip(scored, sc.tolist(), strict=True):
+                if s <= best[q]:
+                    continue  # the frame before this round stands (its labels are already those)
+                Ds[q], phis[q], best[q] = Dq, phiq, s
+                still.append(q)
+        active = still
+    return Ds, phis, best
 
 
 def _rotations(w):
@@ -594,7 +781,7 @@ def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     c = t x q: e = sw c / |q|, so de/dP = sw / |q| (a - (c / |q|^2) b) with a = dc/dP = (-t_y, t_x,
     t_y m_x - t_x m_y) and b = d(|q|^2 / 2)/dP = (q_x, q_y, -q . m). A rotation moves d by w x d, P by
     S (w x d) (S = diag(1, 1, 1 / phi)), so de/dw = d x (S de/dP); ln phi moves P_z by -P_z."""
-    dj = np.take_along_axis(D, k[:, :, None], axis=1)  # (m, N, 3) the assigned directions
+    dj = D[np.arange(len(D))[:, None], k]  # (m, N, 3) the assigned directions
     Pz = dj[..., 2] / phi[:, None]
     qx = dj[..., 0] - mid[:, 0] * Pz
     qy = dj[..., 1] - mid[:, 1] * Pz
@@ -608,14 +795,32 @@ def _weighted_residuals(D, phi, k, sw, mid, t, jacobian=False):
     gx = inv * (-t[:, 1] - u * qx)
     gy = inv * (t[:, 0] - u * qy)
     gz = inv * ((t[:, 1] * mid[:, 0] - t[:, 0] * mid[:, 1]) + u * (qx * mid[:, 0] + qy * mid[:, 1]))
-    Sg = np.stack([gx, gy, gz / phi[:, None]], axis=-1)
+    g3 = gz / phi[:, None]
     J = np.empty(e.shape + (4,))
-    J[..., :3] = np.cross(dj, Sg)
+    # d x (S g), written out as np.cross computes it (the same products and differences)
+    J[..., 0] = dj[..., 1] * g3 - dj[..., 2] * gy
+    J[..., 1] = dj[..., 2] * gx - dj[..., 0] * g3
+    J[..., 2] = dj[..., 0] * gy - dj[..., 1] * gx
     J[..., 3] = -gz * Pz
     return e, J
 
 
-def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range, iterations=6, tol=1e-6):
+def _polish_many(
+    D,
+    phi,
+    mid,
+    t,
+    half,
+    length,
+    tau,
+    prior,
+    fit_phi,
+    focal_range,
+    iterations=6,
+    tol=1e-6,
+    start=None,
+    want_raw=False,
+):
     """Step 4's ascent: each frame climbs to a local maximum of its score (step 3, without the prior).
 
     D (M, 3, 3) frames (rows d1, d2, d3, camera frame), phi (M,) = f / s; mid, t, half, length, tau: the
@@ -630,14 +835,16 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
     All frames step together (one set of array operations per step). The prior only ranks the maxima
     (cluster()): climbing on it too would pull each frame's phi towards f = s, off the segments' own
     maximum. Returns D, phi and the score with the prior (M,); no frame's score without the prior is
-    lower than it started."""
+    lower than it started. start: the frames' scores without the prior (M,) when the caller knows them
+    (_score's values); want_raw: the scores without the prior (M,) returned too."""
     D, phi = D.copy(), phi.astype(float).copy()
     M = len(D)
-    best = _score(D, phi, mid, t, half, length, tau)
+    best = _score(D, phi, mid, t, half, length, tau) if start is None else np.array(start, dtype=float)
     n_par = 4 if fit_phi else 3
     lo, hi = focal_range
     damp = np.full(M, 1e-3)
     active = np.ones(M, dtype=bool)
+    root_w = np.sqrt(length) / tau
 
     def frames(Db, phib, x):
         D2 = np.einsum("mij,mkj->mik", Db, _rotations(x[:, :3]))
@@ -651,8 +858,8 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
         P = _vp_images(Db, phib)
         r = _residual_px(P, mid, t, half)  # (m, 3, N)
         k = np.argmin(r, axis=1)  # (m, N)
-        inl = np.take_along_axis(r, k[:, None, :], axis=1)[:, 0] < tau
-        sw = np.where(inl, np.sqrt(length) / tau, 0.0) * half
+        inl = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2]) < tau  # r at k
+        sw = np.where(inl, root_w, 0.0) * half
 
         e0, J = _weighted_residuals(Db, phib, k, sw, mid, t, jacobian=True)
         J = J[..., :n_par]
@@ -675,7 +882,7 @@ def _polish_many(D, phi, mid, t, half, length, tau, prior, fit_phi, focal_range,
         # converged: a step that gains (almost) nothing, or a damping so large that the step is nil
         active[idx[better & (gain <= tol * best[idx])]] = False
         active[idx[~better & (damp[idx] > 1e3)]] = False
-    return D, phi, best * prior(phi)
+    return (D, phi, best * prior(phi), best) if want_raw else (D, phi, best * prior(phi))
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
@@ -689,23 +896,34 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     d = ends[:, 1] - ends[:, 0]
     L = np.linalg.norm(d, axis=1)
     t = d / L[:, None]
-    nu = np.c_[-t[:, 1], t[:, 0]]
+    nu = np.column_stack((-t[:, 1], t[:, 0]))
     c = ends.mean(axis=1)
-    # distance of segment j's two endpoints from segment i's line: (n, n, 2)
-    rel = ends[None, :, :, :] - c[:, None, None, :]
-    # (the larger of the two endpoints' distances elementwise: numpy's reductions over an axis of two are
-    # several times slower than one np.maximum, for the same values)
-    off = np.abs(np.einsum("ijkc,ic->ijk", rel, nu))
-    dist = np.maximum(off[:, :, 0], off[:, :, 1])
     cos = np.abs(t @ t.T)
+    # Only the pairs (i < j) whose directions agree and whose midpoints lie within tol_px (+ 1e-6 px for
+    # rounding) of each other's line are tested further (few of all pairs): an endpoint lies at least as
+    # far from a line as the midpoint. The tests are elementwise, with the sums of two products of the
+    # (n, n, 2) einsums they replace, value for value.
+    dc = c[None, :, :] - c[:, None, :]  # (n, n, 2): c_j - c_i
+    mid = np.abs(dc[..., 0] * nu[:, None, 0] + dc[..., 1] * nu[:, None, 1]) < tol_px + 1e-6
+    mid &= mid.T
+    i, j = np.nonzero(np.triu(mid & (cos > math.cos(math.radians(tol_deg))), 1))
+
+    def dist(a, b):  # the larger distance of segment b's two endpoints from segment a's line (pixels)
+        rel = ends[b] - c[a, None, :]  # (p, 2, 2)
+        off = np.abs(rel[..., 0] * nu[a, None, 0] + rel[..., 1] * nu[a, None, 1])
+        return np.maximum(off[:, 0], off[:, 1])
+
+    def extent(a, b):  # the positions of segment b's endpoints along segment a's direction: lo, hi (p,)
+        s = ends[b, :, 0] * t[a, None, 0] + ends[b, :, 1] * t[a, None, 1]
+        return np.minimum(s[:, 0], s[:, 1]), np.maximum(s[:, 0], s[:, 1])
+
+    close = (dist(i, j) < tol_px) & (dist(j, i) < tol_px)
     # Fragments of one broken edge follow each other along it; two distinct lines that converge towards
     # their vanishing point can be as close, but they run side by side (their extents overlap).
-    s = np.einsum("jkc,ic->ijk", ends, t)  # (n, n, 2): positions of j's endpoints along i's direction
-    lo, hi = np.minimum(s[:, :, 0], s[:, :, 1]), np.maximum(s[:, :, 0], s[:, :, 1])
-    overlap = np.minimum(hi, hi.diagonal()[:, None]) - np.maximum(lo, lo.diagonal()[:, None])
-    close = (dist < tol_px) & (dist.T < tol_px) & (cos > math.cos(math.radians(tol_deg)))
-    close &= overlap < 2.0
-    parent = np.arange(n)
+    lo, hi = extent(i, j)
+    lo_i, hi_i = extent(i, i)
+    close &= np.minimum(hi, hi_i) - np.maximum(lo, lo_i) < 2.0
+    parent = list(range(n))
 
     def find(a):
         while parent[a] != a:
@@ -713,16 +931,100 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
             a = parent[a]
         return a
 
-    for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
+    for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
     roots = np.array([find(i) for i in range(n)])
     # the groups in the order of their roots, members ascending (a stable sort; one split, not a scan of
     # all roots per group)
     order = np.argsort(roots, kind="stable")
     _, counts = np.unique(roots[order], return_counts=True)
-    return np.split(order, np.cumsum(counts)[:-1])
+    return _split_rows(order, counts)
+
+
+def _longest_first(groups, L):
+    """The groups (index arrays) sorted by their summed lengths L[g].sum(), longest first, stably (as
+    groups.sort(key=lambda g: -float(L[g].sum()))). The sums are taken for all groups at once
+    (np.add.reduceat, whose rounding may differ from np.sum's in the last bit): the order is the same
+    unless two sums lie within 1e-9 of each other, and then the groups are sorted by np.sum itself."""
+    if len(groups) < 2:
+        return list(groups)
+    sizes = [len(g) for g in groups]
+    key = -np.add.reduceat(L[np.concatenate(groups)], np.concatenate(([0], np.cumsum(sizes)[:-1])))
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if np.any(np.diff(sk) <= 1e-9 * (1.0 + float(np.max(np.abs(sk))))):
+        return sorted(groups, key=lambda g: -float(L[g].sum()))
+    return [groups[i] for i in order.tolist()]
+
+
+def _group_lines(src, E, usable, groups, name, k):
+    """Step 5's lines: one per group of collinear segments (index arrays into the usable segments), its
+    points (the groups' segments' points src[usable[i]], sorted along the line's total-least-squares
+    direction, at most k of them evenly spread) and its endpoints (4,) (the extreme projections of the
+    segments' endpoints E (n, 2, 2) onto the line), the direction signed by the rule of step 6 (name "z":
+    bottom to top, else left to right). Returns a list of (points (K, 2), endpoints (4,)), pixels.
+
+    All groups at once (the lines are many and small). Each point's position along its line, q . u, is
+    computed elementwise, and the points are sorted by group and position in one lexsort: the per-line
+    sort of the matrix product (P - c) @ u, whose rounding can differ from the elementwise product's in
+    the last bit, gives the same order wherever two positions differ by more than rounding, and a line
+    with two positions within 1e-9 px of each other is sorted by the product itself (its order as
+    always, ties included). The endpoints' positions are the products themselves, for all lines of as
+    many segments in one stacked product (numpy's matmul takes each matrix of the stack alone: the same
+    values as one product per line)."""
+    pts = [[np.asarray(src[usable[i]], dtype=float) for i in g] for g in groups]
+    P = np.concatenate([a for seg in pts for a in seg])
+    counts = np.array([sum(len(a) for a in seg) for seg in pts])
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    cen, dirs, _, _ = _fit_many(
+        [P[s0 : s0 + K] for s0, K in zip(starts.tolist(), counts.tolist(), strict=True)]
+    )
+    # the rule of step 6 for the sign of each line's direction u
+    if name == "z":
+        flip = dirs[:, 1] >= 0  # bottom to top
+    else:
+        flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
+    dirs[flip] *= -1.0
+    gid = np.repeat(np.arange(len(groups)), counts)
+    q = P - cen[gid]
+    pos = q[:, 0] * dirs[gid, 0] + q[:, 1] * dirs[gid, 1]
+    order = np.lexsort((pos, gid))  # by group, then position (stable: ties in the points' order)
+    near = np.diff(pos[order]) <= 1e-9 * (1.0 + float(np.max(np.abs(q), initial=0.0)))
+    near &= gid[1:] == gid[:-1]  # (gid is sorted, and order keeps the groups in place)
+    for j in np.unique(gid[1:][near]).tolist():
+        s0, K = int(starts[j]), int(counts[j])
+        order[s0 : s0 + K] = s0 + np.argsort((P[s0 : s0 + K] - cen[j]) @ dirs[j], kind="stable")
+    # each line's points: all of them (K <= k), or the k at _spread_indices(K, k), whose linspace and
+    # rounding are computed here for all lines at once (the same arithmetic; for K > k the rounded
+    # positions are distinct, so its np.unique removes none)
+    kept = (
+        np.minimum(counts, k) if k >= 2 else np.array([len(_spread_indices(K, k)) for K in counts.tolist()])
+    )
+    kb = np.cumsum(kept)
+    ks = kb - kept
+    local = np.arange(int(kb[-1])) - np.repeat(ks, kept)
+    big = np.flatnonzero(counts > k)
+    if len(big) and k >= 2:
+        Y = np.arange(k, dtype=float) * ((counts[big] - 1.0) / (k - 1))[:, None]
+        Y[:, -1] = counts[big] - 1.0
+        local[(ks[big][:, None] + np.arange(k)).ravel()] = np.round(Y).astype(int).ravel()
+    elif len(big):
+        for j in big.tolist():
+            local[ks[j] : kb[j]] = _spread_indices(int(counts[j]), k)
+    Q = P[order[np.repeat(starts, kept) + local]]
+    lines = [Q[a:b] for a, b in zip(ks.tolist(), kb.tolist(), strict=True)]
+    # the endpoints' positions along each line, the lines of m segments in one stacked product
+    lo, hi = np.empty(len(groups)), np.empty(len(groups))
+    sizes = np.array([len(g) for g in groups])
+    for m in np.unique(sizes).tolist():
+        sel = np.flatnonzero(sizes == m)
+        seg = np.concatenate([groups[j] for j in sel.tolist()])
+        sproj = (E[seg].reshape(len(sel), 2 * m, 2) - cen[sel, None, :]) @ dirs[sel, :, None]
+        lo[sel], hi[sel] = sproj.min(axis=(1, 2)), sproj.max(axis=(1, 2))
+    ends = np.concatenate((cen + lo[:, None] * dirs, cen + hi[:, None] * dirs), axis=1)
+    return list(zip(lines, ends, strict=True))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -960,6 +1262,7 @@ class _Work:
         # the photo's points and endpoints: the same as the working ones until relens() undistorts them
         self.pts_photo, self.E_photo = self.pts_all, self.E
         self.lam = 0.0
+        self._photo_lines = {}  # _lines_of's lines of the photo's points, by group (and name rule)
 
     def _geometry(self, E):
         """The usable segments' endpoints E (n, 2, 2), pixels, and what the clustering reads from them."""
@@ -985,7 +1288,7 @@ class _Work:
         # all usable segments' points undistorted in one call (the same arithmetic point by point), then
         # split back by segment: the segments are hundreds and small, so numpy's per-call cost dominated
         Q, counts = _stack_lines([self.pts_all[i] for i in self.usable])
-        undistorted = np.split(_undistort(Q, self.pp, self.lam), np.cumsum(counts)[:-1])
+        undistorted = _split_rows(_undistort(Q, self.pp, self.lam), counts)
         for i, Qi in zip(self.usable, undistorted, strict=True):
             w.pts_all[i] = Qi
         w._geometry(_undistort(self.E, self.pp, self.lam))
@@ -1030,7 +1333,11 @@ class _Work:
         ns = int(opt["score_segments"])  # the segments are sorted longest first
         scoring = (self.mid[:ns], self.t[:ns], self.half[:ns], L[:ns], tau)
         prior = _focal_prior(phi_given, opt["focal_prior"])
-        score = _score(D, phi, *scoring) * prior(phi)
+        # without the prior: the refinement's criterion (below); only the frames that can be among the
+        # local_refine best are scored in full (the others' scores are -inf)
+        raw = _top_scores(D, phi, scoring, prior, max(1, int(opt["local_refine"])))
+        score = raw * prior(phi)
+        score[np.isneginf(raw)] = -np.inf
         geometry = (self.lines, self.mid, self.t, self.half, L, tau)
         # Local optimisation (as in LO-RANSAC): the best few samples are refined, and the refined frames
         # compete on the same score. A minimal sample is a noisy frame (and with f unknown its phi is
@@ -1047,17 +1354,25 @@ class _Work:
 
         refine_args = (phi_given is None, fr, int(opt["min_set_lines"]), data_score)
         polish = (*scoring, prior, phi_given is None, fr, int(opt["polish_iterations"]))
-        candidates = []
-        for b in np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]:
-            Db, phib, _ = _refine(D[b], float(phi[b]), *geometry, lo_rounds, *refine_args)
-            candidates.append((Db, phib))
-        Dc, phic, sc = _polish_many(
-            np.array([c[0] for c in candidates]), np.array([c[1] for c in candidates]), *polish
+        # (each frame's score is that of its own row, so the scores known from _score, _refine and
+        # _polish_many are passed on instead of computed again)
+        top = np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]
+        Ds, phis, raws = _refine_many(
+            D[top], phi[top], raw[top], *geometry, lo_rounds, *refine_args[:3], scoring
+        )  # _refine of each, at once
+        candidates = list(zip(Ds, phis, strict=True))
+        Dc, phic, sc, rawc = _polish_many(
+            np.array([c[0] for c in candidates]),
+            np.array([c[1] for c in candidates]),
+            *polish,
+            start=raws,
+            want_raw=True,
         )
-        candidates = [(float(sc[q]), Dc[q], float(phic[q])) for q in range(len(candidates))]
+        candidates = [(float(sc[q]), Dc[q], float(phic[q]), float(rawc[q])) for q in range(len(candidates))]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
-        self.candidates = [(Db, phib) for _, Db, phib in candidates]
+        self.candidates = [(Db, phib) for _, Db, phib, _ in candidates]
+        self._candidate_raw = [r for _, _, _, r in candidates]  # their scores without the prior
         self._refine_with = (geometry, rounds, refine_args, scoring, prior, phi_given)
         self._polish = polish
         self.use_frame(*self.candidates[0])
@@ -1065,13 +1380,26 @@ class _Work:
     def use_frame(self, D, phi):
         """The last refinement rounds of step 4 from the frame (D (3, 3), phi), and its labels."""
         geometry, rounds, refine_args, scoring, prior, phi_given = self._refine_with
+        # the frame's score without the prior when it is one of cluster()'s candidates (known)
+        raw = next(
+            (
+                r
+                for (Dq, pq), r in zip(self.candidates, self._candidate_raw, strict=True)
+                if Dq is D and pq == phi
+            ),
+            None,
+        )
         D0 = D
-        D, phi, self.labels = _refine(D, phi, *geometry, rounds, *refine_args)
+        D, phi, self.labels, raw = _refine(
+            D, phi, *geometry, rounds, *refine_args, score=raw, want_score=True
+        )
         if D is not D0:  # the rounds raised the score: climb to its local maximum again
-            Dp, phip, _ = _polish_many(D[None], np.array([phi]), *self._polish)
-            D, phi = Dp[0], float(phip[0])
+            Dp, phip, _, rawp = _polish_many(
+                D[None], np.array([phi]), *self._polish, start=[raw], want_raw=True
+            )
+            D, phi, raw = Dp[0], float(phip[0]), float(rawp[0])
             self.labels = _assign(D, phi, *geometry[1:4], geometry[5])
-        self.cluster_score = float(_score(D[None], np.array([phi]), *scoring)[0] * prior(np.array([phi]))[0])
+        self.cluster_score = float(raw * prior(np.array([phi]))[0])
         self.phi = phi if phi_given is None else phi_given
         self.frame = (D, phi)
 
@@ -1107,17 +1435,28 @@ class _Work:
             self.merged += len(members) - len(groups)
             groups = [members[g] for g in groups]
             # the longest lines (by their summed segment length) go into the problem
-            groups.sort(key=lambda g: -float(L[g].sum()))
-            if opt["evidence_test"]:
-                # each line judged by its own edge points against the set's vanishing point (set_evidence.py)
-                from .set_evidence import consistent_lines
+            groups_per_set.append(_longest_first(groups, L))
+        if opt["evidence_test"]:
+            # each line judged by its own edge points against the set's vanishing point (set_evidence.py),
+            # the sets side by side (each judged alone)
+            from .set_evidence import consistent_lines_many
 
-                pts = [np.concatenate([self.pts_all[self.usable[i]] for i in g]) for g in groups]
-                ok = consistent_lines(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
-                groups = [g for g, k in zip(groups, ok, strict=True) if k]
-            cap = int(opt["max_lines_per_set"])
+            # each line's points, the concatenation of its segments' (views of one array per set)
+            usable, pts = self.usable.tolist(), []
+            for gs in groups_per_set:
+                seg = [[self.pts_all[usable[i]] for i in g.tolist()] for g in gs]
+                P = np.concatenate([a for s in seg for a in s])
+                b = np.cumsum([0] + [sum(len(a) for a in s) for s in seg]).tolist()
+                pts.append([P[b[q] : b[q + 1]] for q in range(len(gs))])
+            oks = consistent_lines_many(pts, self.pp, self.s, min_keep=int(opt["min_set_lines"]))
+            groups_per_set = [
+                [g for g, k in zip(gs, ok, strict=True) if k]
+                for gs, ok in zip(groups_per_set, oks, strict=True)
+            ]
+        cap = int(opt["max_lines_per_set"])
+        for q, groups in enumerate(groups_per_set):
             self.spare.extend(i for g in groups[cap:] for i in g)
-            groups_per_set.append(groups[:cap])
+            groups_per_set[q] = groups[:cap]
         if len(groups_per_set) == 3:
             # a third set needs min_set_lines distinct lines too once its fragments are merged: two lines
             # always meet at a point, so they neither show a direction nor can be tested against one
@@ -1150,25 +1489,23 @@ class _Work:
     def _lines_of(self, groups, name, photo=False):
         """One edge-point line per group of collinear segments, drawn by the rule of step 6: a list of
         (points (K, 2), endpoints (4,)), of the working points (undistorted after relens()) or, photo
-        True, of the photo's. The total-least-squares fits of all groups at once (_fit_many)."""
+        True, of the photo's (_group_lines)."""
         src, E = (self.pts_photo, self.E_photo) if photo else (self.pts_all, self.E)
-        pts = [np.concatenate([np.asarray(src[self.usable[i]], dtype=float) for i in g]) for g in groups]
-        cen, dirs, _, _ = _fit_many(pts)
-        # the rule of step 6 for the sign of each line's direction u
-        if name == "z":
-            flip = dirs[:, 1] >= 0  # bottom to top
-        else:
-            flip = np.where(np.abs(dirs[:, 0]) > 1e-12, dirs[:, 0] <= 0, dirs[:, 1] >= 0)
-        dirs[flip] *= -1.0
         k = int(self.opt["max_points_per_line"])
-        out = []
-        for g, P, c, u in zip(groups, pts, cen, dirs, strict=True):
-            P = P[np.argsort((P - c) @ u, kind="stable")]
-            if len(P) > k:
-                P = P[_spread_indices(len(P), k)]
-            sproj = (E[g].reshape(-1, 2) - c) @ u
-            out.append((P, np.concatenate((c + sproj.min() * u, c + sproj.max() * u))))
-        return out
+        if not (src is self.pts_photo and E is self.E_photo):
+            return _group_lines(src, E, self.usable, groups, name, k)
+        # The photo's lines are asked for again and again (the first pass, relens()'s sets with the
+        # photo's points, set_reassign), mostly of the same groups: each group's line depends on its own
+        # segments only, so the lines are kept (shared by the copies of this _Work, whose photo points
+        # are the same) and only new groups are fitted.
+        cache = self._photo_lines
+        keys = [(tuple(np.asarray(g).tolist()), name == "z", k) for g in groups]
+        new = [j for j, key in enumerate(keys) if key not in cache]
+        if new:
+            lines = _group_lines(src, E, self.usable, [groups[j] for j in new], name, k)
+            for j, ln in zip(new, lines, strict=True):
+                cache[keys[j]] = ln
+        return [cache[key] for key in keys]
 
     def estimate_lens(self):
         """Step 6b (beyond the paper). Barrel distortion bows long lines and turns lines far from the

@@ -280,4 +280,4 @@ def fit_point_sets(point_sets):
     root = 0.5 * np.hypot(sxx - syy, 2.0 * sxy)
     major = 0.5 * (sxx + syy) + root
     minor = np.maximum(0.5 * (sxx + syy) - root, 0.0)
-    return cen, np.c_[np.cos(ang), np.sin(ang)], counts, major, minor
+    return cen, np.column_stack((np.cos(ang), np.sin(ang))), counts, major, minor
