@@ -142,6 +142,30 @@ def _fit2(na, s1a, s2a, nb, s1b, s2b):
     return 0.5 * (ca + cb), u, delta, rms
 
 
+def _fit2_one(na, s1a, s2a, nb, s1b, s2b):
+    """:func:`_fit2` of one pair of clouds in Python floats (the walk and the assembly fit one chain at a
+    time, where numpy's per-call cost dominates): the same operations in the same order, so the same values
+    (math.atan2, math.cos, math.sin and math.sqrt are the C library's functions, as numpy's; np.hypot is
+    kept: math.hypot is a different algorithm). na, nb floats; s1a, s1b (2,); s2a, s2b (3,). Returns centre
+    (2,) and u (2,) as arrays, delta and the RMS residual as floats."""
+    na, nb = float(na), float(nb)
+    a0, a1 = float(s1a[0]), float(s1a[1])
+    ca0, ca1 = a0 / na, a1 / na
+    if nb > 0:
+        cb0, cb1 = float(s1b[0]) / nb, float(s1b[1]) / nb
+    else:
+        cb0, cb1 = ca0, ca1
+    sxx = float(s2a[0]) - na * (ca0 * ca0) + float(s2b[0]) - nb * (cb0 * cb0)
+    sxy = float(s2a[1]) - na * ca0 * ca1 + float(s2b[1]) - nb * cb0 * cb1
+    syy = float(s2a[2]) - na * (ca1 * ca1) + float(s2b[2]) - nb * (cb1 * cb1)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    u0, u1 = math.cos(theta), math.sin(theta)
+    delta = -u1 * (cb0 - ca0) + u0 * (cb1 - ca1)
+    minor = 0.5 * (sxx + syy) - 0.5 * float(np.hypot(sxx - syy, 2.0 * sxy))
+    rms = math.sqrt(max(minor, 0.0) / max(na + nb - 2.0, 1.0))
+    return np.array([0.5 * (ca0 + cb0), 0.5 * (ca1 + cb1)]), np.array([u0, u1]), delta, rms
+
+
 def _class_offsets(ends, c, u, delta, side):
     """Distances (..., 2) of endpoints ends (..., 2, 2) from their cloud's line: the midline through c
     along u moved by -delta / 2 (side -1, cloud A) or +delta / 2 (side +1, cloud B) along its normal."""
@@ -408,26 +432,30 @@ def _walk(i, j, N, E, moments, bright, rms_in, limits):
     for r in np.flatnonzero(sizes > 1):
         mem = by_root[starts[r] : starts[r] + sizes[r]]
         _, dirn = _line_from_moments(n[mem].sum(), s1[mem].sum(axis=0), s2[mem].sum(axis=0))
-        mem = mem[np.argsort(E[mem].mean(axis=1) @ dirn, kind="stable")]
-        cur, acc, ref = start(int(mem[0]))
+        mem = mem[np.argsort(E[mem].mean(axis=1) @ dirn, kind="stable")].tolist()
+        cur, acc, ref = start(mem[0])
+        # per piece of the chain: its side (-1 cloud A, +1 cloud B; the sign of its bright normal against
+        # the first piece's) and the largest RMS so far
+        sides, worst = [-1.0], float(rms_in[mem[0]])
         for q in mem[1:]:
-            q = int(q)
             b = 3 if float(bright[q] @ ref) < 0 else 0
             trial = list(acc)
             trial[b], trial[b + 1], trial[b + 2] = acc[b] + n[q], acc[b + 1] + s1[q], acc[b + 2] + s2[q]
-            cc, vv, dd, rr = _fit2(*trial)
-            members = np.array([*cur, q])
-            sides = np.where(bright[members] @ ref < 0, 1.0, -1.0)
-            straight = float(_class_offsets(E[members], cc[None], vv[None], dd, sides).max()) <= offset_px
-            straight &= abs(float(dd)) <= max_bias
+            cc, vv, dd, rr = _fit2_one(*trial)
+            side = np.array([*sides, 1.0 if b else -1.0])
+            off = _class_offsets(E[[*cur, q]], cc[None], vv[None], np.float64(dd), side)
+            straight = float(off.max()) <= offset_px and abs(dd) <= max_bias
             if straight and rms_slack_px is not None:
-                straight = float(rr) <= float(rms_in[members].max()) + float(rms_slack_px)
+                straight = rr <= max(worst, float(rms_in[q])) + float(rms_slack_px)
             if straight:
                 cur.append(q)
+                sides.append(float(side[-1]))
+                worst = max(worst, float(rms_in[q]))
                 acc = trial
             else:
                 chains.append(cur)
                 cur, acc, ref = start(q)
+                sides, worst = [-1.0], float(rms_in[q])
         chains.append(cur)
     return chains
 
