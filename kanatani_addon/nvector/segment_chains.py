@@ -492,15 +492,16 @@ def _assemble(segments, E, pts, chains):
         cnt = [len(pts[s]) for s in mem]
         P = np.concatenate([pts[s] for s in mem])
         side = np.repeat(np.where(in_b, 1.0, -1.0), cnt)
-        mom = [np.sum(x) for x in (side < 0, side > 0)]
-        sums = [P[side < 0].sum(axis=0), P[side > 0].sum(axis=0)]
+        neg = side < 0
+        clouds = (P[neg], P[~neg])
         sq = [
-            np.array([(Q[:, 0] ** 2).sum(), (Q[:, 0] * Q[:, 1]).sum(), (Q[:, 1] ** 2).sum()])
-            for Q in (P[side < 0], P[side > 0])
+            (float((Q[:, 0] ** 2).sum()), float((Q[:, 0] * Q[:, 1]).sum()), float((Q[:, 1] ** 2).sum()))
+            for Q in clouds
         ]
-        cen, u2, delta, _ = _fit2(np.float64(mom[0]), sums[0], sq[0], np.float64(mom[1]), sums[1], sq[1])
+        A, B = clouds
+        cen, u2, delta, _ = _fit2_one(len(A), A.sum(axis=0), sq[0], len(B), B.sum(axis=0), sq[1])
         # each cloud moved onto the midline: the line through the corners of a chessboard
-        P = P - 0.5 * (float(delta) * side)[:, None] * np.array([-u2[1], u2[0]])
+        P = P - 0.5 * (delta * side)[:, None] * np.array([-u2[1], u2[0]])
         e = P - cen
         dx, dy = float(u2[0]), float(u2[1])
         # positive along the dominant image axis, as segments.py orders its endpoints
