@@ -367,13 +367,15 @@ def _gap_support(img, E, t, i, j, c, v, sigma, edge_fraction=EDGE_FRACTION):
     lo = np.where(first, s_i.max(1), s_j.max(1))
     hi = np.where(first, s_j.min(1), s_i.min(1))
     m = np.clip(np.ceil(hi - lo).astype(np.int64), 1, GAP_STATIONS)
-    frac = (np.arange(GAP_STATIONS)[None, :] + 0.5) / m[:, None]
-    s = lo[:, None] + frac * (hi - lo)[:, None]
-    valid_st = np.arange(GAP_STATIONS)[None, :] < m[:, None]
-    px = (c[:, 0:1] + s * v[:, 0:1]).astype(np.float32)
-    py = (c[:, 1:2] + s * v[:, 1:2]).astype(np.float32)
-    nx = np.broadcast_to(-v[:, 1:2], px.shape).astype(np.float32)
-    ny = np.broadcast_to(v[:, 0:1], px.shape).astype(np.float32)
+    # the m stations of each gap, one after the other (pair p's stations k = 0..m_p - 1)
+    pair = np.repeat(np.arange(len(m)), m)
+    k = np.arange(len(pair)) - np.repeat(np.cumsum(m) - m, m)
+    frac = (k + 0.5) / m[pair]
+    s = lo[pair] + frac * (hi - lo)[pair]
+    px = (c[pair, 0] + s * v[pair, 0]).astype(np.float32)
+    py = (c[pair, 1] + s * v[pair, 1]).astype(np.float32)
+    nx = (-v[:, 1]).astype(np.float32)[pair]
+    ny = v[:, 0].astype(np.float32)[pair]
     resp, aligned = _edge_response(img, px, py, nx, ny, sigma)
     # reference: the response inside the two pieces
     involved = np.unique(np.concatenate([i, j]))
@@ -391,8 +393,8 @@ def _gap_support(img, E, t, i, j, c, v, sigma, edge_fraction=EDGE_FRACTION):
     ref = np.zeros(len(E))
     ref[involved] = np.median(r_in, axis=1)
     need = float(edge_fraction) * np.median(np.stack([ref[i], ref[j]], axis=1), axis=1)
-    edge = valid_st & aligned & (resp >= need[:, None])
-    return edge.sum(axis=1) / m
+    edge = aligned & (resp >= need[pair])
+    return np.bincount(pair[edge], minlength=len(m)) / m
 
 
 def _mutual(i, j, gap, ahead, N):
