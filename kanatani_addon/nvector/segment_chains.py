@@ -474,7 +474,6 @@ def _assemble(segments, E, pts, chains):
     rms = np.zeros(M)
     pol = np.zeros(M, dtype=np.int8)
     nfa = np.zeros(M)
-    points = []
     # the single pieces all at once (most chains are one piece)
     one = np.array([len(mem) == 1 for mem in chains], dtype=bool)
     q1 = np.flatnonzero(one)
@@ -485,12 +484,21 @@ def _assemble(segments, E, pts, chains):
     if len(rms_in):
         rms[q1] = rms_in[s1]
     pol[q1], nfa[q1] = pol_in[s1], nfa_in[s1]
-    for q, mem in enumerate(chains):
-        if len(mem) == 1:
-            points.append(pts[mem[0]])
-            continue
-        bright = lines_in[mem, :2] * np.where(pol_in[mem] == 0, 1, pol_in[mem])[:, None]
-        in_b = bright @ bright[0] < 0  # the pieces of the other polarity (cloud B)
+    points = [pts[mem[0]] if len(mem) == 1 else None for mem in chains]
+    qm = np.flatnonzero(~one)
+    if len(qm):
+        # the members of the longer chains one after the other: the per-piece tests all at once (signs of
+        # dot products of unit normals of near-parallel pieces, near +-1) and the largest log_nfa
+        flat = np.concatenate([chains[q] for q in qm])
+        cnt_m = np.array([len(chains[q]) for q in qm])
+        first_m = np.cumsum(cnt_m) - cnt_m
+        bright = lines_in[flat, :2] * np.where(pol_in[flat] == 0, 1, pol_in[flat])[:, None]
+        b0 = np.repeat(bright[first_m], cnt_m, axis=0)
+        in_b_all = bright[:, 0] * b0[:, 0] + bright[:, 1] * b0[:, 1] < 0  # (cloud B: the other polarity)
+        nfa[qm] = np.maximum.reduceat(nfa_in[flat], first_m)
+    for k, q in enumerate(qm):
+        mem = chains[q]
+        in_b = in_b_all[first_m[k] : first_m[k] + cnt_m[k]]
         cnt = [len(pts[s]) for s in mem]
         P = np.concatenate([pts[s] for s in mem])
         side = np.repeat(np.where(in_b, 1.0, -1.0), cnt)
@@ -517,11 +525,14 @@ def _assemble(segments, E, pts, chains):
         lines[q] = [na, nb, -(na * cen[0] + nb * cen[1])]
         rv = e @ np.array([na, nb])
         rms[q] = math.sqrt(float(rv @ rv) / max(len(rv) - 2, 1))
-        # the pieces' polarity relative to the chain's normal: one value, or 0 when it flips
-        own = np.einsum("mk,k->m", lines_in[mem, :2], np.array([na, nb])) * pol_in[mem]
-        pol[q] = 1 if np.all(own > 0) else (-1 if np.all(own < 0) else 0)
-        nfa[q] = float(nfa_in[mem].max())
-        points.append(P[np.argsort(sv, kind="stable")])
+        points[q] = P[np.argsort(sv, kind="stable")]
+    if len(qm):
+        # the pieces' polarity relative to their chain's normal: one value, or 0 when it flips
+        nrm = np.repeat(lines[qm, :2], cnt_m, axis=0)
+        own = (lines_in[flat, 0] * nrm[:, 0] + lines_in[flat, 1] * nrm[:, 1]) * pol_in[flat]
+        n_pos = np.add.reduceat((own > 0).astype(np.int64), first_m)
+        n_neg = np.add.reduceat((own < 0).astype(np.int64), first_m)
+        pol[qm] = np.where(n_pos == cnt_m, 1, np.where(n_neg == cnt_m, -1, 0))
     length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
     order = np.argsort(-length, kind="stable")
     return Segments(
