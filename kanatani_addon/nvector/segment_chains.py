@@ -431,9 +431,18 @@ def _walk(i, j, N, E, moments, bright, rms_in, limits):
         # moments of cloud A (the polarity of the chain's first piece) and cloud B (the other)
         return [q], [n[q], s1[q].copy(), s2[q].copy(), np.float64(0.0), np.zeros(2), np.zeros(3)], bright[q]
 
-    for r in np.flatnonzero(sizes > 1):
+    multi = np.flatnonzero(sizes > 1)
+    # every path's line at once: its moments summed member by member in index order (bincount adds in
+    # order, as a sum over the members' rows does; the counts are integers)
+    grp = root[by_root]
+    in_multi = sizes[grp] > 1
+    m_idx, m_grp = by_root[in_multi], grp[in_multi]
+    mn = np.bincount(m_grp, n[m_idx], N)[multi]
+    ms1 = np.stack([np.bincount(m_grp, s1[m_idx, k], N)[multi] for k in range(2)], axis=1)
+    ms2 = np.stack([np.bincount(m_grp, s2[m_idx, k], N)[multi] for k in range(3)], axis=1)
+    _, dirs = _line_from_moments(mn, ms1, ms2)
+    for r, dirn in zip(multi, dirs, strict=True):
         mem = by_root[starts[r] : starts[r] + sizes[r]]
-        _, dirn = _line_from_moments(n[mem].sum(), s1[mem].sum(axis=0), s2[mem].sum(axis=0))
         mem = mem[np.argsort(E[mem].mean(axis=1) @ dirn, kind="stable")].tolist()
         cur, acc, ref = start(mem[0])
         # per piece of the chain: its side (-1 cloud A, +1 cloud B; the sign of its bright normal against
