@@ -707,7 +707,6 @@ def detect_segments(
     npix = len(pix)
 
     t0 = time.perf_counter()
-    nodes = node_g.astype(np.int64) * npix + node_pix
     # (per valid pixel first, then per node: the same values, converted once per pixel)
     xs = (pc + 1.0)[node_pix]  # gradient pixel (i, j) sits at the corner x = j + 1, y = i + 1
     ys = (pr + 1.0)[node_pix]
@@ -721,7 +720,7 @@ def detect_segments(
     lnfa = _region_log_nfa(rects, label, ugx, ugy, tau, log_tests, n_cand)
 
     # ---- 6. one region per pixel: the most meaningful candidate of its n_grids memberships wins
-    won = _winners(nodes, lnfa[label], n_grids, npix)
+    won = _winners(node_g, node_pix, lnfa[label], n_grids, npix)
     kept = np.bincount(label, won, n_cand)
     good = (kept >= KEEP_FRACTION * rects.size) & (lnfa >= log_eps - FIRST_PASS_SLACK) & (kept >= min_size)
     if not np.any(good):
@@ -783,23 +782,24 @@ def detect_segments(
     )
 
 
-def _winners(nodes, node_score, n_grids: int, npix: int) -> np.ndarray:
-    """Step 6: per node (grid * npix + pixel) whether it is its pixel's most meaningful membership (the
-    first grid of the largest score, as np.argmax over the grids; none where all are -inf)."""
-    score = np.full(n_grids * npix, -np.inf)
-    score[nodes] = node_score
-    grid_score = score.reshape(n_grids, npix)
-    # (elementwise over the grids: an argmax along the first axis of (n_grids, P) works pixel by pixel)
-    best_grid = np.zeros(npix, dtype=np.int64)
-    best = grid_score[0].copy()
-    for g in range(1, n_grids):
-        better = grid_score[g] > best
-        best_grid[better] = g
-        np.maximum(best, grid_score[g], out=best)
-    winner_node = best_grid * npix + np.arange(npix)
-    wins = np.zeros(n_grids * npix, dtype=bool)
-    wins[winner_node] = np.isfinite(best)
-    return wins[nodes]
+def _winners(node_g, node_pix, node_score, n_grids: int, npix: int) -> np.ndarray:
+    """Step 6: per node (its grid node_g, grid by grid as _candidate_regions gives them, and its pixel
+    node_pix) whether it is its pixel's most meaningful membership (the first grid of the largest score, as
+    np.argmax over the grids; none where all are -inf)."""
+    # The grids in order, each on its own nodes only (no (n_grids, P) table of scores: fresh memory costs
+    # a page fault per 4 KB on some systems): a node beats the best of the grids before it when its score
+    # is larger, as in a running argmax over the grids (pixels without a node in a grid score -inf there,
+    # never larger).
+    bounds = np.searchsorted(node_g, np.arange(n_grids + 1, dtype=node_g.dtype))
+    best = np.full(npix, -np.inf)
+    best_grid = np.zeros(npix, dtype=np.int8)
+    for g in range(n_grids):
+        p = node_pix[bounds[g] : bounds[g + 1]]
+        cur = best[p]
+        sc = node_score[bounds[g] : bounds[g + 1]]
+        best_grid[p[sc > cur]] = g
+        best[p] = np.maximum(cur, sc)
+    return (best_grid[node_pix] == node_g) & np.isfinite(best[node_pix])
 
 
 def _gradient(work: np.ndarray, threshold: float):
@@ -900,8 +900,9 @@ def _candidate_regions(valid, gx, gy, n_grids: int, region_tol: float, min_size:
 
     Returns None when there are none, else (pix, pr, pc, node_g, node_pix, label, n_cand): the valid
     gradient pixels (flat indices pix, rows pr, columns pc, each (P,)), and per membership ("node") its
-    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1). A grid's regions are
-    numbered in the order of their first pixel (row by row).
+    grid (int8), its pixel (index into pix) and its candidate region (0..n_cand-1), grid by grid (grid 0's
+    nodes first) and in pixel order within a grid. A grid's regions are numbered in the order of their
+    first pixel (row by row).
     """
     gh, gw = valid.shape
     pr, pc = np.nonzero(valid)  # (rows and columns at once: cheaper than a divmod of the flat indices)
