@@ -1590,13 +1590,10 @@ class _Work:
     def solve_sets(self, sets, members_of):
         """Step 7: solve, drop the clear chi-square outliers, solve again (outlier_rounds times).
         Returns (problem, result, members_of, outlier segment indices, sets)."""
-        from .problem import solve_problem  # the problem package is large; imported on use
-
         opt = self.opt
         sets, members_of, outliers = dict(sets), dict(members_of), []
         for _ in range(int(opt["outlier_rounds"]) + 1):
-            prob = self.build(sets)
-            result = solve_problem(prob)
+            prob, result = self._solve(sets)
             parts = self._parts(sets, result)
             if opt["robust_kappa"]:
                 q = float(opt["kappa_quantile"])
@@ -1627,8 +1624,33 @@ class _Work:
                     members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
             if not dropped:
                 return prob, result, members_of, outliers, sets
+        prob, result = self._solve(sets)
+        return prob, result, members_of, outliers, sets
+
+    def _solve(self, sets):
+        """(problem, solve_problem's result) of the given sets (build()). Within one choose() the same
+        sets (the same line objects under the same names) are solved once: the two sets' own solve_sets
+        starts with the problem that _third_stands solved when the full solve dropped none of their lines
+        (the result, or the CalibrationError, of that solve is returned again)."""
+        from .problem import solve_problem  # the problem package is large; imported on use
+
+        memo = getattr(self, "_solved", None)
+        key = tuple((k, tuple(id(ln) for ln in sets[k])) for k in ("x", "y", "z") if k in sets)
+        if memo is not None and key in memo:
+            _lines, prob, result, err = memo[key]
+            if err is not None:
+                raise err
+            return prob, result
         prob = self.build(sets)
-        return prob, solve_problem(prob), members_of, outliers, sets
+        try:
+            result = solve_problem(prob)
+        except CalibrationError as err:
+            if memo is not None:  # the lines kept with the key: their ids stay theirs while it is kept
+                memo[key] = ([list(sets[k]) for k in sets], prob, None, err)
+            raise
+        if memo is not None:
+            memo[key] = ([list(sets[k]) for k in sets], prob, result, None)
+        return prob, result
 
     def _without(self, name):
         """The sets without one of three, renamed by the two-set rule of step 6."""
@@ -1655,6 +1677,14 @@ class _Work:
         self.dropped (or None). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
+        self._solved = {}  # _solve's problems of this call (a copy of this _Work starts its own)
+        try:
+            return self._choose(opt, first_error, full, two)
+        finally:
+            self._solved = None
+
+    def _choose(self, opt, first_error, full, two):
+        """choose() with its solves memoised (_solve)."""
         try:
             full = self.solve_sets(self.sets, self.members_of)
         except CalibrationError as err:
@@ -1698,8 +1728,6 @@ class _Work:
         full solve's outlier test has already pruned them as their own rounds would: one solve instead of
         two or three; when the set is dropped, the result is the two sets' own solve). None when that
         solve fails."""
-        from .problem import solve_problem
-
         # the share (by length) of the weakest set's lines that the full solve's own outlier test kept: a
         # set of clutter that happens to fit the third direction at the clustering's f loses most of its
         # lines there, and the two or three left would fix f tightly and wrongly
@@ -1710,7 +1738,7 @@ class _Work:
         rest = [k for k in self.sets if k != weakest]
         new = _name_sets([self.dirs_by[k] for k in rest], [self.len_by[k] for k in rest])  # as _without
         try:
-            r2 = solve_problem(self.build({new[i]: full[4][k] for i, k in enumerate(rest)}))
+            _, r2 = self._solve({new[i]: full[4][k] for i, k in enumerate(rest)})
         except CalibrationError:
             return None
         return self._third_fits(r2, weakest, weak_support, two_sets)
