@@ -207,12 +207,13 @@ DEFAULTS = {
 
 
 # ------------------------------------------------------------------------------------------ the test
-def _chi2_parts(lines, direction, focal_px, principal_point, noise_px):
+def _chi2_parts(lines, direction, focal_px, principal_point, noise_px, fit=None):
     """num (N,) = (n, m)^2 and the two parts of (m, V[n] m): c0 (N,) from Appendix A at noise_px, and c1
-    (N,) the factor of an angular variance kappa^2 (radians^2), so chi2 = num / (c0 + kappa^2 c1)."""
+    (N,) the factor of an angular variance kappa^2 (radians^2), so chi2 = num / (c0 + kappa^2 c1).
+    fit: _fit_many(lines) when the caller has it (each line's row depends on its own points only)."""
     m = np.asarray(direction, dtype=float)
     m = m / np.linalg.norm(m)
-    cen, dirs, cnt, s2 = _fit_many(lines)
+    cen, dirs, cnt, s2 = _fit_many(lines) if fit is None else fit
     bundle = LineBundle(cen, dirs, cnt, s2, noise_px, principal_point)
     n, a, b = bundle.parts(float(focal_px))
     ma, mb = a @ m, b @ m
@@ -1583,9 +1584,28 @@ class _Work:
                 f,
                 self.pp,
                 noise,
+                self._fit_of(sets[k]),
             )
             for k in sets
         }
+
+    def _fit_of(self, lines):
+        """_fit_many of a set's lines (a list of line tuples), or None. Within one choose() a list's fit is
+        kept (the outlier rounds and _third_fits judge the same lists again), and the list of a set's
+        kept lines gets the rows of its lines (_kept_fit): each row depends on its line's points only."""
+        memo = getattr(self, "_fitted", None)
+        if memo is None:
+            return None
+        hit = memo.get(id(lines))
+        if hit is None:
+            hit = memo[id(lines)] = (lines, _fit_many([ln[0] for ln in lines]))  # the list kept: its id
+        return hit[1]
+
+    def _kept_fit(self, lines, kept, keep):
+        """The rows keep (bool) of the fit of lines (_fit_of) as the fit of the list kept of those lines."""
+        memo = getattr(self, "_fitted", None)
+        if memo is not None and id(lines) in memo:
+            memo[id(kept)] = (kept, tuple(a[keep] for a in memo[id(lines)][1]))
 
     def solve_sets(self, sets, members_of):
         """Step 7: solve, drop the clear chi-square outliers, solve again (outlier_rounds times).
@@ -1620,7 +1640,9 @@ class _Work:
                     dropped = True
                     for i in np.nonzero(bad)[0]:
                         outliers.extend(members_of[name][i])
-                    sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                    kept = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                    self._kept_fit(sets[name], kept, ~bad)
+                    sets[name] = kept
                     members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
             if not dropped:
                 return prob, result, members_of, outliers, sets
@@ -1677,11 +1699,12 @@ class _Work:
         self.dropped (or None). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
-        self._solved = {}  # _solve's problems of this call (a copy of this _Work starts its own)
+        # _solve's problems and _fit_of's fits of this call (a copy of this _Work starts its own)
+        self._solved, self._fitted = {}, {}
         try:
             return self._choose(opt, first_error, full, two)
         finally:
-            self._solved = None
+            self._solved = self._fitted = None
 
     def _choose(self, opt, first_error, full, two):
         """choose() with its solves memoised (_solve)."""
@@ -1755,7 +1778,11 @@ class _Work:
         used = {r2["vanishing_points"][k]["axis"][-1] for k in two_sets}
         third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
         lines_w = [ln[0] for ln in self.sets[weakest]]
-        chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
+        # line_chi2, with the lines' fit of the full solve's first round
+        num, c0, c1 = _chi2_parts(
+            lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], self._fit_of(self.sets[weakest])
+        )
+        chi2 = num / np.maximum(c0 + math.radians(kappa) ** 2 * c1, 1e-300)
         lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
         return float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
 
