@@ -1358,18 +1358,18 @@ class _Work:
         # (each frame's score is that of its own row, so the scores known from _score, _refine and
         # _polish_many are passed on instead of computed again)
         top = np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]
+        # a frame that is among them twice, bit for bit (relens(): its frame is often its first
+        # candidate), is refined and polished once: each frame's rounds and steps depend on its own row
+        # only, so its copies would end alike
+        first, inv = {}, []
+        for q in top.tolist():
+            inv.append(first.setdefault(D[q].tobytes() + phi[q].tobytes() + raw[q].tobytes(), len(first)))
+        uniq = top[[inv.index(u) for u in range(len(first))]] if len(first) < len(top) else top
         Ds, phis, raws = _refine_many(
-            D[top], phi[top], raw[top], *geometry, lo_rounds, *refine_args[:3], scoring
+            D[uniq], phi[uniq], raw[uniq], *geometry, lo_rounds, *refine_args[:3], scoring
         )  # _refine of each, at once
-        candidates = list(zip(Ds, phis, strict=True))
-        Dc, phic, sc, rawc = _polish_many(
-            np.array([c[0] for c in candidates]),
-            np.array([c[1] for c in candidates]),
-            *polish,
-            start=raws,
-            want_raw=True,
-        )
-        candidates = [(float(sc[q]), Dc[q], float(phic[q]), float(rawc[q])) for q in range(len(candidates))]
+        Dc, phic, sc, rawc = _polish_many(np.array(Ds), np.array(phis), *polish, start=raws, want_raw=True)
+        candidates = [(float(sc[u]), Dc[u], float(phic[u]), float(rawc[u])) for u in inv]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
         self.candidates = [(Db, phib) for _, Db, phib, _ in candidates]
