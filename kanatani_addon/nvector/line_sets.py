@@ -887,10 +887,10 @@ def _polish_many(
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
-    """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2); ends:
-    (n, 2, 2). Two segments join when their directions differ by less than tol_deg, each one's endpoints
-    lie within tol_px of the other's line, and they overlap by less than 2 px along it. Returns a list of
-    index arrays (groups)."""
+    """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2), not read
+    (make_sets passes None); ends: (n, 2, 2). Two segments join when their directions differ by less than
+    tol_deg, each one's endpoints lie within tol_px of the other's line, and they overlap by less than 2 px
+    along it. Returns a list of index arrays (groups)."""
     n = len(ends)
     if n < 2:
         return [np.arange(n)]
@@ -903,11 +903,12 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     # Only the pairs (i < j) whose directions agree and whose midpoints lie within tol_px (+ 1e-6 px for
     # rounding) of each other's line are tested further (few of all pairs): an endpoint lies at least as
     # far from a line as the midpoint. The tests are elementwise, with the sums of two products of the
-    # (n, n, 2) einsums they replace, value for value.
-    dc = c[None, :, :] - c[:, None, :]  # (n, n, 2): c_j - c_i
-    mid = np.abs(dc[..., 0] * nu[:, None, 0] + dc[..., 1] * nu[:, None, 1]) < tol_px + 1e-6
-    mid &= mid.T
-    i, j = np.nonzero(np.triu(mid & (cos > math.cos(math.radians(tol_deg))), 1))
+    # (n, n, 2) einsums they replace, value for value; the midpoints' test only on the pairs whose
+    # directions agree (in the same row-major order).
+    i, j = np.nonzero(np.triu(cos > math.cos(math.radians(tol_deg)), 1))
+    near = np.abs((c[j, 0] - c[i, 0]) * nu[i, 0] + (c[j, 1] - c[i, 1]) * nu[i, 1]) < tol_px + 1e-6
+    near &= np.abs((c[i, 0] - c[j, 0]) * nu[j, 0] + (c[i, 1] - c[j, 1]) * nu[j, 1]) < tol_px + 1e-6
+    i, j = i[near], j[near]
 
     def dist(a, b):  # the larger distance of segment b's two endpoints from segment a's line (pixels)
         rel = ends[b] - c[a, None, :]  # (p, 2, 2)
@@ -1428,7 +1429,7 @@ class _Work:
         for j in kept:
             members = np.nonzero(labels == j)[0]
             groups = _merge_collinear(
-                [self.pts_all[self.usable[i]] for i in members],
+                None,  # the test reads the endpoints only
                 self.E[members],
                 float(opt["merge_px"]),
                 opt["merge_angle_deg"],
