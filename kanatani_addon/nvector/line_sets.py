@@ -207,12 +207,13 @@ DEFAULTS = {
 
 
 # ------------------------------------------------------------------------------------------ the test
-def _chi2_parts(lines, direction, focal_px, principal_point, noise_px):
+def _chi2_parts(lines, direction, focal_px, principal_point, noise_px, fit=None):
     """num (N,) = (n, m)^2 and the two parts of (m, V[n] m): c0 (N,) from Appendix A at noise_px, and c1
-    (N,) the factor of an angular variance kappa^2 (radians^2), so chi2 = num / (c0 + kappa^2 c1)."""
+    (N,) the factor of an angular variance kappa^2 (radians^2), so chi2 = num / (c0 + kappa^2 c1).
+    fit: _fit_many(lines) when the caller has it (each line's row depends on its own points only)."""
     m = np.asarray(direction, dtype=float)
     m = m / np.linalg.norm(m)
-    cen, dirs, cnt, s2 = _fit_many(lines)
+    cen, dirs, cnt, s2 = _fit_many(lines) if fit is None else fit
     bundle = LineBundle(cen, dirs, cnt, s2, noise_px, principal_point)
     n, a, b = bundle.parts(float(focal_px))
     ma, mb = a @ m, b @ m
@@ -886,10 +887,10 @@ def _polish_many(
 
 
 def _merge_collinear(pts, ends, tol_px, tol_deg):
-    """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2); ends:
-    (n, 2, 2). Two segments join when their directions differ by less than tol_deg, each one's endpoints
-    lie within tol_px of the other's line, and they overlap by less than 2 px along it. Returns a list of
-    index arrays (groups)."""
+    """Step 5: union of the segments of one set that lie on one image line. pts: list of (K, 2), not read
+    (make_sets passes None); ends: (n, 2, 2). Two segments join when their directions differ by less than
+    tol_deg, each one's endpoints lie within tol_px of the other's line, and they overlap by less than 2 px
+    along it. Returns a list of index arrays (groups)."""
     n = len(ends)
     if n < 2:
         return [np.arange(n)]
@@ -902,11 +903,12 @@ def _merge_collinear(pts, ends, tol_px, tol_deg):
     # Only the pairs (i < j) whose directions agree and whose midpoints lie within tol_px (+ 1e-6 px for
     # rounding) of each other's line are tested further (few of all pairs): an endpoint lies at least as
     # far from a line as the midpoint. The tests are elementwise, with the sums of two products of the
-    # (n, n, 2) einsums they replace, value for value.
-    dc = c[None, :, :] - c[:, None, :]  # (n, n, 2): c_j - c_i
-    mid = np.abs(dc[..., 0] * nu[:, None, 0] + dc[..., 1] * nu[:, None, 1]) < tol_px + 1e-6
-    mid &= mid.T
-    i, j = np.nonzero(np.triu(mid & (cos > math.cos(math.radians(tol_deg))), 1))
+    # (n, n, 2) einsums they replace, value for value; the midpoints' test only on the pairs whose
+    # directions agree (in the same row-major order).
+    i, j = np.nonzero(np.triu(cos > math.cos(math.radians(tol_deg)), 1))
+    near = np.abs((c[j, 0] - c[i, 0]) * nu[i, 0] + (c[j, 1] - c[i, 1]) * nu[i, 1]) < tol_px + 1e-6
+    near &= np.abs((c[i, 0] - c[j, 0]) * nu[j, 0] + (c[i, 1] - c[j, 1]) * nu[j, 1]) < tol_px + 1e-6
+    i, j = i[near], j[near]
 
     def dist(a, b):  # the larger distance of segment b's two endpoints from segment a's line (pixels)
         rel = ends[b] - c[a, None, :]  # (p, 2, 2)
@@ -1357,18 +1359,18 @@ class _Work:
         # (each frame's score is that of its own row, so the scores known from _score, _refine and
         # _polish_many are passed on instead of computed again)
         top = np.argsort(-score, kind="stable")[: max(1, int(opt["local_refine"]))]
+        # a frame that is among them twice, bit for bit (relens(): its frame is often its first
+        # candidate), is refined and polished once: each frame's rounds and steps depend on its own row
+        # only, so its copies would end alike
+        first, inv = {}, []
+        for q in top.tolist():
+            inv.append(first.setdefault(D[q].tobytes() + phi[q].tobytes() + raw[q].tobytes(), len(first)))
+        uniq = top[[inv.index(u) for u in range(len(first))]] if len(first) < len(top) else top
         Ds, phis, raws = _refine_many(
-            D[top], phi[top], raw[top], *geometry, lo_rounds, *refine_args[:3], scoring
+            D[uniq], phi[uniq], raw[uniq], *geometry, lo_rounds, *refine_args[:3], scoring
         )  # _refine of each, at once
-        candidates = list(zip(Ds, phis, strict=True))
-        Dc, phic, sc, rawc = _polish_many(
-            np.array([c[0] for c in candidates]),
-            np.array([c[1] for c in candidates]),
-            *polish,
-            start=raws,
-            want_raw=True,
-        )
-        candidates = [(float(sc[q]), Dc[q], float(phic[q]), float(rawc[q])) for q in range(len(candidates))]
+        Dc, phic, sc, rawc = _polish_many(np.array(Ds), np.array(phis), *polish, start=raws, want_raw=True)
+        candidates = [(float(sc[u]), Dc[u], float(phic[u]), float(rawc[u])) for u in inv]
         candidates.sort(key=lambda c: -c[0])  # stable: of equal scores the earlier sample
         # the refined candidates, best first, as (D, phi): the fallbacks of step 8
         self.candidates = [(Db, phib) for _, Db, phib, _ in candidates]
@@ -1427,7 +1429,7 @@ class _Work:
         for j in kept:
             members = np.nonzero(labels == j)[0]
             groups = _merge_collinear(
-                [self.pts_all[self.usable[i]] for i in members],
+                None,  # the test reads the endpoints only
                 self.E[members],
                 float(opt["merge_px"]),
                 opt["merge_angle_deg"],
@@ -1583,20 +1585,36 @@ class _Work:
                 f,
                 self.pp,
                 noise,
+                self._fit_of(sets[k]),
             )
             for k in sets
         }
 
+    def _fit_of(self, lines):
+        """_fit_many of a set's lines (a list of line tuples), or None. Within one choose() a list's fit is
+        kept (the outlier rounds and _third_fits judge the same lists again), and the list of a set's
+        kept lines gets the rows of its lines (_kept_fit): each row depends on its line's points only."""
+        memo = getattr(self, "_fitted", None)
+        if memo is None:
+            return None
+        hit = memo.get(id(lines))
+        if hit is None:
+            hit = memo[id(lines)] = (lines, _fit_many([ln[0] for ln in lines]))  # the list kept: its id
+        return hit[1]
+
+    def _kept_fit(self, lines, kept, keep):
+        """The rows keep (bool) of the fit of lines (_fit_of) as the fit of the list kept of those lines."""
+        memo = getattr(self, "_fitted", None)
+        if memo is not None and id(lines) in memo:
+            memo[id(kept)] = (kept, tuple(a[keep] for a in memo[id(lines)][1]))
+
     def solve_sets(self, sets, members_of):
         """Step 7: solve, drop the clear chi-square outliers, solve again (outlier_rounds times).
         Returns (problem, result, members_of, outlier segment indices, sets)."""
-        from .problem import solve_problem  # the problem package is large; imported on use
-
         opt = self.opt
         sets, members_of, outliers = dict(sets), dict(members_of), []
         for _ in range(int(opt["outlier_rounds"]) + 1):
-            prob = self.build(sets)
-            result = solve_problem(prob)
+            prob, result = self._solve(sets)
             parts = self._parts(sets, result)
             if opt["robust_kappa"]:
                 q = float(opt["kappa_quantile"])
@@ -1623,12 +1641,39 @@ class _Work:
                     dropped = True
                     for i in np.nonzero(bad)[0]:
                         outliers.extend(members_of[name][i])
-                    sets[name] = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                    kept = [ln for ln, b in zip(sets[name], bad, strict=True) if not b]
+                    self._kept_fit(sets[name], kept, ~bad)
+                    sets[name] = kept
                     members_of[name] = [g for g, b in zip(members_of[name], bad, strict=True) if not b]
             if not dropped:
                 return prob, result, members_of, outliers, sets
+        prob, result = self._solve(sets)
+        return prob, result, members_of, outliers, sets
+
+    def _solve(self, sets):
+        """(problem, solve_problem's result) of the given sets (build()). Within one choose() the same
+        sets (the same line objects under the same names) are solved once: the two sets' own solve_sets
+        starts with the problem that _third_stands solved when the full solve dropped none of their lines
+        (the result, or the CalibrationError, of that solve is returned again)."""
+        from .problem import solve_problem  # the problem package is large; imported on use
+
+        memo = getattr(self, "_solved", None)
+        key = tuple((k, tuple(id(ln) for ln in sets[k])) for k in ("x", "y", "z") if k in sets)
+        if memo is not None and key in memo:
+            _lines, prob, result, err = memo[key]
+            if err is not None:
+                raise err
+            return prob, result
         prob = self.build(sets)
-        return prob, solve_problem(prob), members_of, outliers, sets
+        try:
+            result = solve_problem(prob)
+        except CalibrationError as err:
+            if memo is not None:  # the lines kept with the key: their ids stay theirs while it is kept
+                memo[key] = ([list(sets[k]) for k in sets], prob, None, err)
+            raise
+        if memo is not None:
+            memo[key] = ([list(sets[k]) for k in sets], prob, result, None)
+        return prob, result
 
     def _without(self, name):
         """The sets without one of three, renamed by the two-set rule of step 6."""
@@ -1655,6 +1700,15 @@ class _Work:
         self.dropped (or None). Returns solve_sets' tuple."""
         opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
+        # _solve's problems and _fit_of's fits of this call (a copy of this _Work starts its own)
+        self._solved, self._fitted = {}, {}
+        try:
+            return self._choose(opt, first_error, full, two)
+        finally:
+            self._solved = self._fitted = None
+
+    def _choose(self, opt, first_error, full, two):
+        """choose() with its solves memoised (_solve)."""
         try:
             full = self.solve_sets(self.sets, self.members_of)
         except CalibrationError as err:
@@ -1698,8 +1752,6 @@ class _Work:
         full solve's outlier test has already pruned them as their own rounds would: one solve instead of
         two or three; when the set is dropped, the result is the two sets' own solve). None when that
         solve fails."""
-        from .problem import solve_problem
-
         # the share (by length) of the weakest set's lines that the full solve's own outlier test kept: a
         # set of clutter that happens to fit the third direction at the clustering's f loses most of its
         # lines there, and the two or three left would fix f tightly and wrongly
@@ -1710,7 +1762,7 @@ class _Work:
         rest = [k for k in self.sets if k != weakest]
         new = _name_sets([self.dirs_by[k] for k in rest], [self.len_by[k] for k in rest])  # as _without
         try:
-            r2 = solve_problem(self.build({new[i]: full[4][k] for i, k in enumerate(rest)}))
+            _, r2 = self._solve({new[i]: full[4][k] for i, k in enumerate(rest)})
         except CalibrationError:
             return None
         return self._third_fits(r2, weakest, weak_support, two_sets)
@@ -1727,7 +1779,11 @@ class _Work:
         used = {r2["vanishing_points"][k]["axis"][-1] for k in two_sets}
         third = np.asarray(r2["rotation"], dtype=float)["XYZ".index(({*"XYZ"} - used).pop())]
         lines_w = [ln[0] for ln in self.sets[weakest]]
-        chi2 = line_chi2(lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], kappa)
+        # line_chi2, with the lines' fit of the full solve's first round
+        num, c0, c1 = _chi2_parts(
+            lines_w, third, r2["focal_px"], self.pp, r2["noise_px"], self._fit_of(self.sets[weakest])
+        )
+        chi2 = num / np.maximum(c0 + math.radians(kappa) ** 2 * c1, 1e-300)
         lw = np.array([float(self.L[g].sum()) for g in self.members_of[weakest]])
         return float(lw[chi2 <= float(opt["outlier_chi2"])].sum() / lw.sum()) >= 0.5
 
