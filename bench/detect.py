@@ -379,7 +379,7 @@ def targets(res):
         rows.append(
             (
                 "Detect Lines, 640x480 photo: <= 0.3 s",
-                f"CPU time median {t['cpu']:.3f} s (fastest of {TIME_REPEATS} runs; wall {t['total']:.3f} s)",
+                f"CPU time median {t['cpu']:.3f} s (fastest of {TIME_REPEATS} runs, wall {t['total']:.3f} s)",
                 "met" if t["cpu"] <= 0.3 else "NOT met",
                 "York photos, bpy's numpy",
             )
