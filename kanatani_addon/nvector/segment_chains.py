@@ -377,7 +377,14 @@ def _gap_support(img, E, t, i, j, c, v, sigma, edge_fraction=EDGE_FRACTION):
     nx = (-v[:, 1]).astype(np.float32)[pair]
     ny = v[:, 0].astype(np.float32)[pair]
     resp, aligned = _edge_response(img, px, py, nx, ny, sigma)
-    # reference: the response inside the two pieces
+    edge = aligned & (resp >= _edge_need(img, E, t, i, j, sigma, edge_fraction)[pair])
+    return np.bincount(pair[edge], minlength=len(m)) / m
+
+
+def _edge_need(img, E, t, i, j, sigma, edge_fraction):
+    """The response (P,) a gap station of the pair (i, j) needs to count as an edge: edge_fraction of the
+    median of the two pieces' own responses (each the median over PIECE_STATIONS stations inside it), so
+    that a faint edge's gap is judged against that edge and not against the photo's strongest."""
     involved = np.unique(np.concatenate([i, j]))
     fr = (np.arange(PIECE_STATIONS) + 0.5) / PIECE_STATIONS
     q = E[involved, 0, None, :] + fr[None, :, None] * (E[involved, 1] - E[involved, 0])[:, None, :]
@@ -392,9 +399,7 @@ def _gap_support(img, E, t, i, j, c, v, sigma, edge_fraction=EDGE_FRACTION):
     )
     ref = np.zeros(len(E))
     ref[involved] = np.median(r_in, axis=1)
-    need = float(edge_fraction) * np.median(np.stack([ref[i], ref[j]], axis=1), axis=1)
-    edge = aligned & (resp >= need[pair])
-    return np.bincount(pair[edge], minlength=len(m)) / m
+    return float(edge_fraction) * np.median(np.stack([ref[i], ref[j]], axis=1), axis=1)
 
 
 def _mutual(i, j, gap, ahead, N):

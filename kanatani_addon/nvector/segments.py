@@ -532,9 +532,14 @@ def _group_median(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarr
     g = group[by_value]
     if count <= np.iinfo(np.int16).max:
         g = g.astype(np.int16)
-    ordered = values[by_value][np.argsort(g, kind="stable")]
+    return _lower_middles(values[by_value][np.argsort(g, kind="stable")], group, count)
+
+
+def _lower_middles(ordered: np.ndarray, group: np.ndarray, count: int) -> np.ndarray:
+    """The lower middle value of each group's run in ordered (the values sorted by (group, value)), float64
+    (count,); 0 for empty groups."""
     sizes = np.bincount(group, minlength=count)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    starts = np.cumsum(sizes) - sizes
     mid = starts + np.maximum(sizes - 1, 0) // 2
     out = np.zeros(count)
     ne = sizes > 0
@@ -549,14 +554,7 @@ def _group_median_positive32(group: np.ndarray, values: np.ndarray, count: int) 
     group * 2^32 + bits sorts by (group, value): the values come out in the order of _group_median's.
     """
     key = np.sort((group.astype(np.int64) << 32) | values.view(np.int32).astype(np.int64))
-    ordered = (key & 0xFFFFFFFF).astype(np.int32).view(np.float32)
-    sizes = np.bincount(group, minlength=count)
-    starts = np.cumsum(sizes) - sizes
-    mid = starts + np.maximum(sizes - 1, 0) // 2
-    out = np.zeros(count)
-    ne = sizes > 0
-    out[ne] = ordered[mid[ne]]
-    return out
+    return _lower_middles((key & 0xFFFFFFFF).astype(np.int32).view(np.float32), group, count)
 
 
 def _group_median_nonneg(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:

@@ -50,21 +50,8 @@ def _gap_support_table(img, E, t, i, j, c, v, sigma, edge_fraction):
     nx = np.broadcast_to(-v[:, 1:2], px.shape).astype(np.float32)
     ny = np.broadcast_to(v[:, 0:1], px.shape).astype(np.float32)
     resp, aligned = sc._edge_response(img, px, py, nx, ny, sigma)
-    involved = np.unique(np.concatenate([i, j]))
-    fr = (np.arange(sc.PIECE_STATIONS) + 0.5) / sc.PIECE_STATIONS
-    q = E[involved, 0, None, :] + fr[None, :, None] * (E[involved, 1] - E[involved, 0])[:, None, :]
-    tn = t[involved]
-    r_in, _ = sc._edge_response(
-        img,
-        q[..., 0].astype(np.float32),
-        q[..., 1].astype(np.float32),
-        np.broadcast_to(-tn[:, 1:2], q.shape[:2]).astype(np.float32),
-        np.broadcast_to(tn[:, 0:1], q.shape[:2]).astype(np.float32),
-        sigma,
-    )
-    ref = np.zeros(len(E))
-    ref[involved] = np.median(r_in, axis=1)
-    need = float(edge_fraction) * np.median(np.stack([ref[i], ref[j]], axis=1), axis=1)
+    # the pieces' reference response is shared: this test is about the gap's stations
+    need = sc._edge_need(img, E, t, i, j, sigma, edge_fraction)
     edge = valid_st & aligned & (resp >= need[:, None])
     return edge.sum(axis=1) / m
 
