@@ -1698,17 +1698,17 @@ class _Work:
         solved with their own outlier rounds, and that is the result. When one solve fails, the other is
         taken (with a warning when f then rests on a weak third set). Sets the dropped set's name on
         self.dropped (or None). Returns solve_sets' tuple."""
-        opt, first_error, full, two = self.opt, None, None, None
         self.warnings = []
         # _solve's problems and _fit_of's fits of this call (a copy of this _Work starts its own)
         self._solved, self._fitted = {}, {}
         try:
-            return self._choose(opt, first_error, full, two)
+            return self._choose()
         finally:
             self._solved = self._fitted = None
 
-    def _choose(self, opt, first_error, full, two):
+    def _choose(self):
         """choose() with its solves memoised (_solve)."""
+        opt, first_error, full, two = self.opt, None, None, None
         try:
             full = self.solve_sets(self.sets, self.members_of)
         except CalibrationError as err:
